@@ -75,18 +75,38 @@ def atomic_write_json(path, obj) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
 
 
+def npz_bytes(compress: bool = True, **arrays) -> bytes:
+    """The bytes of an ``.npz`` archive of ``arrays``, reproducibly.
+
+    ``np.savez`` stamps each member with the current time, so saving the same
+    arrays twice gives different files; here every member gets a fixed date,
+    so the same content gives the same bytes (the demo project is rebuilt
+    byte for byte, and git sees no spurious change).
+    """
+    import zipfile
+
+    buf = io.BytesIO()
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with zipfile.ZipFile(buf, "w", compression=method) as zf:
+        for name, value in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = method
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()
+
+
 def atomic_save_npz(path, compress: bool = True, **arrays) -> Path:
-    """Save arrays as an ``.npz`` archive atomically.
+    """Save arrays as an ``.npz`` archive atomically (readable by ``np.load``).
 
     Parameters
     ----------
     path : str or Path
-        Destination (keep the ``.npz`` suffix: numpy would otherwise add one).
+        Destination.
     compress : bool
-        Use ``np.savez_compressed`` (default) rather than ``np.savez``.
+        Deflate the members (default).
     **arrays
-        Named arrays to store.
+        Named arrays to store; object arrays are refused (no pickles on disk).
     """
-    buf = io.BytesIO()
-    (np.savez_compressed if compress else np.savez)(buf, **arrays)
-    return atomic_write_bytes(path, buf.getvalue())
+    return atomic_write_bytes(path, npz_bytes(compress, **arrays))

@@ -1,0 +1,34 @@
+# Two commands do all set-up on a fresh machine (Python 3.11 and make):
+#   make demo   - runs the main job on a copy of the bundled demo project
+#   make test   - runs the whole test suite (what .ci/run calls)
+# The first use creates .venv and installs the project with its test extra.
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup demo test gui screenshots demo-project
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --upgrade pip
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python scripts/run_demo.py
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+gui: $(STAMP)
+	$(BIN)/curator-gui projects/demo
+
+screenshots: $(STAMP)
+	QT_QPA_PLATFORM=offscreen $(BIN)/python scripts/gui_screenshots.py
+
+demo-project: $(STAMP)
+	$(BIN)/python scripts/make_demo_project.py
