@@ -1004,7 +1004,7 @@ def detect_format(path) -> str:
                 return "track_json"
             if "groups" in doc or "landmarks" in doc:
                 return "ljson"
-        raise _fail(path, "JSON that is neither LJSON, a landmark track nor COCO keypoints")
+        raise _fail(path, "JSON of no known landmark layout; expected LJSON ('groups'), a landmark track ('clip', 'points') or COCO ('annotations')")
     first = head.split(b"\n", 1)[0].strip().lower()
     if first.startswith((b"version:", b"n_points:")):
         return "pts"
