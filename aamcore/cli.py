@@ -95,10 +95,11 @@ def _pipeline_command(name):
         from . import pipeline
         from .project import Project
 
-        fn = getattr(pipeline, f"cli_{name}", None)
+        project = Project.open(args.project)
+        fn = getattr(pipeline, f"cli_{name.replace('-', '_')}", None)
         if fn is None:
             raise AamError(f"'{name}' is not available in this version of aamcore yet")
-        return fn(Project.open(args.project), args)
+        return fn(project, args)
 
     return run
 
