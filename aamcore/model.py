@@ -1,0 +1,330 @@
+"""The person-specific Active Appearance Model: building, projecting, saving and loading.
+
+An :class:`AAM` holds (METHOD §2):
+
+- three shape models (full face for fitting, upper and lower face for transfer), each
+  with its own global similarity;
+- one colour (RGB) texture model over the reference frame of the full mean shape;
+- the multi-scale fitting data: per pyramid level, the reference frame at that scale and
+  a *grey* appearance model (its own PCA of grey textures, 95 % of the variance).  The
+  fitters use grey raw pixels because the cost of an iteration grows with the number of
+  channels and the colour model adds little to the alignment (menpofit's setting too).
+"""
+
+from __future__ import annotations
+
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .atomic import atomic_save_npz
+from .errors import AamError, ModelError
+from .markup import IBUG68
+from .progress import report
+from .shape import ShapeModel, build_shape_model, check_shapes
+from .texture import TextureModel, build_texture_model
+from .warp import ReferenceFrame
+
+#: Version of the saved model format; files of a newer version are refused.
+FORMAT_VERSION = 1
+_FORMAT_NAME = "aamcore-aam"
+MIN_FRAMES = 5
+
+
+# --------------------------------------------------------------------------- images
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """RGB uint8 (or grey) image -> grey float32 (0-255)."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    return image.astype(np.float32)
+
+
+def pyramid_level(grey: np.ndarray, scale: float):
+    """Grey image at pyramid ``scale`` and the per-axis factors ``(sx, sy)``.
+
+    ``cv2.resize`` with ``INTER_AREA`` averages the source pixels (anti-aliasing); a point
+    ``x`` maps to ``(x + 0.5) * sx - 0.5`` (pixel centres at integers).
+    """
+    if scale == 1:
+        return grey, (1.0, 1.0)
+    h, w = grey.shape[:2]
+    W, H = max(int(round(w * scale)), 1), max(int(round(h * scale)), 1)
+    return cv2.resize(grey, (W, H), interpolation=cv2.INTER_AREA), (W / w, H / h)
+
+
+def points_to_level(points: np.ndarray, factors) -> np.ndarray:
+    """Frame coordinates -> pyramid-level coordinates."""
+    return (points + 0.5) * np.asarray(factors) - 0.5
+
+
+def points_from_level(points: np.ndarray, factors) -> np.ndarray:
+    """Pyramid-level coordinates -> frame coordinates."""
+    return (points + 0.5) / np.asarray(factors) - 0.5
+
+
+# --------------------------------------------------------------------------- model
+@dataclass
+class FittingLevel:
+    """Fitting data of one pyramid level.
+
+    Attributes
+    ----------
+    scale : float
+        Image scale of the level (0.5 = half resolution).
+    reference : ReferenceFrame
+        The reference frame at this scale.
+    appearance : TextureModel
+        Grey appearance model (raw pixels, PCA 95 %) over ``reference``.
+    residuals : (M,) ndarray
+        RMS grey residual of each training frame's texture after projection on
+        ``appearance`` (a floor for the residual of a good fit).
+    """
+
+    scale: float
+    reference: ReferenceFrame
+    appearance: TextureModel
+    residuals: np.ndarray
+
+
+@dataclass
+class FrameParams:
+    """A frame's parameters (METHOD §2): u, l, t, the full-face p, and each subset's similarity."""
+
+    u: np.ndarray
+    l: np.ndarray  # noqa: E741 - the paper's name
+    t: np.ndarray
+    p: np.ndarray
+    sim_full: np.ndarray
+    sim_upper: np.ndarray
+    sim_lower: np.ndarray
+
+
+@dataclass
+class AAM:
+    """A subject's Active Appearance Model.
+
+    Attributes
+    ----------
+    full, upper, lower : ShapeModel
+        Shape models of all 68 points, of ``IBUG68.upper`` (37) and ``IBUG68.lower`` (34).
+    texture : TextureModel
+        Colour (RGB) texture model over ``reference``.
+    reference : ReferenceFrame
+        Full-resolution reference frame (the full mean shape at ~``reference_pixels`` pixels).
+    levels : list of FittingLevel
+        Multi-scale fitting data, coarse to fine.
+    box_calibration : (4,) ndarray
+        Face-box-to-shape mapping (see :func:`aamcore.detect.place_shape`).
+    n_train : int
+        Number of annotated frames the model was built from.
+    """
+
+    full: ShapeModel
+    upper: ShapeModel
+    lower: ShapeModel
+    texture: TextureModel
+    reference: ReferenceFrame
+    levels: list
+    box_calibration: np.ndarray
+    n_train: int
+    upper_index: np.ndarray = field(default_factory=lambda: IBUG68.upper.copy())
+    lower_index: np.ndarray = field(default_factory=lambda: IBUG68.lower.copy())
+
+    @property
+    def n_modes(self) -> dict:
+        """Number of modes of each model: ``{"full", "upper", "lower", "texture"}``."""
+        return {"full": self.full.n_modes, "upper": self.upper.n_modes,
+                "lower": self.lower.n_modes, "texture": self.texture.n_modes}
+
+    # ------------------------------------------------------------------ use
+    def instance(self, p=None, similarity=None, t=None):
+        """Shape and colour texture of parameters.
+
+        Parameters
+        ----------
+        p : (k,) array, optional
+            Full-face shape parameters (mean if omitted).
+        similarity : (4,) array, optional
+            ``(scale, rotation, tx, ty)`` placing the shape.
+        t : (m,) array, optional
+            Texture parameters (mean texture if omitted).
+
+        Returns
+        -------
+        points : (68, 2) ndarray
+        texture : (N, 3) ndarray
+            Colour texture in the reference frame's mask order (0-255, not clipped);
+            ``reference.texture_to_image`` turns it into an image.
+        """
+        return self.full.instance(p, similarity), self.texture.instance(t)
+
+    def project_frame(self, image: np.ndarray, points: np.ndarray) -> FrameParams:
+        """Parameters of one frame: its landmarks projected subset by subset, and its texture.
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 RGB ndarray
+        points : (68, 2) ndarray
+        """
+        points = np.asarray(points, dtype=np.float64)
+        p, sf = self.full.project(points)
+        u, su = self.upper.project(points[self.upper_index])
+        lo, sl = self.lower.project(points[self.lower_index])
+        t = self.texture.project(self.reference.warp_to_reference(image, points))
+        return FrameParams(u=u, l=lo, t=t, p=p, sim_full=sf, sim_upper=su, sim_lower=sl)
+
+    # ------------------------------------------------------------------ files
+    def to_arrays(self) -> dict:
+        a = {"format": np.array(_FORMAT_NAME), "format_version": np.array(FORMAT_VERSION),
+             "n_train": np.array(self.n_train), "box_calibration": self.box_calibration,
+             "upper_index": self.upper_index, "lower_index": self.lower_index,
+             "reference_shape": self.reference.shape, "triangles": self.reference.triangles,
+             "level_scales": np.array([lv.scale for lv in self.levels], dtype=np.float64)}
+        a.update(self.full.to_arrays("full_"))
+        a.update(self.upper.to_arrays("upper_"))
+        a.update(self.lower.to_arrays("lower_"))
+        a.update(self.texture.to_arrays("texture_"))
+        for i, lv in enumerate(self.levels):
+            a.update(lv.appearance.to_arrays(f"level{i}_"))
+            a[f"level{i}_residuals"] = lv.residuals
+            a[f"level{i}_reference_shape"] = lv.reference.shape
+        return a
+
+    def save(self, path) -> Path:
+        """Save as a versioned ``.npz`` (atomic write)."""
+        return atomic_save_npz(path, **self.to_arrays())
+
+    @classmethod
+    def load(cls, path) -> "AAM":
+        """Load a model saved by :meth:`save`.
+
+        Raises
+        ------
+        ModelError
+            When the file is missing, corrupt, not an aamcore model, or of a newer version.
+        """
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                a = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise ModelError(f"{path}: model file not found") from None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
+            raise ModelError(f"{path}: not a readable model file ({type(e).__name__})") from None
+        if str(a.get("format", "")) != _FORMAT_NAME or "format_version" not in a:
+            raise ModelError(f"{path}: not an aamcore AAM file")
+        v = int(a["format_version"])
+        if v > FORMAT_VERSION:
+            raise ModelError(f"{path}: model format version {v} is newer than this aamcore "
+                             f"(reads up to {FORMAT_VERSION}); upgrade aamcore")
+        try:
+            return cls._from_arrays(a)
+        except AamError:
+            raise
+        except Exception as e:  # a damaged or hand-edited file: name it, one line
+            raise ModelError(f"{path}: damaged model file ({type(e).__name__}: {e})") from None
+
+    @classmethod
+    def _from_arrays(cls, a) -> "AAM":
+        tris = np.asarray(a["triangles"], dtype=np.int64)
+        reference = ReferenceFrame.from_shape(a["reference_shape"], tris)
+        levels = []
+        for i, s in enumerate(np.asarray(a["level_scales"], dtype=np.float64)):
+            ref = ReferenceFrame.from_shape(a[f"level{i}_reference_shape"], tris)
+            app = TextureModel.from_arrays(a, f"level{i}_")
+            if app.components.shape[1] != ref.n_pixels or len(app.mean) != ref.n_pixels:
+                raise ModelError("fitting level does not match its reference frame")
+            levels.append(FittingLevel(float(s), ref, app, np.asarray(a[f"level{i}_residuals"])))
+        texture = TextureModel.from_arrays(a, "texture_")
+        if texture.n_pixels != reference.n_pixels:
+            raise ModelError("texture model does not match the reference frame")
+        return cls(full=ShapeModel.from_arrays(a, "full_"), upper=ShapeModel.from_arrays(a, "upper_"),
+                   lower=ShapeModel.from_arrays(a, "lower_"), texture=texture, reference=reference,
+                   levels=levels, box_calibration=np.asarray(a["box_calibration"], dtype=np.float64),
+                   n_train=int(a["n_train"]), upper_index=np.asarray(a["upper_index"], dtype=np.int64),
+                   lower_index=np.asarray(a["lower_index"], dtype=np.int64))
+
+
+# --------------------------------------------------------------------------- build
+def _check_inputs(images, shapes):
+    n = len(images)
+    if n != len(shapes):
+        raise ModelError(f"{n} images but {len(shapes)} shapes")
+    if n < MIN_FRAMES:
+        raise ModelError(f"too few annotated frames to build a model: {n} (need at least {MIN_FRAMES})")
+    shapes = np.asarray(shapes, dtype=np.float64)
+    if shapes.ndim != 3 or shapes.shape[1:] != (IBUG68.n_points, 2):
+        raise ModelError(f"shapes must be (N, {IBUG68.n_points}, 2), got {shapes.shape}")
+    shapes = check_shapes(shapes, "annotated frame")
+    for i, im in enumerate(images):
+        if not (isinstance(im, np.ndarray) and im.ndim == 3 and im.shape[2] == 3 and im.dtype == np.uint8):
+            raise ModelError(f"image {i} must be an (H, W, 3) uint8 RGB array")
+    return shapes
+
+
+def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance: float = 0.95,
+              n_scales: int = 2, reference_pixels: int = 9000, progress=None) -> AAM:
+    """Build a subject's AAM from annotated frames.
+
+    Parameters
+    ----------
+    images : sequence of (H, W, 3) uint8 RGB ndarray
+        The annotated frames.
+    shapes : (N, 68, 2) array
+        Their landmarks.
+    shape_variance, texture_variance : float
+        Fraction of variance kept by the shape and texture PCAs (the grey fitting
+        models use ``texture_variance`` too).
+    n_scales : int
+        Pyramid levels for fitting; scales are ``0.5 ** (n_scales - 1 - i)`` (2: half, full).
+    reference_pixels : int
+        About how many pixels the full-resolution reference mask holds.
+    progress : callable, optional
+        ``progress(done, total)``, once per frame and per stage.
+
+    Returns
+    -------
+    AAM
+
+    Raises
+    ------
+    ModelError
+        Fewer than 5 frames, or a degenerate shape (NaN, all points equal, collinear).
+    """
+    shapes = _check_inputs(images, shapes)
+    if n_scales < 1:
+        raise ModelError(f"n_scales must be at least 1, got {n_scales}")
+    M = len(images)
+    total = 2 * M + 1
+    full = build_shape_model(shapes, shape_variance)
+    upper = build_shape_model(shapes[:, IBUG68.upper], shape_variance)
+    lower = build_shape_model(shapes[:, IBUG68.lower], shape_variance)
+    reference = ReferenceFrame.from_mean(full.mean, reference_pixels)
+    scales = [0.5 ** (n_scales - 1 - i) for i in range(n_scales)]
+    refs = [reference if s == 1 else reference.scaled(s) for s in scales]
+
+    colour = np.empty((M, reference.n_pixels, 3), dtype=np.float32)
+    grey = [np.empty((M, r.n_pixels), dtype=np.float32) for r in refs]
+    for i, (im, sh) in enumerate(zip(images, shapes)):
+        colour[i] = reference.warp_to_reference(im, sh)
+        g = to_grey(im)
+        for j, (s, r) in enumerate(zip(scales, refs)):
+            gl, f = pyramid_level(g, s)
+            grey[j][i] = r.warp_to_reference(gl, points_to_level(sh, f))
+        report(progress, i + 1, total)
+    texture = build_texture_model(colour, texture_variance)
+    levels = []
+    for s, r, gt in zip(scales, refs, grey):
+        app = build_texture_model(gt, texture_variance)
+        levels.append(FittingLevel(s, r, app, app.reconstruction_error(gt)))
+    report(progress, M + 1, total)
+
+    from .detect import calibrate_box  # local: detect imports nothing of model, keep it light
+
+    calib = calibrate_box(images, shapes, full.mean)
+    report(progress, total, total)
+    return AAM(full=full, upper=upper, lower=lower, texture=texture, reference=reference,
+               levels=levels, box_calibration=calib, n_train=M)

@@ -1,0 +1,310 @@
+"""Piecewise-affine warp between a frame and the reference frame of a model.
+
+The reference frame is the full mean shape, scaled so that the pixel mask of its
+triangles holds about ``reference_pixels`` pixels, over one Delaunay triangulation of
+that shape (METHOD §2).  For every mask pixel the containing triangle and barycentric
+coordinates are precomputed once, so that warping a frame into the reference frame is
+one gather and one ``cv2.remap`` over the mask pixels only.
+
+Texture layout: a texture is ``(n_pixels, C)`` in mask order (row-major over the
+reference image), ``C = 3`` for colour, 1 (or a flat vector) for grey.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import Delaunay
+
+from .errors import ModelError
+
+_MARGIN = 2  # pixels of border around the shape in the reference image
+
+
+@dataclass
+class ReferenceFrame:
+    """The shape-normalised frame textures live in.
+
+    Attributes
+    ----------
+    shape : (n, 2) ndarray
+        Reference shape (pixels of the reference image).
+    triangles : (T, 3) int ndarray
+        Delaunay triangulation of the reference shape (vertex indices).
+    mask : (h, w) bool ndarray
+        Pixels whose centre lies inside a triangle.
+    pixel_triangle : (N,) int ndarray
+        Triangle of each mask pixel (mask order).
+    barycentric : (N, 3) ndarray
+        Barycentric coordinates of each mask pixel in its triangle.
+    """
+
+    shape: np.ndarray
+    triangles: np.ndarray
+    mask: np.ndarray
+    pixel_triangle: np.ndarray
+    barycentric: np.ndarray
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_shape(cls, shape: np.ndarray, triangles: np.ndarray | None = None) -> "ReferenceFrame":
+        """Reference frame over ``shape`` (already placed in reference pixels).
+
+        Parameters
+        ----------
+        shape : (n, 2) ndarray
+            Vertex positions; the image is sized to hold them plus a small margin.
+        triangles : (T, 3) int ndarray, optional
+            Triangulation to use (Delaunay of ``shape`` if omitted).
+        """
+        shape = np.asarray(shape, dtype=np.float64)
+        if triangles is None:
+            triangles = Delaunay(shape).simplices
+        triangles = np.asarray(triangles, dtype=np.int64)
+        w = int(np.ceil(shape[:, 0].max())) + _MARGIN + 1
+        h = int(np.ceil(shape[:, 1].max())) + _MARGIN + 1
+        ys, xs = np.mgrid[0:h, 0:w]
+        pix = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float64)
+        tri_idx, bary = _locate(shape, triangles, pix)
+        inside = tri_idx >= 0
+        mask = inside.reshape(h, w)
+        return cls(shape=shape, triangles=triangles, mask=mask,
+                   pixel_triangle=tri_idx[inside], barycentric=bary[inside])
+
+    @classmethod
+    def from_mean(cls, mean: np.ndarray, reference_pixels: int = 9000, triangles=None) -> "ReferenceFrame":
+        """Reference frame of a (centred) mean shape scaled to ~``reference_pixels`` mask pixels."""
+        mean = np.asarray(mean, dtype=np.float64)
+        tris = Delaunay(mean).simplices if triangles is None else np.asarray(triangles)
+        v = mean[tris]
+        area = 0.5 * np.abs((v[:, 1, 0] - v[:, 0, 0]) * (v[:, 2, 1] - v[:, 0, 1])
+                            - (v[:, 2, 0] - v[:, 0, 0]) * (v[:, 1, 1] - v[:, 0, 1])).sum()
+        if not area > 0:
+            raise ModelError("the mean shape has zero area")
+        scale = np.sqrt(reference_pixels / area)
+        shape = mean * scale
+        shape = shape - shape.min(0) + _MARGIN
+        return cls.from_shape(shape, tris)
+
+    def scaled(self, factor: float) -> "ReferenceFrame":
+        """The same triangulation over the reference shape scaled by ``factor`` (a pyramid level)."""
+        s = self.shape - self.shape.min(0)
+        return ReferenceFrame.from_shape(s * factor + _MARGIN, self.triangles)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n_pixels(self) -> int:
+        return int(self.mask.sum())
+
+    @property
+    def image_shape(self) -> tuple:
+        return self.mask.shape
+
+    @property
+    def pixel_vertices(self) -> np.ndarray:
+        """(N, 3) vertex indices of each mask pixel's triangle."""
+        return self.triangles[self.pixel_triangle]
+
+    def sampling_points(self, shape: np.ndarray) -> np.ndarray:
+        """Where each mask pixel lands in a frame whose landmarks are ``shape``: (N, 2)."""
+        v = shape[self.pixel_vertices]  # (N, 3, 2)
+        return np.einsum("nk,nkd->nd", self.barycentric, v)
+
+    # ------------------------------------------------------------------ warps
+    def warp_to_reference(self, image: np.ndarray, shape: np.ndarray,
+                          border: int = cv2.BORDER_REPLICATE) -> np.ndarray:
+        """Sample ``image`` under ``shape`` into the reference frame (bilinear).
+
+        Parameters
+        ----------
+        image : (H, W) or (H, W, C) ndarray
+        shape : (n, 2) ndarray
+            The frame's landmarks.
+
+        Returns
+        -------
+        ndarray
+            ``(N,)`` or ``(N, C)`` texture in mask order, float32.
+        """
+        p = self.sampling_points(np.asarray(shape, dtype=np.float64)).astype(np.float32)
+        img = image if image.dtype == np.float32 else image.astype(np.float32)
+        # A (1, N) map makes cv2.remap sample only the mask pixels.
+        out = cv2.remap(img, p[None, :, 0], p[None, :, 1], cv2.INTER_LINEAR, borderMode=border)
+        return out[0]
+
+    def texture_to_image(self, texture: np.ndarray) -> np.ndarray:
+        """Texture (mask order) -> reference image ``(h, w[, C])``, zero outside the mask."""
+        texture = np.asarray(texture)
+        out = np.zeros(self.mask.shape + texture.shape[1:], dtype=texture.dtype)
+        out[self.mask] = texture
+        return out
+
+    def image_to_texture(self, image: np.ndarray) -> np.ndarray:
+        """Reference image -> texture in mask order."""
+        return image[self.mask]
+
+    def warp_to_image(self, texture: np.ndarray, shape: np.ndarray, image_size: tuple,
+                      fill_outside: bool = True):
+        """Warp a reference texture onto a frame whose landmarks are ``shape`` (for synthesis).
+
+        For every pixel in the shape's bounding box the containing triangle of ``shape``
+        (same triangulation as the reference) is found by rasterising triangle indices,
+        its inverse affine map gives the reference-frame position, and ``cv2.remap``
+        samples the reference image there.
+
+        Parameters
+        ----------
+        texture : (N,) or (N, C) ndarray
+            Texture in mask order (or an ``(h, w[, C])`` reference image).
+        shape : (n, 2) ndarray
+            Target landmarks in the frame.
+        image_size : (H, W)
+            Size of the output frame.
+        fill_outside : bool
+            Extend the texture a few pixels past the mask first, so that bilinear
+            sampling at the face outline does not blend in black.
+
+        Returns
+        -------
+        image : (H, W[, C]) float32 ndarray
+            The warped texture, zero where not covered.
+        coverage : (H, W) bool ndarray
+            Pixels covered by the face.
+        """
+        H, W = int(image_size[0]), int(image_size[1])
+        shape = np.asarray(shape, dtype=np.float64)
+        ref = texture if texture.shape[:2] == self.mask.shape and texture.ndim >= 2 and \
+            len(texture) != self.n_pixels else self.texture_to_image(texture)
+        ref = np.asarray(ref, dtype=np.float32)
+        if fill_outside:
+            ref = self.extend(ref)
+        x0 = max(int(np.floor(shape[:, 0].min())), 0)
+        y0 = max(int(np.floor(shape[:, 1].min())), 0)
+        x1 = min(int(np.ceil(shape[:, 0].max())) + 1, W)
+        y1 = min(int(np.ceil(shape[:, 1].max())) + 1, H)
+        out = np.zeros((H, W) + ref.shape[2:], dtype=np.float32)
+        cover = np.zeros((H, W), dtype=bool)
+        if x1 <= x0 or y1 <= y0:
+            return out, cover
+        idx = rasterize_triangles(shape - [x0, y0], self.triangles, (y1 - y0, x1 - x0))
+        inside = idx >= 0
+        if not inside.any():
+            return out, cover
+        A = _affines(shape, self.shape, self.triangles)  # frame -> reference, (T, 2, 3)
+        ys, xs = np.nonzero(inside)
+        a = A[idx[ys, xs]]
+        fx = xs + x0
+        fy = ys + y0
+        mx = (a[:, 0, 0] * fx + a[:, 0, 1] * fy + a[:, 0, 2]).astype(np.float32)
+        my = (a[:, 1, 0] * fx + a[:, 1, 1] * fy + a[:, 1, 2]).astype(np.float32)
+        vals = cv2.remap(ref, mx[None], my[None], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]
+        out[fy, fx] = vals
+        cover[fy, fx] = True
+        return out, cover
+
+    def extend(self, ref_image: np.ndarray, width: int | None = None) -> np.ndarray:
+        """Reference image with mask values copied to nearby outside pixels (nearest mask pixel).
+
+        Used before bilinear sampling or gradients near the mask border.
+        """
+        idx = self._nearest_index()
+        if ref_image.ndim == 2:
+            return ref_image[idx[0], idx[1]]
+        return ref_image[idx[0], idx[1], :]
+
+    def _nearest_index(self):
+        cache = getattr(self, "_nearest_cache", None)
+        if cache is None:
+            from scipy.ndimage import distance_transform_edt
+
+            _, ind = distance_transform_edt(~self.mask, return_indices=True)
+            cache = (ind[0], ind[1])
+            object.__setattr__(self, "_nearest_cache", cache)
+        return cache
+
+    def gradient(self, textures: np.ndarray) -> np.ndarray:
+        """Spatial gradient of textures in the reference frame.
+
+        Parameters
+        ----------
+        textures : (K, N) ndarray
+            Grey textures in mask order.
+
+        Returns
+        -------
+        (K, N, 2) ndarray
+            ``(d/dx, d/dy)`` at each mask pixel (central differences on the texture
+            extended past the mask, so border pixels see no artificial edge).
+        """
+        textures = np.atleast_2d(textures)
+        K = len(textures)
+        img = np.zeros((K,) + self.mask.shape, dtype=np.float64)
+        img[:, self.mask] = textures
+        iy, ix = self._nearest_index()
+        img = img[:, iy, ix]
+        gy, gx = np.gradient(img, axis=(1, 2))
+        return np.stack([gx[:, self.mask], gy[:, self.mask]], -1)
+
+
+# --------------------------------------------------------------------------- helpers
+def _locate(shape: np.ndarray, triangles: np.ndarray, pix: np.ndarray, chunk: int = 4096):
+    """Triangle index and barycentric coordinates of points ``pix`` (-1 when outside).
+
+    Exact test of every (point, triangle) pair, in chunks: run once per reference frame
+    (~15k pixels x ~110 triangles), so brute force is cheap and has no rasterisation
+    ambiguity at shared edges.
+    """
+    v = shape[triangles]  # (T, 3, 2)
+    e1 = v[:, 1] - v[:, 0]
+    e2 = v[:, 2] - v[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    det = np.where(np.abs(det) > 1e-12, det, np.nan)  # degenerate triangles contain nothing
+    tri_idx = np.full(len(pix), -1, dtype=np.int64)
+    bary = np.zeros((len(pix), 3))
+    for s in range(0, len(pix), chunk):
+        d = pix[s:s + chunk, None, :] - v[None, :, 0]  # (P, T, 2)
+        l1 = (d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]) / det
+        l2 = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
+        l0 = 1 - l1 - l2
+        b = np.stack([l0, l1, l2], -1)  # (P, T, 3)
+        with np.errstate(invalid="ignore"):
+            worst = np.nan_to_num(b.min(-1), nan=-np.inf)  # how far outside each triangle
+        t = worst.argmax(1)
+        ok = worst[np.arange(len(t)), t] >= -1e-9
+        rows = np.flatnonzero(ok)
+        tri_idx[s + rows] = t[rows]
+        bb = np.clip(b[rows, t[rows]], 0, 1)
+        bary[s + rows] = bb / bb.sum(1, keepdims=True)
+    return tri_idx, bary
+
+
+def rasterize_triangles(shape: np.ndarray, triangles: np.ndarray, size: tuple) -> np.ndarray:
+    """``(h, w)`` int image holding, per pixel, the index of the triangle covering it (-1: none).
+
+    One ``cv2.fillConvexPoly`` per triangle (a loop over ~100 triangles, not pixels);
+    sub-pixel vertex positions via the ``shift`` argument.
+    """
+    h, w = int(size[0]), int(size[1])
+    # int32 image via a float32 view: cv2 draws on CV_32S directly.
+    out = np.full((h, w), -1, dtype=np.int32)
+    shift = 8
+    pts = np.round(np.asarray(shape) * (1 << shift)).astype(np.int32)
+    tp = pts[triangles]
+    for t in range(len(triangles)):
+        cv2.fillConvexPoly(out, tp[t], int(t), lineType=cv2.LINE_8, shift=shift)
+    return out
+
+
+def _affines(src: np.ndarray, dst: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Per-triangle affine maps ``(T, 2, 3)`` taking ``src`` triangles onto ``dst`` ones."""
+    s = src[triangles]  # (T, 3, 2)
+    d = dst[triangles]
+    S = np.concatenate([s, np.ones(s.shape[:2] + (1,))], 2)  # (T, 3, 3): rows [x y 1]
+    # Solve S @ A^T = d for A^T (3x2) per triangle; degenerate triangles get a least-squares map.
+    try:
+        At = np.linalg.solve(S, d)
+    except np.linalg.LinAlgError:
+        At = np.stack([np.linalg.lstsq(S[i], d[i], rcond=None)[0] for i in range(len(S))])
+    return np.transpose(At, (0, 2, 1))

@@ -1,0 +1,59 @@
+"""Piecewise-affine warp on real frames: frame -> reference -> frame round trips."""
+
+import numpy as np
+import pytest
+
+import aam_data as D
+from aamcore.shape import build_shape_model
+from aamcore.warp import ReferenceFrame
+
+needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
+
+
+@pytest.fixture(scope="module")
+def ref():
+    _, shapes, _ = D.training_set("s1")
+    return ReferenceFrame.from_mean(build_shape_model(shapes).mean, 9000)
+
+
+@needs_data
+def test_reference_frame(ref):
+    assert abs(ref.n_pixels - 9000) < 300
+    assert ref.barycentric.shape == (ref.n_pixels, 3)
+    np.testing.assert_allclose(ref.barycentric.sum(1), 1, atol=1e-12)
+    # Barycentric coordinates reproduce each mask pixel's own position.
+    ys, xs = np.nonzero(ref.mask)
+    np.testing.assert_allclose(ref.sampling_points(ref.shape), np.stack([xs, ys], 1), atol=1e-9)
+
+
+@needs_data
+def test_identity_warp(ref):
+    img = np.random.default_rng(0).integers(0, 255, ref.mask.shape + (3,)).astype(np.uint8)
+    tex = ref.warp_to_reference(img, ref.shape)
+    np.testing.assert_allclose(tex, img[ref.mask], atol=1e-3)
+
+
+@needs_data
+def test_texture_to_frame_and_back(ref):
+    """A real texture warped onto a frame's shape and sampled back matches inside the mask.
+
+    Tolerance: median abs difference < 1.5 and 95th percentile < 6 grey levels (0-255) over
+    the mask eroded by 2 px; the loss is two bilinear resamplings of a real face texture.
+    """
+    fr, lm = D.frames("s1", "bbaf2n"), D.landmarks("s1", "bbaf2n")
+    tex = ref.warp_to_reference(fr[10], lm[10])
+    target = lm[40] * 1.3 - 20  # a frame at a larger scale than the reference
+    img, cover = ref.warp_to_image(tex, target, (400, 460))
+    v = target[ref.triangles]
+    e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+    assert abs(cover.sum() - area) < 0.03 * area  # the coverage is the target mesh
+    back = ref.warp_to_reference(img, target)
+    import cv2
+    inner = cv2.erode(ref.mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)[ref.mask]
+    d = np.abs(back - tex)[inner]
+    assert np.median(d) < 1.5 and np.percentile(d, 95) < 6, (np.median(d), np.percentile(d, 95))
+    # The frame round trip: frame -> reference -> same frame reproduces the face region.
+    img2, cover2 = ref.warp_to_image(tex, lm[10], fr.shape[1:3])
+    d2 = np.abs(img2[cover2] - fr[10][cover2].astype(np.float32))
+    assert np.median(d2) < 3, np.median(d2)
