@@ -225,12 +225,15 @@ def _numbers(obj, path, where: str, shape_text: str) -> np.ndarray:
     return arr.astype(np.float64)
 
 
-def _check_image_size(image_size):
+def _check_image_size(path, image_size):
     if image_size is None:
         return None
-    w, h = (float(v) for v in image_size)
-    if not (w > 0 and h > 0):
-        raise ValueError(f"image_size must be (width, height) > 0, got {image_size!r}")
+    try:
+        w, h = (float(v) for v in image_size)
+    except (TypeError, ValueError, OverflowError):
+        w = h = np.nan
+    if not (0 < w < np.inf and 0 < h < np.inf):
+        raise _fail(path, f"image size {str(image_size)[:40]}; expected (width, height) > 0")
     return w, h
 
 
@@ -277,7 +280,7 @@ def validate_points(points, path, image_size=None, n_points=N_POINTS, line=None)
     if bad.any():
         f, i = np.argwhere(bad)[0]
         raise _fail(path, f"{_where(arr, f, i)} is NaN or infinite; expected finite (x, y)", _line_of(line, i))
-    size = _check_image_size(image_size)
+    size = _check_image_size(path, image_size)
     if size is not None:
         w, h = size
         mx, my = OUTSIDE_MARGIN * w, OUTSIDE_MARGIN * h
@@ -368,6 +371,8 @@ def read_pts(path, image_size=None, n_points=N_POINTS) -> np.ndarray:
     # split("\n") rather than splitlines(): the latter also breaks at \x0c,
     # \x1c, U+2028..., which would make the reported line numbers wrong.
     lines = [ln.rstrip("\r") for ln in text.split("\n")]
+    if lines[-1] == "":
+        lines.pop()  # the newline ending the last line does not start another
     header = {}
     k = 0
     while k < len(lines) and lines[k].strip() != "{":
@@ -491,7 +496,7 @@ def read_ljson(path, image_size=None, n_points=N_POINTS) -> np.ndarray:
         if yx.shape != (n_points, 2):
             raise _fail(path, f"{name} points have shape {yx.shape}; expected {n_points} [y, x] pairs")
         return validate_points(yx[:, ::-1], path, image_size, n_points)
-    raise _fail(path, f"no group of {n_points} points (found {', '.join(sizes)}); expected {_LJSON_WHAT}")
+    raise _fail(path, f"no group of {n_points} points (found {', '.join(sizes)}); expected menpo LJSON with one")
 
 
 def write_ljson(path, points, group="LJSON") -> Path:
@@ -742,7 +747,9 @@ def _opt_number(path, doc, key, positive=False, integer=False):
     if v is None:
         return None
     ok = isinstance(v, int) if integer else isinstance(v, (int, float))
-    if isinstance(v, bool) or not ok or (positive and not v > 0) or not np.isfinite(float(v)):
+    # an integer too large for a float (JSON allows any length) is no size
+    ok = ok and not isinstance(v, bool) and abs(v) < 1e15
+    if not ok or (positive and not v > 0):
         kind = "a whole number" if integer else "a number"
         raise _fail(path, f"'{key}' is {str(v)[:20]!r}; expected {kind}{' > 0' if positive else ''}")
     return int(v) if integer else float(v)
