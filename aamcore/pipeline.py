@@ -212,3 +212,88 @@ def export_landmarks(project, subject, fmt, out):
         "annotation": sum(e.kind == "annotation" for e in entries),
         "tracked": sum(e.kind == "tracked" for e in entries),
     }
+
+
+# ---------------------------------------------------------------------------- models
+def _subjects(project, name=None) -> list:
+    """The named subject, or every subject (source first)."""
+    if name is not None:
+        project.subject(name)
+        return [name]
+    return [project.source, project.target]
+
+
+def annotated_images(project, subject, progress=None):
+    """Decode every annotated frame of a subject.
+
+    Returns
+    -------
+    frame_ids : list of (clip, index)
+    images : list of (H, W, 3) uint8 RGB
+    shapes : (N, 68, 2) ndarray
+    """
+    from .video import VideoReader
+
+    ids = project.annotated_frames(subject)
+    images, shapes = [], []
+    for clip in project.training_clips(subject):
+        marks = project.annotations(subject, clip)
+        with VideoReader(project.clip_path(subject, clip)) as reader:
+            for i in sorted(marks):
+                images.append(reader[i])
+                shapes.append(marks[i])
+                report(progress, len(images), len(ids))
+    return ids, images, np.asarray(shapes, dtype=float).reshape(-1, 68, 2)
+
+
+def build_subject(project, subject, progress=None):
+    """Build and save a subject's AAM from its annotations.
+
+    Returns
+    -------
+    AAM
+    """
+    from .errors import ModelError
+    from .model import build_aam
+
+    ids, images, shapes = annotated_images(project, subject, progress)
+    if not ids:
+        raise ModelError(f"{project.root}: subject {subject!r} has no annotated frame; annotate some first")
+    s = project.settings
+    try:
+        aam = build_aam(
+            images, shapes,
+            shape_variance=s["shape_variance"], texture_variance=s["texture_variance"],
+            n_scales=s["n_scales"], reference_pixels=s["reference_pixels"],
+        )
+    except ModelError as e:
+        raise ModelError(f"subject {subject!r}: {e}") from None
+    aam.save(project.model_path(subject))
+    return aam
+
+
+def load_model(project, subject):
+    """The saved AAM of a subject (ModelError telling to run build if absent)."""
+    from .errors import ModelError
+    from .model import AAM
+
+    path = project.model_path(subject)
+    if not path.exists():
+        raise ModelError(f"{project.root}: subject {subject!r} has no model yet; run 'aamcore build' first")
+    return AAM.load(path)
+
+
+def cli_build(project, args):
+    import sys
+    import time
+
+    from .progress import ProgressBar
+
+    out = {}
+    for subject in _subjects(project, args.subject):
+        t0 = time.perf_counter()
+        aam = build_subject(project, subject, ProgressBar(f"building {subject}: decoding frames"))
+        dt = time.perf_counter() - t0
+        print(f"built {subject}: modes {aam.n_modes} in {dt:.1f} s", file=sys.stderr)
+        out[subject] = {"annotated_frames": aam.n_train, "modes": aam.n_modes, "seconds": round(dt, 2)}
+    return {"subjects": out}
