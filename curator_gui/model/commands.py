@@ -1,0 +1,148 @@
+"""Undo commands of the landmark editor, as plain Python.
+
+Every edit is one :class:`SetPoints`: the whole 68-point annotation of one frame
+before and after.  68 x 2 floats is tiny, so storing full states keeps undo
+trivially correct (and unlimited) whatever the edit was: a drag, a group move,
+a copy, an accepted suggestion or a removed annotation.
+
+``redo`` and ``undo`` write through the session's store, i.e. through
+``Project.set_annotation`` (atomic): undo and redo are autosaved like any edit.
+
+The Qt GUI wraps each command in a ``QUndoCommand`` (see ``curator_gui.undo``);
+:class:`UndoStack` is the same behaviour without Qt, for tests and scripts.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+#: Commands that may merge share this id (QUndoCommand.id semantics: -1 = never).
+MERGE_NUDGE = 1
+
+_gesture_ids = itertools.count(1)
+
+
+def new_gesture() -> int:
+    """A fresh id for one continuous user gesture (e.g. a run of arrow-key nudges)."""
+    return next(_gesture_ids)
+
+
+class SetPoints:
+    """Set (or remove) the annotation of one frame.
+
+    Parameters
+    ----------
+    session : EditorSession
+        Applies the change (store write, then redisplay).
+    key : FrameKey
+        The frame changed.
+    before, after : ndarray (68, 2) or None
+        The annotation before and after; None means "no annotation" (undoing the
+        promotion of a tracked frame or a suggestion removes the file again).
+    text : str
+        What the Edit menu says ("Move point 37", "Accept suggestion"...).
+    gesture : int, optional
+        Commands of the same gesture on the same frame and points merge into one
+        undo step (arrow-key nudges); None never merges.
+    indices : tuple of int
+        The points the edit moved (for merging and for the selection on undo).
+    """
+
+    def __init__(self, session, key, before, after, text, gesture=None, indices=()):
+        self.session = session
+        self.key = key
+        self.before = None if before is None else np.array(before, dtype=float)
+        self.after = None if after is None else np.array(after, dtype=float)
+        self.text = text
+        self.gesture = gesture
+        self.indices = tuple(int(i) for i in indices)
+
+    def redo(self) -> None:
+        self.session._apply(self.key, self.after, self.indices)
+
+    def undo(self) -> None:
+        self.session._apply(self.key, self.before, self.indices)
+
+    def id(self) -> int:
+        return MERGE_NUDGE if self.gesture is not None else -1
+
+    def merge_with(self, other: "SetPoints") -> bool:
+        """Absorb ``other`` (the newer command) if it continues the same gesture."""
+        if (
+            self.gesture is None
+            or other.gesture != self.gesture
+            or other.key != self.key
+            or other.indices != self.indices
+        ):
+            return False
+        self.after = other.after
+        return True
+
+
+def is_noop(cmd: SetPoints) -> bool:
+    """Whether a command changes nothing (a click without a drag)."""
+    if cmd.before is None or cmd.after is None:
+        return cmd.before is None and cmd.after is None
+    return bool(np.array_equal(cmd.before, cmd.after))
+
+
+class UndoStack:
+    """Unlimited undo / redo with merging, without Qt.
+
+    Same contract as ``QUndoStack``: ``push`` runs ``redo`` at once, then tries
+    to merge into the top command when both have the same ``id() != -1``.
+    """
+
+    def __init__(self):
+        self._commands: list = []
+        self._index = 0  # commands[:index] are done
+        self.listeners: list = []  # called with no argument after any change
+
+    def push(self, cmd) -> None:
+        cmd.redo()
+        del self._commands[self._index :]
+        top = self._commands[-1] if self._commands else None
+        if top is not None and cmd.id() != -1 and top.id() == cmd.id() and top.merge_with(cmd):
+            pass
+        else:
+            self._commands.append(cmd)
+        self._index = len(self._commands)
+        self._changed()
+
+    def undo(self) -> None:
+        if self.can_undo():
+            self._index -= 1
+            self._commands[self._index].undo()
+            self._changed()
+
+    def redo(self) -> None:
+        if self.can_redo():
+            self._commands[self._index].redo()
+            self._index += 1
+            self._changed()
+
+    def can_undo(self) -> bool:
+        return self._index > 0
+
+    def can_redo(self) -> bool:
+        return self._index < len(self._commands)
+
+    def count(self) -> int:
+        return len(self._commands)
+
+    def undo_text(self) -> str:
+        return self._commands[self._index - 1].text if self.can_undo() else ""
+
+    def redo_text(self) -> str:
+        return self._commands[self._index].text if self.can_redo() else ""
+
+    def clear(self) -> None:
+        self._commands.clear()
+        self._index = 0
+        self._changed()
+
+    def _changed(self) -> None:
+        for f in list(self.listeners):
+            f()

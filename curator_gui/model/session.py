@@ -1,0 +1,419 @@
+"""The landmark editor's state and verbs, without Qt.
+
+:class:`EditorSession` is what the key bindings and the Qt view talk to: the
+current frame, the points shown on it (annotation, tracked fit, or suggestion),
+the selection, and every edit as an undoable :class:`~.commands.SetPoints`.
+Edits are saved atomically as soon as they are made (and undone / redone).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from aamcore.errors import AamError
+from aamcore.markup import IBUG68
+
+from .commands import SetPoints, UndoStack, is_noop, new_gesture
+from .store import AnnotationStore, FrameKey
+
+#: What the points on screen are.
+ANNOTATION, TRACKED, SUGGESTION, EMPTY = "annotation", "tracked", "suggestion", "none"
+
+
+class Event:
+    """A tiny signal: ``connect(callback)``, ``emit(*args)``."""
+
+    def __init__(self):
+        self._callbacks: list = []
+
+    def connect(self, callback) -> None:
+        self._callbacks.append(callback)
+
+    def disconnect(self, callback) -> None:
+        self._callbacks.remove(callback)
+
+    def emit(self, *args) -> None:
+        for f in list(self._callbacks):
+            f(*args)
+
+
+class Events:
+    """The session's events.
+
+    Attributes
+    ----------
+    frame_changed(key)
+        Another frame is shown (the image must change).
+    points_changed(live)
+        The points shown changed; ``live`` is True during a drag preview.
+    selection_changed()
+        The set of selected points changed.
+    message(text)
+        A short status-bar message.
+    error(exception)
+        An :class:`AamError` to show in a dialog.
+    request(name)
+        A view request: ``"fit"``, ``"zoom_in"``, ``"zoom_out"``, ``"help"``.
+    suggestion_busy(bool)
+        A suggestion started / finished.
+    """
+
+    def __init__(self):
+        for name in ("frame_changed", "points_changed", "selection_changed", "message", "error", "request",
+                     "suggestion_busy"):
+            setattr(self, name, Event())
+
+
+class LandmarkDocument:
+    """What the editor shows on one frame.
+
+    Attributes
+    ----------
+    key : FrameKey or None
+    points : ndarray (68, 2) or None
+        The points drawn (None: nothing to draw yet).
+    kind : str
+        ``"annotation"``, ``"tracked"``, ``"suggestion"`` or ``"none"``.
+    confidence : float or None
+        A suggestion's confidence in [0, 1].
+    source : str or None
+        A suggestion's kind: ``"detector"``, ``"aam"`` or ``"previous"``.
+    selection : set of int
+        Selected point indices (kept across frames: the same points are usually
+        corrected on the next frame too).
+    """
+
+    def __init__(self):
+        self.key = None
+        self.points = None
+        self.kind = EMPTY
+        self.confidence = None
+        self.source = None
+        self.selection: set = set()
+
+
+class EditorSession:
+    """The landmark editor on one project.
+
+    Parameters
+    ----------
+    project : aamcore.project.Project
+        The open project.
+    undo_stack : object, optional
+        Anything with ``push(cmd)``, ``undo()``, ``redo()`` (the GUI passes a
+        ``QUndoStack`` adapter); a plain :class:`UndoStack` by default.
+    suggester : callable, optional
+        ``suggester(key, done)``: computes a suggestion for a frame, possibly off
+        the UI thread, and later calls ``done(key, suggestion)`` or
+        ``done(key, error)``.  None: suggestions are unavailable.
+    """
+
+    markup = IBUG68
+
+    def __init__(self, project, undo_stack=None, suggester=None):
+        self.project = project
+        self.store = AnnotationStore(project)
+        self.undo_stack = undo_stack if undo_stack is not None else UndoStack()
+        self.suggester = suggester
+        self.suggestions: dict = {}  # FrameKey -> Suggestion (kept so undoing an accept shows it again)
+        self.doc = LandmarkDocument()
+        self.events = Events()
+        self._nudge = None  # (gesture, key, indices) of the running arrow-key nudge
+        self.busy_suggesting = False
+
+    # ------------------------------------------------------------------ navigation
+    @property
+    def key(self):
+        return self.doc.key
+
+    def goto(self, key) -> None:
+        """Show frame ``key`` (a FrameKey or ``(subject, clip, index)``)."""
+        key = FrameKey(key[0], key[1], int(key[2]))
+        n = self.project.clip(key.subject, key.clip).n_frames
+        key = key._replace(index=min(max(key.index, 0), n - 1))
+        changed = key != self.doc.key
+        self.doc.key = key
+        self._nudge = None
+        self._load()
+        if changed:
+            self.events.frame_changed.emit(key)
+        self.events.points_changed.emit(False)
+
+    def step(self, n: int) -> None:
+        """Move ``n`` frames within the clip (clamped at its ends)."""
+        if self.key is not None:
+            self.goto(self.key._replace(index=self.key.index + n))
+
+    def first_frame(self) -> None:
+        if self.key is not None:
+            self.goto(self.key._replace(index=0))
+
+    def last_frame(self) -> None:
+        if self.key is not None:
+            n = self.project.clip(self.key.subject, self.key.clip).n_frames
+            self.goto(self.key._replace(index=n - 1))
+
+    def step_clip(self, n: int) -> None:
+        """Move to frame 0 of the clip ``n`` clips on (clip order = by name), same subject."""
+        if self.key is None:
+            return
+        clips = self.project.clip_names(self.key.subject)
+        i = min(max(clips.index(self.key.clip) + n, 0), len(clips) - 1)
+        if clips[i] != self.key.clip:
+            self.goto(FrameKey(self.key.subject, clips[i], 0))
+
+    def next_unannotated(self) -> None:
+        """Jump to the next frame of the subject that has no annotation."""
+        if self.key is None:
+            return
+        k = self.store.next_unannotated(self.key)
+        if k is None:
+            self.events.message.emit(f"Every frame of {self.key.subject} is annotated")
+        else:
+            self.goto(k)
+
+    # ------------------------------------------------------------------ what is shown
+    def image_size(self):
+        """(width, height) of the current clip."""
+        c = self.project.clip(self.key.subject, self.key.clip)
+        return c.width, c.height
+
+    def _load(self) -> None:
+        """Fill the document from disk: annotation > suggestion > tracked fit > nothing."""
+        d, key = self.doc, self.doc.key
+        d.confidence = d.source = None
+        pts = None
+        try:
+            pts = self.store.annotation(key)
+        except AamError as e:
+            self.events.error.emit(e)
+        if pts is not None:
+            d.points, d.kind = pts, ANNOTATION
+            return
+        s = self.suggestions.get(key)
+        if s is not None:
+            d.points, d.kind = np.array(s.points, dtype=float), SUGGESTION
+            d.confidence, d.source = float(s.confidence), str(s.kind)
+            return
+        try:
+            pts = self.store.tracked_points(key)
+        except AamError as e:
+            self.events.error.emit(e)
+        if pts is not None:
+            d.points, d.kind = pts, TRACKED
+        else:
+            d.points, d.kind = None, EMPTY
+
+    def state_text(self) -> str:
+        """One line saying what the points on screen are, for the info bar."""
+        d = self.doc
+        if d.kind == ANNOTATION:
+            return "Annotated: every edit is saved as you make it"
+        if d.kind == TRACKED:
+            return "Tracked (fitted, not annotated): correct the points or press Enter to accept them"
+        if d.kind == SUGGESTION:
+            return (f"Suggestion ({d.source}, confidence {d.confidence:.2f}): "
+                    "correct the points or press Enter to accept them")
+        if self.suggester is not None:
+            return "No landmarks yet: press S to suggest, or C to copy the previous annotated frame"
+        return "No landmarks yet: press C to copy the previous annotated frame"
+
+    # ------------------------------------------------------------------ selection
+    def select(self, indices, add: bool = False) -> None:
+        """Select points (``add``: toggle them into the current selection)."""
+        indices = {int(i) for i in indices}
+        if add:
+            sel = self.doc.selection ^ indices
+        else:
+            sel = indices
+        if sel != self.doc.selection:
+            self.doc.selection = sel
+            self._nudge = None
+            self.events.selection_changed.emit()
+
+    def select_all(self) -> None:
+        self.select(range(self.markup.n_points))
+
+    def clear_selection(self) -> None:
+        self.select(())
+
+    def point_label(self, i: int) -> str:
+        """``"37 right_eye 2 (upper)"``: a point's index, name and face part."""
+        return f"{i} {self.markup.point_names[i]} ({self.markup.region(i)})"
+
+    # ------------------------------------------------------------------ edits
+    def clamp(self, points) -> np.ndarray:
+        """Keep points on the image (a point dragged off it would not validate on save)."""
+        w, h = self.image_size()
+        p = np.array(points, dtype=float)
+        p[..., 0] = np.clip(p[..., 0], 0.0, w - 1.0)
+        p[..., 1] = np.clip(p[..., 1], 0.0, h - 1.0)
+        return p
+
+    def preview_move(self, indices, positions) -> None:
+        """Show points at new positions during a drag, without saving (the change in progress)."""
+        if self.doc.points is None:
+            return
+        p = self.doc.points.copy()
+        p[list(indices)] = self.clamp(positions)
+        self.doc.points = p
+        self.events.points_changed.emit(True)
+
+    def cancel_preview(self) -> None:
+        """Drop a drag in progress (Escape during a drag)."""
+        self._load()
+        self.events.points_changed.emit(False)
+
+    def move_points(self, indices, positions, gesture=None) -> None:
+        """Move points to ``positions`` as one undoable, saved edit.
+
+        On a tracked frame or a suggestion, the edited points become the
+        frame's annotation (undo removes it again).
+        """
+        if self.doc.points is None or len(indices) == 0:
+            return
+        indices = [int(i) for i in indices]
+        after = self.doc.points.copy()
+        after[indices] = self.clamp(positions)
+        n = len(indices)
+        text = f"Move point {self.point_label(indices[0])}" if n == 1 else f"Move {n} points"
+        if self.doc.kind != ANNOTATION:
+            text += " (makes an annotation)"
+        self._push(after, text, gesture=gesture, indices=indices)
+
+    def nudge(self, dx: float, dy: float) -> None:
+        """Move the selection by (dx, dy) pixels; a run of nudges is one undo step."""
+        sel = sorted(self.doc.selection)
+        if self.doc.points is None or not sel:
+            self.events.message.emit("Select points first (click, or drag a box round them)")
+            return
+        state = (self.key, tuple(sel))
+        if self._nudge is None or self._nudge[1:] != state:
+            self._nudge = (new_gesture(), *state)
+        pos = self.doc.points[sel] + np.array([dx, dy])
+        self.move_points(sel, pos, gesture=self._nudge[0])
+
+    def accept(self) -> None:
+        """Make the tracked or suggested points shown the frame's annotation."""
+        if self.doc.kind in (TRACKED, SUGGESTION):
+            what = "tracked points" if self.doc.kind == TRACKED else "suggestion"
+            self._push(self.clamp(self.doc.points), f"Accept {what} as annotation")
+        elif self.doc.kind == ANNOTATION:
+            self.events.message.emit("This frame is already annotated")
+        else:
+            self.events.message.emit("Nothing to accept on this frame")
+
+    def copy_previous(self) -> None:
+        """Put the points of the previous annotated frame on this one (one undo step)."""
+        if self.key is None:
+            return
+        src = self.store.previous_annotated(self.key)
+        if src is None:
+            self.events.message.emit("No annotated frame before this one to copy from")
+            return
+        try:
+            pts = self.store.annotation(src)
+        except AamError as e:
+            self.events.error.emit(e)
+            return
+        self._push(self.clamp(pts), f"Copy points from {src.clip}:{src.index}")
+
+    def delete_annotation(self) -> None:
+        """Remove this frame's annotation (undoable)."""
+        if self.key is None or not self.store.is_annotated(self.key):
+            self.events.message.emit("This frame has no annotation to remove")
+            return
+        self._push(None, "Remove annotation")
+
+    def undo(self) -> None:
+        self._nudge = None
+        self.undo_stack.undo()
+
+    def redo(self) -> None:
+        self._nudge = None
+        self.undo_stack.redo()
+
+    def _push(self, after, text, gesture=None, indices=()) -> None:
+        key = self.key
+        try:
+            before = self.store.annotation(key)
+        except AamError:
+            before = None  # an unreadable file is replaced by the new points
+        cmd = SetPoints(self, key, before, after, text, gesture=gesture, indices=indices)
+        if is_noop(cmd):
+            self._load()
+            self.events.points_changed.emit(False)
+            return
+        if gesture is None:
+            self._nudge = None
+        self.undo_stack.push(cmd)
+
+    def _apply(self, key, points, indices=()) -> None:
+        """Write a command's state to disk and show it (called by commands only)."""
+        try:
+            if points is None:
+                self.store.delete(key)
+            else:
+                self.store.set(key, points)
+        except (AamError, OSError) as e:
+            self.events.error.emit(e if isinstance(e, AamError) else AamError(f"could not save {key}: {e}"))
+        if key != self.key:
+            self.goto(key)  # undo shows the frame it changes
+        else:
+            self._load()
+            self.events.points_changed.emit(False)
+        self.events.message.emit(f"Saved {key}" if points is not None else f"Removed the annotation of {key}")
+
+    # ------------------------------------------------------------------ suggestions
+    @property
+    def can_suggest(self) -> bool:
+        return self.suggester is not None
+
+    def request_suggestion(self) -> None:
+        """Ask aamcore for landmarks on this frame (detector mean shape, or the subject's AAM fit)."""
+        if self.key is None:
+            return
+        if self.suggester is None:
+            self.events.message.emit("Suggestions are not available (aamcore.pipeline.suggest_landmarks is missing)")
+            return
+        if self.busy_suggesting:
+            self.events.message.emit("A suggestion is already being computed")
+            return
+        self.busy_suggesting = True
+        self.events.suggestion_busy.emit(True)
+        self.events.message.emit(f"Suggesting landmarks for {self.key}...")
+        self.suggester(self.key, self._suggestion_done)
+
+    def _suggestion_done(self, key, result) -> None:
+        self.busy_suggesting = False
+        self.events.suggestion_busy.emit(False)
+        if isinstance(result, BaseException):
+            err = result if isinstance(result, AamError) else AamError(f"suggestion for {key} failed: {result}")
+            self.events.error.emit(err)
+            return
+        self.apply_suggestion(key, result)
+
+    def apply_suggestion(self, key, suggestion) -> None:
+        """Show a suggestion for frame ``key``.
+
+        On an unannotated frame it is shown (not saved) until corrected or
+        accepted; on an annotated frame the user asked to replace their points,
+        so it is applied as one undoable edit.
+        """
+        key = FrameKey(*key)
+        self.suggestions[key] = suggestion
+        msg = f"Suggestion for {key}: {suggestion.kind}, confidence {float(suggestion.confidence):.2f}"
+        if key != self.key:
+            self.events.message.emit(msg + " (shown when you return to that frame)")
+            return
+        if self.store.is_annotated(key):
+            self._push(self.clamp(suggestion.points), f"Apply suggestion ({suggestion.kind})")
+        else:
+            self._load()
+            self.events.points_changed.emit(False)
+        self.events.message.emit(msg)
+
+    # ------------------------------------------------------------------ view requests
+    def request(self, name: str) -> None:
+        """Ask the view to do something (fit, zoom, help overlay)."""
+        self.events.request.emit(name)

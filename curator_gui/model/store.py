@@ -1,0 +1,204 @@
+"""The annotations and tracks of a project, as the editor sees them.
+
+:class:`AnnotationStore` is a thin, cached layer over :class:`aamcore.project.Project`:
+every write goes straight to ``Project.set_annotation`` (atomic on disk), so what the
+store holds is always what a reopened project shows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from aamcore.errors import FileFormatError
+
+#: Annotation states of a frame, as the browser shows them.
+ANNOTATED, TRACKED, NONE = "annotated", "tracked", "none"
+
+
+class FrameKey(NamedTuple):
+    """One frame of a project: ``(subject, clip, index)``, index 0-based."""
+
+    subject: str
+    clip: str
+    index: int
+
+    def __str__(self) -> str:
+        return f"{self.subject}/{self.clip}:{self.index}"
+
+
+@dataclass
+class Track:
+    """A clip's fitted landmarks, as read from ``project.track_path``.
+
+    Attributes
+    ----------
+    points : ndarray, (N, 68, 2)
+        Fitted points per frame (NaN where none).
+    lost : ndarray of bool, (N,)
+        Frames where the tracker lost the face.
+    annotated : ndarray of bool, (N,)
+        Frames that were annotations when the track was made.
+    """
+
+    points: np.ndarray
+    lost: np.ndarray
+    annotated: np.ndarray
+
+    def usable(self, index: int) -> bool:
+        """Whether frame ``index`` has fitted points worth showing."""
+        if not 0 <= index < len(self.points):
+            return False
+        return not bool(self.lost[index]) and bool(np.isfinite(self.points[index]).all())
+
+
+class AnnotationStore:
+    """Cached access to a project's annotations and tracks.
+
+    Parameters
+    ----------
+    project : aamcore.project.Project
+        The open project.
+
+    Notes
+    -----
+    ``listeners`` are called as ``listener(key)`` after every change of an
+    annotation (set or deleted), whoever made it: the browser redraws the
+    frame's state from there.
+    """
+
+    def __init__(self, project):
+        self.project = project
+        self._indices: dict[tuple, set] = {}
+        self._tracks: dict[tuple, tuple] = {}  # (subject, clip) -> (mtime, Track | None)
+        self.listeners: list[Callable[[FrameKey], None]] = []
+
+    # ------------------------------------------------------------ annotations
+    def annotated_indices(self, subject: str, clip: str) -> list:
+        """Sorted indices of a clip's annotated frames (cached; the store is the only writer)."""
+        k = (subject, clip)
+        if k not in self._indices:
+            self._indices[k] = set(self.project.annotated_indices(subject, clip))
+        return sorted(self._indices[k])
+
+    def is_annotated(self, key: FrameKey) -> bool:
+        """Whether the frame carries a user annotation."""
+        self.annotated_indices(key.subject, key.clip)
+        return key.index in self._indices[(key.subject, key.clip)]
+
+    def annotation(self, key: FrameKey):
+        """The frame's annotation, (68, 2), or None."""
+        if not self.is_annotated(key):
+            return None
+        return self.project.annotation(*key)
+
+    def set(self, key: FrameKey, points) -> None:
+        """Store the frame's annotation (atomically, through the project) and notify."""
+        self.project.set_annotation(key.subject, key.clip, key.index, np.asarray(points, dtype=float))
+        self.annotated_indices(key.subject, key.clip)
+        self._indices[(key.subject, key.clip)].add(key.index)
+        self._notify(key)
+
+    def delete(self, key: FrameKey) -> None:
+        """Remove the frame's annotation (if any) and notify."""
+        self.project.delete_annotation(key.subject, key.clip, key.index)
+        self.annotated_indices(key.subject, key.clip)
+        self._indices[(key.subject, key.clip)].discard(key.index)
+        self._notify(key)
+
+    def _notify(self, key: FrameKey) -> None:
+        for f in list(self.listeners):
+            f(key)
+
+    # ------------------------------------------------------------ tracks
+    def track(self, subject: str, clip: str):
+        """The clip's :class:`Track`, or None; re-read when the file changes on disk.
+
+        A broken track file raises :class:`aamcore.errors.FileFormatError`.
+        """
+        path = self.project.track_path(subject, clip)
+        try:
+            mtime = path.stat().st_mtime_ns
+        except OSError:
+            self._tracks.pop((subject, clip), None)
+            return None
+        cached = self._tracks.get((subject, clip))
+        if cached is not None and cached[0] == mtime:
+            return cached[1]
+        n = self.project.clip(subject, clip).n_frames
+        try:
+            with np.load(path) as z:
+                pts = np.asarray(z["points"], dtype=float)
+                lost = np.asarray(z["lost"], dtype=bool) if "lost" in z else np.zeros(len(pts), bool)
+                ann = np.asarray(z["annotated"], dtype=bool) if "annotated" in z else np.zeros(len(pts), bool)
+        except (OSError, KeyError, ValueError) as e:
+            raise FileFormatError(path, f"not a readable track ({e})") from None
+        if pts.shape != (n, 68, 2):
+            raise FileFormatError(path, f"track points have shape {pts.shape}, expected {(n, 68, 2)}")
+        t = Track(pts, lost, ann)
+        self._tracks[(subject, clip)] = (mtime, t)
+        return t
+
+    def tracked_points(self, key: FrameKey):
+        """The frame's fitted points from the clip's track, or None."""
+        t = self.track(key.subject, key.clip)
+        if t is None or not t.usable(key.index):
+            return None
+        return t.points[key.index].copy()
+
+    def state(self, key: FrameKey) -> str:
+        """``"annotated"``, ``"tracked"`` or ``"none"``."""
+        if self.is_annotated(key):
+            return ANNOTATED
+        t = self.track(key.subject, key.clip)
+        if t is not None and t.usable(key.index):
+            return TRACKED
+        return NONE
+
+    def states(self, subject: str, clip: str) -> list:
+        """The state of every frame of a clip (one call for the frame strip)."""
+        n = self.project.clip(subject, clip).n_frames
+        ann = set(self.annotated_indices(subject, clip))
+        t = self.track(subject, clip)
+        out = []
+        for i in range(n):
+            if i in ann:
+                out.append(ANNOTATED)
+            elif t is not None and t.usable(i):
+                out.append(TRACKED)
+            else:
+                out.append(NONE)
+        return out
+
+    # ------------------------------------------------------------ navigation helpers
+    def frame_ids(self, subject: str) -> list:
+        """Every frame of a subject as :class:`FrameKey`, clips by name."""
+        return [FrameKey(subject, c, i) for c, i in self.project.frame_ids(subject)]
+
+    def previous_annotated(self, key: FrameKey):
+        """The nearest annotated frame before ``key`` in the subject's frame order, or None.
+
+        Frame order is the clips by name, then index, so frame 0 of a new clip
+        copies from the previous clip's last annotation.
+        """
+        clips = self.project.clip_names(key.subject)
+        ci = clips.index(key.clip)
+        before = [i for i in self.annotated_indices(key.subject, key.clip) if i < key.index]
+        if before:
+            return FrameKey(key.subject, key.clip, before[-1])
+        for c in reversed(clips[:ci]):
+            idx = self.annotated_indices(key.subject, c)
+            if idx:
+                return FrameKey(key.subject, c, idx[-1])
+        return None
+
+    def next_unannotated(self, key: FrameKey):
+        """The next frame after ``key`` without an annotation (wrapping round the subject), or None."""
+        frames = self.frame_ids(key.subject)
+        start = frames.index(FrameKey(*key))
+        for k in frames[start + 1 :] + frames[: start + 1]:
+            if not self.is_annotated(k):
+                return k
+        return None
