@@ -215,6 +215,7 @@ class VideoReader:
         self._container = None
         self._stream = None
         self._frames = None  # the live decode generator
+        self._lookahead = None  # a frame taken from it but not yet used
         self._pos = None  # index of the next frame the generator gives
         self._trusted = False  # frames from the generator equal a sequential decode
         self._fresh = False  # the generator started at the file's start
@@ -443,8 +444,12 @@ class VideoReader:
                 return self._get_counting(i, keep)
         # Seek plans, best first: the key frame by the way that worked last,
         # then the other ways, then earlier key frames, then the file's start.
+        # The first GOP is simply decoded from the start: always exact, and
+        # MPEG-PS seeks to time 0 land a GOP late.
         ways = [self._seek_by] + [w for w in ("pts", "dts", "bytes") if w != self._seek_by]
-        plans = [(k, w) for w in ways] + [(k - j, self._seek_by) for j in range(1, _SEEK_RETRIES + 1) if k >= j]
+        plans = [(k, w) for w in ways] + [(k - j, self._seek_by) for j in range(1, _SEEK_RETRIES + 1) if k > j]
+        if k == 0:
+            plans = []
         for key, way in plans:
             if self._seek(key, way):
                 found = self._decode_until(i, keep)
@@ -486,6 +491,7 @@ class VideoReader:
                 self._pos = pending[0]
                 got = self._take(pending[0], pending[1], i, keep)
                 if got is not None:
+                    self._lookahead = frame  # the confirming frame comes next
                     return got
             if frame is None:
                 return None
@@ -535,6 +541,11 @@ class VideoReader:
                 self._remember(idx, frame.to_ndarray(format="rgb24"))
 
     def _next_frame(self, i: int):
+        if self._lookahead is not None:
+            frame, self._lookahead = self._lookahead, None
+            return frame
+        if self._frames is None:
+            return None
         try:
             return next(self._frames)
         except StopIteration:
@@ -573,6 +584,7 @@ class VideoReader:
             return False
         self.seeks += 1
         self._frames = self._container.decode(self._stream)
+        self._lookahead = None
         self._pos = None
         self._trusted = self._fresh = False
         return True
@@ -592,7 +604,7 @@ class VideoReader:
                 self._container.close()
             except av.error.FFmpegError:
                 pass
-        self._container = self._stream = self._frames = None
+        self._container = self._stream = self._frames = self._lookahead = None
         self._pos = None
         self._trusted = self._fresh = False
 
@@ -841,6 +853,10 @@ class VideoWriter:
             self._out.close()
             with open(self._tmp, "rb+") as f:
                 os.fsync(f.fileno())
+            # mkstemp makes the file private (0600); give it the usual mode.
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(self._tmp, 0o666 & ~umask)
             os.replace(self._tmp, self.path)
         except av.error.FFmpegError as e:
             self._abort()

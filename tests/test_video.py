@@ -1,0 +1,336 @@
+"""Tests of aamcore.video on the real GRID clips and on files transcoded from them."""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+
+from aamcore.errors import VideoError
+from aamcore.video import ClipInfo, VideoReader, VideoWriter, probe
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+GRID = sorted((DATA / "grid").glob("*/*.mpg"))
+CLIP = DATA / "grid" / "s1" / "pripzn.mpg"
+
+pytestmark = pytest.mark.skipif(
+    not CLIP.exists(), reason=f"real GRID data not found under {DATA / 'grid'}"
+)
+
+
+def plain_decode(path) -> list[np.ndarray]:
+    """Every frame of a plain sequential PyAV decode: the reference."""
+    with av.open(str(path)) as c:
+        return [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+
+
+@pytest.fixture(scope="module")
+def clip_frames():
+    return plain_decode(CLIP)
+
+
+def transcode(src: Path, dst: Path, fmt: str, codec: str, pix_fmt: str, options: dict) -> None:
+    """Re-encode the video of ``src`` into ``dst`` with PyAV."""
+    with av.open(str(src)) as inp, av.open(str(dst), "w", format=fmt) as out:
+        s = out.add_stream(codec, rate=25)
+        s.width, s.height, s.pix_fmt = 360, 288, pix_fmt
+        s.options = options
+        for f in inp.decode(video=0):
+            frame = av.VideoFrame.from_ndarray(f.to_ndarray(format="rgb24"), format="rgb24")
+            for p in s.encode(frame):
+                out.mux(p)
+        for p in s.encode(None):
+            out.mux(p)
+
+
+FORMATS = {
+    # name: (suffix, container, codec, pix_fmt, options)
+    "h264.mp4": (".mp4", "mp4", "libx264", "yuv420p", {"crf": "18", "g": "10", "bf": "3"}),
+    "mjpeg.avi": (".avi", "avi", "mjpeg", "yuvj420p", {}),
+    "mpeg4.avi": (".avi", "avi", "mpeg4", "yuv420p", {"g": "10", "bf": "2", "qscale": "3"}),
+    "flv1.flv": (".flv", "flv", "flv", "yuv420p", {"g": "10"}),
+}
+
+
+@pytest.fixture(scope="module")
+def transcoded(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("transcoded")
+    paths = {}
+    for name, (suffix, fmt, codec, pix, opts) in FORMATS.items():
+        paths[name] = folder / f"{name.split('.')[0]}{suffix}"
+        transcode(CLIP, paths[name], fmt, codec, pix, opts)
+    return paths
+
+
+# -- probe and full decode of every GRID clip ---------------------------------
+
+
+@pytest.mark.parametrize("path", GRID, ids=lambda p: f"{p.parent.name}/{p.stem}")
+def test_every_grid_clip_probes_and_decodes_all_75_frames(path):
+    info = probe(path)
+    assert isinstance(info, ClipInfo)
+    assert (info.n_frames, info.fps, info.width, info.height) == (75, 25.0, 360, 288)
+    assert info.has_audio and info.audio_codec == "mp2"
+    assert info.duration == pytest.approx(3.0)
+    assert info.codec == "mpeg1video"
+    with VideoReader(path) as r:
+        assert len(r) == 75
+        frames = list(r.iter_frames())
+    assert len(frames) == 75
+    assert all(f.shape == (288, 360, 3) and f.dtype == np.uint8 for f in frames)
+    reference = plain_decode(path)
+    assert all(np.array_equal(a, b) for a, b in zip(frames, reference))
+
+
+def test_grid_corpus_is_all_there():
+    assert len(GRID) == 12
+
+
+# -- random access -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("cache_size", [0, 5, 64])
+def test_random_access_equals_sequential_decode(clip_frames, cache_size):
+    with VideoReader(CLIP, cache_size=cache_size) as r:
+        for seed in range(3):
+            order = list(range(75)) * 2
+            random.Random(seed).shuffle(order)
+            for i in order:
+                assert np.array_equal(r[i], clip_frames[i]), f"frame {i} (seed {seed})"
+        if cache_size == 0:
+            assert r.seeks > 50  # really seeking, not decoding from the start each time
+
+
+def test_scrub_back_and_forth(clip_frames):
+    # The GUI's pattern: step forward, step back, jump, step back across a GOP.
+    order = [40, 41, 42, 41, 40, 39, 36, 35, 74, 73, 0, 1, 12, 11, 10, 60, 59, 58, 72, 71]
+    with VideoReader(CLIP, cache_size=2) as r:
+        for i in order:
+            assert np.array_equal(r[i], clip_frames[i]), f"frame {i}"
+
+
+def test_sequential_access_does_not_seek(clip_frames):
+    with VideoReader(CLIP, cache_size=0) as r:
+        r[0]
+        before = r.seeks
+        for i in range(1, 75):
+            assert np.array_equal(r[i], clip_frames[i])
+        assert r.seeks == before
+
+
+def test_negative_and_out_of_range_indices(clip_frames):
+    with VideoReader(CLIP) as r:
+        assert np.array_equal(r[-1], clip_frames[74])
+        assert np.array_equal(r[-75], clip_frames[0])
+        assert np.array_equal(r[np.int64(7)], clip_frames[7])
+        for bad in (75, -76, 1000):
+            with pytest.raises(IndexError):
+                r[bad]
+        with pytest.raises(TypeError):
+            r[1.5]
+
+
+def test_returned_frames_are_copies(clip_frames):
+    with VideoReader(CLIP) as r:
+        a = r[10]
+        a[:] = 0
+        assert np.array_equal(r[10], clip_frames[10])
+
+
+def test_cache_stays_bounded(clip_frames):
+    with VideoReader(CLIP, cache_size=8) as r:
+        for i in range(75):
+            r[i]
+        assert len(r.cached_indices) == 8
+        assert r.cached_indices == list(range(67, 75))  # least recent first
+        for i in random.Random(0).sample(range(75), 75):
+            r[i]
+            assert len(r.cached_indices) <= 8
+    with VideoReader(CLIP) as r:
+        for i in range(75):
+            r[i]
+        assert len(r.cached_indices) == 64
+
+
+def test_iter_frames_streams_without_caching(clip_frames):
+    with VideoReader(CLIP, cache_size=16) as r:
+        assert all(np.array_equal(a, b) for a, b in zip(r.iter_frames(), clip_frames))
+        assert r.cached_indices == []
+        part = list(r.iter_frames(20, 31))
+        assert len(part) == 11
+        assert all(np.array_equal(a, b) for a, b in zip(part, clip_frames[20:31]))
+        assert len(list(r.iter_frames(-5))) == 5
+        assert list(r.iter_frames(50, 50)) == []
+
+
+def test_closed_reader_refuses_access():
+    r = VideoReader(CLIP)
+    r.close()
+    r.close()
+    with pytest.raises(ValueError):
+        r[0]
+
+
+# -- other containers and codecs -----------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(FORMATS))
+def test_transcoded_formats(transcoded, clip_frames, name):
+    path = transcoded[name]
+    reference = plain_decode(path)
+    assert len(reference) == 75
+    info = probe(path)
+    assert (info.n_frames, info.width, info.height) == (75, 360, 288)
+    assert info.fps == pytest.approx(25.0)
+    with VideoReader(path, cache_size=4) as r:
+        assert len(r) == 75
+        order = list(range(75))
+        random.Random(1).shuffle(order)
+        for i in order:
+            assert np.array_equal(r[i], reference[i]), f"{name} frame {i}"
+    # Lossy, but close to the GRID source frame by frame (0-255 scale).
+    diff = np.mean([np.abs(a.astype(int) - b).mean() for a, b in zip(reference, clip_frames)])
+    assert diff < 6.0
+
+
+# -- writing -------------------------------------------------------------------
+
+
+def test_writer_round_trip_with_audio(tmp_path, clip_frames):
+    out = tmp_path / "sub" / "out.mp4"
+    with VideoWriter(out, 25, (360, 288), audio_from=CLIP) as w:
+        for f in clip_frames:
+            w.write(f)
+        assert not out.exists()  # only the temporary file exists while writing
+    assert sorted(p.name for p in out.parent.iterdir()) == ["out.mp4"]
+
+    info = probe(out)
+    assert (info.n_frames, info.fps, info.width, info.height) == (75, 25.0, 360, 288)
+    assert info.codec == "h264" and info.has_audio and info.audio_codec == "aac"
+    with av.open(str(out)) as c:
+        a = c.streams.audio[0]
+        assert a.codec_context.name == "aac"
+        assert abs(float(a.duration * a.time_base) - 3.0) < 0.1
+        assert c.streams.video[0].codec_context.pix_fmt == "yuv420p"
+        samples = np.concatenate([f.to_ndarray()[0] for f in c.decode(a)])
+    with VideoReader(out) as r:
+        assert len(r) == 75
+        diff = [np.abs(r[i].astype(int) - clip_frames[i]).mean() for i in range(75)]
+    assert max(diff) < 4.0
+
+    # In sync: the copied audio correlates with the source at zero lag.
+    with av.open(str(CLIP)) as c:
+        source = np.concatenate([f.to_ndarray()[0] for f in c.decode(audio=0)]) / 32768.0
+    n = min(len(source), len(samples)) - 4096
+    r0 = np.corrcoef(source[:n], samples[:n])[0, 1]
+    r_shift = np.corrcoef(source[:n], samples[1024 : n + 1024])[0, 1]
+    assert r0 > 0.95 and r_shift < 0.5
+
+
+def test_writer_pads_or_trims_audio_to_the_video(tmp_path, clip_frames):
+    # 1 s of video from a 3 s clip: audio trimmed; 100 frames (4 s): padded.
+    for n in (25, 100):
+        out = tmp_path / f"n{n}.mp4"
+        with VideoWriter(out, 25, (360, 288), audio_from=CLIP) as w:
+            for i in range(n):
+                w.write(clip_frames[i % 75])
+        with av.open(str(out)) as c:
+            a = c.streams.audio[0]
+            assert abs(float(a.duration * a.time_base) - n / 25) < 0.1
+        assert probe(out).n_frames == n
+
+
+def test_writer_without_audio_and_odd_size(tmp_path, clip_frames):
+    out = tmp_path / "odd.mp4"
+    crop = [f[:287, :359] for f in clip_frames[:10]]
+    with VideoWriter(out, 12.5, (359, 287)) as w:
+        assert w.encoded_size == (360, 288)
+        for f in crop:
+            w.write(f)
+    info = probe(out)
+    assert (info.n_frames, info.width, info.height, info.has_audio) == (10, 360, 288, False)
+    assert info.fps == pytest.approx(12.5)
+    with VideoReader(out) as r:
+        assert np.abs(r[3][:287, :359].astype(int) - crop[3]).mean() < 4.0
+
+
+def test_writer_exception_leaves_no_file(tmp_path, clip_frames):
+    out = tmp_path / "broken.mp4"
+    with pytest.raises(RuntimeError):
+        with VideoWriter(out, 25, (360, 288), audio_from=CLIP) as w:
+            for f in clip_frames[:10]:
+                w.write(f)
+            raise RuntimeError("crash while writing")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_writer_rejects_bad_input(tmp_path, clip_frames):
+    with pytest.raises(VideoError, match="missing.mpg"):
+        VideoWriter(tmp_path / "a.mp4", 25, (360, 288), audio_from=tmp_path / "missing.mpg")
+    with pytest.raises(VideoError, match=r"\.mp4"):
+        VideoWriter(tmp_path / "a.avi", 25, (360, 288))
+    with VideoWriter(tmp_path / "b.mp4", 25, (360, 288)) as w:
+        with pytest.raises(ValueError):
+            w.write(clip_frames[0][:100])
+        with pytest.raises(ValueError):
+            w.write(clip_frames[0].astype(np.float32))
+        w.write(clip_frames[0])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.mp4"]
+
+
+# -- bad files -------------------------------------------------------------------
+
+
+def test_truncated_clip_is_a_video_error(tmp_path):
+    data = CLIP.read_bytes()
+    for frac in (0.1, 0.5, 0.9):
+        bad = tmp_path / f"cut{int(frac * 100)}.mpg"
+        bad.write_bytes(data[: int(len(data) * frac)])
+        with pytest.raises(VideoError, match="truncated") as e:
+            probe(bad)
+        assert str(bad) in str(e.value) and "\n" not in str(e.value)
+        with pytest.raises(VideoError):
+            VideoReader(bad)
+
+
+def test_truncated_mp4_is_a_video_error(tmp_path, transcoded):
+    data = transcoded["h264.mp4"].read_bytes()
+    bad = tmp_path / "cut.mp4"
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(VideoError, match="cut.mp4"):
+        probe(bad)
+
+
+@pytest.mark.parametrize(
+    "make, expected",
+    [
+        (lambda p: p.write_text("this is not a video\n" * 50), "not a readable video"),
+        (lambda p: p.write_bytes(b""), "empty"),
+        (lambda p: None, "no such file"),
+        (lambda p: p.mkdir(), "folder"),
+        (lambda p: p.write_bytes((DATA / "stills" / "dlib" / "2008_002470.jpg").read_bytes()), "still image"),
+    ],
+    ids=["text", "empty", "missing", "folder", "jpeg"],
+)
+def test_bad_files_are_video_errors(tmp_path, make, expected):
+    path = tmp_path / "clip.mp4"
+    make(path)
+    for call in (probe, VideoReader):
+        with pytest.raises(VideoError, match=expected) as e:
+            call(path)
+        assert str(path) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_audio_only_file_is_a_video_error(tmp_path):
+    path = tmp_path / "sound.m4a"
+    with av.open(str(path), "w", format="mp4") as out:
+        s = out.add_stream("aac", rate=44100, layout="mono")
+        f = av.AudioFrame.from_ndarray(np.zeros((1, 1024), np.float32), format="fltp", layout="mono")
+        f.sample_rate, f.pts = 44100, 0
+        for p in list(s.encode(f)) + list(s.encode(None)):
+            out.mux(p)
+    with pytest.raises(VideoError, match="no video stream"):
+        probe(path)
