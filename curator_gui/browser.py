@@ -1,0 +1,260 @@
+"""Browsing a project: the subject / clip tree and the frame strip with thumbnails.
+
+Thumbnails are decoded off the UI thread by :class:`ThumbnailWorker`, which
+decodes the whole clip sequentially (far cheaper than seeking) and also puts
+every full frame into the shared :class:`~curator_gui.model.frames.FrameCache`,
+so that stepping through the clip afterwards never waits for the decoder.
+"""
+
+from __future__ import annotations
+
+from PySide6.QtCore import QAbstractListModel, QModelIndex, QObject, QRect, QRunnable, QSize, Qt, Signal
+from PySide6.QtGui import QColor, QFont, QImage, QPainter, QPen, QPixmap
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QListView,
+    QStyle,
+    QStyledItemDelegate,
+    QTreeWidget,
+    QTreeWidgetItem,
+)
+
+from aamcore.errors import Cancelled
+
+from .editor_view import qimage_from_rgb
+from .model.store import ANNOTATED, NONE, TRACKED
+
+THUMB_W, THUMB_H = 96, 77  # 360x288 scaled by 0.27: the demo clips' aspect
+STATE_COLOURS = {
+    ANNOTATED: QColor(52, 199, 89),
+    TRACKED: QColor(10, 132, 255),
+    NONE: QColor(120, 120, 128),
+}
+STATE_LABELS = {ANNOTATED: "annotated", TRACKED: "tracked", NONE: "no landmarks"}
+
+
+# ---------------------------------------------------------------------- thumbnails off-thread
+class _ThumbSignals(QObject):
+    thumbnail = Signal(str, str, int, QImage)  # subject, clip, index, image
+    progress = Signal(int, int)
+    finished = Signal(str, str)
+    error = Signal(object)
+
+
+class ThumbnailWorker(QRunnable):
+    """Decode every frame of a clip: thumbnails for the strip, full frames for the cache.
+
+    Uses its own ``VideoReader`` so the UI thread's reader is never blocked.
+    """
+
+    def __init__(self, project, cache, subject: str, clip: str):
+        super().__init__()
+        self.project, self.cache, self.subject, self.clip = project, cache, subject, clip
+        self.signals = _ThumbSignals()
+        self.cancelled = False
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+    def run(self) -> None:
+        from aamcore.video import VideoReader
+
+        try:
+            with VideoReader(self.project.clip_path(self.subject, self.clip), cache_size=0) as r:
+                n = len(r)
+                for i, frame in enumerate(r.iter_frames()):
+                    if self.cancelled:
+                        raise Cancelled()
+                    self.cache.put((self.subject, self.clip, i), frame)
+                    img = qimage_from_rgb(frame).scaled(
+                        THUMB_W, THUMB_H, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation
+                    )
+                    self.signals.thumbnail.emit(self.subject, self.clip, i, img)
+                    self.signals.progress.emit(i + 1, n)
+        except Cancelled:
+            pass
+        except Exception as e:  # noqa: BLE001 - reported in a dialog by the window
+            self.signals.error.emit(e)
+        finally:
+            self.signals.finished.emit(self.subject, self.clip)
+
+
+# ---------------------------------------------------------------------- frame strip
+class FrameStripModel(QAbstractListModel):
+    """The frames of one clip: index, thumbnail and annotation state."""
+
+    StateRole = Qt.ItemDataRole.UserRole + 1
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.subject = self.clip = None
+        self.states: list = []
+        self.thumbs: dict = {}  # (subject, clip) -> {index: QPixmap}
+
+    def set_clip(self, subject: str, clip: str, states: list) -> None:
+        self.beginResetModel()
+        self.subject, self.clip, self.states = subject, clip, list(states)
+        self.endResetModel()
+
+    def has_thumbnails(self, subject: str, clip: str) -> bool:
+        t = self.thumbs.get((subject, clip), {})
+        return len(t) > 0
+
+    def set_thumbnail(self, subject: str, clip: str, index: int, image: QImage) -> None:
+        self.thumbs.setdefault((subject, clip), {})[index] = QPixmap.fromImage(image)
+        if (subject, clip) == (self.subject, self.clip) and 0 <= index < len(self.states):
+            mi = self.index(index)
+            self.dataChanged.emit(mi, mi, [Qt.ItemDataRole.DecorationRole])
+
+    def set_state(self, index: int, state: str) -> None:
+        if 0 <= index < len(self.states) and self.states[index] != state:
+            self.states[index] = state
+            mi = self.index(index)
+            self.dataChanged.emit(mi, mi, [self.StateRole])
+
+    def rowCount(self, parent=QModelIndex()) -> int:
+        return 0 if parent.isValid() else len(self.states)
+
+    def data(self, index, role=Qt.ItemDataRole.DisplayRole):
+        if not index.isValid():
+            return None
+        i = index.row()
+        if role == Qt.ItemDataRole.DisplayRole:
+            return str(i)
+        if role == Qt.ItemDataRole.DecorationRole:
+            return self.thumbs.get((self.subject, self.clip), {}).get(i)
+        if role == self.StateRole:
+            return self.states[i]
+        if role == Qt.ItemDataRole.ToolTipRole:
+            return f"{self.clip}:{i} - {STATE_LABELS[self.states[i]]}"
+        return None
+
+
+class FrameDelegate(QStyledItemDelegate):
+    """Draws a frame: thumbnail, index, and a bar in the state's colour (hollow when tracked)."""
+
+    def sizeHint(self, option, index) -> QSize:
+        return QSize(THUMB_W + 8, THUMB_H + 24)
+
+    def paint(self, painter: QPainter, option, index) -> None:
+        painter.save()
+        r = option.rect
+        current = bool(option.state & QStyle.StateFlag.State_Selected)
+        painter.fillRect(r, QColor(60, 60, 66) if current else QColor(42, 42, 46))
+        thumb = index.data(Qt.ItemDataRole.DecorationRole)
+        img_rect = QRect(r.x() + 4, r.y() + 4, THUMB_W, THUMB_H)
+        if isinstance(thumb, QPixmap) and not thumb.isNull():
+            painter.drawPixmap(img_rect, thumb)
+        else:
+            painter.fillRect(img_rect, QColor(28, 28, 30))
+        state = index.data(FrameStripModel.StateRole)
+        colour = STATE_COLOURS.get(state, STATE_COLOURS[NONE])
+        bar = QRect(r.x() + 4, img_rect.bottom() + 3, THUMB_W, 5)
+        if state == ANNOTATED:
+            painter.fillRect(bar, colour)
+        elif state == TRACKED:
+            painter.setPen(QPen(colour, 1.5, Qt.PenStyle.DashLine))
+            painter.drawRect(bar.adjusted(0, 0, -1, -1))
+        painter.setPen(QColor(235, 235, 240) if current else QColor(180, 180, 186))
+        f = QFont(painter.font())
+        f.setPointSizeF(8.5)
+        f.setBold(current)
+        painter.setFont(f)
+        text_rect = QRect(r.x(), bar.bottom() + 1, r.width(), r.bottom() - bar.bottom())
+        painter.drawText(text_rect, Qt.AlignmentFlag.AlignCenter, index.data(Qt.ItemDataRole.DisplayRole))
+        if current:
+            painter.setPen(QPen(QColor(255, 214, 10), 2))
+            painter.drawRect(r.adjusted(1, 1, -1, -1))
+        painter.restore()
+
+
+class FrameStrip(QListView):
+    """A horizontal strip of the current clip's frames; a click shows that frame."""
+
+    frameClicked = Signal(int)
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.strip_model = FrameStripModel(self)
+        self.setModel(self.strip_model)
+        self.setItemDelegate(FrameDelegate(self))
+        self.setFlow(QListView.Flow.LeftToRight)
+        self.setWrapping(False)
+        self.setUniformItemSizes(True)
+        self.setHorizontalScrollMode(QAbstractItemView.ScrollMode.ScrollPerPixel)
+        self.setVerticalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        self.setSelectionMode(QAbstractItemView.SelectionMode.SingleSelection)
+        self.setFocusPolicy(Qt.FocusPolicy.NoFocus)  # keys belong to the editor
+        self.setFixedHeight(THUMB_H + 24 + self.horizontalScrollBar().sizeHint().height() + 6)
+        self.setStyleSheet("QListView { background: #2a2a2e; border: none; }")
+        self.clicked.connect(lambda mi: self.frameClicked.emit(mi.row()))
+
+    def show_frame(self, index: int) -> None:
+        mi = self.strip_model.index(index)
+        if mi.isValid():
+            self.setCurrentIndex(mi)
+            self.scrollTo(mi, QAbstractItemView.ScrollHint.PositionAtCenter)
+
+
+# ---------------------------------------------------------------------- subject / clip tree
+class SubjectTree(QTreeWidget):
+    """Subjects (with their role) and their clips, with annotated-frame counts."""
+
+    clipClicked = Signal(str, str)
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.setHeaderLabels(["Subject / clip", "Annotated"])
+        self.setRootIsDecorated(True)
+        self.setUniformRowHeights(True)
+        self.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+        self.setColumnWidth(0, 150)
+        self._items: dict = {}
+        self.itemClicked.connect(self._clicked)
+
+    def set_project(self, project, store) -> None:
+        self.clear()
+        self._items = {}
+        if project is None:
+            return
+        for name, subject in project.subjects.items():
+            top = QTreeWidgetItem([f"{name}  ({subject.role})", ""])
+            f = top.font(0)
+            f.setBold(True)
+            top.setFont(0, f)
+            top.setData(0, Qt.ItemDataRole.UserRole, (name, None))
+            self.addTopLevelItem(top)
+            for clip in project.clip_names(name):
+                item = QTreeWidgetItem([clip, ""])
+                item.setData(0, Qt.ItemDataRole.UserRole, (name, clip))
+                item.setTextAlignment(1, Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+                top.addChild(item)
+                self._items[(name, clip)] = item
+            top.setExpanded(True)
+        self.refresh_counts(project, store)
+
+    def refresh_counts(self, project, store, subject=None, clip=None) -> None:
+        """Redraw the annotated counts (one clip, or all)."""
+        keys = [(subject, clip)] if subject is not None else list(self._items)
+        for s, c in keys:
+            item = self._items.get((s, c))
+            if item is None:
+                continue
+            n = project.clip(s, c).n_frames
+            k = len(store.annotated_indices(s, c))
+            item.setText(1, f"{k} / {n}")
+            tracked = store.track(s, c) is not None
+            tip = f"{s}/{c}: {k} of {n} frames annotated" + (", tracked" if tracked else "")
+            item.setToolTip(0, tip)
+            item.setToolTip(1, tip)
+            item.setForeground(1, STATE_COLOURS[ANNOTATED] if k else STATE_COLOURS[NONE])
+
+    def show_clip(self, subject: str, clip: str) -> None:
+        item = self._items.get((subject, clip))
+        if item is not None and self.currentItem() is not item:
+            self.setCurrentItem(item)
+
+    def _clicked(self, item, column) -> None:
+        subject, clip = item.data(0, Qt.ItemDataRole.UserRole)
+        if clip is not None:
+            self.clipClicked.emit(subject, clip)

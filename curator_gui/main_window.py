@@ -1,0 +1,527 @@
+"""The main window: project, workflow steps, browser docks, menus, status bar."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from PySide6.QtCore import QByteArray, QSize, Qt, QThreadPool, QTimer
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import (
+    QDockWidget,
+    QFileDialog,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QMainWindow,
+    QProgressBar,
+    QStackedWidget,
+    QToolBar,
+    QVBoxLayout,
+    QWidget,
+)
+
+from aamcore.errors import AamError
+
+from . import keymap
+from .browser import FrameStrip, SubjectTree, ThumbnailWorker
+from .errors import show_error
+from .model.frames import FrameCache
+from .model.session import EditorSession
+from .model.store import FrameKey
+from .new_project_dialog import NewProjectDialog
+from .settings import add_recent_project, last_frame, make_settings, recent_projects, set_last_frame
+from .steps import STEP_CLASSES
+from .suggest import suggest_function
+from .undo import QtUndoStack
+from .welcome import WelcomePage
+from .workers import Worker, start
+
+#: Prefetch this many frames either side of the current one (cheap: the clip decode warms the cache anyway).
+PREFETCH = 3
+
+
+class MainWindow(QMainWindow):
+    """The curator's window.
+
+    Parameters
+    ----------
+    settings : QSettings, optional
+        Where layout and recent projects are remembered (tests pass a temporary one).
+    """
+
+    def __init__(self, settings=None, parent=None):
+        super().__init__(parent)
+        self.settings = settings if settings is not None else make_settings()
+        self.project = None
+        self.session = None
+        self.frames = None
+        self.undo_stack = QtUndoStack(self)
+        self.pool = QThreadPool.globalInstance()
+        self._workers: set = set()  # keep Python wrappers alive until they finish
+        self._thumb_worker = None
+        self._thumb_done = True
+        self._suggest_fn = None
+        self._last_clip = None
+        self.setWindowTitle("AAM Curator")
+        self.resize(1280, 820)
+
+        # -- central: welcome page or the step stack
+        self.pages = QStackedWidget()
+        self.welcome = WelcomePage()
+        self.welcome.newRequested.connect(self.new_project)
+        self.welcome.openRequested.connect(self.choose_project)
+        self.welcome.recentChosen.connect(self.open_project)
+        self.steps_stack = QStackedWidget()
+        self.steps = [cls(self) for cls in STEP_CLASSES]
+        for s in self.steps:
+            self.steps_stack.addWidget(s)
+        self.pages.addWidget(self.welcome)
+        self.pages.addWidget(self.steps_stack)
+        self.setCentralWidget(self.pages)
+
+        # -- docks
+        self.step_list = QListWidget()
+        self.step_list.setObjectName("stepList")
+        self.step_list.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+        self.step_list.setStyleSheet(
+            "#stepList { font-size: 14px; border: none; }"
+            "#stepList::item { padding: 8px 10px; }"
+            "#stepList::item:selected { background: #0a84ff; color: white; border-radius: 4px; }"
+        )
+        for n, s in enumerate(self.steps, 1):
+            item = QListWidgetItem(f"{n}   {s.title}")
+            item.setToolTip(s.summary)
+            self.step_list.addItem(item)
+        self.step_list.setFixedHeight(len(self.steps) * 38 + 8)
+        self.step_list.currentRowChanged.connect(self.show_step)
+        self.tree = SubjectTree()
+        self.tree.clipClicked.connect(self._goto_clip)
+        side = QWidget()
+        sl = QVBoxLayout(side)
+        sl.setContentsMargins(6, 6, 6, 6)
+        wf = QLabel("WORKFLOW")
+        wf.setStyleSheet("color: #8e8e93; font-size: 11px; font-weight: 600;")
+        pj = QLabel("SUBJECTS AND CLIPS")
+        pj.setStyleSheet(wf.styleSheet())
+        sl.addWidget(wf)
+        sl.addWidget(self.step_list)
+        sl.addSpacing(6)
+        sl.addWidget(pj)
+        sl.addWidget(self.tree, 1)
+        self.side_dock = QDockWidget("Project", self)
+        self.side_dock.setObjectName("projectDock")
+        self.side_dock.setWidget(side)
+        self.side_dock.setMinimumWidth(230)
+        self.addDockWidget(Qt.DockWidgetArea.LeftDockWidgetArea, self.side_dock)
+        self.strip = FrameStrip()
+        self.strip.frameClicked.connect(self._goto_index)
+        self.strip_dock = QDockWidget("Frames", self)
+        self.strip_dock.setObjectName("framesDock")
+        self.strip_dock.setWidget(self.strip)
+        self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, self.strip_dock)
+
+        # -- status bar
+        self.hover_label = QLabel()
+        self.frame_status = QLabel()
+        self.progress = QProgressBar()
+        self.progress.setMaximumWidth(180)
+        self.progress.setMaximumHeight(14)
+        self.progress.setTextVisible(False)
+        self.progress.hide()
+        self.progress_label = QLabel()
+        sb = self.statusBar()
+        sb.addPermanentWidget(self.hover_label)
+        sb.addPermanentWidget(self.progress_label)
+        sb.addPermanentWidget(self.progress)
+        sb.addPermanentWidget(self.frame_status)
+
+        self._build_actions()
+        self._restore_layout()
+        self._refresh_recent()
+        self._set_project_ui(False)
+
+    # ------------------------------------------------------------------ actions and menus
+    def _build_actions(self) -> None:
+        self.actions: dict = {}
+        for b in keymap.BINDINGS:
+            a = QAction(b.help, self)
+            a.setShortcuts([QKeySequence(k) for k in b.keys])
+            a.setShortcutContext(Qt.ShortcutContext.WindowShortcut)
+            a.setToolTip(f"{b.help} ({', '.join(b.keys)})")
+            a.triggered.connect(lambda checked=False, f=b.func, n=b.name: self._run_binding(n, f))
+            self.addAction(a)  # shortcuts work even when the action is in no menu
+            self.actions[b.name] = a
+        short = {
+            "undo": "Undo", "redo": "Redo", "suggest": "Suggest", "accept": "Accept",
+            "copy_previous": "Copy previous", "fit_to_face": "Fit", "toggle_help": "Shortcuts",
+        }
+        for name, text in short.items():
+            self.actions[name].setIconText(text)
+        self.undo_stack.canUndoChanged.connect(self.actions["undo"].setEnabled)
+        self.undo_stack.canRedoChanged.connect(self.actions["redo"].setEnabled)
+        self.undo_stack.undoTextChanged.connect(lambda t: self.actions["undo"].setText(f"Undo {t}".strip()))
+        self.undo_stack.redoTextChanged.connect(lambda t: self.actions["redo"].setText(f"Redo {t}".strip()))
+
+        self.act_new = QAction("New project...", self, shortcut=QKeySequence.StandardKey.New)
+        self.act_new.triggered.connect(self.new_project)
+        self.act_open = QAction("Open project...", self, shortcut=QKeySequence.StandardKey.Open)
+        self.act_open.triggered.connect(self.choose_project)
+        self.act_close = QAction("Close project", self)
+        self.act_close.triggered.connect(self.close_project)
+        self.act_quit = QAction("Quit", self, shortcut=QKeySequence.StandardKey.Quit)
+        self.act_quit.triggered.connect(self.close)
+
+        m = self.menuBar()
+        f = m.addMenu("&File")
+        f.addAction(self.act_new)
+        f.addAction(self.act_open)
+        self.recent_menu = f.addMenu("Open recent")
+        f.addAction(self.act_close)
+        f.addSeparator()
+        f.addAction(self.act_quit)
+        e = m.addMenu("&Edit")
+        for n in ("undo", "redo", None, "suggest", "accept", "copy_previous", "delete_annotation", None,
+                  "nudge_left", "nudge_right", "nudge_up", "nudge_down", None, "select_all", "clear_selection"):
+            e.addSeparator() if n is None else e.addAction(self.actions[n])
+        g = m.addMenu("&Go")
+        for n in ("next_frame", "previous_frame", "next_frame_10", "previous_frame_10", "next_unannotated", None,
+                  "first_frame", "last_frame", "next_clip", "previous_clip"):
+            g.addSeparator() if n is None else g.addAction(self.actions[n])
+        v = m.addMenu("&View")
+        for n in ("fit_to_face", "zoom_in", "zoom_out"):
+            v.addAction(self.actions[n])
+        v.addSeparator()
+        v.addAction(self.side_dock.toggleViewAction())
+        v.addAction(self.strip_dock.toggleViewAction())
+        s = m.addMenu("&Steps")
+        self.step_actions = []
+        for n, step in enumerate(self.steps, 1):
+            a = QAction(f"{n}  {step.title}", self, shortcut=QKeySequence(f"Ctrl+{n}"))
+            a.triggered.connect(lambda checked=False, i=n - 1: self.show_step(i))
+            s.addAction(a)
+            self.step_actions.append(a)
+        h = m.addMenu("&Help")
+        h.addAction(self.actions["toggle_help"])
+
+        tb = QToolBar("Main", self)
+        tb.setObjectName("mainToolbar")
+        tb.setMovable(False)
+        tb.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextOnly)
+        tb.setIconSize(QSize(16, 16))
+        tb.addAction(self.act_open)
+        tb.addSeparator()
+        for n in ("undo", "redo", None, "suggest", "accept", "copy_previous", None, "fit_to_face", "toggle_help"):
+            tb.addSeparator() if n is None else tb.addAction(self.actions[n])
+        self.addToolBar(tb)
+        self.toolbar = tb
+        self.act_open.setIconText("Open")
+
+    def _run_binding(self, name: str, func) -> None:
+        if self.session is None:
+            return
+        if name == "clear_selection" and self._help_visible():
+            self.steps[0].help.hide()  # Esc closes the help first
+            return
+        try:
+            func(self.session)
+        except AamError as e:
+            self.show_error(e)
+
+    def _help_visible(self) -> bool:
+        return self.steps[0].help.isVisible()
+
+    # ------------------------------------------------------------------ projects
+    def choose_project(self) -> None:
+        d = QFileDialog.getExistingDirectory(self, "Open project folder")
+        if d:
+            self.open_project(d)
+
+    def open_project(self, folder) -> bool:
+        """Open the project in ``folder``; errors appear as a dialog. Returns success."""
+        from aamcore.project import Project
+
+        try:
+            project = Project.open(folder)
+        except AamError as e:
+            self.show_error(e)
+            return False
+        self._install_project(project)
+        return True
+
+    def _install_project(self, project) -> None:
+        self.close_project()
+        self.project = project
+        self.frames = FrameCache(project)
+        self.undo_stack.clear()
+        fn = suggest_function()
+        self.session = EditorSession(project, undo_stack=self.undo_stack, suggester=self._suggest if fn else None)
+        self._suggest_fn = fn
+        ev = self.session.events
+        ev.frame_changed.connect(self._on_frame_changed)
+        ev.message.connect(lambda text: self.statusBar().showMessage(text, 5000))
+        ev.error.connect(lambda e: QTimer.singleShot(0, lambda: self.show_error(e)))
+        ev.suggestion_busy.connect(self._on_suggest_busy)
+        self.session.store.listeners.append(self._on_annotation_changed)
+        self.tree.set_project(project, self.session.store)
+        for step in self.steps:
+            step.project_changed(project, self.session)
+        self._set_project_ui(True)
+        self.setWindowTitle(f"{project.name} - AAM Curator")
+        add_recent_project(self.settings, project.root)
+        self._refresh_recent()
+        self.session.goto(self._start_frame(project))
+        self.actions["suggest"].setEnabled(fn is not None)
+        if fn is None:
+            self.actions["suggest"].setToolTip("Suggest landmarks: not available in this aamcore (no pipeline.suggest_landmarks)")
+        self.statusBar().showMessage(f"Opened {project.root}", 5000)
+
+    def _start_frame(self, project) -> FrameKey:
+        """The frame shown on opening: the last one shown, else the source's first annotated frame."""
+        k = last_frame(self.settings, project.root)
+        if k is not None:
+            try:
+                project.clip(k[0], k[1])
+                return FrameKey(*k)
+            except AamError:
+                pass
+        subject = project.source if any(s.role == "source" for s in project.subjects.values()) else next(iter(project.subjects))
+        ann = project.annotated_frames(subject)
+        if ann:
+            return FrameKey(subject, *ann[0])
+        return FrameKey(subject, project.clip_names(subject)[0], 0)
+
+    def close_project(self) -> None:
+        """Close the open project (everything is saved already)."""
+        if self.project is None:
+            return
+        self._cancel_thumbnails()
+        self._save_layout()
+        for step in self.steps:
+            step.project_changed(None, None)
+        self.undo_stack.clear()
+        if self.frames is not None:
+            self.frames.close()
+        self.project = self.session = self.frames = None
+        self._last_clip = None
+        self.tree.set_project(None, None)
+        self.strip.strip_model.set_clip(None, None, [])
+        self._set_project_ui(False)
+        self.setWindowTitle("AAM Curator")
+
+    def new_project(self) -> None:
+        dlg = NewProjectDialog(self)
+        if dlg.exec():
+            self.create_project(**dlg.values())
+
+    def create_project(self, root, source, target, link=False) -> Worker:
+        """Run ``Project.create`` off the UI thread, then open the new project."""
+        from aamcore.project import Project
+
+        w = Worker(Project.create, root, source, target, link=link, with_progress=True)
+        self.run_worker(w, "Creating project", on_result=self._install_project)
+        return w
+
+    # ------------------------------------------------------------------ workers
+    def run_worker(self, worker: Worker, label: str, on_result=None) -> Worker:
+        """Start a :class:`Worker` with progress in the status bar and errors in a dialog."""
+        self._workers.add(worker)
+        self.progress_label.setText(label)
+        self.progress.setRange(0, 0)
+        self.progress.show()
+
+        def done():
+            self._workers.discard(worker)
+            self.progress.hide()
+            self.progress_label.clear()
+
+        def progress(d, t):
+            self.progress.setRange(0, max(t, 1))
+            self.progress.setValue(d)
+
+        worker.signals.progress.connect(progress)
+        if on_result is not None:
+            worker.signals.result.connect(on_result)
+        worker.signals.error.connect(self.show_error)
+        worker.signals.finished.connect(done)
+        start(worker, self.pool)
+        return worker
+
+    def _suggest(self, key, done) -> None:
+        """The session's suggester: ``aamcore.pipeline.suggest_landmarks`` on a pool thread."""
+        w = Worker(self._suggest_fn, self.project, key.subject, key.clip, key.index)
+        self._workers.add(w)
+        w.signals.result.connect(lambda s: done(key, s))
+        w.signals.error.connect(lambda e: done(key, e))
+        w.signals.finished.connect(lambda: self._workers.discard(w))
+        start(w, self.pool)
+
+    def _on_suggest_busy(self, busy: bool) -> None:
+        self.actions["suggest"].setEnabled(not busy and self._suggest_fn is not None)
+        if busy:
+            self.progress_label.setText("Suggesting landmarks")
+            self.progress.setRange(0, 0)
+            self.progress.show()
+        else:
+            self.progress.hide()
+            self.progress_label.clear()
+
+    # ------------------------------------------------------------------ frames
+    def frame_for(self, key):
+        """The decoded frame ``key`` (from the cache; decoded on a miss), and prefetch its neighbours."""
+        frame = self.frames.get(key)
+        self._prefetch(key)
+        return frame
+
+    def _prefetch(self, key) -> None:
+        # The clip decode (thumbnails) fills the cache; this covers frames it has not reached yet.
+        n = self.project.clip(key[0], key[1]).n_frames
+        todo = [FrameKey(key[0], key[1], i) for i in range(key[2] - PREFETCH, key[2] + PREFETCH + 1)
+                if 0 <= i < n and i != key[2] and (key[0], key[1], i) not in self.frames]
+        if not todo or (self._thumb_worker is not None and not self._thumb_done):
+            return
+        cache = self.frames
+
+        def fetch():
+            for k in todo:
+                cache.get(k)
+
+        w = Worker(fetch)
+        self._workers.add(w)
+        w.signals.finished.connect(lambda: self._workers.discard(w))
+        w.signals.error.connect(lambda e: None)  # a bad frame shows its error when it is displayed
+        start(w, self.pool)
+
+    def _on_frame_changed(self, key) -> None:
+        clip = (key.subject, key.clip)
+        if clip != self._last_clip:
+            self._last_clip = clip
+            self.strip.strip_model.set_clip(key.subject, key.clip, self.session.store.states(*clip))
+            self.tree.show_clip(*clip)
+            if not self.strip.strip_model.has_thumbnails(*clip):
+                self._start_thumbnails(*clip)
+        self.strip.show_frame(key.index)
+        n = self.project.clip(key.subject, key.clip).n_frames
+        self.frame_status.setText(f"{key.subject}/{key.clip}  {key.index + 1}/{n}")
+        set_last_frame(self.settings, self.project.root, key)
+
+    def _start_thumbnails(self, subject, clip) -> None:
+        self._cancel_thumbnails()
+        w = ThumbnailWorker(self.project, self.frames, subject, clip)
+        self._thumb_worker, self._thumb_done = w, False
+        w.signals.thumbnail.connect(self.strip.strip_model.set_thumbnail)
+        self.progress_label.setText(f"Decoding {clip}")
+        self.progress.setRange(0, 1)
+        self.progress.show()
+
+        def progress(d, t):
+            if self._thumb_worker is w:
+                self.progress.setRange(0, t)
+                self.progress.setValue(d)
+
+        def finished(*_):
+            if self._thumb_worker is w:
+                self._thumb_done = True
+                self.progress.hide()
+                self.progress_label.clear()
+
+        w.signals.progress.connect(progress)
+        w.signals.finished.connect(finished)
+        w.signals.error.connect(self.show_error)
+        self._workers.add(w)
+        w.signals.finished.connect(lambda *_: self._workers.discard(w))
+        self.pool.start(w)
+
+    def _cancel_thumbnails(self) -> None:
+        if self._thumb_worker is not None:
+            self._thumb_worker.cancel()
+            self._thumb_worker = None
+
+    def _on_annotation_changed(self, key) -> None:
+        if (key.subject, key.clip) == (self.strip.strip_model.subject, self.strip.strip_model.clip):
+            self.strip.strip_model.set_state(key.index, self.session.store.state(key))
+        self.tree.refresh_counts(self.project, self.session.store, key.subject, key.clip)
+
+    def _goto_clip(self, subject, clip) -> None:
+        if self.session is not None:
+            ann = self.session.store.annotated_indices(subject, clip)
+            self.session.goto(FrameKey(subject, clip, ann[0] if ann else 0))
+
+    def _goto_index(self, index: int) -> None:
+        if self.session is not None and self.session.key is not None:
+            self.session.goto(self.session.key._replace(index=index))
+
+    # ------------------------------------------------------------------ steps, status, errors
+    def show_step(self, i: int) -> None:
+        if not 0 <= i < len(self.steps):
+            return
+        old = self.steps_stack.currentWidget()
+        if old is not self.steps[i]:
+            if old is not None:
+                old.deactivated()
+            self.steps_stack.setCurrentIndex(i)
+        if self.step_list.currentRow() != i:
+            self.step_list.setCurrentRow(i)
+        self.strip_dock.setVisible(self.steps[i].uses_frame_strip and self.project is not None)
+        self.steps[i].activated()
+
+    def current_step(self):
+        return self.steps_stack.currentWidget()
+
+    def show_point_hover(self, index: int) -> None:
+        s = self.session
+        if index < 0 or s is None or s.doc.points is None:
+            self.hover_label.clear()
+            return
+        x, y = s.doc.points[index]
+        self.hover_label.setText(f"Point {s.point_label(index)}  at ({x:.1f}, {y:.1f})")
+
+    def show_error(self, error) -> None:
+        show_error(self, error)
+
+    def _set_project_ui(self, on: bool) -> None:
+        self.pages.setCurrentIndex(1 if on else 0)
+        for a in self.actions.values():
+            a.setEnabled(on)
+        for a in self.step_actions:
+            a.setEnabled(on)
+        self.act_close.setEnabled(on)
+        self.side_dock.setVisible(on)
+        self.strip_dock.setVisible(on)
+        if on:
+            self.actions["undo"].setEnabled(self.undo_stack.canUndo())
+            self.actions["redo"].setEnabled(self.undo_stack.canRedo())
+            self.show_step(max(self.steps_stack.currentIndex(), 0))
+
+    def _refresh_recent(self) -> None:
+        items = recent_projects(self.settings)
+        self.recent_menu.clear()
+        for p in items:
+            a = self.recent_menu.addAction(p)
+            a.triggered.connect(lambda checked=False, p=p: self.open_project(p))
+        self.recent_menu.setEnabled(bool(items))
+        self.welcome.set_recent(items)
+
+    # ------------------------------------------------------------------ layout memory
+    def _restore_layout(self) -> None:
+        g = self.settings.value("window/geometry")
+        if isinstance(g, QByteArray) and not g.isEmpty():
+            self.restoreGeometry(g)
+        st = self.settings.value("window/state")
+        if isinstance(st, QByteArray) and not st.isEmpty():
+            self.restoreState(st)
+        keys = [s.key for s in self.steps]
+        step = self.settings.value("window/step", "landmarks")
+        self.steps_stack.setCurrentIndex(keys.index(step) if step in keys else 0)
+        self.step_list.setCurrentRow(self.steps_stack.currentIndex())
+
+    def _save_layout(self) -> None:
+        self.settings.setValue("window/geometry", self.saveGeometry())
+        self.settings.setValue("window/state", self.saveState())
+        self.settings.setValue("window/step", self.current_step().key)
+        self.settings.sync()
+
+    def closeEvent(self, event) -> None:
+        self._save_layout()
+        self.close_project()
+        self.pool.waitForDone(3000)  # let workers finish before the project's files go away
+        super().closeEvent(event)

@@ -1,0 +1,76 @@
+"""The base class of a workflow step (one page of the main window's step stack).
+
+To add a step: write a module in ``curator_gui/steps/`` with a subclass of
+:class:`StepWidget`, set ``key``, ``title`` and ``summary``, override the hooks
+you need, and list the class in ``curator_gui.steps.STEP_CLASSES``.  The window
+builds one instance per step, lists it in the Workflow panel (numbered in list
+order), gives it ``Ctrl+<number>``, and calls the hooks below.
+"""
+
+from __future__ import annotations
+
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+
+
+class StepWidget(QWidget):
+    """One workflow step.
+
+    Attributes
+    ----------
+    key : str
+        Stable identifier (saved in settings as the last step shown).
+    title : str
+        Shown in the Workflow panel.
+    summary : str
+        One line: what the user does in this step.
+    window : MainWindow
+        The main window: ``window.project``, ``window.session`` (the
+        :class:`~curator_gui.model.session.EditorSession`, or None),
+        ``window.frames`` (the shared frame cache), ``window.run_worker(...)``
+        for work off the UI thread, ``window.show_error(exc)``.
+    """
+
+    key = "step"
+    title = "Step"
+    summary = ""
+    #: Whether the frame strip (bottom dock) is useful in this step.
+    uses_frame_strip = True
+
+    def __init__(self, window, parent=None):
+        super().__init__(parent)
+        self.window = window
+
+    # ---- hooks --------------------------------------------------------------------------
+    def project_changed(self, project, session) -> None:
+        """A project was opened (or closed: both None). Rebuild what depends on it."""
+
+    def activated(self) -> None:
+        """The step became the visible page."""
+
+    def deactivated(self) -> None:
+        """Another step became the visible page."""
+
+
+class PlaceholderStep(StepWidget):
+    """A step still to be built: says what it will do."""
+
+    uses_frame_strip = False
+
+    def __init__(self, window, parent=None):
+        super().__init__(window, parent)
+        lay = QVBoxLayout(self)
+        lay.addStretch(1)
+        title = QLabel(self.title)
+        title.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        title.setStyleSheet("font-size: 20px; font-weight: 600;")
+        text = QLabel(f"{self.summary}\n\nThis step is coming next; the command line can do it already:\n{self.cli}")
+        text.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        text.setWordWrap(True)
+        text.setStyleSheet("color: #8e8e93; font-size: 13px;")
+        lay.addWidget(title)
+        lay.addSpacing(8)
+        lay.addWidget(text)
+        lay.addStretch(2)
+
+    cli = ""

@@ -1,0 +1,16 @@
+"""The one library call behind "suggest": ``aamcore.pipeline.suggest_landmarks``.
+
+Imported lazily and guarded, so the GUI runs (with the action disabled) while
+the library does not provide it.
+"""
+
+from __future__ import annotations
+
+
+def suggest_function():
+    """``aamcore.pipeline.suggest_landmarks``, or None when the library lacks it."""
+    try:
+        from aamcore.pipeline import suggest_landmarks
+    except Exception:  # noqa: BLE001 - ImportError, or a half-landed pipeline: either way, no suggestions
+        return None
+    return suggest_landmarks

@@ -1,0 +1,44 @@
+"""``QUndoStack`` for the editor's plain-Python commands.
+
+The session pushes :class:`curator_gui.model.commands.SetPoints`; this adapter
+wraps each in a ``QUndoCommand`` so that the GUI gets Qt's undo machinery
+(Edit-menu actions with the command's text, clean state, an undo view) while
+the commands themselves stay free of Qt.
+"""
+
+from __future__ import annotations
+
+from PySide6.QtGui import QUndoCommand, QUndoStack
+
+
+class _QtCommand(QUndoCommand):
+    """Delegates redo / undo / merging to a plain command."""
+
+    def __init__(self, cmd):
+        super().__init__(cmd.text)
+        self.cmd = cmd
+
+    def redo(self):
+        self.cmd.redo()
+
+    def undo(self):
+        self.cmd.undo()
+
+    def id(self):
+        return self.cmd.id()
+
+    def mergeWith(self, other):
+        return self.cmd.merge_with(other.cmd)
+
+
+class QtUndoStack(QUndoStack):
+    """A ``QUndoStack`` whose ``push`` takes plain commands (unlimited: no undo limit)."""
+
+    def push(self, cmd):  # noqa: D401 - same verb as QUndoStack
+        super().push(_QtCommand(cmd))
+
+    def can_undo(self) -> bool:
+        return self.canUndo()
+
+    def can_redo(self) -> bool:
+        return self.canRedo()

@@ -1,0 +1,290 @@
+"""The window driven as a user would: mouse on the viewport, keys, offscreen."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PySide6.QtCore import QPoint, Qt
+
+from aamcore.landmark_io import read_pts
+from curator_gui.model import FrameKey
+
+
+def disk(window, key):
+    path = window.project.annotation_path(*key)
+    return read_pts(path) if path.exists() else None
+
+
+def view_of(window):
+    return window.steps[0].view
+
+
+def drag(qtbot, view, start: QPoint, end: QPoint, steps: int = 4, modifier=Qt.KeyboardModifier.NoModifier):
+    vp = view.viewport()
+    qtbot.mousePress(vp, Qt.MouseButton.LeftButton, modifier, start)
+    for k in range(1, steps + 1):
+        qtbot.mouseMove(vp, start + (end - start) * (k / steps))
+    qtbot.mouseRelease(vp, Qt.MouseButton.LeftButton, modifier, end)
+
+
+def scale(view):
+    return view.transform().m11()
+
+
+def test_opens_on_the_first_annotated_frame(window, ref):
+    s = window.session
+    assert s.key == FrameKey("s1", "pripzn", 0)
+    assert window.steps[0].pill.text() == "ANNOTATED"
+    assert window.tree.topLevelItemCount() == 2
+    clip_item = window.tree.topLevelItem(0).child(0)
+    assert clip_item.text(0) == "pripzn" and clip_item.text(1) == "3 / 75"
+    assert window.strip.strip_model.rowCount() == 75
+
+
+def test_drag_a_point_then_undo_redo_on_disk(window, qtbot):
+    view, s = view_of(window), window.session
+    key = s.key
+    before = disk(window, key)
+    i = 30  # nose tip
+    start = view.viewport_pos_of(i)
+    assert view.point_at(start) == i
+    drag(qtbot, view, start, start + QPoint(20, 10))
+    after = disk(window, key)
+    moved = np.flatnonzero(np.abs(after - before).sum(axis=1) > 1e-6)
+    assert list(moved) == [i]
+    expected = np.array([20, 10]) / scale(view)
+    np.testing.assert_allclose(after[i] - before[i], expected, atol=0.05)
+    assert window.undo_stack.count() == 1  # the whole drag is one command
+    qtbot.keyClick(view, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier)
+    np.testing.assert_allclose(disk(window, key), before, atol=1e-3)
+    qtbot.keyClick(view, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier | Qt.KeyboardModifier.ShiftModifier)
+    np.testing.assert_allclose(disk(window, key), after, atol=1e-3)
+
+
+def test_rubber_band_select_and_move_several(window, qtbot):
+    view, s = view_of(window), window.session
+    key = s.key
+    before = disk(window, key)
+    mouth = list(range(48, 68))
+    pos = np.array([[view.viewport_pos_of(i).x(), view.viewport_pos_of(i).y()] for i in mouth])
+    lo, hi = pos.min(axis=0) - 6, pos.max(axis=0) + 6
+    drag(qtbot, view, QPoint(*lo), QPoint(*hi))
+    assert s.doc.selection >= set(mouth)
+    sel = sorted(s.doc.selection)
+    # Drag one selected point: the whole selection moves, as one command.
+    start = view.viewport_pos_of(57)
+    drag(qtbot, view, start, start + QPoint(0, 15))
+    after = disk(window, key)
+    d = after - before
+    np.testing.assert_allclose(d[sel], np.tile([0, 15 / scale(view)], (len(sel), 1)), atol=0.05)
+    others = [i for i in range(68) if i not in sel]
+    np.testing.assert_allclose(d[others], 0, atol=1e-6)
+    assert window.undo_stack.count() == 1
+    qtbot.keyClick(view, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier)
+    np.testing.assert_allclose(disk(window, key), before, atol=1e-3)
+
+
+def test_keys_navigate(window, qtbot):
+    view, s = view_of(window), window.session
+    qtbot.keyClick(view, Qt.Key.Key_Right)
+    assert s.key.index == 1 and window.steps[0].pill.text() == "NO LANDMARKS"
+    qtbot.keyClick(view, Qt.Key.Key_D)
+    assert s.key.index == 2
+    qtbot.keyClick(view, Qt.Key.Key_Left)
+    assert s.key.index == 1
+    qtbot.keyClick(view, Qt.Key.Key_End)
+    assert s.key.index == 74
+    qtbot.keyClick(view, Qt.Key.Key_Home)
+    qtbot.keyClick(view, Qt.Key.Key_N)  # next unannotated: 0 is annotated
+    assert s.key.index == 1
+    qtbot.keyClick(view, Qt.Key.Key_PageDown)
+    assert s.key == FrameKey("s1", "swwv9a", 0)
+    assert window.steps[0].pill.text() == "TRACKED"
+    assert window.strip.currentIndex().row() == 0
+    assert window.strip.strip_model.clip == "swwv9a"
+
+
+def test_copy_previous_and_accept_with_keys(window, qtbot, ref):
+    view, s = view_of(window), window.session
+    s.goto(("s1", "pripzn", 3))
+    qtbot.keyClick(view, Qt.Key.Key_C)
+    np.testing.assert_allclose(disk(window, s.key), ref("s1", "pripzn")[0], atol=1e-3)
+    assert window.strip.strip_model.states[3] == "annotated"
+    assert window.tree.topLevelItem(0).child(0).text(1) == "4 / 75"
+    s.goto(("s1", "swwv9a", 8))
+    qtbot.keyClick(view, Qt.Key.Key_Return)
+    np.testing.assert_allclose(disk(window, s.key), ref("s1", "swwv9a")[8], atol=1e-3)
+    assert window.steps[0].pill.text() == "ANNOTATED"
+
+
+def test_tracked_points_are_drawn_hollow_and_promoted_on_edit(window, qtbot):
+    view, s = view_of(window), window.session
+    s.goto(("s1", "swwv9a", 5))
+    assert all(p.kind == "tracked" for p in view._points)
+    assert view._lines["upper"].pen().style() == Qt.PenStyle.DashLine
+    start = view.viewport_pos_of(8)
+    drag(qtbot, view, start, start + QPoint(-10, 0))
+    assert disk(window, s.key) is not None and all(p.kind == "annotation" for p in view._points)
+
+
+def test_hover_names_the_point(window, qtbot):
+    view = view_of(window)
+    qtbot.mouseMove(view.viewport(), view.viewport_pos_of(36))
+    qtbot.waitUntil(lambda: "36 right_eye 1" in window.hover_label.text(), timeout=2000)
+    assert view._points[36].toolTip().startswith("36: right_eye 1")
+
+
+def test_wheel_zoom_and_fit(window, qtbot):
+    view = view_of(window)
+    s0 = scale(view)
+    view.zoom(2.0)
+    assert scale(view) == pytest.approx(2 * s0)
+    qtbot.keyClick(view, Qt.Key.Key_F)
+    assert scale(view) == pytest.approx(s0, rel=1e-6)
+    qtbot.keyClick(view, Qt.Key.Key_Minus)
+    assert scale(view) < s0
+
+
+def test_help_overlay_lists_every_shortcut(window, qtbot):
+    from curator_gui import keymap
+
+    view, help_ = view_of(window), window.steps[0].help
+    qtbot.keyClick(view, "?")
+    assert help_.isVisible()
+    qtbot.keyClick(view, "?")
+    assert not help_.isVisible()
+    qtbot.keyClick(view, Qt.Key.Key_Question, Qt.KeyboardModifier.ShiftModifier)
+    assert help_.isVisible()
+    texts = " ".join(w.text() for w in help_.findChildren(type(window.hover_label)))
+    for b in keymap.BINDINGS:
+        assert b.help.replace("/", "&#x2F;")[:12] in texts or b.help[:12] in texts
+    qtbot.keyClick(view, Qt.Key.Key_Escape)
+    assert not help_.isVisible()
+
+
+def test_suggestion_via_library_call(window, qtbot, monkeypatch, ref):
+    from types import SimpleNamespace
+
+    import curator_gui.main_window as mw
+
+    calls = []
+
+    def fake_suggest(project, subject, clip, index):
+        calls.append((subject, clip, index))
+        return SimpleNamespace(points=ref(subject, clip)[index], confidence=0.73, kind="aam")
+
+    monkeypatch.setattr(mw, "suggest_function", lambda: fake_suggest)
+    window.open_project(window.project.root)  # reopen: the window picks the call up
+    view, s = view_of(window), window.session
+    assert window.actions["suggest"].isEnabled()
+    s.goto(("s1", "pripzn", 30))
+    qtbot.keyClick(view, Qt.Key.Key_S)
+    qtbot.waitUntil(lambda: s.doc.kind == "suggestion", timeout=5000)
+    assert calls == [("s1", "pripzn", 30)]
+    assert "0.73" in window.steps[0].state_label.text()
+    assert disk(window, s.key) is None
+    qtbot.keyClick(view, Qt.Key.Key_Return)
+    np.testing.assert_allclose(disk(window, s.key), ref("s1", "pripzn")[30], atol=1e-3)
+
+
+def test_suggest_disabled_without_the_library_call(window, monkeypatch):
+    import curator_gui.main_window as mw
+
+    monkeypatch.setattr(mw, "suggest_function", lambda: None)
+    window.open_project(window.project.root)
+    assert not window.actions["suggest"].isEnabled()
+
+
+def test_library_errors_become_a_dialog_message(window, qtbot, monkeypatch):
+    from aamcore.errors import ModelError
+    from curator_gui import errors
+
+    import curator_gui.main_window as mw
+
+    def failing(project, subject, clip, index):
+        raise ModelError("models/s1.aam.npz: no model yet; build it first (aamcore build)")
+
+    monkeypatch.setattr(mw, "suggest_function", lambda: failing)
+    window.open_project(window.project.root)
+    qtbot.keyClick(view_of(window), Qt.Key.Key_S)
+    qtbot.waitUntil(lambda: bool(errors.ERRORS_SHOWN), timeout=5000)
+    assert errors.ERRORS_SHOWN == ["models/s1.aam.npz: no model yet; build it first (aamcore build)"]
+    assert "Traceback" not in errors.ERRORS_SHOWN[0]
+
+
+def test_open_a_bad_folder_shows_the_error(window, tmp_path):
+    from curator_gui import errors
+
+    assert not window.open_project(tmp_path / "nowhere")
+    assert "not a project folder" in errors.ERRORS_SHOWN[-1]
+
+
+def test_thumbnails_decode_off_thread_and_fill_the_cache(window, qtbot):
+    m = window.strip.strip_model
+    qtbot.waitUntil(lambda: len(m.thumbs.get(("s1", "pripzn"), {})) == 75, timeout=20000)
+    assert ("s1", "pripzn", 40) in window.frames
+
+
+def test_reopening_shows_saved_work_and_remembers_the_frame(qtbot, project_dir, gui_settings):
+    from curator_gui.main_window import MainWindow
+
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    w.open_project(project_dir)
+    w.session.goto(("s1", "pripzn", 12))
+    w.session.copy_previous()
+    w.steps_stack.setCurrentIndex(0)
+    w.close()
+    w2 = MainWindow()
+    qtbot.addWidget(w2)
+    assert str(project_dir.resolve()) in w2.welcome.recent.item(0).text()
+    w2.open_project(project_dir)
+    assert w2.session.key == FrameKey("s1", "pripzn", 12)
+    assert w2.session.doc.kind == "annotation"
+    assert gui_settings.is_file()
+    w2.close()
+
+
+def test_steps_are_a_stack_with_placeholders(window, qtbot):
+    from curator_gui.steps import STEP_CLASSES
+
+    assert [c.key for c in STEP_CLASSES] == ["landmarks", "reference", "correspondences", "train", "export"]
+    window.step_list.setCurrentRow(3)
+    assert window.current_step().key == "train"
+    assert not window.strip_dock.isVisible()
+    window.show_step(0)
+    assert window.current_step().key == "landmarks" and window.strip_dock.isVisible()
+
+
+def test_create_project_from_videos(qtbot, shared_data, tmp_path):
+    from curator_gui.main_window import MainWindow
+
+    w = MainWindow()
+    qtbot.addWidget(w)
+    grid = shared_data / "grid"
+    worker = w.create_project(tmp_path / "new", ("s1", [grid / "s1" / "bbaf2n.mpg"]),
+                              ("s23", [grid / "s23" / "lrwp9a.mpg"]), link=True)
+    qtbot.waitUntil(lambda: w.project is not None, timeout=20000)
+    assert w.project.root == tmp_path / "new"
+    assert w.session.key == FrameKey("s1", "bbaf2n", 0) and w.session.doc.kind == "none"
+    assert worker is not None
+    w.close()
+
+
+def test_new_project_dialog_checks_the_form(qtbot, tmp_path):
+    from curator_gui.new_project_dialog import NewProjectDialog
+
+    d = NewProjectDialog()
+    qtbot.addWidget(d)
+    assert d.problem() == "Choose a project folder."
+    d.folder.setText(str(tmp_path / "p"))
+    d.source.add_files(["/x/a.mpg"])
+    assert "target" in d.problem()
+    d.target.add_files(["/x/b.mpg"])
+    d.target.name.setText("source")
+    assert "different names" in d.problem()
+    d.target.name.setText("t")
+    assert d.problem() == ""
+    v = d.values()
+    assert v["source"] == ("source", [__import__("pathlib").Path("/x/a.mpg")]) and v["target"][0] == "t"
