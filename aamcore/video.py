@@ -643,6 +643,7 @@ class _AudioCopier:
         # before it is dropped, a late start is padded with silence.
         self._video_start = float(vstream.start_time * vstream.time_base) if vstream.start_time is not None else 0.0
         self._started = False
+        self._skip = 0  # source samples still to drop (audio starting early)
 
     def _silence(self, n: int):
         channels = len(av.AudioLayout(self.layout).channels)
@@ -677,12 +678,11 @@ class _AudioCopier:
             out = self._resampler.resample(frame)
         for f in out:
             self._push(f)
-        skip = getattr(self, "_skip", 0)
-        if skip and self._fifo.samples:
-            take = min(skip, self._fifo.samples)
+        if self._skip and self._fifo.samples:
+            take = min(self._skip, self._fifo.samples)
             self._fifo.read(take)
             self._pushed -= take
-            self._skip = skip - take
+            self._skip -= take
         return not self._exhausted or bool(out)
 
     def _encode(self, frame) -> None:
@@ -719,7 +719,8 @@ class _AudioCopier:
 class VideoWriter:
     """Write RGB frames to an H.264 ``.mp4``, optionally with a clip's audio.
 
-    The video is libx264 in yuv420p, which needs an even width and height: an
+    The video is libx264 in yuv420p with a key frame every 2 s, so that it
+    seeks fast.  yuv420p needs an even width and height: an
     odd size is padded by one row / column repeating the edge pixels (``size``
     is what the caller gives; ``encoded_size`` is what the file holds).  When
     ``audio_from`` names a file with an audio track, that audio is re-encoded
@@ -795,7 +796,10 @@ class VideoWriter:
             vs = self._out.add_stream("libx264", rate=self.fps)
             vs.width, vs.height = self.encoded_size
             vs.pix_fmt = "yuv420p"
-            vs.options = {"crf": str(int(crf)), "preset": preset}
+            # A key frame every 2 s keeps seeking in the output fast (the GUI
+            # scrubs exports too) at little cost in size.
+            gop = max(1, round(2 * float(self.fps)))
+            vs.options = {"crf": str(int(crf)), "preset": preset, "g": str(gop)}
             # Frames are converted with the BT.601 matrix; say so in the file
             # so players do not assume BT.709 for HD sizes.
             vs.codec_context.colorspace = av.video.reformatter.Colorspace.ITU601

@@ -52,6 +52,8 @@ FORMATS = {
     "mjpeg.avi": (".avi", "avi", "mjpeg", "yuvj420p", {}),
     "mpeg4.avi": (".avi", "avi", "mpeg4", "yuv420p", {"g": "10", "bf": "2", "qscale": "3"}),
     "flv1.flv": (".flv", "flv", "flv", "yuv420p", {"g": "10"}),
+    # Open GOPs with B-frames: the decoder mislabels the first frame after a seek.
+    "mpeg2.mpg": (".mpg", "mpeg", "mpeg2video", "yuv420p", {"g": "10", "bf": "2"}),
 }
 
 
