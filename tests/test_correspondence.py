@@ -1,0 +1,165 @@
+"""Candidates, default delta, automatic pairs and the PairSet, on the real demo clips."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aamcore.correspondence import PairSet, auto_pairs, candidates, default_delta
+from aamcore.errors import AamError
+from aamcore.expression import distance_vector, expression_image, normalised_distances, suggest_reference
+from aamcore.ssim import ssim_matrix
+
+LANDMARKS = Path(__file__).resolve().parents[2] / "shared" / "data" / "landmarks"
+SOURCE = ("s1", ["pripzn", "swwv9a", "lgbs8p", "bbaz5s", "swwj1a", "swiu6p"])
+TARGET = ("s23", ["priazn", "lrwp9a"])
+
+
+def subject(speaker, clips, step):
+    pts, ids = [], []
+    for c in clips:
+        path = LANDMARKS / f"{speaker}_{c}.landmarks.json"
+        if not path.exists():
+            pytest.skip(f"reference landmarks {path} are absent (../shared/data not mounted)")
+        p = np.asarray(json.loads(path.read_text())["points"], dtype=np.float64)
+        keep = np.arange(0, len(p), step)
+        pts.append(p[keep])
+        ids += [(c, int(i)) for i in keep]
+    pts = np.concatenate(pts)
+    d = distance_vector(pts)
+    dbar = normalised_distances(d, d[suggest_reference(pts)])
+    return ids, d, dbar, expression_image(dbar)
+
+
+@pytest.fixture(scope="module")
+def demo():
+    # Every 3rd source frame (150) against every target frame (150): the demo's
+    # structure at a third of the cost.
+    sid, sd, sdbar, sei = subject(*SOURCE, step=3)
+    tid, td, tdbar, tei = subject(*TARGET, step=1)
+    S = ssim_matrix(sei, tei, data_range=1.0)
+    return dict(sid=sid, sd=sd, sdbar=sdbar, tid=tid, td=td, S=S)
+
+
+def test_candidates_sorted_thresholded_and_counted(demo):
+    S = demo["S"]
+    delta = float(np.quantile(S, 0.95))
+    idx, sc, counts = candidates(S, delta, top_k=5)
+    assert idx.shape == sc.shape == (S.shape[0], 5)
+    np.testing.assert_array_equal(counts, (S >= delta).sum(1))
+    valid = idx >= 0
+    np.testing.assert_array_equal(valid.sum(1), np.minimum(counts, 5))
+    assert np.isnan(sc[~valid]).all() and (sc[valid] >= delta).all()
+    # Scores are the matrix entries, sorted best first, and nothing better was skipped.
+    rows = np.nonzero(valid)[0]
+    np.testing.assert_array_equal(sc[valid], S[rows, idx[valid]])
+    assert (np.diff(np.where(valid, sc, -2.0), axis=1) <= 0).all()
+    full = np.sort(S, axis=1)[:, ::-1][:, :5]
+    np.testing.assert_array_equal(sc[valid], full[valid])
+    # Both kinds of rows occur at this delta: with fewer than K and with K.
+    assert (counts < 5).any() and (counts >= 5).any()
+
+
+def test_candidates_nan_rows_and_small_matrices():
+    S = np.array([[0.9, np.nan, 0.7], [np.nan, np.nan, np.nan]])
+    idx, sc, counts = candidates(S, 0.5, top_k=5)
+    np.testing.assert_array_equal(idx, [[0, 2, -1, -1, -1], [-1] * 5])
+    np.testing.assert_array_equal(counts, [2, 0])
+    assert sc[0, 0] == 0.9 and np.isnan(sc[1]).all()
+    with pytest.raises(AamError):
+        candidates(np.zeros(3), 0.5)
+
+
+def test_default_delta_gives_median_count_of_k(demo):
+    S = demo["S"]
+    for k in (3, 5, 10):
+        delta = default_delta(S, top_k=k)
+        _, _, counts = candidates(S, delta, top_k=k)
+        assert np.median(counts) == pytest.approx(k, abs=1)
+        assert 0.0 < delta < 1.0
+
+
+def test_auto_pairs_cover_expressions_one_per_source(demo):
+    S, sdbar, sid, sd = demo["S"], demo["sdbar"], demo["sid"], demo["sd"]
+    pairs = auto_pairs(S, sdbar, max_pairs=30, source_ids=sid)
+    assert 20 <= len(pairs) <= 30
+    src = [i for i, _ in pairs]
+    assert len(set(src)) == len(src)  # at most one target per source frame
+    # Each pair uses that source frame's best target.
+    for i, j in pairs:
+        assert S[i, j] == S[i].max()
+    # Coverage: the chosen frames' inner-mouth openings span most of the source's range.
+    d6 = sd[:, 5]
+    chosen = d6[src]
+    assert (chosen.max() - chosen.min()) > 0.8 * (d6.max() - d6.min())
+    # ...and are more spread than the best-scoring 30 frames would be.
+    top = np.argsort(-S.max(1))[:30]
+    assert chosen.std() > d6[top].std()
+    # No near-duplicates, and no two chosen frames adjacent in time (frames are every 3rd,
+    # so neighbours in the list are 3 frames apart: min_gap=3 forbids them).
+    pairs3 = auto_pairs(S, sdbar, max_pairs=30, source_ids=sid, min_gap=3)
+    ids = [sid[i] for i, _ in pairs3]
+    for a in range(len(ids)):
+        for b in range(a + 1, len(ids)):
+            assert not (ids[a][0] == ids[b][0] and abs(ids[a][1] - ids[b][1]) <= 3)
+    z = sdbar[[i for i, _ in pairs3]] / sdbar.std(0)
+    dist = np.linalg.norm(z[:, None] - z[None], axis=-1)[np.triu_indices(len(z), 1)]
+    assert dist.min() > 0.05
+
+
+def test_auto_pairs_respect_score_floor():
+    S = np.array([[0.9, 0.1], [0.2, 0.3], [0.1, 0.95]])
+    dbar = np.array([[1, 1, 1, 1, 1, 0.1], [1, 1, 1, 1, 1, 0.5], [1, 1, 1, 1, 1, 1.0]])
+    # Row 1's best score (0.3) is under the floor: it is never paired.
+    assert sorted(auto_pairs(S, dbar, min_score=0.5)) == [(0, 0), (2, 1)]
+    assert auto_pairs(S, dbar, min_score=0.99) == []
+    with pytest.raises(AamError, match="6"):
+        auto_pairs(S, dbar[:, :5])
+
+
+def test_pairset_accept_replace_reject_undo_redo():
+    ps = PairSet()
+    ps.accept(("pripzn", 3), ("priazn", 10), ssim=0.91)
+    ps.accept(("pripzn", 7), ("priazn", 12))
+    assert len(ps) == 2 and ps.get(("pripzn", 3)).target == ("priazn", 10)
+    ps.accept(("pripzn", 3), ("lrwp9a", 4), ssim=0.88)  # replaces: one per source
+    assert len(ps) == 2 and ps.get(("pripzn", 3)).target == ("lrwp9a", 4)
+    ps.reject(("pripzn", 7))
+    assert ("pripzn", 7) not in ps and len(ps) == 1
+    assert ps.undo() and ps.get(("pripzn", 7)).target == ("priazn", 12)
+    assert ps.undo() and ps.get(("pripzn", 3)).target == ("priazn", 10)
+    assert ps.undo() and ps.undo() and len(ps) == 0
+    assert not ps.undo()
+    assert ps.redo() and ps.redo() and ps.redo() and ps.get(("pripzn", 3)).ssim == 0.88
+    assert ps.redo() and len(ps) == 1 and not ps.redo()
+    ps.undo()
+    ps.accept(("swwv9a", 0), ("priazn", 1), how="auto")  # a new change drops the redo branch
+    assert not ps.can_redo and len(ps) == 3
+    n = ps.accept_many([(("bbaz5s", i), ("priazn", i), 0.9) for i in range(5)])
+    assert n == 5 and len(ps) == 8
+    ps.undo()
+    assert len(ps) == 3  # the automatic batch is one step
+    with pytest.raises(AamError, match="no accepted pair"):
+        ps.reject(("bbaz5s", 0))
+    with pytest.raises(AamError):
+        ps.accept(("pripzn", -1), ("priazn", 0))
+    with pytest.raises(AamError):
+        ps.accept(("pripzn", 1), ("priazn", 0), how="guess")
+
+
+def test_pairset_json_round_trip():
+    ps = PairSet()
+    ps.accept(("pripzn", 3), ("priazn", 10), ssim=0.91)
+    ps.accept(("lgbs8p", 70), ("lrwp9a", 2), how="auto")
+    obj = json.loads(json.dumps(ps.to_json()))
+    back = PairSet.from_json(obj)
+    assert list(back) == list(ps) and len(back) == 2
+    assert back.get(("lgbs8p", 70)).how == "auto" and back.get(("pripzn", 3)).ssim == 0.91
+    bad = {"pairs": obj["pairs"] + [obj["pairs"][0]]}
+    with pytest.raises(AamError, match="paired twice"):
+        PairSet.from_json(bad)
+    with pytest.raises(AamError, match="pair 0"):
+        PairSet.from_json({"pairs": [{"source": ["a"], "target": ["b", 1]}]})
+    with pytest.raises(AamError):
+        PairSet.from_json([1, 2])
