@@ -629,7 +629,9 @@ class _AudioCopier:
         astream = container.streams.audio[0]
         cc = astream.codec_context
         self.rate = cc.sample_rate if cc.sample_rate in _AAC_RATES else 48000
-        self.layout = cc.layout.name if cc.channels <= 2 else "stereo"
+        # By channel count: files may declare an unordered layout ("1 channels")
+        # that the AAC encoder refuses; more than two channels are downmixed.
+        self.layout = "mono" if cc.channels == 1 else "stereo"
         self.stream = output.add_stream("aac", rate=self.rate, layout=self.layout)
         self.stream.bit_rate = 128000
         self._output = output
@@ -834,7 +836,7 @@ class VideoWriter:
                 self._audio.advance(self.n_written / self.fps)
         except av.error.FFmpegError as e:
             self._abort()
-            raise VideoError(self.path, f"cannot write video ({_reason(e)})") from None
+            raise VideoError(self.path, f"cannot write video ({_reason(e)})") from e
 
     @property
     def duration(self) -> float:
@@ -864,7 +866,7 @@ class VideoWriter:
             os.replace(self._tmp, self.path)
         except av.error.FFmpegError as e:
             self._abort()
-            raise VideoError(self.path, f"cannot write video ({_reason(e)})") from None
+            raise VideoError(self.path, f"cannot write video ({_reason(e)})") from e
         except BaseException:
             self._abort()
             raise

@@ -336,3 +336,42 @@ def test_audio_only_file_is_a_video_error(tmp_path):
             out.mux(p)
     with pytest.raises(VideoError, match="no video stream"):
         probe(path)
+
+
+def test_writer_resamples_and_aligns_audio(tmp_path):
+    # A source whose audio AAC cannot take as is (50 kHz mono PCM with an
+    # unordered layout) and which starts 0.5 s after its first video frame.
+    from fractions import Fraction
+
+    src = tmp_path / "tone.mkv"
+    with av.open(str(src), "w") as out:
+        v = out.add_stream("mpeg4", rate=25)
+        v.width, v.height, v.pix_fmt = 64, 48, "yuv420p"
+        a = out.add_stream("pcm_s16le", rate=50000, layout="mono")
+        for k in range(50):
+            f = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 5 * k, np.uint8), format="rgb24")
+            f.pts, f.time_base = k, Fraction(1, 25)
+            for p in v.encode(f):
+                out.mux(p)
+        tone = (0.5 * np.sin(2 * np.pi * 440 * np.arange(100000) / 50000) * 32767).astype(np.int16)
+        for j in range(0, 100000, 1000):
+            f = av.AudioFrame.from_ndarray(tone[None, j : j + 1000], format="s16", layout="mono")
+            f.sample_rate, f.pts, f.time_base = 50000, 25000 + j, Fraction(1, 50000)
+            for p in a.encode(f):
+                out.mux(p)
+        for p in list(v.encode(None)) + list(a.encode(None)):
+            out.mux(p)
+
+    dst = tmp_path / "out.mp4"
+    with VideoWriter(dst, 25, (64, 48), audio_from=src) as w:
+        for _ in range(75):
+            w.write(np.full((48, 64, 3), 100, np.uint8))
+    with av.open(str(dst)) as c:
+        s = c.streams.audio[0]
+        assert (s.codec_context.name, s.rate, s.channels) == ("aac", 48000, 1)
+        assert abs(float(s.duration * s.time_base) - 3.0) < 0.1
+        y = np.concatenate([f.to_ndarray()[0] for f in c.decode(s)])
+    level = [np.abs(y[int(t * 48000) : int((t + 0.1) * 48000)]).mean() for t in np.arange(0, 3, 0.1)]
+    # Silence, then the tone (mean |0.5 sin| = 0.318) from 0.5 s to 2.5 s, then padding.
+    assert max(level[:4]) < 0.02 and max(level[26:]) < 0.02
+    assert all(abs(x - 0.318) < 0.03 for x in level[6:24])
