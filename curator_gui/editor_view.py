@@ -95,7 +95,7 @@ class PointItem(QGraphicsItem):
             painter.setBrush(QBrush(self.colour))
             painter.drawEllipse(QPointF(0, 0), r, r)
         else:
-            painter.setPen(QPen(QColor(0, 0, 0, 160), 3.2))
+            painter.setPen(QPen(QColor(0, 0, 0, 120), 3.0))
             painter.setBrush(Qt.BrushStyle.NoBrush)
             rect = QRectF(-r, -r, 2 * r, 2 * r)
             draw = painter.drawRect if self.kind == SUGGESTION else painter.drawEllipse
@@ -156,6 +156,9 @@ class LandmarkView(QGraphicsView):
         self.setMouseTracking(True)
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
         self.setMinimumSize(320, 240)
+        # Pan with the middle / right button instead: scroll bars only eat room around the face.
+        self.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        self.setVerticalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
 
         self._pixmap = QGraphicsPixmapItem()
         # Pixel (0, 0) is centred on scene (0, 0) (ARCHITECTURE.md conventions).
@@ -183,6 +186,7 @@ class LandmarkView(QGraphicsView):
         self._image_size = None
         self._pending_fit = False
         self._auto_fit = True  # refit on resize until the user zooms or pans
+        self._had_points = False
 
         ev = session.events
         ev.frame_changed.connect(self._on_frame)
@@ -217,6 +221,9 @@ class LandmarkView(QGraphicsView):
         doc = self.session.doc
         pts = doc.points
         visible = pts is not None
+        if visible and not self._had_points and self._auto_fit:
+            self._pending_fit = True  # points appeared (a suggestion, a copy): frame the face
+        self._had_points = visible
         for item in self._points:
             item.setVisible(visible)
         for item in self._lines.values():

@@ -43,21 +43,21 @@ class HelpOverlay(QWidget):
         grid = QGridLayout()
         grid.setHorizontalSpacing(28)
         grid.setVerticalSpacing(2)
-        # Two columns of groups, filled top to bottom, so the list fits a laptop screen.
-        rows = help_rows()
-        half = (sum(len(r) + 1 for _, r in rows) + 1) // 2
-        col, line = 0, 0
-        for group, items in rows:
-            if line > 0 and line + len(items) + 1 > half + 2 and col == 0:
-                col, line = 2, 0
+        # Two columns of groups, each group into the shorter column, so the list fits a laptop screen.
+        lines = [0, 0]
+        for group, items in help_rows():
+            c = 0 if lines[0] <= lines[1] else 1
+            col, line = 2 * c, lines[c]
+            lines[c] += len(items) + 1
             head = QLabel(group)
             head.setStyleSheet("color: #ffd60a; font-weight: 600; font-size: 13px; padding-top: 6px;")
             grid.addWidget(head, line, col, 1, 2)
             line += 1
             for keys, text in items:
-                k = QLabel(f"<b>{html.escape(keys)}</b>")
+                k = QLabel(f"<b>{html.escape(keys, quote=False)}</b>")
                 k.setStyleSheet("color: white; font-size: 12px;")
-                t = QLabel(html.escape(text))
+                t = QLabel(text)
+                t.setTextFormat(Qt.TextFormat.PlainText)
                 t.setStyleSheet("color: #e5e5ea; font-size: 12px;")
                 grid.addWidget(k, line, col, Qt.AlignmentFlag.AlignRight)
                 grid.addWidget(t, line, col + 1)

@@ -102,7 +102,7 @@ def previous_clip(session):
 
 
 # ---------------------------------------------------------------- editing
-@bind("Ctrl+Z", help="Undo (unlimited; jumps to the frame it changes)", group="Editing")
+@bind("Ctrl+Z", help="Undo (unlimited; shows the frame it changes)", group="Editing")
 def undo(session):
     session.undo()
 
@@ -112,17 +112,17 @@ def redo(session):
     session.redo()
 
 
-@bind("C", help="Copy the points of the previous annotated frame", group="Editing")
+@bind("C", help="Copy the previous annotated frame's points", group="Editing")
 def copy_previous(session):
     session.copy_previous()
 
 
-@bind("S", help="Suggest landmarks (detector, or the subject's AAM)", group="Editing")
+@bind("S", help="Suggest landmarks (detector or AAM fit)", group="Editing")
 def suggest(session):
     session.request_suggestion()
 
 
-@bind("Return", "Enter", help="Accept tracked / suggested points as the annotation", group="Editing")
+@bind("Return", "Enter", help="Accept tracked / suggested points", group="Editing")
 def accept(session):
     session.accept()
 
@@ -186,8 +186,8 @@ def toggle_help(session):
 
 #: Mouse gestures, listed in the help overlay next to the keys.
 MOUSE_HELP = (
-    ("Drag a point", "Move it (or the whole selection, if it is selected)"),
-    ("Drag on the image", "Box-select points (Shift / Ctrl: add to the selection)"),
+    ("Drag a point", "Move it (with the selection, if selected)"),
+    ("Drag on the image", "Box-select (Shift / Ctrl: add)"),
     ("Ctrl+click", "Add / remove one point from the selection"),
     ("Wheel", "Zoom at the cursor"),
     ("Middle / right drag", "Pan"),

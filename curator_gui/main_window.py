@@ -92,7 +92,7 @@ class MainWindow(QMainWindow):
             item = QListWidgetItem(f"{n}   {s.title}")
             item.setToolTip(s.summary)
             self.step_list.addItem(item)
-        self.step_list.setFixedHeight(len(self.steps) * 38 + 8)
+        self.step_list.setFixedHeight(sum(self.step_list.sizeHintForRow(i) for i in range(len(self.steps))) + 6)
         self.step_list.currentRowChanged.connect(self.show_step)
         self.tree = SubjectTree()
         self.tree.clipClicked.connect(self._goto_clip)
@@ -157,8 +157,8 @@ class MainWindow(QMainWindow):
         }
         for name, text in short.items():
             self.actions[name].setIconText(text)
-        self.undo_stack.canUndoChanged.connect(self.actions["undo"].setEnabled)
-        self.undo_stack.canRedoChanged.connect(self.actions["redo"].setEnabled)
+        self.undo_stack.canUndoChanged.connect(lambda on: self._enable_editor_actions())
+        self.undo_stack.canRedoChanged.connect(lambda on: self._enable_editor_actions())
         self.undo_stack.undoTextChanged.connect(lambda t: self.actions["undo"].setText(f"Undo {t}".strip()))
         self.undo_stack.redoTextChanged.connect(lambda t: self.actions["redo"].setText(f"Redo {t}".strip()))
 
@@ -270,7 +270,7 @@ class MainWindow(QMainWindow):
         add_recent_project(self.settings, project.root)
         self._refresh_recent()
         self.session.goto(self._start_frame(project))
-        self.actions["suggest"].setEnabled(fn is not None)
+        self._enable_editor_actions()
         if fn is None:
             self.actions["suggest"].setToolTip("Suggest landmarks: not available in this aamcore (no pipeline.suggest_landmarks)")
         self.statusBar().showMessage(f"Opened {project.root}", 5000)
@@ -356,7 +356,7 @@ class MainWindow(QMainWindow):
         start(w, self.pool)
 
     def _on_suggest_busy(self, busy: bool) -> None:
-        self.actions["suggest"].setEnabled(not busy and self._suggest_fn is not None)
+        self._enable_editor_actions()
         if busy:
             self.progress_label.setText("Suggesting landmarks")
             self.progress.setRange(0, 0)
@@ -401,7 +401,7 @@ class MainWindow(QMainWindow):
                 self._start_thumbnails(*clip)
         self.strip.show_frame(key.index)
         n = self.project.clip(key.subject, key.clip).n_frames
-        self.frame_status.setText(f"{key.subject}/{key.clip}  {key.index + 1}/{n}")
+        self.frame_status.setText(f"{key.subject}  {key.clip}:{key.index}  of {n} frames")
         set_last_frame(self.settings, self.project.root, key)
 
     def _start_thumbnails(self, subject, clip) -> None:
@@ -462,6 +462,7 @@ class MainWindow(QMainWindow):
         if self.step_list.currentRow() != i:
             self.step_list.setCurrentRow(i)
         self.strip_dock.setVisible(self.steps[i].uses_frame_strip and self.project is not None)
+        self._enable_editor_actions()
         self.steps[i].activated()
 
     def current_step(self):
@@ -478,19 +479,29 @@ class MainWindow(QMainWindow):
     def show_error(self, error) -> None:
         show_error(self, error)
 
-    def _set_project_ui(self, on: bool) -> None:
-        self.pages.setCurrentIndex(1 if on else 0)
+    def _enable_editor_actions(self) -> None:
+        """Editor keys act only with a project open and a step that uses them (no hidden edits)."""
+        step = self.current_step()
+        on = self.project is not None and step is not None and step.uses_editor_keys
         for a in self.actions.values():
             a.setEnabled(on)
+        if on:
+            self.actions["undo"].setEnabled(self.undo_stack.canUndo())
+            self.actions["redo"].setEnabled(self.undo_stack.canRedo())
+            self.actions["suggest"].setEnabled(self._suggest_fn is not None and not self.session.busy_suggesting)
+
+    def _set_project_ui(self, on: bool) -> None:
+        self.pages.setCurrentIndex(1 if on else 0)
         for a in self.step_actions:
             a.setEnabled(on)
         self.act_close.setEnabled(on)
         self.side_dock.setVisible(on)
         self.strip_dock.setVisible(on)
+        self.toolbar.setVisible(on)  # the welcome page has its own buttons
         if on:
-            self.actions["undo"].setEnabled(self.undo_stack.canUndo())
-            self.actions["redo"].setEnabled(self.undo_stack.canRedo())
             self.show_step(max(self.steps_stack.currentIndex(), 0))
+        else:
+            self._enable_editor_actions()
 
     def _refresh_recent(self) -> None:
         items = recent_projects(self.settings)

@@ -52,6 +52,8 @@ class WelcomePage(QWidget):
     def set_recent(self, folders) -> None:
         self.recent.clear()
         self.recent.addItems([str(f) for f in folders])
+        rows = sum(self.recent.sizeHintForRow(i) for i in range(self.recent.count()))
+        self.recent.setFixedHeight(min(rows + 2 * self.recent.frameWidth() + 4, 220))
         empty = not folders
         self.recent_title.setText("No recent projects" if empty else "Recent projects")
         self.recent.setVisible(not empty)

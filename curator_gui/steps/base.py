@@ -36,6 +36,8 @@ class StepWidget(QWidget):
     summary = ""
     #: Whether the frame strip (bottom dock) is useful in this step.
     uses_frame_strip = True
+    #: Whether the editor's key bindings (frames, edits, undo...) act in this step.
+    uses_editor_keys = False
 
     def __init__(self, window, parent=None):
         super().__init__(parent)

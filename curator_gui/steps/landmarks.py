@@ -24,6 +24,7 @@ class LandmarksStep(StepWidget):
     key = "landmarks"
     title = "Landmarks"
     summary = "Place the 68 iBUG points on the training frames of each subject."
+    uses_editor_keys = True
 
     def __init__(self, window, parent=None):
         super().__init__(window, parent)
@@ -83,7 +84,8 @@ class LandmarksStep(StepWidget):
             return
         k = s.key
         n = s.project.clip(k.subject, k.clip).n_frames
-        self.frame_label.setText(f"{k.subject} / {k.clip}   frame {k.index} of {n - 1}")
+        # 0-based like the CLI's CLIP:INDEX frame ids.
+        self.frame_label.setText(f"{k.subject} / {k.clip}:{k.index}   (frames 0-{n - 1})")
         text, bg, fg = _PILLS[s.doc.kind]
         self.pill.setText(text)
         self.pill.setStyleSheet(

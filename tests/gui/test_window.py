@@ -253,7 +253,9 @@ def test_steps_are_a_stack_with_placeholders(window, qtbot):
     window.step_list.setCurrentRow(3)
     assert window.current_step().key == "train"
     assert not window.strip_dock.isVisible()
+    assert not window.actions["next_frame"].isEnabled()  # no hidden edits from another step
     window.show_step(0)
+    assert window.actions["next_frame"].isEnabled()
     assert window.current_step().key == "landmarks" and window.strip_dock.isVisible()
 
 
