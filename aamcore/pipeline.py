@@ -297,3 +297,303 @@ def cli_build(project, args):
         print(f"built {subject}: modes {aam.n_modes} in {dt:.1f} s", file=sys.stderr)
         out[subject] = {"annotated_frames": aam.n_train, "modes": aam.n_modes, "seconds": round(dt, 2)}
     return {"subjects": out}
+
+
+# ---------------------------------------------------------------------------- correspondence
+from dataclasses import dataclass  # noqa: E402 - grouped with the section that uses it
+
+
+@dataclass
+class ExpressionData:
+    """A subject's training frames and their expressions (METHOD §4).
+
+    Attributes
+    ----------
+    frame_ids : list of (clip, index)
+        Frames of the training clips that have landmarks (annotated or tracked).
+    points : (N, 68, 2) ndarray
+    distances : (N, 6) ndarray
+        The distance vector of each frame.
+    reference : (clip, index)
+        The reference frame used (the chosen one, else the suggestion).
+    dbar : (N, 6) ndarray
+        Distances normalised by the reference frame's (Eq. 8).
+    images : (N, 64, 64) ndarray
+        Expression Images in [0, 1].
+    """
+
+    frame_ids: list
+    points: np.ndarray
+    distances: np.ndarray
+    reference: tuple
+    dbar: np.ndarray
+    images: np.ndarray
+
+    def row(self, frame_id) -> int:
+        """Row of a frame id (AamError if the frame is not among them)."""
+        try:
+            return self.frame_ids.index((frame_id[0], int(frame_id[1])))
+        except ValueError:
+            raise AamError(f"frame {frame_id[0]}:{frame_id[1]} is not a training frame with landmarks") from None
+
+
+def training_landmarks(project, subject):
+    """Landmarks of every frame of a subject's training clips that has them.
+
+    Returns
+    -------
+    frame_ids : list of (clip, index)
+    points : (N, 68, 2) ndarray
+    """
+    ids, pts = [], []
+    for clip in project.training_clips(subject):
+        p, kind = frame_landmarks(project, subject, clip)
+        ok = np.flatnonzero(kind != "")
+        ids += [(clip, int(i)) for i in ok]
+        pts.append(p[ok])
+    if not ids:
+        raise ProjectError(f"{project.root}: subject {subject!r} has no annotated frame; annotate some first")
+    return ids, np.concatenate(pts)
+
+
+def suggest_reference(project, subject):
+    """The suggested reference frame ``(clip, index)``: the widest inner-lip opening."""
+    from .expression import suggest_reference as widest
+
+    ids, pts = training_landmarks(project, subject)
+    return ids[widest(pts)]
+
+
+def expression_data(project, subject, size: int = 64) -> ExpressionData:
+    """Distance vectors, normalised distances and Expression Images of a subject's training frames."""
+    from .expression import distance_vector, expression_image, normalised_distances
+
+    ids, pts = training_landmarks(project, subject)
+    d = distance_vector(pts)
+    ref = project.reference_frame(subject)
+    if ref is None or ref not in ids:
+        ref = suggest_reference(project, subject)
+    dbar = normalised_distances(d, d[ids.index(ref)])
+    return ExpressionData(ids, pts, d, ref, dbar, expression_image(dbar, size=size))
+
+
+@dataclass
+class SsimMatrix:
+    """SSIM of every source training frame's EI against every target's."""
+
+    matrix: np.ndarray
+    source_ids: list
+    target_ids: list
+
+
+def _ids_to_arrays(ids):
+    return np.array([c for c, _ in ids], dtype=str), np.array([i for _, i in ids], dtype=np.int64)
+
+
+def _ids_from_arrays(clips, idx):
+    return [(str(c), int(i)) for c, i in zip(clips, idx)]
+
+
+def compute_ssim(project, progress=None, *, source=None, target=None) -> SsimMatrix:
+    """The SSIM matrix of source x target training EIs, cached in the project.
+
+    The cache is keyed by a digest of both subjects' EIs, so it is recomputed
+    only when landmarks or reference frames change.
+    """
+    from .atomic import atomic_save_npz
+    from .ssim import ssim_matrix
+
+    source = source or expression_data(project, project.source)
+    target = target or expression_data(project, project.target)
+    key = hashlib.sha256(source.images.tobytes() + target.images.tobytes()).hexdigest()
+    path = project.ssim_path()
+    if path.exists():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if str(z["key"]) == key:
+                    return SsimMatrix(
+                        z["matrix"],
+                        _ids_from_arrays(z["source_clips"], z["source_index"]),
+                        _ids_from_arrays(z["target_clips"], z["target_index"]),
+                    )
+        except (OSError, KeyError, ValueError):
+            pass  # a stale or damaged cache is simply recomputed
+    S = ssim_matrix(source.images, target.images, data_range=1.0, progress=progress)
+    sc, si = _ids_to_arrays(source.frame_ids)
+    tc, ti = _ids_to_arrays(target.frame_ids)
+    atomic_save_npz(path, key=np.array(key), matrix=S, source_clips=sc, source_index=si, target_clips=tc, target_index=ti)
+    return SsimMatrix(S, source.frame_ids, target.frame_ids)
+
+
+@dataclass
+class Candidates:
+    """Candidate target frames per source frame (SD >= delta), best first."""
+
+    delta: float
+    top_k: int
+    source_ids: list
+    target_ids: list
+    indices: np.ndarray  # (N, K) target rows, -1 = none
+    scores: np.ndarray  # (N, K)
+    counts: np.ndarray  # (N,)
+
+
+def candidates(project, delta=None, top_k: int = 5, progress=None, ssim: SsimMatrix | None = None) -> Candidates:
+    """Candidates of every source training frame (delta from the data when None)."""
+    from .correspondence import candidates as ranked
+    from .correspondence import default_delta
+
+    ssim = ssim or compute_ssim(project, progress)
+    if delta is None:
+        delta = default_delta(ssim.matrix, top_k)
+    idx, sc, counts = ranked(ssim.matrix, float(delta), top_k)
+    return Candidates(float(delta), int(top_k), ssim.source_ids, ssim.target_ids, idx, sc, counts)
+
+
+def load_pairs(project):
+    """The accepted pairs of the project (an empty PairSet if none yet)."""
+    import json
+
+    from .correspondence import PairSet
+    from .errors import FileFormatError
+
+    path = project.pairs_path()
+    if not path.exists():
+        return PairSet()
+    try:
+        return PairSet.from_json(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise FileFormatError(path, f"not a readable pairs file ({e})") from None
+    except AamError as e:
+        raise FileFormatError(path, str(e)) from None
+
+
+def save_pairs(project, pairs) -> None:
+    """Store the accepted pairs (atomically)."""
+    from .atomic import atomic_write_json
+
+    atomic_write_json(project.pairs_path(), pairs.to_json())
+
+
+def auto_accept(project, max_pairs: int = 100, progress=None, replace: bool = True):
+    """The automatic mode: accept up to ``max_pairs`` pairs covering the source's expressions.
+
+    With ``replace`` (default) earlier automatic pairs are dropped first;
+    pairs a person accepted are kept and their source frames are not re-paired.
+    """
+    from .correspondence import auto_pairs
+
+    source = expression_data(project, project.source)
+    target = expression_data(project, project.target)
+    ssim = compute_ssim(project, progress, source=source, target=target)
+    pairs = load_pairs(project)
+    if replace:
+        for p in [p for p in pairs if p.how == "auto"]:
+            pairs.reject(p.source)
+    manual = {p.source for p in pairs}
+    rows = [k for k, fid in enumerate(ssim.source_ids) if fid not in manual]
+    chosen = auto_pairs(
+        ssim.matrix[rows], source.dbar[rows], max_pairs=max_pairs,
+        source_ids=[ssim.source_ids[k] for k in rows],
+    )
+    for r, j in chosen:
+        i = rows[r]
+        pairs.accept(ssim.source_ids[i], ssim.target_ids[j], ssim=float(ssim.matrix[i, j]), how="auto")
+    save_pairs(project, pairs)
+    return pairs
+
+
+def parse_pair(text: str):
+    """Parse ``SRC_CLIP:I=TGT_CLIP:J`` into two frame ids."""
+    from .project import parse_frame_id
+
+    left, sep, right = str(text).partition("=")
+    if not sep:
+        raise AamError(f"pair {text!r}: expected SRC_CLIP:I=TGT_CLIP:J, e.g. pripzn:12=priazn:30")
+    return parse_frame_id(left), parse_frame_id(right)
+
+
+def _quantiles(x) -> dict:
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {}
+    q = np.percentile(x, [5, 25, 50, 75, 95])
+    return {"min": float(x.min()), "p5": q[0], "p25": q[1], "median": q[2], "p75": q[3], "p95": q[4], "max": float(x.max())}
+
+
+def cli_reference(project, args):
+    import sys
+
+    from .project import format_frame_id, parse_frame_id
+
+    if args.frame:
+        fid = parse_frame_id(args.frame)
+        project.clip(args.subject, fid[0])
+        how = "set"
+    else:
+        fid = suggest_reference(project, args.subject)
+        how = "suggested"
+    project.set_reference_frame(args.subject, fid)
+    data = expression_data(project, args.subject)
+    d = data.distances[data.row(fid)] if fid in data.frame_ids else None
+    print(f"{args.subject}: reference frame {format_frame_id(fid)} ({how})", file=sys.stderr)
+    return {"subject": args.subject, "frame": format_frame_id(fid), "how": how,
+            "distances": None if d is None else [float(v) for v in d]}
+
+
+def cli_candidates(project, args):
+    import sys
+
+    from .progress import ProgressBar
+    from .project import format_frame_id
+
+    c = candidates(project, args.delta, args.top, ProgressBar("SSIM of expression images"))
+    S = compute_ssim(project).matrix
+    best = np.sort(np.where(np.isnan(S), -np.inf, S), axis=1)[:, ::-1]
+    k = min(args.top, S.shape[1])
+    print(
+        f"{len(c.source_ids)} source x {len(c.target_ids)} target frames; delta {c.delta:.4f}; "
+        f"median {np.median(c.counts):.0f} candidates per source frame",
+        file=sys.stderr,
+    )
+    rows = []
+    for i, fid in enumerate(c.source_ids):
+        ok = c.indices[i] >= 0
+        rows.append({
+            "source": format_frame_id(fid),
+            "count": int(c.counts[i]),
+            "candidates": [{"target": format_frame_id(c.target_ids[j]), "ssim": float(s)}
+                           for j, s in zip(c.indices[i][ok], c.scores[i][ok])],
+        })
+    return {
+        "delta": c.delta, "top": c.top_k, "source_frames": len(c.source_ids), "target_frames": len(c.target_ids),
+        "median_count": float(np.median(c.counts)),
+        "ssim": {"all": _quantiles(S), "best": _quantiles(best[:, 0]), "kth_best": _quantiles(best[:, k - 1])},
+        "frames": rows,
+    }
+
+
+def cli_accept(project, args):
+    import sys
+
+    if args.auto:
+        pairs = auto_accept(project, max_pairs=args.max)
+        n_auto = sum(p.how == "auto" for p in pairs)
+        print(f"accepted {n_auto} automatic pairs ({len(pairs)} in all)", file=sys.stderr)
+    else:
+        parsed = [parse_pair(t) for t in args.pair]
+        source = expression_data(project, project.source)
+        target = expression_data(project, project.target)
+        ssim = compute_ssim(project, source=source, target=target)
+        pairs = load_pairs(project)
+        for s, t in parsed:  # check everything before changing anything
+            project.clip(project.source, s[0]), project.clip(project.target, t[0])
+            source.row(s), target.row(t)
+        for s, t in parsed:
+            pairs.accept(s, t, ssim=float(ssim.matrix[source.row(s), target.row(t)]), how="manual")
+        save_pairs(project, pairs)
+        print(f"accepted {len(parsed)} pairs ({len(pairs)} in all)", file=sys.stderr)
+    targets = {p.target for p in pairs}
+    return {"pairs": len(pairs), "distinct_target_frames": len(targets),
+            "auto": sum(p.how == "auto" for p in pairs), "manual": sum(p.how == "manual" for p in pairs)}
