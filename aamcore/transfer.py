@@ -1,0 +1,470 @@
+"""Facial performance transfer: map, synthesise, composite (METHOD.md §6; paper §3.1).
+
+For every source frame, its parameters ``(u1, l1, t1)`` and its lower-face scale are mapped
+to the target's ``(u2, l2, t2)`` by three regressors, and the target face is rebuilt in a
+*target scene* (a target clip frame or a still whose head pose is kept):
+
+1. the upper face ``mean_u + B_u u2`` is placed with the scene's upper-face similarity;
+2. the lower face ``mean_l + B_l l2`` is scaled to ``s_u^scene * rbar_t * f`` (see
+   :func:`lower_factor`), then rotated and translated (unit scale) so that its three shared
+   points (31, 33, 35) best fit the placed upper face's;
+3. the 68-point shape is the upper points plus the lower points not shared;
+4. the texture ``mean_t + B_t t2`` is warped from the reference frame onto that shape in the
+   scene frame and blended in through the face mask, eroded and blurred by a Gaussian so the
+   seam is invisible and every pixel outside the mask is the scene's own.
+
+:class:`Transfer` does the per-model work once; :func:`transfer_frames` streams a clip of any
+length.  docs/TRANSFER.md gives the formulas and the choices made.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import AamError, ModelError
+from .markup import IBUG68
+from .model import AAM, FrameParams
+from .shape import apply_similarity, rotation
+
+__all__ = [
+    "MAP_KEYS", "TransferResult", "Transfer", "lower_ratio", "lower_ratios", "lower_factor",
+    "rigid_align", "composite", "fit_maps", "mean_maps", "FrameProjector", "project_frames", "hold_last",
+    "transfer_frames",
+]
+
+#: Keys of the regressor dict: upper shape, lower shape, texture.
+MAP_KEYS = ("u", "l", "t")
+
+#: Default range the source's lower-face factor is clipped to: a diverged fit must not
+#: blow the jaw up (speech stays well inside it: GRID s1 spans about 0.93-1.12).
+FACTOR_RANGE = (0.75, 1.33)
+
+
+class TransferError(AamError):
+    """Transfer inputs that do not fit together (wrong sizes, NaN parameters...)."""
+
+
+# --------------------------------------------------------------------------- lower-face scale
+def lower_ratio(sim_upper, sim_lower) -> float:
+    """Lower-face scale relative to the upper face of one frame: ``s_lower / s_upper``.
+
+    The scales come from each subset's global similarity ``(scale, rotation, tx, ty)``.  The
+    upper face is nearly rigid, so dividing by its scale removes the head's distance to the
+    camera and leaves the elongation of the lower face (jaw drop, lip motion).
+    """
+    return float(sim_lower[0]) / float(sim_upper[0])
+
+
+def lower_ratios(aam: AAM, shapes) -> np.ndarray:
+    """:func:`lower_ratio` of each of ``(N, 68, 2)`` landmark sets under ``aam``'s models.
+
+    The mean over a subject's training frames is the ``rbar`` :class:`Transfer` needs.
+    """
+    shapes = np.asarray(shapes, dtype=np.float64).reshape(-1, IBUG68.n_points, 2)
+    out = np.empty(len(shapes))
+    for i, s in enumerate(shapes):  # 2 Procrustes fits per frame, no pixels involved
+        _, su = aam.upper.project(s[aam.upper_index])
+        _, sl = aam.lower.project(s[aam.lower_index])
+        out[i] = lower_ratio(su, sl)
+    return out
+
+
+def lower_factor(params: FrameParams, source_ratio_mean: float, limits=FACTOR_RANGE) -> float:
+    """The source's lower-face scale factor relative to its model.
+
+    ``f = (s_lower / s_upper) / rbar_s``, where ``rbar_s`` is the mean ratio over the
+    source's training frames: 1 for a typical frame, above 1 when speech elongates the lower
+    face.  Clipped to ``limits`` (None: not clipped).
+    """
+    f = lower_ratio(params.sim_upper, params.sim_lower) / float(source_ratio_mean)
+    if limits is not None:
+        f = float(np.clip(f, *limits))
+    return f
+
+
+def rigid_align(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Least-squares rotation + translation (unit scale) mapping ``source`` onto ``target``.
+
+    Returns ``(1, rotation, tx, ty)``, a similarity for :func:`aamcore.shape.apply_similarity`.
+    """
+    mu_s, mu_t = source.mean(0), target.mean(0)
+    a, b = source - mu_s, target - mu_t
+    # Complex form: the best rotation is the argument of sum(conj(a) b) (Kabsch in 2-D).
+    z = np.vdot(a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1])
+    ang = float(np.angle(z))
+    t = mu_t - rotation(ang) @ mu_s
+    return np.array([1.0, ang, t[0], t[1]])
+
+
+# --------------------------------------------------------------------------- compositing
+def composite(scene: np.ndarray, synth: np.ndarray, coverage: np.ndarray, sigma: float,
+              truncate: float = 2.5):
+    """Blend a synthesised face into a scene through its eroded, Gaussian-blurred mask.
+
+    The mask is eroded by ``r = ceil(truncate * sigma)`` pixels (square element) and blurred
+    by a Gaussian of ``sigma`` truncated at the same radius, so the blurred alpha is exactly 0
+    on and outside the face outline: the output equals the scene there, bit for bit, and the
+    synthetic pixels fade in over about ``2 r`` pixels inside the outline.
+
+    Parameters
+    ----------
+    scene : (H, W, 3) uint8 ndarray
+    synth : (H, W, 3) float ndarray
+        Synthesised face (any values; clipped to 0-255), meaningful where ``coverage``.
+    coverage : (H, W) bool ndarray
+        Pixels the face covers.
+    sigma : float
+        Blur in pixels.
+
+    Returns
+    -------
+    image : (H, W, 3) uint8 ndarray
+    alpha : (H, W) float32 ndarray in [0, 1]
+    """
+    H, W = coverage.shape
+    alpha = np.zeros((H, W), np.float32)
+    out = scene.copy()
+    ys, xs = np.nonzero(coverage.any(1))[0], np.nonzero(coverage.any(0))[0]
+    if len(ys) == 0:
+        return out, alpha
+    y0, y1, x0, x1 = ys[0], ys[-1] + 1, xs[0], xs[-1] + 1
+    r = max(int(np.ceil(truncate * sigma)), 1)
+    k = 2 * r + 1
+    m = coverage[y0:y1, x0:x1].astype(np.float32)
+    # Pad so the blur near the crop's edge sees zeros, not reflected mask.
+    m = np.pad(m, r)
+    m = cv2.erode(m, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    a = cv2.GaussianBlur(m, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)[r:-r, r:-r]
+    # Round-off of the blur can leave ~1e-8 where the kernel ends; zero is zero.
+    a[a < 1e-6] = 0
+    a = np.minimum(a, 1.0)
+    alpha[y0:y1, x0:x1] = a
+    sc = scene[y0:y1, x0:x1].astype(np.float32)
+    sy = np.clip(synth[y0:y1, x0:x1], 0, 255).astype(np.float32)
+    blend = sc + a[..., None] * (sy - sc)
+    out[y0:y1, x0:x1] = np.clip(np.rint(blend), 0, 255).astype(np.uint8)
+    return out, alpha
+
+
+# --------------------------------------------------------------------------- the transfer
+@dataclass
+class TransferResult:
+    """One transferred frame.
+
+    Attributes
+    ----------
+    image : (H, W, 3) uint8 ndarray
+        The scene frame with the synthesised face composited in.
+    points : (68, 2) ndarray
+        The synthesised shape in the scene frame.
+    mask : (H, W) float32 ndarray
+        The blending alpha (0 outside the face, 1 in its interior).
+    upper, lower : (37, 2), (34, 2) ndarray
+        The placed upper and lower faces (``lower`` after the rigid fit on the shared points).
+    join_residual : float
+        RMS distance (pixels) between the two halves' shared points after the rigid fit.
+    lower_factor : float
+        The source's lower-face scale factor used.
+    """
+
+    image: np.ndarray
+    points: np.ndarray
+    mask: np.ndarray
+    upper: np.ndarray
+    lower: np.ndarray
+    join_residual: float
+    lower_factor: float
+
+
+class Transfer:
+    """A prepared source -> target transfer.
+
+    Parameters
+    ----------
+    source_aam, target_aam : AAM
+    maps : dict
+        ``{"u": reg, "l": reg, "t": reg}``; each has ``predict(X (K, a)) -> (K, b)`` mapping
+        source to target parameters (:mod:`aamcore.mapping` regressors).
+    source_lower_ratio_mean, target_lower_ratio_mean : float
+        Mean of ``s_lower / s_upper`` over each subject's training frames
+        (:func:`lower_ratios`).
+    blur : float
+        Gaussian sigma of the mask, as a fraction of the synthesised face's outer-eye-corner
+        distance (so the seam scales with the face).
+    truncate : float
+        Blur kernel radius and mask erosion, in sigmas.
+    clip_std : float or None
+        Mapped shape parameters are clipped to ``±clip_std`` standard deviations of the
+        target's modes (a regressor extrapolating far must not tear the face); None: off.
+    factor_range : (float, float) or None
+        Limits of the source's lower-face factor (see :func:`lower_factor`).
+    """
+
+    def __init__(self, source_aam: AAM, target_aam: AAM, maps: dict, source_lower_ratio_mean: float,
+                 target_lower_ratio_mean: float, *, blur: float = 0.05, truncate: float = 2.5,
+                 clip_std: float | None = 3.0, factor_range=FACTOR_RANGE):
+        missing = [k for k in MAP_KEYS if k not in maps]
+        if missing:
+            raise TransferError(f"transfer needs mappings for {', '.join(MAP_KEYS)}; missing {', '.join(missing)}")
+        for name, v in (("source", source_lower_ratio_mean), ("target", target_lower_ratio_mean)):
+            if not (np.isfinite(v) and v > 0):
+                raise TransferError(f"{name} mean lower/upper scale ratio must be a positive number, got {v}")
+        self.source, self.target = source_aam, target_aam
+        self.maps = dict(maps)
+        self.source_ratio = float(source_lower_ratio_mean)
+        self.target_ratio = float(target_lower_ratio_mean)
+        self.blur, self.truncate = float(blur), float(truncate)
+        self.clip_std = clip_std
+        self.factor_range = factor_range
+
+        # Where the shared points sit in each subset, and which lower points fill the
+        # 68-point shape (the shared ones come from the upper face, step 3).
+        up, lo = np.asarray(target_aam.upper_index), np.asarray(target_aam.lower_index)
+        shared = IBUG68.shared
+        self._up_index, self._lo_index = up, lo
+        self._up_shared = np.array([int(np.flatnonzero(up == i)[0]) for i in shared])
+        self._lo_shared = np.array([int(np.flatnonzero(lo == i)[0]) for i in shared])
+        only = ~np.isin(lo, shared)
+        self._lo_only, self._lo_only_index = np.flatnonzero(only), lo[only]
+        if len(np.union1d(up, lo)) != IBUG68.n_points:
+            raise ModelError("the target model's upper and lower faces do not cover all 68 points")
+        self._check_dims()
+        # float32 copies of the texture model: the instance is one (k, D) product per frame,
+        # 8x faster than float64 and exact to far below one grey level.
+        tex = target_aam.texture
+        self._tex_mean = tex.mean.astype(np.float32)
+        self._tex_basis = np.ascontiguousarray(tex.components, dtype=np.float32)
+        self._tex_channels = tex.n_channels
+
+    def _check_dims(self):
+        want = {"u": (self.source.upper.n_modes, self.target.upper.n_modes),
+                "l": (self.source.lower.n_modes, self.target.lower.n_modes),
+                "t": (self.source.texture.n_modes, self.target.texture.n_modes)}
+        for k, (a, b) in want.items():
+            reg = self.maps[k]
+            n_in, n_out = getattr(reg, "n_in", None), getattr(reg, "n_out", None)
+            if n_in is not None and (n_in, n_out) != (a, b):
+                raise TransferError(f"the {k!r} mapping takes {n_in} -> {n_out} parameters, "
+                                    f"the models have {a} -> {b}; retrain the mappings")
+
+    # ------------------------------------------------------------------ parameters
+    def map(self, params: FrameParams):
+        """Target parameters of a source frame: ``(u2, l2, t2, lower factor)``."""
+        u2 = self._predict("u", params.u)
+        l2 = self._predict("l", params.l)
+        t2 = self._predict("t", params.t)
+        if self.clip_std is not None:
+            u2 = self.target.upper.clipped(u2, self.clip_std)
+            l2 = self.target.lower.clipped(l2, self.clip_std)
+        f = lower_factor(params, self.source_ratio, self.factor_range)
+        return u2, l2, t2, f
+
+    def _predict(self, key, x):
+        x = np.asarray(x, dtype=np.float64)
+        if not np.isfinite(x).all():
+            raise TransferError(f"source {key!r} parameters have NaN or infinite values")
+        return np.asarray(self.maps[key].predict(x[None]), dtype=np.float64)[0]
+
+    # ------------------------------------------------------------------ shape
+    def shape(self, u1, l1, lower_factor: float, scene_sim_upper) -> np.ndarray:
+        """The synthesised 68-point shape of source parameters, placed in the scene.
+
+        Parameters
+        ----------
+        u1, l1 : (a,) ndarray
+            Source upper and lower shape parameters (mapped here by ``maps["u"]``, ``["l"]``).
+        lower_factor : float
+            The source's lower-face factor (:func:`lower_factor`).
+        scene_sim_upper : (4,) array
+            The scene's upper-face similarity under the target's upper model.
+
+        Returns
+        -------
+        (68, 2) ndarray
+        """
+        u2, l2 = self._predict("u", u1), self._predict("l", l1)
+        if self.clip_std is not None:
+            u2 = self.target.upper.clipped(u2, self.clip_std)
+            l2 = self.target.lower.clipped(l2, self.clip_std)
+        return self.assemble(u2, l2, lower_factor, scene_sim_upper)[0]
+
+    def assemble(self, u2, l2, lower_factor: float, scene_sim_upper):
+        """Steps 1-3 from target parameters: ``(shape (68, 2), upper (37, 2), lower (34, 2), residual)``."""
+        sim = np.asarray(scene_sim_upper, dtype=np.float64)
+        upper = self.target.upper.instance(u2, sim)
+        # Lower face at the scene's scale times the target's typical lower/upper ratio times
+        # the source's factor; rotation and position come from the shared points alone.
+        scale = sim[0] * self.target_ratio * float(lower_factor)
+        lower = self.target.lower.instance(l2) * scale
+        rigid = rigid_align(lower[self._lo_shared], upper[self._up_shared])
+        lower = apply_similarity(lower, rigid)
+        resid = float(np.sqrt(((lower[self._lo_shared] - upper[self._up_shared]) ** 2).sum(1).mean()))
+        pts = np.empty((IBUG68.n_points, 2))
+        pts[self._up_index] = upper
+        pts[self._lo_only_index] = lower[self._lo_only]
+        return pts, upper, lower, resid
+
+    def scene_similarity(self, scene_points) -> np.ndarray:
+        """The scene's upper-face similarity: its landmarks projected on the target's upper model."""
+        pts = np.asarray(scene_points, dtype=np.float64)
+        if pts.shape != (IBUG68.n_points, 2) or not np.isfinite(pts).all():
+            raise TransferError(f"scene landmarks must be a finite (68, 2) array, got {pts.shape}")
+        return self.target.upper.project(pts[self._up_index])[1]
+
+    # ------------------------------------------------------------------ pixels
+    def synthesise(self, t2, points, image_size):
+        """Step 4a: texture ``t2`` warped onto ``points`` -> ``(float (H, W, 3), coverage (H, W))``."""
+        t2 = np.asarray(t2, dtype=np.float32)
+        tex = self._tex_mean + t2 @ self._tex_basis[: len(t2)]
+        tex = tex.reshape(-1, self._tex_channels)
+        return self.target.reference.warp_to_image(tex, points, image_size)
+
+    def sigma(self, points) -> float:
+        """Blur sigma (pixels) for a face of landmarks ``points``."""
+        iod = float(np.linalg.norm(points[36] - points[45]))
+        return max(self.blur * iod, 0.5)
+
+    def frame(self, params: FrameParams, scene_image: np.ndarray, scene_points=None,
+              scene_sim_upper=None) -> TransferResult:
+        """Transfer one source frame onto one scene frame.
+
+        Parameters
+        ----------
+        params : FrameParams
+            The source frame's parameters (``source_aam.project_frame`` or a fit).
+        scene_image : (H, W, 3) uint8 ndarray
+        scene_points : (68, 2) ndarray
+            The scene frame's landmarks (annotation or track).
+        scene_sim_upper : (4,) array, optional
+            The scene's upper-face similarity, when already known (a still): then
+            ``scene_points`` is not needed.
+
+        Returns
+        -------
+        TransferResult
+        """
+        scene_image = np.asarray(scene_image)
+        if scene_image.ndim != 3 or scene_image.shape[2] != 3 or scene_image.dtype != np.uint8:
+            raise TransferError(f"scene image must be (H, W, 3) uint8 RGB, got {scene_image.shape} {scene_image.dtype}")
+        sim = self.scene_similarity(scene_points) if scene_sim_upper is None else np.asarray(scene_sim_upper, float)
+        u2, l2, t2, f = self.map(params)
+        pts, upper, lower, resid = self.assemble(u2, l2, f, sim)
+        synth, cover = self.synthesise(t2, pts, scene_image.shape[:2])
+        image, alpha = composite(scene_image, synth, cover, self.sigma(pts), self.truncate)
+        return TransferResult(image=image, points=pts, mask=alpha, upper=upper, lower=lower,
+                              join_residual=resid, lower_factor=f)
+
+
+# --------------------------------------------------------------------------- mappings
+def fit_maps(method: str, source_params, target_params, groups=None, **options) -> dict:
+    """Fit the three regressors ``{"u", "l", "t"}`` on paired frames' parameters.
+
+    Parameters
+    ----------
+    method : str
+        An :mod:`aamcore.mapping` method (``gp`` falls back to ``sparse`` for texture, as
+        :func:`aamcore.mapping.resolve_method` decides).
+    source_params, target_params : sequence of FrameParams
+        The pairs, row by row.
+    groups : array, optional
+        Passed to ``fit`` (cross-validation groups, e.g. the target frame of each pair).
+    """
+    from .mapping import make_regressor, resolve_method
+
+    if len(source_params) != len(target_params):
+        raise TransferError(f"{len(source_params)} source but {len(target_params)} target frames in the pairs")
+    parts = {"u": "upper", "l": "lower", "t": "texture"}
+    maps = {}
+    for k in MAP_KEYS:
+        X = np.stack([getattr(p, k) for p in source_params])
+        Y = np.stack([getattr(p, k) for p in target_params])
+        reg = make_regressor(resolve_method(method, parts[k]), **options)
+        maps[k] = reg.fit(X, Y, groups) if groups is not None else reg.fit(X, Y)
+    return maps
+
+
+def mean_maps(source_params, target_params) -> dict:
+    """The mean predictor (METHOD §7): every frame maps to the target's mean over the pairs.
+
+    Only the lower-face scale of the source then moves the result.
+    """
+    return fit_maps("mean", source_params, target_params)
+
+
+# --------------------------------------------------------------------------- streaming
+class FrameProjector:
+    """``AAM.project_frame`` with the texture projection in float32, for streaming a clip.
+
+    Same parameters as :meth:`aamcore.model.AAM.project_frame` (texture parameters to
+    ~1e-4 of a grey level), at a fraction of its cost per frame.
+    """
+
+    def __init__(self, aam: AAM):
+        self.aam = aam
+        self._mean = aam.texture.mean.astype(np.float32)
+        self._basis = np.ascontiguousarray(aam.texture.components, dtype=np.float32)
+
+    def __call__(self, image: np.ndarray, points) -> FrameParams:
+        aam = self.aam
+        points = np.asarray(points, dtype=np.float64)
+        if points.shape != (IBUG68.n_points, 2) or not np.isfinite(points).all():
+            raise TransferError(f"source landmarks must be a finite (68, 2) array, got {points.shape}")
+        p, sf = aam.full.project(points)
+        u, su = aam.upper.project(points[aam.upper_index])
+        lo, sl = aam.lower.project(points[aam.lower_index])
+        tex = aam.reference.warp_to_reference(image, points).reshape(-1)
+        t = (self._basis @ (tex - self._mean)).astype(np.float64)
+        return FrameParams(u=u, l=lo, t=t, p=p, sim_full=sf, sim_upper=su, sim_lower=sl)
+
+
+def project_frames(aam: AAM, frames, points):
+    """Yield each frame's :class:`FrameParams` for paired iterables of frames and landmarks."""
+    project = FrameProjector(aam)
+    for image, pts in zip(frames, points):
+        yield project(image, pts)
+
+
+def hold_last(items):
+    """Yield the items, then the last one forever (a target clip shorter than the source)."""
+    last = None
+    got = False
+    for last in items:
+        got = True
+        yield last
+    if not got:
+        raise TransferError("the target scene has no frames")
+    yield from itertools.repeat(last)
+
+
+def transfer_frames(transfer: Transfer, source_params, scene, *, hold: bool = True):
+    """Transfer a stream of source frames onto a target scene, one frame at a time.
+
+    Nothing is kept between frames, so a clip of any length runs in constant memory.
+
+    Parameters
+    ----------
+    transfer : Transfer
+    source_params : iterable of FrameParams
+        One per source frame; its length sets the output's.
+    scene : iterable of (image, points), or one (image, points) tuple
+        The target scene: a clip's frames with their landmarks (held on the last when
+        shorter than the source if ``hold``), or a single still.
+
+    Yields
+    ------
+    TransferResult
+    """
+    if isinstance(scene, tuple) and len(scene) == 2 and isinstance(scene[0], np.ndarray) and scene[0].ndim == 3:
+        scene_iter = itertools.repeat(scene)
+        still = True
+    else:
+        scene_iter = hold_last(scene) if hold else iter(scene)
+        still = False
+    # A still's similarity is the same every frame: project it once.
+    sim = transfer.scene_similarity(scene[1]) if still else None
+    for params, (image, pts) in zip(source_params, scene_iter):
+        yield transfer.frame(params, image, pts, scene_sim_upper=sim)

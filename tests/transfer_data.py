@@ -1,0 +1,123 @@
+"""Demo-project data for the transfer, dynamics and render tests (and the benchmark).
+
+Everything is built from the bundled demo project (``projects/demo``) through the
+project API: each subject's AAM from its annotated frames, every annotated frame's
+parameters (``AAM.project_frame``), and correspondence pairs made here without the
+correspondence module: each source training frame is paired with the target training
+frame whose normalised distance vector (METHOD §4, Eq. 8, each subject divided by its own
+widest-mouth frame) is nearest.  Results are cached per process.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "projects" / "demo"
+SOURCE, TARGET = "s1", "s23"
+UNSEEN = "bbaf2n"
+
+
+def available() -> bool:
+    return (DEMO / "project.json").is_file()
+
+
+SKIP_REASON = f"demo project not found at {DEMO}"
+
+
+@functools.lru_cache(maxsize=None)
+def project():
+    from aamcore.project import Project
+
+    return Project.open(DEMO)
+
+
+@functools.lru_cache(maxsize=None)
+def clip_frames(subject: str, clip: str) -> np.ndarray:
+    """All frames of a demo clip, (N, H, W, 3) uint8 (read-only)."""
+    from aamcore.video import VideoReader
+
+    with VideoReader(project().clip_path(subject, clip), cache_size=0) as r:
+        out = np.stack(list(r.iter_frames()))
+    out.setflags(write=False)
+    return out
+
+
+@dataclass
+class SubjectData:
+    """A subject's model and annotated frames."""
+
+    aam: object
+    ids: list          # (clip, index) of each annotated frame
+    points: np.ndarray  # (M, 68, 2)
+    params: list       # FrameParams of each
+    ratio_mean: float  # mean s_lower / s_upper over the annotated frames
+
+
+@functools.lru_cache(maxsize=None)
+def subject(name: str) -> SubjectData:
+    from aamcore.model import build_aam
+    from aamcore.transfer import lower_ratios
+
+    p = project()
+    ids, images, points = [], [], []
+    for clip in p.training_clips(name):
+        frames = clip_frames(name, clip)
+        for i, pts in sorted(p.annotations(name, clip).items()):
+            ids.append((clip, i))
+            images.append(frames[i])
+            points.append(pts)
+    points = np.stack(points)
+    aam = build_aam(images, points)
+    params = [aam.project_frame(im, pt) for im, pt in zip(images, points)]
+    return SubjectData(aam, ids, points, params, float(lower_ratios(aam, points).mean()))
+
+
+def normalised_distances(points: np.ndarray) -> np.ndarray:
+    """Distance vectors divided by the subject's widest-inner-mouth frame (Eq. 8)."""
+    from aamcore.expression import distance_vector
+
+    d = distance_vector(points)
+    return d / d[np.argmax(d[:, 5])]
+
+
+@functools.lru_cache(maxsize=None)
+def pairs() -> tuple:
+    """(source indices, target indices) into the subjects' annotated frames: nearest d̄."""
+    s, t = subject(SOURCE), subject(TARGET)
+    ds, dt = normalised_distances(s.points), normalised_distances(t.points)
+    dist = np.linalg.norm(ds[:, None] - dt[None], axis=2)
+    return np.arange(len(ds)), dist.argmin(1)
+
+
+@functools.lru_cache(maxsize=None)
+def maps(method: str) -> dict:
+    from aamcore.transfer import fit_maps
+
+    s, t = subject(SOURCE), subject(TARGET)
+    si, ti = pairs()
+    return fit_maps(method, [s.params[i] for i in si], [t.params[j] for j in ti], groups=ti)
+
+
+@functools.lru_cache(maxsize=None)
+def transfer(method: str = "sparse"):
+    from aamcore.transfer import Transfer
+
+    s, t = subject(SOURCE), subject(TARGET)
+    return Transfer(s.aam, t.aam, maps(method), s.ratio_mean, t.ratio_mean)
+
+
+def scene(index: int = 0, clip: str | None = None):
+    """(image, landmarks) of a target frame (first training clip by default)."""
+    p = project()
+    clip = clip or p.training_clips(TARGET)[0]
+    return clip_frames(TARGET, clip)[index], p.reference_landmarks(TARGET, clip)[index]
+
+
+def source_clip(clip: str = UNSEEN):
+    """(frames, reference landmarks) of a source clip."""
+    return clip_frames(SOURCE, clip), project().reference_landmarks(SOURCE, clip)
