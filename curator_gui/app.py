@@ -55,7 +55,9 @@ def main(argv=None) -> int:
     win.show()
     if args.project:
         win.open_project(args.project)
-    return app.exec()
+    rc = app.exec()
+    win.close()  # saves the layout and waits for background work (harmless if already closed)
+    return rc
 
 
 if __name__ == "__main__":

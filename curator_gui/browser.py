@@ -131,7 +131,19 @@ class FrameStripModel(QAbstractListModel):
 
 
 class FrameDelegate(QStyledItemDelegate):
-    """Draws a frame: thumbnail, index, and a bar in the state's colour (hollow when tracked)."""
+    """Draws a frame: thumbnail, index, and a bar in the state's colour (hollow when tracked).
+
+    Fonts and pens are made once: the strip repaints on every frame switch.
+    """
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self._font = QFont()
+        self._font.setPointSizeF(8.5)
+        self._bold = QFont(self._font)
+        self._bold.setBold(True)
+        self._tracked_pen = QPen(STATE_COLOURS[TRACKED], 1.5, Qt.PenStyle.DashLine)
+        self._current_pen = QPen(QColor(255, 214, 10), 2)
 
     def sizeHint(self, option, index) -> QSize:
         return QSize(THUMB_W + 8, THUMB_H + 24)
@@ -153,17 +165,14 @@ class FrameDelegate(QStyledItemDelegate):
         if state == ANNOTATED:
             painter.fillRect(bar, colour)
         elif state == TRACKED:
-            painter.setPen(QPen(colour, 1.5, Qt.PenStyle.DashLine))
+            painter.setPen(self._tracked_pen)
             painter.drawRect(bar.adjusted(0, 0, -1, -1))
         painter.setPen(QColor(235, 235, 240) if current else QColor(180, 180, 186))
-        f = QFont(painter.font())
-        f.setPointSizeF(8.5)
-        f.setBold(current)
-        painter.setFont(f)
+        painter.setFont(self._bold if current else self._font)
         text_rect = QRect(r.x(), bar.bottom() + 1, r.width(), r.bottom() - bar.bottom())
         painter.drawText(text_rect, Qt.AlignmentFlag.AlignCenter, index.data(Qt.ItemDataRole.DisplayRole))
         if current:
-            painter.setPen(QPen(QColor(255, 214, 10), 2))
+            painter.setPen(self._current_pen)
             painter.drawRect(r.adjusted(1, 1, -1, -1))
         painter.restore()
 

@@ -7,6 +7,7 @@ that they never touch the user's own settings.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from pathlib import Path
@@ -51,6 +52,7 @@ def add_recent_project(settings: QSettings, folder) -> list:
     return items
 
 
+@functools.lru_cache(maxsize=64)
 def _project_key(folder) -> str:
     return hashlib.sha1(str(Path(folder).resolve()).encode()).hexdigest()[:12]
 

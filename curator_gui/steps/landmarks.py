@@ -87,10 +87,11 @@ class LandmarksStep(StepWidget):
         # 0-based like the CLI's CLIP:INDEX frame ids.
         self.frame_label.setText(f"{k.subject} / {k.clip}:{k.index}   (frames 0-{n - 1})")
         text, bg, fg = _PILLS[s.doc.kind]
-        self.pill.setText(text)
-        self.pill.setStyleSheet(
-            f"background: {bg}; color: {fg}; font-weight: 700; font-size: 11px; padding: 2px 8px; border-radius: 8px;"
-        )
+        if self.pill.text() != text:  # restyling costs more than the rest of a frame switch
+            self.pill.setText(text)
+            self.pill.setStyleSheet(
+                f"background: {bg}; color: {fg}; font-weight: 700; font-size: 11px; padding: 2px 8px; border-radius: 8px;"
+            )
         self.state_label.setText(s.state_text())
 
     def activated(self) -> None:

@@ -243,3 +243,17 @@ def test_plain_undo_stack_merges():
     st.undo()
     st.undo()
     assert log == [1, 2, 3, -3, -2] and not st.can_undo()
+
+
+def test_gui_md_lists_every_shortcut():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "GUI.md").read_text()
+    section = text.split("### Keys", 1)[1].split("\n## ", 1)[0]
+    documented = set()
+    for line in section.splitlines():
+        if line.startswith("| ") and not line.startswith("| keys"):
+            documented |= {k.strip() for k in line.split("|")[1].split(" / ")}
+    for b in keymap.BINDINGS:
+        for k in b.keys:
+            assert k in documented, f"{k} ({b.name}) is missing from the keys table of docs/GUI.md"

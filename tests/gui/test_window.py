@@ -290,3 +290,34 @@ def test_new_project_dialog_checks_the_form(qtbot, tmp_path):
     assert d.problem() == ""
     v = d.values()
     assert v["source"] == ("source", [__import__("pathlib").Path("/x/a.mpg")]) and v["target"][0] == "t"
+
+
+def test_main_opens_the_project_argument(qtbot, project_dir):
+    from PySide6.QtCore import QTimer
+    from PySide6.QtWidgets import QApplication
+
+    from curator_gui import app as app_mod
+
+    seen = {}
+
+    def check_and_quit():
+        w = next(x for x in QApplication.topLevelWidgets() if type(x).__name__ == "MainWindow" and x.isVisible())
+        seen["key"] = w.session.key if w.session else None
+        QApplication.instance().quit()
+
+    QTimer.singleShot(300, check_and_quit)
+    assert app_mod.main([str(project_dir)]) == 0
+    assert seen["key"] == FrameKey("s1", "pripzn", 0)
+
+
+def test_demo_project_opens(qtbot, demo_project):
+    from curator_gui.main_window import MainWindow
+
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    assert w.open_project(demo_project)  # read only: nothing is written on opening
+    s1 = w.tree.topLevelItem(0)
+    assert s1.childCount() == len(w.project.clip_names("s1"))
+    assert w.session.doc.kind == "annotation"
+    w.close()
