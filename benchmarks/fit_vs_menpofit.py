@@ -59,8 +59,10 @@ MENPOFIT_REQUIREMENTS = [
 ]
 
 QUICK_FRAMES = 6
-FULL_MENPOFIT_FITTERS = "sic:p1,p2;wiberg:p1,p2;po:p1"
-QUICK_MENPOFIT_FITTERS = "sic:p1,p2;wiberg:p1;po:p1"
+# Wiberg and project-out on P1 only by default: their P2 adds ~20 min on a loaded
+# 2-core machine and is not a headline (--menpofit-fitters adds it).
+FULL_MENPOFIT_FITTERS = "sic:p1,p2;wiberg:p1;po:p1"
+QUICK_MENPOFIT_FITTERS = FULL_MENPOFIT_FITTERS
 
 
 def log(msg: str) -> None:
