@@ -157,8 +157,13 @@ def run_ours(data, threads: int, protocols: dict, match_modes=None) -> dict:
     from aamcore.model import build_aam
 
     if threads > 0:
-        from threadpoolctl import threadpool_limits
-        threadpool_limits(threads)
+        # OPENBLAS_NUM_THREADS etc. were set before numpy loaded; this also covers a
+        # BLAS that ignores them.
+        try:
+            from threadpoolctl import threadpool_limits
+            threadpool_limits(threads)
+        except ImportError:
+            pass
         import cv2
         cv2.setNumThreads(threads)
 
@@ -255,7 +260,14 @@ def run_ours(data, threads: int, protocols: dict, match_modes=None) -> dict:
             out["p2"] = recs
         fits[algorithm] = out
         log(f"ours: {algorithm} done in {time.perf_counter() - t_alg:.1f} s")
-    return {"model": size, "fits": fits,
+    try:
+        from threadpoolctl import threadpool_info
+        blas = [{k: d.get(k) for k in ("internal_api", "version", "num_threads", "architecture")}
+                for d in threadpool_info()]
+    except ImportError:
+        blas = None
+    import cv2
+    return {"model": size, "fits": fits, "blas": blas, "cv2_threads": cv2.getNumThreads(),
             "max_iters_per_level": {k: (list(v) if v else "fitter default")
                                     for k, v in budgets.items()},
             "versions": {"python": platform.python_version(), "numpy": np.__version__,
@@ -352,6 +364,7 @@ def build_report(data, menpofit: dict | None, ours: dict | None, threads, t_star
             for p, recs in d.items():
                 o_s[f"{name}_{p}"] = summarise(recs)
         rep["ours"] = {"model": ours["model"], "versions": ours["versions"], "summary": o_s,
+                       "blas": ours.get("blas"), "cv2_threads": ours.get("cv2_threads"),
                        "max_iters_per_level": ours["max_iters_per_level"]}
 
     def g(side, key, field):
