@@ -139,9 +139,10 @@ def composite(scene: np.ndarray, synth: np.ndarray, coverage: np.ndarray, sigma:
     m = np.pad(m, r)
     m = cv2.erode(m, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     a = cv2.GaussianBlur(m, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)[r:-r, r:-r]
-    # Round-off of the blur can leave ~1e-8 where the kernel ends; zero is zero.
+    # Round-off of the blur leaves ~1e-8 where the kernel ends and 1 - 1e-7 in the interior:
+    # snap both, so outside is the scene and the interior the synthesis, exactly.
     a[a < 1e-6] = 0
-    a = np.minimum(a, 1.0)
+    a[a > 1 - 1e-6] = 1
     alpha[y0:y1, x0:x1] = a
     sc = scene[y0:y1, x0:x1].astype(np.float32)
     sy = np.clip(synth[y0:y1, x0:x1], 0, 255).astype(np.float32)
