@@ -75,7 +75,7 @@ def _check(a, b, data_range, sigma):
     return a, b
 
 
-def ssim_matrix(a, b, *, data_range, sigma: float = 1.5, K1: float = 0.01, K2: float = 0.03,
+def ssim_matrix(a, b, data_range, *, sigma: float = 1.5, K1: float = 0.01, K2: float = 0.03,
                 chunk: int | None = None, progress=None) -> np.ndarray:
     """Mean SSIM of every image of ``a`` against every image of ``b``.
 
