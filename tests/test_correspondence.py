@@ -34,10 +34,10 @@ def subject(speaker, clips, step):
 
 @pytest.fixture(scope="module")
 def demo():
-    # Every 3rd source frame (150) against every target frame (150): the demo's
-    # structure at a third of the cost.
+    # Every 3rd source frame (150) against every 2nd target frame (75): the demo's
+    # structure at a sixth of the cost.
     sid, sd, sdbar, sei = subject(*SOURCE, step=3)
-    tid, td, tdbar, tei = subject(*TARGET, step=1)
+    tid, td, tdbar, tei = subject(*TARGET, step=2)
     S = ssim_matrix(sei, tei, data_range=1.0)
     return dict(sid=sid, sd=sd, sdbar=sdbar, tid=tid, td=td, S=S)
 
