@@ -970,6 +970,8 @@ def leave_one_out(method: str, X, Y, source_ids, target_ids, reconstruct=None, *
     """
     X, Y = _check_pairs(X, Y)
     M = len(X)
+    if gp_hyper not in ("fixed", "refit"):
+        raise ModelError(f"gp_hyper must be 'fixed' or 'refit', got {gp_hyper!r}")
     if len(source_ids) != M:
         raise ModelError(f"{len(source_ids)} pair ids for {M} pairs")
     excl = loo_exclusion_masks(source_ids, target_ids, window)

@@ -145,6 +145,28 @@ def test_gp_beats_independent_gps_on_held_out_pairs(data, gp_split):
     assert off.max() > 0.1
 
 
+def test_gp_sensitivity_is_the_mean_jacobian(data, gp_split):
+    tr, _, gp, _ = gp_split
+    Xtr, h = data.X[tr], 1e-6
+    num = np.zeros((8, 22))
+    for k in range(22):
+        e = np.zeros(22)
+        e[k] = h
+        num[:, k] = ((gp.predict(Xtr + e) - gp.predict(Xtr - e)) / (2 * h)).mean(0)
+    np.testing.assert_allclose(gp.matrices()["W"], num, rtol=1e-4, atol=1e-6 * np.abs(num).max())
+
+
+def test_gp_block_fallback_for_many_outputs(data, tmp_path):
+    X, Y = data.X[::3], data.Y[::3]                      # 25 pairs x 8 outputs = 200 > 80
+    gp = make_regressor("gp", max_joint=80, restarts=0, max_iter=20).fit(X, Y)
+    assert [len(b[0]) for b in gp.blocks] == [3, 3, 2]
+    C = gp.matrices()["output_covariance"]
+    assert C[0, 5] == 0 and C[0, 1] != 0                 # coupling only within a block
+    back = Regressor.load(gp.save(tmp_path / "gp.npz"))
+    np.testing.assert_array_equal(back.predict(data.X[1::3]), gp.predict(data.X[1::3]))
+    assert rmse(gp.predict(data.X[1::3]), data.Y[1::3]) < 0.75 * np.sqrt(((data.Y[1::3] - Y.mean(0)) ** 2).mean())
+
+
 # ----------------------------------------------------------------------------- mean
 def test_mean_predicts_training_mean(data):
     reg = make_regressor("mean").fit(data.X, data.Y)
