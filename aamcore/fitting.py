@@ -1,0 +1,437 @@
+"""Fitting an AAM to an image: Simultaneous Inverse Compositional and a fast project-out fitter.
+
+Both fitters are inverse-compositional Lucas-Kanade algorithms over the piecewise-affine
+warp of the model's reference frame (Matthews & Baker 2004; Baker, Gross & Matthews 2003,
+CMU-RI-TR-03-35), run coarse to fine over the model's pyramid levels (half then full
+resolution), on grey raw pixels.  They are written here because no maintained library
+implements them on numpy 2 (menpofit needs numpy 1); every per-pixel operation is a numpy
+matrix product or a ``cv2.remap``.
+
+Notation (per level): ``N`` mask pixels, ``n = 4 + k`` warp parameters (4 similarity +
+``k`` non-rigid shape modes, one orthonormal basis), ``m`` grey appearance modes.
+
+``"sic"`` — Simultaneous Inverse Compositional.  Linearises the appearance *and* the warp
+around the current appearance ``A(λ) = A0 + Σ λ_i A_i``; the steepest-descent images of the
+warp use the gradient of ``A(λ)``, so they are rebuilt every iteration.  The Gauss-Newton
+system ``[J A]^T [J A] [Δp; Δλ] = [J A]^T e`` is solved through the Schur complement: ``A``
+is orthonormal, so its block of the Hessian is the identity and
+``(J^T J - (A^T J)^T (A^T J)) Δp = J^T e - (A^T J)^T A^T e``, ``Δλ = A^T e - (A^T J) Δp``.
+Cost per iteration ``O(n m N + n² N)`` (the products ``A^T J`` and ``J^T J``), never the
+``O((n + m)² N)`` of the dense system.
+
+``"fast"`` — project-out inverse compositional, made robust for raw pixels.  Only the
+leading appearance modes (``po_modes``, 8 by default) plus a constant (bias) are projected
+out of the template's steepest-descent images, so that the Hessian stays well conditioned
+(projecting out all ~50 modes removes most of the warp directions: menpofit's project-out
+with 51 modes reached a mean NME of 0.049 on these data).  The error is normalised for
+gain and bias before the update.  Steepest descent images, Hessian and the update matrix
+``R = H^-1 SD^T`` are precomputed once per model: ``O(n N)`` per iteration.  The fast
+fitter ends with ``sic_polish`` (1 by default) SIC iterations at full resolution, which
+brings it to SIC's accuracy at a fraction of SIC's cost.
+
+Warp composition: the usual Matthews-Baker approximation for piecewise-affine warps.  The
+reference vertices are displaced by the inverse incremental warp (``-Φ Δp`` to first order),
+each is mapped through the current warp with the affine map of every triangle it belongs
+to, the results are averaged, and the new shape is projected back onto the shape model
+(similarity + non-rigid modes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .errors import ModelError
+from .model import AAM, pyramid_level, points_from_level, points_to_level, to_grey
+from .shape import similarity_basis
+
+ALGORITHMS = ("sic", "fast")
+
+try:  # threadpoolctl ships with scikit-learn (a dependency)
+    from threadpoolctl import ThreadpoolController
+
+    _POOL = ThreadpoolController()
+except Exception:  # pragma: no cover - optional
+    _POOL = None
+
+
+def single_threaded_blas():
+    """Context manager limiting BLAS to one thread.
+
+    The fitter's products are small (~10 MFLOP); a multi-threaded OpenBLAS spends longer
+    waking and synchronising its threads than computing, and on a loaded machine that
+    costs up to 10x.  Limiting costs ~20 µs per entry.
+    """
+    import contextlib
+
+    if _POOL is None:
+        return contextlib.nullcontext()
+    return _POOL.limit(limits=1, user_api="blas")
+
+
+@dataclass
+class FitResult:
+    """Outcome of one fit.
+
+    Attributes
+    ----------
+    points : (68, 2) ndarray
+        Fitted landmarks (frame pixels).
+    p : (k,) ndarray
+        Non-rigid shape parameters of the full-face model.
+    similarity : (4,) ndarray
+        ``(scale, rotation, tx, ty)`` of the full-face model.
+    errors : (n_iters,) ndarray
+        RMS residual (grey levels, 0-255) at each iteration, all levels in order; the
+        last entry is at full resolution.
+    n_iters : int
+        Iterations run over all levels.
+    converged : bool
+        True when the last level stopped on its convergence test before ``max_iters``.
+    error : float
+        RMS residual of the final shape at full resolution (after fitting the appearance).
+    """
+
+    points: np.ndarray
+    p: np.ndarray
+    similarity: np.ndarray
+    errors: np.ndarray
+    n_iters: int
+    converged: bool
+    error: float = float("nan")
+    level_iters: tuple = ()
+
+
+# --------------------------------------------------------------------------- per level
+class _Level:
+    """Precomputed data of one pyramid level (built once per model)."""
+
+    def __init__(self, aam: AAM, index: int, po_modes: int):
+        lv = aam.levels[index]
+        ref = lv.reference
+        self.scale = lv.scale
+        self.ref = ref
+        self.verts = ref.pixel_vertices  # (N, 3)
+        self.bary = ref.barycentric.astype(np.float32)
+        # Sparse (N, n) barycentric matrix: pixel positions = W @ shape in ~0.05 ms.
+        from scipy.sparse import csr_matrix
+
+        self.W = csr_matrix((ref.barycentric.ravel(), (np.repeat(np.arange(ref.n_pixels), 3),
+                             self.verts.ravel())), shape=(ref.n_pixels, len(ref.shape)))
+        self.N = ref.n_pixels
+        s0 = ref.shape
+        self.s0 = s0
+        n = len(s0)
+        # Warp basis in reference coordinates: 4 orthonormal similarity directions of the
+        # reference shape + the (orthonormal, orthogonal to them) non-rigid modes.
+        basis = np.concatenate([similarity_basis(s0 - s0.mean(0)), aam.full.components], 0)
+        self.basis = basis  # (P, 2n)
+        self.P = len(basis)
+        phi = basis.reshape(self.P, n, 2)
+        # dW/dp at p = 0 for each pixel: barycentric blend of its triangle's vertex bases.
+        J = np.einsum("nk,pnkd->ndp", ref.barycentric, phi[:, self.verts])  # (N, 2, P)
+        self.Jx = np.ascontiguousarray(J[:, 0]).astype(np.float32)
+        self.Jy = np.ascontiguousarray(J[:, 1]).astype(np.float32)
+        app = lv.appearance
+        self.A0 = app.mean.astype(np.float32)
+        self.A = app.components.astype(np.float32)  # (m, N), orthonormal
+        self.m = len(self.A)
+        grads = ref.gradient(np.concatenate([app.mean[None], app.components], 0))  # (m+1, N, 2)
+        self.G0 = grads[0].astype(np.float32)
+        self.G = np.ascontiguousarray(grads[1:].reshape(self.m, -1)).astype(np.float32)  # (m, 2N)
+        self.residual_floor = float(np.median(lv.residuals))
+        # SIC's costly product A^T SD(λ) is linear in λ: SD(λ) = SD_0 + Σ λ_i SD_i with SD_i
+        # the steepest-descent images of appearance image i.  Precomputing
+        # T_i = A^T SD_i ((m+1) products of O(m N n), ~0.1 s per model) turns the per-iteration
+        # O(n m N) product into an O(m² n) combination.
+        T = np.empty((self.m + 1, self.m, self.P), dtype=np.float64)
+        for i in range(self.m + 1):
+            sdi = grads[i][:, 0, None] * J[:, 0] + grads[i][:, 1, None] * J[:, 1]
+            T[i] = app.components @ sdi
+        self.T0 = T[0].astype(np.float32)
+        self.T = T[1:].reshape(self.m, -1).astype(np.float32)  # (m, m*P)
+
+        # Warp composition data: inverse reference edge matrices per triangle and the
+        # vertex-triangle incidence (each vertex averages its triangles' affine maps).
+        tri = ref.triangles
+        e = np.stack([s0[tri[:, 1]] - s0[tri[:, 0]], s0[tri[:, 2]] - s0[tri[:, 0]]], 2)  # (T, 2, 2)
+        self.tri = tri
+        self.einv = np.linalg.inv(e)
+        inc = np.zeros((n, len(tri)))
+        for k in range(3):
+            inc[tri[:, k], np.arange(len(tri))] = 1
+        self.incidence = inc / inc.sum(1, keepdims=True)
+
+        # Project-out data (fast fitter): steepest descent images of the mean template with
+        # the constant and the leading po_modes appearance modes projected out.
+        k = min(po_modes, self.m)
+        Q = np.concatenate([np.ones((1, self.N)) / np.sqrt(self.N), app.components[:k]], 0)
+        Q, _ = np.linalg.qr(Q.T)
+        self.Q = Q.T.astype(np.float32)  # (k+1, N) orthonormal
+        sd = grads[0][:, 0, None] * J[:, 0] + grads[0][:, 1, None] * J[:, 1]  # (N, P)
+        sd_po = sd - Q @ (Q.T @ sd)
+        H = sd_po.T @ sd_po
+        self.R = np.linalg.solve(H, sd_po.T).astype(np.float32)  # (P, N)
+        # Gain normalisation of the project-out error: the norm of the template's
+        # projected-out part is what the image's should match.
+        a0 = app.mean - Q @ (Q.T @ app.mean)
+        self.a0_po = a0.astype(np.float32)
+
+    # ------------------------------------------------------------------ pieces
+    def sample(self, img: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Grey image under shape ``s`` (level coords), in mask order: (N,) float32."""
+        p = (self.W @ s).astype(np.float32)  # barycentric blend of the pixel's vertices
+        return cv2.remap(img, p[None, :, 0], p[None, :, 1], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)[0]
+
+    def compose(self, s: np.ndarray, dp: np.ndarray) -> np.ndarray:
+        """Current shape ``s`` composed with the inverse of the incremental warp ``dp``."""
+        tri = self.tri
+        d = np.stack([s[tri[:, 1]] - s[tri[:, 0]], s[tri[:, 2]] - s[tri[:, 0]]], 2)  # (T, 2, 2)
+        L = d @ self.einv  # linear part of each triangle's reference -> frame affine map
+        Lv = (self.incidence @ L.reshape(len(tri), 4)).reshape(-1, 2, 2)
+        delta = -(dp @ self.basis).reshape(-1, 2)
+        return s + np.einsum("nij,nj->ni", Lv, delta)
+
+    def sic_step(self, iw: np.ndarray, lam: np.ndarray, n_active: int | None = None):
+        """One SIC Gauss-Newton step; returns (dp, new lambda, rms error).
+
+        ``n_active`` limits the update to the leading warp parameters (the similarity
+        first: a rigid start widens the basin of convergence).
+        """
+        P = self.P if n_active is None else n_active
+        e = iw - self.A0 - lam @ self.A
+        g = self.G0 + (lam @ self.G).reshape(self.N, 2)
+        sd = g[:, 0, None] * self.Jx[:, :P] + g[:, 1, None] * self.Jy[:, :P]  # (N, P)
+        asd = (self.T0 + (lam @ self.T).reshape(self.m, self.P))[:, :P]  # A^T SD, (m, P)
+        ae = self.A @ e
+        H = (sd.T @ sd).astype(np.float64) - asd.T.astype(np.float64) @ asd
+        b = (sd.T @ e).astype(np.float64) - asd.T.astype(np.float64) @ ae
+        dp = np.linalg.solve(H, b)
+        dlam = ae - asd @ dp.astype(np.float32)
+        if P < self.P:
+            dp = np.concatenate([dp, np.zeros(self.P - P)])
+        return dp, lam + dlam, float(np.sqrt((e.astype(np.float64) ** 2).mean()))
+
+    def po_step(self, iw: np.ndarray):
+        """One project-out step; returns (dp, rms project-out error)."""
+        e = iw - self.A0
+        # Gain/bias: fit e ~ g*A0 + c in the projected-out space, so a brighter or darker
+        # face does not drive the warp.  (c is handled by Q's constant row.)
+        q = self.Q @ e
+        r = e - q @ self.Q
+        iw_po = r + self.a0_po
+        gain = float(iw_po @ self.a0_po) / float(self.a0_po @ self.a0_po)
+        r = iw_po / max(gain, 1e-3) - self.a0_po
+        dp = (self.R @ r).astype(np.float64)
+        return dp, float(np.sqrt((r.astype(np.float64) ** 2).mean()))
+
+    def appearance(self, iw: np.ndarray) -> np.ndarray:
+        return (self.A @ (iw - self.A0)).astype(np.float32)
+
+    def rms(self, iw: np.ndarray, lam: np.ndarray | None = None) -> float:
+        """RMS residual after fitting the appearance (projection on all modes)."""
+        e = iw - self.A0
+        if lam is None:
+            lam = self.A @ e
+        r = e - lam @ self.A
+        return float(np.sqrt((r.astype(np.float64) ** 2).mean()))
+
+
+# --------------------------------------------------------------------------- fitter
+class Fitter:
+    """A reusable fitter: the per-model precomputation is done once, here.
+
+    Parameters
+    ----------
+    aam : AAM
+    algorithm : {"sic", "fast"}
+    max_iters : int or sequence of int
+        Iterations per level (coarse to fine); an int applies to every level.
+        Defaults: SIC ``(20, 10)``, fast ``(30, 15)``.
+    tol : float
+        Convergence test: stop a level when the mean vertex displacement of an update is
+        below ``tol`` level pixels, or the RMS error changed by less than ``tol`` relative.
+    po_modes : int
+        Appearance modes projected out by the fast fitter.
+    sic_polish : int
+        SIC iterations the fast fitter runs at full resolution after project-out.
+    """
+
+    def __init__(self, aam: AAM, algorithm: str = "sic", max_iters=None, tol: float = 5e-3,
+                 po_modes: int = 8, sic_polish: int = 1, clip_std: float = 3.0, rigid_iters: int = 0):
+        if algorithm not in ALGORITHMS:
+            raise ModelError(f"unknown fitting algorithm {algorithm!r}; use one of {', '.join(ALGORITHMS)}")
+        self.aam = aam
+        self.algorithm = algorithm
+        n = len(aam.levels)
+        if max_iters is None:
+            max_iters = (20, 10) if algorithm == "sic" else (30, 15)
+        if np.isscalar(max_iters):
+            max_iters = (int(max_iters),) * n
+        max_iters = tuple(int(v) for v in max_iters)
+        if len(max_iters) != n:
+            max_iters = (max_iters[-1],) * n
+        self.max_iters = max_iters
+        self.tol = tol
+        self.sic_polish = sic_polish
+        self.clip_std = clip_std
+        self._lim = clip_std * np.sqrt(aam.full.eigenvalues) if clip_std else None
+        self.rigid_iters = rigid_iters
+        mean = aam.full.mean - aam.full.mean.mean(0)
+        self._mean_c = mean[:, 0] + 1j * mean[:, 1]
+        self._mean_norm2 = float(np.vdot(self._mean_c, self._mean_c).real)
+        self._mean_flat = mean.ravel()
+        self._comps = aam.full.components
+        self.levels = [_Level(aam, i, po_modes) for i in range(n)]
+
+    def fit(self, image: np.ndarray, initial_points: np.ndarray, max_iters=None) -> FitResult:
+        """Fit the model to ``image`` starting from ``initial_points``.
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 RGB or (H, W) grey ndarray
+        initial_points : (68, 2) ndarray
+            Starting shape in frame pixels (a face-box placement, the previous frame...).
+        max_iters : int or sequence, optional
+            Overrides the fitter's iterations per level for this call.
+
+        Returns
+        -------
+        FitResult
+        """
+        with single_threaded_blas():
+            return self._fit(image, initial_points, max_iters)
+
+    def _fit(self, image, initial_points, max_iters):
+        pts = np.asarray(initial_points, dtype=np.float64)
+        if pts.shape != self.aam.full.mean.shape or not np.isfinite(pts).all():
+            raise ModelError(f"initial points must be a finite {self.aam.full.mean.shape} array")
+        iters = self.max_iters if max_iters is None else (
+            (int(max_iters),) * len(self.levels) if np.isscalar(max_iters) else tuple(max_iters))
+        grey = to_grey(image)
+        errors, level_iters = [], []
+        converged = False
+        s_frame = pts
+        final_err = float("nan")
+        for li, lv in enumerate(self.levels):
+            img, f = pyramid_level(grey, lv.scale)
+            s = self._project(points_to_level(s_frame, f))
+            last = li == len(self.levels) - 1
+            if self.algorithm == "sic":
+                s, errs, conv, final_err = self._run_sic(lv, img, s, iters[li],
+                                                         self.rigid_iters if li == 0 else 0)
+            else:
+                s, errs, conv, final_err = self._run_po(lv, img, s, iters[li],
+                                                        self.sic_polish if last else 0)
+            errors += errs
+            level_iters.append(len(errs))
+            converged = conv
+            s_frame = points_from_level(s, f)
+        p, sim = self.aam.full.project(s_frame)
+        return FitResult(points=s_frame, p=p, similarity=sim, errors=np.asarray(errors),
+                         n_iters=len(errors), converged=converged, error=final_err,
+                         level_iters=tuple(level_iters))
+
+    # ------------------------------------------------------------------ internals
+    def _project(self, s: np.ndarray) -> np.ndarray:
+        """Shape constrained to the model: similarity + non-rigid modes within ±clip_std.
+
+        The same alternation as :meth:`ShapeModel.project` (one round), written with
+        complex numbers for the similarity because it runs at every iteration and the
+        generic version's small-array overhead would dominate the fast fitter.
+        """
+        z = s[:, 0] + 1j * s[:, 1]
+        zbar = z.sum() / len(z)
+        zc = z - zbar
+        m = self._mean_c
+        w = np.vdot(m, zc) / self._mean_norm2  # similarity (complex scale-rotation)
+        aligned = zc / w
+        p = self._comps @ (np.stack([aligned.real, aligned.imag], 1).ravel() - self._mean_flat)
+        if self.clip_std:
+            p = np.clip(p, -self._lim, self._lim)
+        t = self._mean_flat + p @ self._comps
+        tc = t[0::2] + 1j * t[1::2]
+        w = np.vdot(tc, zc) / np.vdot(tc, tc).real
+        out = w * tc + zbar
+        return np.stack([out.real, out.imag], 1)
+
+    def _step_size(self, lv: _Level, dp: np.ndarray) -> float:
+        return float(np.sqrt(((dp @ lv.basis) ** 2).reshape(-1, 2).sum(1).mean()))
+
+    def _run_sic(self, lv: _Level, img, s, n_iters, rigid=0):
+        errs = []
+        iw = lv.sample(img, s)
+        lam = lv.appearance(iw)
+        conv = False
+        for it in range(n_iters):
+            dp, lam, err = lv.sic_step(iw, lam, 4 if it < rigid else None)
+            errs.append(err)
+            s = self._project(lv.compose(s, dp))
+            iw = lv.sample(img, s)
+            if it >= rigid and (self._step_size(lv, dp) < self.tol * 10 or (
+                    len(errs) > 1 and abs(errs[-2] - errs[-1]) < self.tol * errs[-2])):
+                conv = True
+                break
+        return s, errs, conv, lv.rms(iw)
+
+    def _run_po(self, lv: _Level, img, s, n_iters, polish):
+        errs = []
+        conv = False
+        for _ in range(n_iters):
+            iw = lv.sample(img, s)
+            dp, err = lv.po_step(iw)
+            errs.append(err)
+            s = self._project(lv.compose(s, dp))
+            if self._step_size(lv, dp) < self.tol * 10:
+                conv = True
+                break
+        iw = lv.sample(img, s)
+        if polish:
+            lam = lv.appearance(iw)
+            for _ in range(polish):
+                dp, lam, err = lv.sic_step(iw, lam)
+                errs.append(err)
+                s = self._project(lv.compose(s, dp))
+                iw = lv.sample(img, s)
+        return s, errs, conv, lv.rms(iw)
+
+
+_FITTERS: dict = {}
+
+
+def get_fitter(aam: AAM, algorithm: str = "sic") -> Fitter:
+    """A cached :class:`Fitter` of ``aam`` (precomputation reused across calls)."""
+    key = (id(aam), algorithm)
+    f = _FITTERS.get(key)
+    if f is None or f.aam is not aam:
+        if len(_FITTERS) > 8:
+            _FITTERS.clear()
+        f = _FITTERS[key] = Fitter(aam, algorithm)
+    return f
+
+
+def fit(aam: AAM, image: np.ndarray, initial_points: np.ndarray, algorithm: str = "sic",
+        max_iters=None) -> FitResult:
+    """Fit ``aam`` to one image from ``initial_points``.
+
+    Parameters
+    ----------
+    aam : AAM
+    image : (H, W, 3) uint8 RGB ndarray
+    initial_points : (68, 2) ndarray
+    algorithm : {"sic", "fast"}
+        ``"sic"``: Simultaneous Inverse Compositional (the paper's); ``"fast"``: robust
+        project-out inverse compositional with one final SIC iteration.
+    max_iters : int or sequence of int, optional
+        Iterations per pyramid level (coarse to fine); defaults per algorithm.
+
+    Returns
+    -------
+    FitResult
+    """
+    if algorithm not in ALGORITHMS:
+        raise ModelError(f"unknown fitting algorithm {algorithm!r}; use one of {', '.join(ALGORITHMS)}")
+    return get_fitter(aam, algorithm).fit(image, initial_points, max_iters=max_iters)
