@@ -593,7 +593,7 @@ class ConvolutionGP(Regressor):
     Parameters
     ----------
     n_latent : int
-        Q, the number of latent processes.
+        Q, the number of shared latent processes (each output also has its own).
     restarts : int
         Random restarts of L-BFGS-B after the first (data-driven) start.
     max_iter : int
@@ -613,8 +613,9 @@ class ConvolutionGP(Regressor):
         self.init, self.seed, self.max_joint = init, seed, max_joint
         self.blocks = []        # list of (output indices, theta, alpha (M*b_k,))
 
-    # inputs/outputs normalisation
     def fit(self, X, Y, groups=None):
+        """Learn hyperparameters and posterior from the pairs (``groups`` unused:
+        the marginal likelihood, not cross-validation, sets the hyperparameters)."""
         X, Y = _check_pairs(X, Y)
         M = len(X)
         self.n_in, self.n_out = X.shape[1], Y.shape[1]
@@ -628,11 +629,14 @@ class ConvolutionGP(Regressor):
         R = _sqdist(self.Xn, self.Xn)
         n_blocks = int(np.ceil(M * self.n_out / self.max_joint))
         self.blocks = []
-        for k, idx in enumerate(np.array_split(np.arange(self.n_out), n_blocks)):
-            init = None
-            if self.init is not None and n_blocks == 1:
-                init = np.asarray(self.init, dtype=np.float64)
-            theta, nll = self._optimise(R, Yn[:, idx], init)
+        init = None
+        if self.init is not None and n_blocks == 1:
+            init = np.asarray(self.init, dtype=np.float64).ravel()
+            if len(init) != self._kernel(self.n_out).n_params():
+                raise ModelError(f"gp init has {len(init)} hyperparameters, this gp needs "
+                                 f"{self._kernel(self.n_out).n_params()}")
+        for idx in np.array_split(np.arange(self.n_out), n_blocks):
+            theta, _ = self._optimise(R, Yn[:, idx], init)
             self.blocks.append((idx, theta, self._alpha(theta, R, Yn[:, idx])))
         self.theta_ = self.blocks[0][1] if len(self.blocks) == 1 else None
         return self
@@ -666,7 +670,7 @@ class ConvolutionGP(Regressor):
         kern = self._kernel(b)
         y = Yb.T.ravel()                      # output-major: y[d*M + i]
         rng = np.random.default_rng(self.seed)
-        if init is not None and len(init) == kern.n_params():
+        if init is not None:
             starts, n_restarts = [init], 0
         else:
             starts, n_restarts = [self._start_theta(Yb, rng, False)], self.restarts

@@ -19,7 +19,6 @@ from aamcore.mapping import (
 )
 from mapping_data import SKIP_REASON, data_available, pair_data
 
-needs_data = pytest.mark.skipif(not data_available(), reason=SKIP_REASON)
 
 
 @pytest.fixture(scope="module")
