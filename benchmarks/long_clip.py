@@ -1,0 +1,327 @@
+"""Long-clip transfer benchmark: speed and peak memory of a streaming transfer with export.
+
+Prints one JSON object.  Steps:
+
+1. Prepare (once, cached in ``benchmarks/out/``):
+   - a 10-minute source clip ``long_s1_600s.mp4`` made by looping the 8 GRID s1 clips
+     (200 x 3 s), written with :class:`aamcore.video.VideoWriter`; its audio is the clips'
+     own audio concatenated in step (each clip's audio cut or padded to exactly its 75
+     frames).  ``VideoWriter`` copies audio from a video file only, so the concatenated audio
+     is first written, with a tiny 16x16 video, to ``long_s1_600s.audio.mp4`` (PyAV), and the
+     long clip takes its audio from there;
+   - the clip's reference landmarks, looped the same way (``.landmarks.npy``), used to
+     start the tracker and to measure its accuracy;
+   - both subjects' AAMs and the sparse mappings from the demo project (the pairs of
+     ``tests/transfer_data.py``: nearest normalised distance vector).
+2. Run the transfer of the first 1 minute and of all 10 minutes, each in its own
+   subprocess so that ``ru_maxrss`` is the peak of that run alone: read a frame, fit it
+   with the fast fitter starting from the previous frame's fit (``--landmarks reference``
+   uses the reference landmarks instead, no fitting), project it, transfer it onto the
+   target's first clip (held on its last frame), encode it (H.264 + AAC), next frame.
+
+Usage::
+
+    .venv/bin/python benchmarks/long_clip.py            # both lengths, fast fitter
+    .venv/bin/python benchmarks/long_clip.py --minutes 1 --landmarks reference
+
+Timings are per frame and per stage (``fit``, ``project``, ``transfer`` = mapping + shape +
+synthesis + compositing, ``encode``); ``fps_transfer_export`` counts everything but the
+fitting (the fitting is reported apart: it belongs to tracking).  BLAS runs single-threaded
+(the machine is shared; one thread is also the fastest for these small products).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+# Before numpy: one BLAS thread (see the module docstring).
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+OUT = Path(__file__).resolve().parent / "out"
+GRID = Path(os.environ.get("AAM_SHARED_DATA", ROOT.parent / "shared" / "data")) / "grid" / "s1"
+CLIPS = ("bbaf2n", "bbaz5s", "lgbs8p", "lrbr4n", "pripzn", "swiu6p", "swwj1a", "swwv9a")
+FPS = 25
+CLIP_FRAMES = 75
+MINUTES = 10
+LONG = OUT / f"long_s1_{MINUTES * 60}s.mp4"
+CARRIER = OUT / f"long_s1_{MINUTES * 60}s.audio.mp4"
+LANDMARKS = OUT / f"long_s1_{MINUTES * 60}s.landmarks.npy"
+MODELS = OUT / "long_clip_models"
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KB on Linux
+
+
+# --------------------------------------------------------------------------- preparation
+def _clip_audio(path: Path, rate: int, n: int) -> np.ndarray:
+    """A clip's audio as (2, n) float32 at ``rate``, from its first video frame, cut/padded to n."""
+    import av
+
+    with av.open(str(path)) as c:
+        v = c.streams.video[0]
+        start = float(v.start_time * v.time_base) if v.start_time is not None else 0.0
+        rs = av.AudioResampler(format="fltp", layout="stereo", rate=rate)
+        chunks, first = [], None
+        for f in c.decode(c.streams.audio[0]):
+            if first is None:
+                first = f.time if f.time is not None else start
+            for g in rs.resample(f):
+                chunks.append(g.to_ndarray())
+        for g in rs.resample(None):
+            chunks.append(g.to_ndarray())
+    a = np.concatenate(chunks, axis=1) if chunks else np.zeros((2, 0), np.float32)
+    lead = int(round(((first or start) - start) * rate))
+    if lead > 0:
+        a = np.concatenate([np.zeros((2, lead), np.float32), a], axis=1)
+    elif lead < 0:
+        a = a[:, -lead:]
+    a = a[:, :n]
+    return np.pad(a, ((0, 0), (0, n - a.shape[1]))).astype(np.float32)
+
+
+def _write_carrier(n_loops: int) -> None:
+    """The concatenated audio, with a 16x16 black video of the same length (for VideoWriter)."""
+    import av
+
+    rate = 48000
+    per_clip = rate * CLIP_FRAMES // FPS
+    audio = [_clip_audio(GRID / f"{c}.mpg", rate, per_clip) for c in CLIPS]
+    tmp = CARRIER.with_suffix(".tmp.mp4")
+    with av.open(str(tmp), "w") as out:
+        vs = out.add_stream("libx264", rate=FPS)
+        vs.width = vs.height = 16
+        vs.pix_fmt = "yuv420p"
+        vs.options = {"preset": "ultrafast"}
+        as_ = out.add_stream("aac", rate=rate, layout="stereo")
+        black = av.VideoFrame.from_ndarray(np.zeros((16, 16, 3), np.uint8), format="rgb24").reformat(format="yuv420p")
+        k = a_pts = 0
+        for loop in range(n_loops):
+            for ci in range(len(CLIPS)):
+                for _ in range(CLIP_FRAMES):
+                    black.pts = k
+                    k += 1
+                    for p in vs.encode(black):
+                        out.mux(p)
+                a = audio[ci]
+                for s in range(0, a.shape[1], 1024):
+                    f = av.AudioFrame.from_ndarray(np.ascontiguousarray(a[:, s:s + 1024]), format="fltp",
+                                                   layout="stereo")
+                    f.sample_rate, f.pts = rate, a_pts
+                    a_pts += f.samples
+                    for p in as_.encode(f):
+                        out.mux(p)
+        for st in (vs, as_):
+            for p in st.encode(None):
+                out.mux(p)
+    os.replace(tmp, CARRIER)
+
+
+def prepare() -> dict:
+    """Write the long clip, its landmarks and the models, unless already there."""
+    from aamcore.video import VideoReader, VideoWriter
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    n_loops = MINUTES * 60 * FPS // (CLIP_FRAMES * len(CLIPS))  # 10 min / 24 s = 25 loops
+    made = {}
+    t0 = time.perf_counter()
+    if not LANDMARKS.exists():
+        import transfer_data as td
+
+        ref = [td.project().reference_landmarks("s1", c) for c in CLIPS]
+        np.save(LANDMARKS, np.concatenate(ref * n_loops))
+    if not LONG.exists():
+        _write_carrier(n_loops)
+        frames = []
+        for c in CLIPS:
+            with VideoReader(GRID / f"{c}.mpg", cache_size=0) as r:
+                frames.append(np.stack(list(r.iter_frames())))
+        with VideoWriter(LONG, FPS, (360, 288), audio_from=CARRIER, preset="veryfast") as w:
+            for _ in range(n_loops):
+                for f in frames:
+                    for im in f:
+                        w.write(im)
+        made["clip_seconds"] = round(time.perf_counter() - t0, 1)
+    if not (MODELS / "maps.json").exists():
+        import transfer_data as td
+
+        MODELS.mkdir(exist_ok=True)
+        s, t = td.subject("s1"), td.subject("s23")
+        s.aam.save(MODELS / "s1.aam.npz")
+        t.aam.save(MODELS / "s23.aam.npz")
+        for k, reg in td.maps("sparse").items():
+            reg.save(MODELS / f"sparse_{k}.npz")
+        img, pts = td.scene(0)
+        clip = td.project().training_clips("s23")[0]
+        (MODELS / "maps.json").write_text(json.dumps({
+            "source_ratio_mean": s.ratio_mean, "target_ratio_mean": t.ratio_mean,
+            "scene_clip": str(td.project().clip_path("s23", clip)),
+            "scene_points": td.project().reference_landmarks("s23", clip).tolist()}))
+    return made
+
+
+# --------------------------------------------------------------------------- one run
+def run(minutes: float, landmarks: str) -> dict:
+    """Transfer the first ``minutes`` of the long clip, streaming; returns the measures."""
+    from aamcore.mapping import load_regressor
+    from aamcore.model import AAM
+    from aamcore.render import export_video
+    from aamcore.transfer import FrameProjector, Transfer, transfer_frames
+    from aamcore.video import VideoReader, probe
+    from aamcore.errors import AamError
+    from aamcore.measures import nme
+
+    cfg = json.loads((MODELS / "maps.json").read_text())
+    src, tgt = AAM.load(MODELS / "s1.aam.npz"), AAM.load(MODELS / "s23.aam.npz")
+    maps = {k: load_regressor(MODELS / f"sparse_{k}.npz") for k in ("u", "l", "t")}
+    tr = Transfer(src, tgt, maps, cfg["source_ratio_mean"], cfg["target_ratio_mean"])
+    project = FrameProjector(src)
+    n = int(round(minutes * 60 * FPS))
+    ref = np.load(LANDMARKS, mmap_mode="r")  # memory-mapped: not counted as it grows
+    scene_pts = np.asarray(cfg["scene_points"])
+    fitter = None
+    if landmarks == "fast":
+        from aamcore.fitting import Fitter
+
+        fitter = Fitter(src, "fast")
+    # Each stage accumulates (wall, cpu) seconds: the machine is shared, so wall time alone
+    # mixes our cost with other processes' load.
+    t_stage = {k: np.zeros(2) for k in ("read", "fit", "project", "transfer", "encode")}
+
+    def now():
+        return np.array([time.perf_counter(), time.process_time()])
+
+    errs, lost = [], [0]
+    rss_start = _rss_mb()
+
+    def timed(key, it):
+        it = iter(it)
+        while True:
+            t0 = now()
+            try:
+                x = next(it)
+            except StopIteration:
+                return
+            t_stage[key] += now() - t0
+            yield x
+
+    def source_params(reader):
+        prev = None
+        for i, image in enumerate(timed("read", reader.iter_frames(0, n))):
+            t0 = now()
+            if fitter is None:
+                pts = np.asarray(ref[i])
+            else:
+                start = np.asarray(ref[0]) if prev is None else prev
+                try:
+                    pts = fitter.fit(image, start).points
+                    err = float(nme(pts, np.asarray(ref[i])))
+                except (AamError, FloatingPointError, np.linalg.LinAlgError):
+                    pts, err = None, float("nan")
+                # Lost (failed, or off by more than 15 % of the eye-corner distance): restart
+                # from this frame's reference landmarks, as the tracker would from a detection.
+                if pts is None or not np.isfinite(pts).all() or not err < 0.15:
+                    lost[0] += 1
+                    pts = np.asarray(ref[i])
+                else:
+                    errs.append(err)
+                prev = pts
+            t1 = now()
+            p = project(image, pts)
+            t2 = now()
+            t_stage["fit"] += t1 - t0
+            t_stage["project"] += t2 - t1
+            yield p
+
+    scene_reader = VideoReader(cfg["scene_clip"], cache_size=8)
+    scene = ((im, scene_pts[j]) for j, im in enumerate(scene_reader.iter_frames()))
+    out_path = OUT / f"long_result_{int(minutes * 60)}s.mp4"
+    t0 = now()
+    with VideoReader(LONG, cache_size=4) as reader:
+        results = timed("transfer", transfer_frames(tr, source_params(reader), scene))
+
+        def frames():
+            # The consumer (export_video) runs between a yield and the resume: that gap is
+            # the encoding (H.264 + AAC) of the frame just handed over.
+            for r in results:
+                ty = now()
+                yield r.image
+                t_stage["encode"] += now() - ty
+
+        written = export_video(frames(), out_path, FPS, audio_from=LONG, preset="veryfast")
+    wall, cpu = now() - t0
+    scene_reader.close()
+    # "transfer" was timed around the whole generator step, which includes reading, fitting and
+    # projecting the source frame it pulls: take those out.
+    t_stage["transfer"] -= t_stage["read"] + t_stage["fit"] + t_stage["project"]
+    info = probe(out_path)
+    ms = {k: round(1000 * v[0] / written, 2) for k, v in t_stage.items()}
+    ms_cpu = {k: round(1000 * v[1] / written, 2) for k, v in t_stage.items()}
+    mine = t_stage["project"] + t_stage["transfer"] + t_stage["encode"] + t_stage["read"]
+    return {
+        "minutes": minutes, "frames": written, "landmarks": landmarks,
+        "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
+        "fps_total": round(written / wall, 1),
+        "fps_transfer_export": round(written / mine[0], 1),
+        "fps_transfer_export_cpu": round(written / mine[1], 1),
+        "ms_per_frame": ms, "cpu_ms_per_frame": ms_cpu,
+        "peak_rss_mb": round(_rss_mb(), 1), "rss_before_loop_mb": round(rss_start, 1),
+        "fit_nme_mean": round(float(np.mean(errs)), 4) if errs else None,
+        "fit_lost_frames": lost[0] if fitter is not None else None,
+        "out": str(out_path.relative_to(ROOT)), "out_frames": info.n_frames,
+        "out_has_audio": info.has_audio, "out_duration_s": round(info.duration, 2),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--minutes", type=float, nargs="*", default=[1, MINUTES])
+    ap.add_argument("--landmarks", choices=("fast", "reference"), default="fast",
+                    help="fit each frame from the previous with the fast fitter, or use the "
+                         "reference landmarks (no fitting)")
+    ap.add_argument("--child", choices=("prepare", "run"), help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child == "prepare":
+        print(json.dumps(prepare()))
+        return 0
+    if a.child == "run":
+        print(json.dumps(run(a.minutes[0], a.landmarks)))
+        return 0
+
+    def child(*args):
+        # Every step in its own process: Linux keeps ru_maxrss across fork + exec, so a
+        # parent that had built models would pass its own peak on to the runs.
+        p = subprocess.run([sys.executable, __file__, "--child", *args], capture_output=True, text=True,
+                           check=False)
+        if p.returncode != 0:
+            sys.stderr.write(p.stderr)
+            raise SystemExit(p.returncode)
+        return json.loads(p.stdout.strip().splitlines()[-1])
+
+    made = child("prepare")
+    runs = {f"{m:g}min": child("run", "--minutes", str(m), "--landmarks", a.landmarks) for m in a.minutes}
+    peaks = [r["peak_rss_mb"] for r in runs.values()]
+    print(json.dumps({
+        "source_clip": str(LONG.relative_to(ROOT)), "source_audio": "concatenated GRID s1 audio",
+        "prepared": made, "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+        "cpu_count": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2),
+        "runs": runs, "peak_rss_growth_mb": round(max(peaks) - min(peaks), 1),
+    }, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
