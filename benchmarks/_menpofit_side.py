@@ -128,7 +128,7 @@ def _fit(fitter, image, init_xy, max_iters):
     return _xy(res.final_shape), dt, dc, int(res.n_iters), [int(v) for v in res.n_iters_per_scale]
 
 
-def run_fitter(aam, name, data, protocols, max_iters, log):
+def run_fitter(aam, name, data, protocols, max_iters, log, p1_stride=1):
     fitter = LucasKanadeAAMFitter(copy.deepcopy(aam), lk_algorithm_cls=ALGORITHMS[name])
     images = {}
 
@@ -143,13 +143,14 @@ def run_fitter(aam, name, data, protocols, max_iters, log):
     out = {}
     if "p1" in protocols:
         recs = []
-        for k, i in enumerate(data.test_ids):
+        p1_ids = data.test_ids[::p1_stride]
+        for k, i in enumerate(p1_ids):
             pts, dt, dc, it, li = _fit(fitter, image(i), data.init_p1[i], max_iters)
             recs.append({"row": int(i), "nme": bd.nme(pts, data.reference[i]),
                          "ms": dt * 1e3, "cpu_ms": dc * 1e3, "iters": it,
                          "level_iters": li})
             if (k + 1) % 100 == 0:
-                log(f"menpofit {name} P1 {k + 1}/{len(data.test_ids)}")
+                log(f"menpofit {name} P1 {k + 1}/{len(p1_ids)}")
         out["p1"] = recs
     if "p2" in protocols:
         recs = []
@@ -173,7 +174,8 @@ def main(argv=None) -> int:
     ap.add_argument("--data", type=Path, default=bd.DATA_PATH)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--fitters", default="sic:p1,p2;wiberg:p1,p2;po:p1",
-                    help="fitter:protocols;... (fitters sic, wiberg, po; protocols p1, p2)")
+                    help="fitter:protocols;... (fitters sic, wiberg, po; protocols p1, p2; "
+                         "p1@K fits every K-th test frame only)")
     ap.add_argument("--threads", type=int, default=0,
                     help="BLAS / OpenCV threads (0: the libraries' defaults)")
     args = ap.parse_args(argv)
@@ -223,10 +225,18 @@ def main(argv=None) -> int:
         if not spec:
             continue
         name, _, prot = spec.partition(":")
-        protocols = [p for p in prot.split(",") if p] or ["p1", "p2"]
+        tokens = [p for p in prot.split(",") if p] or ["p1", "p2"]
+        protocols, stride = [], 1
+        for tok in tokens:
+            p, _, k = tok.partition("@")
+            protocols.append(p)
+            if p == "p1" and k:
+                stride = max(int(k), 1)
+        result.setdefault("p1_stride", {})[name] = stride
         t0 = time.perf_counter()
         try:
-            result["fits"][name] = run_fitter(aam, name, data, protocols, max_iters, log)
+            result["fits"][name] = run_fitter(aam, name, data, protocols, max_iters, log,
+                                              p1_stride=stride)
         except Exception as exc:  # a failing fitter is a result, not a crash
             result["fits"][name] = {"error": f"{type(exc).__name__}: {exc}"}
         log(f"{name} done in {time.perf_counter() - t0:.1f} s")

@@ -59,9 +59,11 @@ MENPOFIT_REQUIREMENTS = [
 ]
 
 QUICK_FRAMES = 6
-# Wiberg and project-out on P1 only by default: their P2 adds ~20 min on a loaded
-# 2-core machine and is not a headline (--menpofit-fitters adds it).
-FULL_MENPOFIT_FITTERS = "sic:p1,p2;wiberg:p1;po:p1"
+# SIC on every test frame, P1 and P2. Wiberg costs as much as SIC: P1 on every 3rd test
+# frame (170 of 510), enough for its accuracy and speed; project-out (cheap) on all of
+# P1. The full set ("sic:p1,p2;wiberg:p1,p2;po:p1,p2") adds ~20 min on a loaded 2-core
+# machine.
+FULL_MENPOFIT_FITTERS = "sic:p1,p2;wiberg:p1@3;po:p1"
 QUICK_MENPOFIT_FITTERS = FULL_MENPOFIT_FITTERS
 
 
@@ -227,6 +229,18 @@ def run_ours(data, threads: int, protocols: dict, match_modes=None) -> dict:
         li = [int(v) for v in getattr(r, "level_iters", ())]
         return np.asarray(r.points, dtype=np.float64), dt, dc, int(r.n_iters), li
 
+    # Our NME (aamcore.measures) and the benchmark's (_bench_data, used for both sides)
+    # must be the same measure: check on the P1 initial shapes.
+    nme_check = None
+    try:
+        from aamcore import measures
+        ids = data.test_ids
+        ours_nme = np.asarray(measures.nme(data.init_p1[ids], data.reference[ids]))
+        bench_nme = np.array([bd.nme(data.init_p1[i], data.reference[i]) for i in ids])
+        nme_check = float(np.max(np.abs(ours_nme - bench_nme)))
+    except (ImportError, AttributeError):
+        pass
+
     fits = {}
     for algorithm, prots in protocols.items():
         fit = make_fit(algorithm)
@@ -267,7 +281,18 @@ def run_ours(data, threads: int, protocols: dict, match_modes=None) -> dict:
     except ImportError:
         blas = None
     import cv2
+    git = {}
+    try:
+        git["commit"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                                       capture_output=True, text=True).stdout.strip() or None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "aamcore"], cwd=ROOT,
+                               capture_output=True, text=True).stdout.split("\n")
+        git["aamcore_uncommitted"] = [ln[3:] for ln in dirty if ln.strip()]
+    except OSError:
+        pass
     return {"model": size, "fits": fits, "blas": blas, "cv2_threads": cv2.getNumThreads(),
+            "git": git,
+            "nme_max_abs_diff_vs_aamcore_measures": nme_check,
             "max_iters_per_level": {k: (list(v) if v else "fitter default")
                                     for k, v in budgets.items()},
             "versions": {"python": platform.python_version(), "numpy": np.__version__,
@@ -356,6 +381,7 @@ def build_report(data, menpofit: dict | None, ours: dict | None, threads, t_star
         rep["menpofit"] = {"model": menpofit["model"], "versions": menpofit["versions"],
                            "blas": menpofit.get("blas"), "summary": m_s,
                            "max_iters_per_scale": menpofit.get("max_iters_per_scale"),
+                           "p1_every_kth_test_frame": menpofit.get("p1_stride"),
                            "wall_s": round(menpofit.get("wall_s", 0.0), 1),
                            "reused_from_earlier_run": bool(menpofit.get("reused"))}
     o_s = {}
@@ -365,6 +391,9 @@ def build_report(data, menpofit: dict | None, ours: dict | None, threads, t_star
                 o_s[f"{name}_{p}"] = summarise(recs)
         rep["ours"] = {"model": ours["model"], "versions": ours["versions"], "summary": o_s,
                        "blas": ours.get("blas"), "cv2_threads": ours.get("cv2_threads"),
+                       "git": ours.get("git"),
+                       "nme_max_abs_diff_vs_aamcore_measures":
+                           ours.get("nme_max_abs_diff_vs_aamcore_measures"),
                        "max_iters_per_level": ours["max_iters_per_level"]}
 
     def g(side, key, field):
