@@ -597,3 +597,320 @@ def cli_accept(project, args):
     targets = {p.target for p in pairs}
     return {"pairs": len(pairs), "distinct_target_frames": len(targets),
             "auto": sum(p.how == "auto" for p in pairs), "manual": sum(p.how == "manual" for p in pairs)}
+
+
+# ---------------------------------------------------------------------------- mappings
+#: Mapping methods trained by default (METHOD §5), in display order.
+MAPPING_METHODS = ("theobald", "ridge", "sparse", "gp")
+#: The three parameter sets and the FrameParams field of each.
+PARTS = {"upper": "u", "lower": "l", "texture": "t"}
+
+
+def frame_params(project, subject, frame_ids, aam=None, progress=None) -> dict:
+    """u, l, t (and similarities) of frames, from their landmarks and images.
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``u`` (N, a), ``l`` (N, b), ``t`` (N, c), ``sim_upper`` / ``sim_lower`` /
+        ``sim_full`` (N, 4), ``points`` (N, 68, 2).
+    """
+    from .video import VideoReader
+
+    aam = aam or load_model(project, subject)
+    by_clip = {}
+    for k, (clip, i) in enumerate(frame_ids):
+        by_clip.setdefault(clip, []).append((k, i))
+    rows = [None] * len(frame_ids)
+    pts_all = np.zeros((len(frame_ids), 68, 2))
+    done = 0
+    for clip, items in by_clip.items():
+        pts, kind = frame_landmarks(project, subject, clip)
+        with VideoReader(project.clip_path(subject, clip)) as reader:
+            for k, i in sorted(items, key=lambda e: e[1]):
+                if kind[i] == "":
+                    raise ProjectError(f"{subject}/{clip}: frame {i} has no landmarks (annotate it or run 'aamcore track')")
+                rows[k] = aam.project_frame(reader[i], pts[i])
+                pts_all[k] = pts[i]
+                done += 1
+                report(progress, done, len(frame_ids))
+    out = {f: np.stack([getattr(r, f) for r in rows]) for f in ("u", "l", "t", "sim_full", "sim_upper", "sim_lower")}
+    out["points"] = pts_all
+    return out
+
+
+@dataclass
+class PairData:
+    """The parameters of both frames of every accepted pair."""
+
+    source_ids: list
+    target_ids: list
+    source: dict  # frame_params of the source frames
+    target: dict  # frame_params of the target frames
+
+    def X(self, part):
+        return self.source[PARTS[part]]
+
+    def Y(self, part):
+        return self.target[PARTS[part]]
+
+
+def pair_data(project, pairs=None, source_aam=None, target_aam=None, progress=None) -> PairData:
+    """Parameters of the accepted pairs (ModelError when there are too few)."""
+    from .errors import ModelError
+
+    pairs = list(pairs if pairs is not None else load_pairs(project))
+    if len(pairs) < 3:
+        raise ModelError(
+            f"{project.root}: {len(pairs)} accepted pairs; at least 3 are needed to learn a mapping "
+            "(accept pairs, or run 'aamcore accept --auto')"
+        )
+    sids = [p.source for p in pairs]
+    tids = [p.target for p in pairs]
+    src = frame_params(project, project.source, sids, source_aam)
+    tgt = frame_params(project, project.target, tids, target_aam)
+    return PairData(sids, tids, src, tgt)
+
+
+def theobald_maps(source_aam, target_aam) -> dict:
+    """Theobald et al.'s W for upper, lower and texture (no pairs needed)."""
+    from .mapping import theobald_shape_map, theobald_texture_map
+
+    src_ref, tgt_ref = source_aam.reference, target_aam.reference
+    n_ch = source_aam.texture.n_channels
+
+    def warp(mode):
+        # Source reference texture -> target reference frame: sample the (extended)
+        # source reference image where each target mask pixel falls under the
+        # source reference shape (same markup, target triangulation).
+        img = src_ref.extend(src_ref.texture_to_image(np.asarray(mode).reshape(-1, n_ch)))
+        return tgt_ref.warp_to_reference(img, src_ref.shape).ravel()
+
+    return {
+        "upper": theobald_shape_map(source_aam.upper.mean, source_aam.upper.components,
+                                    target_aam.upper.mean, target_aam.upper.components),
+        "lower": theobald_shape_map(source_aam.lower.mean, source_aam.lower.components,
+                                    target_aam.lower.mean, target_aam.lower.components),
+        "texture": theobald_texture_map(source_aam.texture.components, target_aam.texture.components, warp),
+    }
+
+
+def _regressor(method, part, data, theobald=None):
+    from .mapping import make_regressor, resolve_method
+
+    m = resolve_method(method, part)
+    if m == "theobald":
+        return make_regressor("theobald", W=theobald[part]).fit()
+    tc = np.array([hash(t) for t in data.target_ids])  # group CV folds by target frame
+    return make_regressor(m).fit(data.X(part), data.Y(part), groups=tc)
+
+
+def save_mapping(project, method, regs) -> None:
+    """Store one method's three regressors in ``mappings/<method>.npz``."""
+    from .atomic import atomic_save_npz
+
+    arrays = {}
+    for part, reg in regs.items():
+        arrays.update({f"{part}.{k}": v for k, v in reg.to_arrays().items()})
+    atomic_save_npz(project.mapping_path(method), **arrays)
+
+
+def load_mapping(project, method) -> dict:
+    """One method's trained regressors ``{"upper", "lower", "texture"}``."""
+    from .errors import ModelError
+    from .mapping import Regressor
+
+    path = project.mapping_path(method)
+    if not path.exists():
+        raise ModelError(f"{project.root}: no trained '{method}' mapping; run 'aamcore train' first")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as e:  # zip/numpy raise many types for a damaged file
+        raise ModelError(f"{path}: cannot read mapping file ({type(e).__name__})") from None
+    regs = {}
+    for part in PARTS:
+        sub = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(part + ".")}
+        if not sub:
+            raise ModelError(f"{path}: no {part} mapping in the file")
+        regs[part] = Regressor.from_arrays(sub, where=f"{path} ({part})")
+    return regs
+
+
+def train(project, methods=None, progress=None, data=None) -> dict:
+    """Learn W_u, W_l, W_t for each method from the accepted pairs, and save them.
+
+    Returns
+    -------
+    dict
+        ``{method: {"upper": Regressor, "lower": ..., "texture": ...}}``.
+    """
+    methods = list(methods or MAPPING_METHODS)
+    src, tgt = load_model(project, project.source), load_model(project, project.target)
+    data = data or pair_data(project, source_aam=src, target_aam=tgt)
+    theo = theobald_maps(src, tgt) if "theobald" in methods else None
+    out = {}
+    for k, method in enumerate(methods):
+        regs = {part: _regressor(method, part, data, theo) for part in PARTS}
+        save_mapping(project, method, regs)
+        out[method] = regs
+        report(progress, k + 1, len(methods))
+    return out
+
+
+def _reconstructors(target_aam):
+    """Target-model reconstructions used by the mapping measures (METHOD §7)."""
+    up, lo, tex = target_aam.upper, target_aam.lower, target_aam.texture
+
+    def shapes(u, l):  # noqa: E741
+        # All 37 + 34 = 71 points, in the model's mean frame (image pixels at mean scale).
+        a = up.mean[None] + (u @ up.components).reshape(len(u), -1, 2)
+        b = lo.mean[None] + (l @ lo.components).reshape(len(l), -1, 2)
+        return np.concatenate([a, b], axis=1)
+
+    def textures(t):
+        return tex.mean[None] + t @ tex.components
+
+    return shapes, textures
+
+
+def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
+    """Leave-one-out RMSE of reconstructed shape and texture per method and the mean predictor.
+
+    Held-out pairs take with them every pair sharing their target frame or
+    with a source frame within 2 frames (METHOD §7).
+    """
+    from .mapping import leave_one_out, make_regressor
+
+    methods = [m for m in (methods or MAPPING_METHODS) if m != "mean"] + ["mean"]
+    src, tgt = load_model(project, project.source), load_model(project, project.target)
+    data = data or pair_data(project, source_aam=src, target_aam=tgt)
+    shapes, textures = _reconstructors(tgt)
+    theo = theobald_maps(src, tgt) if "theobald" in methods else None
+    out = {}
+    for k, method in enumerate(methods):
+        pred = {}
+        for part in PARTS:
+            if method == "theobald":  # no training: the same W for every held-out pair
+                pred[part] = make_regressor("theobald", W=theo[part]).fit().predict(data.X(part))
+            else:
+                from .mapping import resolve_method
+
+                pred[part] = leave_one_out(resolve_method(method, part), data.X(part), data.Y(part),
+                                           data.source_ids, data.target_ids).predictions
+        ds = shapes(pred["upper"], pred["lower"]) - shapes(data.Y("upper"), data.Y("lower"))
+        dt = textures(pred["texture"]) - textures(data.Y("texture"))
+        out[method] = {
+            "shape_rmse": float(np.sqrt((ds ** 2).sum(-1).mean())),
+            "texture_rmse": float(np.sqrt((dt ** 2).mean())),
+        }
+        report(progress, k + 1, len(methods))
+    return out
+
+
+def cli_train(project, args):
+    import sys
+    import time
+
+    from .progress import ProgressBar
+
+    methods = list(MAPPING_METHODS) if args.method == "all" else [args.method]
+    t0 = time.perf_counter()
+    regs = train(project, methods, ProgressBar("training mappings"))
+    print(f"trained {', '.join(regs)} on {len(load_pairs(project))} pairs in {time.perf_counter() - t0:.1f} s",
+          file=sys.stderr)
+    return {"methods": list(regs), "pairs": len(load_pairs(project)),
+            "modes": {m: {p: [int(r.n_out), int(r.n_in)] for p, r in parts.items()} for m, parts in regs.items()}}
+
+
+# ---------------------------------------------------------------------------- suggestions
+_MODEL_CACHE: dict = {}
+
+
+def cached_model(project, subject):
+    """The subject's AAM, loaded once per file version (the GUI asks often)."""
+    path = project.model_path(subject)
+    if not path.exists():
+        return None
+    key = (str(path), path.stat().st_mtime_ns)
+    aam = _MODEL_CACHE.get(key)
+    if aam is None:
+        _MODEL_CACHE.clear()  # one project open at a time: keep memory flat
+        aam = _MODEL_CACHE[key] = load_model(project, subject)
+    return aam
+
+
+@dataclass
+class Suggestion:
+    """Landmarks the tool proposes for one frame, for the user to correct.
+
+    Attributes
+    ----------
+    points : (68, 2) ndarray
+    confidence : float
+        In [0, 1]: 1 when the fit's residual is within twice the median
+        residual of the training frames, falling as it grows beyond; 0.3 for
+        a bare detector placement.
+    kind : str
+        ``"aam"`` (the subject's model fitted), ``"detector"`` (a mean face
+        placed in the detected face box) or ``"previous"`` (a nearby frame's
+        landmarks, when no face was detected and no model exists).
+    """
+
+    points: np.ndarray
+    confidence: float
+    kind: str
+
+
+def _nearest_landmarks(project, subject, clip, index, max_gap=12):
+    pts, kind = frame_landmarks(project, subject, clip)
+    have = np.flatnonzero(kind != "")
+    have = have[have != index]
+    if not len(have):
+        return None
+    j = have[np.argmin(np.abs(have - index))]
+    return pts[j] if abs(j - index) <= max_gap else None
+
+
+def suggest_landmarks(project, subject, clip, index, image=None) -> Suggestion:
+    """Propose landmarks for a frame: the AAM fitted if the subject has one, else a detection.
+
+    Parameters
+    ----------
+    project : Project
+    subject, clip : str
+    index : int
+        Frame index.
+    image : (H, W, 3) uint8 ndarray, optional
+        The decoded frame, if the caller has it (saves a decode).
+    """
+    from .detect import detect_face, place_shape
+    from .fitting import get_fitter
+    from .generic_shape import GENERIC_MEAN_SHAPE
+    from .video import VideoReader
+
+    project._check_frame(subject, clip, index)
+    if image is None:
+        with VideoReader(project.clip_path(subject, clip)) as r:
+            image = r[index]
+    near = _nearest_landmarks(project, subject, clip, index)
+    aam = cached_model(project, subject)
+    if aam is not None:
+        init = near
+        if init is None:
+            box = detect_face(image)
+            init = place_shape(aam.full.mean, box, aam.box_calibration) if box is not None else None
+        if init is None:
+            raise AamError(f"{subject}/{clip}: no face found in frame {index}; place the points by hand")
+        res = get_fitter(aam, project.settings.get("fit_algorithm", "sic")).fit(image, init)
+        # Training residuals are in-sample: good fits on unseen frames run at about
+        # twice them, so confidence starts to fall only beyond that.
+        train = 2.0 * float(np.median(aam.levels[-1].residuals))
+        ratio = res.error / train if train > 0 and np.isfinite(res.error) else np.inf
+        return Suggestion(res.points, float(1.0 / (1.0 + max(0.0, ratio - 1.0))), "aam")
+    box = detect_face(image)
+    if box is not None:
+        return Suggestion(place_shape(GENERIC_MEAN_SHAPE, box), 0.3, "detector")
+    if near is not None:
+        return Suggestion(near.copy(), 0.2, "previous")
+    raise AamError(f"{subject}/{clip}: no face found in frame {index}; place the points by hand")
