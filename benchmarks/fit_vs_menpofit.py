@@ -129,15 +129,12 @@ def _match_modes(aam, target) -> list:
     """
     import dataclasses
 
-    from aamcore.texture import TextureModel
-
     notes = []
     for j, (lv, k) in enumerate(zip(aam.levels, target)):
         app = lv.appearance
         if app.n_modes > k:
-            trimmed = TextureModel(mean=app.mean, components=app.components[:k].copy(),
-                                   eigenvalues=app.eigenvalues[:k].copy(),
-                                   n_channels=app.n_channels)
+            trimmed = dataclasses.replace(app, components=app.components[:k].copy(),
+                                          eigenvalues=app.eigenvalues[:k].copy())
             aam.levels[j] = dataclasses.replace(lv, appearance=trimmed)
             notes.append(f"level {j}: {app.n_modes} -> {k} modes")
         elif app.n_modes < k:
