@@ -914,3 +914,63 @@ def suggest_landmarks(project, subject, clip, index, image=None) -> Suggestion:
     if near is not None:
         return Suggestion(near.copy(), 0.2, "previous")
     raise AamError(f"{subject}/{clip}: no face found in frame {index}; place the points by hand")
+
+
+# ---------------------------------------------------------------------------- tracking
+def track_subject(project, subject, clips=None, algorithm=None, progress=None) -> dict:
+    """Fit every frame of a subject's clips (all by default) and store the tracks.
+
+    Annotated frames keep their annotations.  Each track also records the
+    fitting speed (``fps``) so that ``evaluate`` can report it.
+
+    Returns
+    -------
+    dict
+        ``{clip: Track}``.
+    """
+    import time
+
+    from .atomic import atomic_save_npz
+    from .tracking import track_clip
+    from .video import VideoReader
+
+    aam = load_model(project, subject)
+    algorithm = algorithm or project.settings.get("fit_algorithm", "sic")
+    clips = clips or project.clip_names(subject)
+    total = sum(project.clip(subject, c).n_frames for c in clips)
+    done = 0
+    out = {}
+    for clip in clips:
+        n = project.clip(subject, clip).n_frames
+
+        def step(k, _n, base=done):
+            report(progress, base + k, total)
+
+        with VideoReader(project.clip_path(subject, clip)) as reader:
+            t0 = time.perf_counter()
+            track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step)
+            dt = time.perf_counter() - t0
+        arrays = track.to_arrays()
+        arrays["fps"] = np.array(n / dt if dt > 0 else 0.0)
+        atomic_save_npz(project.track_path(subject, clip), **arrays)
+        out[clip] = track
+        done += n
+    return out
+
+
+def cli_track(project, args):
+    import sys
+
+    from .progress import ProgressBar
+
+    out = {}
+    for subject in _subjects(project, args.subject):
+        clips = [args.clip] if args.clip else None
+        if args.clip:
+            project.clip(subject, args.clip)
+        tracks = track_subject(project, subject, clips, args.algorithm, ProgressBar(f"tracking {subject}"))
+        lost = int(sum(t.lost.sum() for t in tracks.values()))
+        frames = int(sum(t.n_frames for t in tracks.values()))
+        print(f"tracked {subject}: {frames} frames in {len(tracks)} clips, {lost} lost", file=sys.stderr)
+        out[subject] = {"clips": len(tracks), "frames": frames, "lost": lost}
+    return {"subjects": out}
