@@ -5,7 +5,8 @@
 - :func:`draw_landmarks` draws the markup's lines anti-aliased, coloured as the paper's
   Fig. 1: upper face red, lower face green, the shared points blue.
 - :func:`export_video` writes frames from any iterator to H.264 through
-  :class:`aamcore.video.VideoWriter` (with a source clip's audio), one frame at a time.
+  :class:`aamcore.video.VideoWriter` (with a source clip's audio), one frame at a time;
+  :func:`transfer_video` runs a whole transfer into a file that way.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from .markup import IBUG68
 from .progress import report
 
 __all__ = ["LAYOUTS", "REGION_COLOURS", "layout_frame", "layout_size", "draw_landmarks",
-           "render_frames", "export_video"]
+           "render_frames", "transfer_video", "export_video"]
 
 LAYOUTS = ("target", "side-by-side")
 
@@ -165,6 +166,58 @@ def render_frames(results, sources=None, layout: str = "target", overlay: bool =
                 src_img, src_pts = src
                 src = draw_landmarks(src_img, src_pts) if overlay and src_pts is not None else src_img
         yield layout_frame(layout, src, image)
+
+
+def transfer_video(transfer, source_frames, source_points, scene, out_path, fps, *, layout: str = "target",
+                   overlay: bool = False, audio_from=None, progress=None, total=None, **writer_options) -> int:
+    """A whole transfer, streaming: source frames -> parameters -> transfer -> layout -> ``.mp4``.
+
+    Parameters
+    ----------
+    transfer : aamcore.transfer.Transfer
+    source_frames : iterable of (h, w, 3) uint8 ndarray
+        The source clip's frames (e.g. ``VideoReader.iter_frames()``).
+    source_points : iterable of (68, 2) ndarray
+        Their landmarks (a track or annotations), in step with ``source_frames``.
+    scene : iterable of (image, points), or one (image, points) tuple
+        The target scene (see :func:`aamcore.transfer.transfer_frames`).
+    out_path, fps, audio_from, progress, total, **writer_options
+        As :func:`export_video`.
+    layout, overlay
+        As :func:`render_frames`.
+
+    Returns
+    -------
+    int
+        Frames written: one per source frame.
+    """
+    from .transfer import FrameProjector, transfer_frames
+
+    _check_layout(layout)
+    project = FrameProjector(transfer.source)
+    keep = layout != "target" or overlay
+    pending = []  # the one source frame in flight, for layouts that show it
+
+    def params():
+        for image, pts in zip(source_frames, source_points):
+            if keep:
+                pending.append((image, pts))
+            yield project(image, pts)
+
+    results = transfer_frames(transfer, params(), scene)
+    frames = _with_sources(results, pending, layout, overlay) if keep else (r.image for r in results)
+    return export_video(frames, out_path, fps, audio_from=audio_from, progress=progress, total=total,
+                        **writer_options)
+
+
+def _with_sources(results, pending: list, layout: str, overlay: bool):
+    """Lay out each result with the source frame that produced it (taken from ``pending``)."""
+    for res in results:
+        src_img, src_pts = pending.pop(0)
+        image = draw_landmarks(res.image, res.points) if overlay else res.image
+        if layout == "side-by-side" and overlay:
+            src_img = draw_landmarks(src_img, src_pts)
+        yield layout_frame(layout, src_img, image)
 
 
 def export_video(frames, out_path, fps, size=None, audio_from=None, progress=None, total=None,

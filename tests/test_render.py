@@ -142,3 +142,25 @@ def test_export_unknown_length_cancel_and_empty(tmp_path):
     assert not (tmp_path / "b.mp4").exists() and not list(tmp_path.glob(".b.mp4*"))
     with pytest.raises(AamError, match="no frames"):
         export_video(iter([]), tmp_path / "c.mp4", 25)
+
+
+def test_transfer_video_side_by_side_streams_one_frame_per_source_frame(tmp_path):
+    if not td.available():
+        pytest.skip(td.SKIP_REASON)
+    from aamcore.render import transfer_video
+
+    frames, pts = td.source_clip(td.UNSEEN)
+    src = td.project().clip_path(td.SOURCE, td.UNSEEN)
+    scene = [td.scene(i) for i in range(4)]  # shorter than the source: held on its last frame
+    out = tmp_path / "sbs.mp4"
+    n = transfer_video(td.transfer("sparse"), iter(frames[:12]), iter(pts[:12]), iter(scene), out, 25,
+                       layout="side-by-side", overlay=True, audio_from=src, total=12)
+    info = probe(out)
+    assert n == 12 and info.n_frames == 12 and (info.width, info.height) == (720, 288) and info.has_audio
+    assert _audio_seconds(out) == pytest.approx(12 / 25, abs=0.05)
+    with VideoReader(out) as r:
+        left = r[5][:, :360].astype(int)
+    assert np.abs(left - frames[5]).mean() < 12  # the source (with its overlay) on the left
+    plain = tmp_path / "t.mp4"
+    assert transfer_video(td.transfer("sparse"), iter(frames[:3]), iter(pts[:3]), scene[0], plain, 25) == 3
+    assert (probe(plain).width, probe(plain).height) == (360, 288)
