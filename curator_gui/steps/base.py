@@ -10,7 +10,7 @@ order), gives it ``Ctrl+<number>``, and calls the hooks below.
 from __future__ import annotations
 
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QLabel, QSizePolicy, QVBoxLayout, QWidget
 
 
 class StepWidget(QWidget):
@@ -70,6 +70,10 @@ class PlaceholderStep(StepWidget):
         text.setAlignment(Qt.AlignmentFlag.AlignCenter)
         text.setWordWrap(True)
         text.setStyleSheet("color: #8e8e93; font-size: 13px;")
+        # A wrapped label asks for its one-line width as a minimum: let the window be narrow.
+        for label in (title, text):
+            label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+            label.setMinimumWidth(200)
         lay.addWidget(title)
         lay.addSpacing(8)
         lay.addWidget(text)

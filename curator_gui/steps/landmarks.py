@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QHBoxLayout, QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QHBoxLayout, QLabel, QSizePolicy, QVBoxLayout, QWidget
 
 from ..editor_view import LandmarkView
 from ..help_overlay import HelpOverlay
@@ -42,6 +42,8 @@ class LandmarksStep(StepWidget):
         self.pill = QLabel()
         self.state_label = QLabel()
         self.state_label.setStyleSheet("color: #aeaeb2;")
+        # Long hints must not set the window's minimum width: let them be cut on small windows.
+        self.state_label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         row.addWidget(self.frame_label)
         row.addWidget(self.pill)
         row.addWidget(self.state_label, 1)

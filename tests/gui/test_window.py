@@ -246,17 +246,19 @@ def test_reopening_shows_saved_work_and_remembers_the_frame(qtbot, project_dir, 
     w2.close()
 
 
-def test_steps_are_a_stack_with_placeholders(window, qtbot):
-    from curator_gui.steps import STEP_CLASSES
+def test_steps_are_a_stack(window, qtbot):
+    from curator_gui.steps import STEP_CLASSES, StepWidget
 
-    assert [c.key for c in STEP_CLASSES] == ["landmarks", "reference", "correspondences", "train", "export"]
-    window.step_list.setCurrentRow(3)
-    assert window.current_step().key == "train"
-    assert not window.strip_dock.isVisible()
+    assert STEP_CLASSES[0].key == "landmarks" and len(STEP_CLASSES) == 5
+    assert all(issubclass(c, StepWidget) for c in STEP_CLASSES)
+    assert [window.step_list.item(i).text().split()[0] for i in range(5)] == ["1", "2", "3", "4", "5"]
+    other = next(i for i, st in enumerate(window.steps) if not st.uses_editor_keys)
+    window.step_list.setCurrentRow(other)
+    assert window.current_step() is window.steps[other]
     assert not window.actions["next_frame"].isEnabled()  # no hidden edits from another step
     window.show_step(0)
-    assert window.actions["next_frame"].isEnabled()
     assert window.current_step().key == "landmarks" and window.strip_dock.isVisible()
+    assert window.actions["next_frame"].isEnabled()
 
 
 def test_create_project_from_videos(qtbot, shared_data, tmp_path):
@@ -292,22 +294,30 @@ def test_new_project_dialog_checks_the_form(qtbot, tmp_path):
     assert v["source"] == ("source", [__import__("pathlib").Path("/x/a.mpg")]) and v["target"][0] == "t"
 
 
-def test_main_opens_the_project_argument(qtbot, project_dir):
-    from PySide6.QtCore import QTimer
-    from PySide6.QtWidgets import QApplication
+def test_main_opens_the_project_argument(project_dir, tmp_path):
+    # In a child process: app.exec() and quit() would leave this process's event loop unusable.
+    import os
+    import subprocess
+    import sys
 
-    from curator_gui import app as app_mod
-
-    seen = {}
-
-    def check_and_quit():
-        w = next(x for x in QApplication.topLevelWidgets() if type(x).__name__ == "MainWindow" and x.isVisible())
-        seen["key"] = w.session.key if w.session else None
-        QApplication.instance().quit()
-
-    QTimer.singleShot(300, check_and_quit)
-    assert app_mod.main([str(project_dir)]) == 0
-    assert seen["key"] == FrameKey("s1", "pripzn", 0)
+    code = (
+        "import sys\n"
+        "from PySide6.QtCore import QTimer\n"
+        "from PySide6.QtWidgets import QApplication\n"
+        "from curator_gui import app\n"
+        "app.make_app()  # timers need the application first\n"
+        "def check():\n"
+        "    w = [x for x in QApplication.topLevelWidgets() if type(x).__name__ == 'MainWindow'][0]\n"
+        "    print('KEY', tuple(w.session.key), flush=True)\n"
+        "    QApplication.instance().quit()\n"
+        "QTimer.singleShot(500, check)\n"
+        "sys.exit(app.main([sys.argv[1]]))\n"
+    )
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen", CURATOR_GUI_SETTINGS=str(tmp_path / "s.ini"))
+    out = subprocess.run([sys.executable, "-c", code, str(project_dir)], capture_output=True, text=True,
+                         env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "KEY ('s1', 'pripzn', 0)" in out.stdout
 
 
 def test_demo_project_opens(qtbot, demo_project):
@@ -321,3 +331,71 @@ def test_demo_project_opens(qtbot, demo_project):
     assert s1.childCount() == len(w.project.clip_names("s1"))
     assert w.session.doc.kind == "annotation"
     w.close()
+
+
+def test_strip_and_tree_clicks_navigate(window, qtbot):
+    s = window.session
+    strip = window.strip
+    rect = strip.visualRect(strip.strip_model.index(2))
+    qtbot.mouseClick(strip.viewport(), Qt.MouseButton.LeftButton, pos=rect.center())
+    assert s.key == FrameKey("s1", "pripzn", 2)
+    item = window.tree.topLevelItem(0).child(1)  # s1 / swwv9a
+    rect = window.tree.visualItemRect(item)
+    qtbot.mouseClick(window.tree.viewport(), Qt.MouseButton.LeftButton, pos=rect.center())
+    assert s.key == FrameKey("s1", "swwv9a", 0)
+    assert window.strip.strip_model.clip == "swwv9a"
+
+
+def test_right_drag_pans_and_ctrl_click_toggles(window, qtbot):
+    view, s = view_of(window), window.session
+    view.zoom(3.0)
+    c0 = view.mapToScene(view.viewport().rect().center())
+    vp = view.viewport()
+    p = vp.rect().center()
+    qtbot.mousePress(vp, Qt.MouseButton.RightButton, pos=p)
+    qtbot.mouseMove(vp, p + QPoint(40, 0))
+    qtbot.mouseRelease(vp, Qt.MouseButton.RightButton, pos=p + QPoint(40, 0))
+    c1 = view.mapToScene(view.viewport().rect().center())
+    assert c1.x() == pytest.approx(c0.x() - 40 / scale(view), abs=1.0)  # the image followed the mouse
+    s.select([1])
+    qtbot.mouseClick(vp, Qt.MouseButton.LeftButton, Qt.KeyboardModifier.ControlModifier, view.viewport_pos_of(30))
+    assert s.doc.selection == {1, 30}
+    assert window.undo_stack.count() == 0  # selecting is not an edit
+
+
+def test_a_failed_save_is_a_dialog_and_the_view_shows_the_disk(window, qtbot, monkeypatch):
+    from aamcore.errors import ProjectError
+    from curator_gui import errors
+
+    view, s = view_of(window), window.session
+    before = s.doc.points.copy()
+
+    def broken(*a, **k):
+        raise ProjectError("annotations/s1/pripzn/00000.pts: disk full")
+
+    monkeypatch.setattr(window.project, "set_annotation", broken)
+    start = view.viewport_pos_of(30)
+    drag(qtbot, view, start, start + QPoint(10, 0))
+    qtbot.waitUntil(lambda: bool(errors.ERRORS_SHOWN), timeout=2000)
+    assert "disk full" in errors.ERRORS_SHOWN[0]
+    np.testing.assert_allclose(s.doc.points, before)  # what is shown is what is saved
+
+
+def test_window_layout_is_remembered(qtbot, project_dir, gui_settings):
+    from curator_gui.main_window import MainWindow
+
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    w.open_project(project_dir)
+    w.resize(1100, 560)
+    w.show_step(1)
+    w.close()
+    w2 = MainWindow()
+    qtbot.addWidget(w2)
+    w2.show()
+    # Not compared as sizes: offscreen, restoreGeometry clamps them to an 800x600 virtual screen.
+    assert w2.restoreGeometry(w2.settings.value("window/geometry"))
+    assert w2.restoreState(w2.settings.value("window/state"))
+    assert w2.current_step() is w2.steps[1]
+    w2.close()
