@@ -974,3 +974,210 @@ def cli_track(project, args):
         print(f"tracked {subject}: {frames} frames in {len(tracks)} clips, {lost} lost", file=sys.stderr)
         out[subject] = {"clips": len(tracks), "frames": frames, "lost": lost}
     return {"subjects": out}
+
+
+# ---------------------------------------------------------------------------- transfer
+#: Methods a transfer can use: the trained mappings and the mean predictor.
+TRANSFER_METHODS = MAPPING_METHODS + ("mean",)
+
+
+def _frame_params_from_track(track: dict, i: int):
+    from .model import FrameParams
+
+    return FrameParams(u=track["u"][i], l=track["l"][i], t=track["t"][i], p=track["p"][i],
+                       sim_full=track["sim_full"][i], sim_upper=track["sim_upper"][i],
+                       sim_lower=track["sim_lower"][i])
+
+
+def mean_mapping(project, data=None) -> dict:
+    """The mean predictor's three regressors, fitted on the pairs (METHOD §7)."""
+    from .mapping import make_regressor
+
+    data = data or pair_data(project, source_aam=cached_model(project, project.source),
+                             target_aam=cached_model(project, project.target))
+    return {part: make_regressor("mean").fit(data.X(part), data.Y(part)) for part in PARTS}
+
+
+def prepare_transfer(project, method="sparse", data=None):
+    """A :class:`aamcore.transfer.Transfer` for the project's subjects and a mapping method."""
+    from .errors import ModelError
+    from .transfer import Transfer, lower_ratios
+
+    if method not in TRANSFER_METHODS:
+        raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
+    src = load_model(project, project.source)
+    tgt = load_model(project, project.target)
+    regs = mean_mapping(project, data) if method == "mean" else load_mapping(project, method)
+    maps = {PARTS[part]: reg for part, reg in regs.items()}
+    ratios = []
+    for subject, aam in ((project.source, src), (project.target, tgt)):
+        _, _, shapes = annotated_shapes(project, subject)
+        ratios.append(float(np.mean(lower_ratios(aam, shapes))))
+    return Transfer(src, tgt, maps, ratios[0], ratios[1])
+
+
+def annotated_shapes(project, subject):
+    """``(frame_ids, None, shapes (N, 68, 2))`` of a subject's annotations (no decoding)."""
+    ids = project.annotated_frames(subject)
+    shapes = np.array([project.annotation(subject, c, i) for c, i in ids]).reshape(-1, 68, 2)
+    return ids, None, shapes
+
+
+def parse_onto(project, onto):
+    """The target scene: ``(clip, index or None)``; default the target's first clip by name."""
+    from .project import parse_frame_id
+
+    if onto is None:
+        clips = project.clip_names(project.target)
+        return clips[0], None
+    if ":" in str(onto):
+        clip, index = parse_frame_id(onto)
+        project._check_frame(project.target, clip, index)
+        return clip, index
+    project.clip(project.target, onto)
+    return str(onto), None
+
+
+def _landmarks_or_track(project, subject, clip, algorithm=None):
+    """Every frame's landmarks of a clip, tracking it first if it has no track yet."""
+    track = load_track(project, subject, clip)
+    if track is None:
+        track_subject(project, subject, [clip], algorithm)
+        track = load_track(project, subject, clip)
+    pts, kind = frame_landmarks(project, subject, clip)
+    return track, pts
+
+
+def _scene(project, onto):
+    """Iterator of (image, points) of the target scene, or one (image, points) still."""
+    from .video import VideoReader
+
+    clip, index = parse_onto(project, onto)
+    _, pts = _landmarks_or_track(project, project.target, clip)
+    reader = VideoReader(project.clip_path(project.target, clip))
+    if index is not None:
+        return (reader[index], pts[index])
+
+    def frames():
+        with reader:
+            for i, image in enumerate(reader.iter_frames()):
+                yield image, pts[i]
+
+    return frames()
+
+
+@dataclass
+class TransferFrame:
+    """One previewed frame: the source, the result, and both shapes."""
+
+    index: int
+    source: np.ndarray
+    result: np.ndarray
+    source_points: np.ndarray
+    result_points: np.ndarray
+
+
+def transfer_frames(project, clip, onto=None, method="sparse", transfer=None):
+    """Stream the transfer of a source clip, frame by frame (for the GUI preview).
+
+    Yields
+    ------
+    TransferFrame
+    """
+    from .transfer import transfer_frames as stream
+    from .video import VideoReader
+
+    transfer = transfer or prepare_transfer(project, method)
+    track, pts = _landmarks_or_track(project, project.source, clip)
+    params = (_frame_params_from_track(track, i) for i in range(len(pts)))
+    with VideoReader(project.clip_path(project.source, clip)) as reader:
+        frames = reader.iter_frames()
+        for i, res in enumerate(stream(transfer, params, _scene(project, onto))):
+            yield TransferFrame(i, next(frames), res.image, pts[i], res.points)
+
+
+def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
+    """Temporal dynamics of source and result for a clip (shapes only: no pixels).
+
+    Returns
+    -------
+    dict
+        ``source`` and ``result``: ``{"eye", "lip", "chin"}`` -> (N,) arrays;
+        ``r``: ``{"eye_r", "lip_r", "chin_r"}``.
+    """
+    from .dynamics import correlations, signals
+    from .transfer import lower_factor
+
+    transfer = transfer or prepare_transfer(project, method)
+    track, pts = _landmarks_or_track(project, project.source, clip)
+    scene_clip, index = parse_onto(project, onto)
+    _, scene_pts = _landmarks_or_track(project, project.target, scene_clip)
+    n = len(pts)
+    if index is not None:
+        scene_pts = np.repeat(scene_pts[index][None], n, axis=0)
+    elif len(scene_pts) < n:  # held on its last frame
+        scene_pts = np.concatenate([scene_pts, np.repeat(scene_pts[-1:], n - len(scene_pts), axis=0)])
+    result = np.empty((n, 68, 2))
+    for i in range(n):  # per frame: two small regressions and a 3-point fit
+        prm = _frame_params_from_track(track, i)
+        f = lower_factor(prm, transfer.source_ratio, transfer.factor_range)
+        result[i] = transfer.shape(prm.u, prm.l, f, transfer.scene_similarity(scene_pts[i]))
+    return {"source": signals(pts), "result": signals(result), "r": correlations(pts, result),
+            "result_points": result}
+
+
+def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target", landmarks=False,
+                  progress=None, refit=False, algorithm="fast") -> dict:
+    """Transfer a source clip onto the target scene and export an H.264 ``.mp4`` with its audio.
+
+    Parameters
+    ----------
+    refit : bool
+        Fit every source frame now (with ``algorithm``) instead of reading the stored
+        track: what a new clip goes through; ``transfer_fps`` is measured this way.
+
+    Returns
+    -------
+    dict
+        ``path``, ``frames``, ``fps`` (source clip), ``seconds``, ``transfer_fps``.
+    """
+    import time
+
+    from .render import transfer_video
+    from .tracking import track_clip
+    from .video import VideoReader
+
+    info = project.clip(project.source, clip)
+    out = Path(out)
+    if out.suffix.lower() != ".mp4":
+        raise AamError(f"{out}: the output must be an .mp4 file")
+    transfer = prepare_transfer(project, method)
+    scene = _scene(project, onto)
+    t0 = time.perf_counter()
+    if refit:
+        with VideoReader(project.clip_path(project.source, clip)) as reader:
+            track = track_clip(transfer.source, reader, project.annotations(project.source, clip), algorithm)
+        pts = track.points
+    else:
+        _, pts = _landmarks_or_track(project, project.source, clip)
+    with VideoReader(project.clip_path(project.source, clip)) as reader:
+        n = transfer_video(transfer, reader.iter_frames(), iter(pts), scene, out, info.fps, layout=layout,
+                           overlay=landmarks, audio_from=project.clip_path(project.source, clip),
+                           progress=progress, total=info.n_frames)
+    dt = time.perf_counter() - t0
+    return {"path": str(out), "frames": int(n), "fps": info.fps, "seconds": round(dt, 3),
+            "transfer_fps": round(n / dt, 2) if dt > 0 else None}
+
+
+def cli_transfer(project, args):
+    import sys
+
+    from .progress import ProgressBar
+
+    method = args.method or project.settings.get("default_method", "sparse")
+    project.clip(project.source, args.clip)
+    r = transfer_clip(project, args.clip, args.out, args.onto, method, args.layout, args.landmarks,
+                      ProgressBar(f"transferring {args.clip}"))
+    print(f"wrote {r['path']} ({r['frames']} frames at {r['fps']:g} fps, {r['transfer_fps']} frames/s)",
+          file=sys.stderr)
+    return r
