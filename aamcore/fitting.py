@@ -44,31 +44,11 @@ import cv2
 import numpy as np
 
 from .errors import ModelError
-from .model import AAM, pyramid_level, points_from_level, points_to_level, to_grey
+from .model import AAM, pyramid_level, points_from_level, points_to_level, single_threaded_blas, to_grey
 from .shape import similarity_basis
 
 ALGORITHMS = ("sic", "fast")
 
-try:  # threadpoolctl ships with scikit-learn (a dependency)
-    from threadpoolctl import ThreadpoolController
-
-    _POOL = ThreadpoolController()
-except Exception:  # pragma: no cover - optional
-    _POOL = None
-
-
-def single_threaded_blas():
-    """Context manager limiting BLAS to one thread.
-
-    The fitter's products are small (~10 MFLOP); a multi-threaded OpenBLAS spends longer
-    waking and synchronising its threads than computing, and on a loaded machine that
-    costs up to 10x.  Limiting costs ~20 µs per entry.
-    """
-    import contextlib
-
-    if _POOL is None:
-        return contextlib.nullcontext()
-    return _POOL.limit(limits=1, user_api="blas")
 
 
 @dataclass
@@ -115,11 +95,7 @@ class _Level:
         self.ref = ref
         self.verts = ref.pixel_vertices  # (N, 3)
         self.bary = ref.barycentric.astype(np.float32)
-        # Sparse (N, n) barycentric matrix: pixel positions = W @ shape in ~0.05 ms.
-        from scipy.sparse import csr_matrix
-
-        self.W = csr_matrix((ref.barycentric.ravel(), (np.repeat(np.arange(ref.n_pixels), 3),
-                             self.verts.ravel())), shape=(ref.n_pixels, len(ref.shape)))
+        self.W = ref.blend_matrix  # sparse (N, n): pixel positions = W @ shape in ~0.05 ms
         self.N = ref.n_pixels
         s0 = ref.shape
         self.s0 = s0
@@ -189,11 +165,15 @@ class _Level:
     def compose(self, s: np.ndarray, dp: np.ndarray) -> np.ndarray:
         """Current shape ``s`` composed with the inverse of the incremental warp ``dp``."""
         tri = self.tri
-        d = np.stack([s[tri[:, 1]] - s[tri[:, 0]], s[tri[:, 2]] - s[tri[:, 0]]], 2)  # (T, 2, 2)
-        L = d @ self.einv  # linear part of each triangle's reference -> frame affine map
+        s0 = s[tri[:, 0]]
+        d1 = s[tri[:, 1]] - s0
+        d2 = s[tri[:, 2]] - s0
+        # Linear part of each triangle's reference -> frame affine map: [d1 d2] @ E^-1.
+        ei = self.einv
+        L = d1[:, :, None] * ei[:, None, 0, :] + d2[:, :, None] * ei[:, None, 1, :]  # (T, 2, 2)
         Lv = (self.incidence @ L.reshape(len(tri), 4)).reshape(-1, 2, 2)
         delta = -(dp @ self.basis).reshape(-1, 2)
-        return s + np.einsum("nij,nj->ni", Lv, delta)
+        return s + (Lv @ delta[:, :, None])[:, :, 0]
 
     def sic_step(self, iw: np.ndarray, lam: np.ndarray, n_active: int | None = None):
         """One SIC Gauss-Newton step; returns (dp, new lambda, rms error).
@@ -285,7 +265,8 @@ class Fitter:
         self._mean_norm2 = float(np.vdot(self._mean_c, self._mean_c).real)
         self._mean_flat = mean.ravel()
         self._comps = aam.full.components
-        self.levels = [_Level(aam, i, po_modes) for i in range(n)]
+        with single_threaded_blas():
+            self.levels = [_Level(aam, i, po_modes) for i in range(n)]
 
     def fit(self, image: np.ndarray, initial_points: np.ndarray, max_iters=None) -> FitResult:
         """Fit the model to ``image`` starting from ``initial_points``.

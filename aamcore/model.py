@@ -34,6 +34,29 @@ _FORMAT_NAME = "aamcore-aam"
 MIN_FRAMES = 5
 
 
+# --------------------------------------------------------------------------- threads
+try:  # threadpoolctl ships with scikit-learn (a dependency)
+    from threadpoolctl import ThreadpoolController
+
+    _POOL = ThreadpoolController()
+except Exception:  # pragma: no cover - optional
+    _POOL = None
+
+
+def single_threaded_blas():
+    """Context manager limiting BLAS to one thread.
+
+    The model's products are small (~10 MFLOP in a fitting iteration, ~100 MFLOP in a
+    build): a multi-threaded OpenBLAS spends longer waking and synchronising its threads
+    than computing, and on a loaded machine that costs 3-10x.  Entering costs ~20 µs.
+    """
+    import contextlib
+
+    if _POOL is None:
+        return contextlib.nullcontext()
+    return _POOL.limit(limits=1, user_api="blas")
+
+
 # --------------------------------------------------------------------------- images
 def to_grey(image: np.ndarray) -> np.ndarray:
     """RGB uint8 (or grey) image -> grey float32 (0-255)."""
@@ -169,6 +192,10 @@ class AAM:
         image : (H, W, 3) uint8 RGB ndarray
         points : (68, 2) ndarray
         """
+        with single_threaded_blas():
+            return self._project_frame(image, points)
+
+    def _project_frame(self, image, points) -> FrameParams:
         points = np.asarray(points, dtype=np.float64)
         p, sf = self.full.project(points)
         u, su = self.upper.project(points[self.upper_index])
@@ -294,6 +321,12 @@ def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance:
     ModelError
         Fewer than 5 frames, or a degenerate shape (NaN, all points equal, collinear).
     """
+    with single_threaded_blas():
+        return _build_aam(images, shapes, shape_variance, texture_variance, n_scales,
+                          reference_pixels, progress)
+
+
+def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, reference_pixels, progress):
     shapes = _check_inputs(images, shapes)
     if n_scales < 1:
         raise ModelError(f"n_scales must be at least 1, got {n_scales}")

@@ -60,19 +60,18 @@ def align_similarity(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     ndarray
         ``(scale, rotation, tx, ty)`` such that ``apply_similarity(source, sim) ~ target``.
     """
-    mu_s, mu_t = source.mean(0), target.mean(0)
-    a, b = source - mu_s, target - mu_t
-    # In complex form the optimal similarity is one complex number z = sum(conj(a) b)/|a|^2,
-    # which has no reflection by construction.
-    za = a[:, 0] + 1j * a[:, 1]
-    zb = b[:, 0] + 1j * b[:, 1]
+    # In complex form the optimal similarity is one complex number z = sum(conj(a) b)/|a|^2
+    # over the centred shapes, which has no reflection by construction.
+    zs = source[:, 0] + 1j * source[:, 1]
+    zt = target[:, 0] + 1j * target[:, 1]
+    ms, mt = zs.sum() / len(zs), zt.sum() / len(zt)
+    za, zb = zs - ms, zt - mt
     den = np.vdot(za, za).real
     if not den > 0:
         raise ModelError("cannot align a degenerate shape (all points equal)")
     z = np.vdot(za, zb) / den
-    s, ang = abs(z), np.angle(z)
-    t = mu_t - s * (rotation(ang) @ mu_s)
-    return np.array([s, ang, t[0], t[1]])
+    t = mt - z * ms
+    return np.array([abs(z), np.angle(z), t.real, t.imag])
 
 
 # --------------------------------------------------------------------------- Procrustes

@@ -47,7 +47,10 @@ class TextureModel:
         """Parameters ``t`` of a texture ``(N, C)`` (or flat ``(D,)``); batched ``(M, N, C)`` too."""
         x = np.asarray(texture, dtype=np.float64)
         flat = x.reshape(-1, len(self.mean)) if x.size != len(self.mean) else x.reshape(1, -1)
-        t = (flat - self.mean) @ self.components.T
+        c = self.components
+        # Work in the components' precision: promoting float32 modes to float64 would copy
+        # the whole (k, D) matrix on every call (10x the cost of the product itself).
+        t = ((flat - self.mean).astype(c.dtype, copy=False) @ c.T).astype(np.float64)
         return t[0] if x.size == len(self.mean) else t
 
     def instance(self, params=None) -> np.ndarray:
@@ -55,13 +58,15 @@ class TextureModel:
         x = self.mean.copy()
         if params is not None:
             params = np.asarray(params, dtype=np.float64)
-            x = x + params @ self.components[: params.shape[-1]]
+            c = self.components[: params.shape[-1]]
+            x = x + (params.astype(c.dtype) @ c).astype(np.float64)
         return x.reshape(-1, self.n_channels) if self.n_channels > 1 else x
 
     def reconstruction_error(self, texture: np.ndarray) -> np.ndarray:
         """RMS residual (intensity units) of textures after projection onto the model."""
+        c = self.components.astype(np.float64)
         x = np.asarray(texture, dtype=np.float64).reshape(-1, len(self.mean)) - self.mean
-        r = x - (x @ self.components.T) @ self.components
+        r = x - (x @ c.T) @ c
         return np.sqrt((r**2).mean(1))
 
     def to_arrays(self, prefix: str) -> dict:
@@ -72,7 +77,7 @@ class TextureModel:
     @classmethod
     def from_arrays(cls, arrays, prefix: str) -> "TextureModel":
         return cls(np.asarray(arrays[f"{prefix}mean"], dtype=np.float64),
-                   np.asarray(arrays[f"{prefix}components"], dtype=np.float64),
+                   np.asarray(arrays[f"{prefix}components"]),
                    np.asarray(arrays[f"{prefix}eigenvalues"], dtype=np.float64),
                    int(arrays[f"{prefix}n_channels"]))
 
@@ -106,4 +111,7 @@ def build_texture_model(textures: np.ndarray, variance: float = 0.95,
     # One QR pass restores orthonormality lost to round-off in the Gram matrix.
     q, r = np.linalg.qr(comps.T)
     comps = (q * np.sign(np.diag(r))).T
-    return TextureModel(mean=mean, components=comps, eigenvalues=ev[:k], n_channels=n_channels)
+    # float32 modes: half the memory and file size; their round-off (1e-7) is far below
+    # the model's own error, and the saved model is then bit-identical to the built one.
+    return TextureModel(mean=mean, components=comps.astype(np.float32), eigenvalues=ev[:k],
+                        n_channels=n_channels)

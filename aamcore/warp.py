@@ -107,10 +107,22 @@ class ReferenceFrame:
         """(N, 3) vertex indices of each mask pixel's triangle."""
         return self.triangles[self.pixel_triangle]
 
+    @property
+    def blend_matrix(self):
+        """Sparse ``(N, n)`` matrix of barycentric weights: pixel positions = ``W @ shape``."""
+        W = getattr(self, "_blend", None)
+        if W is None:
+            from scipy.sparse import csr_matrix
+
+            N = len(self.pixel_triangle)
+            W = csr_matrix((self.barycentric.ravel(), (np.repeat(np.arange(N), 3),
+                            self.pixel_vertices.ravel())), shape=(N, len(self.shape)))
+            object.__setattr__(self, "_blend", W)
+        return W
+
     def sampling_points(self, shape: np.ndarray) -> np.ndarray:
         """Where each mask pixel lands in a frame whose landmarks are ``shape``: (N, 2)."""
-        v = shape[self.pixel_vertices]  # (N, 3, 2)
-        return np.einsum("nk,nkd->nd", self.barycentric, v)
+        return self.blend_matrix @ np.asarray(shape, dtype=np.float64)
 
     # ------------------------------------------------------------------ warps
     def warp_to_reference(self, image: np.ndarray, shape: np.ndarray,

@@ -1,0 +1,216 @@
+"""Tracking a clip: fit every frame, seeded by the previous one (METHOD §3).
+
+- The first frame starts from the nearest annotated frame's landmarks, or else from a
+  face detection (OpenCV Haar cascade, box-to-shape mapping calibrated at build time).
+- Later frames start from the previous frame's result.
+- Annotated frames keep their annotations exactly (fitting never overwrites what a user
+  placed); their parameters come from projecting the annotation, and they re-seed the
+  tracking of the frames after them.
+- Divergence: a fit whose residual rises well above what the model reaches on good fits
+  (``error_factor`` times the recent good fits' median residual, or twice the training
+  residual until there are recent fits), or whose shape leaves the model's plausible
+  range, is re-initialised from a face detection and from the nearest annotated frame; the best
+  of those fits is kept, and the frame is flagged ``lost`` if none passes the test.
+  A lost frame still holds its best fit (never NaN), so a caller may show it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .detect import detect_face, place_shape
+from .errors import ModelError
+from .fitting import ALGORITHMS, Fitter, get_fitter
+from .model import AAM, single_threaded_blas, to_grey
+from .progress import report
+
+
+@dataclass
+class Track:
+    """Per-frame results of tracking one clip (N frames).
+
+    Attributes
+    ----------
+    points : (N, 68, 2)
+        Landmarks: the annotation on annotated frames, the fit elsewhere.
+    u, l, t : (N, ku), (N, kl), (N, kt)
+        Upper-face, lower-face shape parameters and colour texture parameters.
+    p : (N, k)
+        Full-face non-rigid shape parameters.
+    sim_full, sim_upper, sim_lower : (N, 4)
+        Global similarity ``(scale, rotation, tx, ty)`` of each shape model.
+    fit_error : (N,)
+        RMS grey residual (0-255) of the model at the frame's points, full resolution.
+    lost : (N,) bool
+        The fit failed the divergence test even after re-initialisation.
+    annotated : (N,) bool
+        The frame's points are a user annotation (kept exactly).
+    algorithm : str
+        Fitting algorithm used (``"sic"`` or ``"fast"``).
+    """
+
+    points: np.ndarray
+    u: np.ndarray
+    l: np.ndarray  # noqa: E741 - the paper's name
+    t: np.ndarray
+    p: np.ndarray
+    sim_full: np.ndarray
+    sim_upper: np.ndarray
+    sim_lower: np.ndarray
+    fit_error: np.ndarray
+    lost: np.ndarray
+    annotated: np.ndarray
+    algorithm: str = "sic"
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.points)
+
+    def to_arrays(self) -> dict:
+        """Arrays for ``atomic_save_npz`` (``algorithm`` as a 0-d string array)."""
+        a = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "algorithm"}
+        a["algorithm"] = np.array(self.algorithm)
+        return a
+
+    @classmethod
+    def from_arrays(cls, arrays) -> "Track":
+        """Inverse of :meth:`to_arrays` (accepts an ``np.load`` result)."""
+        try:
+            kw = {f.name: np.asarray(arrays[f.name]) for f in fields(cls) if f.name != "algorithm"}
+            kw["algorithm"] = str(arrays["algorithm"])
+        except KeyError as e:
+            raise ModelError(f"track data lacks {e.args[0]!r}") from None
+        kw["lost"] = kw["lost"].astype(bool)
+        kw["annotated"] = kw["annotated"].astype(bool)
+        return cls(**kw)
+
+
+def _nearest(keys: np.ndarray, i: int):
+    if len(keys) == 0:
+        return None
+    return int(keys[np.abs(keys - i).argmin()])
+
+
+def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progress=None, *,
+               fitter: Fitter | None = None, error_factor: float = 2.5,
+               shape_factor: float = 3.5) -> Track:
+    """Fit every frame of a clip.
+
+    Parameters
+    ----------
+    aam : AAM
+        The subject's model.
+    frames : sequence of (H, W, 3) uint8 RGB ndarray
+        The clip's frames (a list, an array or a ``VideoReader``: anything with ``len``
+        and integer indexing, read in order).
+    annotations : dict of int to (68, 2) array, optional
+        Annotated frames (frame index -> points): kept exactly, and used to seed.
+    algorithm : {"sic", "fast"}
+    progress : callable, optional
+        ``progress(done, total)`` after each frame; may raise ``Cancelled``.
+    fitter : Fitter, optional
+        A prepared fitter (its ``algorithm`` wins); one is made (and cached) otherwise.
+    error_factor : float
+        Divergence when the fit residual exceeds this times the reference residual.
+    shape_factor : float
+        Divergence when the shape's squared Mahalanobis distance ``sum((p / sigma)^2)``
+        exceeds ``shape_factor * k`` (k modes; its mean over training shapes is k).  The
+        fitter keeps every parameter within ±3 sigma, so a diverged fit shows up as many
+        parameters pinned at that limit (measured on GRID: good fits <= 2.4 k, diverged
+        ones >= 4.5 k).
+
+    Returns
+    -------
+    Track
+    """
+    if algorithm not in ALGORITHMS:
+        raise ModelError(f"unknown fitting algorithm {algorithm!r}; use one of {', '.join(ALGORITHMS)}")
+    fitter = fitter if fitter is not None else get_fitter(aam, algorithm)
+    n = len(frames)
+    if n == 0:
+        raise ModelError("cannot track an empty clip")
+    ann = {}
+    for k, v in (annotations or {}).items():
+        k = int(k)
+        v = np.asarray(v, dtype=np.float64)
+        if not 0 <= k < n:
+            raise ModelError(f"annotation for frame {k} is outside the clip (0..{n - 1})")
+        if v.shape != aam.full.mean.shape or not np.isfinite(v).all():
+            raise ModelError(f"annotation of frame {k} must be a finite {aam.full.mean.shape} array")
+        ann[k] = v
+    keys = np.array(sorted(ann), dtype=int)
+    sigma = np.sqrt(aam.full.eigenvalues)
+    train_err = float(np.median(aam.levels[-1].residuals))
+    recent: list = []
+
+    out = {k: [] for k in ("points", "u", "l", "t", "p", "sim_full", "sim_upper", "sim_lower",
+                           "fit_error", "lost", "annotated")}
+    prev = None
+
+    max_maha = shape_factor * len(sigma)
+
+    def limit():
+        # Fits of unseen frames leave ~2x the training (in-sample) residual; once a few
+        # good fits exist their median is the reference, which follows lighting changes.
+        ref = float(np.median(recent[-15:])) if len(recent) >= 3 else 2.0 * train_err
+        return error_factor * ref
+
+    def bad(r):
+        return r.error > limit() or float(((r.p / sigma) ** 2).sum()) > max_maha
+
+    def fallback_inits(img, i):
+        inits = []
+        box = detect_face(img)
+        if box is not None:
+            inits.append(place_shape(aam.full.mean, box, aam.box_calibration))
+        j = _nearest(keys, i)
+        if j is not None:
+            inits.append(ann[j])
+        if not inits:  # no face found, no annotation: the mean shape in the middle
+            h, w = img.shape[:2]
+            inits.append(aam.full.mean - aam.full.mean.mean(0) + [w / 2, h / 2])
+        return inits
+
+    with single_threaded_blas():
+        for i in range(n):
+            img = np.asarray(frames[i])
+            lost = False
+            if i in ann:
+                pts = ann[i]
+                err = _residual(fitter, img, pts)
+            else:
+                if prev is not None:
+                    r = fitter.fit(img, prev)
+                    tried = [r]
+                    if bad(r):
+                        tried += [fitter.fit(img, s) for s in fallback_inits(img, i)]
+                else:
+                    tried = [fitter.fit(img, s) for s in fallback_inits(img, i)]
+                ok = [r for r in tried if not bad(r)]
+                best = min(ok or tried, key=lambda r: r.error)
+                lost = not ok
+                pts, err = best.points, best.error
+                if not lost:
+                    recent.append(err)
+            fp = aam.project_frame(img, pts)
+            for k, v in (("points", pts), ("u", fp.u), ("l", fp.l), ("t", fp.t), ("p", fp.p),
+                         ("sim_full", fp.sim_full), ("sim_upper", fp.sim_upper),
+                         ("sim_lower", fp.sim_lower), ("fit_error", err), ("lost", lost),
+                         ("annotated", i in ann)):
+                out[k].append(v)
+            # A lost frame does not seed the next one: it is re-initialised instead.
+            prev = None if lost else pts
+            report(progress, i + 1, n)
+
+    arr = {k: np.asarray(v) for k, v in out.items()}
+    arr["lost"] = arr["lost"].astype(bool)
+    arr["annotated"] = arr["annotated"].astype(bool)
+    return Track(algorithm=fitter.algorithm, **arr)
+
+
+def _residual(fitter: Fitter, image: np.ndarray, points: np.ndarray) -> float:
+    """RMS grey residual of the model at ``points`` (full resolution), without fitting."""
+    lv = fitter.levels[-1]
+    return lv.rms(lv.sample(to_grey(image), np.asarray(points, dtype=np.float64)))

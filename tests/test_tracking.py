@@ -1,0 +1,77 @@
+"""Tracking whole real clips: accuracy against the reference landmarks, annotations kept."""
+
+import numpy as np
+import pytest
+
+import aam_data as D
+from aamcore.atomic import atomic_save_npz
+from aamcore.errors import ModelError
+from aamcore.measures import nme, summary
+from aamcore.tracking import Track, track_clip
+
+needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
+
+
+@needs_data
+def test_track_unseen_clip_sic():
+    """An unseen clip, no annotation: starts from a face detection, stays accurate."""
+    aam = D.model("s1")
+    fr, lm = D.frames("s1", "lrbr4n"), D.landmarks("s1", "lrbr4n")
+    tr = track_clip(aam, fr, None, "sic")
+    assert tr.points.shape == (len(fr), 68, 2) and tr.algorithm == "sic"
+    assert not tr.annotated.any() and not tr.lost.any()
+    s = summary(nme(tr.points, lm))
+    assert s["mean"] < 0.013 and s["max"] < 0.03, s
+    assert tr.u.shape == (len(fr), aam.upper.n_modes) and tr.l.shape == (len(fr), aam.lower.n_modes)
+    assert tr.t.shape == (len(fr), aam.texture.n_modes) and tr.sim_lower.shape == (len(fr), 4)
+    assert np.isfinite(tr.fit_error).all()
+
+
+@needs_data
+def test_track_training_clip_keeps_annotations_fast(tmp_path):
+    """A training clip with every 5th frame annotated: annotations kept exactly, others fitted."""
+    aam = D.model("s1")
+    fr, lm = D.frames("s1", "swwj1a"), D.landmarks("s1", "swwj1a")
+    ann = {i: lm[i] + 0.25 for i in D.S1_TRAIN_FRAMES}  # shifted: must come back untouched
+    tr = track_clip(aam, fr, ann, "fast")
+    for i, p in ann.items():
+        np.testing.assert_array_equal(tr.points[i], p)
+        assert tr.annotated[i]
+    free = ~tr.annotated
+    assert free.sum() == len(fr) - len(ann)
+    s = summary(nme(tr.points[free], lm[free]))
+    assert s["mean"] < 0.013 and s["max"] < 0.03, s
+    # Round trip through .npz.
+    path = atomic_save_npz(tmp_path / "t.npz", **tr.to_arrays())
+    with np.load(path) as z:
+        back = Track.from_arrays(z)
+    np.testing.assert_array_equal(back.points, tr.points)
+    np.testing.assert_array_equal(back.annotated, tr.annotated)
+    assert back.algorithm == "fast"
+
+
+@needs_data
+def test_divergence_is_reinitialised():
+    """A frame whose predecessor's fit is far off still ends near the reference."""
+    aam = D.model("s23")
+    fr, lm = D.frames("s23", "lrwp9a"), D.landmarks("s23", "lrwp9a")
+    # Frame 0 annotated far from the face: frame 1 starts there, diverges, and is re-seeded
+    # from a face detection.
+    bad = lm[0] + [60.0, 40.0]
+    tr = track_clip(aam, fr[:6], {0: bad}, "sic")
+    np.testing.assert_array_equal(tr.points[0], bad)
+    e = nme(tr.points[1:], lm[1:6])
+    assert (e < 0.03).all(), e
+
+
+def test_bad_arguments():
+    aam = D.model("s23") if D.available() else None
+    if aam is None:
+        pytest.skip(D.SKIP_REASON)
+    fr = D.frames("s23", "lrwp9a")[:3]
+    with pytest.raises(ModelError):
+        track_clip(aam, fr, {7: np.zeros((68, 2))})
+    with pytest.raises(ModelError):
+        track_clip(aam, fr, None, "nope")
+    with pytest.raises(ModelError):
+        track_clip(aam, [], None)
