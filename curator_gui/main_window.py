@@ -441,6 +441,24 @@ class MainWindow(QMainWindow):
             self.strip.strip_model.set_state(key.index, self.session.store.state(key))
         self.tree.refresh_counts(self.project, self.session.store, key.subject, key.clip)
 
+    def refresh_project_state(self) -> None:
+        """Re-read annotations and tracks from disk and redraw the browser and the frame.
+
+        For steps (and anything else) that change the project's files outside the
+        editor, e.g. after ``aamcore track`` wrote new tracks.
+        """
+        if self.session is None:
+            return
+        store = self.session.store
+        store.forget()
+        m = self.strip.strip_model
+        if m.subject is not None:
+            m.set_clip(m.subject, m.clip, store.states(m.subject, m.clip))
+        self.tree.refresh_counts(self.project, store)
+        if self.session.key is not None:
+            self.session.goto(self.session.key)
+            self.strip.show_frame(self.session.key.index)
+
     def _goto_clip(self, subject, clip) -> None:
         if self.session is not None:
             ann = self.session.store.annotated_indices(subject, clip)

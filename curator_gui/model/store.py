@@ -75,6 +75,11 @@ class AnnotationStore:
         self._tracks: dict[tuple, tuple] = {}  # (subject, clip) -> (mtime, Track | None)
         self.listeners: list[Callable[[FrameKey], None]] = []
 
+    def forget(self) -> None:
+        """Drop the caches: files changed behind the store's back (the CLI, a pipeline step)."""
+        self._indices.clear()
+        self._tracks.clear()
+
     # ------------------------------------------------------------ annotations
     def annotated_indices(self, subject: str, clip: str) -> list:
         """Sorted indices of a clip's annotated frames (cached; the store is the only writer)."""

@@ -28,7 +28,8 @@ class StepWidget(QWidget):
         The main window: ``window.project``, ``window.session`` (the
         :class:`~curator_gui.model.session.EditorSession`, or None),
         ``window.frames`` (the shared frame cache), ``window.run_worker(...)``
-        for work off the UI thread, ``window.show_error(exc)``.
+        for work off the UI thread, ``window.show_error(exc)``,
+        ``window.refresh_project_state()`` after writing project files (tracks...).
     """
 
     key = "step"

@@ -399,3 +399,21 @@ def test_window_layout_is_remembered(qtbot, project_dir, gui_settings):
     assert w2.restoreState(w2.settings.value("window/state"))
     assert w2.current_step() is w2.steps[1]
     w2.close()
+
+
+def test_refresh_picks_up_tracks_written_behind_the_gui(window, ref):
+    from aamcore.atomic import atomic_save_npz
+
+    s = window.session
+    s.goto(("s1", "pripzn", 40))
+    assert s.doc.kind == "none"
+    pts = ref("s1", "pripzn")
+    n = len(pts)
+    atomic_save_npz(window.project.track_path("s1", "pripzn"), points=pts, lost=np.zeros(n, bool),
+                    annotated=np.zeros(n, bool))
+    window.project.set_annotation("s1", "pripzn", 41, pts[41])  # e.g. by the CLI
+    window.refresh_project_state()
+    assert s.doc.kind == "tracked"
+    assert window.strip.strip_model.states[40] == "tracked"
+    assert window.strip.strip_model.states[41] == "annotated"
+    assert window.tree.topLevelItem(0).child(0).text(1) == "4 / 75"
