@@ -255,14 +255,17 @@ class Transfer:
     # ------------------------------------------------------------------ parameters
     def map(self, params: FrameParams):
         """Target parameters of a source frame: ``(u2, l2, t2, lower factor)``."""
-        u2 = self._predict("u", params.u)
-        l2 = self._predict("l", params.l)
+        u2, l2 = self._map_shape(params.u, params.l)
         t2 = self._predict("t", params.t)
+        f = lower_factor(params, self.source_ratio, self.factor_range)
+        return u2, l2, t2, f
+
+    def _map_shape(self, u1, l1):
+        u2, l2 = self._predict("u", u1), self._predict("l", l1)
         if self.clip_std is not None:
             u2 = self.target.upper.clipped(u2, self.clip_std)
             l2 = self.target.lower.clipped(l2, self.clip_std)
-        f = lower_factor(params, self.source_ratio, self.factor_range)
-        return u2, l2, t2, f
+        return u2, l2
 
     def _predict(self, key, x):
         x = np.asarray(x, dtype=np.float64)
@@ -287,10 +290,7 @@ class Transfer:
         -------
         (68, 2) ndarray
         """
-        u2, l2 = self._predict("u", u1), self._predict("l", l1)
-        if self.clip_std is not None:
-            u2 = self.target.upper.clipped(u2, self.clip_std)
-            l2 = self.target.lower.clipped(l2, self.clip_std)
+        u2, l2 = self._map_shape(u1, l1)
         return self.assemble(u2, l2, lower_factor, scene_sim_upper)[0]
 
     def assemble(self, u2, l2, lower_factor: float, scene_sim_upper):

@@ -116,6 +116,13 @@ def test_upper_face_is_placed_with_the_scene_similarity(sparse, unseen, scene, r
     np.testing.assert_allclose(results[5].points[IBUG68.upper], results[5].upper, atol=1e-12)
 
 
+def test_shape_is_the_shape_frame_uses(sparse, unseen, scene, results):
+    p = unseen[2][5]
+    f = lower_factor(p, sparse.source_ratio)
+    assert f == results[5].lower_factor
+    np.testing.assert_array_equal(sparse.shape(p.u, p.l, f, sparse.scene_similarity(scene[1])), results[5].points)
+
+
 def test_halves_join_at_the_three_shared_points(sparse, results):
     up = [int(np.flatnonzero(IBUG68.upper == i)[0]) for i in IBUG68.shared]
     lo = [int(np.flatnonzero(IBUG68.lower == i)[0]) for i in IBUG68.shared]
@@ -199,7 +206,7 @@ def test_project_matches_the_model(source, unseen):
     ref = source.aam.project_frame(f, p)
     for k in ("u", "l", "p", "sim_upper", "sim_lower"):
         np.testing.assert_allclose(getattr(params, k), getattr(ref, k), atol=1e-9)
-    np.testing.assert_allclose(params.t, ref.t, atol=1e-2 * np.abs(ref.t).max() * 1e-2)
+    np.testing.assert_allclose(params.t, ref.t, atol=1e-4 * np.abs(ref.t).max())
 
 
 # --------------------------------------------------------------------------- compositing
