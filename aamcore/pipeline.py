@@ -1181,3 +1181,162 @@ def cli_transfer(project, args):
     print(f"wrote {r['path']} ({r['frames']} frames at {r['fps']:g} fps, {r['transfer_fps']} frames/s)",
           file=sys.stderr)
     return r
+
+
+# ---------------------------------------------------------------------------- measures
+def fit_measures(project, subject):
+    """Tracking accuracy against the reference landmarks (METHOD §7), or None without any.
+
+    Only frames with a reference that are not annotations count (they did not
+    build the model).
+    """
+    from .measures import nme
+
+    errs, ids, fps, algos, n_frames = [], [], [], set(), 0
+    for clip in project.clip_names(subject):
+        ref = project.reference_landmarks(subject, clip)
+        track = load_track(project, subject, clip)
+        if track is None:
+            continue
+        keep = np.isfinite(ref).all(axis=(1, 2)) & ~track["annotated"].astype(bool)
+        if keep.any():
+            errs.append(nme(track["points"][keep], ref[keep]))
+            ids += [(clip, int(i)) for i in np.flatnonzero(keep)]
+        fps.append((float(track.get("fps", np.nan)), len(ref)))
+        n_frames += len(ref)
+        algos.add(str(track["algorithm"]))
+    if not ids:
+        return None
+    e = np.concatenate(errs)
+    worst = int(np.argmax(e))
+    total_fps = sum(n for _, n in fps) / sum(n / f for f, n in fps if f > 0) if fps else None
+    return {
+        "frames": len(e), "nme_mean": float(e.mean()), "nme_median": float(np.median(e)),
+        "nme_p95": float(np.percentile(e, 95)), "nme_max": float(e.max()),
+        "worst_frame": f"{ids[worst][0]}:{ids[worst][1]}", "fps": round(float(total_fps), 2) if total_fps else None,
+        "algorithm": "+".join(sorted(algos)),
+    }
+
+
+def trained_methods(project) -> list:
+    """Mapping methods with a trained file, in display order."""
+    return [m for m in MAPPING_METHODS if project.mapping_path(m).exists()]
+
+
+def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
+    """Every measure of METHOD §7 that the project's state allows (the ``evaluate --json`` object).
+
+    Parameters
+    ----------
+    plots : path, optional
+        Folder for PNG figures (mapping matrices, leave-one-out errors, dynamics).
+    transfer_speed : bool
+        Time a full transfer (fast fitter, synthesis, export) of the first unseen clip.
+    """
+    import tempfile
+
+    out = {"subjects": {}}
+    for subject in _subjects(project):
+        entry = {"annotated_frames": len(project.annotated_frames(subject))}
+        aam = cached_model(project, subject)
+        entry["modes"] = aam.n_modes if aam is not None else None
+        entry["fit"] = fit_measures(project, subject)
+        out["subjects"][subject] = entry
+    pairs = load_pairs(project)
+    out["pairs"] = len(pairs)
+    out["distinct_target_frames"] = len({p.target for p in pairs})
+    methods = trained_methods(project)
+    if not methods or len(pairs) < 3:
+        return out
+    data = pair_data(project, pairs, cached_model(project, project.source), cached_model(project, project.target))
+    out["mapping"] = evaluate_mappings(project, methods, data=data)
+    unseen = project.unseen_clips(project.source)
+    plot_dir = Path(plots) if plots else None
+    if plot_dir is not None:
+        from . import plots as figs
+
+        for m in methods:
+            regs = load_mapping(project, m)
+            figs.mapping_matrices({p: r.matrices()["W"] for p, r in regs.items() if "W" in r.matrices()},
+                                  f"{m} mapping (source -> target parameters)", plot_dir / f"mapping_{m}.png")
+        figs.loo_errors(out["mapping"], plot_dir / "loo_errors.png")
+    if unseen:
+        clip = unseen[0]
+        default = project.settings.get("default_method", "sparse")
+        default = default if default in methods else methods[-1]
+        by = {}
+        for m in methods + ["mean"]:
+            d = dynamics(project, clip, m, transfer=prepare_transfer(project, m, data=data))
+            by[m] = d["r"]
+            if plot_dir is not None and m in (default, "mean"):
+                from . import plots as figs
+
+                figs.dynamics(d, f"{clip}: source and {m} result", plot_dir / f"dynamics_{m}.png")
+        out["dynamics"] = {"clip": clip, "method": default, **by[default], "by_method": by}
+        if transfer_speed:
+            with tempfile.TemporaryDirectory() as tmp:
+                r = transfer_clip(project, clip, Path(tmp) / "speed.mp4", method=default, refit=True, algorithm="fast")
+            out["transfer_fps"] = r["transfer_fps"]
+    return out
+
+
+def cli_evaluate(project, args):
+    return evaluate(project, plots=args.plots)
+
+
+# ---------------------------------------------------------------------------- everything
+def run(project, progress_factory=None, log=None) -> dict:
+    """Every step with defaults: build, track, references, candidates, automatic pairs,
+    train all methods, transfer every unseen source clip into ``exports/``.
+
+    Parameters
+    ----------
+    progress_factory : callable, optional
+        ``progress_factory(label) -> progress`` for each long step.
+    log : callable, optional
+        ``log(message)`` after each step.
+    """
+    import time
+
+    bar = progress_factory or (lambda label: None)
+    say = log or (lambda message: None)
+    t_all = time.perf_counter()
+    steps = {}
+
+    def step(name, fn):
+        t0 = time.perf_counter()
+        result = fn()
+        steps[name] = round(time.perf_counter() - t0, 2)
+        say(f"{name}: done in {steps[name]:.1f} s")
+        return result
+
+    for subject in _subjects(project):
+        step(f"build {subject}", lambda s=subject: build_subject(project, s, bar(f"building {s}")))
+    for subject in _subjects(project):
+        step(f"track {subject}", lambda s=subject: track_subject(project, s, progress=bar(f"tracking {s}")))
+    for subject in _subjects(project):
+        if project.reference_frame(subject) is None:
+            project.set_reference_frame(subject, suggest_reference(project, subject))
+    step("candidates", lambda: candidates(project, project.settings.get("delta"), project.settings.get("top_k", 5),
+                                          bar("SSIM of expression images")))
+    pairs = step("accept --auto", lambda: auto_accept(project, project.settings.get("auto_pairs", 100)))
+    step("train", lambda: train(project, MAPPING_METHODS, bar("training mappings")))
+    method = project.settings.get("default_method", "sparse")
+    videos = []
+    for clip in project.unseen_clips(project.source):
+        out = project.exports_dir / f"{clip}_{method}.mp4"
+        r = step(f"transfer {clip}", lambda c=clip, o=out: transfer_clip(
+            project, c, o, method=method, layout="side-by-side", progress=bar(f"transferring {c}")))
+        videos.append(r["path"])
+    return {"pairs": len(pairs), "videos": videos, "seconds": round(time.perf_counter() - t_all, 1), "steps": steps}
+
+
+def cli_run(project, args):
+    import sys
+
+    from .progress import ProgressBar
+
+    r = run(project, ProgressBar, lambda m: print(m, file=sys.stderr))
+    for v in r["videos"]:
+        print(f"video: {v}", file=sys.stderr)
+    return r
