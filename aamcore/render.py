@@ -178,7 +178,8 @@ def transfer_video(transfer, source_frames, source_points, scene, out_path, fps,
     source_frames : iterable of (h, w, 3) uint8 ndarray
         The source clip's frames (e.g. ``VideoReader.iter_frames()``).
     source_points : iterable of (68, 2) ndarray
-        Their landmarks (a track or annotations), in step with ``source_frames``.
+        Their landmarks (a track or annotations), in step with ``source_frames``; NaN for a
+        lost frame (the last good frame's face is repeated).
     scene : iterable of (image, points), or one (image, points) tuple
         The target scene (see :func:`aamcore.transfer.transfer_frames`).
     out_path, fps, audio_from, progress, total, **writer_options
@@ -200,9 +201,11 @@ def transfer_video(transfer, source_frames, source_points, scene, out_path, fps,
 
     def params():
         for image, pts in zip(source_frames, source_points):
+            pts = np.asarray(pts, dtype=np.float64)
             if keep:
                 pending.append((image, pts))
-            yield project(image, pts)
+            # A lost frame (NaN landmarks) yields None: transfer_frames repeats the last good one.
+            yield project(image, pts) if np.isfinite(pts).all() else None
 
     results = transfer_frames(transfer, params(), scene)
     frames = _with_sources(results, pending, layout, overlay) if keep else (r.image for r in results)

@@ -423,10 +423,30 @@ class FrameProjector:
 
 
 def project_frames(aam: AAM, frames, points):
-    """Yield each frame's :class:`FrameParams` for paired iterables of frames and landmarks."""
+    """Yield each frame's :class:`FrameParams` for paired iterables of frames and landmarks.
+
+    A frame without landmarks (NaN: lost by the tracker) yields None, which
+    :func:`transfer_frames` fills in.
+    """
     project = FrameProjector(aam)
     for image, pts in zip(frames, points):
-        yield project(image, pts)
+        pts = np.asarray(pts, dtype=np.float64)
+        yield project(image, pts) if np.isfinite(pts).all() else None
+
+
+def _valid(params) -> bool:
+    return params is not None and all(
+        np.isfinite(np.asarray(getattr(params, k), dtype=np.float64)).all()
+        for k in ("u", "l", "t", "sim_upper", "sim_lower"))
+
+
+def _neutral(transfer: Transfer) -> FrameParams:
+    """Source parameters of the mean face at a unit lower-face factor."""
+    src = transfer.source
+    return FrameParams(u=np.zeros(src.upper.n_modes), l=np.zeros(src.lower.n_modes),
+                       t=np.zeros(src.texture.n_modes), p=np.zeros(src.full.n_modes),
+                       sim_full=np.array([1.0, 0, 0, 0]), sim_upper=np.array([1.0, 0, 0, 0]),
+                       sim_lower=np.array([transfer.source_ratio, 0, 0, 0]))
 
 
 def hold_last(items):
@@ -449,11 +469,13 @@ def transfer_frames(transfer: Transfer, source_params, scene, *, hold: bool = Tr
     Parameters
     ----------
     transfer : Transfer
-    source_params : iterable of FrameParams
-        One per source frame; its length sets the output's.
+    source_params : iterable of FrameParams (or None)
+        One per source frame; its length sets the output's.  None or NaN parameters (a
+        lost frame) repeat the last good frame's (the mean face before any).
     scene : iterable of (image, points), or one (image, points) tuple
         The target scene: a clip's frames with their landmarks (held on the last when
-        shorter than the source if ``hold``), or a single still.
+        shorter than the source if ``hold``), or a single still.  A scene frame with NaN
+        landmarks keeps the last good head pose; before any, it passes through unchanged.
 
     Yields
     ------
@@ -467,5 +489,25 @@ def transfer_frames(transfer: Transfer, source_params, scene, *, hold: bool = Tr
         still = False
     # A still's similarity is the same every frame: project it once.
     sim = transfer.scene_similarity(scene[1]) if still else None
+    last_params = None
     for params, (image, pts) in zip(source_params, scene_iter):
-        yield transfer.frame(params, image, pts, scene_sim_upper=sim)
+        # One lost frame must not stop a video: a source frame without parameters repeats
+        # the last good one (the mean face before any), a scene frame without landmarks
+        # keeps the last good pose (and passes through untouched before any).
+        if _valid(params):
+            last_params = params
+        else:
+            params = last_params if last_params is not None else _neutral(transfer)
+        if not still:
+            pts = np.asarray(pts, dtype=np.float64)
+            if np.isfinite(pts).all():
+                sim = transfer.scene_similarity(pts)
+            elif sim is None:
+                image = np.asarray(image)
+                yield TransferResult(image=image.copy(), points=np.full((IBUG68.n_points, 2), np.nan),
+                                     mask=np.zeros(image.shape[:2], np.float32),
+                                     upper=np.full((len(transfer._up_index), 2), np.nan),
+                                     lower=np.full((len(transfer._lo_index), 2), np.nan),
+                                     join_residual=float("nan"), lower_factor=float("nan"))
+                continue
+        yield transfer.frame(params, image, scene_sim_upper=sim)

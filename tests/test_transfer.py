@@ -247,3 +247,21 @@ def test_bad_inputs_raise_one_line_aam_errors(source, target, sparse, unseen, sc
         sparse.frame(unseen[2][0], scene[0].astype(float), scene[1])
     with pytest.raises(AamError, match="no frames"):
         list(transfer_frames(sparse, unseen[2][:2], iter([])))
+
+
+def test_lost_frames_do_not_stop_the_stream(sparse, unseen, scene):
+    from aamcore.transfer import project_frames
+
+    frames, pts = unseen[0][:6], unseen[1][:6].copy()
+    pts[[0, 3]] = np.nan  # lost by the tracker: the first frame and one in the middle
+    params = list(project_frames(sparse.source, frames, pts))
+    assert params[0] is None and params[3] is None
+    out = list(transfer_frames(sparse, params, scene))
+    assert len(out) == 6 and all(np.isfinite(r.points).all() for r in out)
+    np.testing.assert_array_equal(out[3].image, out[2].image)  # the last good face, held
+    # A scene frame without landmarks keeps the last good pose; before any, it passes through.
+    img, sp = scene
+    nan = np.full_like(sp, np.nan)
+    res = list(transfer_frames(sparse, unseen[2][:3], iter([(img, nan), (img, sp), (img, nan)])))
+    assert np.array_equal(res[0].image, img) and not res[0].mask.any()
+    np.testing.assert_allclose(res[2].upper, sparse.frame(unseen[2][2], img, sp).upper)
