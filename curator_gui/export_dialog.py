@@ -1,0 +1,242 @@
+"""The export dialog: the options of ``aamcore transfer`` (CLI.md), run off the UI thread.
+
+clip, onto (TARGET_CLIP[:INDEX]), method, layout (target | side-by-side),
+landmark overlay and the output file; ``pipeline.transfer_clip`` runs on a
+worker with a progress bar and Cancel; at the end the dialog names the file,
+with a button that opens its folder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from PySide6.QtCore import Qt, QUrl
+from PySide6.QtGui import QDesktopServices
+from PySide6.QtWidgets import (
+    QButtonGroup,
+    QCheckBox,
+    QComboBox,
+    QDialog,
+    QFileDialog,
+    QFormLayout,
+    QHBoxLayout,
+    QLabel,
+    QLineEdit,
+    QPushButton,
+    QRadioButton,
+    QSpinBox,
+    QVBoxLayout,
+)
+
+from .steps.step_tools import MUTED, JobBar, pipeline_fn
+
+METHODS = ("theobald", "ridge", "sparse", "gp")
+SCENE_CLIP = -1
+
+
+class ExportDialog(QDialog):
+    """Export a transfer as H.264 with the source clip's audio.
+
+    Parameters
+    ----------
+    project : aamcore.project.Project
+    clip, onto, method : str, optional
+        Initial choices (the preview's); ``onto`` may be ``clip`` or ``clip:index``.
+    """
+
+    def __init__(self, project, parent=None, clip=None, onto=None, method=None):
+        super().__init__(parent)
+        self.project = project
+        self.result = None
+        self.setWindowTitle("Export video")
+        self.setMinimumWidth(560)
+        lay = QVBoxLayout(self)
+        form = QFormLayout()
+        form.setLabelAlignment(Qt.AlignmentFlag.AlignRight)
+
+        self.clip_box = QComboBox()
+        unseen = set(project.unseen_clips(project.source))
+        for c in sorted(project.clip_names(project.source), key=lambda c: (c not in unseen, c)):
+            self.clip_box.addItem(f"{c}  (unseen)" if c in unseen else c, c)
+        form.addRow("Source clip", self.clip_box)
+
+        onto_row = QHBoxLayout()
+        self.onto_box = QComboBox()
+        for c in sorted(project.clip_names(project.target)):
+            self.onto_box.addItem(c, c)
+        self.onto_frame = QSpinBox()
+        self.onto_frame.setRange(SCENE_CLIP, 100000)
+        self.onto_frame.setSpecialValueText("whole clip")
+        self.onto_frame.setToolTip("Hold one frame of the scene, or play the whole clip "
+                                   "(held on its last frame if shorter than the source)")
+        onto_row.addWidget(self.onto_box, 1)
+        onto_row.addWidget(QLabel("frame"))
+        onto_row.addWidget(self.onto_frame)
+        form.addRow("Onto (target scene)", onto_row)
+
+        self.method_box = QComboBox()
+        trained = [m for m in METHODS if project.mapping_path(m).exists()]
+        for m in trained or METHODS:
+            self.method_box.addItem(m, m)
+        form.addRow("Method", self.method_box)
+
+        lrow = QHBoxLayout()
+        self.layout_target = QRadioButton("target only")
+        self.layout_side = QRadioButton("side by side (source | result)")
+        self.layout_target.setChecked(True)
+        self._layouts = QButtonGroup(self)
+        self._layouts.addButton(self.layout_target)
+        self._layouts.addButton(self.layout_side)
+        lrow.addWidget(self.layout_target)
+        lrow.addWidget(self.layout_side)
+        lrow.addStretch(1)
+        form.addRow("Layout", lrow)
+
+        self.landmarks = QCheckBox("draw the landmarks")
+        form.addRow("Overlay", self.landmarks)
+
+        orow = QHBoxLayout()
+        self.out_edit = QLineEdit()
+        self.browse = QPushButton("Browse...")
+        self.browse.clicked.connect(self._browse)
+        orow.addWidget(self.out_edit, 1)
+        orow.addWidget(self.browse)
+        form.addRow("Output file", orow)
+        lay.addLayout(form)
+
+        note = QLabel("H.264 at the source clip's fps, one frame per source frame, with the source clip's audio.")
+        note.setStyleSheet(MUTED + "font-size: 11px;")
+        note.setWordWrap(True)
+        lay.addWidget(note)
+        self.job = JobBar()
+        lay.addWidget(self.job)
+
+        self.done_row = QHBoxLayout()
+        self.done_label = QLabel()
+        self.done_label.setWordWrap(True)
+        self.done_label.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.open_folder_button = QPushButton("Open folder")
+        self.open_folder_button.clicked.connect(self.open_folder)
+        self.done_row.addWidget(self.done_label, 1)
+        self.done_row.addWidget(self.open_folder_button)
+        lay.addLayout(self.done_row)
+        self.done_label.hide()
+        self.open_folder_button.hide()
+
+        buttons = QHBoxLayout()
+        buttons.addStretch(1)
+        self.export_button = QPushButton("Export")
+        self.export_button.setDefault(True)
+        self.export_button.clicked.connect(self.export)
+        self.close_button = QPushButton("Close")
+        self.close_button.clicked.connect(self.reject)
+        buttons.addWidget(self.export_button)
+        buttons.addWidget(self.close_button)
+        lay.addLayout(buttons)
+
+        # Initial choices: the preview's.
+        if clip is not None and self.clip_box.findData(clip) >= 0:
+            self.clip_box.setCurrentIndex(self.clip_box.findData(clip))
+        if onto:
+            oc, _, of = str(onto).partition(":")
+            if self.onto_box.findData(oc) >= 0:
+                self.onto_box.setCurrentIndex(self.onto_box.findData(oc))
+            if of.isdigit():
+                self.onto_frame.setValue(int(of))
+        if method is not None and self.method_box.findData(method) >= 0:
+            self.method_box.setCurrentIndex(self.method_box.findData(method))
+        self._auto_name = True
+        self.out_edit.textEdited.connect(lambda _: setattr(self, "_auto_name", False))
+        for w in (self.clip_box, self.onto_box, self.method_box):
+            w.currentIndexChanged.connect(lambda _: self._default_name())
+        self.onto_frame.valueChanged.connect(lambda _: self._default_name())
+        self.layout_side.toggled.connect(lambda _: self._default_name())
+        self._default_name()
+        if pipeline_fn("transfer_clip") is None:
+            self.export_button.setEnabled(False)
+            self.export_button.setToolTip("pipeline.transfer_clip is not available in this aamcore yet")
+
+    # ---------------------------------------------------------------- values
+    def onto(self) -> str:
+        c = self.onto_box.currentData()
+        f = self.onto_frame.value()
+        return c if f == SCENE_CLIP else f"{c}:{f}"
+
+    def layout_value(self) -> str:
+        return "side-by-side" if self.layout_side.isChecked() else "target"
+
+    def values(self) -> dict:
+        """The keyword arguments of ``pipeline.transfer_clip`` (besides project and progress)."""
+        return {
+            "clip": self.clip_box.currentData(),
+            "out": Path(self.out_edit.text()).expanduser(),
+            "onto": self.onto(),
+            "method": self.method_box.currentData(),
+            "layout": self.layout_value(),
+            "landmarks": self.landmarks.isChecked(),
+        }
+
+    def _default_name(self) -> None:
+        if not self._auto_name:
+            return
+        onto = self.onto().replace(":", "-")
+        side = "_side" if self.layout_side.isChecked() else ""
+        name = f"{self.clip_box.currentData()}_onto_{onto}_{self.method_box.currentData()}{side}.mp4"
+        self.out_edit.setText(str(self.project.exports_dir / name))
+
+    def _browse(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(self, "Export video", self.out_edit.text(), "MP4 video (*.mp4)")
+        if path:
+            self._auto_name = False
+            self.out_edit.setText(path if path.lower().endswith(".mp4") else path + ".mp4")
+
+    # ---------------------------------------------------------------- export
+    def export(self) -> None:
+        fn = pipeline_fn("transfer_clip")
+        if fn is None or self.job.busy:
+            return
+        v = self.values()
+        if not self.out_edit.text().strip():
+            self.done_label.setText("Choose an output file")
+            self.done_label.show()
+            return
+        self.result = None
+        self.done_label.hide()
+        self.open_folder_button.hide()
+        self._enable(False)
+        clip = v.pop("clip")
+        out = v.pop("out")
+        self.job.run(fn, self.project, clip, out, label=f"Exporting {clip}", on_result=self._done, **v)
+        self.job.finished.connect(self._finished)
+
+    def _enable(self, on: bool) -> None:
+        for w in (self.clip_box, self.onto_box, self.onto_frame, self.method_box, self.layout_target,
+                  self.layout_side, self.landmarks, self.out_edit, self.browse, self.export_button):
+            w.setEnabled(on)
+
+    def _finished(self) -> None:
+        try:
+            self.job.finished.disconnect(self._finished)
+        except (RuntimeError, TypeError):
+            pass
+        self._enable(True)
+
+    def _done(self, result) -> None:
+        self.result = result
+        path = Path(result.get("path", self.out_edit.text()))
+        frames, fps = result.get("frames"), result.get("fps")
+        extra = f" ({frames} frames at {fps:g} fps)" if frames is not None and fps else ""
+        self.done_label.setText(f"Saved <b>{path.name}</b>{extra}<br><span style='color:#8e8e93'>{path.parent}</span>")
+        self.done_label.show()
+        self.open_folder_button.show()
+
+    def open_folder(self) -> None:
+        if self.result is None:
+            return
+        folder = Path(self.result.get("path", self.out_edit.text())).parent
+        QDesktopServices.openUrl(QUrl.fromLocalFile(str(folder)))
+
+    def reject(self) -> None:
+        if self.job.busy:
+            self.job.cancel()  # closing the dialog stops the export; nothing half-written remains (atomic)
+        super().reject()

@@ -1,0 +1,423 @@
+"""Step: preview a transfer, source | result side by side, with its temporal dynamics (Fig. 8b).
+
+Choose a source clip (seen or unseen), a target scene and a method.  The frames
+come from ``pipeline.transfer_frames``, produced on a worker thread and cached
+per (clip, scene, method), so scrubbing back is instant and switching back to a
+method already seen costs nothing.  Play / pause (Space) runs at the clip's fps;
+the slider (or ←/→) scrubs.  Below, ``pipeline.dynamics`` draws eye opening,
+lip opening and chin-to-nose of source and result with a cursor on the frame
+shown.  "Export..." opens the export dialog.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QSize, Qt, QTimer
+from PySide6.QtWidgets import (
+    QComboBox,
+    QHBoxLayout,
+    QLabel,
+    QPushButton,
+    QSlider,
+    QSpinBox,
+    QVBoxLayout,
+)
+
+from .base import StepWidget
+from .step_tools import (
+    MUTED,
+    TITLE,
+    Background,
+    ImageView,
+    JobBar,
+    missing_text,
+    pipeline_fn,
+    to_qimage,
+    with_points,
+)
+
+METHODS = ("theobald", "ridge", "sparse", "gp")
+SIGNALS = (("eye", "eye opening"), ("lip", "lip opening"), ("chin", "chin to nose"))
+#: Transfers kept in memory (each is 2 x n_frames images).
+CACHE_CLIPS = 4
+SCENE_CLIP = -1  # the "frame" spin box value meaning "play the scene clip" (not hold one frame)
+
+
+class PreviewStep(StepWidget):
+    """Play a transfer and compare methods on the same clip."""
+
+    key = "export"  # the window's settings and tests know this step as "export" (preview and export)
+    title = "Preview and export"
+    summary = "Play a source clip transferred onto the target; compare methods; export the video."
+    uses_frame_strip = False
+
+    def __init__(self, window, parent=None):
+        super().__init__(window, parent)
+        self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
+        self.project = None
+        self.bg = Background(self)
+        self.cache: OrderedDict = OrderedDict()  # (clip, onto, method) -> {index: (src QImage, result QImage, src_pts, res_pts)}
+        self.complete: set = set()
+        self.index = 0
+        self.n_frames = 0
+        self.fps = 25.0
+        self._producing = None
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self._tick)
+
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(12, 10, 12, 10)
+        top = QHBoxLayout()
+        t = QLabel("Preview")
+        t.setStyleSheet("font-size: 18px; font-weight: 600;")
+        top.addWidget(t)
+        top.addSpacing(16)
+        top.addWidget(QLabel("Source clip"))
+        self.clip_box = QComboBox()
+        self.clip_box.setMinimumWidth(150)
+        top.addWidget(self.clip_box)
+        top.addWidget(QLabel("onto"))
+        self.onto_box = QComboBox()
+        self.onto_box.setMinimumWidth(110)
+        top.addWidget(self.onto_box)
+        self.onto_frame = QSpinBox()
+        self.onto_frame.setRange(SCENE_CLIP, 100000)
+        self.onto_frame.setSpecialValueText("whole clip")
+        self.onto_frame.setValue(SCENE_CLIP)
+        self.onto_frame.setToolTip("Hold one frame of the target scene (TARGET_CLIP:INDEX) or play the whole clip")
+        top.addWidget(self.onto_frame)
+        top.addWidget(QLabel("Method"))
+        self.method_box = QComboBox()
+        self.method_box.setMinimumWidth(100)
+        top.addWidget(self.method_box)
+        top.addStretch(1)
+        self.export_button = QPushButton("Export...")
+        self.export_button.clicked.connect(self.open_export)
+        top.addWidget(self.export_button)
+        lay.addLayout(top)
+        self.missing = QLabel()
+        self.missing.setStyleSheet("color: #ff9f0a;")
+        self.missing.hide()
+        lay.addWidget(self.missing)
+
+        views = QHBoxLayout()
+        col_s, col_r = QVBoxLayout(), QVBoxLayout()
+        self.source_title = QLabel("Source")
+        self.result_title = QLabel("Result")
+        for lab in (self.source_title, self.result_title):
+            lab.setStyleSheet(TITLE)
+        self.source_view = ImageView("", QSize(320, 250))
+        self.result_view = ImageView("Choose a clip", QSize(320, 250))
+        col_s.addWidget(self.source_title)
+        col_s.addWidget(self.source_view, 1)
+        col_r.addWidget(self.result_title)
+        col_r.addWidget(self.result_view, 1)
+        views.addLayout(col_s, 1)
+        views.addLayout(col_r, 1)
+        lay.addLayout(views, 3)
+
+        transport = QHBoxLayout()
+        self.play_button = QPushButton("▶ Play")
+        self.play_button.setMinimumWidth(84)
+        self.play_button.setToolTip("Play / pause (Space)")
+        self.play_button.clicked.connect(self.toggle_play)
+        self.slider = QSlider(Qt.Orientation.Horizontal)
+        self.slider.valueChanged.connect(self.show_frame)
+        self.frame_label = QLabel("-")
+        self.frame_label.setMinimumWidth(150)
+        self.overlay_box = QComboBox()
+        self.overlay_box.addItems(["no landmarks", "landmarks"])
+        transport.addWidget(self.play_button)
+        transport.addWidget(self.slider, 1)
+        transport.addWidget(self.frame_label)
+        transport.addWidget(self.overlay_box)
+        lay.addLayout(transport)
+        self.job = JobBar()
+        lay.addWidget(self.job)
+
+        self.plots = pg.GraphicsLayoutWidget()
+        self.plots.setBackground("#1c1c1e")
+        self.plots.setMinimumHeight(200)
+        self.curves, self.cursors, self.plot_items = {}, {}, {}
+        for c, (sig, label) in enumerate(SIGNALS):
+            p = self.plots.addPlot(row=0, col=c, title=label)
+            p.showGrid(x=True, y=True, alpha=0.2)
+            p.setLabel("bottom", "frame")
+            p.addLegend(offset=(6, 4), labelTextSize="8pt")
+            p.hideButtons()
+            src = p.plot(pen=pg.mkPen("#d1d1d6", width=1.5), name="source")
+            res = p.plot(pen=pg.mkPen("#ff9f0a", width=1.5), name="result")
+            cur = pg.InfiniteLine(pos=0, angle=90, pen=pg.mkPen("#0a84ff", width=1.5))
+            p.addItem(cur)
+            self.curves[sig] = (src, res)
+            self.cursors[sig] = cur
+            self.plot_items[sig] = p
+        lay.addWidget(self.plots, 2)
+
+        self.clip_box.currentIndexChanged.connect(lambda _: self.selection_changed())
+        self.onto_box.currentIndexChanged.connect(lambda _: self.selection_changed())
+        self.onto_frame.valueChanged.connect(lambda _: self.selection_changed())
+        self.method_box.currentIndexChanged.connect(lambda _: self.selection_changed())
+        self.overlay_box.currentIndexChanged.connect(lambda _: self.show_frame(self.index))
+        self._filling = False
+
+    # ---------------------------------------------------------------- hooks
+    def project_changed(self, project, session) -> None:
+        self.stop()
+        self.bg.forget()
+        if self.job.busy:
+            self.job.cancel()
+        self.project = project
+        self.cache.clear()
+        self.complete.clear()
+        self._filling = True
+        self.clip_box.clear()
+        self.onto_box.clear()
+        self.method_box.clear()
+        if project is not None:
+            unseen = set(project.unseen_clips(project.source))
+            # Unseen clips first: they are the honest test of a mapping.
+            for c in sorted(project.clip_names(project.source), key=lambda c: (c not in unseen, c)):
+                self.clip_box.addItem(f"{c}  (unseen)" if c in unseen else c, c)
+            for c in sorted(project.clip_names(project.target)):
+                self.onto_box.addItem(c, c)
+        self._filling = False
+        self.refresh_methods()
+        self.source_view.set_image(None)
+        self.result_view.set_image(None)
+        for s, _ in SIGNALS:
+            for curve in self.curves[s]:
+                curve.setData([], [])
+
+    def activated(self) -> None:
+        if self.project is None:
+            return
+        self.refresh_methods()
+        miss = missing_text("transfer_frames", "dynamics", "transfer_clip")
+        self.missing.setText(miss)
+        self.missing.setVisible(bool(miss))
+        self.export_button.setEnabled(pipeline_fn("transfer_clip") is not None)
+        if self._producing is None and self.selection() not in self.cache:
+            self.selection_changed()
+        self.setFocus(Qt.FocusReason.OtherFocusReason)
+
+    def deactivated(self) -> None:
+        self.stop()
+
+    def refresh_methods(self) -> None:
+        if self.project is None:
+            return
+        have = [m for m in METHODS if self.project.mapping_path(m).exists()]
+        current = self.method_box.currentData()
+        if [self.method_box.itemData(i) for i in range(self.method_box.count())] == have:
+            return
+        self._filling = True
+        self.method_box.clear()
+        for m in have:
+            self.method_box.addItem(m, m)
+        default = self.project.settings.get("default_method", "sparse")
+        pick = current if current in have else (default if default in have else (have[0] if have else None))
+        if pick is not None:
+            self.method_box.setCurrentIndex(have.index(pick))
+        self._filling = False
+
+    # ---------------------------------------------------------------- selection and production
+    def selection(self):
+        clip, onto_clip, method = self.clip_box.currentData(), self.onto_box.currentData(), self.method_box.currentData()
+        if clip is None or onto_clip is None or method is None:
+            return None
+        f = self.onto_frame.value()
+        onto = onto_clip if f == SCENE_CLIP else f"{onto_clip}:{f}"
+        return clip, onto, method
+
+    def selection_changed(self) -> None:
+        if self._filling or self.project is None:
+            return
+        sel = self.selection()
+        if sel is None:
+            self.result_view.set_placeholder("Train a mapping first (Train step)" if self.method_box.count() == 0
+                                             else "Choose a clip")
+            self.result_view.set_image(None)
+            return
+        clip = sel[0]
+        info = self.project.clip(self.project.source, clip)
+        self.n_frames, self.fps = int(info.n_frames), float(info.fps or 25.0)
+        self.timer.setInterval(max(1, int(round(1000.0 / self.fps))))
+        self.slider.blockSignals(True)
+        self.slider.setRange(0, self.n_frames - 1)
+        self.index = min(self.index, self.n_frames - 1)
+        self.slider.setValue(self.index)
+        self.slider.blockSignals(False)
+        self.source_title.setText(f"Source  {self.project.source}  {clip}")
+        self.result_title.setText(f"Result  {self.project.target}  onto {sel[1]}  ({sel[2]})")
+        if sel not in self.cache:
+            self._produce(sel)
+        else:
+            self.cache.move_to_end(sel)
+            if sel in self.complete and self.job.busy:
+                self.job.cancel()
+        self._load_dynamics(sel)
+        self.show_frame(self.index)
+
+    def _produce(self, sel) -> None:
+        fn = pipeline_fn("transfer_frames")
+        if fn is None:
+            self.result_view.set_placeholder("pipeline.transfer_frames is not available yet")
+            return
+        frames: dict = {}
+        self.cache[sel] = frames
+        while len(self.cache) > CACHE_CLIPS:
+            old, _ = self.cache.popitem(last=False)
+            self.complete.discard(old)
+        pr, n = self.project, self.n_frames
+        clip, onto, method = sel
+
+        def work(progress):
+            k = 0
+            for tf in fn(pr, clip, onto=onto, method=method):
+                # QImages are made here, off the UI thread: showing one is then just a pixmap.
+                frames[int(tf.index)] = (to_qimage(tf.source), to_qimage(tf.result),
+                                         np.asarray(tf.source_points), np.asarray(tf.result_points))
+                k += 1
+                progress(k, n)
+            return sel
+
+        self._producing = sel
+        w = self.job.run(work, label=f"Transferring {clip} ({method})", on_result=self._produced)
+        w.signals.progress.connect(lambda d, t, s=sel: self._progressed(s))
+        w.signals.finished.connect(lambda s=sel: self._production_over(s))
+
+    def _progressed(self, sel) -> None:
+        if sel == self.selection() and self.index in self.cache.get(sel, {}):
+            if self.result_view.image() is None or self._shown != (sel, self.index):
+                self.show_frame(self.index)
+        self._update_label()
+
+    def _produced(self, sel) -> None:
+        self.complete.add(sel)
+        self._update_label()
+
+    def _production_over(self, sel) -> None:
+        if self._producing == sel:
+            self._producing = None
+        if sel not in self.complete:
+            self.cache.pop(sel, None)  # cancelled or failed: do not keep half a clip as if whole
+        cur = self.selection()
+        if cur is not None and cur not in self.cache and self.window.current_step() is self:
+            self._produce(cur)
+
+    # ---------------------------------------------------------------- dynamics
+    def _load_dynamics(self, sel) -> None:
+        fn = pipeline_fn("dynamics")
+        for s, _ in SIGNALS:
+            for curve in self.curves[s]:
+                curve.setData([], [])
+            self.plot_items[s].setTitle(dict(SIGNALS)[s])
+        if fn is None:
+            return
+        clip, _, method = sel
+        self.bg.call("dynamics", fn, self.project, clip, method=method, on_result=self._show_dynamics)
+
+    def _show_dynamics(self, dyn) -> None:
+        r = dyn.get("r", {}) or {}
+        for s, label in SIGNALS:
+            src = np.asarray(dyn.get("source", {}).get(s, []), dtype=float)
+            res = np.asarray(dyn.get("result", {}).get(s, []), dtype=float)
+            a, b = self.curves[s]
+            a.setData(np.arange(len(src)), src, connect="finite")
+            b.setData(np.arange(len(res)), res, connect="finite")
+            rv = r.get(s, r.get(f"{s}_r"))
+            self.plot_items[s].setTitle(f"{label}   r = {rv:.2f}" if isinstance(rv, (int, float)) and np.isfinite(rv) else label)
+
+    # ---------------------------------------------------------------- playback
+    _shown = None
+
+    def show_frame(self, i: int) -> None:
+        if self.n_frames == 0:
+            return
+        i = max(0, min(int(i), self.n_frames - 1))
+        self.index = i
+        if self.slider.value() != i:
+            self.slider.blockSignals(True)
+            self.slider.setValue(i)
+            self.slider.blockSignals(False)
+        for s, _ in SIGNALS:
+            self.cursors[s].setValue(i)
+        sel = self.selection()
+        f = self.cache.get(sel, {}).get(i) if sel is not None else None
+        if f is not None:
+            src, res, sp, rp = f
+            if self.overlay_box.currentIndex() == 1:
+                src, res = with_points(src, sp), with_points(res, rp, colour=pg.mkColor("#ff9f0a"))
+            self.source_view.set_image(src)
+            self.result_view.set_image(res)
+            self._shown = (sel, i)
+        elif sel is not None:
+            self.result_view.set_placeholder("Computing...")
+        self._update_label()
+
+    def _update_label(self) -> None:
+        sel = self.selection()
+        have = len(self.cache.get(sel, {})) if sel is not None else 0
+        t = self.index / self.fps if self.fps else 0
+        txt = f"frame {self.index} / {max(self.n_frames - 1, 0)}   {t:5.2f} s   {self.fps:g} fps"
+        if sel is not None and sel not in self.complete and have < self.n_frames:
+            txt += f"   ({have} ready)"
+        self.frame_label.setText(txt)
+
+    def toggle_play(self) -> None:
+        if self.timer.isActive():
+            self.stop()
+        else:
+            if self.index >= self.n_frames - 1:
+                self.show_frame(0)
+            self.timer.start()
+            self.play_button.setText("❚❚ Pause")
+
+    def stop(self) -> None:
+        self.timer.stop()
+        self.play_button.setText("▶ Play")
+
+    @property
+    def playing(self) -> bool:
+        return self.timer.isActive()
+
+    def _tick(self) -> None:
+        nxt = self.index + 1
+        if nxt >= self.n_frames:
+            self.stop()
+            return
+        sel = self.selection()
+        if sel is not None and nxt not in self.cache.get(sel, {}):
+            return  # wait for the worker: never show a stale frame as the next one
+        self.show_frame(nxt)
+
+    def keyPressEvent(self, event) -> None:
+        k = event.key()
+        if k == Qt.Key.Key_Space:
+            self.toggle_play()
+        elif k == Qt.Key.Key_Right:
+            self.show_frame(self.index + 1)
+        elif k == Qt.Key.Key_Left:
+            self.show_frame(self.index - 1)
+        elif k == Qt.Key.Key_Home:
+            self.show_frame(0)
+        elif k == Qt.Key.Key_End:
+            self.show_frame(self.n_frames - 1)
+        else:
+            super().keyPressEvent(event)
+
+    # ---------------------------------------------------------------- export
+    def open_export(self):
+        from ..export_dialog import ExportDialog
+
+        self.stop()
+        sel = self.selection()
+        dlg = ExportDialog(self.project, self, clip=sel[0] if sel else None, onto=sel[1] if sel else None,
+                           method=sel[2] if sel else None)
+        self.export_dialog = dlg
+        dlg.open()
+        return dlg

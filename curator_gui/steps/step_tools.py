@@ -1,0 +1,319 @@
+"""Shared pieces of the steps after landmarking (Reference, Correspondences, Train, Preview).
+
+- :func:`pipeline_fn`: the one way these steps reach the library (``aamcore.pipeline``),
+  guarded so a step can say which call is missing instead of crashing;
+- :class:`JobBar`: a progress bar with a Cancel button that runs one
+  :class:`curator_gui.workers.Worker` at a time (errors in a dialog, cancel silent);
+- :func:`to_qimage` / :class:`ImageView`: numpy images on screen, scaled to fit;
+- :func:`frame_id_text`: ``clip:index`` as the CLI writes it.
+
+Nothing here computes anything about faces: the steps hold no algorithm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtCore import QObject, QRectF, QSize, Qt, Signal
+from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPixmap
+from PySide6.QtWidgets import (
+    QHBoxLayout,
+    QLabel,
+    QProgressBar,
+    QPushButton,
+    QSizePolicy,
+    QWidget,
+)
+
+from aamcore.errors import Cancelled
+
+from ..errors import show_error
+from ..workers import Worker, start
+
+MUTED = "color: #8e8e93;"
+TITLE = "font-size: 15px; font-weight: 600;"
+
+
+def pipeline_fn(name: str):
+    """``aamcore.pipeline.<name>``, or None while the library does not provide it."""
+    try:
+        from aamcore import pipeline
+    except Exception:  # noqa: BLE001 - a half-landed pipeline: the step says what is missing
+        return None
+    return getattr(pipeline, name, None)
+
+
+def missing_text(*names: str) -> str:
+    """The message a step shows when pipeline calls are missing ('' when all exist)."""
+    gone = [n for n in names if pipeline_fn(n) is None]
+    if not gone:
+        return ""
+    return "Not available in this aamcore yet: " + ", ".join(f"pipeline.{n}" for n in gone)
+
+
+def frame_id_text(fid) -> str:
+    """``(clip, index)`` -> ``clip:index`` (0-based, as the CLI)."""
+    if fid is None:
+        return "-"
+    return f"{fid[0]}:{int(fid[1])}"
+
+
+# ------------------------------------------------------------------ images
+def to_qimage(img) -> QImage:
+    """(H, W, 3) uint8 RGB, or (H, W) grey (uint8, or float in [0, 1]; NaN black), as an owned QImage."""
+    a = np.asarray(img)
+    if a.ndim == 2:
+        if a.dtype != np.uint8:
+            a = np.clip(np.nan_to_num(a.astype(np.float64), nan=0.0) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        a = np.ascontiguousarray(a)
+        h, w = a.shape
+        return QImage(a.data, w, h, w, QImage.Format.Format_Grayscale8).copy()
+    a = np.ascontiguousarray(a[..., :3], dtype=np.uint8)
+    h, w = a.shape[:2]
+    return QImage(a.data, w, h, 3 * w, QImage.Format.Format_RGB888).copy()
+
+
+def thumbnail(img, width: int) -> QImage:
+    """A smooth thumbnail ``width`` pixels wide (safe on a worker thread: QImage, not QPixmap)."""
+    q = img if isinstance(img, QImage) else to_qimage(img)
+    return q.scaledToWidth(int(width), Qt.TransformationMode.SmoothTransformation)
+
+
+def side_by_side(a: QImage, b: QImage, gap: int = 4) -> QImage:
+    """Two images next to each other on a dark ground (the accepted-pair thumbnails)."""
+    h = max(a.height(), b.height())
+    out = QImage(a.width() + gap + b.width(), h, QImage.Format.Format_RGB888)
+    out.fill(QColor(20, 20, 22))
+    p = QPainter(out)
+    p.drawImage(0, (h - a.height()) // 2, a)
+    p.drawImage(a.width() + gap, (h - b.height()) // 2, b)
+    p.end()
+    return out
+
+
+def with_points(img: QImage, points, colour=QColor(52, 199, 89), radius: float = 1.6) -> QImage:
+    """A copy of ``img`` with landmark dots drawn on it (display only)."""
+    out = img.convertToFormat(QImage.Format.Format_RGB888)
+    if points is None:
+        return out
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or not np.isfinite(pts).all():
+        return out
+    p = QPainter(out)
+    p.setRenderHint(QPainter.RenderHint.Antialiasing)
+    p.setPen(QPen(colour, 0.8))
+    p.setBrush(colour)
+    for x, y in pts:
+        p.drawEllipse(QRectF(x - radius, y - radius, 2 * radius, 2 * radius))
+    p.end()
+    return out
+
+
+class ImageView(QLabel):
+    """Shows one image scaled to fit, aspect kept; a caption when there is none."""
+
+    clicked = Signal()
+
+    def __init__(self, placeholder: str = "", min_size=QSize(160, 120), parent=None):
+        super().__init__(parent)
+        self._image: QImage | None = None
+        self._placeholder = placeholder
+        self.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        self.setMinimumSize(min_size)
+        self.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Expanding)
+        self.setStyleSheet("background: #141416; color: #8e8e93; border-radius: 4px;")
+        self.setText(placeholder)
+
+    def set_image(self, image) -> None:
+        """A QImage or numpy image; None shows the placeholder."""
+        if image is None:
+            self._image = None
+            self.setPixmap(QPixmap())
+            self.setText(self._placeholder)
+            return
+        self._image = image if isinstance(image, QImage) else to_qimage(image)
+        self._rescale()
+
+    def set_placeholder(self, text: str) -> None:
+        self._placeholder = text
+        if self._image is None:
+            self.setText(text)
+
+    def image(self):
+        return self._image
+
+    def _rescale(self) -> None:
+        if self._image is None:
+            return
+        pm = QPixmap.fromImage(self._image).scaled(
+            self.size(), Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation
+        )
+        self.setPixmap(pm)
+
+    def resizeEvent(self, event) -> None:
+        super().resizeEvent(event)
+        self._rescale()
+
+    def mousePressEvent(self, event) -> None:
+        self.clicked.emit()
+        super().mousePressEvent(event)
+
+    def sizeHint(self) -> QSize:
+        return self.minimumSize()
+
+
+def ei_view(size: int = 96) -> ImageView:
+    """A fixed-size view for an Expression Image (nearest-neighbour would be blocky; smooth reads better)."""
+    v = ImageView("EI", QSize(size, size))
+    v.setFixedSize(size, size)
+    return v
+
+
+# ------------------------------------------------------------------ jobs
+class JobBar(QWidget):
+    """Progress bar, label and Cancel button for one off-thread job at a time.
+
+    ``run(fn, *args, label=..., on_result=..., progress=True, **kwargs)`` starts
+    ``fn`` on the pool; while it runs the bar shows ``done / total`` and Cancel
+    makes the next progress call raise :class:`aamcore.errors.Cancelled`.
+    Errors appear as a dialog with the library's message (a cancel only says
+    "Cancelled" here).  ``busy`` tells whether a job runs; ``finished`` fires after
+    ``on_result`` / the error.
+    """
+
+    finished = Signal()
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        row = QHBoxLayout(self)
+        row.setContentsMargins(0, 0, 0, 0)
+        self.label = QLabel()
+        self.label.setStyleSheet(MUTED)
+        self.bar = QProgressBar()
+        self.bar.setMinimumWidth(160)
+        self.bar.setMaximumHeight(16)
+        self.bar.setTextVisible(True)
+        self.cancel_button = QPushButton("Cancel")
+        self.cancel_button.clicked.connect(self.cancel)
+        row.addWidget(self.label)
+        row.addWidget(self.bar, 1)
+        row.addWidget(self.cancel_button)
+        self.worker: Worker | None = None
+        self._keep: set = set()
+        self.last_error: BaseException | None = None
+        self._idle("")
+
+    @property
+    def busy(self) -> bool:
+        return self.worker is not None
+
+    def _idle(self, text: str) -> None:
+        self.bar.hide()
+        self.cancel_button.hide()
+        self.label.setText(text)
+        self.label.setVisible(bool(text))
+
+    def run(self, fn, *args, label: str = "Working", on_result=None, progress: bool = True,
+            cancellable: bool = True, **kwargs) -> Worker:
+        if self.worker is not None:
+            self.worker.cancel()
+        w = Worker(fn, *args, with_progress=progress, **kwargs)
+        self.worker = w
+        self._keep.add(w)
+        self.last_error = None
+        self.label.setText(label)
+        self.label.show()
+        self.bar.setRange(0, 0)  # busy until the first progress call
+        self.bar.show()
+        self.cancel_button.setVisible(cancellable and progress)
+        self.cancel_button.setEnabled(True)
+
+        def on_progress(d, t, w=w):
+            if self.worker is w:
+                self.bar.setRange(0, max(int(t), 1))
+                self.bar.setValue(int(d))
+                self.bar.setFormat(f"{d} / {t}")
+
+        def on_res(out, w=w):
+            if self.worker is w:
+                self.worker = None
+                self._idle("")
+                if on_result is not None:
+                    on_result(out)
+
+        def on_err(e, w=w):
+            if self.worker is w:
+                self.worker = None
+                self.last_error = e
+                if isinstance(e, Cancelled):
+                    self._idle("Cancelled")
+                else:
+                    self._idle("Failed: " + str(e).splitlines()[0][:120] if str(e) else "Failed")
+                    show_error(self.window(), e)
+
+        def on_fin(w=w):
+            self._keep.discard(w)
+            self.finished.emit()
+
+        w.signals.progress.connect(on_progress)
+        w.signals.result.connect(on_res)
+        w.signals.error.connect(on_err)
+        w.signals.finished.connect(on_fin)
+        start(w)
+        return w
+
+    def cancel(self) -> None:
+        if self.worker is not None:
+            self.worker.cancel()
+            self.cancel_button.setEnabled(False)
+            self.label.setText("Cancelling...")
+
+
+class Background(QObject):
+    """Fire-and-forget off-thread calls whose results only matter if still wanted.
+
+    ``call(key, fn, *args, on_result=...)``: a newer call with the same key makes
+    older results be dropped (the latest slider position wins).  Errors go to a
+    dialog unless ``quiet``.
+    """
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self._latest: dict = {}
+        self._keep: set = set()
+
+    def call(self, key, fn, *args, on_result=None, quiet: bool = False, on_error=None, **kwargs) -> Worker:
+        w = Worker(fn, *args, **kwargs)
+        self._latest[key] = w
+        self._keep.add(w)
+
+        def res(out, w=w):
+            if self._latest.get(key) is w and on_result is not None:
+                on_result(out)
+
+        def err(e, w=w):
+            if self._latest.get(key) is not w:
+                return
+            if on_error is not None:
+                on_error(e)
+            elif not quiet and not isinstance(e, Cancelled):
+                show_error(self.parent() if isinstance(self.parent(), QWidget) else None, e)
+
+        def fin(w=w):
+            self._keep.discard(w)
+            if self._latest.get(key) is w:
+                del self._latest[key]
+
+        w.signals.result.connect(res)
+        w.signals.error.connect(err)
+        w.signals.finished.connect(fin)
+        start(w)
+        return w
+
+    def pending(self, key=None) -> bool:
+        return bool(self._latest) if key is None else key in self._latest
+
+    def forget(self) -> None:
+        """Drop every pending result (a project was closed)."""
+        for w in self._latest.values():
+            w.cancel()
+        self._latest.clear()

@@ -1,0 +1,376 @@
+"""Step: learn the mappings (METHOD.md §5) and measure them (§7; paper Fig. 5 and Fig. 7).
+
+Choose the methods, train off the UI thread with progress and cancel
+(``pipeline.train``), and read the leave-one-out RMSE of shape and texture per
+method next to the mean predictor (``pipeline.evaluate_mappings``).  The
+learnt matrices W_u, W_l, W_t of the chosen method are drawn as heatmaps
+(pyqtgraph ``ImageItem`` with a colour bar), as the paper's Fig. 7.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QCheckBox,
+    QComboBox,
+    QFrame,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QPushButton,
+    QTableWidget,
+    QTableWidgetItem,
+    QVBoxLayout,
+)
+
+from .base import StepWidget
+from .step_tools import MUTED, TITLE, Background, JobBar, missing_text, pipeline_fn
+
+METHODS = ("theobald", "ridge", "sparse", "gp")
+METHOD_HELP = {
+    "theobald": "Theobald et al. 2007: the source's deviation carried into the target model (no pairs needed)",
+    "ridge": "L2-regularised least squares (Eq. 2-3)",
+    "sparse": "L1-regularised least squares (Eq. 5), the paper's best",
+    "gp": "multi-output Gaussian process (convolution covariance) for shape; texture by sparse",
+    "mean": "the trivial predictor: always the training mean",
+}
+PARTS = (("upper", "W_u  (upper face shape)"), ("lower", "W_l  (lower face shape)"), ("texture", "W_t  (texture)"))
+
+
+def stages(progress, weights):
+    """Split one progress bar (0..1000) over consecutive stages of relative ``weights``."""
+    total = float(sum(weights))
+    starts = np.concatenate([[0.0], np.cumsum(weights)[:-1]]) / total
+
+    def stage(k):
+        def cb(done, tot):
+            frac = starts[k] + (weights[k] / total) * (done / max(tot, 1))
+            progress(int(round(1000 * frac)), 1000)
+        return cb
+
+    return stage
+
+
+class TrainStep(StepWidget):
+    """Train the mappings, compare them, look at their matrices."""
+
+    key = "train"
+    title = "Train"
+    summary = "Learn the mappings (theobald, ridge, sparse, gp) from the pairs; compare their leave-one-out errors."
+    uses_frame_strip = False
+
+    def __init__(self, window, parent=None):
+        super().__init__(window, parent)
+        self.project = None
+        self.bg = Background(self)
+        self.mappings: dict = {}  # method -> {"upper": Regressor, ...}
+        self.results: dict = {}  # method -> {"shape_rmse", "texture_rmse"}
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(12, 10, 12, 10)
+        top = QHBoxLayout()
+        t = QLabel("Train the mappings")
+        t.setStyleSheet("font-size: 18px; font-weight: 600;")
+        top.addWidget(t)
+        top.addSpacing(16)
+        self.checks = {}
+        for m in METHODS:
+            c = QCheckBox(m)
+            # gp fits hyperparameters by optimisation: minutes, not seconds; opt in.
+            c.setChecked(m != "gp")
+            c.setToolTip(METHOD_HELP[m] + ("  (slow: minutes)" if m == "gp" else ""))
+            self.checks[m] = c
+            top.addWidget(c)
+        top.addSpacing(12)
+        self.train_button = QPushButton("Train and evaluate")
+        self.train_button.setToolTip("pipeline.train then pipeline.evaluate_mappings (leave-one-out) on the accepted pairs")
+        self.train_button.clicked.connect(self.train)
+        self.eval_button = QPushButton("Evaluate only")
+        self.eval_button.clicked.connect(self.evaluate)
+        top.addWidget(self.train_button)
+        top.addWidget(self.eval_button)
+        top.addStretch(1)
+        lay.addLayout(top)
+        self.info = QLabel()
+        self.info.setStyleSheet(MUTED)
+        self.info.setWordWrap(True)
+        lay.addWidget(self.info)
+        self.job = JobBar()
+        lay.addWidget(self.job)
+
+        body = QHBoxLayout()
+        # -- the table
+        left = QFrame()
+        left.setObjectName("tablePanel")
+        left.setStyleSheet("#tablePanel { border: 1px solid #3a3a3e; border-radius: 6px; }")
+        ll = QVBoxLayout(left)
+        ll.setContentsMargins(8, 8, 8, 8)
+        tt = QLabel("Leave-one-out RMSE")
+        tt.setStyleSheet(TITLE)
+        ll.addWidget(tt)
+        self.table = QTableWidget(0, 3)
+        self.table.setHorizontalHeaderLabels(["method", "shape (px)", "texture (0-255)"])
+        self.table.verticalHeader().hide()
+        self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
+        self.table.setSelectionMode(QAbstractItemView.SelectionMode.SingleSelection)
+        hh = self.table.horizontalHeader()
+        hh.setSectionResizeMode(0, QHeaderView.ResizeMode.Stretch)
+        hh.setSectionResizeMode(1, QHeaderView.ResizeMode.ResizeToContents)
+        hh.setSectionResizeMode(2, QHeaderView.ResizeMode.ResizeToContents)
+        self.table.itemSelectionChanged.connect(self._row_chosen)
+        ll.addWidget(self.table, 1)
+        note = QLabel("Held-out pairs take with them every pair sharing their target frame or with a source "
+                      "frame within 2 frames. Lower is better; a method is only useful where it beats mean.")
+        note.setWordWrap(True)
+        note.setStyleSheet(MUTED + "font-size: 11px;")
+        ll.addWidget(note)
+        left.setMinimumWidth(330)
+        body.addWidget(left, 2)
+
+        # -- the heatmaps
+        right = QFrame()
+        right.setObjectName("mapPanel")
+        right.setStyleSheet("#mapPanel { border: 1px solid #3a3a3e; border-radius: 6px; }")
+        rl = QVBoxLayout(right)
+        rl.setContentsMargins(8, 8, 8, 8)
+        hrow = QHBoxLayout()
+        ht = QLabel("Mapping matrices")
+        ht.setStyleSheet(TITLE)
+        hrow.addWidget(ht)
+        hrow.addStretch(1)
+        hrow.addWidget(QLabel("Method"))
+        self.method_box = QComboBox()
+        self.method_box.setMinimumWidth(110)
+        self.method_box.currentTextChanged.connect(self.show_matrices)
+        hrow.addWidget(self.method_box)
+        rl.addLayout(hrow)
+        self.plots = pg.GraphicsLayoutWidget()
+        self.plots.setBackground("#1c1c1e")
+        self.plot_items = {}
+        self.images = {}
+        self.bars = {}
+        cmap = pg.colormap.get("CET-D1")
+        for c, (part, label) in enumerate(PARTS):
+            p = self.plots.addPlot(row=0, col=c, title=label)
+            p.invertY(True)
+            p.setAspectLocked(False)
+            p.setLabel("bottom", "source parameter")
+            p.setLabel("left", "target parameter")
+            p.hideButtons()
+            img = pg.ImageItem(axisOrder="row-major")
+            p.addItem(img)
+            bar = pg.ColorBarItem(values=(-1, 1), colorMap=cmap, interactive=False, width=12)
+            bar.setImageItem(img, insert_in=p)
+            self.plot_items[part], self.images[part], self.bars[part] = p, img, bar
+        rl.addWidget(self.plots, 1)
+        self.map_note = QLabel()
+        self.map_note.setStyleSheet(MUTED + "font-size: 11px;")
+        self.map_note.setWordWrap(True)
+        rl.addWidget(self.map_note)
+        body.addWidget(right, 5)
+        lay.addLayout(body, 1)
+        self._loaded = False
+        self._fill_table()
+
+    # ---------------------------------------------------------------- hooks
+    def project_changed(self, project, session) -> None:
+        self.bg.forget()
+        if self.job.busy:
+            self.job.cancel()
+        self.project = project
+        self.mappings, self.results = {}, {}
+        self._loaded = False
+        self.method_box.clear()
+        self._fill_table()
+        self.show_matrices("")
+        if project is not None and self.window.current_step() is self:
+            self.activated()
+
+    def activated(self) -> None:
+        if self.project is None:
+            return
+        self.update_info()
+        if not self._loaded:
+            self._loaded = True
+            self.load_saved()
+
+    def chosen_methods(self) -> list:
+        return [m for m in METHODS if self.checks[m].isChecked()]
+
+    def update_info(self) -> None:
+        pr = self.project
+        miss = missing_text("train", "evaluate_mappings", "load_mapping")
+        n_pairs = None
+        lp = pipeline_fn("load_pairs")
+        if lp is not None:
+            try:
+                n_pairs = len(lp(pr))
+            except Exception:  # noqa: BLE001 - the count is only informative here
+                n_pairs = None
+        trained = [m for m in METHODS if pr.mapping_path(m).exists()]
+        text = f"{n_pairs if n_pairs is not None else '?'} accepted pairs  ·  trained: {', '.join(trained) or 'none yet'}"
+        if miss:
+            text += "  ·  " + miss
+        self.info.setText(text)
+        busy = self.job.busy
+        self.train_button.setEnabled(not busy and pipeline_fn("train") is not None)
+        self.eval_button.setEnabled(not busy and pipeline_fn("evaluate_mappings") is not None and bool(trained or n_pairs))
+
+    # ---------------------------------------------------------------- work
+    def load_saved(self) -> None:
+        """Matrices of the methods trained earlier (small files; off the UI thread anyway)."""
+        fn = pipeline_fn("load_mapping")
+        pr = self.project
+        methods = [m for m in METHODS if pr.mapping_path(m).exists()]
+        if fn is None or not methods:
+            return
+
+        def work():
+            return {m: fn(pr, m) for m in methods}
+
+        self.bg.call("load", work, on_result=self._mappings_ready, quiet=True)
+
+    def train(self) -> None:
+        methods = self.chosen_methods()
+        if not methods:
+            self.info.setText("Choose at least one method")
+            return
+        fns = {n: pipeline_fn(n) for n in ("train", "evaluate_mappings", "pair_data", "load_model")}
+        if fns["train"] is None:
+            return
+        pr = self.project
+
+        def work(progress):
+            st = stages(progress, [3, 1, 3])
+            data = None
+            if fns["pair_data"] is not None and fns["load_model"] is not None:
+                # The pairs' parameters once, for both training and evaluation.
+                src = fns["load_model"](pr, pr.source)
+                tgt = fns["load_model"](pr, pr.target)
+                data = fns["pair_data"](pr, source_aam=src, target_aam=tgt, progress=st(0))
+            regs = fns["train"](pr, methods, progress=st(1), data=data)
+            ev = None
+            if fns["evaluate_mappings"] is not None:
+                ev = fns["evaluate_mappings"](pr, methods, progress=st(2), data=data)
+            return regs, ev
+
+        self._busy(True)
+        self.job.run(work, label=f"Training {', '.join(methods)}", on_result=self._trained)
+
+    def evaluate(self) -> None:
+        fn = pipeline_fn("evaluate_mappings")
+        pr = self.project
+        methods = [m for m in self.chosen_methods() if pr.mapping_path(m).exists() or m != "theobald"]
+        if fn is None or not methods:
+            return
+        self._busy(True)
+        self.job.run(fn, pr, methods, label="Leave-one-out evaluation", on_result=self._evaluated)
+
+    def _busy(self, on: bool) -> None:
+        self.train_button.setEnabled(not on)
+        self.eval_button.setEnabled(not on)
+        for c in self.checks.values():
+            c.setEnabled(not on)
+        if on:
+            self.job.finished.connect(self._done)
+
+    def _done(self) -> None:
+        try:
+            self.job.finished.disconnect(self._done)
+        except (RuntimeError, TypeError):
+            pass
+        self._busy(False)
+        self.update_info()
+
+    def _trained(self, out) -> None:
+        regs, ev = out
+        self._mappings_ready(regs)
+        if ev is not None:
+            self._evaluated(ev)
+        self.window.statusBar().showMessage(f"Trained {', '.join(regs)} (saved in mappings/)", 5000)
+
+    def _evaluated(self, ev) -> None:
+        self.results.update(ev)
+        self._fill_table()
+
+    def _mappings_ready(self, regs) -> None:
+        self.mappings.update(regs)
+        current = self.method_box.currentText()
+        self.method_box.blockSignals(True)
+        self.method_box.clear()
+        names = [m for m in METHODS if m in self.mappings]
+        self.method_box.addItems(names)
+        self.method_box.blockSignals(False)
+        pick = current if current in names else ("sparse" if "sparse" in names else (names[0] if names else ""))
+        self.method_box.setCurrentText(pick)
+        self.show_matrices(pick)
+        self._fill_table()
+
+    # ---------------------------------------------------------------- display
+    def _fill_table(self) -> None:
+        rows = [m for m in METHODS if m in self.results or m in self.mappings] + (["mean"] if "mean" in self.results else [])
+        self.table.blockSignals(True)
+        self.table.setRowCount(len(rows))
+        best = {}
+        for key in ("shape_rmse", "texture_rmse"):
+            vals = [(self.results[m][key], m) for m in rows if m in self.results and m != "mean"]
+            if vals:
+                best[key] = min(vals)[1]
+        for r, m in enumerate(rows):
+            res = self.results.get(m)
+            name = QTableWidgetItem(m + ("  (baseline)" if m == "mean" else ""))
+            name.setToolTip(METHOD_HELP.get(m, ""))
+            self.table.setItem(r, 0, name)
+            for c, key in ((1, "shape_rmse"), (2, "texture_rmse")):
+                txt = f"{res[key]:.2f}" if res is not None and res.get(key) is not None else "-"
+                it = QTableWidgetItem(txt)
+                it.setTextAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+                if best.get(key) == m:
+                    f = it.font()
+                    f.setBold(True)
+                    it.setFont(f)
+                    it.setForeground(pg.mkColor("#34c759"))
+                if m == "mean":
+                    it.setForeground(pg.mkColor("#8e8e93"))
+                self.table.setItem(r, c, it)
+        self.table.blockSignals(False)
+
+    def _row_chosen(self) -> None:
+        rows = self.table.selectionModel().selectedRows()
+        if rows:
+            m = self.table.item(rows[0].row(), 0).text().split()[0]
+            if m in self.mappings:
+                self.method_box.setCurrentText(m)
+
+    def show_matrices(self, method: str) -> None:
+        regs = self.mappings.get(method)
+        if not regs:
+            for part, _ in PARTS:
+                self.images[part].clear()
+            self.map_note.setText("Train a method to see its matrices." if self.project is not None else "")
+            return
+        notes = []
+        for part, _ in PARTS:
+            reg = regs.get(part)
+            W = None
+            if reg is not None:
+                try:
+                    W = np.asarray(reg.matrices().get("W"), dtype=float)
+                except Exception:  # noqa: BLE001 - e.g. the mean predictor has no matrix
+                    W = None
+            img, bar, p = self.images[part], self.bars[part], self.plot_items[part]
+            if W is None or W.ndim != 2 or W.size == 0:
+                img.clear()
+                notes.append(f"{part}: no matrix")
+                continue
+            m = float(np.nanmax(np.abs(W))) or 1.0
+            img.setImage(W, autoLevels=False)
+            bar.setLevels((-m, m))
+            p.setRange(xRange=(0, W.shape[1]), yRange=(0, W.shape[0]), padding=0)
+            sub = getattr(reg, "method", "") or method
+            notes.append(f"{part}: {W.shape[0]}×{W.shape[1]}" + (f" ({sub})" if sub != method else ""))
+        self.map_note.setText(f"{method}:  " + "  ·  ".join(notes)
+                              + "  ·  rows: target parameters, columns: source parameters; colour: weight")
