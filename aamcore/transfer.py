@@ -40,7 +40,7 @@ __all__ = [
 MAP_KEYS = ("u", "l", "t")
 
 #: Default range the source's lower-face factor is clipped to: a diverged fit must not
-#: blow the jaw up (speech stays well inside it: GRID s1 spans about 0.93-1.12).
+#: blow the jaw up (speech stays well inside it: GRID s1 spans 0.96-1.06 over all 8 clips).
 FACTOR_RANGE = (0.75, 1.33)
 
 
