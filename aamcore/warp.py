@@ -187,8 +187,8 @@ class ReferenceFrame:
         """
         H, W = int(image_size[0]), int(image_size[1])
         shape = np.asarray(shape, dtype=np.float64)
-        ref = texture if texture.shape[:2] == self.mask.shape and texture.ndim >= 2 and \
-            len(texture) != self.n_pixels else self.texture_to_image(texture)
+        texture = np.asarray(texture)
+        ref = texture if texture.shape[:2] == self.mask.shape else self.texture_to_image(texture)
         ref = np.asarray(ref, dtype=np.float32)
         if fill_outside:
             ref = self.extend(ref)

@@ -75,3 +75,21 @@ def test_bad_arguments():
         track_clip(aam, fr, None, "nope")
     with pytest.raises(ModelError):
         track_clip(aam, [], None)
+
+
+@needs_data
+def test_detect_and_place_on_unseen_frames():
+    """The Haar box with the model's calibration puts the mean shape on the face."""
+    from aamcore.detect import detect_face, place_shape
+
+    aam = D.model("s1")
+    fr, lm = D.frames("s1", "bbaf2n"), D.landmarks("s1", "bbaf2n")
+    e = []
+    for i in range(0, 75, 15):
+        box = detect_face(fr[i])
+        assert box is not None
+        l, t, r, b = box
+        assert l < lm[i][:, 0].mean() < r and t < lm[i][:, 1].mean() < b
+        e.append(nme(place_shape(aam.full.mean, box, aam.box_calibration), lm[i]))
+    assert max(e) < 0.08, e
+    assert detect_face(np.zeros((120, 160, 3), np.uint8)) is None

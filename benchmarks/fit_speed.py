@@ -1,0 +1,183 @@
+"""Fitting speed and accuracy of aamcore's AAM fitters on the GRID demo data.
+
+Protocol (the project's demo models):
+
+- s1 model from every 5th frame (0, 5, ..., 70) of pripzn swwv9a lgbs8p bbaz5s swwj1a swiu6p;
+  s23 model from every 2nd frame of priazn lrwp9a.
+- Evaluation on every other frame of those clips plus all frames of the unseen s1 clips
+  bbaf2n lrbr4n, against the dlib reference landmarks (NME: mean point-to-point error /
+  outer-eye-corner distance).
+- ``perturbed``: one independent fit per evaluation frame from the reference shape under a
+  fixed-seed random similarity (scale ±4 %, rotation ±4°, translation ±5 % of face size).
+- ``tracking``: ``track_clip`` on every clip (training clips with their training frames as
+  annotations, unseen clips from a face detection); NME on non-annotated frames only.
+
+Timings are medians; wall-clock rates depend on the machine's load, so CPU-time rates
+(``time.process_time``, this process only, BLAS limited to one thread) are given too.
+
+Usage::
+
+    python benchmarks/fit_speed.py [--json] [--subjects s1 s23] [--algorithms sic fast]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+import aam_data as D  # noqa: E402
+from aamcore.fitting import Fitter  # noqa: E402
+from aamcore.measures import nme, summary  # noqa: E402
+from aamcore.model import build_aam, single_threaded_blas, to_grey  # noqa: E402
+from aamcore.tracking import track_clip  # noqa: E402
+
+
+def _r(x, n=4):
+    return None if x is None else round(float(x), n)
+
+
+def _summ(errors, ids=None):
+    s = summary(errors, ids)
+    return {k: (_r(v, 5) if isinstance(v, float) else v) for k, v in s.items()}
+
+
+def per_iteration_ms(fitter: Fitter, image, points, repeats: int = 200) -> dict:
+    """Median cost of one iteration at each pyramid level (sample + update + composition)."""
+    out = {}
+    grey = to_grey(image)
+    from aamcore.model import points_to_level, pyramid_level
+
+    with single_threaded_blas():
+        for lv in fitter.levels:
+            img, f = pyramid_level(grey, lv.scale)
+            s = points_to_level(points, f)
+            iw = lv.sample(img, s)
+            lam = lv.appearance(iw)
+            ts = []
+            c0 = time.process_time()
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                iw = lv.sample(img, s)
+                if fitter.algorithm == "sic":
+                    dp, _, _ = lv.sic_step(iw, lam)
+                else:
+                    dp, _ = lv.po_step(iw)
+                fitter._project(lv.compose(s, dp * 0))
+                ts.append(time.perf_counter() - t0)
+            cpu = (time.process_time() - c0) / repeats
+            out[f"scale_{lv.scale:g}"] = {"ms": _r(np.median(ts) * 1e3, 3), "cpu_ms": _r(cpu * 1e3, 3),
+                                          "pixels": lv.N,
+                                          "appearance_modes": lv.m, "warp_params": lv.P}
+    return out
+
+
+def run_subject(speaker: str, algorithms, seed: int = 0) -> dict:
+    t0 = time.perf_counter()
+    images, shapes, _ = D.training_set(speaker)
+    t_decode = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    aam = build_aam(images, shapes)
+    t_build = time.perf_counter() - t0
+    res = {"annotated_frames": aam.n_train, "modes": aam.n_modes,
+           "fitting_modes": [lv.appearance.n_modes for lv in aam.levels],
+           "reference_pixels": aam.reference.n_pixels,
+           "decode_s": _r(t_decode, 2), "build_s": _r(t_build, 2),
+           "decode_and_build_s": _r(t_decode + t_build, 2), "algorithms": {}}
+    clips, train_idx, unseen = D.SUBJECTS[speaker]
+    for alg in algorithms:
+        fitter = Fitter(aam, alg)
+        # ---- perturbed starts, one independent fit per evaluation frame
+        rng = np.random.default_rng(seed)
+        errs, starts, ids, walls, cpus, iters = [], [], [], [], [], []
+        for clip, idx in D.held_out(speaker):
+            fr, lm = D.frames(speaker, clip), D.landmarks(speaker, clip)
+            for i in idx:
+                init = D.perturb(lm[i], rng)
+                w, c = time.perf_counter(), time.process_time()
+                r = fitter.fit(fr[i], init)
+                walls.append(time.perf_counter() - w)
+                cpus.append(time.process_time() - c)
+                iters.append(r.n_iters)
+                errs.append(nme(r.points, lm[i]))
+                starts.append(nme(init, lm[i]))
+                ids.append(f"{clip}:{i}")
+        walls, cpus, iters = np.array(walls), np.array(cpus), np.array(iters)
+        pert = {"nme": _summ(errs, ids), "start_nme_mean": _r(np.mean(starts), 5),
+                "ms_per_fit": _r(np.median(walls) * 1e3, 2),
+                "cpu_ms_per_fit": _r(np.median(cpus) * 1e3, 2),
+                "fits_per_s": _r(1 / np.median(walls), 1), "cpu_fits_per_s": _r(1 / np.median(cpus), 1),
+                "iters_mean": _r(iters.mean(), 2),
+                "ms_per_iter": _r(np.median(walls / iters) * 1e3, 3),
+                "cpu_ms_per_iter": _r(np.median(cpus / iters) * 1e3, 3)}
+        # ---- tracking every clip
+        terrs, tids, n_frames, wall, cpu, lost = [], [], 0, 0.0, 0.0, 0
+        per_clip = {}
+        for clip in list(clips) + list(unseen):
+            fr, lm = D.frames(speaker, clip), D.landmarks(speaker, clip)
+            ann = {i: lm[i] for i in train_idx} if clip in clips else {}
+            w, c = time.perf_counter(), time.process_time()
+            tr = track_clip(aam, fr, ann, alg, fitter=fitter)
+            dw, dc = time.perf_counter() - w, time.process_time() - c
+            assert all(np.array_equal(tr.points[i], p) for i, p in ann.items())
+            e = nme(tr.points, lm)[~tr.annotated]
+            terrs += list(e)
+            tids += [f"{clip}:{i}" for i in np.flatnonzero(~tr.annotated)]
+            n_frames += len(fr)
+            wall += dw
+            cpu += dc
+            lost += int(tr.lost.sum())
+            per_clip[clip] = {"nme_mean": _r(e.mean(), 5), "nme_max": _r(e.max(), 5),
+                              "fps": _r(len(fr) / dw, 1), "annotated": len(ann)}
+        track = {"nme": _summ(terrs, tids), "frames": n_frames, "lost": lost,
+                 "fps": _r(n_frames / wall, 1), "cpu_fps": _r(n_frames / cpu, 1), "clips": per_clip}
+        fr, lm = D.frames(speaker, clips[0]), D.landmarks(speaker, clips[0])
+        res["algorithms"][alg] = {"perturbed": pert, "tracking": track,
+                                  "per_iteration": per_iteration_ms(fitter, fr[1], lm[1])}
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    ap.add_argument("--subjects", nargs="+", default=["s1", "s23"])
+    ap.add_argument("--algorithms", nargs="+", default=["sic", "fast"])
+    args = ap.parse_args(argv)
+    if not D.available():
+        print(f"fit_speed: {D.SKIP_REASON}", file=sys.stderr)
+        return 2
+    out = {"machine": {"cpus": os.cpu_count(), "load_average_start": _r(os.getloadavg()[0], 2)},
+           "subjects": {}}
+    for sp in args.subjects:
+        out["subjects"][sp] = run_subject(sp, args.algorithms)
+        print(f"fit_speed: {sp} done", file=sys.stderr)
+    out["machine"]["load_average_end"] = _r(os.getloadavg()[0], 2)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for sp, r in out["subjects"].items():
+            print(f"{sp}: modes {r['modes']} fitting modes {r['fitting_modes']} "
+                  f"decode+build {r['decode_and_build_s']} s")
+            for alg, a in r["algorithms"].items():
+                p, t = a["perturbed"], a["tracking"]
+                print(f"  {alg:4s} perturbed: NME mean {p['nme']['mean']:.4f} p95 {p['nme']['p95']:.4f} "
+                      f"max {p['nme']['max']:.4f}; {p['ms_per_fit']} ms/fit ({p['cpu_ms_per_fit']} CPU), "
+                      f"{p['ms_per_iter']} ms/iter, {p['iters_mean']} iters")
+                print(f"       tracking : NME mean {t['nme']['mean']:.4f} p95 {t['nme']['p95']:.4f} "
+                      f"max {t['nme']['max']:.4f}; {t['fps']} fps ({t['cpu_fps']} CPU), lost {t['lost']}")
+                print(f"       per iteration: {a['per_iteration']}")
+        print(f"machine: {out['machine']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
