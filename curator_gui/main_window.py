@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 
 from PySide6.QtCore import QByteArray, QSize, Qt, QThreadPool, QTimer
@@ -9,11 +10,13 @@ from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
     QDockWidget,
     QFileDialog,
+    QFrame,
     QLabel,
     QListWidget,
     QListWidgetItem,
     QMainWindow,
     QProgressBar,
+    QScrollArea,
     QStackedWidget,
     QToolBar,
     QVBoxLayout,
@@ -38,6 +41,54 @@ from .workers import Worker, start
 
 #: Prefetch this many frames either side of the current one (cheap: the clip decode warms the cache anyway).
 PREFETCH = 3
+
+
+def _accepts(fn, name: str) -> bool:
+    """Whether ``fn`` takes a keyword argument ``name``."""
+    try:
+        return name in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+class Activity:
+    """Background work in the status bar: the newest running task, with its progress.
+
+    Several tasks may overlap (a clip decode and a suggestion); each shows until
+    it ends, so one finishing never hides another.
+    """
+
+    def __init__(self, label: QLabel, bar: QProgressBar):
+        self.label, self.bar = label, bar
+        self.tasks: dict = {}  # id -> [text, done, total], in start order
+        self._next = 0
+
+    def begin(self, text: str) -> int:
+        self._next += 1
+        self.tasks[self._next] = [text, 0, 0]
+        self._show()
+        return self._next
+
+    def progress(self, task: int, done: int, total: int) -> None:
+        if task in self.tasks:
+            self.tasks[task][1:] = [done, total]
+            self._show()
+
+    def end(self, task: int) -> None:
+        self.tasks.pop(task, None)
+        self._show()
+
+    def _show(self) -> None:
+        if not self.tasks:
+            self.bar.hide()
+            self.label.clear()
+            return
+        text, done, total = self.tasks[max(self.tasks)]
+        more = len(self.tasks) - 1
+        self.label.setText(text + (f" (+{more} more)" if more else ""))
+        self.bar.setRange(0, total)  # 0..0: busy indicator when the total is unknown
+        self.bar.setValue(done)
+        self.bar.show()
 
 
 class MainWindow(QMainWindow):
@@ -74,7 +125,13 @@ class MainWindow(QMainWindow):
         self.steps_stack = QStackedWidget()
         self.steps = [cls(self) for cls in STEP_CLASSES]
         for s in self.steps:
-            self.steps_stack.addWidget(s)
+            # In a scroll area: a step with a large minimum size gets scroll bars instead of
+            # forcing the whole window to be larger than the screen.
+            area = QScrollArea()
+            area.setWidgetResizable(True)
+            area.setFrameShape(QFrame.Shape.NoFrame)
+            area.setWidget(s)
+            self.steps_stack.addWidget(area)
         self.pages.addWidget(self.welcome)
         self.pages.addWidget(self.steps_stack)
         self.setCentralWidget(self.pages)
@@ -129,6 +186,7 @@ class MainWindow(QMainWindow):
         self.progress.setTextVisible(False)
         self.progress.hide()
         self.progress_label = QLabel()
+        self.activity = Activity(self.progress_label, self.progress)
         sb = self.statusBar()
         sb.addPermanentWidget(self.hover_label)
         sb.addPermanentWidget(self.progress_label)
@@ -325,20 +383,13 @@ class MainWindow(QMainWindow):
     def run_worker(self, worker: Worker, label: str, on_result=None) -> Worker:
         """Start a :class:`Worker` with progress in the status bar and errors in a dialog."""
         self._workers.add(worker)
-        self.progress_label.setText(label)
-        self.progress.setRange(0, 0)
-        self.progress.show()
+        task = self.activity.begin(label)
 
         def done():
             self._workers.discard(worker)
-            self.progress.hide()
-            self.progress_label.clear()
+            self.activity.end(task)
 
-        def progress(d, t):
-            self.progress.setRange(0, max(t, 1))
-            self.progress.setValue(d)
-
-        worker.signals.progress.connect(progress)
+        worker.signals.progress.connect(lambda d, t: self.activity.progress(task, d, t))
         if on_result is not None:
             worker.signals.result.connect(on_result)
         worker.signals.error.connect(self.show_error)
@@ -348,22 +399,20 @@ class MainWindow(QMainWindow):
 
     def _suggest(self, key, done) -> None:
         """The session's suggester: ``aamcore.pipeline.suggest_landmarks`` on a pool thread."""
-        w = Worker(self._suggest_fn, self.project, key.subject, key.clip, key.index)
+        kwargs = {}
+        frame = self.frames.peek(key)
+        if frame is not None and _accepts(self._suggest_fn, "image"):
+            kwargs["image"] = frame  # saves the library a decode
+        w = Worker(self._suggest_fn, self.project, key.subject, key.clip, key.index, **kwargs)
         self._workers.add(w)
+        task = self.activity.begin(f"Suggesting landmarks for {key.clip}:{key.index}")
         w.signals.result.connect(lambda s: done(key, s))
         w.signals.error.connect(lambda e: done(key, e))
-        w.signals.finished.connect(lambda: self._workers.discard(w))
+        w.signals.finished.connect(lambda: (self._workers.discard(w), self.activity.end(task)))
         start(w, self.pool)
 
     def _on_suggest_busy(self, busy: bool) -> None:
         self._enable_editor_actions()
-        if busy:
-            self.progress_label.setText("Suggesting landmarks")
-            self.progress.setRange(0, 0)
-            self.progress.show()
-        else:
-            self.progress.hide()
-            self.progress_label.clear()
 
     # ------------------------------------------------------------------ frames
     def frame_for(self, key):
@@ -400,6 +449,7 @@ class MainWindow(QMainWindow):
             if not self.strip.strip_model.has_thumbnails(*clip):
                 self._start_thumbnails(*clip)
         self.strip.show_frame(key.index)
+        self.hover_label.clear()  # the point under the cursor belongs to the previous frame
         n = self.project.clip(key.subject, key.clip).n_frames
         self.frame_status.setText(f"{key.subject}  {key.clip}:{key.index}  of {n} frames")
         set_last_frame(self.settings, self.project.root, key)
@@ -409,20 +459,15 @@ class MainWindow(QMainWindow):
         w = ThumbnailWorker(self.project, self.frames, subject, clip)
         self._thumb_worker, self._thumb_done = w, False
         w.signals.thumbnail.connect(self.strip.strip_model.set_thumbnail)
-        self.progress_label.setText(f"Decoding {clip}")
-        self.progress.setRange(0, 1)
-        self.progress.show()
+        task = self.activity.begin(f"Decoding {clip}")
 
         def progress(d, t):
-            if self._thumb_worker is w:
-                self.progress.setRange(0, t)
-                self.progress.setValue(d)
+            self.activity.progress(task, d, t)
 
         def finished(*_):
+            self.activity.end(task)
             if self._thumb_worker is w:
                 self._thumb_done = True
-                self.progress.hide()
-                self.progress_label.clear()
 
         w.signals.progress.connect(progress)
         w.signals.finished.connect(finished)
@@ -472,7 +517,7 @@ class MainWindow(QMainWindow):
     def show_step(self, i: int) -> None:
         if not 0 <= i < len(self.steps):
             return
-        old = self.steps_stack.currentWidget()
+        old = self.current_step()
         if old is not self.steps[i]:
             if old is not None:
                 old.deactivated()
@@ -484,7 +529,8 @@ class MainWindow(QMainWindow):
         self.steps[i].activated()
 
     def current_step(self):
-        return self.steps_stack.currentWidget()
+        i = self.steps_stack.currentIndex()
+        return self.steps[i] if 0 <= i < len(self.steps) else None
 
     def show_point_hover(self, index: int) -> None:
         s = self.session

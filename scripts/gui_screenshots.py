@@ -1,10 +1,9 @@
 """Save screenshots of every state of the GUI to docs/screenshots/ (offscreen).
 
 Works on a temporary copy of the demo project (the demo is never changed) with
-temporary settings.  The demo has no tracks yet, so for the "tracked" state a
-track of the unseen clip bbaf2n is made from its reference landmarks, and when
-``aamcore.pipeline.suggest_landmarks`` is missing the "suggestion" state shows a
-stand-in (the reference points, slightly offset) so the look can be judged.
+temporary settings.  The copy gets s1's AAM (``pipeline.build_subject``) and a
+track of the unseen clip bbaf2n (``pipeline.track_subject``), so the "tracked"
+and "suggestion" states show the library's real results (about 15 s).
 
 Usage: python scripts/gui_screenshots.py [--project projects/demo] [--out docs/screenshots]
 """
@@ -17,7 +16,6 @@ import shutil
 import sys
 import tempfile
 from pathlib import Path
-from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -35,12 +33,10 @@ def main(argv=None):
     shutil.copytree(a.project, proj_dir, symlinks=True)
     a.out.mkdir(parents=True, exist_ok=True)
 
-    import numpy as np
     from PySide6.QtCore import QPoint, Qt
     from PySide6.QtTest import QTest
     from PySide6.QtWidgets import QApplication
 
-    from aamcore.atomic import atomic_save_npz
     from aamcore.project import Project
     from curator_gui import errors
     from curator_gui import main_window as mw
@@ -50,17 +46,10 @@ def main(argv=None):
     errors.suppress_dialogs(True)
     app = make_app()
     project = Project.open(proj_dir)
-    ref = project.reference_landmarks("s1", "bbaf2n")
-    lost = ~np.isfinite(ref).all(axis=(1, 2))
-    atomic_save_npz(project.track_path("s1", "bbaf2n"), points=ref, lost=lost, annotated=np.zeros(len(ref), bool))
+    from aamcore import pipeline
 
-    real = mw.suggest_function()
-    if real is None:
-        def stand_in(project, subject, clip, index):
-            pts = project.reference_landmarks(subject, clip)[index] + np.array([2.0, -1.5])
-            return SimpleNamespace(points=pts, confidence=0.87, kind="aam")
-
-        mw.suggest_function = lambda: stand_in
+    pipeline.build_subject(project, "s1")
+    pipeline.track_subject(project, "s1", clips=["bbaf2n"])
 
     def settle(ms=60):
         for _ in range(5):
@@ -114,11 +103,9 @@ def main(argv=None):
     s.goto(("s1", "bbaf2n", 10))
     shot(w, "07_tracked_frame")
 
-    w.open_project(proj_dir)  # picks up the suggestion function
-    s = w.session
     s.goto(("s1", "lrbr4n", 30))
     s.request_suggestion()
-    for _ in range(200):
+    for _ in range(2400):
         if s.doc.kind == "suggestion":
             break
         QTest.qWait(25)
@@ -129,7 +116,7 @@ def main(argv=None):
     s.request("help")
 
     w.show_step(3)
-    shot(w, "10_placeholder_step")
+    shot(w, "10_step_train")
     w.show_step(0)
 
     d = NewProjectDialog(w)

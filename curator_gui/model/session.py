@@ -19,6 +19,13 @@ from .store import AnnotationStore, FrameKey
 #: What the points on screen are.
 ANNOTATION, TRACKED, SUGGESTION, EMPTY = "annotation", "tracked", "suggestion", "none"
 
+#: How the info bar names a suggestion's kind (``Suggestion.kind`` of aamcore.pipeline).
+SUGGESTION_KINDS = {
+    "aam": "AAM fit",
+    "detector": "Mean shape on the detected face",
+    "previous": "Points of a nearby annotated frame",
+}
+
 
 class Event:
     """A tiny signal: ``connect(callback)``, ``emit(*args)``."""
@@ -208,15 +215,15 @@ class EditorSession:
         """One line saying what the points on screen are, for the info bar."""
         d = self.doc
         if d.kind == ANNOTATION:
-            return "Annotated: every edit is saved as you make it"
+            return "Every edit is saved as you make it"
         if d.kind == TRACKED:
-            return "Tracked (fitted, not annotated): correct the points or press Enter to accept them"
+            return "Fitted by tracking, not annotated: correct it, or Enter to accept"
         if d.kind == SUGGESTION:
-            return (f"Suggestion ({d.source}, confidence {d.confidence:.2f}): "
-                    "correct the points or press Enter to accept them")
+            what = SUGGESTION_KINDS.get(d.source, f"Suggestion ({d.source})")
+            return f"{what}, confidence {d.confidence:.2f}: correct it, or Enter to accept"
         if self.suggester is not None:
-            return "No landmarks yet: press S to suggest, or C to copy the previous annotated frame"
-        return "No landmarks yet: press C to copy the previous annotated frame"
+            return "No landmarks yet: S to suggest, C to copy the previous annotated frame"
+        return "No landmarks yet: C to copy the previous annotated frame"
 
     # ------------------------------------------------------------------ selection
     def select(self, indices, add: bool = False) -> None:

@@ -47,6 +47,15 @@ class LandmarksStep(StepWidget):
         row.addWidget(self.frame_label)
         row.addWidget(self.pill)
         row.addWidget(self.state_label, 1)
+        # The Fig. 1 colour key, so the colours explain themselves.
+        legend = QLabel(
+            '<span style="color:#ff3b30">&#9679;</span> upper &nbsp; '
+            '<span style="color:#34c759">&#9679;</span> lower &nbsp; '
+            '<span style="color:#0a84ff">&#9679;</span> shared'
+        )
+        legend.setStyleSheet("color: #aeaeb2; font-size: 12px;")
+        legend.setToolTip("Point colours as in the paper's Fig. 1: upper face, lower face, shared (31, 33, 35)")
+        row.addWidget(legend)
         lay.addWidget(bar)
         self.container = QWidget()
         self._container_lay = QVBoxLayout(self.container)

@@ -417,3 +417,33 @@ def test_refresh_picks_up_tracks_written_behind_the_gui(window, ref):
     assert window.strip.strip_model.states[40] == "tracked"
     assert window.strip.strip_model.states[41] == "annotated"
     assert window.tree.topLevelItem(0).child(0).text(1) == "4 / 75"
+
+
+def test_real_suggestion_from_the_library(window, qtbot):
+    """The actual ``aamcore.pipeline.suggest_landmarks`` (no model here: a detection)."""
+    from curator_gui.suggest import suggest_function
+
+    if suggest_function() is None:
+        pytest.skip("aamcore.pipeline.suggest_landmarks not available")
+    view, s = view_of(window), window.session
+    s.goto(("s23", "priazn", 3))
+    assert s.doc.kind == "none"
+    qtbot.keyClick(view, Qt.Key.Key_S)
+    assert window.activity.tasks  # progress shows in the status bar while it runs
+    qtbot.waitUntil(lambda: s.doc.kind == "suggestion", timeout=60000)
+    assert s.doc.source in ("detector", "aam", "previous") and 0.0 <= s.doc.confidence <= 1.0
+    assert s.doc.points.shape == (68, 2)
+    qtbot.waitUntil(lambda: not window.activity.tasks or "Decoding" in window.progress_label.text(), timeout=20000)
+    qtbot.keyClick(view, Qt.Key.Key_Return)
+    assert disk(window, s.key) is not None and s.doc.kind == "annotation"
+
+
+def test_overlapping_background_tasks_each_show_until_done(window):
+    a = window.activity
+    t1 = a.begin("Decoding x")
+    t2 = a.begin("Suggesting")
+    assert window.progress_label.text().startswith("Suggesting")
+    a.end(t1)  # the first ending does not hide the second
+    assert window.progress_label.text().startswith("Suggesting") and not window.progress.isHidden()
+    a.end(t2)
+    assert "Suggesting" not in window.progress_label.text()
