@@ -43,6 +43,50 @@ from .workers import Worker, start
 PREFETCH = 3
 
 
+class StepStack:
+    """The workflow steps: one page each in a ``QStackedWidget``, each built on first use.
+
+    Building a step can be costly (plots, tables), and most sessions never visit
+    most steps, so a page starts as an empty scroll area and gets its step widget
+    the first time it is asked for.  The scroll area also keeps a step with a
+    large minimum size from forcing the window to be larger than the screen.
+    Index it like a list (``steps[i]`` builds the step); ``built()`` lists the
+    steps made so far.
+    """
+
+    def __init__(self, window, classes, stack: QStackedWidget):
+        self.window, self.classes, self.stack = window, list(classes), stack
+        self._steps: list = [None] * len(self.classes)
+        self._areas = []
+        for _ in self.classes:
+            area = QScrollArea()
+            area.setWidgetResizable(True)
+            area.setFrameShape(QFrame.Shape.NoFrame)
+            stack.addWidget(area)
+            self._areas.append(area)
+
+    def __len__(self) -> int:
+        return len(self.classes)
+
+    def __getitem__(self, i: int):
+        if self._steps[i] is None:
+            step = self.classes[i](self.window)
+            self._areas[i].setWidget(step)
+            self._steps[i] = step
+            if self.window.project is not None:
+                step.project_changed(self.window.project, self.window.session)
+        return self._steps[i]
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def built(self) -> list:
+        return [s for s in self._steps if s is not None]
+
+    def is_built(self, i: int) -> bool:
+        return self._steps[i] is not None
+
+
 def _accepts(fn, name: str) -> bool:
     """Whether ``fn`` takes a keyword argument ``name``."""
     try:
@@ -123,15 +167,7 @@ class MainWindow(QMainWindow):
         self.welcome.openRequested.connect(self.choose_project)
         self.welcome.recentChosen.connect(self.open_project)
         self.steps_stack = QStackedWidget()
-        self.steps = [cls(self) for cls in STEP_CLASSES]
-        for s in self.steps:
-            # In a scroll area: a step with a large minimum size gets scroll bars instead of
-            # forcing the whole window to be larger than the screen.
-            area = QScrollArea()
-            area.setWidgetResizable(True)
-            area.setFrameShape(QFrame.Shape.NoFrame)
-            area.setWidget(s)
-            self.steps_stack.addWidget(area)
+        self.steps = StepStack(self, STEP_CLASSES, self.steps_stack)
         self.pages.addWidget(self.welcome)
         self.pages.addWidget(self.steps_stack)
         self.setCentralWidget(self.pages)
@@ -145,7 +181,7 @@ class MainWindow(QMainWindow):
             "#stepList::item { padding: 8px 10px; }"
             "#stepList::item:selected { background: #0a84ff; color: white; border-radius: 4px; }"
         )
-        for n, s in enumerate(self.steps, 1):
+        for n, s in enumerate(self.steps.classes, 1):
             item = QListWidgetItem(f"{n}   {s.title}")
             item.setToolTip(s.summary)
             self.step_list.addItem(item)
@@ -253,7 +289,7 @@ class MainWindow(QMainWindow):
         v.addAction(self.strip_dock.toggleViewAction())
         s = m.addMenu("&Steps")
         self.step_actions = []
-        for n, step in enumerate(self.steps, 1):
+        for n, step in enumerate(self.steps.classes, 1):
             a = QAction(f"{n}  {step.title}", self, shortcut=QKeySequence(f"Ctrl+{n}"))
             a.triggered.connect(lambda checked=False, i=n - 1: self.show_step(i))
             s.addAction(a)
@@ -321,7 +357,7 @@ class MainWindow(QMainWindow):
         ev.suggestion_busy.connect(self._on_suggest_busy)
         self.session.store.listeners.append(self._on_annotation_changed)
         self.tree.set_project(project, self.session.store)
-        for step in self.steps:
+        for step in self.steps.built():
             step.project_changed(project, self.session)
         self._set_project_ui(True)
         self.setWindowTitle(f"{project.name} - AAM Curator")
@@ -354,7 +390,7 @@ class MainWindow(QMainWindow):
             return
         self._cancel_thumbnails()
         self._save_layout()
-        for step in self.steps:
+        for step in self.steps.built():
             step.project_changed(None, None)
         self.undo_stack.clear()
         if self.frames is not None:
@@ -518,15 +554,16 @@ class MainWindow(QMainWindow):
         if not 0 <= i < len(self.steps):
             return
         old = self.current_step()
-        if old is not self.steps[i]:
+        step = self.steps[i]  # built on first use
+        if old is not step:
             if old is not None:
                 old.deactivated()
             self.steps_stack.setCurrentIndex(i)
         if self.step_list.currentRow() != i:
             self.step_list.setCurrentRow(i)
-        self.strip_dock.setVisible(self.steps[i].uses_frame_strip and self.project is not None)
+        self.strip_dock.setVisible(step.uses_frame_strip and self.project is not None)
         self._enable_editor_actions()
-        self.steps[i].activated()
+        step.activated()
 
     def current_step(self):
         i = self.steps_stack.currentIndex()
@@ -584,7 +621,7 @@ class MainWindow(QMainWindow):
         st = self.settings.value("window/state")
         if isinstance(st, QByteArray) and not st.isEmpty():
             self.restoreState(st)
-        keys = [s.key for s in self.steps]
+        keys = [s.key for s in self.steps.classes]
         step = self.settings.value("window/step", "landmarks")
         self.steps_stack.setCurrentIndex(keys.index(step) if step in keys else 0)
         self.step_list.setCurrentRow(self.steps_stack.currentIndex())

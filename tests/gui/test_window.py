@@ -252,7 +252,7 @@ def test_steps_are_a_stack(window, qtbot):
     assert STEP_CLASSES[0].key == "landmarks" and len(STEP_CLASSES) == 5
     assert all(issubclass(c, StepWidget) for c in STEP_CLASSES)
     assert [window.step_list.item(i).text().split()[0] for i in range(5)] == ["1", "2", "3", "4", "5"]
-    other = next(i for i, st in enumerate(window.steps) if not st.uses_editor_keys)
+    other = next(i for i, c in enumerate(STEP_CLASSES) if not c.uses_editor_keys)
     window.step_list.setCurrentRow(other)
     assert window.current_step() is window.steps[other]
     assert not window.actions["next_frame"].isEnabled()  # no hidden edits from another step
@@ -447,3 +447,12 @@ def test_overlapping_background_tasks_each_show_until_done(window):
     assert window.progress_label.text().startswith("Suggesting") and not window.progress.isHidden()
     a.end(t2)
     assert "Suggesting" not in window.progress_label.text()
+
+
+def test_steps_are_built_on_first_use(window):
+    from curator_gui.steps import STEP_CLASSES
+
+    later = len(STEP_CLASSES) - 1
+    assert not window.steps.is_built(later)  # opening a project builds only the page shown
+    window.show_step(later)
+    assert window.steps.is_built(later) and window.current_step() is window.steps[later]
