@@ -4,7 +4,9 @@ To add a step: write a module in ``curator_gui/steps/`` with a subclass of
 :class:`StepWidget`, set ``key``, ``title`` and ``summary``, override the hooks
 you need, and list the class in ``curator_gui.steps.STEP_CLASSES``.  The window
 builds one instance per step, lists it in the Workflow panel (numbered in list
-order), gives it ``Ctrl+<number>``, and calls the hooks below.
+order), gives it ``Ctrl+<number>``, and calls the hooks below.  A step is built
+the first time it is shown (``project_changed`` follows at once if a project is
+open), inside a scroll area.
 """
 
 from __future__ import annotations
