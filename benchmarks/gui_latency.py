@@ -142,6 +142,8 @@ def main(argv=None):
         "project": str(a.project),
         "platform": os.environ.get("QT_QPA_PLATFORM"),
         "viewport": [vp.width(), vp.height()],
+        "cpu_count": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),  # other work on the machine skews the tails
         "frame_switch_warm": stats(warm),
         "frame_switch_cold_sequential": stats(cold_seq),
         "frame_switch_cold_random": stats(cold_rand),
