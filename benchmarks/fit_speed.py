@@ -98,7 +98,7 @@ def run_subject(speaker: str, algorithms, seed: int = 0) -> dict:
         fitter = Fitter(aam, alg)
         # ---- perturbed starts, one independent fit per evaluation frame
         rng = np.random.default_rng(seed)
-        errs, starts, ids, walls, cpus, iters = [], [], [], [], [], []
+        errs, starts, ids, walls, cpus, iters, conv = [], [], [], [], [], [], []
         for clip, idx in D.held_out(speaker):
             fr, lm = D.frames(speaker, clip), D.landmarks(speaker, clip)
             for i in idx:
@@ -108,6 +108,7 @@ def run_subject(speaker: str, algorithms, seed: int = 0) -> dict:
                 walls.append(time.perf_counter() - w)
                 cpus.append(time.process_time() - c)
                 iters.append(r.n_iters)
+                conv.append(r.converged)
                 errs.append(nme(r.points, lm[i]))
                 starts.append(nme(init, lm[i]))
                 ids.append(f"{clip}:{i}")
@@ -116,7 +117,7 @@ def run_subject(speaker: str, algorithms, seed: int = 0) -> dict:
                 "ms_per_fit": _r(np.median(walls) * 1e3, 2),
                 "cpu_ms_per_fit": _r(np.median(cpus) * 1e3, 2),
                 "fits_per_s": _r(1 / np.median(walls), 1), "cpu_fits_per_s": _r(1 / np.median(cpus), 1),
-                "iters_mean": _r(iters.mean(), 2),
+                "iters_mean": _r(iters.mean(), 2), "converged_fraction": _r(np.mean(conv), 3),
                 "ms_per_iter": _r(np.median(walls / iters) * 1e3, 3),
                 "cpu_ms_per_iter": _r(np.median(cpus / iters) * 1e3, 3)}
         # ---- tracking every clip
