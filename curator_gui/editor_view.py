@@ -179,7 +179,8 @@ class LandmarkView(QGraphicsView):
             self.scene().addItem(p)
 
         self._rubber = QRubberBand(QRubberBand.Shape.Rectangle, self.viewport())
-        self._drag = None  # (indices, start scene pos, original positions) while dragging points
+        self._drag = None  # (indices, start scene pos, original positions, moved) while dragging points
+        self._drag_key = None  # the frame the drag started on
         self._band = None  # (origin viewport pos, modifiers) while box-selecting
         self._pan = None  # last viewport pos while panning
         self._fitted_clip = None
@@ -199,6 +200,8 @@ class LandmarkView(QGraphicsView):
 
     # ------------------------------------------------------------------ drawing the session
     def _on_frame(self, key) -> None:
+        if self._drag is not None:
+            self.cancel_gesture()  # a drag never carries over to another frame
         try:
             frame = self.frame_source(key)
         except Exception as e:  # noqa: BLE001 - a broken clip shows an empty frame and a dialog
@@ -340,6 +343,7 @@ class LandmarkView(QGraphicsView):
                     s.select([i], add=bool(mods & Qt.KeyboardModifier.ShiftModifier))
                 idx = sorted(s.doc.selection)
                 self._drag = (idx, self.mapToScene(pos), s.doc.points[idx].copy(), False)
+                self._drag_key = s.key
             event.accept()
             return
         self._band = (pos, mods)
@@ -381,6 +385,9 @@ class LandmarkView(QGraphicsView):
         if self._drag is not None:
             idx, start, orig, moved = self._drag
             self._drag = None
+            if self.session.key != self._drag_key:
+                event.accept()  # the frame changed under the drag: it belonged to the other frame
+                return
             p = self.mapToScene(pos)
             delta = np.array([p.x() - start.x(), p.y() - start.y()])
             if moved or np.any(delta != 0):
@@ -412,10 +419,20 @@ class LandmarkView(QGraphicsView):
         inside = (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
         return [int(i) for i in np.flatnonzero(inside)]
 
-    def keyPressEvent(self, event) -> None:
-        if event.key() == Qt.Key.Key_Escape and self._drag is not None:
+    def cancel_gesture(self) -> bool:
+        """Drop a drag or box-selection in progress (Esc); True if there was one."""
+        if self._drag is not None:
             self._drag = None
-            self.session.cancel_preview()  # drop the drag in progress
+            self.session.cancel_preview()
+            return True
+        if self._band is not None:
+            self._band = None
+            self._rubber.hide()
+            return True
+        return False
+
+    def keyPressEvent(self, event) -> None:
+        if event.key() == Qt.Key.Key_Escape and self.cancel_gesture():
             event.accept()
             return
         if event.text() == "?":

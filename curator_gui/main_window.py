@@ -313,9 +313,14 @@ class MainWindow(QMainWindow):
     def _run_binding(self, name: str, func) -> None:
         if self.session is None:
             return
-        if name == "clear_selection" and self._help_visible():
-            self.steps[0].help.hide()  # Esc closes the help first
-            return
+        if name == "clear_selection":
+            # Esc first cancels a drag in progress, then closes the help, then clears the selection.
+            view = self.steps[0].view
+            if view is not None and view.cancel_gesture():
+                return
+            if self._help_visible():
+                self.steps[0].help.hide()
+                return
         try:
             func(self.session)
         except AamError as e:

@@ -357,19 +357,22 @@ class EditorSession:
 
     def _apply(self, key, points, indices=()) -> None:
         """Write a command's state to disk and show it (called by commands only)."""
+        saved = True
         try:
             if points is None:
                 self.store.delete(key)
             else:
                 self.store.set(key, points)
         except (AamError, OSError) as e:
+            saved = False
             self.events.error.emit(e if isinstance(e, AamError) else AamError(f"could not save {key}: {e}"))
         if key != self.key:
             self.goto(key)  # undo shows the frame it changes
         else:
-            self._load()
+            self._load()  # show what is on disk, saved or not
             self.events.points_changed.emit(False)
-        self.events.message.emit(f"Saved {key}" if points is not None else f"Removed the annotation of {key}")
+        if saved:
+            self.events.message.emit(f"Saved {key}" if points is not None else f"Removed the annotation of {key}")
 
     # ------------------------------------------------------------------ suggestions
     @property

@@ -456,3 +456,26 @@ def test_steps_are_built_on_first_use(window):
     assert not window.steps.is_built(later)  # opening a project builds only the page shown
     window.show_step(later)
     assert window.steps.is_built(later) and window.current_step() is window.steps[later]
+
+
+def test_esc_cancels_a_drag_and_a_frame_change_drops_it(window, qtbot):
+    view, s = view_of(window), window.session
+    key = s.key
+    before = disk(window, key)
+    vp = view.viewport()
+    start = view.viewport_pos_of(30)
+    qtbot.mousePress(vp, Qt.MouseButton.LeftButton, pos=start)
+    qtbot.mouseMove(vp, start + QPoint(25, 0))
+    assert s.doc.points[30][0] > before[30][0]  # live preview
+    qtbot.keyClick(view, Qt.Key.Key_Escape)
+    np.testing.assert_allclose(s.doc.points, before, atol=1e-3)
+    qtbot.mouseRelease(vp, Qt.MouseButton.LeftButton, pos=start + QPoint(25, 0))
+    np.testing.assert_allclose(disk(window, key), before, atol=1e-3)
+    assert window.undo_stack.count() == 0
+    # A frame change in the middle of a drag: nothing lands on either frame.
+    qtbot.mousePress(vp, Qt.MouseButton.LeftButton, pos=start)
+    qtbot.mouseMove(vp, start + QPoint(25, 0))
+    s.goto(("s1", "pripzn", 5))
+    qtbot.mouseRelease(vp, Qt.MouseButton.LeftButton, pos=start + QPoint(25, 0))
+    assert window.undo_stack.count() == 0
+    np.testing.assert_allclose(disk(window, key), before, atol=1e-3)
