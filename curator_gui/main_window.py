@@ -19,6 +19,7 @@ from PySide6.QtWidgets import (
     QScrollArea,
     QStackedWidget,
     QToolBar,
+    QUndoView,
     QVBoxLayout,
     QWidget,
 )
@@ -212,6 +213,14 @@ class MainWindow(QMainWindow):
         self.strip_dock.setObjectName("framesDock")
         self.strip_dock.setWidget(self.strip)
         self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, self.strip_dock)
+        # Every edit of the session, clickable to go back to any point (View > History).
+        self.history = QUndoView(self.undo_stack)
+        self.history.setEmptyLabel("Project opened")
+        self.history_dock = QDockWidget("History", self)
+        self.history_dock.setObjectName("historyDock")
+        self.history_dock.setWidget(self.history)
+        self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, self.history_dock)
+        self.history_dock.hide()
 
         # -- status bar
         self.hover_label = QLabel()
@@ -287,6 +296,7 @@ class MainWindow(QMainWindow):
         v.addSeparator()
         v.addAction(self.side_dock.toggleViewAction())
         v.addAction(self.strip_dock.toggleViewAction())
+        v.addAction(self.history_dock.toggleViewAction())
         s = m.addMenu("&Steps")
         self.step_actions = []
         for n, step in enumerate(self.steps.classes, 1):

@@ -479,3 +479,17 @@ def test_esc_cancels_a_drag_and_a_frame_change_drops_it(window, qtbot):
     qtbot.mouseRelease(vp, Qt.MouseButton.LeftButton, pos=start + QPoint(25, 0))
     assert window.undo_stack.count() == 0
     np.testing.assert_allclose(disk(window, key), before, atol=1e-3)
+
+
+def test_history_view_jumps_back_with_autosave(window, qtbot, ref):
+    s = window.session
+    s.goto(("s1", "pripzn", 3))
+    s.copy_previous()
+    s.goto(("s1", "pripzn", 4))
+    s.copy_previous()
+    assert window.history.model().rowCount() == 3  # "Project opened" + two edits
+    window.undo_stack.setIndex(0)  # what a click on "Project opened" does
+    assert disk(window, FrameKey("s1", "pripzn", 3)) is None
+    assert disk(window, FrameKey("s1", "pripzn", 4)) is None
+    window.undo_stack.setIndex(2)
+    np.testing.assert_allclose(disk(window, FrameKey("s1", "pripzn", 4)), ref("s1", "pripzn")[0], atol=1e-3)
