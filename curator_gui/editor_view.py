@@ -18,6 +18,7 @@ from PySide6.QtWidgets import (
     QGraphicsPathItem,
     QGraphicsPixmapItem,
     QGraphicsScene,
+    QGraphicsSimpleTextItem,
     QGraphicsView,
     QRubberBand,
     QStyleOptionGraphicsItem,
@@ -175,8 +176,21 @@ class LandmarkView(QGraphicsView):
         for i, j in IBUG68.lines:
             self._line_groups[line_region(i, j)].append((int(i), int(j)))
         self._points = [PointItem(i) for i in range(IBUG68.n_points)]
+        self._numbers = []
         for p in self._points:
             self.scene().addItem(p)
+            # A child of an untransformed item: a fixed screen offset from its point.
+            label = QGraphicsSimpleTextItem(str(p.index), p)
+            label.setBrush(QColor(255, 255, 255))
+            label.setPen(QPen(QColor(0, 0, 0, 190), 0.6))
+            f = label.font()
+            f.setPointSizeF(7.5)
+            f.setBold(True)
+            label.setFont(f)
+            label.setPos(5, -15)
+            label.setVisible(False)
+            self._numbers.append(label)
+        self.numbers_visible = False
 
         self._rubber = QRubberBand(QRubberBand.Shape.Rectangle, self.viewport())
         self._drag = None  # (indices, start scene pos, original positions, moved) while dragging points
@@ -273,6 +287,10 @@ class LandmarkView(QGraphicsView):
             self.zoom(1.25)
         elif name == "zoom_out":
             self.zoom(0.8)
+        elif name == "numbers":
+            self.numbers_visible = not self.numbers_visible
+            for label in self._numbers:
+                label.setVisible(self.numbers_visible)
 
     # ------------------------------------------------------------------ view control
     def fit_to_face(self) -> None:

@@ -179,6 +179,11 @@ def zoom_out(session):
     session.request("zoom_out")
 
 
+@bind("I", help="Show / hide point numbers", group="View")
+def toggle_numbers(session):
+    session.request("numbers")
+
+
 @bind("?", "F1", help="Show / hide this list of shortcuts", group="View")
 def toggle_help(session):
     session.request("help")

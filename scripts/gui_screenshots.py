@@ -94,7 +94,9 @@ def main(argv=None):
     eye = view.viewport_pos_of(37)
     view.centerOn(view.mapToScene(eye))
     QTest.mouseMove(vp, view.viewport_pos_of(37))
-    shot(w, "05_zoom_hover")
+    s.request("numbers")
+    shot(w, "05_zoom_hover_numbers")
+    s.request("numbers")
     view.fit_to_face()
 
     s.goto(("s1", "pripzn", 21))

@@ -202,7 +202,8 @@ def test_view_bindings_are_requests(session):
     keymap.zoom_in(session)
     keymap.zoom_out(session)
     keymap.toggle_help(session)
-    assert got == ["fit", "zoom_in", "zoom_out", "help"]
+    keymap.toggle_numbers(session)
+    assert got == ["fit", "zoom_in", "zoom_out", "help", "numbers"]
 
 
 def test_every_binding_has_unique_keys_and_help():

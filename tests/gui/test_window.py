@@ -143,6 +143,8 @@ def test_wheel_zoom_and_fit(window, qtbot):
     assert scale(view) == pytest.approx(s0, rel=1e-6)
     qtbot.keyClick(view, Qt.Key.Key_Minus)
     assert scale(view) < s0
+    qtbot.keyClick(view, Qt.Key.Key_I)
+    assert view._numbers[36].isVisible() and view._numbers[36].text() == "36"
 
 
 def test_help_overlay_lists_every_shortcut(window, qtbot):
