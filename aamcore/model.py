@@ -331,10 +331,16 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
     if n_scales < 1:
         raise ModelError(f"n_scales must be at least 1, got {n_scales}")
     M = len(images)
-    total = 2 * M + 1
+    total = M + 2
     full = build_shape_model(shapes, shape_variance)
     upper = build_shape_model(shapes[:, IBUG68.upper], shape_variance)
     lower = build_shape_model(shapes[:, IBUG68.lower], shape_variance)
+    size2 = (full.mean**2).sum()
+    for name, sm in (("full", full), ("upper", upper), ("lower", lower)):
+        # Variance at round-off level: the shapes differ by a similarity at most.
+        if sm.n_modes == 0 or sm.eigenvalues.sum() <= 1e-12 * size2:
+            raise ModelError(f"the annotated {name}-face shapes do not vary beyond position, size and "
+                             "rotation: annotate frames with different expressions")
     reference = ReferenceFrame.from_mean(full.mean, reference_pixels)
     scales = [0.5 ** (n_scales - 1 - i) for i in range(n_scales)]
     refs = [reference if s == 1 else reference.scaled(s) for s in scales]
@@ -353,6 +359,8 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
     for s, r, gt in zip(scales, refs, grey):
         app = build_texture_model(gt, texture_variance)
         levels.append(FittingLevel(s, r, app, app.reconstruction_error(gt)))
+    if texture.n_modes == 0 or any(lv.appearance.n_modes == 0 for lv in levels):
+        raise ModelError("the annotated frames' textures do not vary (the same image repeated?)")
     report(progress, M + 1, total)
 
     from .detect import calibrate_box  # local: detect imports nothing of model, keep it light

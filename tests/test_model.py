@@ -75,6 +75,11 @@ def test_too_few_and_degenerate_frames():
     s[5, 10] = np.nan
     with pytest.raises(ModelError, match="NaN"):
         build_aam(images[:8], s)
+    # Shapes that differ only by a similarity carry no non-rigid variation to model.
+    with pytest.raises(ModelError, match="do not vary"):
+        build_aam(images[:6], np.stack([shapes[0] * (1 + 0.01 * k) + k for k in range(6)]))
+    with pytest.raises(ModelError, match="images but"):
+        build_aam(images[:6], shapes[:7])
 
 
 def test_corrupt_foreign_and_newer_files(tmp_path):
