@@ -174,6 +174,32 @@ def prepare() -> dict:
 
 
 # --------------------------------------------------------------------------- one run
+class _Rows:
+    """Rows of a ``.npy`` array read one at a time from the file.
+
+    Neither loaded nor memory-mapped: the pages of a mapping count in the resident set as they
+    are touched, so a mapped 16 MB landmark file would show up as "growth" of the transfer's
+    peak memory over a 10-minute clip.
+    """
+
+    def __init__(self, path: Path):
+        self._f = open(path, "rb")
+        version = np.lib.format.read_magic(self._f)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+            np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read_header(self._f)
+        assert not fortran
+        self.shape, self.dtype, self._start = shape, dtype, self._f.tell()
+        self._row = int(np.prod(shape[1:])) * dtype.itemsize
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        self._f.seek(self._start + int(i) * self._row)
+        return np.frombuffer(self._f.read(self._row), self.dtype).reshape(self.shape[1:])
+
+
 def run(minutes: float, landmarks: str) -> dict:
     """Transfer the first ``minutes`` of the long clip, streaming; returns the measures."""
     from aamcore.mapping import load_regressor
@@ -190,7 +216,7 @@ def run(minutes: float, landmarks: str) -> dict:
     tr = Transfer(src, tgt, maps, cfg["source_ratio_mean"], cfg["target_ratio_mean"])
     project = FrameProjector(src)
     n = int(round(minutes * 60 * FPS))
-    ref = np.load(LANDMARKS, mmap_mode="r")  # memory-mapped: not counted as it grows
+    ref = _Rows(LANDMARKS)
     scene_pts = np.asarray(cfg["scene_points"])
     fitter = None
     if landmarks == "fast":
