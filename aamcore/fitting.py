@@ -38,7 +38,7 @@ to, the results are averaged, and the new shape is projected back onto the shape
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -93,12 +93,9 @@ class _Level:
         ref = lv.reference
         self.scale = lv.scale
         self.ref = ref
-        self.verts = ref.pixel_vertices  # (N, 3)
-        self.bary = ref.barycentric.astype(np.float32)
         self.W = ref.blend_matrix  # sparse (N, n): pixel positions = W @ shape in ~0.05 ms
         self.N = ref.n_pixels
         s0 = ref.shape
-        self.s0 = s0
         n = len(s0)
         # Warp basis in reference coordinates: 4 orthonormal similarity directions of the
         # reference shape + the (orthonormal, orthogonal to them) non-rigid modes.
@@ -107,7 +104,7 @@ class _Level:
         self.P = len(basis)
         phi = basis.reshape(self.P, n, 2)
         # dW/dp at p = 0 for each pixel: barycentric blend of its triangle's vertex bases.
-        J = np.einsum("nk,pnkd->ndp", ref.barycentric, phi[:, self.verts])  # (N, 2, P)
+        J = np.einsum("nk,pnkd->ndp", ref.barycentric, phi[:, ref.pixel_vertices])  # (N, 2, P)
         self.Jx = np.ascontiguousarray(J[:, 0]).astype(np.float32)
         self.Jy = np.ascontiguousarray(J[:, 1]).astype(np.float32)
         app = lv.appearance
@@ -117,7 +114,6 @@ class _Level:
         grads = ref.gradient(np.concatenate([app.mean[None], app.components], 0))  # (m+1, N, 2)
         self.G0 = grads[0].astype(np.float32)
         self.G = np.ascontiguousarray(grads[1:].reshape(self.m, -1)).astype(np.float32)  # (m, 2N)
-        self.residual_floor = float(np.median(lv.residuals))
         # SIC's costly product A^T SD(λ) is linear in λ: SD(λ) = SD_0 + Σ λ_i SD_i with SD_i
         # the steepest-descent images of appearance image i.  Precomputing
         # T_i = A^T SD_i ((m+1) products of O(m N n), ~0.1 s per model) turns the per-iteration
@@ -189,7 +185,7 @@ class _Level:
         ae = self.A @ e
         H = (sd.T @ sd).astype(np.float64) - asd.T.astype(np.float64) @ asd
         b = (sd.T @ e).astype(np.float64) - asd.T.astype(np.float64) @ ae
-        dp = np.linalg.solve(H, b)
+        dp = _solve(H, b)
         dlam = ae - asd @ dp.astype(np.float32)
         if P < self.P:
             dp = np.concatenate([dp, np.zeros(self.P - P)])
@@ -239,6 +235,11 @@ class Fitter:
         Appearance modes projected out by the fast fitter.
     sic_polish : int
         SIC iterations the fast fitter runs at full resolution after project-out.
+    clip_std : float
+        Non-rigid parameters are kept within ``±clip_std`` standard deviations at every
+        composition (0 disables).
+    rigid_iters : int
+        SIC only: the first iterations of the coarsest level update the similarity alone.
     """
 
     def __init__(self, aam: AAM, algorithm: str = "sic", max_iters=None, tol: float | None = None,
@@ -293,6 +294,11 @@ class Fitter:
         pts = np.asarray(initial_points, dtype=np.float64)
         if pts.shape != self.aam.full.mean.shape or not np.isfinite(pts).all():
             raise ModelError(f"initial points must be a finite {self.aam.full.mean.shape} array")
+        if np.ptp(pts, axis=0).min() < 2.0:
+            raise ModelError("initial points are degenerate (they span under 2 pixels in x or y)")
+        image = np.asarray(image)
+        if image.ndim not in (2, 3) or image.dtype != np.uint8 or min(image.shape[:2]) < 8:
+            raise ModelError(f"image must be an (H, W, 3) uint8 RGB array, got {image.dtype} {image.shape}")
         iters = self.max_iters if max_iters is None else (
             (int(max_iters),) * len(self.levels) if np.isscalar(max_iters) else tuple(max_iters))
         grey = to_grey(image)
@@ -353,7 +359,10 @@ class Fitter:
         for it in range(n_iters):
             dp, lam, err = lv.sic_step(iw, lam, 4 if it < rigid else None)
             errs.append(err)
-            s = self._project(lv.compose(s, dp))
+            new = self._update(lv, s, dp)
+            if new is None:
+                break
+            s = new
             iw = lv.sample(img, s)
             if it >= rigid and (self._step_size(lv, dp) < self.tol * 10 or (
                     len(errs) > 1 and abs(errs[-2] - errs[-1]) < self.tol * errs[-2])):
@@ -368,7 +377,10 @@ class Fitter:
             iw = lv.sample(img, s)
             dp, err = lv.po_step(iw)
             errs.append(err)
-            s = self._project(lv.compose(s, dp))
+            new = self._update(lv, s, dp)
+            if new is None:
+                break
+            s = new
             if self._step_size(lv, dp) < self.tol * 10:
                 conv = True
                 break
@@ -378,9 +390,33 @@ class Fitter:
             for _ in range(polish):
                 dp, lam, err = lv.sic_step(iw, lam)
                 errs.append(err)
-                s = self._project(lv.compose(s, dp))
+                new = self._update(lv, s, dp)
+                if new is None:
+                    break
+                s = new
                 iw = lv.sample(img, s)
         return s, errs, conv, lv.rms(iw)
+
+    def _update(self, lv: _Level, s: np.ndarray, dp: np.ndarray):
+        """Composed and re-projected shape, or None when the update broke down.
+
+        A shape that collapses or leaves the finite numbers (an image with no structure
+        at all can do that) stops the level; the fit keeps the last good shape.
+        """
+        if not np.isfinite(dp).all():
+            return None
+        new = self._project(lv.compose(s, dp))
+        if not np.isfinite(new).all() or np.ptp(new, axis=0).min() < 2.0:
+            return None
+        return new
+
+
+def _solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Gauss-Newton update; least squares when the Hessian is singular (a flat image)."""
+    try:
+        return np.linalg.solve(H, b)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(H, b, rcond=None)[0]
 
 
 _FITTERS: dict = {}
