@@ -207,20 +207,16 @@ def transfer_video(transfer, source_frames, source_points, scene, out_path, fps,
             # A lost frame (NaN landmarks) yields None: transfer_frames repeats the last good one.
             yield project(image, pts) if np.isfinite(pts).all() else None
 
+    def sources():
+        # render_frames asks for a source right after the result it produced: exactly the
+        # one frame params() handed over.
+        while True:
+            yield pending.pop(0)
+
     results = transfer_frames(transfer, params(), scene)
-    frames = _with_sources(results, pending, layout, overlay) if keep else (r.image for r in results)
+    frames = render_frames(results, sources(), layout, overlay) if keep else (r.image for r in results)
     return export_video(frames, out_path, fps, audio_from=audio_from, progress=progress, total=total,
                         **writer_options)
-
-
-def _with_sources(results, pending: list, layout: str, overlay: bool):
-    """Lay out each result with the source frame that produced it (taken from ``pending``)."""
-    for res in results:
-        src_img, src_pts = pending.pop(0)
-        image = draw_landmarks(res.image, res.points) if overlay else res.image
-        if layout == "side-by-side" and overlay:
-            src_img = draw_landmarks(src_img, src_pts)
-        yield layout_frame(layout, src_img, image)
 
 
 def export_video(frames, out_path, fps, size=None, audio_from=None, progress=None, total=None,
