@@ -212,14 +212,24 @@ class ShapeModel:
             ``(scale, rotation, tx, ty)``
         """
         points = np.asarray(points, dtype=np.float64)
-        target = self.mean
-        for _ in range(n_iters):
-            sim = align_similarity(target, points)
-            aligned = apply_similarity(points, invert_similarity(sim))
-            params = self.components @ (aligned - self.mean).ravel()
-            target = self.instance(params)
-        sim = align_similarity(target, points)
-        return params, sim
+        # Complex form: a similarity of centred points is one complex factor w (scale and
+        # rotation) plus the centroid; the mean and the modes are centred by construction.
+        z = points[:, 0] + 1j * points[:, 1]
+        zbar = z.sum() / len(z)
+        zc = z - zbar
+        mean_flat = self.mean.ravel()
+        target = self.mean[:, 0] + 1j * self.mean[:, 1]
+        for _ in range(max(n_iters, 1)):
+            den = np.vdot(target, target).real
+            w = np.vdot(target, zc) / den
+            if not (den > 0 and abs(w) > 0):
+                raise ModelError("cannot project a degenerate shape (all points equal)")
+            aligned = zc / w
+            params = self.components @ (np.stack([aligned.real, aligned.imag], 1).ravel() - mean_flat)
+            t = mean_flat + params @ self.components
+            target = t[0::2] + 1j * t[1::2]
+        w = np.vdot(target, zc) / np.vdot(target, target).real
+        return params, np.array([abs(w), np.angle(w), zbar.real, zbar.imag])
 
     def clipped(self, params: np.ndarray, n_std: float = 3.0) -> np.ndarray:
         """``params`` limited to ``±n_std`` standard deviations of each mode."""

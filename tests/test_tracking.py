@@ -58,6 +58,9 @@ def test_divergence_is_reinitialised():
     # Frame 0 annotated far from the face: frame 1 starts there, diverges, and is re-seeded
     # from a face detection.
     bad = lm[0] + [60.0, 40.0]
+    from aamcore.fitting import fit
+
+    assert nme(fit(aam, fr[1], bad).points, lm[1]) > 0.1  # a plain fit from there is lost
     tr = track_clip(aam, fr[:6], {0: bad}, "sic")
     np.testing.assert_array_equal(tr.points[0], bad)
     e = nme(tr.points[1:], lm[1:6])
