@@ -330,6 +330,9 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
     shapes = _check_inputs(images, shapes)
     if n_scales < 1:
         raise ModelError(f"n_scales must be at least 1, got {n_scales}")
+    if not reference_pixels >= 400 * 4 ** (n_scales - 1):
+        raise ModelError(f"reference_pixels must be at least {400 * 4 ** (n_scales - 1)} for "
+                         f"{n_scales} scales (400 at the coarsest), got {reference_pixels}")
     M = len(images)
     total = M + 2
     full = build_shape_model(shapes, shape_variance)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import aam_data as D
-from aamcore.errors import ModelError
+from aamcore.errors import Cancelled, ModelError
 from aamcore.model import AAM, FORMAT_VERSION, build_aam
 
 needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
@@ -107,3 +107,23 @@ def test_truncated_model_file(tmp_path):
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(ModelError, match="m.npz"):
         AAM.load(path)
+
+
+@needs_data
+def test_progress_and_cancel():
+    images, shapes, _ = D.training_set("s23")
+    calls = []
+    build_aam(images[:8], shapes[:8], progress=lambda d, t: calls.append((d, t)))
+    assert calls[-1][0] == calls[-1][1] and len(calls) >= 8
+    assert all(b[0] >= a[0] for a, b in zip(calls, calls[1:]))
+
+    def cancel(done, total):
+        if done > 3:
+            raise Cancelled()
+
+    with pytest.raises(Cancelled):
+        build_aam(images[:8], shapes[:8], progress=cancel)
+    with pytest.raises(ModelError, match="variance"):
+        build_aam(images[:8], shapes[:8], shape_variance=1.5)
+    with pytest.raises(ModelError, match="reference_pixels"):
+        build_aam(images[:8], shapes[:8], reference_pixels=10)

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import aam_data as D
 from aamcore.errors import ModelError
@@ -78,3 +80,15 @@ def test_degenerate_shapes_raise():
         shapes[2] = bad
         with pytest.raises(ModelError):
             build_shape_model(shapes)
+
+
+@settings(max_examples=60, deadline=None)
+@given(scale=st.floats(0.05, 20), angle=st.floats(-3.1, 3.1), tx=st.floats(-500, 500),
+       ty=st.floats(-500, 500), seed=st.integers(0, 2**31 - 1))
+def test_align_similarity_recovers_any_similarity(scale, angle, tx, ty, seed):
+    x = np.random.default_rng(seed).normal(size=(20, 2)) * 10
+    sim = np.array([scale, angle, tx, ty])
+    got = align_similarity(x, apply_similarity(x, sim))
+    np.testing.assert_allclose(got[0], scale, rtol=1e-9)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (got[1] - angle))), 0, atol=1e-9)
+    np.testing.assert_allclose(got[2:], [tx, ty], atol=1e-7 * max(1, scale) * 100)
