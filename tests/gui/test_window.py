@@ -495,3 +495,24 @@ def test_history_view_jumps_back_with_autosave(window, qtbot, ref):
     assert disk(window, FrameKey("s1", "pripzn", 4)) is None
     window.undo_stack.setIndex(2)
     np.testing.assert_allclose(disk(window, FrameKey("s1", "pripzn", 4)), ref("s1", "pripzn")[0], atol=1e-3)
+
+
+def test_open_through_the_menu_and_the_recent_list(qtbot, project_dir, monkeypatch):
+    from PySide6.QtWidgets import QFileDialog
+
+    from curator_gui.main_window import MainWindow
+
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    assert w.pages.currentWidget() is w.welcome and not w.toolbar.isVisible()
+    monkeypatch.setattr(QFileDialog, "getExistingDirectory", lambda *a, **k: str(project_dir))
+    w.act_open.trigger()  # File > Open project... (Ctrl+O)
+    assert w.project is not None and w.project.root == project_dir
+    w.act_close.trigger()
+    assert w.project is None and w.pages.currentWidget() is w.welcome
+    recent = w.recent_menu.actions()
+    assert recent and recent[0].text() == str(project_dir.resolve())
+    recent[0].trigger()  # File > Open recent
+    assert w.project is not None
+    w.close()
