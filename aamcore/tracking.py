@@ -94,7 +94,7 @@ def _nearest(keys: np.ndarray, i: int):
 
 
 def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progress=None, *,
-               fitter: Fitter | None = None, error_factor: float = 2.5,
+               fitter: Fitter | None = None, initial_points=None, error_factor: float = 2.5,
                shape_factor: float = 3.5) -> Track:
     """Fit every frame of a clip.
 
@@ -112,6 +112,9 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
         ``progress(done, total)`` after each frame; may raise ``Cancelled``.
     fitter : Fitter, optional
         A prepared fitter (its ``algorithm`` wins); one is made (and cached) otherwise.
+    initial_points : (68, 2) array, optional
+        Start of the first frame's fit (e.g. a rough shape a user dragged onto the face),
+        instead of the nearest annotation or a face detection.
     error_factor : float
         Divergence when the fit residual exceeds this times the reference residual.
     shape_factor : float
@@ -141,13 +144,17 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
             raise ModelError(f"annotation of frame {k} must be a finite {aam.full.mean.shape} array")
         ann[k] = v
     keys = np.array(sorted(ann), dtype=int)
+    if initial_points is not None:
+        initial_points = np.asarray(initial_points, dtype=np.float64)
+        if initial_points.shape != aam.full.mean.shape or not np.isfinite(initial_points).all():
+            raise ModelError(f"initial points must be a finite {aam.full.mean.shape} array")
     sigma = np.sqrt(aam.full.eigenvalues)
     train_err = float(np.median(aam.levels[-1].residuals))
     recent: list = []
 
     out = {k: [] for k in ("points", "u", "l", "t", "p", "sim_full", "sim_upper", "sim_lower",
                            "fit_error", "lost", "annotated")}
-    prev = None
+    prev = initial_points
 
     max_maha = shape_factor * len(sigma)
 

@@ -11,6 +11,9 @@ Protocol (the project's demo models):
   fixed-seed random similarity (scale ±4 %, rotation ±4°, translation ±5 % of face size).
 - ``tracking``: ``track_clip`` on every clip (training clips with their training frames as
   annotations, unseen clips from a face detection); NME on non-annotated frames only.
+- ``tracking_from_perturbed_start``: ``track_clip`` on every clip with no annotation, the
+  first frame started from its perturbed reference shape; NME on every frame not used to
+  build the model.
 
 Timings are medians; wall-clock rates depend on the machine's load, so CPU-time rates
 (``time.process_time``, this process only, BLAS limited to one thread) are given too.
@@ -141,8 +144,22 @@ def run_subject(speaker: str, algorithms, seed: int = 0) -> dict:
                               "fps": _r(len(fr) / dw, 1), "annotated": len(ann)}
         track = {"nme": _summ(terrs, tids), "frames": n_frames, "lost": lost,
                  "fps": _r(n_frames / wall, 1), "cpu_fps": _r(n_frames / cpu, 1), "clips": per_clip}
+        # ---- tracking every clip without annotations, from a perturbed first frame
+        rng = np.random.default_rng(seed + 1)
+        perrs, pids, lost_p = [], [], 0
+        for clip in list(clips) + list(unseen):
+            fr, lm = D.frames(speaker, clip), D.landmarks(speaker, clip)
+            tr = track_clip(aam, fr, None, alg, fitter=fitter, initial_points=D.perturb(lm[0], rng))
+            keep = np.ones(len(fr), bool)
+            if clip in clips:
+                keep[list(train_idx)] = False  # frames in the model are not evaluated
+            perrs += list(nme(tr.points, lm)[keep])
+            pids += [f"{clip}:{i}" for i in np.flatnonzero(keep)]
+            lost_p += int(tr.lost.sum())
+        track_pert = {"nme": _summ(perrs, pids), "lost": lost_p}
         fr, lm = D.frames(speaker, clips[0]), D.landmarks(speaker, clips[0])
         res["algorithms"][alg] = {"perturbed": pert, "tracking": track,
+                                  "tracking_from_perturbed_start": track_pert,
                                   "per_iteration": per_iteration_ms(fitter, fr[1], lm[1])}
     return res
 
@@ -175,6 +192,9 @@ def main(argv=None) -> int:
                       f"{p['ms_per_iter']} ms/iter, {p['iters_mean']} iters")
                 print(f"       tracking : NME mean {t['nme']['mean']:.4f} p95 {t['nme']['p95']:.4f} "
                       f"max {t['nme']['max']:.4f}; {t['fps']} fps ({t['cpu_fps']} CPU), lost {t['lost']}")
+                q = a["tracking_from_perturbed_start"]
+                print(f"       tracking from a perturbed start, no annotations: NME mean "
+                      f"{q['nme']['mean']:.4f} p95 {q['nme']['p95']:.4f} max {q['nme']['max']:.4f}, lost {q['lost']}")
                 print(f"       per iteration: {a['per_iteration']}")
         print(f"machine: {out['machine']}")
     return 0

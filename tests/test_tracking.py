@@ -96,3 +96,15 @@ def test_detect_and_place_on_unseen_frames():
         e.append(nme(place_shape(aam.full.mean, box, aam.box_calibration), lm[i]))
     assert max(e) < 0.08, e
     assert detect_face(np.zeros((120, 160, 3), np.uint8)) is None
+
+
+@needs_data
+def test_track_from_a_perturbed_start():
+    aam = D.model("s1")
+    fr, lm = D.frames("s1", "bbaf2n"), D.landmarks("s1", "bbaf2n")
+    init = D.perturb(lm[0], np.random.default_rng(11))
+    tr = track_clip(aam, fr[:15], None, "fast", initial_points=init)
+    e = nme(tr.points, lm[:15])
+    assert e[0] < nme(init, lm[0]) and e.max() < 0.03, e
+    with pytest.raises(ModelError):
+        track_clip(aam, fr[:2], None, initial_points=np.zeros((5, 2)))
