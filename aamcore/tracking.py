@@ -1,7 +1,8 @@
 """Tracking a clip: fit every frame, seeded by the previous one (METHOD §3).
 
-- The first frame starts from the nearest annotated frame's landmarks, or else from a
-  face detection (OpenCV Haar cascade, box-to-shape mapping calibrated at build time).
+- The first frame (unless annotated, or given ``initial_points``) is fitted from the
+  nearest annotated frame's landmarks and from a face detection (OpenCV Haar cascade,
+  box-to-shape mapping calibrated at build time), keeping the better fit.
 - Later frames start from the previous frame's result.
 - Annotated frames keep their annotations exactly (fitting never overwrites what a user
   placed); their parameters come from projecting the annotation, and they re-seed the
