@@ -206,7 +206,8 @@ def run_ours(data, threads: int, protocols: dict, match_modes=None) -> dict:
         # has one, as a tracker would use it; else the contract's fit().
         if algorithm == "sic_fixed":
             # Timing run like menpofit's: all 15 + 15 iterations, no early stop (tol 0),
-            # so that ms per iteration has the same mix of coarse and fine iterations.
+            # so that ms per iteration has the same mix of coarse and fine iterations;
+            # on every 3rd P1 test frame (enough for a time, 1/3 of the cost).
             import inspect
             if not hasattr(fitting, "Fitter") or \
                     "tol" not in inspect.signature(fitting.Fitter).parameters:
@@ -248,9 +249,14 @@ def run_ours(data, threads: int, protocols: dict, match_modes=None) -> dict:
         one(fit, i0, data.init_p1[i0])  # warm-up, not recorded
         out = {}
         t_alg = time.perf_counter()
+        stride = 1
+        for tok in prots:
+            if tok.startswith("p1@"):
+                stride = max(int(tok[3:]), 1)
+        prots = [tok.partition("@")[0] for tok in prots]
         if "p1" in prots:
             recs = []
-            for i in data.test_ids:
+            for i in data.test_ids[::stride]:
                 pts, dt, dc, it, li = one(fit, i, data.init_p1[i])
                 recs.append({"row": int(i), "nme": bd.nme(pts, data.reference[i]),
                              "ms": dt * 1e3, "cpu_ms": dc * 1e3, "iters": it,
@@ -511,7 +517,7 @@ def main(argv=None) -> int:
         if menpofit is not None and not args.no_match_modes:
             target = menpofit["model"]["appearance_modes"]
         ours = run_ours(data, args.threads, {"sic": ("p1", "p2"), "fast": ("p1", "p2"),
-                                             "sic_fixed": ("p1",)},
+                                             "sic_fixed": ("p1@3",)},
                         match_modes=target)
     rep = build_report(data, menpofit, ours, args.threads, t_start, load_start)
     if args.json:
