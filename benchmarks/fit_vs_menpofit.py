@@ -329,6 +329,9 @@ def summarise(recs) -> dict:
         "ms_per_fit_median": bd.stats(ms)["median"],
         "ms_per_iter": sum(ms) / total_iters if total_iters else None,
         "cpu_ms_per_iter": sum(cpu) / total_iters if total_iters else None,
+        # CPU time / wall time of the fits: ~1 on an idle machine with 1 thread; lower
+        # when other processes take the cores (the wall-clock figures grow by 1/this).
+        "cpu_share": sum(cpu) / sum(ms) if ms and sum(ms) > 0 else None,
         "iters_mean": total_iters / len(iters) if iters else None,
         "iters_max": max(iters) if iters else None,
         # mean iterations per pyramid level, coarse to fine (the cost of an iteration
