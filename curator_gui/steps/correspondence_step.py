@@ -44,15 +44,16 @@ from .step_tools import (
     JobBar,
     ei_view,
     frame_id_text,
+    _guard,
     missing_text,
     pipeline_fn,
+    face_crop,
     side_by_side,
-    thumbnail,
-    to_qimage,
 )
 
-#: Width of the decoded-frame thumbnails kept in memory (a 360x288 clip: 180x144, 78 kB each).
-THUMB_WIDTH = 180
+#: Side of the face thumbnails kept in memory (square crops around the landmarks, 77 kB each).
+THUMB_SIZE = 160
+SOURCE_SIZE = 360  # the current source face
 SLIDER_STEPS = 1000  # delta in [0, 1] at 0.001
 
 
@@ -71,7 +72,8 @@ class CandidateCard(QFrame):
         lay.setSpacing(4)
         self.head = QLabel()
         self.head.setStyleSheet("font-weight: 600;")
-        self.image = ImageView("", QSize(150, 120))
+        self.image = ImageView("", QSize(120, 120))
+        self.image.setMaximumHeight(260)
         self.image.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
         row = QHBoxLayout()
         self.ei = ei_view(64)
@@ -119,6 +121,7 @@ class CorrespondenceStep(StepWidget):
         self.row = 0
         self.selected = 0
         self.thumbs: dict = {}  # (subject, clip, index) -> QImage
+        self._points: dict = {}  # (subject, clip, index) -> (68, 2) landmarks (for the face crops)
         self._ei_row: dict = {}
         self._loaded = False
 
@@ -210,12 +213,13 @@ class CorrespondenceStep(StepWidget):
         self.cards_row = QHBoxLayout()
         self.cards_row.setSpacing(8)
         self.cards: list = []
-        rl.addLayout(self.cards_row, 1)
+        rl.addLayout(self.cards_row)
         self.none_label = QLabel()
         self.none_label.setAlignment(Qt.AlignmentFlag.AlignCenter)
         self.none_label.setStyleSheet(MUTED + "font-size: 14px;")
         self.none_label.hide()
         rl.addWidget(self.none_label, 1)
+        rl.addStretch(1)
         hint = QLabel("Click a candidate or press Enter to accept it (1-9 / ↑↓ select)  ·  S skip  ·  ←/→ frames  ·  "
                       "Ctrl+Z undo  ·  Ctrl+Shift+Z redo  ·  Delete remove this frame's pair")
         hint.setWordWrap(True)
@@ -255,10 +259,12 @@ class CorrespondenceStep(StepWidget):
         self.pair_list.setViewMode(QListView.ViewMode.IconMode)
         self.pair_list.setFlow(QListView.Flow.LeftToRight)
         self.pair_list.setWrapping(False)
-        self.pair_list.setIconSize(QSize(2 * 72 + 4, 58))
-        self.pair_list.setSpacing(4)
+        self.pair_list.setIconSize(QSize(2 * 64 + 4, 64))
+        self.pair_list.setGridSize(QSize(2 * 64 + 24, 104))
+        self.pair_list.setWordWrap(True)
+        self.pair_list.setSpacing(2)
         self.pair_list.setMovement(QListView.Movement.Static)
-        self.pair_list.setFixedHeight(118)
+        self.pair_list.setFixedHeight(128)
         self.pair_list.setFocusPolicy(Qt.FocusPolicy.NoFocus)
         self.pair_list.itemClicked.connect(self._pair_clicked)
         lay.addWidget(self.pair_list)
@@ -282,6 +288,7 @@ class CorrespondenceStep(StepWidget):
         self.project = project
         self.ssim = self.source_data = self.target_data = self.cands = None
         self.thumbs = {}
+        self._points = {}
         self._ei_row = {}
         self.row = self.selected = 0
         self._loaded = False
@@ -415,13 +422,16 @@ class CorrespondenceStep(StepWidget):
 
     # ================================================================ thumbnails
     def _start_thumbnails(self) -> None:
-        """Decode the training clips once, sequentially, into small thumbnails (off the UI thread)."""
+        """Decode the training clips once, sequentially, into face thumbnails (off the UI thread)."""
         pr = self.project
         todo = []
-        for role, ids in (("source", self.ssim.source_ids), ("target", self.ssim.target_ids)):
-            subject = pr.source if role == "source" else pr.target
-            for clip in sorted({c for c, _ in ids}):
+        points = {}
+        for subject, data in ((pr.source, self.source_data), (pr.target, self.target_data)):
+            for fid, pts in zip(data.frame_ids, data.points):
+                points[(subject, fid[0], int(fid[1]))] = pts
+            for clip in sorted({c for c, _ in data.frame_ids}):
                 todo.append((subject, clip))
+        self._points = points
         thumbs = self.thumbs
 
         def work(progress):
@@ -430,7 +440,9 @@ class CorrespondenceStep(StepWidget):
             for k, (subject, clip) in enumerate(todo):
                 with VideoReader(pr.clip_path(subject, clip)) as r:
                     for i, frame in enumerate(r.iter_frames()):
-                        thumbs[(subject, clip, i)] = thumbnail(frame, THUMB_WIDTH)
+                        key = (subject, clip, i)
+                        if key in points:
+                            thumbs[key] = face_crop(frame, points[key], THUMB_SIZE)
                 progress(k + 1, len(todo))
             return len(todo)
 
@@ -438,7 +450,7 @@ class CorrespondenceStep(StepWidget):
                      on_result=lambda _: (self.refresh(), self._fill_pairs()))
         w = self.bg._latest.get("thumbs")
         if w is not None:
-            w.signals.progress.connect(lambda d, t: (self.refresh(), self._fill_pairs()))
+            w.signals.progress.connect(_guard(lambda d, t: (self.refresh(), self._fill_pairs())))
 
     def _thumb(self, subject, fid):
         return self.thumbs.get((subject, fid[0], int(fid[1])))
@@ -492,14 +504,16 @@ class CorrespondenceStep(StepWidget):
         frames = self.window.frames
         if frames is None:
             return
+        pts = self._points.get(key)
         f = frames.peek(key)
         if f is not None:
-            self.source_image.set_image(f)
+            self.source_image.set_image(face_crop(f, pts, SOURCE_SIZE))
             return
         t = self.thumbs.get(key)
         self.source_image.set_image(t)  # the small one first, the full frame when decoded
         self.bg.call("source", frames.get, key, quiet=True,
-                     on_result=lambda img, fid=fid: self.current_source() == fid and self.source_image.set_image(img))
+                     on_result=lambda img, fid=fid: self.current_source() == fid
+                     and self.source_image.set_image(face_crop(img, pts, SOURCE_SIZE)))
 
     # ================================================================ accepting
     def accept_slot(self, slot: int) -> None:
@@ -729,17 +743,18 @@ class CorrespondenceStep(StepWidget):
         pr = self.project
         n_auto = sum(p.how == "auto" for p in self.pairs)
         self.pairs_title.setText(f"Accepted pairs  ({len(self.pairs)}: {len(self.pairs) - n_auto} by you, {n_auto} automatic)")
-        blank = QPixmap(2 * 72 + 4, 58)
+        blank = QPixmap(2 * 64 + 4, 64)
         blank.fill(Qt.GlobalColor.black)
         for p in self.pairs:
             a, b = self._thumb(pr.source, p.source), self._thumb(pr.target, p.target)
             if a is not None and b is not None:
-                icon = QIcon(QPixmap.fromImage(side_by_side(a.scaledToHeight(58, Qt.TransformationMode.SmoothTransformation),
-                                                            b.scaledToHeight(58, Qt.TransformationMode.SmoothTransformation))))
+                icon = QIcon(QPixmap.fromImage(side_by_side(a.scaledToHeight(64, Qt.TransformationMode.SmoothTransformation),
+                                                            b.scaledToHeight(64, Qt.TransformationMode.SmoothTransformation))))
             else:
                 icon = QIcon(blank)
             score = f" {p.ssim:.2f}" if p.ssim is not None else ""
-            item = QListWidgetItem(icon, f"{frame_id_text(p.source)} → {frame_id_text(p.target)}{score}" + (" A" if p.how == "auto" else ""))
+            item = QListWidgetItem(icon, f"{frame_id_text(p.source)} → {frame_id_text(p.target)}\n"
+                                         f"{p.how}{' ·' + score if score else ''}")
             item.setData(Qt.ItemDataRole.UserRole, p.source)
             item.setToolTip(f"{pr.source} {frame_id_text(p.source)}  →  {pr.target} {frame_id_text(p.target)}"
                             f"  ({p.how}{', SSIM ' + format(p.ssim, '.3f') if p.ssim is not None else ''})")

@@ -33,6 +33,7 @@ from .step_tools import (
     Background,
     ImageView,
     JobBar,
+    _guard,
     missing_text,
     pipeline_fn,
     to_qimage,
@@ -287,8 +288,8 @@ class PreviewStep(StepWidget):
 
         self._producing = sel
         w = self.job.run(work, label=f"Transferring {clip} ({method})", on_result=self._produced)
-        w.signals.progress.connect(lambda d, t, s=sel: self._progressed(s))
-        w.signals.finished.connect(lambda s=sel: self._production_over(s))
+        w.signals.progress.connect(_guard(lambda d, t, s=sel: self._progressed(s)))
+        w.signals.finished.connect(_guard(lambda s=sel: self._production_over(s)))
 
     def _progressed(self, sel) -> None:
         if sel == self.selection() and self.index in self.cache.get(sel, {}):
@@ -318,8 +319,8 @@ class PreviewStep(StepWidget):
             self.plot_items[s].setTitle(dict(SIGNALS)[s])
         if fn is None:
             return
-        clip, _, method = sel
-        self.bg.call("dynamics", fn, self.project, clip, method=method, on_result=self._show_dynamics)
+        clip, onto, method = sel
+        self.bg.call("dynamics", fn, self.project, clip, method=method, onto=onto, on_result=self._show_dynamics)
 
     def _show_dynamics(self, dyn) -> None:
         r = dyn.get("r", {}) or {}

@@ -149,6 +149,7 @@ class SubjectPanel(QFrame):
         self.slider.valueChanged.connect(self._index_chosen)
         self.spin.valueChanged.connect(self.slider.setValue)
         self._busy_ui = False
+        self._raw = None  # (frame id, decoded frame) on screen
         self.set_enabled(False)
 
     # ---------------------------------------------------------------- state
@@ -168,6 +169,7 @@ class SubjectPanel(QFrame):
         self.index_of = {}
         self.suggestion = None
         self.shown = None
+        self._raw = None
         self.image.set_image(None)
         self.ei.set_image(None)
         self.badge.clear()
@@ -190,6 +192,8 @@ class SubjectPanel(QFrame):
         """The subject's ``ExpressionData`` (distances and EIs of every frame with landmarks)."""
         self.data = data
         self.index_of = {(str(c), int(i)): k for k, (c, i) in enumerate(data.frame_ids)} if data is not None else {}
+        if self._raw is not None:
+            self.set_frame_image(*self._raw)  # the landmarks came after the frame: draw them now
         self.refresh()
 
     def set_suggestion(self, fid) -> None:
@@ -231,6 +235,7 @@ class SubjectPanel(QFrame):
     def set_frame_image(self, fid, image) -> None:
         if fid != self.shown:
             return
+        self._raw = (fid, image)
         q = to_qimage(image)
         k = self.index_of.get(fid)
         if self.data is not None and k is not None:

@@ -30,6 +30,26 @@ from ..errors import show_error
 from ..workers import Worker, start
 
 MUTED = "color: #8e8e93;"
+
+#: Workers still running, kept alive here (not by the widget that started them): a widget
+#: closed mid-job must not take the worker's signals with it while the pool thread runs.
+_RUNNING: set = set()
+
+
+def _guard(fn):
+    """A slot that does nothing once its widget is gone (a window closed while a job ran)."""
+    def slot(*args):
+        try:
+            fn(*args)
+        except RuntimeError as e:
+            if "already deleted" not in str(e) and "has been deleted" not in str(e):
+                raise
+    return slot
+
+
+def _keep_until_finished(w: Worker) -> None:
+    _RUNNING.add(w)
+    w.signals.finished.connect(lambda w=w: _RUNNING.discard(w))
 TITLE = "font-size: 15px; font-weight: 600;"
 
 
@@ -76,6 +96,31 @@ def thumbnail(img, width: int) -> QImage:
     """A smooth thumbnail ``width`` pixels wide (safe on a worker thread: QImage, not QPixmap)."""
     q = img if isinstance(img, QImage) else to_qimage(img)
     return q.scaledToWidth(int(width), Qt.TransformationMode.SmoothTransformation)
+
+
+def face_crop(img, points, size: int, margin: float = 0.3) -> QImage:
+    """A square ``size`` x ``size`` crop of ``img`` around the landmarks (display only).
+
+    The box is the points' bounding square grown by ``margin`` on each side, so
+    faces of different frames and subjects show at the same scale, as in the
+    paper's Fig. 3; without finite points the whole frame is scaled instead.
+    """
+    q = img if isinstance(img, QImage) else to_qimage(img)
+    pts = None if points is None else np.asarray(points, dtype=float)
+    if pts is None or pts.ndim != 2 or not np.isfinite(pts).all():
+        return q.scaled(size, size, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation)
+    (x0, y0), (x1, y1) = pts.min(0), pts.max(0)
+    side = max(x1 - x0, y1 - y0) * (1 + 2 * margin)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2 - 0.05 * side  # a little forehead: the brows matter
+    from PySide6.QtCore import QRect
+
+    r = QRect(int(round(cx - side / 2)), int(round(cy - side / 2)), int(round(side)), int(round(side)))
+    out = QImage(r.width(), r.height(), QImage.Format.Format_RGB888)
+    out.fill(QColor(20, 20, 22))
+    p = QPainter(out)
+    p.drawImage(0, 0, q, r.x(), r.y(), r.width(), r.height())
+    p.end()
+    return out.scaled(size, size, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation)
 
 
 def side_by_side(a: QImage, b: QImage, gap: int = 4) -> QImage:
@@ -198,7 +243,6 @@ class JobBar(QWidget):
         row.addWidget(self.bar, 1)
         row.addWidget(self.cancel_button)
         self.worker: Worker | None = None
-        self._keep: set = set()
         self.last_error: BaseException | None = None
         self._idle("")
 
@@ -218,7 +262,7 @@ class JobBar(QWidget):
             self.worker.cancel()
         w = Worker(fn, *args, with_progress=progress, **kwargs)
         self.worker = w
-        self._keep.add(w)
+        _keep_until_finished(w)
         self.last_error = None
         self.label.setText(label)
         self.label.show()
@@ -251,13 +295,12 @@ class JobBar(QWidget):
                     show_error(self.window(), e)
 
         def on_fin(w=w):
-            self._keep.discard(w)
             self.finished.emit()
 
-        w.signals.progress.connect(on_progress)
-        w.signals.result.connect(on_res)
-        w.signals.error.connect(on_err)
-        w.signals.finished.connect(on_fin)
+        w.signals.progress.connect(_guard(on_progress))
+        w.signals.result.connect(_guard(on_res))
+        w.signals.error.connect(_guard(on_err))
+        w.signals.finished.connect(_guard(on_fin))
         start(w)
         return w
 
@@ -279,12 +322,11 @@ class Background(QObject):
     def __init__(self, parent=None):
         super().__init__(parent)
         self._latest: dict = {}
-        self._keep: set = set()
 
     def call(self, key, fn, *args, on_result=None, quiet: bool = False, on_error=None, **kwargs) -> Worker:
         w = Worker(fn, *args, **kwargs)
         self._latest[key] = w
-        self._keep.add(w)
+        _keep_until_finished(w)
 
         def res(out, w=w):
             if self._latest.get(key) is w and on_result is not None:
@@ -299,13 +341,12 @@ class Background(QObject):
                 show_error(self.parent() if isinstance(self.parent(), QWidget) else None, e)
 
         def fin(w=w):
-            self._keep.discard(w)
             if self._latest.get(key) is w:
                 del self._latest[key]
 
-        w.signals.result.connect(res)
-        w.signals.error.connect(err)
-        w.signals.finished.connect(fin)
+        w.signals.result.connect(_guard(res))
+        w.signals.error.connect(_guard(err))
+        w.signals.finished.connect(_guard(fin))
         start(w)
         return w
 

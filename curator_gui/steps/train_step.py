@@ -263,7 +263,7 @@ class TrainStep(StepWidget):
     def evaluate(self) -> None:
         fn = pipeline_fn("evaluate_mappings")
         pr = self.project
-        methods = [m for m in self.chosen_methods() if pr.mapping_path(m).exists() or m != "theobald"]
+        methods = self.chosen_methods()
         if fn is None or not methods:
             return
         self._busy(True)

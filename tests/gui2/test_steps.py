@@ -1,0 +1,287 @@
+"""The workflow after landmarking, driven as a user would: clicks, keys, slider moves.
+
+Reference -> Correspondences -> Train -> Preview -> Export, on a copy of the
+prepared demo project (see conftest), offscreen.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PySide6.QtCore import Qt
+
+from aamcore import pipeline
+from aamcore.project import Project
+
+
+LEFT = Qt.MouseButton.LeftButton
+SLOW = 120_000  # ms: library work on shared cores
+
+
+def click(qtbot, widget):
+    assert widget.isEnabled(), f"{widget.text() if hasattr(widget, 'text') else widget} is disabled"
+    qtbot.mouseClick(widget, LEFT)
+
+
+# ------------------------------------------------------------------ reference
+def test_reference_step_preselects_the_suggestion_and_saves_a_choice(window, qtbot, open_step, project_dir):
+    st = open_step(window, "reference")
+    src, tgt = st.panels
+    qtbot.waitUntil(lambda: all(p.data is not None and p.suggestion is not None for p in st.panels), timeout=SLOW)
+    for p, subject in ((src, "s1"), (tgt, "s23")):
+        sug = pipeline.suggest_reference(window.project, subject)
+        assert p.shown == sug, "the suggestion is preselected"
+        assert "suggested" in p.frame_label.text()
+        assert window.project.reference_frame(subject) is None  # nothing saved until the user says so
+    qtbot.waitUntil(lambda: src.image.image() is not None and tgt.image.image() is not None, timeout=20_000)
+    # Six named distances with values, and the EI.
+    names = [src.table.item(r, 0).text() for r in range(6)]
+    assert names[5] == "inner mouth opening" and names[0] == "right eye opening"
+    assert all(float(src.table.item(r, 1).text()) > 0 for r in range(6))
+    assert src.ei.image() is not None and src.ei.image().width() == 64
+
+    # Choose another source frame with the keyboard on the frame slider, and use it.
+    sug = src.shown
+    key = Qt.Key.Key_Left if sug[1] > 0 else Qt.Key.Key_Right
+    src.slider.setFocus()
+    qtbot.keyClick(src.slider, key)
+    other = (sug[0], sug[1] - 1 if key == Qt.Key.Key_Left else sug[1] + 1)
+    assert src.shown == other and src.spin.value() == other[1]
+    click(qtbot, src.use_button)
+    assert Project.open(project_dir).reference_frame("s1") == other
+    assert src.badge.text() == f"reference {other[0]}:{other[1]}"
+    # The distances are now divided by the new reference's: 1.00 on the reference itself.
+    qtbot.waitUntil(lambda: src.data is not None and tuple(src.data.reference) == other, timeout=SLOW)
+    assert [src.table.item(r, 2).text() for r in range(6)] == ["1.00"] * 6
+
+    # Another clip through the clip list: the frame chooser follows.
+    clips = window.project.clip_names("s1")
+    src.clip_box.setCurrentText(clips[-1] if clips[-1] != other[0] else clips[0])
+    assert src.shown[0] == src.clip_box.currentText()
+
+    # Back to the suggestion for both, as most users will do.
+    click(qtbot, src.suggest_button)
+    assert src.shown == sug
+    click(qtbot, src.use_button)
+    click(qtbot, tgt.use_button)
+    p = Project.open(project_dir)
+    assert p.reference_frame("s1") == sug and p.reference_frame("s23") == tgt.suggestion
+    assert "Reference frame of s23" in window.statusBar().currentMessage()
+
+
+# ------------------------------------------------------------------ correspondences
+def test_correspondences_delta_accept_undo_and_auto(window, qtbot, open_step, project_dir):
+    (project_dir / "correspondence" / "pairs.json").unlink()  # start with no pairs
+    assert window.open_project(project_dir)
+    st = open_step(window, "correspondences")
+    qtbot.waitUntil(lambda: st.cands is not None, timeout=SLOW)  # the cached matrix: quick
+    assert st.pairs is not None and len(st.pairs) == 0
+    n_src = len(st.ssim.source_ids)
+    assert st.row_slider.maximum() == n_src - 1
+    assert st.delta_label.text() == f"δ = {st.cands.delta:.3f}"
+    qtbot.waitUntil(lambda: not st.bg.pending("thumbs"), timeout=SLOW)
+
+    # Delta: a higher threshold leaves fewer candidates; the counts follow live.
+    d0, total0, label0 = st.cands.delta, int(st.cands.counts.sum()), st.counts_label.text()
+    st.delta_slider.setFocus()
+    for _ in range(3):
+        qtbot.keyClick(st.delta_slider, Qt.Key.Key_PageUp)
+    assert st.cands.delta == pytest.approx(d0 + 0.06, abs=0.0015)
+    assert int(st.cands.counts.sum()) < total0 and st.counts_label.text() != label0
+    for _ in range(3):
+        qtbot.keyClick(st.delta_slider, Qt.Key.Key_PageDown)
+    assert st.cands.delta == pytest.approx(d0, abs=0.0015)
+
+    # The current frame: its candidates, best first, with their scores and thumbnails.
+    st.setFocus()
+    r = st._first_open_row()
+    st.goto_row(r)
+    cards = [c for c in st.cards if c.isVisible()]
+    assert cards and cards[0].target is not None and cards[0].image.image() is not None
+    scores = [float(c.score.text()) for c in cards]
+    assert scores == sorted(scores, reverse=True) and scores[-1] >= st.cands.delta
+
+    # Enter accepts the first candidate, saves, and moves on.
+    src, top = st.current_source(), cards[0].target
+    qtbot.keyClick(st, Qt.Key.Key_Return)
+    saved = pipeline.load_pairs(Project.open(project_dir))
+    assert saved.get(src).target == top and saved.get(src).how == "manual"
+    assert st.current_source() != src
+    assert st.pair_list.count() == 1 and "→" in st.pair_list.item(0).text()
+
+    # A click on the second candidate of the next frame accepts it.
+    src2 = st.current_source()
+    second = next((c for c in st.cards[1:] if c.isVisible()), None)
+    if second is None:  # this frame has one candidate only: take the first
+        second = st.cards[0]
+    target2 = second.target
+    qtbot.mouseClick(second, LEFT)
+    assert pipeline.load_pairs(Project.open(project_dir)).get(src2).target == target2
+    assert len(st.pairs) == 2
+
+    # S skips (nothing accepted); Ctrl+Z undoes the click (and shows that frame), Ctrl+Shift+Z redoes it.
+    here = st.current_source()
+    qtbot.keyClick(st, Qt.Key.Key_S)
+    assert st.current_source() != here and len(st.pairs) == 2
+    qtbot.keyClick(st, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier)
+    assert src2 not in pipeline.load_pairs(Project.open(project_dir)) and len(st.pairs) == 1
+    assert st.current_source() == src2
+    qtbot.keyClick(st, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier | Qt.KeyboardModifier.ShiftModifier)
+    assert pipeline.load_pairs(Project.open(project_dir)).get(src2).target == target2
+    click(qtbot, st.undo_button)
+    assert len(pipeline.load_pairs(Project.open(project_dir))) == 1
+
+    # Choose N automatically: the user's pair is kept; one undo removes the automatic ones.
+    st.n_spin.setValue(15)
+    click(qtbot, st.auto_button)
+    qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
+    on_disk = pipeline.load_pairs(Project.open(project_dir))
+    auto = [p for p in on_disk if p.how == "auto"]
+    assert 1 <= len(auto) <= 15 and on_disk.get(src).target == top
+    assert st.pair_list.count() == len(on_disk) and "automatic" in st.pairs_title.text()
+    click(qtbot, st.undo_button)
+    after = pipeline.load_pairs(Project.open(project_dir))
+    assert len(after) == 1 and after.get(src).target == top
+    from curator_gui import errors
+
+    assert window.current_step() is st and errors.ERRORS_SHOWN == []
+
+
+def test_ssim_runs_off_thread_with_progress_and_cancel(window, qtbot, open_step, project_dir):
+    (project_dir / "correspondence" / "ssim.npz").unlink()  # no cache: the real computation
+    assert window.open_project(project_dir)
+    st = open_step(window, "correspondences")
+    assert st.job.busy and st.job.bar.isVisible() and st.job.cancel_button.isVisible()
+    qtbot.waitUntil(lambda: st.job.bar.maximum() > 0, timeout=SLOW)  # the first progress report
+    click(qtbot, st.job.cancel_button)
+    qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
+    assert st.job.label.text() == "Cancelled" and st.ssim is None
+    from curator_gui import errors
+
+    assert errors.ERRORS_SHOWN == []  # a cancel is not an error
+
+
+# ------------------------------------------------------------------ train
+def test_train_step_table_and_heatmaps(window, qtbot, open_step, project_dir):
+    st = open_step(window, "train")
+    qtbot.waitUntil(lambda: st.method_box.count() == 3, timeout=30_000)  # the template's saved mappings
+    assert not st.checks["gp"].isChecked()
+    st.checks["theobald"].click()  # ridge only: the quickest to train and evaluate
+    st.checks["sparse"].click()
+    assert st.chosen_methods() == ["ridge"]
+    click(qtbot, st.train_button)
+    assert st.job.busy and not st.train_button.isEnabled()
+    qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
+    rows = {st.table.item(r, 0).text().split()[0]: r for r in range(st.table.rowCount())}
+    assert {"ridge", "mean"} <= set(rows)
+    for m in ("ridge", "mean"):
+        shape, tex = (float(st.table.item(rows[m], c).text()) for c in (1, 2))
+        assert shape > 0 and tex > 0
+    # The mean predictor is the baseline the methods should beat on shape.
+    assert float(st.table.item(rows["ridge"], 1).text()) < float(st.table.item(rows["mean"], 1).text())
+    assert st.table.item(rows["sparse"], 1).text() == "-"  # trained earlier, not evaluated now
+    # Heatmaps of the chosen method: W is (target params x source params).
+    st.method_box.setCurrentText("ridge")
+    regs = pipeline.load_mapping(Project.open(project_dir), "ridge")
+    for part in ("upper", "lower", "texture"):
+        W = regs[part].matrices()["W"]
+        assert st.images[part].image.shape == W.shape
+        lo, hi = st.bars[part].levels()
+        assert lo == pytest.approx(-np.abs(W).max()) and hi == pytest.approx(np.abs(W).max())
+    # A click in the table shows that method's matrices.
+    st.table.selectRow(rows["theobald"])
+    assert st.method_box.currentText() == "theobald"
+
+
+def test_errors_are_a_dialog_with_the_message(window, qtbot, open_step, project_dir):
+    from curator_gui import errors
+
+    (project_dir / "correspondence" / "pairs.json").unlink()
+    assert window.open_project(project_dir)
+    st = open_step(window, "train")
+    click(qtbot, st.train_button)
+    qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
+    assert len(errors.ERRORS_SHOWN) == 1
+    msg = errors.ERRORS_SHOWN[0]
+    assert "at least 3 are needed" in msg and "Traceback" not in msg and "Unexpected" not in msg
+    assert st.train_button.isEnabled()
+
+
+# ------------------------------------------------------------------ preview and export
+def test_preview_scrub_play_switch_method_and_export(window, qtbot, open_step, project_dir, tmp_path, monkeypatch):
+    from aamcore.video import probe
+
+    st = open_step(window, "export")
+    assert st.clip_box.currentData() == "bbaf2n"  # unseen clips first
+    assert st.method_box.currentData() == "sparse"
+    sel = st.selection()
+    qtbot.waitUntil(lambda: len(st.cache.get(sel, {})) >= 5, timeout=SLOW)
+    assert st.source_view.image() is not None and st.result_view.image() is not None
+    # Scrub with the keyboard: the frame, the slider and the plot cursors follow.
+    st.setFocus()
+    for _ in range(3):
+        qtbot.keyClick(st, Qt.Key.Key_Right)
+    assert st.index == 3 and st.slider.value() == 3 and st.cursors["lip"].value() == 3
+    assert st._shown == (sel, 3)
+    st.slider.setValue(1)
+    assert st.index == 1 and st._shown == (sel, 1)
+    # Dynamics of source and result (Fig. 8b), with r in the titles.
+    qtbot.waitUntil(lambda: st.curves["lip"][1].getData()[0] is not None
+                    and len(st.curves["lip"][1].getData()[0]) == 75, timeout=SLOW)
+    assert "r = " in st.plot_items["lip"].titleLabel.text
+    # Play at the clip's fps, then pause.
+    assert st.timer.interval() == 40
+    click(qtbot, st.play_button)
+    assert st.playing and "Pause" in st.play_button.text()
+    qtbot.waitUntil(lambda: st.index >= 4, timeout=SLOW)
+    qtbot.keyClick(st, Qt.Key.Key_Space)
+    assert not st.playing
+    # Switch method: its own frames; back to sparse: from the cache, at once.
+    qtbot.waitUntil(lambda: sel in st.complete, timeout=SLOW)
+    st.method_box.setCurrentIndex(st.method_box.findData("ridge"))
+    ridge = st.selection()
+    assert ridge[2] == "ridge" and "ridge" in st.result_title.text()
+    qtbot.waitUntil(lambda: len(st.cache.get(ridge, {})) > st.index, timeout=SLOW)
+    st.method_box.setCurrentIndex(st.method_box.findData("sparse"))
+    assert st._shown == (sel, st.index)  # no waiting: cached
+
+    # Export: side by side with landmarks, to a file the test reads back.
+    opened = []
+    monkeypatch.setattr("curator_gui.export_dialog.QDesktopServices.openUrl", lambda url: opened.append(url))
+    click(qtbot, st.export_button)
+    dlg = st.export_dialog
+    assert dlg.clip_box.currentData() == "bbaf2n" and dlg.method_box.currentData() == "sparse"
+    assert dlg.out_edit.text().endswith("bbaf2n_onto_lrwp9a_sparse.mp4")
+    dlg.layout_side.click()
+    dlg.landmarks.click()
+    out = tmp_path / "exports" / "side.mp4"
+    dlg.out_edit.clear()
+    qtbot.keyClicks(dlg.out_edit, str(out))
+    click(qtbot, dlg.export_button)
+    assert dlg.job.busy and not dlg.export_button.isEnabled()
+    qtbot.waitUntil(lambda: not dlg.job.busy, timeout=SLOW)
+    assert dlg.result is not None, dlg.job.label.text()
+    info = probe(out)
+    assert info.n_frames == 75 and info.fps == pytest.approx(25.0) and info.has_audio
+    assert info.width == 2 * 360  # source | result
+    assert out.name in dlg.done_label.text() and dlg.open_folder_button.isVisible()
+    click(qtbot, dlg.open_folder_button)
+    assert opened and opened[0].toLocalFile() == str(out.parent)
+    dlg.close()
+
+
+def test_export_cancel_leaves_no_file(window, qtbot, open_step, project_dir, tmp_path):
+    from curator_gui.export_dialog import ExportDialog
+
+    dlg = ExportDialog(window.project, window, clip="bbaf2n", method="ridge")
+    qtbot.addWidget(dlg)
+    out = tmp_path / "cancelled.mp4"
+    dlg.out_edit.setText(str(out))
+    dlg._auto_name = False
+    click(qtbot, dlg.export_button)
+    qtbot.waitUntil(lambda: dlg.job.bar.maximum() > 0, timeout=SLOW)  # running, with progress
+    click(qtbot, dlg.job.cancel_button)
+    qtbot.waitUntil(lambda: not dlg.job.busy, timeout=SLOW)
+    assert dlg.job.label.text() == "Cancelled" and dlg.result is None
+    assert not out.exists()
+    assert dlg.export_button.isEnabled()
