@@ -27,7 +27,7 @@ import scipy.linalg
 import scipy.linalg.lapack
 import scipy.optimize
 import scipy.sparse
-from sklearn.linear_model import Lasso, Ridge, lasso_path
+from sklearn.linear_model import Lasso, Ridge
 from sklearn.model_selection import GroupKFold, KFold
 
 from aamcore.atomic import atomic_save_npz
@@ -312,13 +312,42 @@ class SparseRegressor(_Linear):
         err = np.zeros(len(grid))
         for tr, te in splits:
             mx, my = X[tr].mean(0), Y[tr].mean(0)
-            # lasso_path warm-starts along the grid: all lambdas for the price of a few fits.
-            _, coefs, _ = lasso_path(X[tr] - mx, Y[tr] - my, alphas=grid, tol=1e-4, max_iter=5_000,
-                                      precompute=True)
-            coefs = coefs.reshape(Y.shape[1], X.shape[1], len(grid))    # (b, a, L)
-            pred = np.einsum("ta,bal->ltb", X[te] - mx, coefs) + my
+            W = _lasso_grid(X[tr] - mx, Y[tr] - my, 2.0 * len(tr) * grid)     # (L, a, b)
+            pred = np.einsum("ta,lab->ltb", X[te] - mx, W) + my
             err += ((pred - Y[te][None]) ** 2).sum(axis=(1, 2))
         return float(grid[np.argmin(err)])
+
+
+def _lasso_grid(A, B, lams, n_iter: int = 200) -> np.ndarray:
+    """Approximate Eq. 5 solutions for every column of B and every lambda at once: (L, a, b).
+
+    Used only to choose lambda by cross-validation, where a few hundred
+    accelerated proximal-gradient (FISTA) steps rank the lambdas the same as
+    exact solutions (checked against LARS paths on the demo's pairs).  Written
+    here because scikit-learn solves one column and one lambda per call: on
+    texture parameters (55 inputs, 50 outputs, 20 lambdas, 5 folds) its Python
+    overhead and coordinate-descent sweeps took over a minute; this takes about
+    a second.  The step uses a diagonal majoriser of the Hessian 2 A^T A
+    (Gershgorin row sums), which is tight when the inputs are PCA parameters
+    (nearly uncorrelated), so convergence is fast without tuning.
+    """
+    G, C = A.T @ A, A.T @ B
+    a, b, L = A.shape[1], B.shape[1], len(lams)
+    D = 2.0 * np.abs(G).sum(1)
+    D = np.where(D > 0, D, 1.0)[:, None, None]            # (a, 1, 1)
+    thr = np.asarray(lams, dtype=np.float64)[None, :, None] / D   # (a, L, 1)
+    W = np.zeros((a, L, b))
+    Z = W.copy()
+    t = 1.0
+    for _ in range(n_iter):
+        # One (a x a) @ (a x L*b) product per step: every column and lambda together.
+        grad = 2.0 * ((G @ Z.reshape(a, L * b)).reshape(a, L, b) - C[:, None, :])
+        Wn = Z - grad / D
+        Wn = np.sign(Wn) * np.maximum(np.abs(Wn) - thr, 0.0)
+        tn = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+        Z = Wn + ((t - 1.0) / tn) * (Wn - W)
+        W, t = Wn, tn
+    return W.transpose(1, 0, 2)
 
 
 class MeanRegressor(Regressor):

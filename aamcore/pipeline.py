@@ -737,6 +737,23 @@ def load_mapping(project, method) -> dict:
     return regs
 
 
+def _one_blas_thread(fn):
+    """Run ``fn`` with BLAS limited to one thread: its products are small, and a
+    multi-threaded OpenBLAS spends more time synchronising than computing (measured
+    14x slower on sparse cross-validation on a loaded 2-core machine)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        from .model import single_threaded_blas
+
+        with single_threaded_blas():
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+@_one_blas_thread
 def train(project, methods=None, progress=None, data=None) -> dict:
     """Learn W_u, W_l, W_t for each method from the accepted pairs, and save them.
 
@@ -774,6 +791,7 @@ def _reconstructors(target_aam):
     return shapes, textures
 
 
+@_one_blas_thread
 def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
     """Leave-one-out RMSE of reconstructed shape and texture per method and the mean predictor.
 
