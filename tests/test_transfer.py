@@ -85,26 +85,31 @@ def test_mask_fades_in_smoothly_and_stays_inside_the_face(results, sparse, scene
     assert not (r.mask[~cover] > 0).any()
 
 
-def _mouth_grey(r):
-    """Mean grey level of a box between the inner lips of the synthesised shape."""
-    import cv2
-
+def _mouth_box(r, image):
+    """Pixels (float RGB) of ``image`` in a box between the inner lips of the synthesised shape."""
     p = r.points
     c = (p[62] + p[66]) / 2
     iod = np.linalg.norm(p[36] - p[45])
     x0, x1 = int(c[0] - 0.15 * iod), int(c[0] + 0.15 * iod)
     y0, y1 = int(c[1] - 0.05 * iod), int(c[1] + 0.05 * iod)
-    return cv2.cvtColor(r.image, cv2.COLOR_RGB2GRAY)[y0:y1 + 1, x0:x1 + 1].mean()
+    return image[y0:y1 + 1, x0:x1 + 1].astype(float)
 
 
-def test_mouth_opens_when_the_source_mouth_opens(results, unseen):
+def test_mouth_opens_when_the_source_mouth_opens(results, unseen, scene):
     lip = signals(unseen[1])["lip"]
     o, c = int(np.argmax(lip)), int(np.argmin(lip))
     assert lip[o] > 5 * lip[c]
     res_lip = signals(np.stack([results[o].points, results[c].points]))["lip"]
     assert res_lip[0] > res_lip[1] + 0.08  # outer-eye-corner units: a wide gap
-    # The open mouth is darker inside (mouth cavity) than the closed one (lips).
-    assert _mouth_grey(results[o]) < _mouth_grey(results[c]) - 4
+    # Pixels: between the lips, the open mouth shows teeth and cavity instead of red lips...
+    box_o, box_c = _mouth_box(results[o], results[o].image), _mouth_box(results[c], results[c].image)
+    redness = [(b[..., 0] - b[..., 1]).mean() for b in (box_o, box_c)]
+    assert redness[0] < redness[1] - 10
+    # ...and differs from the closed-mouth scene far more than the closed result does.
+    assert signals(scene[1][None])["lip"][0] < 0.01
+    diff = [np.abs(b - _mouth_box(r, scene[0])).mean()
+            for b, r in ((box_o, results[o]), (box_c, results[c]))]
+    assert diff[0] > 2 * diff[1]
 
 
 # --------------------------------------------------------------------------- shape
