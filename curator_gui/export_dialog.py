@@ -49,7 +49,7 @@ class ExportDialog(QDialog):
         self.project = project
         self.result = None
         self.setWindowTitle("Export video")
-        self.setMinimumWidth(560)
+        self.setMinimumWidth(680)
         lay = QVBoxLayout(self)
         form = QFormLayout()
         form.setLabelAlignment(Qt.AlignmentFlag.AlignRight)
@@ -67,6 +67,7 @@ class ExportDialog(QDialog):
         self.onto_frame = QSpinBox()
         self.onto_frame.setRange(SCENE_CLIP, 100000)
         self.onto_frame.setSpecialValueText("whole clip")
+        self.onto_frame.setValue(SCENE_CLIP)
         self.onto_frame.setToolTip("Hold one frame of the scene, or play the whole clip "
                                    "(held on its last frame if shorter than the source)")
         onto_row.addWidget(self.onto_box, 1)

@@ -124,11 +124,13 @@ def main(argv=None):
     wait(lambda: st.source_image.image() is not None and st.source_image.image().width() > 200, what="source frame")
     save(w, "correspondences")
 
-    # Train: ridge and sparse trained and evaluated, the sparse matrices shown (Fig. 7).
+    # Train: ridge retrained and evaluated (sparse's leave-one-out takes minutes), sparse's matrices (Fig. 7).
     st = show("train")
-    st.checks["theobald"].setChecked(False)
+    for m in ("theobald", "sparse"):
+        st.checks[m].setChecked(False)
     st.train()
     wait(lambda: not st.job.busy, timeout=900, what="training")
+    wait(lambda: st.method_box.count() >= 3, what="saved mappings")
     st.method_box.setCurrentText("sparse")
     save(w, "train")
 

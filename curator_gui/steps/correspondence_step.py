@@ -124,6 +124,7 @@ class CorrespondenceStep(StepWidget):
         self._points: dict = {}  # (subject, clip, index) -> (68, 2) landmarks (for the face crops)
         self._ei_row: dict = {}
         self._loaded = False
+        self._refs = None
 
         lay = QVBoxLayout(self)
         lay.setContentsMargins(12, 10, 12, 10)
@@ -218,15 +219,14 @@ class CorrespondenceStep(StepWidget):
         self.none_label.setAlignment(Qt.AlignmentFlag.AlignCenter)
         self.none_label.setStyleSheet(MUTED + "font-size: 14px;")
         self.none_label.hide()
-        rl.addWidget(self.none_label, 1)
-        rl.addStretch(1)
+        rl.addWidget(self.none_label)
         hint = QLabel("Click a candidate or press Enter to accept it (1-9 / ↑↓ select)  ·  S skip  ·  ←/→ frames  ·  "
                       "Ctrl+Z undo  ·  Ctrl+Shift+Z redo  ·  Delete remove this frame's pair")
         hint.setWordWrap(True)
         hint.setStyleSheet(MUTED + "font-size: 11px;")
         rl.addWidget(hint)
         mid.addWidget(right, 5)
-        lay.addLayout(mid, 3)
+        lay.addLayout(mid, 1)
 
         # -- accepted pairs
         prow = QHBoxLayout()
@@ -254,20 +254,22 @@ class CorrespondenceStep(StepWidget):
                                     "replaces earlier automatic pairs, keeps yours")
         self.auto_button.clicked.connect(self.auto_choose)
         prow.addWidget(self.auto_button)
-        lay.addLayout(prow)
+        rl.addSpacing(6)
+        rl.addLayout(prow)
         self.pair_list = QListWidget()
         self.pair_list.setViewMode(QListView.ViewMode.IconMode)
         self.pair_list.setFlow(QListView.Flow.LeftToRight)
-        self.pair_list.setWrapping(False)
+        self.pair_list.setWrapping(True)
+        self.pair_list.setResizeMode(QListView.ResizeMode.Adjust)
         self.pair_list.setIconSize(QSize(2 * 64 + 4, 64))
         self.pair_list.setGridSize(QSize(2 * 64 + 24, 104))
         self.pair_list.setWordWrap(True)
         self.pair_list.setSpacing(2)
         self.pair_list.setMovement(QListView.Movement.Static)
-        self.pair_list.setFixedHeight(128)
+        self.pair_list.setMinimumHeight(120)
         self.pair_list.setFocusPolicy(Qt.FocusPolicy.NoFocus)
         self.pair_list.itemClicked.connect(self._pair_clicked)
-        lay.addWidget(self.pair_list)
+        rl.addWidget(self.pair_list, 1)
 
         for seq, fn in (
             (QKeySequence.StandardKey.Undo, self.undo),
@@ -311,12 +313,18 @@ class CorrespondenceStep(StepWidget):
         miss = missing_text("compute_ssim", "candidates", "load_pairs", "save_pairs", "auto_accept")
         self.missing.setText(miss)
         self.missing.setVisible(bool(miss))
-        if not self._loaded and pipeline_fn("compute_ssim") is not None:
+        refs = self._references()
+        if pipeline_fn("compute_ssim") is not None and not self.job.busy and (not self._loaded or refs != self._refs):
+            # First visit, or a reference frame changed since (every EI changes with it).
             self._loaded = True
             self.compute()  # fast when cached; the bar shows the work otherwise
         self.setFocus(Qt.FocusReason.OtherFocusReason)
 
     # ================================================================ data
+    def _references(self):
+        pr = self.project
+        return (pr.reference_frame(pr.source), pr.reference_frame(pr.target)) if pr is not None else None
+
     def _load_pairs(self) -> None:
         lp = pipeline_fn("load_pairs")
         if lp is None:
@@ -338,6 +346,7 @@ class CorrespondenceStep(StepWidget):
         if cs is None or ed is None:
             return
         pr = self.project
+        self._refs = self._references()
 
         def work(progress):
             src = ed(pr, pr.source)

@@ -128,7 +128,7 @@ class PreviewStep(StepWidget):
         self.slider = QSlider(Qt.Orientation.Horizontal)
         self.slider.valueChanged.connect(self.show_frame)
         self.frame_label = QLabel("-")
-        self.frame_label.setMinimumWidth(150)
+        self.frame_label.setMinimumWidth(240)
         self.overlay_box = QComboBox()
         self.overlay_box.addItems(["no landmarks", "landmarks"])
         transport.addWidget(self.play_button)
@@ -147,7 +147,6 @@ class PreviewStep(StepWidget):
             p = self.plots.addPlot(row=0, col=c, title=label)
             p.showGrid(x=True, y=True, alpha=0.2)
             p.setLabel("bottom", "frame")
-            p.addLegend(offset=(6, 4), labelTextSize="8pt")
             p.hideButtons()
             src = p.plot(pen=pg.mkPen("#d1d1d6", width=1.5), name="source")
             res = p.plot(pen=pg.mkPen("#ff9f0a", width=1.5), name="result")
@@ -156,6 +155,11 @@ class PreviewStep(StepWidget):
             self.curves[sig] = (src, res)
             self.cursors[sig] = cur
             self.plot_items[sig] = p
+        key = QLabel("Temporal dynamics (similarity-normalised shape, outer-eye-corner units):  "
+                     "<span style='color:#d1d1d6'>━ source</span>   <span style='color:#ff9f0a'>━ result</span>   "
+                     "<span style='color:#0a84ff'>│ frame shown</span>   r: Pearson correlation")
+        key.setStyleSheet(MUTED + "font-size: 11px;")
+        lay.addWidget(key)
         lay.addWidget(self.plots, 2)
 
         self.clip_box.currentIndexChanged.connect(lambda _: self.selection_changed())
