@@ -26,6 +26,7 @@ from PySide6.QtWidgets import (
     QListWidget,
     QListWidgetItem,
     QPushButton,
+    QSizePolicy,
     QSlider,
     QSpinBox,
     QVBoxLayout,
@@ -72,7 +73,7 @@ class CandidateCard(QFrame):
         lay.setSpacing(4)
         self.head = QLabel()
         self.head.setStyleSheet("font-weight: 600;")
-        self.image = ImageView("", QSize(120, 120))
+        self.image = ImageView("", QSize(100, 100))
         self.image.setMaximumHeight(260)
         self.image.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
         row = QHBoxLayout()
@@ -122,6 +123,7 @@ class CorrespondenceStep(StepWidget):
         self.selected = 0
         self.thumbs: dict = {}  # (subject, clip, index) -> QImage
         self._points: dict = {}  # (subject, clip, index) -> (68, 2) landmarks (for the face crops)
+        self._icons: dict = {}  # (source id, target id) -> QIcon of the pair
         self._ei_row: dict = {}
         self._loaded = False
         self._refs = None
@@ -152,6 +154,7 @@ class CorrespondenceStep(StepWidget):
         self.delta_label.setStyleSheet("font-weight: 600;")
         self.counts_label = QLabel()
         self.counts_label.setStyleSheet(MUTED)
+        self.counts_label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         drow.addWidget(self.delta_slider, 2)
         drow.addWidget(self.delta_label)
         drow.addWidget(self.counts_label, 3)
@@ -178,7 +181,7 @@ class CorrespondenceStep(StepWidget):
         self.source_title = QLabel("Source frame")
         self.source_title.setStyleSheet(TITLE)
         ll.addWidget(self.source_title)
-        self.source_image = ImageView("Compute SSIM to start", QSize(300, 240))
+        self.source_image = ImageView("Compute SSIM to start", QSize(240, 240))
         ll.addWidget(self.source_image, 1)
         srow = QHBoxLayout()
         self.source_ei = ei_view(96)
@@ -220,8 +223,8 @@ class CorrespondenceStep(StepWidget):
         self.none_label.setStyleSheet(MUTED + "font-size: 14px;")
         self.none_label.hide()
         rl.addWidget(self.none_label)
-        hint = QLabel("Click a candidate or press Enter to accept it (1-9 / ↑↓ select)  ·  S skip  ·  ←/→ frames  ·  "
-                      "Ctrl+Z undo  ·  Ctrl+Shift+Z redo  ·  Delete remove this frame's pair")
+        hint = QLabel("Click a candidate or press Enter to accept it (1-9, ↑↓ select)  ·  S skip  ·  ←/→ frames  ·  "
+                      "Ctrl+Z / Ctrl+Shift+Z undo / redo  ·  Delete removes this frame's pair")
         hint.setWordWrap(True)
         hint.setStyleSheet(MUTED + "font-size: 11px;")
         rl.addWidget(hint)
@@ -232,8 +235,8 @@ class CorrespondenceStep(StepWidget):
         prow = QHBoxLayout()
         self.pairs_title = QLabel("Accepted pairs")
         self.pairs_title.setStyleSheet(TITLE)
-        prow.addWidget(self.pairs_title)
-        prow.addStretch(1)
+        self.pairs_title.setMinimumWidth(80)
+        prow.addWidget(self.pairs_title, 1)
         self.undo_button = QPushButton("Undo")
         self.redo_button = QPushButton("Redo")
         self.remove_button = QPushButton("Remove pair")
@@ -243,13 +246,14 @@ class CorrespondenceStep(StepWidget):
         prow.addWidget(self.undo_button)
         prow.addWidget(self.redo_button)
         prow.addWidget(self.remove_button)
-        prow.addSpacing(16)
+        prow.addSpacing(10)
         prow.addWidget(QLabel("N"))
         self.n_spin = QSpinBox()
         self.n_spin.setRange(1, 10000)
         self.n_spin.setValue(100)
         prow.addWidget(self.n_spin)
         self.auto_button = QPushButton("Choose N automatically")
+        self.remove_button.setToolTip("Remove the pair selected in the list (or the current frame's: Delete)")
         self.auto_button.setToolTip("pipeline.auto_accept: pairs that cover the range of expressions; "
                                     "replaces earlier automatic pairs, keeps yours")
         self.auto_button.clicked.connect(self.auto_choose)
@@ -290,6 +294,7 @@ class CorrespondenceStep(StepWidget):
         self.project = project
         self.ssim = self.source_data = self.target_data = self.cands = None
         self.thumbs = {}
+        self._icons = {}
         self._points = {}
         self._ei_row = {}
         self.row = self.selected = 0
@@ -441,6 +446,7 @@ class CorrespondenceStep(StepWidget):
             for clip in sorted({c for c, _ in data.frame_ids}):
                 todo.append((subject, clip))
         self._points = points
+        self._icons = {}
         thumbs = self.thumbs
 
         def work(progress):
@@ -755,12 +761,15 @@ class CorrespondenceStep(StepWidget):
         blank = QPixmap(2 * 64 + 4, 64)
         blank.fill(Qt.GlobalColor.black)
         for p in self.pairs:
-            a, b = self._thumb(pr.source, p.source), self._thumb(pr.target, p.target)
-            if a is not None and b is not None:
-                icon = QIcon(QPixmap.fromImage(side_by_side(a.scaledToHeight(64, Qt.TransformationMode.SmoothTransformation),
-                                                            b.scaledToHeight(64, Qt.TransformationMode.SmoothTransformation))))
-            else:
-                icon = QIcon(blank)
+            icon = self._icons.get((p.source, p.target))
+            if icon is None:
+                a, b = self._thumb(pr.source, p.source), self._thumb(pr.target, p.target)
+                if a is not None and b is not None:
+                    sm = Qt.TransformationMode.SmoothTransformation
+                    icon = QIcon(QPixmap.fromImage(side_by_side(a.scaledToHeight(64, sm), b.scaledToHeight(64, sm))))
+                    self._icons[(p.source, p.target)] = icon  # the list is refilled after every change
+                else:
+                    icon = QIcon(blank)
             score = f" {p.ssim:.2f}" if p.ssim is not None else ""
             item = QListWidgetItem(icon, f"{frame_id_text(p.source)} → {frame_id_text(p.target)}\n"
                                          f"{p.how}{' ·' + score if score else ''}")
