@@ -10,6 +10,35 @@ Everything here is vectorised over any leading frame axes: ``points`` of
 shape ``(..., 68, 2)`` give distance vectors ``(..., 6)`` and EIs
 ``(..., size, size)``.  Missing frames (NaN points) stay NaN all the way
 through; callers drop them.
+
+Image size
+----------
+METHOD.md asks for "a small grey image (e.g. 64x64)"; the default is 48 px.
+SSIM's 11-px window makes the per-pair cost grow with the output pixels that
+see a part (64 px: 2431 of 54x54; 48 px: 1361 of 38x38), so 48 px halves the
+SSIM matrix's work.  Checked on the demo (s1's 6 training clips, 450 frames,
+against s23's 2 clips, 150 frames; references from :func:`suggest_reference`),
+comparing the SSIM matrix at each size with the one at 64 px:
+
+====  ===========  ===========  =========  ==========  =============  ===========
+size  Spearman,    Spearman,    top-5      same best   best match's   open mouths:
+      all pairs    per row      overlap    match       64-px SSIM /   target d6
+                   (mean)                              64-px optimum  quantile, median (min)
+====  ===========  ===========  =========  ==========  =============  ===========
+32    0.905        0.914        0.80       0.74        0.9965         0.84 (0.69)
+40    0.951        0.947        0.82       0.79        0.9980         0.83 (0.69)
+48    0.985        0.980        0.89       0.84        0.9988         0.83 (0.69)
+56    0.997        0.995        0.92       0.89        0.9997         0.84 (0.78)
+64    1            1            1          1           1              0.84 (0.78)
+====  ===========  ===========  =========  ==========  =============  ===========
+
+("open mouths": the source frames in s1's top 10% of d̄6; the quantile among
+s23's frames of the d̄6 of each one's best match.)  At 48 px the best matches
+agree with 64 px's expressions as closely: the mean |d̄(target) - d̄(source)|
+of best matches is (0.083, 0.082, 0.043, 0.049, 0.027, 0.040) for d1..d6
+against (0.079, 0.079, 0.039, 0.045, 0.030, 0.047) at 64 px, and the
+correlation of source and matched d̄6 is 0.971 (64 px: 0.957).  32 px ranks
+visibly differently (Spearman 0.905), so 48 is the smallest size kept.
 """
 
 from __future__ import annotations
@@ -166,8 +195,9 @@ def normalised_distances(d, d_ref, *, min_ref: float = 1e-3) -> np.ndarray:
 # Positions are in unit image coordinates (0..1, x right, y down) so that the
 # picture is the same at any size.  At d̄ = 1 (the reference expression) the
 # parts have the proportions of a face in the inter-ocular frame; each d̄_i
-# scales one opening or offset.  Sizes are chosen so that at 64 px every part
-# is several pixels tall, which SSIM's 11-px window can see.
+# scales one opening or offset.  Sizes are chosen so that at 48 px (the
+# default) every part is a few pixels tall (an eye at d̄ = 1 about 7 px, a
+# brow 2.4 px), which SSIM's 11-px window can see.
 _EYE_X = (0.28, 0.72)       # d1 drawn left (the subject's right eye, as in the image)
 _EYE_Y = 0.36
 _EYE_HALF_W = 0.12
@@ -197,7 +227,7 @@ def _ellipse_sdf(x, y, a, b):
     return sd
 
 
-def expression_image(dbar, size: int = 64) -> np.ndarray:
+def expression_image(dbar, size: int = 48) -> np.ndarray:
     """Draw Expression Images from normalised distance vectors.
 
     Bright parts (1) on a black ground (0): two eyes (filled ellipses whose
@@ -214,7 +244,8 @@ def expression_image(dbar, size: int = 64) -> np.ndarray:
         Normalised distance vectors (Eq. 8; 1 = the reference expression).
         Values are clipped to ``[0, 2.5]`` so the parts stay in the picture.
     size : int
-        Side of the square image in pixels (at least 16).
+        Side of the square image in pixels (at least 16).  Default 48: see
+        the module docstring (as discriminating as 64 px, 2x less SSIM work).
 
     Returns
     -------
@@ -262,7 +293,20 @@ def expression_image(dbar, size: int = 64) -> np.ndarray:
 
 
 def suggest_reference(points) -> int:
-    """Suggest a reference frame: the one with the widest inner-lip opening.
+    """Suggest a reference frame: the widest inner-lip opening with open eyes.
+
+    Among the frames whose two eye openings (d1, d2) are both at least the
+    subject's median, the one with the largest inner-lip opening d6 (if no
+    frame qualifies, the widest d6 of all frames).
+
+    Why the eye condition: d̄ divides *every* distance by the reference
+    frame's, so the reference fixes the eyes' scale as much as the mouth's.
+    The widest mouth is often a squint (on GRID s1 that frame's eye opening
+    is ~0.05 inter-ocular units against a median of ~0.08), which would
+    inflate every d̄1, d̄2 of the subject by ~1.5x (many clipped at 2.5) and
+    spoil the matching of eyes between subjects.  Requiring eyes at least as
+    open as usual keeps the reference a neutral-eyed open mouth, as the
+    paper's reference images (§4.1) are.
 
     Parameters
     ----------
@@ -272,7 +316,7 @@ def suggest_reference(points) -> int:
     Returns
     -------
     int
-        Index of the frame with the largest d6.
+        Index of the suggested frame.
 
     Raises
     ------
@@ -282,10 +326,15 @@ def suggest_reference(points) -> int:
     p = _as_points(points)
     if p.ndim != 3:
         raise AamError(f"suggest_reference needs frames of shape (N, 68, 2); got {p.shape}")
-    d6 = distance_vector(p)[:, 5]
-    if not np.isfinite(d6).any():
+    d = distance_vector(p)
+    ok = np.isfinite(d).all(axis=1)
+    if not ok.any():
         raise AamError("no frame with valid landmarks to suggest a reference frame from")
-    return int(np.nanargmax(d6))
+    med = np.median(d[ok, :2], axis=0)
+    eyes = ok & (d[:, 0] >= med[0]) & (d[:, 1] >= med[1])
+    pool = eyes if eyes.any() else ok
+    d6 = np.where(pool, d[:, 5], -np.inf)
+    return int(np.argmax(d6))
 
 
 def _as_points(points) -> np.ndarray:

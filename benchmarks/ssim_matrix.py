@@ -6,7 +6,10 @@ lrwp9a (150 EIs); 67,500 pairs.  Our matrix is timed whole (median of
 ``--repeats`` runs); skimage's ``structural_similarity`` is timed on a random
 subset of pairs (``--sample``) in the same run, interleaved with ours, and
 its per-pair median extrapolated to all pairs.  The subset also gives the
-largest difference between the two.
+largest difference between the two.  EIs are drawn at
+``expression_image``'s default size (48 px).  Also reported: our CPU time
+(all threads) and the 1-minute load average before / after, since the
+machine is shared.
 
 Usage: python benchmarks/ssim_matrix.py [--json] [--sample 400] [--repeats 3]
 """
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -55,11 +59,13 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed)
     pi, pj = rng.integers(n, size=args.sample), rng.integers(m, size=args.sample)
 
-    ours, theirs, S = [], [], None
+    ours, cpu, theirs, S = [], [], [], None
+    load0 = os.getloadavg()[0]
     for _ in range(args.repeats):  # interleave so both see the same machine load
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         S = ssim_matrix(a, b, data_range=1.0)
         ours.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
         t = time.perf_counter()
         ref = np.array([
             structural_similarity(a[i], b[j], gaussian_weights=True, sigma=1.5,
@@ -77,6 +83,10 @@ def main(argv=None):
         "target_frames": m,
         "seconds": sec,
         "seconds_runs": ours,
+        "cpu_seconds": float(np.median(cpu)),
+        "cpu_note": "process CPU time of our matrix (all threads), median; ~ wall time on one idle core",
+        "load_average_1min": [load0, os.getloadavg()[0]],
+        "image_size": int(a.shape[1]),
         "skimage_seconds": sk_sec,
         "skimage_extrapolated": True,
         "skimage_note": f"skimage timed on {args.sample} random pairs per run, per-pair median x {n * m} pairs",

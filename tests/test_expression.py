@@ -78,14 +78,42 @@ def test_normalised_distances_and_reference_guard():
     pts = load("s1", "pripzn")
     d = distance_vector(pts)
     r = suggest_reference(pts)
-    assert d[r, 5] == d[:, 5].max()
+    med = np.median(d[:, :2], axis=0)
+    eyes_open = (d[:, 0] >= med[0]) & (d[:, 1] >= med[1])
+    assert d[r, 5] == d[eyes_open, 5].max()
     dbar = normalised_distances(d, d[r])
     np.testing.assert_allclose(dbar[r], np.ones(6))
-    assert dbar[:, 5].max() == pytest.approx(1.0)
     closed = d[r].copy()
     closed[5] = 0.0
     with pytest.raises(AamError, match="d6"):
         normalised_distances(d, closed)
+
+
+@pytest.mark.parametrize("speaker, clips", [
+    ("s1", ["pripzn", "swwv9a", "lgbs8p", "bbaz5s", "swwj1a", "swiu6p"]),
+    ("s23", ["priazn", "lrwp9a"]),
+])
+def test_suggested_reference_has_open_eyes_and_a_wide_mouth(speaker, clips):
+    pts = np.concatenate([load(speaker, c) for c in clips])
+    d = distance_vector(pts)
+    r = suggest_reference(pts)
+    med = np.median(d[:, :2], axis=0)
+    assert d[r, 0] >= med[0] and d[r, 1] >= med[1]
+    assert (d[:, 5] <= d[r, 5]).mean() >= 0.95          # mouth opening in the top 5%
+    if speaker == "s1":
+        # The widest mouth overall squints: taking it would inflate every eye d̄.
+        widest = int(np.argmax(d[:, 5]))
+        assert d[widest, 0] < 0.75 * med[0] and r != widest
+        dbar = normalised_distances(d, d[r])
+        assert 0.7 < np.median(dbar[:, :2]) < 1.2
+
+
+def test_suggest_reference_falls_back_to_all_frames():
+    pts = load("s1", "pripzn")[:5].copy()
+    pts[1:] = np.nan                                     # one valid frame: it is the median
+    assert suggest_reference(pts) == 0
+    with pytest.raises(AamError, match="no frame"):
+        suggest_reference(np.full((3, 68, 2), np.nan))
 
 
 def test_expression_images_range_difference_and_determinism():
@@ -94,7 +122,8 @@ def test_expression_images_range_difference_and_determinism():
     r = suggest_reference(pts)
     dbar = normalised_distances(d, d[r])
     ei = expression_image(dbar)
-    assert ei.shape == (75, 64, 64) and ei.dtype == np.float64
+    assert ei.shape == (75, 48, 48) and ei.dtype == np.float64
+    ei = expression_image(dbar, size=64)
     assert ei.min() >= 0.0 and ei.max() <= 1.0
     # Anti-aliased: some pixels partly covered.
     assert ((ei > 0.05) & (ei < 0.95)).any()
@@ -105,9 +134,9 @@ def test_expression_images_range_difference_and_determinism():
     assert (diff[40:] > 0.5).sum() > 40
     assert diff[40:].sum() > diff[:40].sum()
     # Identical d̄ -> identical image; batch and single agree.
-    np.testing.assert_array_equal(expression_image(dbar[open_i]), ei[open_i])
+    np.testing.assert_array_equal(expression_image(dbar[open_i], size=64), ei[open_i])
     # Wider mouth opening -> more bright pixels in the mouth area.
     assert ei[open_i, 40:].sum() > ei[closed_i, 40:].sum()
     # A NaN d̄ gives a NaN image, others are untouched.
-    two = expression_image(np.stack([dbar[0], np.full(6, np.nan)]))
+    two = expression_image(np.stack([dbar[0], np.full(6, np.nan)]), size=64)
     assert np.isnan(two[1]).all() and np.array_equal(two[0], ei[0])
