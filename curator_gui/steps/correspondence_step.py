@@ -235,8 +235,11 @@ class CorrespondenceStep(StepWidget):
         prow = QHBoxLayout()
         self.pairs_title = QLabel("Accepted pairs")
         self.pairs_title.setStyleSheet(TITLE)
-        self.pairs_title.setMinimumWidth(80)
-        prow.addWidget(self.pairs_title, 1)
+        self.pairs_count = QLabel()
+        self.pairs_count.setStyleSheet(MUTED)
+        self.pairs_count.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        prow.addWidget(self.pairs_title)
+        prow.addWidget(self.pairs_count, 1)
         self.undo_button = QPushButton("Undo")
         self.redo_button = QPushButton("Redo")
         self.remove_button = QPushButton("Remove pair")
@@ -753,11 +756,14 @@ class CorrespondenceStep(StepWidget):
     def _fill_pairs(self) -> None:
         self.pair_list.clear()
         if self.pairs is None or self.project is None:
-            self.pairs_title.setText("Accepted pairs")
+            self.pairs_title.setText("Pairs")
+            self.pairs_count.clear()
             return
         pr = self.project
         n_auto = sum(p.how == "auto" for p in self.pairs)
-        self.pairs_title.setText(f"Accepted pairs  ({len(self.pairs)}: {len(self.pairs) - n_auto} by you, {n_auto} automatic)")
+        self.pairs_title.setText(f"Pairs: {len(self.pairs)}")
+        self.pairs_title.setToolTip(f"{len(self.pairs)} accepted pairs: {len(self.pairs) - n_auto} by you, {n_auto} automatic")
+        self.pairs_count.setText(f"{len(self.pairs) - n_auto} yours, {n_auto} automatic")
         blank = QPixmap(2 * 64 + 4, 64)
         blank.fill(Qt.GlobalColor.black)
         for p in self.pairs:

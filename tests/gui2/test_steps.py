@@ -138,7 +138,7 @@ def test_correspondences_delta_accept_undo_and_auto(window, qtbot, open_step, pr
     on_disk = pipeline.load_pairs(Project.open(project_dir))
     auto = [p for p in on_disk if p.how == "auto"]
     assert 1 <= len(auto) <= 15 and on_disk.get(src).target == top
-    assert st.pair_list.count() == len(on_disk) and "automatic" in st.pairs_title.text()
+    assert st.pair_list.count() == len(on_disk) and "automatic" in st.pairs_count.text()
     click(qtbot, st.undo_button)
     after = pipeline.load_pairs(Project.open(project_dir))
     assert len(after) == 1 and after.get(src).target == top
@@ -285,3 +285,60 @@ def test_export_cancel_leaves_no_file(window, qtbot, open_step, project_dir, tmp
     assert dlg.job.label.text() == "Cancelled" and dlg.result is None
     assert not out.exists()
     assert dlg.export_button.isEnabled()
+
+
+# ------------------------------------------------------------------ build and track (fast stand-ins)
+def test_build_and_track_button_runs_both_subjects_off_thread(window, qtbot, open_step, monkeypatch):
+    """The button's wiring: build then track each subject, one progress bar, cancel between calls.
+
+    The real calls take minutes; stand-ins with the documented signatures record
+    what the step asks for (the library's own tests cover building and tracking).
+    """
+    import threading
+
+    from aamcore.errors import Cancelled
+
+    calls, threads, gate = [], set(), threading.Event()
+
+    def build(project, subject, progress=None):
+        threads.add(threading.get_ident())
+        calls.append(("build", subject))
+        for k in range(3):
+            progress(k + 1, 3)
+
+    def track(project, subject, clips=None, algorithm=None, progress=None):
+        calls.append(("track", subject))
+        for k in range(3):
+            progress(k + 1, 3)
+        if subject == "s23":
+            gate.wait(10)
+
+    monkeypatch.setattr(pipeline, "build_subject", build)
+    monkeypatch.setattr(pipeline, "track_subject", track)
+    st = open_step(window, "reference")
+    assert st.prepare_button.text() == "Rebuild and retrack"  # the template has models and tracks
+    click(qtbot, st.prepare_button)
+    qtbot.waitUntil(lambda: ("track", "s23") in calls, timeout=10_000)
+    assert st.job.busy and st.job.bar.isVisible() and not st.prepare_button.isEnabled()
+    gate.set()
+    qtbot.waitUntil(lambda: not st.job.busy, timeout=10_000)
+    assert calls == [("build", "s1"), ("track", "s1"), ("build", "s23"), ("track", "s23")]
+    assert threading.get_ident() not in threads  # never on the UI thread
+    assert st.prepare_button.isEnabled() and "Models built" in window.statusBar().currentMessage()
+
+    # Cancel: the next progress call raises Cancelled; no dialog, the button comes back.
+    def slow_build(project, subject, progress=None):
+        for k in range(10_000):
+            progress(k, 10_000)
+            threading.Event().wait(0.01)
+        raise AssertionError("not cancelled")
+
+    monkeypatch.setattr(pipeline, "build_subject", slow_build)
+    click(qtbot, st.prepare_button)
+    qtbot.waitUntil(lambda: st.job.bar.maximum() > 0, timeout=10_000)
+    click(qtbot, st.job.cancel_button)
+    qtbot.waitUntil(lambda: not st.job.busy, timeout=10_000)
+    from curator_gui import errors
+
+    assert st.job.label.text() == "Cancelled" and errors.ERRORS_SHOWN == []
+    assert isinstance(st.job.last_error, Cancelled) and st.prepare_button.isEnabled()
