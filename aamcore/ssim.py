@@ -41,7 +41,7 @@ are filtered once per image with banded matrices, pixel-major.  Then:
 
 Measurements
 ------------
-2-core shared machine (load average 5-12 from other jobs; medians of 3
+2-core shared machine (load average 3-12 from other jobs; medians of 3
 interleaved runs; CPU = process time).  "old" = the previous version
 (products of every pair, then two dense banded-matrix products over whole
 images, SSIM map on all pixels; its speedup was 6.7x at load ~9).
@@ -60,8 +60,10 @@ max |this - skimage|         4.4e-14          3.2e-14          3.7e-15
 ===========================  ===============  ===============  ===============
 
 (x = speedup against skimage's loop over the same pairs, timed in the same
-run.)  Whole demo (450 x 150 pairs, 48 px, ``benchmarks/ssim_matrix.py``,
-load ~4.9): 1.07 s wall, 1.02 s CPU, 56x skimage (59.7 s).
+run.)  Whole demo (450 x 150 pairs, 48 px, ``benchmarks/ssim_matrix.py``):
+1.03 s wall (runs 1.03 / 1.04 / 0.96), 0.98 s CPU, 61x skimage (62.9 s) at
+load ~3.5; 1.07 s, 56x at load ~4.9.  At 64 px the
+whole demo takes ~2 s CPU (~32x skimage).
 
 Levers tried, each measured against the others in one run:
 
@@ -79,15 +81,17 @@ Levers tried, each measured against the others in one run:
   (restricted to U's box, exact zeros used) was 3x faster than the old dense
   products for the filtering alone, but not SIMD for float64, and the
   products and the SSIM map then dominate: 1.1-1.3x old at 64 px, 1.9x at
-  48 px; dropped.  In the final loop (48 px, whole demo, CPU): the K~46
-  products 0.9 s, the K=2 and K=4 products 0.37 s, the three ufuncs 0.27 s,
-  building the windows 0.16 s.  Gathering the windows from image-major arrays
-  (column fancy-indexing) had made the whole call 7.7 s CPU; the pixel-major
-  layout brought it to 2.0 s (same run conditions).
+  48 px; dropped.  Where the time goes (whole demo, CPU, one thread): at
+  48 px 1.05 s = K~46 products 0.53 + K=2 and K=4 products 0.20 + three
+  ufuncs 0.15 + building the windows 0.08 + per-image moments etc. 0.09; at
+  64 px 2.03 s (0.91 / 0.37 / 0.27 / 0.15).  Gathering the windows from
+  image-major arrays (column fancy-indexing) had made the 64 px call 7.7 s
+  CPU; the pixel-major layout brought it to 2.0 s.
 * Two threads (4): no measurable gain on this machine while other jobs keep
-  both cores busy (whole demo: 2.41 s with 1 thread vs 2.62 s with 2, same
-  run, load 4.4; table above: within 10%), so the default is one thread;
-  ``threads=2`` is there for an idle machine.
+  both cores busy (whole demo, same run, load ~4: 48 px 1.48 s with one
+  thread vs 1.56 s with two; 64 px 2.41 s vs 2.62 s; table above: within
+  10%), so the default is one thread; ``threads=2`` is there for an idle
+  machine.
 * Image size (1): chosen in :mod:`aamcore.expression` (default 48 px), see
   its docstring for the check that 48 px discriminates like 64 px.
 * Mirror symmetry (5): the layout is left-right symmetric, but a pair's SSIM
