@@ -264,7 +264,15 @@ class PreviewStep(StepWidget):
             self.cache.move_to_end(sel)
             if sel in self.complete and self.job.busy:
                 self.job.cancel()
-        self._load_dynamics(sel)
+        pr = self.project
+        scene = sel[1].split(":")[0]
+        if pr.track_path(pr.source, clip).exists() and pr.track_path(pr.target, scene).exists():
+            self._load_dynamics(sel)
+        else:
+            # The transfer tracks the clip first; the dynamics wait for that track rather
+            # than fit the same clip a second time in parallel.
+            self._clear_dynamics()
+            self._dynamics_after = sel
         self.show_frame(self.index)
 
     def _produce(self, sel) -> None:
@@ -295,7 +303,12 @@ class PreviewStep(StepWidget):
         w.signals.progress.connect(_guard(lambda d, t, s=sel: self._progressed(s)))
         w.signals.finished.connect(_guard(lambda s=sel: self._production_over(s)))
 
+    _dynamics_after = None
+
     def _progressed(self, sel) -> None:
+        if self._dynamics_after == sel and sel == self.selection():
+            self._dynamics_after = None
+            self._load_dynamics(sel)
         if sel == self.selection() and self.index in self.cache.get(sel, {}):
             if self.result_view.image() is None or self._shown != (sel, self.index):
                 self.show_frame(self.index)
@@ -315,12 +328,15 @@ class PreviewStep(StepWidget):
             self._produce(cur)
 
     # ---------------------------------------------------------------- dynamics
-    def _load_dynamics(self, sel) -> None:
-        fn = pipeline_fn("dynamics")
+    def _clear_dynamics(self) -> None:
         for s, _ in SIGNALS:
             for curve in self.curves[s]:
                 curve.setData([], [])
             self.plot_items[s].setTitle(dict(SIGNALS)[s])
+
+    def _load_dynamics(self, sel) -> None:
+        fn = pipeline_fn("dynamics")
+        self._clear_dynamics()
         if fn is None:
             return
         clip, onto, method = sel
