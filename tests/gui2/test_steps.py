@@ -38,7 +38,7 @@ def test_reference_step_preselects_the_suggestion_and_saves_a_choice(window, qtb
     names = [src.table.item(r, 0).text() for r in range(6)]
     assert names[5] == "inner mouth opening" and names[0] == "right eye opening"
     assert all(float(src.table.item(r, 1).text()) > 0 for r in range(6))
-    assert src.ei.image() is not None and src.ei.image().width() == 64
+    assert src.ei.image() is not None and src.ei.image().width() == src.data.images.shape[-1]
 
     # Choose another source frame with the keyboard on the frame slider, and use it.
     sug = src.shown
