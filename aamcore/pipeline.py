@@ -318,8 +318,8 @@ class ExpressionData:
         The reference frame used (the chosen one, else the suggestion).
     dbar : (N, 6) ndarray
         Distances normalised by the reference frame's (Eq. 8).
-    images : (N, 64, 64) ndarray
-        Expression Images in [0, 1].
+    images : (N, s, s) ndarray
+        Expression Images in [0, 1] (the library's default size unless asked).
     """
 
     frame_ids: list
@@ -357,14 +357,16 @@ def training_landmarks(project, subject):
 
 
 def suggest_reference(project, subject):
-    """The suggested reference frame ``(clip, index)``: the widest inner-lip opening."""
+    """The suggested reference frame ``(clip, index)``: the widest inner-lip opening
+    among frames with the eyes open at least as wide as usual (see
+    :func:`aamcore.expression.suggest_reference`)."""
     from .expression import suggest_reference as widest
 
     ids, pts = training_landmarks(project, subject)
     return ids[widest(pts)]
 
 
-def expression_data(project, subject, size: int = 64) -> ExpressionData:
+def expression_data(project, subject, size: int | None = None) -> ExpressionData:
     """Distance vectors, normalised distances and Expression Images of a subject's training frames."""
     from .expression import distance_vector, expression_image, normalised_distances
 
@@ -374,7 +376,8 @@ def expression_data(project, subject, size: int = 64) -> ExpressionData:
     if ref is None or ref not in ids:
         ref = suggest_reference(project, subject)
     dbar = normalised_distances(d, d[ids.index(ref)])
-    return ExpressionData(ids, pts, d, ref, dbar, expression_image(dbar, size=size))
+    images = expression_image(dbar) if size is None else expression_image(dbar, size=size)
+    return ExpressionData(ids, pts, d, ref, dbar, images)
 
 
 @dataclass
