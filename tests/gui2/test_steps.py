@@ -147,15 +147,44 @@ def test_correspondences_delta_accept_undo_and_auto(window, qtbot, open_step, pr
     assert window.current_step() is st and errors.ERRORS_SHOWN == []
 
 
-def test_ssim_runs_off_thread_with_progress_and_cancel(window, qtbot, open_step, project_dir):
+def test_ssim_is_computed_off_the_ui_thread_and_cached(window, qtbot, open_step, project_dir, monkeypatch):
+    import threading
+
     (project_dir / "correspondence" / "ssim.npz").unlink()  # no cache: the real computation
+    real, where, reports = pipeline.compute_ssim, [], []
+
+    def recorded(project, progress=None, **kw):
+        where.append(threading.get_ident())
+        return real(project, lambda d, t: (reports.append((d, t)), progress(d, t)), **kw)
+
+    monkeypatch.setattr(pipeline, "compute_ssim", recorded)
     assert window.open_project(project_dir)
     st = open_step(window, "correspondences")
     assert st.job.busy and st.job.bar.isVisible() and st.job.cancel_button.isVisible()
+    qtbot.waitUntil(lambda: st.cands is not None, timeout=SLOW)
+    assert where and threading.get_ident() not in where and reports
+    assert (project_dir / "correspondence" / "ssim.npz").is_file() and not st.job.bar.isVisible()
+    assert st.ssim.matrix.shape == (len(st.ssim.source_ids), len(st.ssim.target_ids))
+
+
+def test_ssim_cancel(window, qtbot, open_step, project_dir, monkeypatch):
+    """Cancel stops the computation at its next progress report; no dialog, nothing shown as done."""
+    import threading
+
+    def endless(project, progress=None, **kw):
+        for k in range(100_000):
+            progress(k, 100_000)
+            threading.Event().wait(0.01)
+        raise AssertionError("not cancelled")
+
+    monkeypatch.setattr(pipeline, "compute_ssim", endless)
+    assert window.open_project(project_dir)
+    st = open_step(window, "correspondences")
     qtbot.waitUntil(lambda: st.job.bar.maximum() > 0, timeout=SLOW)  # the first progress report
     click(qtbot, st.job.cancel_button)
     qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
     assert st.job.label.text() == "Cancelled" and st.ssim is None
+    assert st.compute_button.isEnabled()
     from curator_gui import errors
 
     assert errors.ERRORS_SHOWN == []  # a cancel is not an error
