@@ -62,6 +62,7 @@ class PreviewStep(StepWidget):
         self.bg = Background(self)
         self.cache: OrderedDict = OrderedDict()  # (clip, onto, method) -> {index: (src QImage, result QImage, src_pts, res_pts)}
         self.complete: set = set()
+        self._stamps: dict = {}  # selection -> mtime of its mapping file when produced
         self.index = 0
         self.n_frames = 0
         self.fps = 25.0
@@ -205,12 +206,25 @@ class PreviewStep(StepWidget):
         self.missing.setText(miss)
         self.missing.setVisible(bool(miss))
         self.export_button.setEnabled(pipeline_fn("transfer_clip") is not None)
+        self._drop_stale()
         if self._producing is None and self.selection() not in self.cache:
             self.selection_changed()
         self.setFocus(Qt.FocusReason.OtherFocusReason)
 
     def deactivated(self) -> None:
         self.stop()
+
+    def _mapping_stamp(self, method):
+        path = self.project.mapping_path(method)
+        return path.stat().st_mtime_ns if path.exists() else None
+
+    def _drop_stale(self) -> None:
+        """Forget transfers made with a mapping that was retrained since (Train step)."""
+        for sel in list(self.cache):
+            if self._stamps.get(sel) != self._mapping_stamp(sel[2]):
+                self.cache.pop(sel, None)
+                self.complete.discard(sel)
+                self._stamps.pop(sel, None)
 
     def refresh_methods(self) -> None:
         if self.project is None:
@@ -282,6 +296,7 @@ class PreviewStep(StepWidget):
             return
         frames: dict = {}
         self.cache[sel] = frames
+        self._stamps[sel] = self._mapping_stamp(sel[2])
         while len(self.cache) > CACHE_CLIPS:
             old, _ = self.cache.popitem(last=False)
             self.complete.discard(old)
