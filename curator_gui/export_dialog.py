@@ -28,7 +28,7 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
-from .steps.step_tools import MUTED, JobBar, pipeline_fn
+from .steps.step_tools import MUTED, JobBar, pipeline_fn, trained_methods
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
 SCENE_CLIP = -1
@@ -76,7 +76,7 @@ class ExportDialog(QDialog):
         form.addRow("Onto (target scene)", onto_row)
 
         self.method_box = QComboBox()
-        trained = [m for m in METHODS if project.mapping_path(m).exists()]
+        trained = trained_methods(project)
         for m in trained or METHODS:
             self.method_box.addItem(m, m)
         form.addRow("Method", self.method_box)

@@ -37,6 +37,7 @@ from .step_tools import (
     missing_text,
     pipeline_fn,
     to_qimage,
+    trained_methods,
     with_points,
 )
 
@@ -229,7 +230,7 @@ class PreviewStep(StepWidget):
     def refresh_methods(self) -> None:
         if self.project is None:
             return
-        have = [m for m in METHODS if self.project.mapping_path(m).exists()]
+        have = trained_methods(self.project)
         current = self.method_box.currentData()
         if [self.method_box.itemData(i) for i in range(self.method_box.count())] == have:
             return

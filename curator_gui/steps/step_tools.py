@@ -70,6 +70,17 @@ def missing_text(*names: str) -> str:
     return "Not available in this aamcore yet: " + ", ".join(f"pipeline.{n}" for n in gone)
 
 
+def trained_methods(project) -> list:
+    """Methods a transfer can use now: the trained mappings, then ``mean`` (the baseline,
+    fitted on the pairs when used) once there are pairs to fit it on."""
+    order = ("theobald", "ridge", "sparse", "gp")
+    have = [m for m in order if project.mapping_path(m).exists()]
+    usable = pipeline_fn("TRANSFER_METHODS") or ()
+    if have and "mean" in usable and project.pairs_path().exists():
+        have.append("mean")
+    return have
+
+
 def frame_id_text(fid) -> str:
     """``(clip, index)`` -> ``clip:index`` (0-based, as the CLI)."""
     if fid is None:

@@ -243,6 +243,8 @@ def test_preview_scrub_play_switch_method_and_export(window, qtbot, open_step, p
     st = open_step(window, "export")
     assert st.clip_box.currentData() == "bbaf2n"  # unseen clips first
     assert st.method_box.currentData() == "sparse"
+    # The trained methods, and the mean predictor to compare against.
+    assert [st.method_box.itemData(i) for i in range(st.method_box.count())] == ["theobald", "ridge", "sparse", "mean"]
     sel = st.selection()
     qtbot.waitUntil(lambda: len(st.cache.get(sel, {})) >= 5, timeout=SLOW)
     assert st.source_view.image() is not None and st.result_view.image() is not None
