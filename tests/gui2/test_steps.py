@@ -81,15 +81,16 @@ def test_correspondences_delta_accept_undo_and_auto(window, qtbot, open_step, pr
     assert st.delta_label.text() == f"δ = {st.cands.delta:.3f}"
     qtbot.waitUntil(lambda: not st.bg.pending("thumbs"), timeout=SLOW)
 
-    # Delta: a higher threshold leaves fewer candidates; the counts follow live.
+    # Delta: a lower threshold lets more target frames in, a higher one fewer; the counts follow live.
     d0, total0, label0 = st.cands.delta, int(st.cands.counts.sum()), st.counts_label.text()
     st.delta_slider.setFocus()
     for _ in range(3):
-        qtbot.keyClick(st.delta_slider, Qt.Key.Key_PageUp)
-    assert st.cands.delta == pytest.approx(d0 + 0.06, abs=0.0015)
-    assert int(st.cands.counts.sum()) < total0 and st.counts_label.text() != label0
-    for _ in range(3):
         qtbot.keyClick(st.delta_slider, Qt.Key.Key_PageDown)
+    assert st.cands.delta == pytest.approx(d0 - 0.06, abs=0.0015)
+    assert int(st.cands.counts.sum()) > total0 and st.counts_label.text() != label0
+    qtbot.keyClick(st.delta_slider, Qt.Key.Key_End)  # delta = 1: only identical EIs
+    assert st.cands.delta == 1.0 and int(st.cands.counts.sum()) < total0
+    st.delta_slider.setValue(round(d0 * 1000))  # back to the data's delta (a drag)
     assert st.cands.delta == pytest.approx(d0, abs=0.0015)
 
     # The current frame: its candidates, best first, with their scores and thumbnails.
