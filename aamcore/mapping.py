@@ -635,11 +635,12 @@ class ConvolutionGP(Regressor):
 
     method = "gp"
 
-    def __init__(self, n_latent: int = 1, restarts: int = 2, max_iter: int = 150, init=None,
-                 seed: int = 0, max_joint: int = 3000):
+    def __init__(self, n_latent: int = 1, restarts: int = 0, max_iter: int = 40, init=None,
+                 seed: int = 0, max_joint: int = 600, split=None):
         super().__init__()
         self.n_latent, self.restarts, self.max_iter = n_latent, restarts, max_iter
         self.init, self.seed, self.max_joint = init, seed, max_joint
+        self.split = split
         self.blocks = []        # list of (output indices, theta, alpha (M*b_k,))
 
     def fit(self, X, Y, groups=None):
@@ -656,15 +657,23 @@ class ConvolutionGP(Regressor):
         self.Xn = (X - self.x_mean) / self.x_scale
         Yn = self._Yn = (Y - self.y_mean) / self.y_scale
         R = _sqdist(self.Xn, self.Xn)
-        n_blocks = int(np.ceil(M * self.n_out / self.max_joint))
+        if self.split is not None:
+            split = [np.asarray(i, dtype=int) for i in self.split]
+        else:
+            split = np.array_split(np.arange(self.n_out), int(np.ceil(M * self.n_out / self.max_joint)))
+        inits = [None] * len(split)
+        if self.init is not None:
+            given = self.init if isinstance(self.init, (list, tuple)) else [self.init]
+            if len(given) != len(split):
+                raise ModelError(f"gp init has hyperparameters for {len(given)} output blocks, "
+                                 f"this gp has {len(split)}")
+            inits = [np.asarray(g, dtype=np.float64).ravel() for g in given]
+            for g, idx in zip(inits, split):
+                if len(g) != self._kernel(len(idx)).n_params():
+                    raise ModelError(f"gp init has {len(g)} hyperparameters, this gp needs "
+                                     f"{self._kernel(len(idx)).n_params()}")
         self.blocks = []
-        init = None
-        if self.init is not None and n_blocks == 1:
-            init = np.asarray(self.init, dtype=np.float64).ravel()
-            if len(init) != self._kernel(self.n_out).n_params():
-                raise ModelError(f"gp init has {len(init)} hyperparameters, this gp needs "
-                                 f"{self._kernel(self.n_out).n_params()}")
-        for idx in np.array_split(np.arange(self.n_out), n_blocks):
+        for idx, init in zip(split, inits):
             theta, _ = self._optimise(R, Yn[:, idx], init)
             self.blocks.append((idx, theta, self._alpha(theta, R, Yn[:, idx])))
         self.theta_ = self.blocks[0][1] if len(self.blocks) == 1 else None
@@ -1012,8 +1021,9 @@ def leave_one_out(method: str, X, Y, source_ids, target_ids, reconstruct=None, *
     groups = tc * (ti.max() + 1) + ti
     if method == "gp" and gp_hyper == "fixed":
         full = make_regressor("gp", **options).fit(X, Y)
-        if full.theta_ is not None:
-            options = dict(options, init=full.theta_, max_iter=0)
+        # Every held-out fit keeps the full fit's output blocks and hyperparameters.
+        options = dict(options, init=[th for _, th, _ in full.blocks],
+                       split=[idx for idx, _, _ in full.blocks], max_iter=0)
     pred = np.zeros_like(Y)
     n_train = np.zeros(M, dtype=int)
     for i in range(M):

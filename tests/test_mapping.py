@@ -42,7 +42,8 @@ def _split(d):
 @pytest.fixture(scope="module")
 def gp_split(data):
     tr, te = _split(data)
-    gp = make_regressor("gp").fit(data.X[tr], data.Y[tr])
+    # The thorough setting (restarts, long optimisation): what this comparison is about.
+    gp = make_regressor("gp", restarts=2, max_iter=150).fit(data.X[tr], data.Y[tr])
     ind = make_regressor("independent_gp", restarts=0).fit(data.X[tr], data.Y[tr])
     return tr, te, gp, ind
 
