@@ -196,8 +196,22 @@ def main(argv=None) -> int:
         sys.stderr.write(f"aamcore {args.command}: interrupted\n")
         return 130
     if args.json:
-        print(json.dumps(result if result is not None else {}, default=_json_default))
+        # Strict JSON: NaN (e.g. the correlation of a constant signal) becomes null.
+        print(json.dumps(_finite(result if result is not None else {}), default=_json_default, allow_nan=False))
     return 0
+
+
+def _finite(o):
+    """``o`` with every non-finite float replaced by None (JSON has no NaN)."""
+    import math
+
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    return o
 
 
 def _json_default(o):

@@ -817,8 +817,17 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
             else:
                 from .mapping import resolve_method
 
-                pred[part] = leave_one_out(resolve_method(method, part), data.X(part), data.Y(part),
-                                           data.source_ids, data.target_ids).predictions
+                m = resolve_method(method, part)
+                options = {}
+                if m in ("ridge", "sparse"):
+                    # Lambda is chosen once, by cross-validation over all pairs grouped by
+                    # target frame, then held fixed while each pair is left out (as gp's
+                    # hyperparameters are): a nested search per held-out pair would cost
+                    # 100 cross-validations for a lambda that barely moves.
+                    groups = np.array([hash(t) for t in data.target_ids])
+                    options["lam"] = make_regressor(m).fit(data.X(part), data.Y(part), groups=groups).lambda_
+                pred[part] = leave_one_out(m, data.X(part), data.Y(part),
+                                           data.source_ids, data.target_ids, **options).predictions
         ds = shapes(pred["upper"], pred["lower"]) - shapes(data.Y("upper"), data.Y("lower"))
         dt = textures(pred["texture"]) - textures(data.Y("texture"))
         out[method] = {
