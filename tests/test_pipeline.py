@@ -1,0 +1,140 @@
+"""The whole job on a copy of the demo project, through the CLI, with the measures CLI.md promises.
+
+One session-scoped run (``aamcore run`` then ``aamcore evaluate --json``) feeds every
+test here; the thresholds are the issue's targets on the demo data.
+"""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from aamcore.project import Project
+from aamcore.video import VideoReader, probe
+
+
+def aamcore(*args, check=True):
+    r = subprocess.run([sys.executable, "-m", "aamcore", *map(str, args)], capture_output=True, text=True)
+    if check and r.returncode != 0:
+        raise AssertionError(f"aamcore {' '.join(map(str, args))} failed:\n{r.stderr}")
+    return r
+
+
+@pytest.fixture(scope="session")
+def ran(demo_project, tmp_path_factory):
+    root = tmp_path_factory.mktemp("run") / "demo"
+    shutil.copytree(demo_project, root)
+    r = aamcore("run", root, "--json")
+    ev = aamcore("evaluate", root, "--json", "--plots", root / "plots")
+    return root, json.loads(r.stdout), json.loads(ev.stdout)
+
+
+def test_run_exports_every_unseen_clip(ran):
+    root, run, _ = ran
+    assert sorted(run["videos"]) == sorted(str(root / "exports" / f"{c}_sparse.mp4") for c in ("bbaf2n", "lrbr4n"))
+    info = probe(root / "exports" / "bbaf2n_sparse.mp4")
+    assert (info.n_frames, info.fps, info.has_audio) == (75, 25.0, True)
+    assert run["pairs"] == 100
+
+
+def test_fitting_accuracy_meets_the_targets(ran):
+    _, _, ev = ran
+    for subject in ("s1", "s23"):
+        fit = ev["subjects"][subject]["fit"]
+        assert fit["frames"] > 0 and fit["algorithm"] == "sic"
+        assert fit["nme_mean"] <= 0.012, fit
+        assert fit["nme_p95"] <= 0.02, fit
+        assert fit["nme_max"] <= 0.05, fit
+    # every s1 frame with a reference that is not an annotation: 600 - 90
+    assert ev["subjects"]["s1"]["fit"]["frames"] == 510
+    assert ev["subjects"]["s1"]["modes"]["full"] >= 5
+
+
+def test_mappings_beat_the_mean_predictor(ran):
+    _, _, ev = ran
+    m = ev["mapping"]
+    assert set(m) == {"theobald", "ridge", "sparse", "gp", "mean"}
+    for method in ("ridge", "sparse", "gp"):
+        assert m[method]["shape_rmse"] < m["mean"]["shape_rmse"], m
+        assert m[method]["texture_rmse"] < m["mean"]["texture_rmse"], m
+    assert m["sparse"]["shape_rmse"] < m["theobald"]["shape_rmse"]
+    assert m["sparse"]["texture_rmse"] < m["theobald"]["texture_rmse"]
+
+
+def test_dynamics_carry_the_speech(ran):
+    _, _, ev = ran
+    d = ev["dynamics"]
+    assert d["clip"] == "bbaf2n" and d["method"] == "sparse"
+    assert d["lip_r"] >= 0.93 and d["eye_r"] >= 0.85, d
+    assert d["lip_r"] >= d["by_method"]["mean"]["lip_r"] + 0.1, d
+    assert set(d["by_method"]) == {"theobald", "ridge", "sparse", "gp", "mean"}
+    assert ev["transfer_fps"] > 0
+
+
+def test_plots_are_written(ran):
+    root, _, _ = ran
+    names = {p.name for p in (root / "plots").glob("*.png")}
+    assert {"loo_errors.png", "mapping_sparse.png", "dynamics_sparse.png"} <= names
+    assert all((root / "plots" / n).stat().st_size > 5000 for n in names)
+
+
+def test_transfer_side_by_side_with_audio(ran, tmp_path):
+    root, _, _ = ran
+    out = tmp_path / "sbs.mp4"
+    r = aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "priazn:10", "--layout", "side-by-side",
+                "--landmarks", "--out", out, "--json")
+    assert json.loads(r.stdout)["frames"] == 75
+    info = probe(out)
+    assert (info.n_frames, info.fps, info.width, info.height, info.has_audio) == (75, 25.0, 720, 288, True)
+
+
+def test_still_scene_is_kept_outside_the_face(ran, tmp_path):
+    """Onto one still frame: far from the face, every output frame is that still."""
+    root, _, _ = ran
+    out = tmp_path / "still.mp4"
+    aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "priazn:10", "--out", out)
+    p = Project.open(root)
+    with VideoReader(p.clip_path("s23", "priazn")) as r:
+        still = r[10].astype(int)
+    with VideoReader(out) as r:
+        frames = [r[i].astype(int) for i in (0, 40, 74)]
+    pts = p.annotation("s23", "priazn", 10)
+    x0, y0 = pts.min(0) - 25
+    x1, y1 = pts.max(0) + 25
+    far = np.ones(still.shape[:2], bool)
+    far[int(max(y0, 0)):int(y1), int(max(x0, 0)):int(x1)] = False
+    for f in frames:
+        # H.264 at crf 18: small coding noise only, no face outside the face box
+        assert np.abs(f - still)[far].mean() < 3.0
+    # inside, the mouth moves: the frames differ where the mouth is
+    mouth = pts[48:60]
+    (mx0, my0), (mx1, my1) = mouth.min(0).astype(int), mouth.max(0).astype(int) + 1
+    region = [f[my0:my1, mx0:mx1] for f in frames]
+    assert max(np.abs(region[0] - region[k]).mean() for k in (1, 2)) > 2.0
+
+
+def test_transfer_errors_are_one_line(ran):
+    root, _, _ = ran
+    r = aamcore("transfer", root, "--clip", "nope", "--out", "x.mp4", check=False)
+    assert r.returncode != 0 and "no clip 'nope'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = aamcore("transfer", root, "--clip", "bbaf2n", "--method", "magic", "--out", "x.mp4", check=False)
+    assert r.returncode != 0 and "magic" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_accept_pairs_by_hand_and_candidates(ran):
+    root, _, _ = ran
+    c = json.loads(aamcore("candidates", root, "--json").stdout)
+    assert c["source_frames"] == 450 and c["target_frames"] == 150
+    assert abs(c["median_count"] - 5) <= 1
+    first = next(f for f in c["frames"] if f["candidates"])
+    assert len(first["candidates"]) <= 5 and first["count"] >= len(first["candidates"])
+    scores = [x["ssim"] for x in first["candidates"]]
+    assert scores == sorted(scores, reverse=True) and scores[-1] >= c["delta"]
+    best = first["candidates"][0]["target"]
+    r = json.loads(aamcore("accept", root, "--pair", f"{first['source']}={best}", "--json").stdout)
+    assert r["manual"] >= 1
+    r = aamcore("accept", root, "--pair", "pripzn:3=nowhere:1", check=False)
+    assert r.returncode != 0 and "nowhere" in r.stderr
