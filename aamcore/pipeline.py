@@ -1354,10 +1354,12 @@ def run(project, progress_factory=None, log=None) -> dict:
     method = project.settings.get("default_method", "sparse")
     videos = []
     for clip in project.unseen_clips(project.source):
-        out = project.exports_dir / f"{clip}_{method}.mp4"
-        r = step(f"transfer {clip}", lambda c=clip, o=out: transfer_clip(
-            project, c, o, method=method, layout="side-by-side", progress=bar(f"transferring {c}")))
-        videos.append(r["path"])
+        # The dubbed target video, and source | result beside it for judging the transfer.
+        for layout, suffix in (("target", ""), ("side-by-side", "_side-by-side")):
+            out = project.exports_dir / f"{clip}_{method}{suffix}.mp4"
+            r = step(f"transfer {clip} ({layout})", lambda c=clip, o=out, lay=layout: transfer_clip(
+                project, c, o, method=method, layout=lay, progress=bar(f"transferring {c}")))
+            videos.append(r["path"])
     return {"pairs": len(pairs), "videos": videos, "seconds": round(time.perf_counter() - t_all, 1), "steps": steps}
 
 

@@ -3,9 +3,12 @@
 import subprocess
 import sys
 
+from pathlib import Path
+
 from aamcore.project import Project
 
-from conftest import DEMO, ROOT
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "projects" / "demo"
 
 
 def test_demo_project_contents(demo_project):

@@ -34,9 +34,11 @@ def ran(demo_project, tmp_path_factory):
 
 def test_run_exports_every_unseen_clip(ran):
     root, run, _ = ran
-    assert sorted(run["videos"]) == sorted(str(root / "exports" / f"{c}_sparse.mp4") for c in ("bbaf2n", "lrbr4n"))
+    assert sorted(run["videos"]) == sorted(str(root / "exports" / f"{c}_sparse{s}.mp4")
+                                           for c in ("bbaf2n", "lrbr4n") for s in ("", "_side-by-side"))
     info = probe(root / "exports" / "bbaf2n_sparse.mp4")
-    assert (info.n_frames, info.fps, info.has_audio) == (75, 25.0, True)
+    assert (info.n_frames, info.fps, info.width, info.has_audio) == (75, 25.0, 360, True)
+    assert probe(root / "exports" / "bbaf2n_sparse_side-by-side.mp4").width == 720
     assert run["pairs"] == 100
 
 

@@ -259,7 +259,7 @@ class SubjectPanel(QFrame):
         if fid is not None and fid == ref:
             tags.append("reference")
         if fid is not None and fid == sug:
-            tags.append("suggested (widest mouth opening)")
+            tags.append("suggested (widest mouth opening, eyes open)")
         self.frame_label.setText(f"{frame_id_text(fid)}" + (f"  -  {', '.join(tags)}" if tags else ""))
         if ref is None:
             self.badge.setText("no reference yet")

@@ -316,7 +316,8 @@ def test_export_cancel_leaves_no_file(window, qtbot, open_step, project_dir, tmp
     qtbot.waitUntil(lambda: not dlg.job.busy, timeout=SLOW)
     assert dlg.job.label.text() == "Cancelled" and dlg.result is None
     assert not out.exists()
-    assert dlg.export_button.isEnabled()
+    # the controls come back once the worker has finished (a signal after the error's)
+    qtbot.waitUntil(dlg.export_button.isEnabled, timeout=SLOW)
 
 
 # ------------------------------------------------------------------ build and track (fast stand-ins)
