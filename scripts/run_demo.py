@@ -26,10 +26,8 @@ def main(argv=None):
     rc = subprocess.run([sys.executable, "-m", "aamcore", "run", str(a.out)]).returncode
     if rc != 0:
         sys.exit(rc)
-    videos = sorted((a.out / "exports").glob("*.mp4"))
-    for v in videos:
-        print(f"video: {v}")
-    print(f"project: {a.out}")
+    # aamcore run has listed every video; say where the whole result lives.
+    print(f"done: project {a.out}, videos in {a.out / 'exports'}")
 
 
 if __name__ == "__main__":
