@@ -9,6 +9,7 @@ command line and returns the JSON-able result.
 from __future__ import annotations
 
 import hashlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -300,7 +301,6 @@ def cli_build(project, args):
 
 
 # ---------------------------------------------------------------------------- correspondence
-from dataclasses import dataclass  # noqa: E402 - grouped with the section that uses it
 
 
 @dataclass
@@ -865,7 +865,12 @@ def cached_model(project, subject):
     key = (str(path), path.stat().st_mtime_ns)
     aam = _MODEL_CACHE.get(key)
     if aam is None:
-        _MODEL_CACHE.clear()  # one project open at a time: keep memory flat
+        # Keep memory flat: drop older versions of this file, and hold at most the
+        # two subjects of one project (plus one spare) at a time.
+        for k in [k for k in _MODEL_CACHE if k[0] == key[0]]:
+            del _MODEL_CACHE[k]
+        while len(_MODEL_CACHE) >= 3:
+            del _MODEL_CACHE[next(iter(_MODEL_CACHE))]
         aam = _MODEL_CACHE[key] = load_model(project, subject)
     return aam
 
@@ -1035,22 +1040,23 @@ def prepare_transfer(project, method="sparse", data=None):
 
     if method not in TRANSFER_METHODS:
         raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
-    src = load_model(project, project.source)
-    tgt = load_model(project, project.target)
+    # Cached: evaluate prepares one transfer per method on the same two models.
+    src = cached_model(project, project.source) or load_model(project, project.source)
+    tgt = cached_model(project, project.target) or load_model(project, project.target)
     regs = mean_mapping(project, data) if method == "mean" else load_mapping(project, method)
     maps = {PARTS[part]: reg for part, reg in regs.items()}
     ratios = []
     for subject, aam in ((project.source, src), (project.target, tgt)):
-        _, _, shapes = annotated_shapes(project, subject)
+        _, shapes = annotated_shapes(project, subject)
         ratios.append(float(np.mean(lower_ratios(aam, shapes))))
     return Transfer(src, tgt, maps, ratios[0], ratios[1])
 
 
 def annotated_shapes(project, subject):
-    """``(frame_ids, None, shapes (N, 68, 2))`` of a subject's annotations (no decoding)."""
+    """``(frame_ids, shapes (N, 68, 2))`` of a subject's annotations (no decoding)."""
     ids = project.annotated_frames(subject)
     shapes = np.array([project.annotation(subject, c, i) for c, i in ids]).reshape(-1, 68, 2)
-    return ids, None, shapes
+    return ids, shapes
 
 
 def parse_onto(project, onto):
