@@ -512,6 +512,10 @@ class VideoReader:
         self._pos = idx + 1
         if self._strict_from is not None and idx >= self._strict_from and frame.is_corrupt:
             raise VideoError(self.path, f"frame {idx} is damaged: the file is truncated or corrupt")
+        return self._keep(idx, frame, i, keep)
+
+    def _keep(self, idx: int, frame, i: int, keep: bool):
+        """Pixels of decoded frame idx if it is the target i (else None), caching as we go."""
         if idx == i:
             rgb = frame.to_ndarray(format="rgb24")
             if keep:
@@ -532,13 +536,9 @@ class VideoReader:
                 raise VideoError(self.path, f"frame {i} cannot be decoded: the file is truncated or corrupt")
             idx = self._counter
             self._counter += 1
-            if idx == i:
-                rgb = frame.to_ndarray(format="rgb24")
-                if keep:
-                    self._remember(i, rgb)
+            rgb = self._keep(idx, frame, i, keep)
+            if rgb is not None:
                 return rgb
-            if keep and i - idx <= self.cache_size // 2 and idx not in self._cache:
-                self._remember(idx, frame.to_ndarray(format="rgb24"))
 
     def _next_frame(self, i: int):
         if self._lookahead is not None:
