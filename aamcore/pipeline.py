@@ -149,8 +149,10 @@ def load_track(project, subject, clip):
         return {k: z[k] for k in z.files}
 
 
-def frame_landmarks(project, subject, clip):
+def frame_landmarks(project, subject, clip, track=None):
     """Best landmarks of every frame: annotations over tracked fits.
+
+    ``track`` is the clip's stored track when the caller has already loaded it.
 
     Returns
     -------
@@ -162,7 +164,7 @@ def frame_landmarks(project, subject, clip):
     n = project.clip(subject, clip).n_frames
     pts = np.full((n, 68, 2), np.nan)
     kind = np.full(n, "", dtype=object)
-    track = load_track(project, subject, clip)
+    track = load_track(project, subject, clip) if track is None else track
     if track is not None and "points" in track:
         ok = ~track.get("lost", np.zeros(n, bool)).astype(bool)
         pts[ok] = track["points"][ok]
@@ -1080,7 +1082,7 @@ def _landmarks_or_track(project, subject, clip, algorithm=None):
     if track is None:
         track_subject(project, subject, [clip], algorithm)
         track = load_track(project, subject, clip)
-    pts, kind = frame_landmarks(project, subject, clip)
+    pts, _ = frame_landmarks(project, subject, clip, track)
     return track, pts
 
 
