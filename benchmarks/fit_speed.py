@@ -20,28 +20,32 @@ Timings are medians; wall-clock rates depend on the machine's load, so CPU-time 
 
 Usage::
 
-    python benchmarks/fit_speed.py [--json] [--subjects s1 s23] [--algorithms sic fast]
+    python benchmarks/fit_speed.py [--json] [--save] [--subjects s1 s23] [--algorithms sic fast]
+
+``--save`` writes ``benchmarks/results/fit_speed.json`` (with provenance, ``_results.py``).
+Data: ``_data.py`` (the shared GRID clips and dlib reference landmarks).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(HERE))
 
-import aam_data as D  # noqa: E402
+import _data as D  # noqa: E402
+import _results  # noqa: E402
 from aamcore.fitting import Fitter  # noqa: E402
 from aamcore.measures import nme, summary  # noqa: E402
-from aamcore.model import build_aam, single_threaded_blas, to_grey  # noqa: E402
+from aamcore.model import AAM, build_aam, single_threaded_blas, to_grey  # noqa: E402
 from aamcore.tracking import track_clip  # noqa: E402
 
 
@@ -91,14 +95,32 @@ def run_subject(speaker: str, algorithms, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     aam = build_aam(images, shapes)
     t_build = time.perf_counter() - t0
+    # Save and load (masks and barycentric tables are recomputed on load).
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"{speaker}.aam.npz"
+        aam.save(path)
+        w, c = time.perf_counter(), time.process_time()
+        AAM.load(path)
+        t_load = (time.perf_counter() - w, time.process_time() - c)
+    # How much the dlib reference itself moves between consecutive frames (real motion
+    # plus the predictor's jitter): the floor under which NME differences mean little.
+    clips, train_idx, unseen = D.SUBJECTS[speaker]
+    steps = np.concatenate([nme(D.landmarks(speaker, c)[1:], D.landmarks(speaker, c)[:-1])
+                            for c in list(clips) + list(unseen)])
     res = {"annotated_frames": aam.n_train, "modes": aam.n_modes,
+           "load_s": _r(t_load[0], 3), "load_cpu_s": _r(t_load[1], 3),
+           "reference_consecutive_frame_nme": {"mean": _r(steps.mean(), 5),
+                                               "median": _r(np.median(steps), 5),
+                                               "p95": _r(np.quantile(steps, 0.95), 5),
+                                               "frames": int(len(steps))},
            "fitting_modes": [lv.appearance.n_modes for lv in aam.levels],
            "reference_pixels": aam.reference.n_pixels,
            "decode_s": _r(t_decode, 2), "build_s": _r(t_build, 2),
            "decode_and_build_s": _r(t_decode + t_build, 2), "algorithms": {}}
-    clips, train_idx, unseen = D.SUBJECTS[speaker]
     for alg in algorithms:
+        w, c = time.perf_counter(), time.process_time()
         fitter = Fitter(aam, alg)
+        t_setup = (time.perf_counter() - w, time.process_time() - c)
         # ---- perturbed starts, one independent fit per evaluation frame
         rng = np.random.default_rng(seed)
         errs, starts, ids, walls, cpus, iters, conv = [], [], [], [], [], [], []
@@ -141,9 +163,24 @@ def run_subject(speaker: str, algorithms, seed: int = 0) -> dict:
             cpu += dc
             lost += int(tr.lost.sum())
             per_clip[clip] = {"nme_mean": _r(e.mean(), 5), "nme_max": _r(e.max(), 5),
-                              "fps": _r(len(fr) / dw, 1), "annotated": len(ann)}
+                              "fps": _r(len(fr) / dw, 1), "annotated": len(ann),
+                              "unseen": clip in unseen,
+                              # RMS grey residual of the fitted (non-annotated) frames
+                              "residual_median": _r(np.median(tr.fit_error[~tr.annotated]), 3)}
+        res_seen = [v["residual_median"] for k, v in per_clip.items() if not v["unseen"]]
+        res_unseen = [v["residual_median"] for k, v in per_clip.items() if v["unseen"]]
         track = {"nme": _summ(terrs, tids), "frames": n_frames, "lost": lost,
-                 "fps": _r(n_frames / wall, 1), "cpu_fps": _r(n_frames / cpu, 1), "clips": per_clip}
+                 "fps": _r(n_frames / wall, 1), "cpu_fps": _r(n_frames / cpu, 1),
+                 "residual_median_training_clips": _r(np.median(res_seen), 3) if res_seen else None,
+                 "residual_median_unseen_clips": _r(np.median(res_unseen), 3) if res_unseen else None,
+                 "clips": per_clip}
+        # The reference's own step at the worst tracked frame (is the error the fit's?)
+        wc, wi = track["nme"]["worst"].rsplit(":", 1) if track["nme"].get("worst") else (None, None)
+        if wc is not None:
+            lm, wi = D.landmarks(speaker, wc), int(wi)
+            track["worst_frame_reference_step_nme"] = [
+                _r(nme(lm[wi], lm[wi - 1]), 5) if wi > 0 else None,
+                _r(nme(lm[wi + 1], lm[wi]), 5) if wi + 1 < len(lm) else None]
         # ---- tracking every clip without annotations, from a perturbed first frame
         rng = np.random.default_rng(seed + 1)
         perrs, pids, lost_p = [], [], 0
@@ -158,7 +195,8 @@ def run_subject(speaker: str, algorithms, seed: int = 0) -> dict:
             lost_p += int(tr.lost.sum())
         track_pert = {"nme": _summ(perrs, pids), "lost": lost_p}
         fr, lm = D.frames(speaker, clips[0]), D.landmarks(speaker, clips[0])
-        res["algorithms"][alg] = {"perturbed": pert, "tracking": track,
+        res["algorithms"][alg] = {"setup_s": _r(t_setup[0], 3), "setup_cpu_s": _r(t_setup[1], 3),
+                                  "perturbed": pert, "tracking": track,
                                   "tracking_from_perturbed_start": track_pert,
                                   "per_iteration": per_iteration_ms(fitter, fr[1], lm[1])}
     return res
@@ -166,22 +204,25 @@ def run_subject(speaker: str, algorithms, seed: int = 0) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    _results.add_arguments(ap)
     ap.add_argument("--subjects", nargs="+", default=["s1", "s23"])
     ap.add_argument("--algorithms", nargs="+", default=["sic", "fast"])
     args = ap.parse_args(argv)
-    if not D.available():
-        print(f"fit_speed: {D.SKIP_REASON}", file=sys.stderr)
-        return 2
-    out = {"machine": {"cpus": os.cpu_count(), "load_average_start": _r(os.getloadavg()[0], 2)},
+    D.require_shared_data()
+    run = _results.Run("fit_speed")
+    out = {"protocol": {"perturbed": "one fit per evaluation frame from the reference shape under a "
+                                     "fixed-seed (0) random similarity: scale +-4 %, rotation +-4 deg, "
+                                     "translation +-5 % of the face size",
+                        "tracking": "track_clip on every clip; training clips with their training "
+                                    "frames as annotations, unseen clips from a face detection; NME "
+                                    "on non-annotated frames",
+                        "times": "medians; CPU = process time, BLAS limited to one thread"},
            "subjects": {}}
     for sp in args.subjects:
         out["subjects"][sp] = run_subject(sp, args.algorithms)
         print(f"fit_speed: {sp} done", file=sys.stderr)
-    out["machine"]["load_average_end"] = _r(os.getloadavg()[0], 2)
-    if args.json:
-        print(json.dumps(out))
-    else:
+    run.finish(out, save=args.save, print_json=args.json)
+    if not args.json:
         for sp, r in out["subjects"].items():
             print(f"{sp}: modes {r['modes']} fitting modes {r['fitting_modes']} "
                   f"decode+build {r['decode_and_build_s']} s")
@@ -196,7 +237,6 @@ def main(argv=None) -> int:
                 print(f"       tracking from a perturbed start, no annotations: NME mean "
                       f"{q['nme']['mean']:.4f} p95 {q['nme']['p95']:.4f} max {q['nme']['max']:.4f}, lost {q['lost']}")
                 print(f"       per iteration: {a['per_iteration']}")
-        print(f"machine: {out['machine']}")
     return 0
 
 
