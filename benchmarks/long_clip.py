@@ -1,33 +1,47 @@
 """Long-clip transfer benchmark: speed and peak memory of a streaming transfer with export.
 
-Prints one JSON object.  Steps:
+Steps:
 
-1. Prepare (once, cached in ``benchmarks/out/``):
+1. Prepare (the long clip is cached in ``benchmarks/out/``; the models are rebuilt every run):
    - a 10-minute source clip ``long_s1_600s.mp4`` made by looping the 8 GRID s1 clips
      (200 x 3 s), written with :class:`aamcore.video.VideoWriter`; its audio is the clips'
      own audio concatenated in step (each clip's audio cut or padded to exactly its 75
      frames).  ``VideoWriter`` copies audio from a video file only, so the concatenated audio
      is first written, with a tiny 16x16 video, to ``long_s1_600s.audio.mp4`` (PyAV), and the
      long clip takes its audio from there;
-   - the clip's reference landmarks, looped the same way (``.landmarks.npy``), used to
-     start the tracker and to measure its accuracy;
-   - both subjects' AAMs and the sparse mappings from the demo project (the pairs of
-     ``tests/transfer_data.py``: nearest normalised distance vector).
+   - the clip's reference landmarks, looped the same way (``.landmarks.npy``), used ONLY to
+     measure the fit's accuracy (never to start or restart it);
+   - both subjects' AAMs from the demo project's annotations and the sparse mappings on
+     pairs made without the correspondence step (``_data.py``: every source annotated frame
+     with the target annotated frame of nearest normalised distance vector).
 2. Run the transfer of the first 1 minute and of all 10 minutes, each in its own
    subprocess so that ``ru_maxrss`` is the peak of that run alone: read a frame, fit it
-   with the fast fitter starting from the previous frame's fit (``--landmarks reference``
-   uses the reference landmarks instead, no fitting), project it, transfer it onto the
-   target's first clip (held on its last frame), encode it (H.264 + AAC), next frame.
+   with the fast fitter, project it, transfer it onto the target's first clip (held on its
+   last frame), encode it (H.264 + AAC), next frame.
+
+Initialisation (``--landmarks fast``, the default): a streaming version of
+:func:`aamcore.tracking.track_clip`'s logic, with its default thresholds read from its
+signature.  The first frame, and every frame after a lost one, starts from a face
+detection (:func:`aamcore.detect.detect_face`) with the model's mean shape placed in the
+box (:func:`aamcore.detect.place_shape` with ``AAM.box_calibration``); failing a detection,
+the last good fit, else the mean shape at the image centre.  Later frames start from the
+previous fit.  A fit is *diverged* when its residual exceeds ``error_factor`` x the median
+of the last 15 good residuals (2x the training residual before there are 3), or its
+squared Mahalanobis distance exceeds ``shape_factor`` x k; a diverged fit is retried from a
+detection, and the frame is *lost* when neither passes.  The reference landmarks play no
+part.  ``--landmarks reference`` uses the reference landmarks as the points (no fitting:
+the transfer's own cost).
 
 Usage::
 
-    .venv/bin/python benchmarks/long_clip.py            # both lengths, fast fitter
+    .venv/bin/python benchmarks/long_clip.py --json --save  # both lengths, fast fitter
     .venv/bin/python benchmarks/long_clip.py --minutes 1 --landmarks reference
 
 Timings are per frame and per stage (``fit``, ``project``, ``transfer`` = mapping + shape +
 synthesis + compositing, ``encode``); ``fps_transfer_export`` counts everything but the
 fitting (the fitting is reported apart: it belongs to tracking).  BLAS runs single-threaded
 (the machine is shared; one thread is also the fastest for these small products).
+``--save`` writes ``benchmarks/results/long_clip.json``.
 """
 
 from __future__ import annotations
@@ -47,11 +61,15 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-OUT = Path(__file__).resolve().parent / "out"
-GRID = Path(os.environ.get("AAM_SHARED_DATA", ROOT.parent / "shared" / "data")) / "grid" / "s1"
+sys.path.insert(0, str(HERE))
+import _data as D  # noqa: E402
+import _results  # noqa: E402
+
+OUT = HERE / "out"
+GRID = D.SHARED_DATA / "grid" / "s1"
 CLIPS = ("bbaf2n", "bbaz5s", "lgbs8p", "lrbr4n", "pripzn", "swiu6p", "swwj1a", "swwv9a")
 FPS = 25
 CLIP_FRAMES = 75
@@ -109,7 +127,7 @@ def _write_carrier(n_loops: int) -> None:
         as_ = out.add_stream("aac", rate=rate, layout="stereo")
         black = av.VideoFrame.from_ndarray(np.zeros((16, 16, 3), np.uint8), format="rgb24").reformat(format="yuv420p")
         k = a_pts = 0
-        for loop in range(n_loops):
+        for _loop in range(n_loops):
             for ci in range(len(CLIPS)):
                 for _ in range(CLIP_FRAMES):
                     black.pts = k
@@ -131,17 +149,15 @@ def _write_carrier(n_loops: int) -> None:
 
 
 def prepare() -> dict:
-    """Write the long clip, its landmarks and the models, unless already there."""
+    """Write the long clip and its landmarks unless already there; rebuild the models."""
     from aamcore.video import VideoReader, VideoWriter
 
     OUT.mkdir(parents=True, exist_ok=True)
     n_loops = MINUTES * 60 * FPS // (CLIP_FRAMES * len(CLIPS))  # 10 min / 24 s = 25 loops
-    made = {}
+    made = {"clip_cached": LONG.exists() and LANDMARKS.exists()}
     t0 = time.perf_counter()
     if not LANDMARKS.exists():
-        import transfer_data as td
-
-        ref = [td.project().reference_landmarks("s1", c) for c in CLIPS]
+        ref = [D.landmarks("s1", c) for c in CLIPS]
         np.save(LANDMARKS, np.concatenate(ref * n_loops))
     if not LONG.exists():
         _write_carrier(n_loops)
@@ -155,22 +171,98 @@ def prepare() -> dict:
                     for im in f:
                         w.write(im)
         made["clip_seconds"] = round(time.perf_counter() - t0, 1)
-    if not (MODELS / "maps.json").exists():
-        import transfer_data as td
-
-        MODELS.mkdir(exist_ok=True)
-        s, t = td.subject("s1"), td.subject("s23")
-        s.aam.save(MODELS / "s1.aam.npz")
-        t.aam.save(MODELS / "s23.aam.npz")
-        for k, reg in td.maps("sparse").items():
-            reg.save(MODELS / f"sparse_{k}.npz")
-        img, pts = td.scene(0)
-        clip = td.project().training_clips("s23")[0]
-        (MODELS / "maps.json").write_text(json.dumps({
-            "source_ratio_mean": s.ratio_mean, "target_ratio_mean": t.ratio_mean,
-            "scene_clip": str(td.project().clip_path("s23", clip)),
-            "scene_points": td.project().reference_landmarks("s23", clip).tolist()}))
+    t0 = time.perf_counter()
+    MODELS.mkdir(exist_ok=True)
+    s, t = D.subject("s1"), D.subject("s23")
+    s.aam.save(MODELS / "s1.aam.npz")
+    t.aam.save(MODELS / "s23.aam.npz")
+    for k, reg in D.maps("sparse").items():
+        reg.save(MODELS / f"sparse_{k}.npz")
+    clip = D.project().training_clips("s23")[0]
+    (MODELS / "maps.json").write_text(json.dumps({
+        "source_ratio_mean": s.ratio_mean, "target_ratio_mean": t.ratio_mean,
+        "scene_clip": str(D.project().clip_path("s23", clip)),
+        "scene_points": D.project().reference_landmarks("s23", clip).tolist(),
+        "pairs": int(len(D.nearest_pairs()[0]))}))
+    made["models_seconds"] = round(time.perf_counter() - t0, 1)
     return made
+
+
+class StreamTracker:
+    """Frame-by-frame tracking with :func:`aamcore.tracking.track_clip`'s divergence test and
+    re-initialisation from a face detection; nothing is kept but the last fits' residuals."""
+
+    def __init__(self, aam, fitter):
+        import inspect
+
+        from aamcore.tracking import track_clip
+
+        defaults = inspect.signature(track_clip).parameters
+        self.error_factor = float(defaults["error_factor"].default)
+        self.shape_factor = float(defaults["shape_factor"].default)
+        self.aam, self.fitter = aam, fitter
+        self.sigma = np.sqrt(aam.full.eigenvalues)
+        self.train_err = float(np.median(aam.levels[-1].residuals))
+        self.recent: list = []
+        self.prev = None
+        self.last_good = None
+        self.counts = {"detection_starts": 0, "no_face_found": 0, "diverged": 0, "lost": 0,
+                       "fit_failed": 0}
+
+    def _limit(self) -> float:
+        ref = float(np.median(self.recent[-15:])) if len(self.recent) >= 3 else 2.0 * self.train_err
+        return self.error_factor * ref
+
+    def _bad(self, r) -> bool:
+        return (r.error > self._limit()
+                or float(((r.p / self.sigma) ** 2).sum()) > self.shape_factor * len(self.sigma))
+
+    def _detection_start(self, image):
+        from aamcore.detect import detect_face, place_shape
+
+        self.counts["detection_starts"] += 1
+        box = detect_face(image)
+        if box is not None:
+            return place_shape(self.aam.full.mean, box, self.aam.box_calibration)
+        self.counts["no_face_found"] += 1
+        if self.last_good is not None:
+            return self.last_good
+        h, w = image.shape[:2]
+        return self.aam.full.mean - self.aam.full.mean.mean(0) + [w / 2, h / 2]
+
+    def _fit(self, image, start):
+        from aamcore.errors import AamError
+
+        try:
+            r = self.fitter.fit(image, start)
+        except (AamError, FloatingPointError, np.linalg.LinAlgError):
+            self.counts["fit_failed"] += 1
+            return None
+        return r if np.isfinite(r.points).all() and np.isfinite(r.error) else None
+
+    def __call__(self, image) -> np.ndarray:
+        tried = []
+        if self.prev is not None:
+            tried.append(self._fit(image, self.prev))
+        if not tried or tried[0] is None or self._bad(tried[0]):
+            if tried:
+                self.counts["diverged"] += 1
+            tried.append(self._fit(image, self._detection_start(image)))
+        tried = [r for r in tried if r is not None]
+        ok = [r for r in tried if not self._bad(r)]
+        if not tried:  # every fit raised: keep the start (never the reference)
+            self.counts["lost"] += 1
+            self.prev = None
+            return self.last_good if self.last_good is not None else self._detection_start(image)
+        best = min(ok or tried, key=lambda r: r.error)
+        if ok:
+            self.recent.append(best.error)
+            self.recent = self.recent[-15:]
+            self.prev = self.last_good = best.points
+        else:
+            self.counts["lost"] += 1
+            self.prev = None  # a lost frame does not seed the next one
+        return best.points
 
 
 # --------------------------------------------------------------------------- one run
@@ -206,10 +298,10 @@ def run(minutes: float, landmarks: str) -> dict:
     from aamcore.model import AAM
     from aamcore.render import export_video
     from aamcore.transfer import FrameProjector, Transfer, transfer_frames
-    from aamcore.video import VideoReader, probe
-    from aamcore.errors import AamError
     from aamcore.measures import nme
+    from aamcore.video import VideoReader, probe
 
+    load_before = _results.load_average()
     cfg = json.loads((MODELS / "maps.json").read_text())
     src, tgt = AAM.load(MODELS / "s1.aam.npz"), AAM.load(MODELS / "s23.aam.npz")
     maps = {k: load_regressor(MODELS / f"sparse_{k}.npz") for k in ("u", "l", "t")}
@@ -218,11 +310,11 @@ def run(minutes: float, landmarks: str) -> dict:
     n = int(round(minutes * 60 * FPS))
     ref = _Rows(LANDMARKS)
     scene_pts = np.asarray(cfg["scene_points"])
-    fitter = None
+    tracker = None
     if landmarks == "fast":
         from aamcore.fitting import Fitter
 
-        fitter = Fitter(src, "fast")
+        tracker = StreamTracker(src, Fitter(src, "fast"))
     # Each stage accumulates (wall, cpu) seconds: the machine is shared, so wall time alone
     # mixes our cost with other processes' load.
     t_stage = {k: np.zeros(2) for k in ("read", "fit", "project", "transfer", "encode")}
@@ -230,7 +322,7 @@ def run(minutes: float, landmarks: str) -> dict:
     def now():
         return np.array([time.perf_counter(), time.process_time()])
 
-    errs, lost = [], [0]
+    errs = []
     rss_start = _rss_mb()
 
     def timed(key, it):
@@ -245,31 +337,20 @@ def run(minutes: float, landmarks: str) -> dict:
             yield x
 
     def source_params(reader):
-        prev = None
         for i, image in enumerate(timed("read", reader.iter_frames(0, n))):
             t0 = now()
-            if fitter is None:
+            if tracker is None:
                 pts = np.asarray(ref[i])
             else:
-                start = np.asarray(ref[0]) if prev is None else prev
-                try:
-                    pts = fitter.fit(image, start).points
-                    err = float(nme(pts, np.asarray(ref[i])))
-                except (AamError, FloatingPointError, np.linalg.LinAlgError):
-                    pts, err = None, float("nan")
-                # Lost (failed, or off by more than 15 % of the eye-corner distance): restart
-                # from this frame's reference landmarks, as the tracker would from a detection.
-                if pts is None or not np.isfinite(pts).all() or not err < 0.15:
-                    lost[0] += 1
-                    pts = np.asarray(ref[i])
-                else:
-                    errs.append(err)
-                prev = pts
+                pts = tracker(image)
             t1 = now()
-            p = project(image, pts)
+            if tracker is not None:  # accuracy only: the reference never feeds the tracker
+                errs.append(float(nme(pts, np.asarray(ref[i]))))
             t2 = now()
+            p = project(image, pts)
+            t3 = now()
             t_stage["fit"] += t1 - t0
-            t_stage["project"] += t2 - t1
+            t_stage["project"] += t3 - t2
             yield p
 
     scene_reader = VideoReader(cfg["scene_clip"], cache_size=8)
@@ -299,14 +380,19 @@ def run(minutes: float, landmarks: str) -> dict:
     mine = t_stage["project"] + t_stage["transfer"] + t_stage["encode"] + t_stage["read"]
     return {
         "minutes": minutes, "frames": written, "landmarks": landmarks,
+        "load_average_1_5_15": {"before": load_before, "after": _results.load_average()},
         "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
         "fps_total": round(written / wall, 1),
         "fps_transfer_export": round(written / mine[0], 1),
         "fps_transfer_export_cpu": round(written / mine[1], 1),
         "ms_per_frame": ms, "cpu_ms_per_frame": ms_cpu,
         "peak_rss_mb": round(_rss_mb(), 1), "rss_before_loop_mb": round(rss_start, 1),
-        "fit_nme_mean": round(float(np.mean(errs)), 4) if errs else None,
-        "fit_lost_frames": lost[0] if fitter is not None else None,
+        "fit_nme": ({"mean": round(float(np.mean(errs)), 5), "median": round(float(np.median(errs)), 5),
+                     "p95": round(float(np.quantile(errs, 0.95)), 5), "max": round(float(np.max(errs)), 5),
+                     "frames_over_0.05": int(np.sum(np.asarray(errs) > 0.05))} if errs else None),
+        "tracking": tracker.counts if tracker is not None else None,
+        "tracking_thresholds": ({"error_factor": tracker.error_factor, "shape_factor": tracker.shape_factor}
+                                if tracker is not None else None),
         "out": str(out_path.relative_to(ROOT)), "out_frames": info.n_frames,
         "out_has_audio": info.has_audio, "out_duration_s": round(info.duration, 2),
     }
@@ -314,6 +400,7 @@ def run(minutes: float, landmarks: str) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    _results.add_arguments(ap)  # the JSON is always printed; --json is accepted
     ap.add_argument("--minutes", type=float, nargs="*", default=[1, MINUTES])
     ap.add_argument("--landmarks", choices=("fast", "reference"), default="fast",
                     help="fit each frame from the previous with the fast fitter, or use the "
@@ -337,15 +424,27 @@ def main(argv=None) -> int:
             raise SystemExit(p.returncode)
         return json.loads(p.stdout.strip().splitlines()[-1])
 
+    bench = _results.Run("long_clip")
     made = child("prepare")
     runs = {f"{m:g}min": child("run", "--minutes", str(m), "--landmarks", a.landmarks) for m in a.minutes}
     peaks = [r["peak_rss_mb"] for r in runs.values()]
-    print(json.dumps({
+    result = {
         "source_clip": str(LONG.relative_to(ROOT)), "source_audio": "concatenated GRID s1 audio",
+        "landmarks": a.landmarks,
+        "initialisation": (
+            "streaming track_clip logic (its default error_factor / shape_factor): first frame and "
+            "every frame after a lost one start from a Haar face detection with the model's mean "
+            "shape placed in the box (detect_face + place_shape with box_calibration; no face: the "
+            "last good fit, else the mean shape at the image centre); later frames from the previous "
+            "fit; a diverged fit is retried from a detection. The reference landmarks are used only "
+            "to measure NME, never to start or restart a fit."
+            if a.landmarks == "fast" else
+            "no fitting: the reference landmarks are the source points (transfer cost only)"),
+        "mappings": "sparse, on nearest-distance-vector pairs of the demo annotations (_data.py)",
         "prepared": made, "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
-        "cpu_count": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2),
         "runs": runs, "peak_rss_growth_mb": round(max(peaks) - min(peaks), 1),
-    }, indent=2))
+    }
+    bench.finish(result, save=a.save, print_json=True)
     return 0
 
 
