@@ -14,14 +14,14 @@ picture.  Works on a temporary copy of the demo project with temporary settings.
 - ``drag_release``: the release that ends a drag: one undo command plus the
   atomic ``.pts`` save (fsync).
 
-Usage: python benchmarks/gui_latency.py [--project projects/demo] [--repeats 3]
-Target: frame_switch_warm median < 30 ms.
+Usage: python benchmarks/gui_latency.py [--project projects/demo] [--repeats 3] [--save]
+Target: frame_switch_warm median < 30 ms.  Always prints its JSON (``--json`` is accepted);
+``--save`` writes ``benchmarks/results/gui_latency.json``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -29,9 +29,13 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(HERE))
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+import _results  # noqa: E402
 
 
 def stats(samples_s) -> dict:
@@ -48,9 +52,11 @@ def stats(samples_s) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    _results.add_arguments(ap)
     ap.add_argument("--project", type=Path, default=ROOT / "projects" / "demo")
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args(argv)
+    bench = _results.Run("gui_latency")
     tmp = Path(tempfile.mkdtemp(prefix="gui-bench-"))
     os.environ["CURATOR_GUI_SETTINGS"] = str(tmp / "settings.ini")
     proj = tmp / "demo"
@@ -86,7 +92,7 @@ def main(argv=None):
 
     # -- warm: wait for the clip decode to fill the cache, then step through it
     warm = []
-    for r in range(a.repeats):
+    for _ in range(a.repeats):
         s.goto((subject, clips[0], 0))
         t0 = time.time()
         while not w._thumb_done and time.time() - t0 < 30:
@@ -116,14 +122,14 @@ def main(argv=None):
         cold_cache()
         w._prefetch = lambda key: None
         for i in rng.integers(0, 75, 40):
-            cold_rand.append(switch(lambda i=i: s.goto((subject, clip, int(i)))))
+            cold_rand.append(switch(lambda i=i, clip=clip: s.goto((subject, clip, int(i)))))
     del w._prefetch
 
     # -- drag: press on the nose tip, 60 moves, release; repeated
     moves, releases = [], []
     s.goto((subject, *s.project.annotated_frames(subject)[0]))
     app.processEvents()
-    for r in range(a.repeats * 5):
+    for _ in range(a.repeats * 5):
         start = view.viewport_pos_of(30)
         QTest.mousePress(vp, Qt.MouseButton.LeftButton, Qt.KeyboardModifier.NoModifier, start)
         for k in range(1, 61):
@@ -139,11 +145,10 @@ def main(argv=None):
         s.undo()
 
     out = {
-        "project": str(a.project),
+        "project": os.path.relpath(a.project, ROOT),
         "platform": os.environ.get("QT_QPA_PLATFORM"),
         "viewport": [vp.width(), vp.height()],
-        "cpu_count": os.cpu_count(),
-        "load_average_1min": round(os.getloadavg()[0], 2),  # other work on the machine skews the tails
+        # other work on the machine skews the tails: see the provenance's load averages
         "frame_switch_warm": stats(warm),
         "frame_switch_cold_sequential": stats(cold_seq),
         "frame_switch_cold_random": stats(cold_rand),
@@ -154,7 +159,7 @@ def main(argv=None):
     out["target_met"] = out["frame_switch_warm"]["median_ms"] < 30
     w.close()
     shutil.rmtree(tmp, ignore_errors=True)
-    print(json.dumps(out, indent=2))
+    bench.finish(out, save=a.save, print_json=True, extra_versions=("PySide6-Essentials",))
 
 
 if __name__ == "__main__":

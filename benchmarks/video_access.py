@@ -1,8 +1,9 @@
 """Benchmark of aamcore.video: random-access latency and sequential decode speed.
 
-Prints one JSON object.  Usage::
+Prints one JSON object (``--json`` is accepted); ``--save`` writes
+``benchmarks/results/video_access.json``.  Usage::
 
-    .venv/bin/python benchmarks/video_access.py [CLIP ...]
+    .venv/bin/python benchmarks/video_access.py [--save] [CLIP ...]
 
 Without arguments it uses a GRID clip and an H.264 .mp4 made from it
 (libx264 defaults: key frame every 250 frames at most, B-frames), so both the
@@ -11,7 +12,7 @@ MPEG-1 program stream path and the mp4 path are measured.
 
 from __future__ import annotations
 
-import json
+import argparse
 import random
 import sys
 import tempfile
@@ -20,12 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(HERE))
 
+import _data as D  # noqa: E402
+import _results  # noqa: E402
 from aamcore.video import VideoReader, VideoWriter, probe  # noqa: E402
 
-GRID_CLIP = ROOT.parent / "shared" / "data" / "grid" / "s1" / "pripzn.mpg"
+GRID_CLIP = D.clip_path("s1", "pripzn")
 
 
 def measure(path: Path, n_random: int = 200, seed: int = 0) -> dict:
@@ -58,18 +63,25 @@ def measure(path: Path, n_random: int = 200, seed: int = 0) -> dict:
     }
 
 
-def main(argv: list[str]) -> None:
-    paths = [Path(a) for a in argv]
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    _results.add_arguments(ap)
+    ap.add_argument("clips", nargs="*", type=Path)
+    a = ap.parse_args(argv)
+    bench = _results.Run("video_access")
+    paths = list(a.clips)
     with tempfile.TemporaryDirectory() as tmp:
         if not paths:
+            D.require_shared_data()
             mp4 = Path(tmp) / "pripzn_x264.mp4"
             with VideoReader(GRID_CLIP) as r, VideoWriter(mp4, r.info.fps, (r.info.width, r.info.height)) as w:
                 for _ in range(4):  # 300 frames, so that it holds more than one GOP's worth
                     for frame in r.iter_frames():
                         w.write(frame)
             paths = [GRID_CLIP, mp4]
-        print(json.dumps({"results": [measure(p) for p in paths]}, indent=2))
+        res = {"results": [measure(p) for p in paths]}
+    bench.finish(res, save=a.save, print_json=True)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()
