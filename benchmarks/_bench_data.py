@@ -18,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from _data import SHARED_DATA  # the one locator of ../shared/data ($AAM_SHARED_DATA); numpy only
+
 ROOT = Path(__file__).resolve().parent.parent
-SHARED = Path(os.environ.get("AAM_SHARED_DIR", ROOT.parent / "shared"))
-VIDEO_DIR = SHARED / "data" / "grid" / "s1"
-LANDMARK_DIR = SHARED / "data" / "landmarks"
+VIDEO_DIR = SHARED_DATA / "grid" / "s1"
+LANDMARK_DIR = SHARED_DATA / "landmarks"
 OUT_DIR = Path(__file__).resolve().parent / "out"
 DATA_PATH = OUT_DIR / "bench_data.npz"
 

@@ -2,8 +2,9 @@
 
 Run with the project's venv (numpy 2)::
 
-    .venv/bin/python benchmarks/fit_vs_menpofit.py --json > benchmarks/out/fit_vs_menpofit.json
+    .venv/bin/python benchmarks/fit_vs_menpofit.py --json --save   # benchmarks/results/fit_vs_menpofit.json
     .venv/bin/python benchmarks/fit_vs_menpofit.py --quick          # small subset, a table
+    .venv/bin/python benchmarks/fit_vs_menpofit.py --frames 20 --json --save   # the committed setting
 
 What it does (see benchmarks/README.md for the protocol):
 
@@ -130,7 +131,7 @@ def _match_modes(aam, target) -> list:
     import dataclasses
 
     notes = []
-    for j, (lv, k) in enumerate(zip(aam.levels, target)):
+    for j, (lv, k) in enumerate(zip(aam.levels, target, strict=False)):
         app = lv.appearance
         if app.n_modes > k:
             trimmed = dataclasses.replace(app, components=app.components[:k].copy(),
@@ -484,8 +485,13 @@ def main(argv=None) -> int:
                          "menpofit's")
     ap.add_argument("--menpofit-fitters", default=None,
                     help=f"menpofit runs, e.g. '{FULL_MENPOFIT_FITTERS}'")
+    ap.add_argument("--save", action="store_true",
+                    help="write benchmarks/results/fit_vs_menpofit.json (with provenance)")
     args = ap.parse_args(argv)
 
+    sys.path.insert(0, str(HERE))
+    import _results
+    bench = _results.Run("fit_vs_menpofit")
     t_start = time.time()
     load_start = os.getloadavg() if hasattr(os, "getloadavg") else None
     if args.threads > 0:
@@ -501,7 +507,7 @@ def main(argv=None) -> int:
     log(f"prepared: {counts}")
     data = bd.BenchData(bd.DATA_PATH)
 
-    menpofit = None
+    menpofit, fitters = None, None
     if not args.skip_menpofit:
         ensure_menpofit_venv()
         fitters = args.menpofit_fitters or (QUICK_MENPOFIT_FITTERS if args.quick
@@ -523,10 +529,14 @@ def main(argv=None) -> int:
                                              "sic_fixed": ("p1@3",)},
                         match_modes=target)
     rep = build_report(data, menpofit, ours, args.threads, t_start, load_start)
-    if args.json:
-        print(json.dumps(rep, indent=1))
-    else:
-        print(table(rep))
+    rep["setting"] = {"frames_per_clip": n_frames, "quick": bool(args.quick),
+                      "menpofit_fitters": fitters if menpofit is not None else None,
+                      "threads": args.threads, "match_modes": not args.no_match_modes}
+    mv = (menpofit or {}).get("versions", {})
+    doc = bench.finish(rep, save=args.save, print_json=args.json,
+                       versions_override={f"menpofit_venv_{k}": v for k, v in mv.items()})
+    if not args.json:
+        print(table(doc["result"]))
     return 0
 
 
