@@ -167,7 +167,7 @@ def subject(name: str) -> SubjectData:
             points.append(pts)
     points = np.stack(points)
     aam = build_aam(images, points)
-    params = [aam.project_frame(im, pt) for im, pt in zip(images, points)]
+    params = [aam.project_frame(im, pt) for im, pt in zip(images, points, strict=True)]
     return SubjectData(aam, ids, points, params, float(lower_ratios(aam, points).mean()))
 
 

@@ -179,12 +179,11 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=0,
                     help="BLAS / OpenCV threads (0: the libraries' defaults)")
     args = ap.parse_args(argv)
-    limiter = None
     if args.threads > 0:
         # The caller also sets OPENBLAS_NUM_THREADS etc. before numpy loads; this
         # covers a direct run.
         from threadpoolctl import threadpool_limits
-        limiter = threadpool_limits(args.threads)
+        threadpool_limits(args.threads)  # stays in force for the whole process
         try:
             import cv2
             cv2.setNumThreads(args.threads)
