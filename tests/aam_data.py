@@ -1,22 +1,18 @@
-"""Real demo data for the AAM tests and benchmarks (GRID clips + dlib reference landmarks).
+"""The demo protocol of the AAM tests and benchmarks: training frames, held-out frames, models.
 
-Loads frames with PyAV (RGB uint8) and landmarks from
-``/work/shared/data/landmarks/<speaker>_<clip>.landmarks.json`` directly, so the AAM
-tests do not depend on the project module.  Results are cached per process: the
-same clips are decoded once however many tests use them.
+Frames and reference landmarks come from the bundled demo project through
+``tests/repo_data.py`` (the one data locator), read directly (PyAV, ``.npz``), so the
+AAM tests do not depend on the project module.  Results are cached per process: the
+same clips are decoded and the same models built once however many tests use them.
 """
 
 from __future__ import annotations
 
 import functools
-import json
-from pathlib import Path
 
 import numpy as np
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-if not DATA.is_dir():  # the repo may be checked out elsewhere
-    DATA = Path("/work/shared/data")
+from repo_data import frames, reference
 
 #: Training clips and frames of the demo models (the brief's protocol).
 S1_TRAIN_CLIPS = ("pripzn", "swwv9a", "lgbs8p", "bbaz5s", "swwj1a", "swiu6p")
@@ -31,33 +27,24 @@ SUBJECTS = {
 }
 
 
+# ``frames(speaker, clip)`` and ``landmarks(speaker, clip)`` are the locator's, under the
+# names the AAM tests and benchmarks/fit_speed.py use.
+landmarks = reference
+__all__ = ["SUBJECTS", "frames", "landmarks", "training_set", "held_out", "model", "perturb"]
+
+
 def available() -> bool:
-    """True when the shared demo data is present."""
-    return (DATA / "grid" / "s1" / "pripzn.mpg").is_file() and (DATA / "landmarks").is_dir()
+    """Kept only for ``benchmarks/fit_speed.py`` (it checks before running); tests never call it.
+
+    The demo data is part of the repository, so this is true in any complete checkout.
+    Remove it once the benchmarks have their own data helpers (issue 12).
+    """
+    from repo_data import DEMO
+
+    return (DEMO / "project.json").is_file()
 
 
-SKIP_REASON = f"demo data not found under {DATA} (GRID clips and landmarks)"
-
-
-@functools.lru_cache(maxsize=None)
-def frames(speaker: str, clip: str) -> np.ndarray:
-    """All frames of a clip, (N, H, W, 3) uint8 RGB."""
-    import av
-
-    with av.open(str(DATA / "grid" / speaker / f"{clip}.mpg")) as c:
-        out = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
-    out = np.stack(out)
-    out.setflags(write=False)
-    return out
-
-
-@functools.lru_cache(maxsize=None)
-def landmarks(speaker: str, clip: str) -> np.ndarray:
-    """Reference landmarks of every frame of a clip, (N, 68, 2) float64."""
-    with open(DATA / "landmarks" / f"{speaker}_{clip}.landmarks.json") as f:
-        pts = np.asarray(json.load(f)["points"], dtype=np.float64)
-    pts.setflags(write=False)
-    return pts
+SKIP_REASON = "the bundled demo project projects/demo is missing (benchmarks/fit_speed.py only)"
 
 
 def training_set(speaker: str):

@@ -1,6 +1,7 @@
 """Real parameter data for the mapping tests, made without the AAM module.
 
-The reference landmarks of GRID speakers s1 (source) and s23 (target) are
+The reference landmarks of GRID speakers s1 (source) and s23 (target), every clip of
+the bundled demo project (``tests/repo_data.py``), are
 Procrustes-aligned per speaker, a PCA keeping 95 % of the variance is fitted
 to each speaker's lower-face points, and every frame of s1 clip ``pripzn`` is
 paired with the s23 ``priazn`` frame (almost the same sentence) whose mouth
@@ -10,36 +11,24 @@ target frame, exactly the situation the leave-one-out exclusion is for.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 from sklearn.decomposition import PCA
 
+import repo_data
 from aamcore.markup import IBUG68
 
-LANDMARKS = Path(__file__).resolve().parents[2] / "shared" / "data" / "landmarks"
 SOURCE_CLIP, TARGET_CLIP = "s1_pripzn", "s23_priazn"
 
 
-def data_available() -> bool:
-    """True when the shared reference landmarks of s1 and s23 are present."""
-    return (LANDMARKS / f"{SOURCE_CLIP}.landmarks.json").is_file() and (
-        LANDMARKS / f"{TARGET_CLIP}.landmarks.json"
-    ).is_file()
-
-
-SKIP_REASON = f"real GRID reference landmarks not found under {LANDMARKS}"
-
-
 def _load(speaker: str) -> dict[str, np.ndarray]:
-    clips = {}
-    for f in sorted(LANDMARKS.glob(f"{speaker}_*.landmarks.json")):
-        d = json.loads(f.read_text())
-        clips[d["clip"]] = np.asarray(d["points"], dtype=np.float64)
-    return clips
+    """Every demo clip's reference landmarks, keyed ``<speaker>_<clip>``, in name order.
+
+    The order matters: the Procrustes alignment starts from the first shape.
+    """
+    return {f"{speaker}_{c}": repo_data.reference(speaker, c) for c in sorted(repo_data.DEMO_CLIPS[speaker])}
 
 
 def _align(shape: np.ndarray, ref: np.ndarray) -> np.ndarray:

@@ -1,7 +1,6 @@
 """Candidates, default delta, automatic pairs and the PairSet, on the real demo clips."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,8 +9,8 @@ from aamcore.correspondence import PairSet, auto_pairs, candidates, default_delt
 from aamcore.errors import AamError
 from aamcore.expression import distance_vector, expression_image, normalised_distances, suggest_reference
 from aamcore.ssim import ssim_matrix
+from repo_data import reference
 
-LANDMARKS = Path(__file__).resolve().parents[2] / "shared" / "data" / "landmarks"
 SOURCE = ("s1", ["pripzn", "swwv9a", "lgbs8p", "bbaz5s", "swwj1a", "swiu6p"])
 TARGET = ("s23", ["priazn", "lrwp9a"])
 
@@ -19,10 +18,7 @@ TARGET = ("s23", ["priazn", "lrwp9a"])
 def subject(speaker, clips, step):
     pts, ids = [], []
     for c in clips:
-        path = LANDMARKS / f"{speaker}_{c}.landmarks.json"
-        if not path.exists():
-            pytest.skip(f"reference landmarks {path} are absent (../shared/data not mounted)")
-        p = np.asarray(json.loads(path.read_text())["points"], dtype=np.float64)
+        p = reference(speaker, c)
         keep = np.arange(0, len(p), step)
         pts.append(p[keep])
         ids += [(c, int(i)) for i in keep]

@@ -12,8 +12,6 @@ import transfer_data as td
 
 @pytest.fixture(scope="module")
 def track():
-    if not td.available():
-        pytest.skip(td.SKIP_REASON)
     return td.project().reference_landmarks(td.SOURCE, td.UNSEEN)
 
 

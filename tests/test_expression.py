@@ -1,8 +1,5 @@
 """Distance vectors, Eq. 8 and Expression Images on the real GRID reference landmarks."""
 
-import json
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -15,14 +12,7 @@ from aamcore.expression import (
     suggest_reference,
 )
 
-LANDMARKS = Path(__file__).resolve().parents[2] / "shared" / "data" / "landmarks"
-
-
-def load(speaker, clip):
-    path = LANDMARKS / f"{speaker}_{clip}.landmarks.json"
-    if not path.exists():
-        pytest.skip(f"reference landmarks {path} are absent (../shared/data not mounted)")
-    return np.asarray(json.loads(path.read_text())["points"], dtype=np.float64)
+from repo_data import reference as load  # the demo's reference landmarks, read-only
 
 
 def test_distance_vector_matches_hand_computation():

@@ -9,7 +9,6 @@ from aamcore.fitting import Fitter, FitResult, fit
 from aamcore.measures import nme, summary
 from aamcore.model import AAM
 
-needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
 
 
 def _held_out_frames(speaker, per_clip):
@@ -20,7 +19,6 @@ def _held_out_frames(speaker, per_clip):
     return out
 
 
-@needs_data
 @pytest.mark.parametrize("algorithm", ["sic", "fast"])
 @pytest.mark.parametrize("speaker", ["s1", "s23"])
 def test_fit_from_perturbed_start(speaker, algorithm):
@@ -44,7 +42,6 @@ def test_fit_from_perturbed_start(speaker, algorithm):
     assert (end < start).all()
 
 
-@needs_data
 def test_fit_function_and_errors_decrease():
     aam = D.model("s1")
     clip, i = "bbaf2n", 30
@@ -62,7 +59,6 @@ def test_fit_function_and_errors_decrease():
         fit(aam, D.frames("s1", clip)[i], np.full((68, 2), np.nan))
 
 
-@needs_data
 def test_save_load_gives_identical_fits(tmp_path):
     aam = D.model("s23")
     back = AAM.load(aam.save(tmp_path / "s23.npz"))

@@ -17,14 +17,12 @@ from aamcore.mapping import (
     Regressor, _ConvKernel, _gp_nll, _sqdist, leave_one_out, load_regressor, loo_exclusion_masks,
     make_regressor, point_rmse, resolve_method, rmse, theobald_shape_map, theobald_texture_map,
 )
-from mapping_data import SKIP_REASON, data_available, pair_data
+from mapping_data import pair_data
 
 
 
 @pytest.fixture(scope="module")
 def data():
-    if not data_available():
-        pytest.skip(SKIP_REASON)
     return pair_data()
 
 

@@ -7,10 +7,8 @@ import aam_data as D
 from aamcore.errors import Cancelled, ModelError
 from aamcore.model import AAM, FORMAT_VERSION, build_aam
 
-needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
 
 
-@needs_data
 @pytest.mark.parametrize("speaker", ["s1", "s23"])
 def test_build_modes_and_variance(speaker):
     aam = D.model(speaker)
@@ -32,7 +30,6 @@ def test_build_modes_and_variance(speaker):
     assert 0.95 <= kept < 0.99, kept
 
 
-@needs_data
 def test_project_frame_then_instance_reproduces_shapes():
     aam = D.model("s1")
     images, shapes, _ = D.training_set("s1")
@@ -50,7 +47,6 @@ def test_project_frame_then_instance_reproduces_shapes():
     assert np.sqrt(((tex - real) ** 2).mean()) < 6
 
 
-@needs_data
 def test_save_load_round_trip(tmp_path):
     aam = D.model("s23")
     path = aam.save(tmp_path / "s23.npz")
@@ -61,7 +57,6 @@ def test_save_load_round_trip(tmp_path):
     np.testing.assert_array_equal(back.levels[0].appearance.components, aam.levels[0].appearance.components)
 
 
-@needs_data
 def test_too_few_and_degenerate_frames():
     images, shapes, _ = D.training_set("s1")
     with pytest.raises(ModelError, match="too few"):
@@ -99,7 +94,6 @@ def test_corrupt_foreign_and_newer_files(tmp_path):
         AAM.load(tmp_path / "missing.npz")
 
 
-@needs_data
 def test_truncated_model_file(tmp_path):
     aam = D.model("s23")
     path = aam.save(tmp_path / "m.npz")
@@ -109,7 +103,6 @@ def test_truncated_model_file(tmp_path):
         AAM.load(path)
 
 
-@needs_data
 def test_progress_and_cancel():
     images, shapes, _ = D.training_set("s23")
     calls = []

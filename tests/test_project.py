@@ -10,23 +10,24 @@ import time
 import numpy as np
 import pytest
 
+import repo_data
 from aamcore.errors import ProjectError
 from aamcore.project import SCHEMA_VERSION, Project, parse_frame_id
 
 
 @pytest.fixture()
-def small_project(tmp_path, shared_data):
-    grid = shared_data / "grid"
+def small_project(tmp_path):
+    clip = repo_data.clip_path
     return Project.create(
         tmp_path / "p",
-        source=("s1", [grid / "s1" / "pripzn.mpg", grid / "s1" / "bbaf2n.mpg"]),
-        target=("s23", [grid / "s23" / "priazn.mpg"]),
+        source=("s1", [clip("s1", "pripzn"), clip("s1", "bbaf2n")]),
+        target=("s23", [clip("s23", "priazn")]),
     )
 
 
-def _ref_points(shared_data, name, index):
-    d = json.loads((shared_data / "landmarks" / f"{name}.landmarks.json").read_text())
-    return np.asarray(d["points"][index], dtype=float)
+def _ref_points(subject, clip, index):
+    """One frame's reference landmarks (a writable copy)."""
+    return repo_data.reference(subject, clip)[index].copy()
 
 
 def test_create_probes_and_copies_clips(small_project):
@@ -38,8 +39,8 @@ def test_create_probes_and_copies_clips(small_project):
     assert json.loads((p.root / "project.json").read_text())["schema_version"] == SCHEMA_VERSION
 
 
-def test_annotation_round_trip_as_pts(small_project, shared_data):
-    pts = _ref_points(shared_data, "s1_pripzn", 10)
+def test_annotation_round_trip_as_pts(small_project):
+    pts = _ref_points("s1", "pripzn", 10)
     path = small_project.set_annotation("s1", "pripzn", 10, pts)
     assert path.name == "00010.pts"
     # 1-based on disk, as other tools read it
@@ -51,8 +52,8 @@ def test_annotation_round_trip_as_pts(small_project, shared_data):
     assert again.training_clips("s1") == ["pripzn"] and again.unseen_clips("s1") == ["bbaf2n"]
 
 
-def test_bad_frame_and_names_are_clear(small_project, shared_data):
-    pts = _ref_points(shared_data, "s1_pripzn", 0)
+def test_bad_frame_and_names_are_clear(small_project):
+    pts = _ref_points("s1", "pripzn", 0)
     with pytest.raises(ProjectError, match="frame 75 out of range"):
         small_project.set_annotation("s1", "pripzn", 75, pts)
     with pytest.raises(ProjectError, match="no clip 'nope'"):
@@ -62,8 +63,8 @@ def test_bad_frame_and_names_are_clear(small_project, shared_data):
     assert parse_frame_id("pripzn:12") == ("pripzn", 12)
 
 
-def test_reference_landmarks_kept_apart(small_project, shared_data):
-    pts = _ref_points(shared_data, "s1_pripzn", 3)
+def test_reference_landmarks_kept_apart(small_project):
+    pts = _ref_points("s1", "pripzn", 3)
     small_project.set_reference_landmarks("s1", "pripzn", [3], pts[None])
     ref = small_project.reference_landmarks("s1", "pripzn")
     assert ref.shape == (75, 68, 2)
@@ -121,8 +122,8 @@ while True:
 """
 
 
-def test_killed_writer_never_leaves_a_broken_project(small_project, shared_data, tmp_path):
-    pts = _ref_points(shared_data, "s1_pripzn", 5)
+def test_killed_writer_never_leaves_a_broken_project(small_project, tmp_path):
+    pts = _ref_points("s1", "pripzn", 5)
     np.save(tmp_path / "pts.npy", pts)
     small_project.set_annotation("s1", "pripzn", 5, pts)
     rng = np.random.default_rng(0)

@@ -16,10 +16,8 @@ from aamcore.video import VideoReader, probe
 
 def _face():
     """A synthetic grey frame and a (68, 2) shape spread over it."""
-    if td.available():
-        img, pts = td.scene(0)
-        return np.full_like(img, 128), pts
-    pytest.skip(td.SKIP_REASON)
+    img, pts = td.scene(0)
+    return np.full_like(img, 128), pts
 
 
 def test_target_layout_is_the_result_and_side_by_side_has_one_height():
@@ -106,8 +104,6 @@ def _audio_seconds(path):
 
 
 def test_export_reads_back_with_frames_fps_and_audio(tmp_path):
-    if not td.available():
-        pytest.skip(td.SKIP_REASON)
     src = td.project().clip_path(td.SOURCE, td.UNSEEN)
     info = probe(src)
     n = 30
@@ -145,8 +141,6 @@ def test_export_unknown_length_cancel_and_empty(tmp_path):
 
 
 def test_transfer_video_side_by_side_streams_one_frame_per_source_frame(tmp_path):
-    if not td.available():
-        pytest.skip(td.SKIP_REASON)
     from aamcore.render import transfer_video
 
     frames, pts = td.source_clip(td.UNSEEN)

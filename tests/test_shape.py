@@ -11,7 +11,6 @@ from aamcore.markup import IBUG68
 from aamcore.shape import (align_similarity, apply_similarity, build_shape_model, compose_similarity,
                            invert_similarity, similarity_basis)
 
-needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
 
 
 def test_similarity_algebra():
@@ -34,7 +33,6 @@ def test_similarity_basis_orthonormal():
     np.testing.assert_allclose(b @ b.T, np.eye(4), atol=1e-12)
 
 
-@needs_data
 def test_shape_models_of_s1():
     _, shapes, _ = D.training_set("s1")
     for idx, name in ((np.arange(68), "full"), (IBUG68.upper, "upper"), (IBUG68.lower, "lower")):
@@ -58,7 +56,6 @@ def test_shape_models_of_s1():
         assert np.median(res) < 0.8 and max(res) < 1.5, (name, np.median(res), max(res))
 
 
-@needs_data
 def test_project_recovers_a_placed_instance():
     _, shapes, _ = D.training_set("s1")
     sm = build_shape_model(shapes)

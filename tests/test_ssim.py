@@ -1,8 +1,5 @@
 """The vectorised SSIM matrix against scikit-image on real Expression Images."""
 
-import json
-from pathlib import Path
-
 import numpy as np
 import pytest
 from skimage.metrics import structural_similarity
@@ -11,17 +8,11 @@ from aamcore.errors import AamError
 from aamcore.expression import distance_vector, expression_image, normalised_distances, suggest_reference
 from aamcore.ssim import gaussian_window, ssim_matrix, ssim_pair
 
-LANDMARKS = Path(__file__).resolve().parents[2] / "shared" / "data" / "landmarks"
+from repo_data import reference
 
 
 def eis(speaker, clips, step=1):
-    pts = []
-    for c in clips:
-        path = LANDMARKS / f"{speaker}_{c}.landmarks.json"
-        if not path.exists():
-            pytest.skip(f"reference landmarks {path} are absent (../shared/data not mounted)")
-        pts.append(np.asarray(json.loads(path.read_text())["points"], dtype=np.float64)[::step])
-    pts = np.concatenate(pts)
+    pts = np.concatenate([reference(speaker, c)[::step] for c in clips])
     d = distance_vector(pts)
     return expression_image(normalised_distances(d, d[suggest_reference(pts)]))
 

@@ -9,10 +9,8 @@ from aamcore.errors import ModelError
 from aamcore.measures import nme, summary
 from aamcore.tracking import Track, track_clip
 
-needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
 
 
-@needs_data
 def test_track_unseen_clip_sic():
     """An unseen clip, no annotation: starts from a face detection, stays accurate."""
     aam = D.model("s1")
@@ -27,7 +25,6 @@ def test_track_unseen_clip_sic():
     assert np.isfinite(tr.fit_error).all()
 
 
-@needs_data
 def test_track_training_clip_keeps_annotations_fast(tmp_path):
     """A training clip with every 5th frame annotated: annotations kept exactly, others fitted."""
     aam = D.model("s1")
@@ -50,7 +47,6 @@ def test_track_training_clip_keeps_annotations_fast(tmp_path):
     assert back.algorithm == "fast"
 
 
-@needs_data
 def test_divergence_is_reinitialised():
     """A frame whose predecessor's fit is far off still ends near the reference."""
     aam = D.model("s23")
@@ -68,9 +64,7 @@ def test_divergence_is_reinitialised():
 
 
 def test_bad_arguments():
-    aam = D.model("s23") if D.available() else None
-    if aam is None:
-        pytest.skip(D.SKIP_REASON)
+    aam = D.model("s23")
     fr = D.frames("s23", "lrwp9a")[:3]
     with pytest.raises(ModelError):
         track_clip(aam, fr, {7: np.zeros((68, 2))})
@@ -80,7 +74,6 @@ def test_bad_arguments():
         track_clip(aam, [], None)
 
 
-@needs_data
 def test_detect_and_place_on_unseen_frames():
     """The Haar box with the model's calibration puts the mean shape on the face."""
     from aamcore.detect import detect_face, place_shape
@@ -98,7 +91,6 @@ def test_detect_and_place_on_unseen_frames():
     assert detect_face(np.zeros((120, 160, 3), np.uint8)) is None
 
 
-@needs_data
 def test_track_from_a_perturbed_start():
     aam = D.model("s1")
     fr, lm = D.frames("s1", "bbaf2n"), D.landmarks("s1", "bbaf2n")

@@ -17,9 +17,6 @@ from aamcore.shape import apply_similarity
 from aamcore.transfer import (FrameProjector, Transfer, composite, lower_factor, lower_ratios,
                               mean_maps, rigid_align, transfer_frames)
 
-pytestmark = pytest.mark.skipif(not td.available(), reason=td.SKIP_REASON)
-
-
 # --------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
 def source():

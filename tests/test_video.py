@@ -1,4 +1,4 @@
-"""Tests of aamcore.video on the real GRID clips and on files transcoded from them."""
+"""Tests of aamcore.video on the demo project's GRID clips and on files transcoded from them."""
 
 from __future__ import annotations
 
@@ -9,16 +9,14 @@ import av
 import numpy as np
 import pytest
 
+import repo_data
 from aamcore.errors import VideoError
 from aamcore.video import ClipInfo, VideoReader, VideoWriter, probe
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-GRID = sorted((DATA / "grid").glob("*/*.mpg"))
-CLIP = DATA / "grid" / "s1" / "pripzn.mpg"
-
-pytestmark = pytest.mark.skipif(
-    not CLIP.exists(), reason=f"real GRID data not found under {DATA / 'grid'}"
-)
+#: Every clip the demo project ships, as (subject, clip): the list is fixed, so a
+#: missing file fails its test instead of silently dropping out of the parametrisation.
+GRID = repo_data.demo_clips()
+CLIP = repo_data.clip_path("s1", "pripzn")
 
 
 def plain_decode(path) -> list[np.ndarray]:
@@ -70,8 +68,9 @@ def transcoded(tmp_path_factory):
 # -- probe and full decode of every GRID clip ---------------------------------
 
 
-@pytest.mark.parametrize("path", GRID, ids=lambda p: f"{p.parent.name}/{p.stem}")
-def test_every_grid_clip_probes_and_decodes_all_75_frames(path):
+@pytest.mark.parametrize("subject, clip", GRID, ids=[f"{s}/{c}" for s, c in GRID])
+def test_every_grid_clip_probes_and_decodes_all_75_frames(subject, clip):
+    path = repo_data.clip_path(subject, clip)
     info = probe(path)
     assert isinstance(info, ClipInfo)
     assert (info.n_frames, info.fps, info.width, info.height) == (75, 25.0, 360, 288)
@@ -88,7 +87,9 @@ def test_every_grid_clip_probes_and_decodes_all_75_frames(path):
 
 
 def test_grid_corpus_is_all_there():
-    assert len(GRID) == 12
+    # exactly the demo's clips, no more and no fewer: 8 of s1 and 2 of s23
+    on_disk = sorted((p.parent.name, p.stem) for p in (repo_data.DEMO / "clips").glob("*/*.mpg"))
+    assert on_disk == sorted(GRID) and len(GRID) == 10
 
 
 # -- random access -------------------------------------------------------------
@@ -313,7 +314,7 @@ def test_truncated_mp4_is_a_video_error(tmp_path, transcoded):
         (lambda p: p.write_bytes(b""), "empty"),
         (lambda p: None, "no such file"),
         (lambda p: p.mkdir(), "folder"),
-        (lambda p: p.write_bytes((DATA / "stills" / "dlib" / "2008_002470.jpg").read_bytes()), "still image"),
+        (lambda p: p.write_bytes(repo_data.fixture("dlib", "2008_002470.jpg").read_bytes()), "still image"),
     ],
     ids=["text", "empty", "missing", "folder", "jpeg"],
 )

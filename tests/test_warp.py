@@ -7,7 +7,6 @@ import aam_data as D
 from aamcore.shape import build_shape_model
 from aamcore.warp import ReferenceFrame
 
-needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
 
 
 @pytest.fixture(scope="module")
@@ -16,7 +15,6 @@ def ref():
     return ReferenceFrame.from_mean(build_shape_model(shapes).mean, 9000)
 
 
-@needs_data
 def test_reference_frame(ref):
     assert abs(ref.n_pixels - 9000) < 300
     assert ref.barycentric.shape == (ref.n_pixels, 3)
@@ -26,14 +24,12 @@ def test_reference_frame(ref):
     np.testing.assert_allclose(ref.sampling_points(ref.shape), np.stack([xs, ys], 1), atol=1e-9)
 
 
-@needs_data
 def test_identity_warp(ref):
     img = np.random.default_rng(0).integers(0, 255, ref.mask.shape + (3,)).astype(np.uint8)
     tex = ref.warp_to_reference(img, ref.shape)
     np.testing.assert_allclose(tex, img[ref.mask], atol=1e-3)
 
 
-@needs_data
 def test_texture_to_frame_and_back(ref):
     """A real texture warped onto a frame's shape and sampled back matches inside the mask.
 

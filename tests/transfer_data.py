@@ -1,7 +1,7 @@
 """Demo-project data for the transfer, dynamics and render tests (and the benchmark).
 
-Everything is built from the bundled demo project (``projects/demo``) through the
-project API: each subject's AAM from its annotated frames, every annotated frame's
+Everything is built from the bundled demo project (found by ``tests/repo_data.py``)
+through the project API: each subject's AAM from its annotated frames, every annotated frame's
 parameters (``AAM.project_frame``), and correspondence pairs made here without the
 correspondence module: each source training frame is paired with the target training
 frame whose normalised distance vector (METHOD §4, Eq. 8, each subject divided by its own
@@ -12,39 +12,26 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DEMO = ROOT / "projects" / "demo"
+import repo_data
+
 SOURCE, TARGET = "s1", "s23"
 UNSEEN = "bbaf2n"
 
 
-def available() -> bool:
-    return (DEMO / "project.json").is_file()
-
-
-SKIP_REASON = f"demo project not found at {DEMO}"
-
-
 @functools.lru_cache(maxsize=None)
 def project():
+    """The bundled demo project, opened once (read-only: nothing here changes it)."""
     from aamcore.project import Project
 
-    return Project.open(DEMO)
+    return Project.open(repo_data.demo_project())
 
 
-@functools.lru_cache(maxsize=None)
 def clip_frames(subject: str, clip: str) -> np.ndarray:
-    """All frames of a demo clip, (N, H, W, 3) uint8 (read-only)."""
-    from aamcore.video import VideoReader
-
-    with VideoReader(project().clip_path(subject, clip), cache_size=0) as r:
-        out = np.stack(list(r.iter_frames()))
-    out.setflags(write=False)
-    return out
+    """All frames of a demo clip, (N, H, W, 3) uint8 (read-only, decoded once per process)."""
+    return repo_data.frames(subject, clip)
 
 
 @dataclass
