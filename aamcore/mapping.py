@@ -35,7 +35,7 @@ from aamcore.errors import AamError, ModelError
 
 __all__ = [
     "METHODS", "Regressor", "make_regressor", "load_regressor", "resolve_method",
-    "theobald_shape_map", "theobald_texture_map", "loo_exclusion_masks",
+    "theobald_shape_map", "theobald_texture_map", "frame_groups", "loo_exclusion_masks",
     "leave_one_out", "LooResult", "rmse", "point_rmse",
 ]
 
@@ -176,7 +176,7 @@ class Regressor:
         raise NotImplementedError
 
 
-def load_regressor(path) -> Regressor:
+def load_regressor(path) -> "Regressor":
     """Read a mapping file written by :meth:`Regressor.save`."""
     path = Path(path)
     try:
@@ -869,7 +869,7 @@ _CLASSES = {"ridge": RidgeRegressor, "sparse": SparseRegressor, "mean": MeanRegr
             "theobald": TheobaldRegressor, "gp": ConvolutionGP, "independent_gp": IndependentGP}
 
 
-def make_regressor(method: str, **options) -> Regressor:
+def make_regressor(method: str, **options) -> "Regressor":
     """A new, unfitted regressor.
 
     Parameters
@@ -928,6 +928,31 @@ def _id_codes(ids, what: str):
         raise ModelError(f"{what} must be (clip, index) pairs: {e}") from None
     _, code = np.unique(clips, return_inverse=True)
     return code, index
+
+
+def frame_groups(frame_ids, what: str = "frame ids") -> np.ndarray:
+    """Cross-validation group codes of frames: equal for equal ``(clip, index)``.
+
+    The codes are dense integers in the order of the sorted ids, so they are the
+    same in every process.  (``hash()`` of a frame id is not: Python salts string
+    hashes per process, and GroupKFold breaks ties between groups of equal size by
+    their code, so salted codes moved the folds and the chosen lambdas.)
+
+    Parameters
+    ----------
+    frame_ids : sequence of (clip, index)
+    what : str
+        Named in the error message.
+
+    Returns
+    -------
+    (M,) ndarray of int
+    """
+    clip, index = _id_codes(frame_ids, what)
+    if not len(index):
+        return np.zeros(0, dtype=np.int64)
+    _, code = np.unique(np.column_stack([clip, index]), axis=0, return_inverse=True)
+    return code.reshape(-1).astype(np.int64)
 
 
 def loo_exclusion_masks(source_ids, target_ids, window: int = 2) -> np.ndarray:
@@ -1017,8 +1042,7 @@ def leave_one_out(method: str, X, Y, source_ids, target_ids, reconstruct=None, *
     if len(source_ids) != M:
         raise ModelError(f"{len(source_ids)} pair ids for {M} pairs")
     excl = loo_exclusion_masks(source_ids, target_ids, window)
-    tc, ti = _id_codes(target_ids, "target ids")
-    groups = tc * (ti.max() + 1) + ti
+    groups = frame_groups(target_ids, "target ids")
     if method == "gp" and gp_hyper == "fixed":
         full = make_regressor("gp", **options).fit(X, Y)
         # Every held-out fit keeps the full fit's output blocks and hyperparameters.

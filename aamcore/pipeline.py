@@ -701,13 +701,15 @@ def theobald_maps(source_aam, target_aam) -> dict:
 
 
 def _regressor(method, part, data, theobald=None):
-    from .mapping import make_regressor, resolve_method
+    from .mapping import frame_groups, make_regressor, resolve_method
 
     m = resolve_method(method, part)
     if m == "theobald":
         return make_regressor("theobald", W=theobald[part]).fit()
-    tc = np.array([hash(t) for t in data.target_ids])  # group CV folds by target frame
-    return make_regressor(m).fit(data.X(part), data.Y(part), groups=tc)
+    # Cross-validation folds grouped by target frame, with codes that are the same
+    # in every process (a hash of the id is salted per process).
+    groups = frame_groups(data.target_ids, "target frames")
+    return make_regressor(m).fit(data.X(part), data.Y(part), groups=groups)
 
 
 def save_mapping(project, method, regs) -> None:
@@ -803,7 +805,7 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
     Held-out pairs take with them every pair sharing their target frame or
     with a source frame within 2 frames (METHOD §7).
     """
-    from .mapping import leave_one_out, make_regressor
+    from .mapping import frame_groups, leave_one_out, make_regressor
 
     methods = [m for m in (methods or MAPPING_METHODS) if m != "mean"] + ["mean"]
     src, tgt = load_model(project, project.source), load_model(project, project.target)
@@ -826,7 +828,7 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
                     # target frame, then held fixed while each pair is left out (as gp's
                     # hyperparameters are): a nested search per held-out pair would cost
                     # 100 cross-validations for a lambda that barely moves.
-                    groups = np.array([hash(t) for t in data.target_ids])
+                    groups = frame_groups(data.target_ids, "target frames")
                     options["lam"] = make_regressor(m).fit(data.X(part), data.Y(part), groups=groups).lambda_
                 pred[part] = leave_one_out(m, data.X(part), data.Y(part),
                                            data.source_ids, data.target_ids, **options).predictions
