@@ -1,7 +1,8 @@
 # Two commands do all set-up on a fresh machine (Python 3.11 and make):
 #   make demo   - runs the main job on a copy of the bundled demo project
 #   make test   - runs the whole test suite (what .ci/run calls)
-# The first use creates .venv and installs the project with its test extra.
+# The first use creates .venv and installs the project with every extra: the GUI,
+# the plots and the test tools (the core library itself needs none of them).
 
 PYTHON ?= python3
 VENV   := .venv
@@ -13,7 +14,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[gui,plots,test]'
 	touch $(STAMP)
 
 setup: $(STAMP)

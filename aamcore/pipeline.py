@@ -1275,6 +1275,10 @@ def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
     """
     import tempfile
 
+    if plots:
+        from .plots import require_matplotlib
+
+        require_matplotlib()  # before the measures, not after them
     out = {"subjects": {}}
     for subject in _subjects(project):
         entry = {"annotated_frames": len(project.annotated_frames(subject))}

@@ -2,7 +2,9 @@
 leave-one-out errors per method (Fig. 5).
 
 Drawn with matplotlib's object API on the Agg canvas (no pyplot, no GUI backend), so
-the library stays headless.
+the library stays headless.  matplotlib is the optional ``plots`` extra
+(``pip install 'aam-curator[plots]'``): it is imported only when a figure is drawn,
+and :func:`require_matplotlib` says in one line what to install when it is missing.
 """
 
 from __future__ import annotations
@@ -12,7 +14,22 @@ from pathlib import Path
 import numpy as np
 
 
+def require_matplotlib() -> None:
+    """Raise a one-line :class:`~aamcore.errors.AamError` when matplotlib is missing.
+
+    matplotlib is the ``plots`` extra, not a dependency of the core library, so
+    callers check before doing the work whose figures they want.
+    """
+    import importlib.util
+
+    from .errors import AamError
+
+    if importlib.util.find_spec("matplotlib") is None:
+        raise AamError("figures need matplotlib, which is not installed: pip install 'aam-curator[plots]'")
+
+
 def _figure(w, h):
+    require_matplotlib()
     from matplotlib.figure import Figure
 
     return Figure(figsize=(w, h), dpi=110, layout="constrained")

@@ -43,11 +43,24 @@ def dark_palette():
     return p
 
 
+def _missing_gui_packages() -> list:
+    """The packages of the ``gui`` extra that cannot be imported."""
+    import importlib.util
+
+    return [name for name in ("PySide6", "pyqtgraph") if importlib.util.find_spec(name) is None]
+
+
 def main(argv=None) -> int:
     """Run the GUI; an optional argument names a project folder to open."""
     ap = argparse.ArgumentParser(prog="curator-gui", description="The AAM curator: annotate, train, transfer.")
     ap.add_argument("project", nargs="?", help="project folder to open (e.g. projects/demo)")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    missing = _missing_gui_packages()
+    if missing:
+        # The core install is headless; Qt comes with the gui extra.
+        sys.stderr.write(f"curator-gui: error: {', '.join(missing)} not installed; "
+                         "install the desktop extra: pip install 'aam-curator[gui]'\n")
+        return 2
     app = make_app()
     from .main_window import MainWindow
 
