@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from PySide6.QtCore import QPoint, Qt
 
+import repo_data
 from aamcore.landmark_io import read_pts
 from curator_gui.model import FrameKey
 
@@ -263,14 +264,13 @@ def test_steps_are_a_stack(window, qtbot):
     assert window.actions["next_frame"].isEnabled()
 
 
-def test_create_project_from_videos(qtbot, shared_data, tmp_path):
+def test_create_project_from_videos(qtbot, tmp_path):
     from curator_gui.main_window import MainWindow
 
     w = MainWindow()
     qtbot.addWidget(w)
-    grid = shared_data / "grid"
-    worker = w.create_project(tmp_path / "new", ("s1", [grid / "s1" / "bbaf2n.mpg"]),
-                              ("s23", [grid / "s23" / "lrwp9a.mpg"]), link=True)
+    worker = w.create_project(tmp_path / "new", ("s1", [repo_data.clip_path("s1", "bbaf2n")]),
+                              ("s23", [repo_data.clip_path("s23", "lrwp9a")]), link=True)
     qtbot.waitUntil(lambda: w.project is not None, timeout=20000)
     assert w.project.root == tmp_path / "new"
     assert w.session.key == FrameKey("s1", "bbaf2n", 0) and w.session.doc.kind == "none"
@@ -325,14 +325,19 @@ def test_main_opens_the_project_argument(project_dir, tmp_path):
 def test_demo_project_opens(qtbot, demo_project):
     from curator_gui.main_window import MainWindow
 
+    def snapshot():
+        return {p.relative_to(demo_project): p.read_bytes() for p in sorted(demo_project.rglob("*")) if p.is_file()}
+
+    before = snapshot()
     w = MainWindow()
     qtbot.addWidget(w)
     w.show()
-    assert w.open_project(demo_project)  # read only: nothing is written on opening
+    assert w.open_project(demo_project)  # the bundled demo itself: opening must write nothing
     s1 = w.tree.topLevelItem(0)
     assert s1.childCount() == len(w.project.clip_names("s1"))
     assert w.session.doc.kind == "annotation"
     w.close()
+    assert snapshot() == before
 
 
 def test_strip_and_tree_clicks_navigate(window, qtbot):
@@ -425,8 +430,7 @@ def test_real_suggestion_from_the_library(window, qtbot):
     """The actual ``aamcore.pipeline.suggest_landmarks`` (no model here: a detection)."""
     from curator_gui.suggest import suggest_function
 
-    if suggest_function() is None:
-        pytest.skip("aamcore.pipeline.suggest_landmarks not available")
+    assert suggest_function() is not None, "aamcore.pipeline.suggest_landmarks is missing"
     view, s = view_of(window), window.session
     s.goto(("s23", "priazn", 3))
     assert s.doc.kind == "none"

@@ -24,15 +24,15 @@ def click(qtbot, widget):
 
 
 # ------------------------------------------------------------------ reference
-def test_reference_step_preselects_the_suggestion_and_saves_a_choice(window, qtbot, open_step, project_dir):
-    st = open_step(window, "reference")
+def test_reference_step_preselects_the_suggestion_and_saves_a_choice(demo_window, qtbot, open_step, demo_dir):
+    st = open_step(demo_window, "reference")
     src, tgt = st.panels
     qtbot.waitUntil(lambda: all(p.data is not None and p.suggestion is not None for p in st.panels), timeout=SLOW)
     for p, subject in ((src, "s1"), (tgt, "s23")):
-        sug = pipeline.suggest_reference(window.project, subject)
+        sug = pipeline.suggest_reference(demo_window.project, subject)
         assert p.shown == sug, "the suggestion is preselected"
         assert "suggested" in p.frame_label.text()
-        assert window.project.reference_frame(subject) is None  # nothing saved until the user says so
+        assert demo_window.project.reference_frame(subject) is None  # nothing saved until the user says so
     qtbot.waitUntil(lambda: src.image.image() is not None and tgt.image.image() is not None, timeout=20_000)
     # Six named distances with values, and the EI.
     names = [src.table.item(r, 0).text() for r in range(6)]
@@ -48,14 +48,14 @@ def test_reference_step_preselects_the_suggestion_and_saves_a_choice(window, qtb
     other = (sug[0], sug[1] - 1 if key == Qt.Key.Key_Left else sug[1] + 1)
     assert src.shown == other and src.spin.value() == other[1]
     click(qtbot, src.use_button)
-    assert Project.open(project_dir).reference_frame("s1") == other
+    assert Project.open(demo_dir).reference_frame("s1") == other
     assert src.badge.text() == f"reference {other[0]}:{other[1]}"
     # The distances are now divided by the new reference's: 1.00 on the reference itself.
     qtbot.waitUntil(lambda: src.data is not None and tuple(src.data.reference) == other, timeout=SLOW)
     assert [src.table.item(r, 2).text() for r in range(6)] == ["1.00"] * 6
 
     # Another clip through the clip list: the frame chooser follows.
-    clips = window.project.clip_names("s1")
+    clips = demo_window.project.clip_names("s1")
     src.clip_box.setCurrentText(clips[-1] if clips[-1] != other[0] else clips[0])
     assert src.shown[0] == src.clip_box.currentText()
 
@@ -64,16 +64,16 @@ def test_reference_step_preselects_the_suggestion_and_saves_a_choice(window, qtb
     assert src.shown == sug
     click(qtbot, src.use_button)
     click(qtbot, tgt.use_button)
-    p = Project.open(project_dir)
+    p = Project.open(demo_dir)
     assert p.reference_frame("s1") == sug and p.reference_frame("s23") == tgt.suggestion
-    assert "Reference frame of s23" in window.statusBar().currentMessage()
+    assert "Reference frame of s23" in demo_window.statusBar().currentMessage()
 
 
 # ------------------------------------------------------------------ correspondences
-def test_correspondences_delta_accept_undo_and_auto(window, qtbot, open_step, project_dir):
-    (project_dir / "correspondence" / "pairs.json").unlink()  # start with no pairs
-    assert window.open_project(project_dir)
-    st = open_step(window, "correspondences")
+def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_step, demo_dir):
+    (demo_dir / "correspondence" / "pairs.json").unlink()  # start with no pairs
+    assert demo_window.open_project(demo_dir)
+    st = open_step(demo_window, "correspondences")
     qtbot.waitUntil(lambda: st.cands is not None, timeout=SLOW)  # the cached matrix: quick
     assert st.pairs is not None and len(st.pairs) == 0
     n_src = len(st.ssim.source_ids)
@@ -105,7 +105,7 @@ def test_correspondences_delta_accept_undo_and_auto(window, qtbot, open_step, pr
     # Enter accepts the first candidate, saves, and moves on.
     src, top = st.current_source(), cards[0].target
     qtbot.keyClick(st, Qt.Key.Key_Return)
-    saved = pipeline.load_pairs(Project.open(project_dir))
+    saved = pipeline.load_pairs(Project.open(demo_dir))
     assert saved.get(src).target == top and saved.get(src).how == "manual"
     assert st.current_source() != src
     assert st.pair_list.count() == 1 and "→" in st.pair_list.item(0).text()
@@ -117,7 +117,7 @@ def test_correspondences_delta_accept_undo_and_auto(window, qtbot, open_step, pr
         second = st.cards[0]
     target2 = second.target
     qtbot.mouseClick(second, LEFT)
-    assert pipeline.load_pairs(Project.open(project_dir)).get(src2).target == target2
+    assert pipeline.load_pairs(Project.open(demo_dir)).get(src2).target == target2
     assert len(st.pairs) == 2
 
     # S skips (nothing accepted); Ctrl+Z undoes the click (and shows that frame), Ctrl+Shift+Z redoes it.
@@ -125,33 +125,33 @@ def test_correspondences_delta_accept_undo_and_auto(window, qtbot, open_step, pr
     qtbot.keyClick(st, Qt.Key.Key_S)
     assert st.current_source() != here and len(st.pairs) == 2
     qtbot.keyClick(st, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier)
-    assert src2 not in pipeline.load_pairs(Project.open(project_dir)) and len(st.pairs) == 1
+    assert src2 not in pipeline.load_pairs(Project.open(demo_dir)) and len(st.pairs) == 1
     assert st.current_source() == src2
     qtbot.keyClick(st, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier | Qt.KeyboardModifier.ShiftModifier)
-    assert pipeline.load_pairs(Project.open(project_dir)).get(src2).target == target2
+    assert pipeline.load_pairs(Project.open(demo_dir)).get(src2).target == target2
     click(qtbot, st.undo_button)
-    assert len(pipeline.load_pairs(Project.open(project_dir))) == 1
+    assert len(pipeline.load_pairs(Project.open(demo_dir))) == 1
 
     # Choose N automatically: the user's pair is kept; one undo removes the automatic ones.
     st.n_spin.setValue(15)
     click(qtbot, st.auto_button)
     qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
-    on_disk = pipeline.load_pairs(Project.open(project_dir))
+    on_disk = pipeline.load_pairs(Project.open(demo_dir))
     auto = [p for p in on_disk if p.how == "auto"]
     assert 1 <= len(auto) <= 15 and on_disk.get(src).target == top
     assert st.pair_list.count() == len(on_disk) and "automatic" in st.pairs_count.text()
     click(qtbot, st.undo_button)
-    after = pipeline.load_pairs(Project.open(project_dir))
+    after = pipeline.load_pairs(Project.open(demo_dir))
     assert len(after) == 1 and after.get(src).target == top
     from curator_gui import errors
 
-    assert window.current_step() is st and errors.ERRORS_SHOWN == []
+    assert demo_window.current_step() is st and errors.ERRORS_SHOWN == []
 
 
-def test_ssim_is_computed_off_the_ui_thread_and_cached(window, qtbot, open_step, project_dir, monkeypatch):
+def test_ssim_is_computed_off_the_ui_thread_and_cached(demo_window, qtbot, open_step, demo_dir, monkeypatch):
     import threading
 
-    (project_dir / "correspondence" / "ssim.npz").unlink()  # no cache: the real computation
+    (demo_dir / "correspondence" / "ssim.npz").unlink()  # no cache: the real computation
     real, where, reports = pipeline.compute_ssim, [], []
 
     def recorded(project, progress=None, **kw):
@@ -159,16 +159,16 @@ def test_ssim_is_computed_off_the_ui_thread_and_cached(window, qtbot, open_step,
         return real(project, lambda d, t: (reports.append((d, t)), progress(d, t)), **kw)
 
     monkeypatch.setattr(pipeline, "compute_ssim", recorded)
-    assert window.open_project(project_dir)
-    st = open_step(window, "correspondences")
+    assert demo_window.open_project(demo_dir)
+    st = open_step(demo_window, "correspondences")
     assert st.job.busy and st.job.bar.isVisible() and st.job.cancel_button.isVisible()
     qtbot.waitUntil(lambda: st.cands is not None, timeout=SLOW)
     assert where and threading.get_ident() not in where and reports
-    assert (project_dir / "correspondence" / "ssim.npz").is_file() and not st.job.bar.isVisible()
+    assert (demo_dir / "correspondence" / "ssim.npz").is_file() and not st.job.bar.isVisible()
     assert st.ssim.matrix.shape == (len(st.ssim.source_ids), len(st.ssim.target_ids))
 
 
-def test_ssim_cancel(window, qtbot, open_step, project_dir, monkeypatch):
+def test_ssim_cancel(demo_window, qtbot, open_step, demo_dir, monkeypatch):
     """Cancel stops the computation at its next progress report; no dialog, nothing shown as done."""
     import threading
 
@@ -179,8 +179,8 @@ def test_ssim_cancel(window, qtbot, open_step, project_dir, monkeypatch):
         raise AssertionError("not cancelled")
 
     monkeypatch.setattr(pipeline, "compute_ssim", endless)
-    assert window.open_project(project_dir)
-    st = open_step(window, "correspondences")
+    assert demo_window.open_project(demo_dir)
+    st = open_step(demo_window, "correspondences")
     qtbot.waitUntil(lambda: st.job.bar.maximum() > 0, timeout=SLOW)  # the first progress report
     click(qtbot, st.job.cancel_button)
     qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
@@ -192,8 +192,8 @@ def test_ssim_cancel(window, qtbot, open_step, project_dir, monkeypatch):
 
 
 # ------------------------------------------------------------------ train
-def test_train_step_table_and_heatmaps(window, qtbot, open_step, project_dir):
-    st = open_step(window, "train")
+def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
+    st = open_step(demo_window, "train")
     qtbot.waitUntil(lambda: st.method_box.count() == 3, timeout=30_000)  # the template's saved mappings
     assert not st.checks["gp"].isChecked()
     st.checks["theobald"].click()  # ridge only: the quickest to train and evaluate
@@ -212,7 +212,7 @@ def test_train_step_table_and_heatmaps(window, qtbot, open_step, project_dir):
     assert st.table.item(rows["sparse"], 1).text() == "-"  # trained earlier, not evaluated now
     # Heatmaps of the chosen method: W is (target params x source params).
     st.method_box.setCurrentText("ridge")
-    regs = pipeline.load_mapping(Project.open(project_dir), "ridge")
+    regs = pipeline.load_mapping(Project.open(demo_dir), "ridge")
     for part in ("upper", "lower", "texture"):
         W = regs[part].matrices()["W"]
         assert st.images[part].image.shape == W.shape
@@ -223,12 +223,12 @@ def test_train_step_table_and_heatmaps(window, qtbot, open_step, project_dir):
     assert st.method_box.currentText() == "theobald"
 
 
-def test_errors_are_a_dialog_with_the_message(window, qtbot, open_step, project_dir):
+def test_errors_are_a_dialog_with_the_message(demo_window, qtbot, open_step, demo_dir):
     from curator_gui import errors
 
-    (project_dir / "correspondence" / "pairs.json").unlink()
-    assert window.open_project(project_dir)
-    st = open_step(window, "train")
+    (demo_dir / "correspondence" / "pairs.json").unlink()
+    assert demo_window.open_project(demo_dir)
+    st = open_step(demo_window, "train")
     click(qtbot, st.train_button)
     qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
     assert len(errors.ERRORS_SHOWN) == 1
@@ -238,10 +238,10 @@ def test_errors_are_a_dialog_with_the_message(window, qtbot, open_step, project_
 
 
 # ------------------------------------------------------------------ preview and export
-def test_preview_scrub_play_switch_method_and_export(window, qtbot, open_step, project_dir, tmp_path, monkeypatch):
+def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_step, demo_dir, tmp_path, monkeypatch):
     from aamcore.video import probe
 
-    st = open_step(window, "export")
+    st = open_step(demo_window, "export")
     assert st.clip_box.currentData() == "bbaf2n"  # unseen clips first
     assert st.method_box.currentData() == "sparse"
     # The trained methods, and the mean predictor to compare against.
@@ -302,10 +302,10 @@ def test_preview_scrub_play_switch_method_and_export(window, qtbot, open_step, p
     dlg.close()
 
 
-def test_export_cancel_leaves_no_file(window, qtbot, open_step, project_dir, tmp_path):
+def test_export_cancel_leaves_no_file(demo_window, qtbot, open_step, demo_dir, tmp_path):
     from curator_gui.export_dialog import ExportDialog
 
-    dlg = ExportDialog(window.project, window, clip="bbaf2n", method="ridge")
+    dlg = ExportDialog(demo_window.project, demo_window, clip="bbaf2n", method="ridge")
     qtbot.addWidget(dlg)
     out = tmp_path / "cancelled.mp4"
     dlg.out_edit.setText(str(out))
@@ -321,7 +321,7 @@ def test_export_cancel_leaves_no_file(window, qtbot, open_step, project_dir, tmp
 
 
 # ------------------------------------------------------------------ build and track (fast stand-ins)
-def test_build_and_track_button_runs_both_subjects_off_thread(window, qtbot, open_step, monkeypatch):
+def test_build_and_track_button_runs_both_subjects_off_thread(demo_window, qtbot, open_step, monkeypatch):
     """The button's wiring: build then track each subject, one progress bar, cancel between calls.
 
     The real calls take minutes; stand-ins with the documented signatures record
@@ -348,7 +348,7 @@ def test_build_and_track_button_runs_both_subjects_off_thread(window, qtbot, ope
 
     monkeypatch.setattr(pipeline, "build_subject", build)
     monkeypatch.setattr(pipeline, "track_subject", track)
-    st = open_step(window, "reference")
+    st = open_step(demo_window, "reference")
     assert st.prepare_button.text() == "Rebuild and retrack"  # the template has models and tracks
     click(qtbot, st.prepare_button)
     qtbot.waitUntil(lambda: ("track", "s23") in calls, timeout=10_000)
@@ -357,7 +357,7 @@ def test_build_and_track_button_runs_both_subjects_off_thread(window, qtbot, ope
     qtbot.waitUntil(lambda: not st.job.busy, timeout=10_000)
     assert calls == [("build", "s1"), ("track", "s1"), ("build", "s23"), ("track", "s23")]
     assert threading.get_ident() not in threads  # never on the UI thread
-    assert st.prepare_button.isEnabled() and "Models built" in window.statusBar().currentMessage()
+    assert st.prepare_button.isEnabled() and "Models built" in demo_window.statusBar().currentMessage()
 
     # Cancel: the next progress call raises Cancelled; no dialog, the button comes back.
     def slow_build(project, subject, progress=None):
