@@ -1,29 +1,23 @@
-"""Test configuration: Qt offscreen, and the location of the real data."""
+"""Test configuration: Qt offscreen, and the repository's own data (``tests/repo_data.py``)."""
 
 import os
 from pathlib import Path
 
 import pytest
 
+import repo_data
+
 # Set before any Qt application exists: GUI tests run without a screen.
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
-
-ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = Path(os.environ.get("AAM_SHARED_DATA", ROOT.parent / "shared" / "data"))
-DEMO = ROOT / "projects" / "demo"
-
-
-@pytest.fixture(scope="session")
-def shared_data() -> Path:
-    """The real data folder (``../shared/data``); skips the test when absent."""
-    if not SHARED_DATA.is_dir():
-        pytest.skip(f"real data not found at {SHARED_DATA} (set AAM_SHARED_DATA)")
-    return SHARED_DATA
 
 
 @pytest.fixture(scope="session")
 def demo_project() -> Path:
-    """The bundled demo project (read-only: copy it before changing anything)."""
-    if not (DEMO / "project.json").is_file():
-        pytest.skip(f"demo project not found at {DEMO} (run scripts/make_demo_project.py)")
-    return DEMO
+    """The bundled demo project, READ-ONLY: a test that changes a project uses ``demo_copy``."""
+    return repo_data.demo_project()
+
+
+@pytest.fixture
+def demo_copy(tmp_path) -> Path:
+    """This test's own writable copy of the demo project (videos linked)."""
+    return repo_data.copy_project(repo_data.demo_project(), tmp_path / "demo")
