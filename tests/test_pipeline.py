@@ -1,17 +1,21 @@
 """The whole job on a copy of the demo project, through the CLI, with the measures CLI.md promises.
 
 One session-scoped run (``aamcore run`` then ``aamcore evaluate --json``) feeds every
-test here; the thresholds are the issue's targets on the demo data.
+test here; the thresholds are the issue's targets on the demo data.  Tests that only
+read the run use it directly; a test that runs a command which may write into the
+project (``transfer``, ``candidates``, ``accept``) gets its own copy (``own_run``), so
+no test sees another's changes (the last test checks that).
 """
 
+import hashlib
 import json
-import shutil
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
+import repo_data
 from aamcore.project import Project
 from aamcore.video import VideoReader, probe
 
@@ -23,13 +27,31 @@ def aamcore(*args, check=True):
     return r
 
 
+def _digest(root):
+    """Every file of a project folder with the sha256 of its content."""
+    return {p.relative_to(root): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
 @pytest.fixture(scope="session")
 def ran(demo_project, tmp_path_factory):
-    root = tmp_path_factory.mktemp("run") / "demo"
-    shutil.copytree(demo_project, root)
+    """(root, run JSON, evaluate JSON) of one run on a demo copy. READ-ONLY: see ``own_run``."""
+    root = repo_data.copy_project(demo_project, tmp_path_factory.mktemp("run") / "demo")
     r = aamcore("run", root, "--json")
     ev = aamcore("evaluate", root, "--json", "--plots", root / "plots")
     return root, json.loads(r.stdout), json.loads(ev.stdout)
+
+
+@pytest.fixture(scope="session")
+def ran_digest(ran):
+    """The shared run's files as the run left them."""
+    return _digest(ran[0])
+
+
+@pytest.fixture
+def own_run(ran, ran_digest, tmp_path):
+    """This test's own copy of the run's project (videos linked): free to change."""
+    return repo_data.copy_project(ran[0], tmp_path / "demo")
 
 
 def test_run_exports_every_unseen_clip(ran):
@@ -83,8 +105,8 @@ def test_plots_are_written(ran):
     assert all((root / "plots" / n).stat().st_size > 5000 for n in names)
 
 
-def test_transfer_side_by_side_with_audio(ran, tmp_path):
-    root, _, _ = ran
+def test_transfer_side_by_side_with_audio(own_run, tmp_path):
+    root = own_run
     out = tmp_path / "sbs.mp4"
     r = aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "priazn:10", "--layout", "side-by-side",
                 "--landmarks", "--out", out, "--json")
@@ -93,9 +115,9 @@ def test_transfer_side_by_side_with_audio(ran, tmp_path):
     assert (info.n_frames, info.fps, info.width, info.height, info.has_audio) == (75, 25.0, 720, 288, True)
 
 
-def test_still_scene_is_kept_outside_the_face(ran, tmp_path):
+def test_still_scene_is_kept_outside_the_face(own_run, tmp_path):
     """Onto one still frame: far from the face, every output frame is that still."""
-    root, _, _ = ran
+    root = own_run
     out = tmp_path / "still.mp4"
     aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "priazn:10", "--out", out)
     p = Project.open(root)
@@ -118,16 +140,16 @@ def test_still_scene_is_kept_outside_the_face(ran, tmp_path):
     assert max(np.abs(region[0] - region[k]).mean() for k in (1, 2)) > 2.0
 
 
-def test_transfer_errors_are_one_line(ran):
-    root, _, _ = ran
+def test_transfer_errors_are_one_line(own_run):
+    root = own_run
     r = aamcore("transfer", root, "--clip", "nope", "--out", "x.mp4", check=False)
     assert r.returncode != 0 and "no clip 'nope'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = aamcore("transfer", root, "--clip", "bbaf2n", "--method", "magic", "--out", "x.mp4", check=False)
     assert r.returncode != 0 and "magic" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_accept_pairs_by_hand_and_candidates(ran):
-    root, _, _ = ran
+def test_accept_pairs_by_hand_and_candidates(own_run):
+    root = own_run
     c = json.loads(aamcore("candidates", root, "--json").stdout)
     assert c["source_frames"] == 450 and c["target_frames"] == 150
     assert abs(c["median_count"] - 5) <= 1
@@ -136,7 +158,18 @@ def test_accept_pairs_by_hand_and_candidates(ran):
     scores = [x["ssim"] for x in first["candidates"]]
     assert scores == sorted(scores, reverse=True) and scores[-1] >= c["delta"]
     best = first["candidates"][0]["target"]
-    r = json.loads(aamcore("accept", root, "--pair", f"{first['source']}={best}", "--json").stdout)
-    assert r["manual"] >= 1
+    accepted = json.loads(aamcore("accept", root, "--pair", f"{first['source']}={best}", "--json").stdout)
+    assert accepted["manual"] >= 1
     r = aamcore("accept", root, "--pair", "pripzn:3=nowhere:1", check=False)
     assert r.returncode != 0 and "nowhere" in r.stderr
+    hows = [x["how"] for x in json.loads((root / "correspondence" / "pairs.json").read_text())["pairs"]]
+    assert hows.count("manual") == accepted["manual"]  # stored in this test's copy
+
+
+def test_no_test_changed_the_shared_run(ran, ran_digest):
+    # Last in the file: the hand-accepted pair and the transfers above went to copies,
+    # so the run every test reads still holds exactly what ``aamcore run`` wrote.
+    root, run, _ = ran
+    assert _digest(root) == ran_digest
+    hows = [x["how"] for x in json.loads((root / "correspondence" / "pairs.json").read_text())["pairs"]]
+    assert len(hows) == run["pairs"] == 100 and "manual" not in hows
