@@ -107,10 +107,13 @@ def pair_data() -> PairData:
     X = sparams[s]
     Y = tparams[t][best]
     n = len(IBUG68.lower)
+    arrays = dict(X=X, Y=Y, src_mean=spca.mean_.reshape(n, 2), tgt_mean=tpca.mean_.reshape(n, 2),
+                  src_components=spca.components_, tgt_components=tpca.components_)
+    for a in arrays.values():
+        # cached for the whole session: a test that changed them would change them for all
+        a.setflags(write=False)
     return PairData(
-        X=X, Y=Y,
         source_ids=[(SOURCE_CLIP, i) for i in range(len(X))],
         target_ids=[(TARGET_CLIP, int(j)) for j in best],
-        src_mean=spca.mean_.reshape(n, 2), tgt_mean=tpca.mean_.reshape(n, 2),
-        src_components=spca.components_, tgt_components=tpca.components_,
+        **arrays,
     )

@@ -12,7 +12,9 @@ import transfer_data as td
 
 @pytest.fixture(scope="module")
 def track():
-    return td.project().reference_landmarks(td.SOURCE, td.UNSEEN)
+    pts = td.project().reference_landmarks(td.SOURCE, td.UNSEEN).copy()
+    pts.setflags(write=False)  # module-scoped: shared by the tests below, so read-only
+    return pts
 
 
 def test_signals_are_the_documented_distances_in_eye_corner_units(track):

@@ -27,7 +27,10 @@ def plain_decode(path) -> list[np.ndarray]:
 
 @pytest.fixture(scope="module")
 def clip_frames():
-    return plain_decode(CLIP)
+    frames = plain_decode(CLIP)
+    for f in frames:
+        f.setflags(write=False)  # module-scoped: shared by the tests below, so read-only
+    return frames
 
 
 def transcode(src: Path, dst: Path, fmt: str, codec: str, pix_fmt: str, options: dict) -> None:

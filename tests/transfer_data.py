@@ -59,6 +59,7 @@ def subject(name: str) -> SubjectData:
             images.append(frames[i])
             points.append(pts)
     points = np.stack(points)
+    points.setflags(write=False)  # cached for the session: no test may change it for the others
     aam = build_aam(images, points)
     params = [aam.project_frame(im, pt) for im, pt in zip(images, points)]
     return SubjectData(aam, ids, points, params, float(lower_ratios(aam, points).mean()))
