@@ -148,6 +148,39 @@ def claim_gp_cost(r):
             "fit_wall_s": w, "fit_cpu_s": c, "loo_wall_s": lw, "loo_cpu_s": lc}
 
 
+def claim_gp_latent(r):
+    from aamcore.mapping import leave_one_out, make_regressor
+
+    X, Y, g, sid, tid = pair_xy("upper")
+    out = {}
+
+    def fit(q):
+        reg = make_regressor("gp", n_latent=q)
+        nll, opt = [], reg._optimise
+
+        def record(*a):  # sum the optimum over the output blocks
+            best = opt(*a)
+            nll.append(best[1])
+            return best
+
+        reg._optimise = record
+        reg.fit(X, Y, groups=g)
+        return float(np.sum(nll)), len(nll)
+
+    for q in (1, 2):
+        (nll, blocks), w, c = timed(lambda q=q: fit(q))
+        loo, lw, lc = timed(lambda q=q: leave_one_out("gp", X, Y, sid, tid, n_latent=q))
+        out[f"n_latent_{q}"] = {"neg_log_likelihood": nll, "blocks": blocks,
+                                "loo_rmse_params": float(loo.rmse), "fit_wall_s": w, "fit_cpu_s": c,
+                                "loo_wall_s": lw, "loo_cpu_s": lc}
+    return {"where": "docs/MAPPING.md (gp defaults)",
+            "claim": "Q = n_latent = 1 (on the test data Q = 2 reached a higher likelihood but predicted "
+                     "held-out pairs worse)",
+            "what": f"gp on {X.shape[0]} nearest pairs, upper part: final negative log likelihood (summed "
+                    "over blocks when there are several) and leave-one-out RMSE of the target parameters",
+            **out}
+
+
 def claim_build_threads(r):
     from aamcore.model import build_aam, single_threaded_blas
 
@@ -319,6 +352,7 @@ CLAIMS = {
     "sparse_cv_blas_threads": claim_sparse_cv_threads,
     "gp_blas_threads": claim_gp_threads,
     "gp_cost": claim_gp_cost,
+    "gp_latent": claim_gp_latent,
     "build_blas_threads": claim_build_threads,
     "ssim_blas_threads": claim_ssim_threads,
     "texture_pca_gram_vs_svd": claim_texture_pca,
