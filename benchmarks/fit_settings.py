@@ -134,6 +134,11 @@ def main(argv=None):
             "either_test": {"diverged_caught": float(np.mean((maha[d] > 3.5) | (res[d] > 2.5 * ref_res)))
                             if d.any() else None},
         }
+    train_res = float(np.median(aam.levels[-1].residuals))
+    held_res = {name: float(np.median(np.array(good_p1[name])[:, 1])) for name in good_p1}
+    out["residuals"] = {"training_median": train_res, "held_out_p1_median": held_res,
+                        "held_out_over_training": {k: v / train_res for k, v in held_res.items()},
+                        "note": "tracking.py: fits of unseen frames leave ~2x the training (in-sample) residual"}
     out["divergence"] = {"good_nme_below": GOOD, "diverged_nme_above": DIVERGED,
                          "starts": "P1 starts (as above) and far starts (scale +-20 %, rotation +-20 deg, "
                                    "translation +-30 % of face size)",
