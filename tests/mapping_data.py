@@ -1,9 +1,9 @@
 """Real parameter data for the mapping tests, made without the AAM module.
 
 The reference landmarks of GRID speakers s1 (source) and s23 (target), every clip of
-the bundled demo project (``tests/repo_data.py``), are
-Procrustes-aligned per speaker, a PCA keeping 95 % of the variance is fitted
-to each speaker's lower-face points, and every frame of s1 clip ``pripzn`` is
+the bundled demo project (``tests/repo_data.py``), are Procrustes-aligned per
+speaker, a PCA keeping 95 % of the variance is fitted to each speaker's
+lower-face points, and every frame of s1 clip ``pripzn`` is
 paired with the s23 ``priazn`` frame (almost the same sentence) whose mouth
 opening and mouth width are nearest.  Several source frames may share one
 target frame, exactly the situation the leave-one-out exclusion is for.

@@ -38,8 +38,10 @@ DEMO_CLIPS = {
 }
 
 #: The ``convention`` and ``source`` texts of the landmark-track JSON files the demo was
-#: made from (``../shared/data/landmarks``), so that :func:`write_track_json` writes the
-#: same document those files hold, apart from the face boxes, which the demo does not keep.
+#: made from (the ``--data`` folder of ``scripts/make_demo_project.py``; one of them is
+#: committed as ``tests/data/tracks/s1_bbaf2n.landmarks.json``), so that
+#: :func:`write_track_json` writes the same document those files hold, apart from the face
+#: boxes, which the demo does not keep.
 TRACK_CONVENTION = (
     "iBUG 68-point markup, points 0-67 in iBUG order; (x, y) in pixels, 0-based, x right, y down "
     "(the centre of the top-left pixel is (0, 0)); one entry per decoded frame, frame 0 first"

@@ -285,15 +285,15 @@ def test_new_project_dialog_checks_the_form(qtbot, tmp_path):
     qtbot.addWidget(d)
     assert d.problem() == "Choose a project folder."
     d.folder.setText(str(tmp_path / "p"))
-    d.source.add_files(["/x/a.mpg"])
+    d.source.add_files([str(tmp_path / "a.mpg")])  # the form checks names, not the files
     assert "target" in d.problem()
-    d.target.add_files(["/x/b.mpg"])
+    d.target.add_files([str(tmp_path / "b.mpg")])
     d.target.name.setText("source")
     assert "different names" in d.problem()
     d.target.name.setText("t")
     assert d.problem() == ""
     v = d.values()
-    assert v["source"] == ("source", [__import__("pathlib").Path("/x/a.mpg")]) and v["target"][0] == "t"
+    assert v["source"] == ("source", [tmp_path / "a.mpg"]) and v["target"][0] == "t"
 
 
 def test_main_opens_the_project_argument(project_dir, tmp_path):
