@@ -1,4 +1,4 @@
-"""The demo protocol of the AAM tests and benchmarks: training frames, held-out frames, models.
+"""The demo protocol of the AAM tests: training frames, held-out frames, models.
 
 Frames and reference landmarks come from the bundled demo project through
 ``tests/repo_data.py`` (the one data locator), read directly (PyAV, ``.npz``), so the
@@ -28,27 +28,26 @@ SUBJECTS = {
 
 
 # ``frames(speaker, clip)`` and ``landmarks(speaker, clip)`` are the locator's, under the
-# names the AAM tests and benchmarks/fit_speed.py use.
+# names the AAM tests use.
 landmarks = reference
 __all__ = ["SUBJECTS", "frames", "landmarks", "training_set", "held_out", "model", "perturb"]
 
 
-def available() -> bool:
-    """Kept only for ``benchmarks/fit_speed.py`` (it checks before running); tests never call it.
-
-    The demo data is part of the repository, so this is true in any complete checkout.
-    Remove it once the benchmarks have their own data helpers (issue 12).
-    """
-    from repo_data import DEMO
-
-    return (DEMO / "project.json").is_file()
-
-
-SKIP_REASON = "the bundled demo project projects/demo is missing (benchmarks/fit_speed.py only)"
-
-
 def training_set(speaker: str):
-    """(images, shapes, ids) of a subject's training frames under the demo protocol."""
+    """A subject's training frames under the demo protocol.
+
+    Parameters
+    ----------
+    speaker : str
+        ``"s1"`` or ``"s23"``.
+
+    Returns
+    -------
+    images : list of (H, W, 3) uint8 ndarray
+    shapes : (M, 68, 2) float64 ndarray
+        Their reference landmarks.
+    ids : list of (clip, index)
+    """
     clips, idx, _ = SUBJECTS[speaker]
     images, shapes, ids = [], [], []
     for c in clips:
@@ -63,7 +62,13 @@ def training_set(speaker: str):
 def held_out(speaker: str):
     """Evaluation frames: every non-training frame of the training clips + all unseen clips.
 
-    Returns a list of ``(clip, frame_indices)``.
+    Parameters
+    ----------
+    speaker : str
+
+    Returns
+    -------
+    list of (clip, list of int)
     """
     clips, idx, unseen = SUBJECTS[speaker]
     out = []
@@ -77,7 +82,12 @@ def held_out(speaker: str):
 
 @functools.lru_cache(maxsize=None)
 def model(speaker: str):
-    """The subject's AAM built from its training frames (cached per process)."""
+    """The subject's AAM built from :func:`training_set` (cached per process: do not change it).
+
+    Returns
+    -------
+    aamcore.model.AAM
+    """
     from aamcore.model import build_aam
 
     images, shapes, _ = training_set(speaker)
@@ -90,6 +100,19 @@ def perturb(points: np.ndarray, rng: np.random.Generator, scale=0.04, angle_deg=
     Scale by ``1 + U(-scale, scale)``, rotate by ``U(-angle, angle)`` degrees about the
     centroid and translate by ``U(-shift, shift)`` times the face size (the larger side of
     the shape's bounding box) in x and y.
+
+    Parameters
+    ----------
+    points : (68, 2) ndarray
+    rng : numpy.random.Generator
+        Seeded by the caller, so every run draws the same start.
+    scale, angle_deg, shift : float
+        Bounds of the uniform draws.
+
+    Returns
+    -------
+    (68, 2) ndarray
+        A new array.
     """
     c = points.mean(0)
     size = np.ptp(points, axis=0).max()

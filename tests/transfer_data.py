@@ -1,4 +1,4 @@
-"""Demo-project data for the transfer, dynamics and render tests (and the benchmark).
+"""Demo-project data for the transfer, dynamics and render tests.
 
 Everything is built from the bundled demo project (found by ``tests/repo_data.py``)
 through the project API: each subject's AAM from its annotated frames, every annotated frame's
@@ -47,6 +47,18 @@ class SubjectData:
 
 @functools.lru_cache(maxsize=None)
 def subject(name: str) -> SubjectData:
+    """A subject's AAM built from the demo's annotated frames, with their parameters.
+
+    Parameters
+    ----------
+    name : str
+        ``SOURCE`` or ``TARGET``.
+
+    Returns
+    -------
+    SubjectData
+        Cached for the session (shared by every test: do not change it).
+    """
     from aamcore.model import build_aam
     from aamcore.transfer import lower_ratios
 
@@ -79,11 +91,18 @@ def pairs() -> tuple:
     s, t = subject(SOURCE), subject(TARGET)
     ds, dt = normalised_distances(s.points), normalised_distances(t.points)
     dist = np.linalg.norm(ds[:, None] - dt[None], axis=2)
-    return np.arange(len(ds)), dist.argmin(1)
+    si, ti = np.arange(len(ds)), dist.argmin(1)
+    si.setflags(write=False)
+    ti.setflags(write=False)
+    return si, ti
 
 
 @functools.lru_cache(maxsize=None)
 def maps(method: str) -> dict:
+    """The three regressors of ``method`` fitted on :func:`pairs` (cached for the session).
+
+    Groups are the target frames, so pairs sharing a target frame stay in one fold.
+    """
     from aamcore.transfer import fit_maps
 
     s, t = subject(SOURCE), subject(TARGET)
@@ -93,6 +112,7 @@ def maps(method: str) -> dict:
 
 @functools.lru_cache(maxsize=None)
 def transfer(method: str = "sparse"):
+    """A :class:`aamcore.transfer.Transfer` s1 -> s23 with :func:`maps` (cached for the session)."""
     from aamcore.transfer import Transfer
 
     s, t = subject(SOURCE), subject(TARGET)
