@@ -12,7 +12,8 @@ Variants (``aamcore.fitting.Fitter`` options):
 - ``sic``: defaults;  ``sic_no_clip``: ``clip_std=None`` (no +-3 sigma limit);
 - ``fast``: defaults (8 modes projected out, ``tol`` 0.02, one final SIC iteration);
   ``fast_no_polish``: ``sic_polish=0``;  ``fast_tol_0.01``: the SIC tolerance;
-  ``fast_all_modes``: every grey appearance mode projected out (plain project-out).
+  ``fast_all_modes``: every grey appearance mode projected out, then the SIC step;
+  ``fast_all_modes_no_polish``: plain project-out (every mode, no SIC step).
 
 Also the divergence test of ``track_clip`` (``tracking.py``: good fits <= 2.4 k, diverged
 >= 4.5 k, residual 3x-15x higher): fits of the same frames from far starts (scale
@@ -55,6 +56,7 @@ def variants(aam) -> dict:
         "fast_no_polish": Fitter(aam, "fast", sic_polish=0),
         "fast_tol_0.01": Fitter(aam, "fast", tol=0.01),
         "fast_all_modes": Fitter(aam, "fast", po_modes=n_modes),
+        "fast_all_modes_no_polish": Fitter(aam, "fast", po_modes=n_modes, sic_polish=0),
     }
 
 
