@@ -1,6 +1,6 @@
 # Two commands do all set-up on a fresh machine (Python 3.11 and make):
 #   make demo   - runs the main job on a copy of the bundled demo project
-#   make test   - runs the whole test suite (what .ci/run calls)
+#   make test   - lint (ruff), types (mypy), then the whole test suite (what .ci/run calls)
 # The first use creates .venv and installs the project with every extra: the GUI,
 # the plots and the test tools (the core library itself needs none of them).
 
@@ -9,7 +9,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test gui screenshots demo-project
+.PHONY: setup demo lint test gui screenshots demo-project
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +22,11 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python scripts/run_demo.py
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy aamcore
+
+test: lint
 	$(BIN)/python -m pytest
 
 gui: $(STAMP)

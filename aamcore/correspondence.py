@@ -193,7 +193,7 @@ def auto_pairs(S, dbar_source, max_pairs: int = 100, *, min_score: float | None 
     nearest = np.where(eligible, np.linalg.norm(z, axis=1), -np.inf)
     taken = np.zeros(n, dtype=bool)
     near_time = np.zeros(n, dtype=bool)
-    chosen = []
+    chosen: list[int] = []
     # One iteration per chosen pair (<= max_pairs), each vectorised over frames.
     while len(chosen) < max_pairs:
         free = eligible & ~taken & (nearest >= min_separation if chosen else eligible)
@@ -393,7 +393,7 @@ class PairSet:
         }
 
     @classmethod
-    def from_json(cls, obj) -> "PairSet":
+    def from_json(cls, obj) -> PairSet:
         """Rebuild a PairSet from :meth:`to_json` output.
 
         Raises

@@ -22,7 +22,9 @@ DEFAULT_CALIBRATION = np.array([0.33, 0.0, 0.12, 0.0])
 
 @functools.lru_cache(maxsize=1)
 def _cascade() -> cv2.CascadeClassifier:
-    c = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
+    # cv2.data (the folder of the bundled cascades) is missing from OpenCV's type stubs.
+    folder = cv2.data.haarcascades  # type: ignore[attr-defined]
+    c = cv2.CascadeClassifier(folder + "haarcascade_frontalface_default.xml")
     if c.empty():  # pragma: no cover - broken OpenCV install
         raise RuntimeError("OpenCV's frontal-face Haar cascade could not be loaded")
     return c
@@ -34,8 +36,8 @@ def detect_faces(image: np.ndarray, min_size: int | None = None) -> np.ndarray:
     grey = cv2.equalizeHist(grey.astype(np.uint8))
     if min_size is None:
         min_size = max(24, min(grey.shape[:2]) // 8)
-    r = _cascade().detectMultiScale(grey, scaleFactor=1.1, minNeighbors=5, minSize=(min_size, min_size))
-    r = np.asarray(r, dtype=np.float64).reshape(-1, 4)
+    found = _cascade().detectMultiScale(grey, scaleFactor=1.1, minNeighbors=5, minSize=(min_size, min_size))
+    r = np.asarray(found, dtype=np.float64).reshape(-1, 4)
     r[:, 2:] += r[:, :2]
     return r
 
@@ -84,10 +86,10 @@ def calibrate_box(images, shapes, mean: np.ndarray, max_frames: int = 8) -> np.n
         box = detect_face(images[i])
         if box is None:
             continue
-        l, t, r, b = box
-        w, h = r - l, b - t
+        left, top, right, bottom = box
+        w, h = right - left, bottom - top
         s, a, tx, ty = align_similarity(unit, np.asarray(shapes[i], dtype=np.float64))
-        rows.append([s / w, (tx - (l + r) / 2) / w, (ty - (t + b) / 2) / h, a])
+        rows.append([s / w, (tx - (left + right) / 2) / w, (ty - (top + bottom) / 2) / h, a])
     if not rows:
         return DEFAULT_CALIBRATION.copy()
     return np.median(np.asarray(rows), axis=0)
@@ -112,7 +114,7 @@ def place_shape(mean_shape: np.ndarray, box, calibration=None) -> np.ndarray:
         Initial points for fitting.
     """
     c = DEFAULT_CALIBRATION if calibration is None else np.asarray(calibration, dtype=np.float64)
-    l, t, r, b = (float(v) for v in box)
-    w, h = r - l, b - t
-    sim = (c[0] * w, c[3], (l + r) / 2 + c[1] * w, (t + b) / 2 + c[2] * h)
+    left, top, right, bottom = (float(v) for v in box)
+    w, h = right - left, bottom - top
+    sim = (c[0] * w, c[3], (left + right) / 2 + c[1] * w, (top + bottom) / 2 + c[2] * h)
     return apply_similarity(_unit(np.asarray(mean_shape, dtype=np.float64)), sim)

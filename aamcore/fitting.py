@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from .errors import ModelError
-from .model import AAM, pyramid_level, points_from_level, points_to_level, single_threaded_blas, to_grey
+from .model import AAM, points_from_level, points_to_level, pyramid_level, single_threaded_blas, to_grey
 from .shape import similarity_basis
 
 ALGORITHMS = ("sic", "fast")
@@ -251,7 +251,7 @@ class Fitter:
         n = len(aam.levels)
         if max_iters is None:
             max_iters = (20, 10) if algorithm == "sic" else (30, 15)
-        if np.isscalar(max_iters):
+        if np.ndim(max_iters) == 0:
             max_iters = (int(max_iters),) * n
         max_iters = tuple(int(v) for v in max_iters)
         if len(max_iters) != n:
@@ -300,7 +300,7 @@ class Fitter:
         if image.ndim not in (2, 3) or image.dtype != np.uint8 or min(image.shape[:2]) < 8:
             raise ModelError(f"image must be an (H, W, 3) uint8 RGB array, got {image.dtype} {image.shape}")
         iters = self.max_iters if max_iters is None else (
-            (int(max_iters),) * len(self.levels) if np.isscalar(max_iters) else tuple(max_iters))
+            (int(max_iters),) * len(self.levels) if np.ndim(max_iters) == 0 else tuple(max_iters))
         grey = to_grey(image)
         errors, level_iters = [], []
         converged = False
@@ -340,7 +340,7 @@ class Fitter:
         w = np.vdot(m, zc) / self._mean_norm2  # similarity (complex scale-rotation)
         aligned = zc / w
         p = self._comps @ (np.stack([aligned.real, aligned.imag], 1).ravel() - self._mean_flat)
-        if self.clip_std:
+        if self._lim is not None:  # clip_std > 0
             p = np.clip(p, -self._lim, self._lim)
         t = self._mean_flat + p @ self._comps
         tc = t[0::2] + 1j * t[1::2]

@@ -275,7 +275,7 @@ def validate_points(points, path, image_size=None, n_points=N_POINTS, line=None)
         raise _fail(path, f"found {found} points; expected {n_points} (x, y) pairs", _line_of(line, None))
     frames = arr.reshape(-1, n_points, 2)
     finite = np.isfinite(frames).all(axis=2)  # (F, n)
-    missing = ~np.isfinite(frames).any(axis=(1, 2)) if arr.ndim == 3 else np.zeros(len(frames), bool)
+    missing = np.asarray(~np.isfinite(frames).any(axis=(1, 2))) if arr.ndim == 3 else np.zeros(len(frames), bool)
     bad = ~finite & ~missing[:, None]
     if bad.any():
         f, i = np.argwhere(bad)[0]
@@ -408,7 +408,8 @@ def read_pts(path, image_size=None, n_points=N_POINTS) -> np.ndarray:
                 raise _fail(path, f"more than {n_points} points; expected {n_points} then '}}'", k + 1)
         k += 1
     if k == len(lines):
-        raise _fail(path, f"file ends after {len(xy)} points without '}}' (truncated?); expected {n_points}", len(lines))
+        raise _fail(path, f"file ends after {len(xy)} points without '}}' (truncated?); expected {n_points}",
+                    len(lines))
     if len(xy) != n_points:
         raise _fail(path, f"found {len(xy)} points; expected {n_points}", k + 1)
     for j in range(k + 1, len(lines)):
@@ -563,8 +564,8 @@ def read_dlib_xml(path) -> list:
     if not data.strip():
         raise _fail(path, f"empty file; expected {_XML_WHAT}")
     entries = []
-    stack = []
-    state = {}
+    stack: list[str] = []
+    state: dict = {}  # the open <image>, <box> and its parts
     parser = expat.ParserCreate()
 
     def line():
@@ -658,7 +659,7 @@ def write_dlib_xml(path, entries, name="aamcore landmarks") -> Path:
         An entry has no ``image`` or bad points; nothing is written.
     """
     entries = _check_entries(path, entries)
-    by_image = {}
+    by_image: dict[str, list] = {}
     for k, e in enumerate(entries):
         if not e.image:
             raise _fail(path, f"cannot write: entry {k} has no image file name; dlib XML needs one")
@@ -736,7 +737,8 @@ def read_track_json(path) -> LandmarkTrack:
     if boxes is not None:
         if not isinstance(boxes, list):
             raise _fail(path, "'boxes' is not a list; expected one [left, top, right, bottom] per frame")
-        boxes = _numbers([[np.nan] * 4 if b is None else b for b in boxes], path, "'boxes'", "[left, top, right, bottom] per frame")
+        boxes = _numbers([[np.nan] * 4 if b is None else b for b in boxes], path, "'boxes'",
+                         "[left, top, right, bottom] per frame")
         if boxes.shape != (len(frames), 4):
             raise _fail(path, f"'boxes' has shape {boxes.shape}; expected ({len(frames)}, 4)")
     return LandmarkTrack(clip=clip, points=points, fps=fps, width=width, height=height, boxes=boxes, sha256=sha)
@@ -760,7 +762,7 @@ def write_track_json(path, track: LandmarkTrack) -> Path:
     pts = np.asarray(track.points, dtype=np.float64)
     if pts.ndim != 3 or pts.shape[1:] != (N_POINTS, 2):
         raise _fail(path, f"cannot write: track points have shape {pts.shape}; expected (N, 68, 2)")
-    missing = ~np.isfinite(pts).any(axis=(1, 2))
+    missing = np.asarray(~np.isfinite(pts).any(axis=(1, 2)))
     if not np.isfinite(pts[~missing]).all():
         raise _fail(path, "cannot write: a frame is partly NaN; expected whole frames or none")
     doc = {
@@ -771,7 +773,7 @@ def write_track_json(path, track: LandmarkTrack) -> Path:
         "height": track.height,
         "n_frames": len(pts),
         "convention": "iBUG 68-point markup; (x, y) in pixels, 0-based, centre of the top-left pixel at (0, 0)",
-        "points": [None if m else p.tolist() for m, p in zip(missing, pts)],
+        "points": [None if m else p.tolist() for m, p in zip(missing, pts, strict=True)],
     }
     if track.boxes is not None:
         b = np.asarray(track.boxes, dtype=np.float64)
@@ -864,7 +866,9 @@ def write_coco(path, entries) -> Path:
     ``[left, top, width, height]`` from the entry's box (or its points).
     """
     entries = _check_entries(path, entries)
-    images, annotations, ids = [], [], {}
+    images: list[dict] = []
+    annotations: list[dict] = []
+    ids: dict[str, int] = {}
     for k, e in enumerate(entries):
         if e.image:
             key = e.image
@@ -946,8 +950,9 @@ def read_coco(path, image_size=None) -> list:
         except TypeError:
             img = {}
         size = None
-        if isinstance(img.get("width"), int) and isinstance(img.get("height"), int) and img["width"] > 0 and img["height"] > 0:
-            size = (img["width"], img["height"])
+        w, h = img.get("width"), img.get("height")
+        if isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0:
+            size = (w, h)
         points = validate_points(kp[:, :2], path, image_size or size)
         box = None
         if a.get("bbox") is not None:
@@ -1011,7 +1016,8 @@ def detect_format(path) -> str:
                 return "track_json"
             if "groups" in doc or "landmarks" in doc:
                 return "ljson"
-        raise _fail(path, "JSON of no known landmark layout; expected LJSON ('groups'), a landmark track ('clip', 'points') or COCO ('annotations')")
+        raise _fail(path, "JSON of no known landmark layout; expected LJSON ('groups'), "
+                          "a landmark track ('clip', 'points') or COCO ('annotations')")
     first = head.split(b"\n", 1)[0].strip().lower()
     if first.startswith((b"version:", b"n_points:")):
         return "pts"

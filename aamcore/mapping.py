@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Self
 
 import numpy as np
 import scipy.linalg
@@ -101,10 +102,12 @@ class Regressor:
     method = ""
 
     def __init__(self):
-        self.n_in = self.n_out = None
+        # Sizes a and b: ints once fitted, None before (checked by _check_fitted_input).
+        self.n_in: Any = None
+        self.n_out: Any = None
 
     # -- interface
-    def fit(self, X, Y, groups=None) -> "Regressor":
+    def fit(self, X, Y, groups=None) -> Self:
         """Learn the mapping from pairs (rows of X and Y); returns self."""
         raise NotImplementedError
 
@@ -140,7 +143,7 @@ class Regressor:
         return arrays
 
     @staticmethod
-    def from_arrays(arrays, where: str = "<arrays>") -> "Regressor":
+    def from_arrays(arrays, where: str = "<arrays>") -> Regressor:
         """Rebuild a regressor from :meth:`to_arrays` output (or a loaded .npz)."""
         try:
             if str(arrays["format"]) != FORMAT:
@@ -164,7 +167,7 @@ class Regressor:
         return atomic_save_npz(path, **self.to_arrays())
 
     @staticmethod
-    def load(path) -> "Regressor":
+    def load(path) -> Regressor:
         """Read a mapping written by :meth:`save`; bad files raise ModelError."""
         return load_regressor(path)
 
@@ -172,11 +175,11 @@ class Regressor:
         raise NotImplementedError
 
     @classmethod
-    def _from(cls, arrays) -> "Regressor":
+    def _from(cls, arrays) -> Regressor:
         raise NotImplementedError
 
 
-def load_regressor(path) -> "Regressor":
+def load_regressor(path) -> Regressor:
     """Read a mapping file written by :meth:`Regressor.save`."""
     path = Path(path)
     try:
@@ -197,8 +200,11 @@ class _Linear(Regressor):
         super().__init__()
         self.lam = lam                 # fixed lambda (paper units); None = cross-validate
         self.n_splits = n_splits
-        self.lambda_ = None            # the lambda used, in the paper's units
-        self.W = self.x_mean = self.y_mean = None
+        self.lambda_: float | None = None  # the lambda used, in the paper's units
+        # Arrays once fitted (None before).
+        self.W: Any = None
+        self.x_mean: Any = None
+        self.y_mean: Any = None
 
     def predict(self, X):
         X = self._check_fitted_input(X)
@@ -481,7 +487,7 @@ class TheobaldRegressor(Regressor):
 
     def __init__(self, W=None):
         super().__init__()
-        self.W = None
+        self.W: Any = None
         if W is not None:
             self.W = _as_matrix(W, "Theobald W")
             self.n_out, self.n_in = self.W.shape
@@ -492,7 +498,8 @@ class TheobaldRegressor(Regressor):
         if X is not None and Y is not None:
             X, Y = _as_matrix(X, "X (source parameters)"), _as_matrix(Y, "Y (target parameters)")
             if X.shape[1] != self.n_in or Y.shape[1] != self.n_out:
-                raise ModelError(f"theobald W is {self.W.shape} (b x a) but the pairs are a={X.shape[1]}, b={Y.shape[1]}")
+                raise ModelError(f"theobald W is {self.W.shape} (b x a) but the pairs are "
+                                 f"a={X.shape[1]}, b={Y.shape[1]}")
         return self
 
     def predict(self, X):
@@ -641,7 +648,7 @@ class ConvolutionGP(Regressor):
         self.n_latent, self.restarts, self.max_iter = n_latent, restarts, max_iter
         self.init, self.seed, self.max_joint = init, seed, max_joint
         self.split = split
-        self.blocks = []        # list of (output indices, theta, alpha (M*b_k,))
+        self.blocks: list = []  # list of (output indices, theta, alpha (M*b_k,))
 
     def fit(self, X, Y, groups=None):
         """Learn hyperparameters and posterior from the pairs (``groups`` unused:
@@ -661,19 +668,19 @@ class ConvolutionGP(Regressor):
             split = [np.asarray(i, dtype=int) for i in self.split]
         else:
             split = np.array_split(np.arange(self.n_out), int(np.ceil(M * self.n_out / self.max_joint)))
-        inits = [None] * len(split)
+        inits: list = [None] * len(split)
         if self.init is not None:
             given = self.init if isinstance(self.init, (list, tuple)) else [self.init]
             if len(given) != len(split):
                 raise ModelError(f"gp init has hyperparameters for {len(given)} output blocks, "
                                  f"this gp has {len(split)}")
             inits = [np.asarray(g, dtype=np.float64).ravel() for g in given]
-            for g, idx in zip(inits, split):
+            for g, idx in zip(inits, split, strict=True):
                 if len(g) != self._kernel(len(idx)).n_params():
                     raise ModelError(f"gp init has {len(g)} hyperparameters, this gp needs "
                                      f"{self._kernel(len(idx)).n_params()}")
         self.blocks = []
-        for idx, init in zip(split, inits):
+        for idx, init in zip(split, inits, strict=True):
             theta, _ = self._optimise(R, Yn[:, idx], init)
             self.blocks.append((idx, theta, self._alpha(theta, R, Yn[:, idx])))
         self.theta_ = self.blocks[0][1] if len(self.blocks) == 1 else None
@@ -725,6 +732,7 @@ class ConvolutionGP(Regressor):
                                               bounds=self._bounds(b, kern.Q), options={"maxiter": self.max_iter})
                 if best is None or res.fun < best[1]:
                     best = (res.x, float(res.fun))
+        assert best is not None  # there is always a first start
         self.nll_ = best[1]
         return best
 
@@ -865,11 +873,11 @@ class IndependentGP(Regressor):
 
 
 # ----------------------------------------------------------------------------- factory
-_CLASSES = {"ridge": RidgeRegressor, "sparse": SparseRegressor, "mean": MeanRegressor,
+_CLASSES: dict[str, type[Regressor]] = {"ridge": RidgeRegressor, "sparse": SparseRegressor, "mean": MeanRegressor,
             "theobald": TheobaldRegressor, "gp": ConvolutionGP, "independent_gp": IndependentGP}
 
 
-def make_regressor(method: str, **options) -> "Regressor":
+def make_regressor(method: str, **options) -> Regressor:
     """A new, unfitted regressor.
 
     Parameters
@@ -1045,6 +1053,7 @@ def leave_one_out(method: str, X, Y, source_ids, target_ids, reconstruct=None, *
     groups = frame_groups(target_ids, "target ids")
     if method == "gp" and gp_hyper == "fixed":
         full = make_regressor("gp", **options).fit(X, Y)
+        assert isinstance(full, ConvolutionGP)
         # Every held-out fit keeps the full fit's output blocks and hyperparameters.
         options = dict(options, init=[th for _, th, _ in full.blocks],
                        split=[idx for idx, _, _ in full.blocks], max_iter=0)

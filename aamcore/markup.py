@@ -63,7 +63,7 @@ class Markup:
         """(L, 2) int array of the point pairs to draw as lines."""
         pairs = []
         for g, idx in self.groups.items():
-            pairs += list(zip(idx[:-1], idx[1:]))
+            pairs += list(zip(idx[:-1], idx[1:], strict=True))
             if g in self.closed:
                 pairs.append((idx[-1], idx[0]))
         pairs += list(self.extra_lines)
@@ -79,7 +79,9 @@ class Markup:
 
 
 def _ibug68() -> Markup:
-    r = lambda a, b: tuple(range(a, b + 1))  # noqa: E731 - inclusive ranges read like the iBUG docs
+    def r(a, b):  # inclusive ranges, as the iBUG docs write them
+        return tuple(range(a, b + 1))
+
     groups = {
         "jaw": r(0, 16),
         "right_brow": r(17, 21),

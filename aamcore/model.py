@@ -35,11 +35,12 @@ MIN_FRAMES = 5
 
 
 # --------------------------------------------------------------------------- threads
-try:  # threadpoolctl ships with scikit-learn (a dependency)
+try:  # threadpoolctl is a dependency; a controller that cannot inspect the loaded
+    # libraries (an unusual BLAS build) leaves the threads as they are rather than fail
     from threadpoolctl import ThreadpoolController
 
-    _POOL = ThreadpoolController()
-except Exception:  # pragma: no cover - optional
+    _POOL: ThreadpoolController | None = ThreadpoolController()
+except Exception:  # pragma: no cover - depends on the BLAS build
     _POOL = None
 
 
@@ -225,7 +226,7 @@ class AAM:
         return atomic_save_npz(path, **self.to_arrays())
 
     @classmethod
-    def load(cls, path) -> "AAM":
+    def load(cls, path) -> AAM:
         """Load a model saved by :meth:`save`.
 
         Raises
@@ -255,7 +256,7 @@ class AAM:
             raise ModelError(f"{path}: damaged model file ({type(e).__name__}: {e})") from None
 
     @classmethod
-    def _from_arrays(cls, a) -> "AAM":
+    def _from_arrays(cls, a) -> AAM:
         tris = np.asarray(a["triangles"], dtype=np.int64)
         reference = ReferenceFrame.from_shape(a["reference_shape"], tris)
         levels = []
@@ -350,16 +351,16 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
 
     colour = np.empty((M, reference.n_pixels, 3), dtype=np.float32)
     grey = [np.empty((M, r.n_pixels), dtype=np.float32) for r in refs]
-    for i, (im, sh) in enumerate(zip(images, shapes)):
+    for i, (im, sh) in enumerate(zip(images, shapes, strict=True)):
         colour[i] = reference.warp_to_reference(im, sh)
         g = to_grey(im)
-        for j, (s, r) in enumerate(zip(scales, refs)):
+        for j, (s, r) in enumerate(zip(scales, refs, strict=True)):
             gl, f = pyramid_level(g, s)
             grey[j][i] = r.warp_to_reference(gl, points_to_level(sh, f))
         report(progress, i + 1, total)
     texture = build_texture_model(colour, texture_variance)
     levels = []
-    for s, r, gt in zip(scales, refs, grey):
+    for s, r, gt in zip(scales, refs, grey, strict=True):
         app = build_texture_model(gt, texture_variance)
         levels.append(FittingLevel(s, r, app, app.reconstruction_error(gt)))
     if texture.n_modes == 0 or any(lv.appearance.n_modes == 0 for lv in levels):

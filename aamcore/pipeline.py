@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -104,7 +105,8 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
                 path, f"holds {track.points.shape[0]} frames, but clip {subject}/{clip} has {info.n_frames}"
             )
         if (track.width, track.height) != (None, None) and (track.width, track.height) != size:
-            raise LandmarkFileError(path, f"is for {track.width}x{track.height} frames, the clip is {size[0]}x{size[1]}")
+            raise LandmarkFileError(
+                path, f"is for {track.width}x{track.height} frames, the clip is {size[0]}x{size[1]}")
         if check_checksum and track.sha256:
             actual = _sha256(project.clip_path(subject, clip))
             if actual != track.sha256:
@@ -115,7 +117,7 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
                 )
         idx = parse_frames(frames, info.n_frames, path=path)
         pts = track.points[idx]
-        for i, p in zip(idx, pts):
+        for p in pts:
             lio.validate_points(p, path, image_size=size)
     else:
         entries = lio.read_landmarks(path, image_size=size)
@@ -134,7 +136,7 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
         project.set_reference_landmarks(subject, clip, idx, pts)
         report(progress, len(idx), len(idx))
     else:
-        for k, (i, p) in enumerate(zip(idx, pts)):
+        for k, (i, p) in enumerate(zip(idx, pts, strict=True)):
             project.set_annotation(subject, clip, i, p)
             report(progress, k + 1, len(idx))
     return [int(i) for i in idx]
@@ -396,7 +398,7 @@ def _ids_to_arrays(ids):
 
 
 def _ids_from_arrays(clips, idx):
-    return [(str(c), int(i)) for c, i in zip(clips, idx)]
+    return [(str(c), int(i)) for c, i in zip(clips, idx, strict=True)]
 
 
 def compute_ssim(project, progress=None, *, source=None, target=None) -> SsimMatrix:
@@ -426,7 +428,8 @@ def compute_ssim(project, progress=None, *, source=None, target=None) -> SsimMat
     S = ssim_matrix(source.images, target.images, data_range=1.0, progress=progress)
     sc, si = _ids_to_arrays(source.frame_ids)
     tc, ti = _ids_to_arrays(target.frame_ids)
-    atomic_save_npz(path, key=np.array(key), matrix=S, source_clips=sc, source_index=si, target_clips=tc, target_index=ti)
+    atomic_save_npz(path, key=np.array(key), matrix=S, source_clips=sc, source_index=si,
+                    target_clips=tc, target_index=ti)
     return SsimMatrix(S, source.frame_ids, target.frame_ids)
 
 
@@ -524,7 +527,8 @@ def _quantiles(x) -> dict:
     if x.size == 0:
         return {}
     q = np.percentile(x, [5, 25, 50, 75, 95])
-    return {"min": float(x.min()), "p5": q[0], "p25": q[1], "median": q[2], "p75": q[3], "p95": q[4], "max": float(x.max())}
+    return {"min": float(x.min()), "p5": q[0], "p25": q[1], "median": q[2], "p75": q[3], "p95": q[4],
+            "max": float(x.max())}
 
 
 def cli_reference(project, args):
@@ -569,7 +573,7 @@ def cli_candidates(project, args):
             "source": format_frame_id(fid),
             "count": int(c.counts[i]),
             "candidates": [{"target": format_frame_id(c.target_ids[j]), "ssim": float(s)}
-                           for j, s in zip(c.indices[i][ok], c.scores[i][ok])],
+                           for j, s in zip(c.indices[i][ok], c.scores[i][ok], strict=True)],
         })
     return {
         "delta": c.delta, "top": c.top_k, "source_frames": len(c.source_ids), "target_frames": len(c.target_ids),
@@ -623,7 +627,7 @@ def frame_params(project, subject, frame_ids, aam=None, progress=None) -> dict:
     from .video import VideoReader
 
     aam = aam or load_model(project, subject)
-    by_clip = {}
+    by_clip: dict[str, list] = {}
     for k, (clip, i) in enumerate(frame_ids):
         by_clip.setdefault(clip, []).append((k, i))
     rows = [None] * len(frame_ids)
@@ -634,7 +638,8 @@ def frame_params(project, subject, frame_ids, aam=None, progress=None) -> dict:
         with VideoReader(project.clip_path(subject, clip)) as reader:
             for k, i in sorted(items, key=lambda e: e[1]):
                 if kind[i] == "":
-                    raise ProjectError(f"{subject}/{clip}: frame {i} has no landmarks (annotate it or run 'aamcore track')")
+                    raise ProjectError(f"{subject}/{clip}: frame {i} has no landmarks "
+                                       "(annotate it or run 'aamcore track')")
                 rows[k] = aam.project_frame(reader[i], pts[i])
                 pts_all[k] = pts[i]
                 done += 1
@@ -701,11 +706,11 @@ def theobald_maps(source_aam, target_aam) -> dict:
 
 
 def _regressor(method, part, data, theobald=None):
-    from .mapping import frame_groups, make_regressor, resolve_method
+    from .mapping import TheobaldRegressor, frame_groups, make_regressor, resolve_method
 
     m = resolve_method(method, part)
     if m == "theobald":
-        return make_regressor("theobald", W=theobald[part]).fit()
+        return TheobaldRegressor(W=theobald[part]).fit()
     # Cross-validation folds grouped by target frame, with codes that are the same
     # in every process (a hash of the id is salted per process).
     groups = frame_groups(data.target_ids, "target frames")
@@ -786,7 +791,7 @@ def _reconstructors(target_aam):
     """Target-model reconstructions used by the mapping measures (METHOD §7)."""
     up, lo, tex = target_aam.upper, target_aam.lower, target_aam.texture
 
-    def shapes(u, l):  # noqa: E741
+    def shapes(u, l):  # noqa: E741 - the paper's name
         # All 37 + 34 = 71 points, in the model's mean frame (image pixels at mean scale).
         a = up.mean[None] + (u @ up.components).reshape(len(u), -1, 2)
         b = lo.mean[None] + (l @ lo.components).reshape(len(l), -1, 2)
@@ -805,7 +810,7 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
     Held-out pairs take with them every pair sharing their target frame or
     with a source frame within 2 frames (METHOD §7).
     """
-    from .mapping import frame_groups, leave_one_out, make_regressor
+    from .mapping import RidgeRegressor, SparseRegressor, TheobaldRegressor, frame_groups, leave_one_out, make_regressor
 
     methods = [m for m in (methods or MAPPING_METHODS) if m != "mean"] + ["mean"]
     src, tgt = load_model(project, project.source), load_model(project, project.target)
@@ -817,19 +822,22 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
         pred = {}
         for part in PARTS:
             if method == "theobald":  # no training: the same W for every held-out pair
-                pred[part] = make_regressor("theobald", W=theo[part]).fit().predict(data.X(part))
+                assert theo is not None
+                pred[part] = TheobaldRegressor(W=theo[part]).fit().predict(data.X(part))
             else:
                 from .mapping import resolve_method
 
                 m = resolve_method(method, part)
-                options = {}
+                options: dict[str, Any] = {}
                 if m in ("ridge", "sparse"):
                     # Lambda is chosen once, by cross-validation over all pairs grouped by
                     # target frame, then held fixed while each pair is left out (as gp's
                     # hyperparameters are): a nested search per held-out pair would cost
                     # 100 cross-validations for a lambda that barely moves.
                     groups = frame_groups(data.target_ids, "target frames")
-                    options["lam"] = make_regressor(m).fit(data.X(part), data.Y(part), groups=groups).lambda_
+                    fitted = make_regressor(m).fit(data.X(part), data.Y(part), groups=groups)
+                    assert isinstance(fitted, (RidgeRegressor, SparseRegressor))
+                    options["lam"] = fitted.lambda_
                 pred[part] = leave_one_out(m, data.X(part), data.Y(part),
                                            data.source_ids, data.target_ids, **options).predictions
         ds = shapes(pred["upper"], pred["lower"]) - shapes(data.Y("upper"), data.Y("lower"))
@@ -1279,9 +1287,9 @@ def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
         from .plots import require_matplotlib
 
         require_matplotlib()  # before the measures, not after them
-    out = {"subjects": {}}
+    out: dict[str, Any] = {"subjects": {}}
     for subject in _subjects(project):
-        entry = {"annotated_frames": len(project.annotated_frames(subject))}
+        entry: dict[str, Any] = {"annotated_frames": len(project.annotated_frames(subject))}
         aam = cached_model(project, subject)
         entry["modes"] = aam.n_modes if aam is not None else None
         entry["fit"] = fit_measures(project, subject)

@@ -57,7 +57,7 @@ def mapping_matrices(matrices: dict, title: str, path) -> Path:
     """
     fig = _figure(4.2 * len(matrices), 4.0)
     axes = fig.subplots(1, len(matrices), squeeze=False)[0]
-    for ax, (name, W) in zip(axes, matrices.items()):
+    for ax, (name, W) in zip(axes, matrices.items(), strict=True):
         W = np.asarray(W, dtype=float)
         lim = float(np.nanmax(np.abs(W))) or 1.0
         im = ax.imshow(W.T, cmap="RdBu_r", vmin=-lim, vmax=lim, aspect="auto", interpolation="nearest")
@@ -89,8 +89,8 @@ def dynamics(series: dict, title: str, path) -> Path:
     """Temporal dynamics of source and result (Fig. 8b): one panel per signal."""
     src, res = series["source"], series["result"]
     fig = _figure(8.0, 6.0)
-    axes = fig.subplots(len(src), 1, sharex=True)
-    for ax, name in zip(axes, src):
+    axes = fig.subplots(len(src), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, name in zip(axes, src, strict=True):
         ax.plot(src[name], label="source", color="#c0392b")
         ax.plot(res[name], label="result", color="#2471a3")
         ax.set_ylabel(name)

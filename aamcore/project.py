@@ -76,7 +76,7 @@ class Clip:
         }
 
     @classmethod
-    def from_json(cls, name: str, d: dict) -> "Clip":
+    def from_json(cls, name: str, d: dict) -> Clip:
         return cls(
             name=name,
             file=str(d["file"]),
@@ -108,7 +108,7 @@ class Subject:
         }
 
     @classmethod
-    def from_json(cls, name: str, d: dict) -> "Subject":
+    def from_json(cls, name: str, d: dict) -> Subject:
         ref = d.get("reference_frame")
         return cls(
             name=name,
@@ -184,7 +184,7 @@ class Project:
 
     # ------------------------------------------------------------------ open / save
     @classmethod
-    def create(cls, root, source: tuple, target: tuple, link: bool = False, progress=None) -> "Project":
+    def create(cls, root, source: tuple, target: tuple, link: bool = False, progress=None) -> Project:
         """Make a new project folder.
 
         Parameters
@@ -214,13 +214,13 @@ class Project:
             proj.subjects[name] = Subject(name, role)
         probed = proj._probe_clips([(s, Path(c)) for s, _, c in plan], progress)
         root.mkdir(parents=True, exist_ok=True)
-        for (subject, path), info in zip([(s, Path(c)) for s, _, c in plan], probed):
+        for (subject, path), info in zip([(s, Path(c)) for s, _, c in plan], probed, strict=True):
             proj._install_clip(subject, path, info, link)
         proj.save()
         return proj
 
     @classmethod
-    def open(cls, root) -> "Project":
+    def open(cls, root) -> Project:
         """Open an existing project folder (migrating an older manifest in memory)."""
         root = Path(root)
         path = root / MANIFEST
@@ -346,7 +346,7 @@ class Project:
         self.subject(subject)
         items = [(subject, Path(p)) for p in paths]
         infos = self._probe_clips(items, progress)
-        for (s, p), info in zip(items, infos):
+        for (s, p), info in zip(items, infos, strict=True):
             self._install_clip(s, p, info, link)
         self.save()
         return [p.stem for _, p in items]

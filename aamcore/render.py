@@ -200,7 +200,8 @@ def transfer_video(transfer, source_frames, source_points, scene, out_path, fps,
     pending = []  # the one source frame in flight, for layouts that show it
 
     def params():
-        for image, pts in zip(source_frames, source_points):
+        # Frames and landmarks are two streams of one clip; the shorter ends the video.
+        for image, pts in zip(source_frames, source_points, strict=False):
             pts = np.asarray(pts, dtype=np.float64)
             if keep:
                 pending.append((image, pts))

@@ -147,8 +147,7 @@ def similarity_basis(mean: np.ndarray) -> np.ndarray:
     b[1] = np.stack([-mean[:, 1], mean[:, 0]], 1)
     b[2, :, 0] = 1
     b[3, :, 1] = 1
-    b = b.reshape(4, -1)
-    q, _ = np.linalg.qr(b.T)
+    q, _ = np.linalg.qr(b.reshape(4, -1).T)
     return q.T
 
 
@@ -245,7 +244,7 @@ class ShapeModel:
                 f"{prefix}eigenvalues": self.eigenvalues}
 
     @classmethod
-    def from_arrays(cls, arrays, prefix: str) -> "ShapeModel":
+    def from_arrays(cls, arrays, prefix: str) -> ShapeModel:
         return cls(np.asarray(arrays[f"{prefix}mean"], dtype=np.float64),
                    np.asarray(arrays[f"{prefix}components"], dtype=np.float64),
                    np.asarray(arrays[f"{prefix}eigenvalues"], dtype=np.float64))
@@ -259,7 +258,7 @@ def n_components_for(eigenvalues: np.ndarray, variance: float) -> int:
     if total <= 0:
         return 0
     frac = np.cumsum(eigenvalues) / total
-    return int(min(np.searchsorted(frac, variance - 1e-12) + 1, len(eigenvalues)))
+    return min(int(np.searchsorted(frac, variance - 1e-12)) + 1, len(eigenvalues))
 
 
 def build_shape_model(shapes: np.ndarray, variance: float = 0.95, max_modes: int | None = None) -> ShapeModel:

@@ -342,7 +342,7 @@ def _matrix(a, b, bad_a, bad_b, g, gv, gh, c1, c2, chunk, progress, threads):
             ex = ThreadPoolExecutor(threads)
             futs = [ex.submit(run, blk) for blk in blocks]
             try:
-                for blk, f in zip(blocks, futs):   # fixed order: deterministic sum
+                for blk, f in zip(blocks, futs, strict=True):   # fixed order: deterministic sum
                     out += f.result()
                     done += len(blk)
                     if progress is not None:

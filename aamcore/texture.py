@@ -75,7 +75,7 @@ class TextureModel:
                 f"{prefix}n_channels": np.array(self.n_channels)}
 
     @classmethod
-    def from_arrays(cls, arrays, prefix: str) -> "TextureModel":
+    def from_arrays(cls, arrays, prefix: str) -> TextureModel:
         return cls(np.asarray(arrays[f"{prefix}mean"], dtype=np.float64),
                    np.asarray(arrays[f"{prefix}components"]),
                    np.asarray(arrays[f"{prefix}eigenvalues"], dtype=np.float64),

@@ -76,10 +76,10 @@ class Track:
         return a
 
     @classmethod
-    def from_arrays(cls, arrays) -> "Track":
+    def from_arrays(cls, arrays) -> Track:
         """Inverse of :meth:`to_arrays` (accepts an ``np.load`` result)."""
         try:
-            kw = {f.name: np.asarray(arrays[f.name]) for f in fields(cls) if f.name != "algorithm"}
+            kw: dict = {f.name: np.asarray(arrays[f.name]) for f in fields(cls) if f.name != "algorithm"}
             kw["algorithm"] = str(arrays["algorithm"])
         except KeyError as e:
             raise ModelError(f"track data lacks {e.args[0]!r}") from None
@@ -153,7 +153,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
     train_err = float(np.median(aam.levels[-1].residuals))
     recent: list = []
 
-    out = {k: [] for k in ("points", "u", "l", "t", "p", "sim_full", "sim_upper", "sim_lower",
+    out: dict[str, list] = {k: [] for k in ("points", "u", "l", "t", "p", "sim_full", "sim_upper", "sim_lower",
                            "fit_error", "lost", "annotated")}
     prev = initial_points
 

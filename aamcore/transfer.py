@@ -134,10 +134,9 @@ def composite(scene: np.ndarray, synth: np.ndarray, coverage: np.ndarray, sigma:
     y0, y1, x0, x1 = ys[0], ys[-1] + 1, xs[0], xs[-1] + 1
     r = max(int(np.ceil(truncate * sigma)), 1)
     k = 2 * r + 1
-    m = coverage[y0:y1, x0:x1].astype(np.float32)
     # Pad so the blur near the crop's edge sees zeros, not reflected mask.
-    m = np.pad(m, r)
-    m = cv2.erode(m, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    padded = np.pad(coverage[y0:y1, x0:x1].astype(np.float32), r)
+    m = cv2.erode(padded, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     a = cv2.GaussianBlur(m, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)[r:-r, r:-r]
     # Round-off of the blur leaves ~1e-8 where the kernel ends and 1 - 1e-7 in the interior:
     # snap both, so outside is the scene and the interior the synthesis, exactly.
@@ -429,7 +428,7 @@ def project_frames(aam: AAM, frames, points):
     :func:`transfer_frames` fills in.
     """
     project = FrameProjector(aam)
-    for image, pts in zip(frames, points):
+    for image, pts in zip(frames, points, strict=False):  # two streams: the shorter ends it
         pts = np.asarray(pts, dtype=np.float64)
         yield project(image, pts) if np.isfinite(pts).all() else None
 
@@ -490,7 +489,9 @@ def transfer_frames(transfer: Transfer, source_params, scene, *, hold: bool = Tr
     # A still's similarity is the same every frame: project it once.
     sim = transfer.scene_similarity(scene[1]) if still else None
     last_params = None
-    for params, (image, pts) in zip(source_params, scene_iter):
+    # The source sets the length: a held scene never ends, and with hold=False a
+    # shorter scene ends the output early.
+    for params, (image, pts) in zip(source_params, scene_iter, strict=False):
         # One lost frame must not stop a video: a source frame without parameters repeats
         # the last good one (the mean face before any), a scene frame without landmarks
         # keeps the last good pose (and passes through untouched before any).

@@ -30,6 +30,7 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import av
 import numpy as np
@@ -212,15 +213,19 @@ class VideoReader:
         self.cache_size = int(cache_size)
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._lock = threading.RLock()
-        self._container = None
-        self._stream = None
-        self._frames = None  # the live decode generator
-        self._lookahead = None  # a frame taken from it but not yet used
-        self._pos = None  # index of the next frame the generator gives
+        # PyAV objects and the decoder's state; the frame table (_pts, _index_of) is
+        # None once timestamps proved unusable (frames are then counted).
+        self._container: Any = None
+        self._stream: Any = None
+        self._frames: Any = None  # the live decode generator
+        self._lookahead: Any = None  # a frame taken from it but not yet used
+        self._pos: int | None = None  # index of the next frame the generator gives
+        self._pts: Any = None  # presentation time of each frame, in order
+        self._index_of: Any = None  # presentation time -> frame index
         self._trusted = False  # frames from the generator equal a sequential decode
         self._fresh = False  # the generator started at the file's start
         self._counter = 0  # frames given since the file was opened (counting mode)
-        self._strict_from = None  # raise for damaged frames from this index on
+        self._strict_from: int | None = None  # raise for damaged frames from this index on
         self._seek_by = "pts"  # how seeks land on key frames (learnt per file)
         self._closed = False
         self.seeks = 0  # seeks made so far (for tests and benchmarks)
@@ -469,7 +474,7 @@ class VideoReader:
 
     def _decode_until(self, i: int, keep: bool):
         """Decode forward to frame i; None when it cannot be reached from here."""
-        pending = None  # a key frame whose timestamp awaits confirmation
+        pending: Any = None  # (index, frame) of a key frame whose timestamp awaits confirmation
         while True:
             frame = self._next_frame(i)
             idx = None if frame is None else self._index_of.get(frame.pts)
@@ -484,7 +489,7 @@ class VideoReader:
                 if not confirmed:
                     if frame is None or (idx is not None and idx > i):
                         return None  # the end, or landed after the target
-                    ok = frame.key_frame and idx in self._keyset and idx <= i
+                    ok = frame.key_frame and idx is not None and idx in self._keyset and idx <= i
                     pending = (idx, frame) if ok else None
                     continue
                 self._trusted = True
@@ -495,7 +500,7 @@ class VideoReader:
                     return got
             if frame is None:
                 return None
-            if idx != self._pos:
+            if idx is None or idx != self._pos:
                 # Frames out of order or unknown: the timestamps cannot be
                 # trusted.  From the file's start that holds for the whole
                 # file (count frames instead); after a seek, seek otherwise.
@@ -691,7 +696,7 @@ class _AudioCopier:
         for packet in self.stream.encode(frame):
             self._output.mux(packet)
 
-    def advance(self, seconds: float, final: bool = False) -> None:
+    def advance(self, seconds: float | Fraction, final: bool = False) -> None:
         """Encode audio up to ``seconds`` of output (exactly that much if final)."""
         target = int(round(seconds * self.rate))
         size = self.stream.codec_context.frame_size or 1024
@@ -807,7 +812,7 @@ class VideoWriter:
             vs.codec_context.colorspace = av.video.reformatter.Colorspace.ITU601
             vs.codec_context.color_range = av.video.reformatter.ColorRange.MPEG
             self._vstream = vs
-            if has_audio:
+            if has_audio and self.audio_from is not None:
                 self._audio = _AudioCopier(self.audio_from, self._out)
         except BaseException:
             self._abort()

@@ -49,7 +49,7 @@ class ReferenceFrame:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_shape(cls, shape: np.ndarray, triangles: np.ndarray | None = None) -> "ReferenceFrame":
+    def from_shape(cls, shape: np.ndarray, triangles: np.ndarray | None = None) -> ReferenceFrame:
         """Reference frame over ``shape`` (already placed in reference pixels).
 
         Parameters
@@ -74,7 +74,7 @@ class ReferenceFrame:
                    pixel_triangle=tri_idx[inside], barycentric=bary[inside])
 
     @classmethod
-    def from_mean(cls, mean: np.ndarray, reference_pixels: int = 9000, triangles=None) -> "ReferenceFrame":
+    def from_mean(cls, mean: np.ndarray, reference_pixels: int = 9000, triangles=None) -> ReferenceFrame:
         """Reference frame of a (centred) mean shape scaled to ~``reference_pixels`` mask pixels."""
         mean = np.asarray(mean, dtype=np.float64)
         tris = Delaunay(mean).simplices if triangles is None else np.asarray(triangles)
@@ -88,7 +88,7 @@ class ReferenceFrame:
         shape = shape - shape.min(0) + _MARGIN
         return cls.from_shape(shape, tris)
 
-    def scaled(self, factor: float) -> "ReferenceFrame":
+    def scaled(self, factor: float) -> ReferenceFrame:
         """The same triangulation over the reference shape scaled by ``factor`` (a pyramid level)."""
         s = self.shape - self.shape.min(0)
         return ReferenceFrame.from_shape(s * factor + _MARGIN, self.triangles)

@@ -8,7 +8,7 @@ so that stepping through the clip afterwards never waits for the decoder.
 
 from __future__ import annotations
 
-from PySide6.QtCore import QAbstractListModel, QModelIndex, QObject, QRect, QRunnable, QSize, Qt, Signal
+from PySide6.QtCore import QAbstractListModel, QObject, QRect, QRunnable, QSize, Qt, Signal
 from PySide6.QtGui import QColor, QFont, QImage, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (
     QAbstractItemView,
@@ -74,7 +74,7 @@ class ThumbnailWorker(QRunnable):
                     self.signals.progress.emit(i + 1, n)
         except Cancelled:
             pass
-        except Exception as e:  # noqa: BLE001 - reported in a dialog by the window
+        except Exception as e:  # reported in a dialog by the window
             self.signals.error.emit(e)
         finally:
             self.signals.finished.emit(self.subject, self.clip)
@@ -113,8 +113,9 @@ class FrameStripModel(QAbstractListModel):
             mi = self.index(index)
             self.dataChanged.emit(mi, mi, [self.StateRole])
 
-    def rowCount(self, parent=QModelIndex()) -> int:
-        return 0 if parent.isValid() else len(self.states)
+    def rowCount(self, parent=None) -> int:
+        # A flat list: only the invisible root (no parent) has rows.
+        return 0 if parent is not None and parent.isValid() else len(self.states)
 
     def data(self, index, role=Qt.ItemDataRole.DisplayRole):
         if not index.isValid():

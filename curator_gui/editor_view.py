@@ -218,7 +218,7 @@ class LandmarkView(QGraphicsView):
             self.cancel_gesture()  # a drag never carries over to another frame
         try:
             frame = self.frame_source(key)
-        except Exception as e:  # noqa: BLE001 - a broken clip shows an empty frame and a dialog
+        except Exception as e:  # a broken clip shows an empty frame and a dialog
             from aamcore.errors import AamError
 
             self._pixmap.setPixmap(QPixmap())
@@ -250,7 +250,7 @@ class LandmarkView(QGraphicsView):
                 self._pending_fit = False
                 self.fit_to_face()
             return
-        for item, (x, y) in zip(self._points, pts):
+        for item, (x, y) in zip(self._points, pts, strict=True):
             if item.kind != doc.kind:
                 item.kind = doc.kind
                 item.update()

@@ -10,8 +10,8 @@ Keys use ``QKeySequence`` portable text (``"Ctrl+Z"``, ``"Shift+Right"``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 
 @dataclass(frozen=True)

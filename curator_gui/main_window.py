@@ -380,7 +380,8 @@ class MainWindow(QMainWindow):
         self.session.goto(self._start_frame(project))
         self._enable_editor_actions()
         if fn is None:
-            self.actions["suggest"].setToolTip("Suggest landmarks: not available in this aamcore (no pipeline.suggest_landmarks)")
+            self.actions["suggest"].setToolTip(
+                "Suggest landmarks: not available in this aamcore (no pipeline.suggest_landmarks)")
         self.statusBar().showMessage(f"Opened {project.root}", 5000)
 
     def _start_frame(self, project) -> FrameKey:
@@ -392,7 +393,8 @@ class MainWindow(QMainWindow):
                 return FrameKey(*k)
             except AamError:
                 pass
-        subject = project.source if any(s.role == "source" for s in project.subjects.values()) else next(iter(project.subjects))
+        has_source = any(s.role == "source" for s in project.subjects.values())
+        subject = project.source if has_source else next(iter(project.subjects))
         ann = project.annotated_frames(subject)
         if ann:
             return FrameKey(subject, *ann[0])

@@ -50,7 +50,8 @@ class SubjectBox(QGroupBox):
         lay.addLayout(row)
 
     def _add(self) -> None:
-        files, _ = QFileDialog.getOpenFileNames(self, f"Videos of {self.name.text() or 'the subject'}", "", VIDEO_FILTER)
+        title = f"Videos of {self.name.text() or 'the subject'}"
+        files, _ = QFileDialog.getOpenFileNames(self, title, "", VIDEO_FILTER)
         self.add_files(files)
 
     def add_files(self, files) -> None:

@@ -11,6 +11,6 @@ def suggest_function():
     """``aamcore.pipeline.suggest_landmarks``, or None when the library lacks it."""
     try:
         from aamcore.pipeline import suggest_landmarks
-    except Exception:  # noqa: BLE001 - ImportError, or a half-landed pipeline: either way, no suggestions
+    except ImportError:  # no suggestions; any other error in the import is a bug and shows
         return None
     return suggest_landmarks

@@ -34,7 +34,7 @@ class _QtCommand(QUndoCommand):
 class QtUndoStack(QUndoStack):
     """A ``QUndoStack`` whose ``push`` takes plain commands (unlimited: no undo limit)."""
 
-    def push(self, cmd):  # noqa: D401 - same verb as QUndoStack
+    def push(self, cmd):  # same verb as QUndoStack
         super().push(_QtCommand(cmd))
 
     def can_undo(self) -> bool:

@@ -58,7 +58,7 @@ class Worker(QRunnable):
             if self.with_progress:
                 kw["progress"] = self._progress
             out = self.fn(*self.args, **kw)
-        except BaseException as e:  # noqa: BLE001 - every failure reaches the UI as a dialog, never a crash
+        except BaseException as e:  # every failure reaches the UI as a dialog, never a crash
             self.signals.error.emit(e)
         else:
             self.signals.result.emit(out)

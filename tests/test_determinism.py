@@ -71,8 +71,8 @@ def two_runs(tmp_path_factory):
                         if Path(d) == DEMO else [])
         roots.append(root)
     # The working folder is outside the repo: the runs use nothing but the project.
-    _wait_all([_run(["run", str(r)], base, s) for r, s in zip(roots, SEEDS)], "aamcore run")
-    outs = _wait_all([_run(["evaluate", str(r), "--json"], base, s) for r, s in zip(roots, SEEDS)],
+    _wait_all([_run(["run", str(r)], base, s) for r, s in zip(roots, SEEDS, strict=True)], "aamcore run")
+    outs = _wait_all([_run(["evaluate", str(r), "--json"], base, s) for r, s in zip(roots, SEEDS, strict=True)],
                      "aamcore evaluate")
     return roots, [json.loads(o) for o in outs]
 

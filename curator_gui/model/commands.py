@@ -68,7 +68,7 @@ class SetPoints:
     def id(self) -> int:
         return MERGE_NUDGE if self.gesture is not None else -1
 
-    def merge_with(self, other: "SetPoints") -> bool:
+    def merge_with(self, other: SetPoints) -> bool:
         """Absorb ``other`` (the newer command) if it continues the same gesture."""
         if (
             self.gesture is None

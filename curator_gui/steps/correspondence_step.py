@@ -30,7 +30,6 @@ from PySide6.QtWidgets import (
     QSlider,
     QSpinBox,
     QVBoxLayout,
-    QWidget,
 )
 
 from aamcore.errors import AamError
@@ -43,12 +42,12 @@ from .step_tools import (
     Background,
     ImageView,
     JobBar,
-    ei_view,
-    frame_id_text,
     _guard,
+    ei_view,
+    face_crop,
+    frame_id_text,
     missing_text,
     pipeline_fn,
-    face_crop,
     side_by_side,
 )
 
@@ -107,7 +106,8 @@ class CorrespondenceStep(StepWidget):
 
     key = "correspondences"
     title = "Correspondences"
-    summary = "Accept at most one target frame per source frame among the SSIM-ranked candidates (or accept automatically)."
+    summary = ("Accept at most one target frame per source frame among the SSIM-ranked candidates "
+               "(or accept automatically).")
     uses_frame_strip = False
 
     def __init__(self, window, parent=None):
@@ -136,7 +136,8 @@ class CorrespondenceStep(StepWidget):
         top.addWidget(t)
         top.addSpacing(12)
         self.compute_button = QPushButton("Compute SSIM")
-        self.compute_button.setToolTip("SSIM of every source EI against every target EI (pipeline.compute_ssim; cached)")
+        self.compute_button.setToolTip(
+            "SSIM of every source EI against every target EI (pipeline.compute_ssim; cached)")
         self.compute_button.clicked.connect(self.compute)
         top.addWidget(self.compute_button)
         self.job = JobBar()
@@ -444,7 +445,7 @@ class CorrespondenceStep(StepWidget):
         todo = []
         points = {}
         for subject, data in ((pr.source, self.source_data), (pr.target, self.target_data)):
-            for fid, pts in zip(data.frame_ids, data.points):
+            for fid, pts in zip(data.frame_ids, data.points, strict=True):
                 points[(subject, fid[0], int(fid[1]))] = pts
             for clip in sorted({c for c, _ in data.frame_ids}):
                 todo.append((subject, clip))
@@ -648,10 +649,10 @@ class CorrespondenceStep(StepWidget):
         K = self.k_spin.value()
         # Undo / redo are QShortcuts; these catch the keys when the shortcut map does not
         # (e.g. the window is not the active one).
+        ctrl_shift = Qt.KeyboardModifier.ControlModifier | Qt.KeyboardModifier.ShiftModifier
         if event.matches(QKeySequence.StandardKey.Undo):
             self.undo()
-        elif event.matches(QKeySequence.StandardKey.Redo) or (
-                k == Qt.Key.Key_Z and mods == (Qt.KeyboardModifier.ControlModifier | Qt.KeyboardModifier.ShiftModifier)):
+        elif event.matches(QKeySequence.StandardKey.Redo) or (k == Qt.Key.Key_Z and mods == ctrl_shift):
             self.redo()
         elif k in (Qt.Key.Key_Return, Qt.Key.Key_Enter):
             self.accept_slot(self.selected)
@@ -688,7 +689,8 @@ class CorrespondenceStep(StepWidget):
     def _update_buttons(self) -> None:
         have = self.ssim is not None
         busy = self.job.busy
-        self.compute_button.setEnabled(self.project is not None and not busy and pipeline_fn("compute_ssim") is not None)
+        self.compute_button.setEnabled(
+            self.project is not None and not busy and pipeline_fn("compute_ssim") is not None)
         self.auto_button.setEnabled(self.project is not None and not busy and pipeline_fn("auto_accept") is not None)
         self.undo_button.setEnabled(self.pairs is not None and self.pairs.can_undo)
         self.redo_button.setEnabled(self.pairs is not None and self.pairs.can_redo)
@@ -747,7 +749,8 @@ class CorrespondenceStep(StepWidget):
             kt = self._ei_row["target"].get(tid)
             card.ei.set_image(self.target_data.images[kt] if kt is not None else None)
             card.set_state(selected=(s == self.selected), accepted=(pair is not None and pair.target == tid))
-        self.cand_title.setText(f"Target candidates  ({pr.target}, top {min(count, K)} of {count}, SSIM ≥ {self.cands.delta:.3f})")
+        self.cand_title.setText(
+            f"Target candidates  ({pr.target}, top {min(count, K)} of {count}, SSIM ≥ {self.cands.delta:.3f})")
         self.none_label.setVisible(shown == 0)
         self.none_label.setText("No target frame reaches δ for this frame: lower δ, or skip (S)")
         if self.pair_list.count() != (len(self.pairs) if self.pairs is not None else 0):
@@ -762,7 +765,8 @@ class CorrespondenceStep(StepWidget):
         pr = self.project
         n_auto = sum(p.how == "auto" for p in self.pairs)
         self.pairs_title.setText(f"Pairs: {len(self.pairs)}")
-        self.pairs_title.setToolTip(f"{len(self.pairs)} accepted pairs: {len(self.pairs) - n_auto} by you, {n_auto} automatic")
+        self.pairs_title.setToolTip(
+            f"{len(self.pairs)} accepted pairs: {len(self.pairs) - n_auto} by you, {n_auto} automatic")
         self.pairs_count.setText(f"{len(self.pairs) - n_auto} yours, {n_auto} automatic")
         blank = QPixmap(2 * 64 + 4, 64)
         blank.fill(Qt.GlobalColor.black)

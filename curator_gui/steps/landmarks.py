@@ -101,7 +101,8 @@ class LandmarksStep(StepWidget):
         if self.pill.text() != text:  # restyling costs more than the rest of a frame switch
             self.pill.setText(text)
             self.pill.setStyleSheet(
-                f"background: {bg}; color: {fg}; font-weight: 700; font-size: 11px; padding: 2px 8px; border-radius: 8px;"
+                f"background: {bg}; color: {fg}; font-weight: 700; font-size: 11px; "
+                "padding: 2px 8px; border-radius: 8px;"
             )
         self.state_label.setText(s.state_text())
 

@@ -61,7 +61,8 @@ class PreviewStep(StepWidget):
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
         self.project = None
         self.bg = Background(self)
-        self.cache: OrderedDict = OrderedDict()  # (clip, onto, method) -> {index: (src QImage, result QImage, src_pts, res_pts)}
+        # (clip, onto, method) -> {index: (src QImage, result QImage, src_pts, res_pts)}
+        self.cache: OrderedDict = OrderedDict()
         self.complete: set = set()
         self._stamps: dict = {}  # selection -> mtime of its mapping file when produced
         self.index = 0
@@ -246,7 +247,8 @@ class PreviewStep(StepWidget):
 
     # ---------------------------------------------------------------- selection and production
     def selection(self):
-        clip, onto_clip, method = self.clip_box.currentData(), self.onto_box.currentData(), self.method_box.currentData()
+        clip, onto_clip = self.clip_box.currentData(), self.onto_box.currentData()
+        method = self.method_box.currentData()
         if clip is None or onto_clip is None or method is None:
             return None
         f = self.onto_frame.value()
@@ -367,7 +369,8 @@ class PreviewStep(StepWidget):
             a.setData(np.arange(len(src)), src, connect="finite")
             b.setData(np.arange(len(res)), res, connect="finite")
             rv = r.get(s, r.get(f"{s}_r"))
-            self.plot_items[s].setTitle(f"{label}   r = {rv:.2f}" if isinstance(rv, (int, float)) and np.isfinite(rv) else label)
+            has_r = isinstance(rv, (int, float)) and np.isfinite(rv)
+            self.plot_items[s].setTitle(f"{label}   r = {rv:.2f}" if has_r else label)
 
     # ---------------------------------------------------------------- playback
     _shown = None

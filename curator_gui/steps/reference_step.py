@@ -29,7 +29,6 @@ from PySide6.QtWidgets import (
     QTableWidget,
     QTableWidgetItem,
     QVBoxLayout,
-    QWidget,
 )
 
 from aamcore.errors import AamError
@@ -55,7 +54,7 @@ def distance_labels() -> list:
     """Readable names of the six distances (from ``aamcore.expression.DISTANCE_NAMES``)."""
     try:
         from aamcore.expression import DISTANCE_NAMES
-    except Exception:  # noqa: BLE001
+    except ImportError:  # an older aamcore: plain names
         DISTANCE_NAMES = ("d1", "d2", "d3", "d4", "d5", "d6")
     return [n.replace("_", " ") for n in DISTANCE_NAMES]
 
@@ -63,7 +62,7 @@ def distance_labels() -> list:
 class SubjectPanel(QFrame):
     """One subject: its frame, frame chooser, distances and EI."""
 
-    def __init__(self, step: "ReferenceStep", role: str):
+    def __init__(self, step: ReferenceStep, role: str):
         super().__init__()
         self.step = step
         self.role = role
@@ -347,7 +346,8 @@ class ReferenceStep(StepWidget):
         self.bg.forget()
         self.project = project
         self._loaded = False
-        for p, name in zip(self.panels, (project.source, project.target) if project else (None, None)):
+        names = (project.source, project.target) if project else (None, None)
+        for p, name in zip(self.panels, names, strict=True):
             p.set_subject(name)
         self.update_status()
         if project is not None and self.window.current_step() is self:
@@ -404,7 +404,8 @@ class ReferenceStep(StepWidget):
     def _no_suggestion(self, panel, error) -> None:
         panel.set_suggestion(None)
         if panel.shown is None:
-            panel.show_frame(self.project.reference_frame(panel.subject) or (self.project.clip_names(panel.subject)[0], 0))
+            first = (self.project.clip_names(panel.subject)[0], 0)
+            panel.show_frame(self.project.reference_frame(panel.subject) or first)
         self._note(f"{panel.subject}: {error}")
 
     def _no_data(self, panel, error) -> None:
@@ -448,7 +449,8 @@ class ReferenceStep(StepWidget):
             n = 2 * len(subjects)
             for k, s in enumerate(subjects):
                 build(pr, s, progress=lambda d, t, k=k: progress(2 * k * 1000 + int(1000 * d / max(t, 1)), n * 1000))
-                track(pr, s, progress=lambda d, t, k=k: progress((2 * k + 1) * 1000 + int(1000 * d / max(t, 1)), n * 1000))
+                track(pr, s, progress=lambda d, t, k=k: progress(
+                    (2 * k + 1) * 1000 + int(1000 * d / max(t, 1)), n * 1000))
             return True
 
         self.prepare_button.setEnabled(False)

@@ -57,7 +57,7 @@ def pipeline_fn(name: str):
     """``aamcore.pipeline.<name>``, or None while the library does not provide it."""
     try:
         from aamcore import pipeline
-    except Exception:  # noqa: BLE001 - a half-landed pipeline: the step says what is missing
+    except ImportError:  # the step says what is missing; any other error is a bug and shows
         return None
     return getattr(pipeline, name, None)
 
@@ -146,8 +146,9 @@ def side_by_side(a: QImage, b: QImage, gap: int = 4) -> QImage:
     return out
 
 
-def with_points(img: QImage, points, colour=QColor(52, 199, 89), radius: float = 1.6) -> QImage:
-    """A copy of ``img`` with landmark dots drawn on it (display only)."""
+def with_points(img: QImage, points, colour=None, radius: float = 1.6) -> QImage:
+    """A copy of ``img`` with landmark dots drawn on it (display only); green by default."""
+    colour = QColor(52, 199, 89) if colour is None else colour
     out = img.convertToFormat(QImage.Format.Format_RGB888)
     if points is None:
         return out
@@ -169,8 +170,9 @@ class ImageView(QLabel):
 
     clicked = Signal()
 
-    def __init__(self, placeholder: str = "", min_size=QSize(160, 120), parent=None):
+    def __init__(self, placeholder: str = "", min_size=None, parent=None):
         super().__init__(parent)
+        min_size = QSize(160, 120) if min_size is None else min_size
         self._image: QImage | None = None
         self._placeholder = placeholder
         self.setAlignment(Qt.AlignmentFlag.AlignCenter)

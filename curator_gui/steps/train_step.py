@@ -85,7 +85,8 @@ class TrainStep(StepWidget):
             top.addWidget(c)
         top.addSpacing(12)
         self.train_button = QPushButton("Train and evaluate")
-        self.train_button.setToolTip("pipeline.train then pipeline.evaluate_mappings (leave-one-out) on the accepted pairs")
+        self.train_button.setToolTip(
+            "pipeline.train then pipeline.evaluate_mappings (leave-one-out) on the accepted pairs")
         self.train_button.clicked.connect(self.train)
         self.eval_button = QPushButton("Evaluate only")
         self.eval_button.clicked.connect(self.evaluate)
@@ -208,16 +209,18 @@ class TrainStep(StepWidget):
         if lp is not None:
             try:
                 n_pairs = len(lp(pr))
-            except Exception:  # noqa: BLE001 - the count is only informative here
+            except Exception:  # the count is only informative here
                 n_pairs = None
         trained = [m for m in METHODS if pr.mapping_path(m).exists()]
-        text = f"{n_pairs if n_pairs is not None else '?'} accepted pairs  ·  trained: {', '.join(trained) or 'none yet'}"
+        shown = n_pairs if n_pairs is not None else "?"
+        text = f"{shown} accepted pairs  ·  trained: {', '.join(trained) or 'none yet'}"
         if miss:
             text += "  ·  " + miss
         self.info.setText(text)
         busy = self.job.busy
         self.train_button.setEnabled(not busy and pipeline_fn("train") is not None)
-        self.eval_button.setEnabled(not busy and pipeline_fn("evaluate_mappings") is not None and bool(trained or n_pairs))
+        self.eval_button.setEnabled(
+            not busy and pipeline_fn("evaluate_mappings") is not None and bool(trained or n_pairs))
 
     # ---------------------------------------------------------------- work
     def load_saved(self) -> None:
@@ -311,7 +314,8 @@ class TrainStep(StepWidget):
 
     # ---------------------------------------------------------------- display
     def _fill_table(self) -> None:
-        rows = [m for m in METHODS if m in self.results or m in self.mappings] + (["mean"] if "mean" in self.results else [])
+        rows = [m for m in METHODS if m in self.results or m in self.mappings]
+        rows += ["mean"] if "mean" in self.results else []
         self.table.blockSignals(True)
         self.table.setRowCount(len(rows))
         best = {}
@@ -359,7 +363,7 @@ class TrainStep(StepWidget):
             if reg is not None:
                 try:
                     W = np.asarray(reg.matrices().get("W"), dtype=float)
-                except Exception:  # noqa: BLE001 - e.g. the mean predictor has no matrix
+                except Exception:  # e.g. the mean predictor has no matrix
                     W = None
             img, bar, p = self.images[part], self.bars[part], self.plot_items[part]
             if W is None or W.ndim != 2 or W.size == 0:
