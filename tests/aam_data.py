@@ -80,7 +80,7 @@ def held_out(speaker: str):
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def model(speaker: str):
     """The subject's AAM built from :func:`training_set` (cached per process: do not change it).
 

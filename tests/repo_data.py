@@ -106,7 +106,7 @@ def clip_path(subject: str, clip: str) -> Path:
     return _require(DEMO / "clips" / subject / f"{clip}.mpg", f"the video of demo clip {subject}/{clip}")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def reference(subject: str, clip: str) -> np.ndarray:
     """Reference landmarks of every frame of a demo clip.
 
@@ -127,7 +127,7 @@ def reference(subject: str, clip: str) -> np.ndarray:
     return pts
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def frames(subject: str, clip: str) -> np.ndarray:
     """All frames of a demo clip, decoded once per process.
 

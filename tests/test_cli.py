@@ -44,7 +44,8 @@ def test_init_json_and_add_clip(tmp_path, project):
 
 
 def test_import_track_json_every_n_and_reference(project, marks):
-    r = aamcore("import-landmarks", project, "--subject", "s1", "--clip", "pripzn", marks, "--frames", "every:5", "--json")
+    r = aamcore("import-landmarks", project, "--subject", "s1", "--clip", "pripzn", marks,
+                "--frames", "every:5", "--json")
     assert json.loads(r.stdout)["frames"] == list(range(0, 75, 5))
     aamcore("import-landmarks", project, "--subject", "s1", "--clip", "pripzn", marks, "--reference")
     p = Project.open(project)

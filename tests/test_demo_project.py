@@ -37,10 +37,9 @@ def _data_folder(root):
 
 def test_script_recreates_the_demo_project(demo_project, tmp_path):
     data, out = _data_folder(tmp_path / "data"), tmp_path / "demo"
-    r = subprocess.run(
-        [sys.executable, str(repo_data.ROOT / "scripts" / "make_demo_project.py"), "--data", str(data), "--out", str(out)],
-        capture_output=True, text=True,
-    )
+    script = repo_data.ROOT / "scripts" / "make_demo_project.py"
+    r = subprocess.run([sys.executable, str(script), "--data", str(data), "--out", str(out)],
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     made = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
     bundled = {p.relative_to(demo_project): p.read_bytes() for p in sorted(demo_project.rglob("*")) if p.is_file()}

@@ -3,11 +3,10 @@
 import numpy as np
 import pytest
 
+import transfer_data as td
 from aamcore.dynamics import SIGNALS, correlations, pearson, signals
 from aamcore.errors import AamError
 from aamcore.shape import apply_similarity
-
-import transfer_data as td
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@ from aamcore.expression import (
     normalised_distances,
     suggest_reference,
 )
-
 from repo_data import reference as load  # the demo's reference landmarks, read-only
 
 

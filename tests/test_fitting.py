@@ -5,10 +5,9 @@ import pytest
 
 import aam_data as D
 from aamcore.errors import ModelError
-from aamcore.fitting import Fitter, FitResult, fit
+from aamcore.fitting import FitResult, Fitter, fit
 from aamcore.measures import nme, summary
 from aamcore.model import AAM
-
 
 
 def _held_out_frames(speaker, per_clip):

@@ -76,7 +76,8 @@ def test_lenna_ljson_swaps_y_x_and_picks_the_68_point_group(stills):
     np.testing.assert_allclose(pts, np.array(doc["groups"]["LJSON"]["landmarks"]["points"])[:, ::-1])
 
 
-@pytest.mark.parametrize("name, n_faces", [("training_with_face_landmarks.xml", 18), ("testing_with_face_landmarks.xml", 25)])
+@pytest.mark.parametrize("name, n_faces",
+                         [("training_with_face_landmarks.xml", 18), ("testing_with_face_landmarks.xml", 25)])
 def test_read_dlib_xml_face_counts(stills, name, n_faces):
     entries = lio.read_dlib_xml(stills / "dlib" / name)
     assert len(entries) == n_faces
@@ -171,7 +172,7 @@ def test_dlib_xml_round_trip(stills, tmp_path, name):
     out = lio.write_dlib_xml(tmp_path / "a.xml", entries)
     back = lio.read_dlib_xml(out)
     assert len(back) == len(entries)
-    for a, b in zip(entries, back):
+    for a, b in zip(entries, back, strict=True):
         np.testing.assert_allclose(b.points, a.points, atol=1e-6)
         assert (b.image, b.box, b.image_size) == (a.image, a.box, a.image_size)
 
@@ -214,7 +215,7 @@ def test_csv_round_trip(tracks, tmp_path):
     assert len(rows) == 76 and rows[2].startswith(f"{entries[1].clip},1,tracked,")
     back = lio.read_csv(out)
     assert len(back) == 75
-    for a, b in zip(entries, back):
+    for a, b in zip(entries, back, strict=True):
         np.testing.assert_allclose(b.points, a.points, atol=1e-6)
         assert (b.clip, b.frame, b.kind) == (a.clip, a.frame, a.kind)
     assert lio.detect_format(out) == "csv"
@@ -235,7 +236,7 @@ def test_coco_round_trip_and_structure(tracks, stills, tmp_path):
     assert len(doc["images"]) == 20 + len({e.image for e in entries[20:]})
     assert lio.detect_format(out) == "coco"
     back = lio.read_coco(out)
-    for a, b in zip(entries, back):
+    for a, b in zip(entries, back, strict=True):
         np.testing.assert_allclose(b.points, a.points, atol=1e-6)
         assert (b.clip, b.frame, b.kind, b.image) == (a.clip, a.frame, a.kind, a.image)
         np.testing.assert_allclose(b.box, a.box, atol=1e-9)
@@ -362,7 +363,8 @@ BAD_NAMES = [
     "empty pts", "not utf-8 pts", "empty ljson", "invalid json", "ljson 67 points", "ljson NaN", "ljson string",
     "empty xml", "invalid xml", "xml missing part", "xml non-numeric", "xml far outside", "xml doctype",
     "xml wrong root", "track truncated", "track 74 frames", "track not utf-8", "track Infinity",
-    "track far outside", "track huge fps", "xml huge width", "empty csv", "csv bad header", "unknown format", "unknown json", "empty any",
+    "track far outside", "track huge fps", "xml huge width", "empty csv", "csv bad header", "unknown format",
+    "unknown json", "empty any",
 ]
 
 

@@ -14,11 +14,21 @@ import scipy.sparse
 
 from aamcore.errors import AamError, ModelError
 from aamcore.mapping import (
-    Regressor, _ConvKernel, _gp_nll, _sqdist, leave_one_out, load_regressor, loo_exclusion_masks,
-    make_regressor, point_rmse, resolve_method, rmse, theobald_shape_map, theobald_texture_map,
+    Regressor,
+    _ConvKernel,
+    _gp_nll,
+    _sqdist,
+    leave_one_out,
+    load_regressor,
+    loo_exclusion_masks,
+    make_regressor,
+    point_rmse,
+    resolve_method,
+    rmse,
+    theobald_shape_map,
+    theobald_texture_map,
 )
 from mapping_data import pair_data
-
 
 
 @pytest.fixture(scope="module")

@@ -1,12 +1,13 @@
 """AAM building, projection, save/load and user errors, on the real GRID data."""
 
+import itertools
+
 import numpy as np
 import pytest
 
 import aam_data as D
 from aamcore.errors import Cancelled, ModelError
 from aamcore.model import AAM, FORMAT_VERSION, build_aam
-
 
 
 @pytest.mark.parametrize("speaker", ["s1", "s23"])
@@ -24,7 +25,7 @@ def test_build_modes_and_variance(speaker):
         assert lv.appearance.n_pixels == lv.reference.n_pixels
     # The colour model keeps 95 % of the training textures' variance.
     images, shapes, _ = D.training_set(speaker)
-    tex = np.stack([aam.reference.warp_to_reference(im, s) for im, s in zip(images, shapes)])
+    tex = np.stack([aam.reference.warp_to_reference(im, s) for im, s in zip(images, shapes, strict=True)])
     x = tex.reshape(len(tex), -1) - aam.texture.mean
     kept = ((x @ aam.texture.components.T) ** 2).sum() / (x**2).sum()
     assert 0.95 <= kept < 0.99, kept
@@ -108,7 +109,7 @@ def test_progress_and_cancel():
     calls = []
     build_aam(images[:8], shapes[:8], progress=lambda d, t: calls.append((d, t)))
     assert calls[-1][0] == calls[-1][1] and len(calls) >= 8
-    assert all(b[0] >= a[0] for a, b in zip(calls, calls[1:]))
+    assert all(b[0] >= a[0] for a, b in itertools.pairwise(calls))
 
     def cancel(done, total):
         if done > 3:

@@ -128,7 +128,7 @@ def test_killed_writer_never_leaves_a_broken_project(small_project, tmp_path):
     small_project.set_annotation("s1", "pripzn", 5, pts)
     rng = np.random.default_rng(0)
     counters = []
-    for trial in range(25):
+    for _ in range(25):
         proc = subprocess.Popen(
             [sys.executable, "-c", _WRITER, str(small_project.root), str(tmp_path / "pts.npy")],
             stdout=subprocess.PIPE, text=True,

@@ -9,8 +9,7 @@ import pytest
 import transfer_data as td
 from aamcore.errors import AamError, Cancelled
 from aamcore.markup import IBUG68
-from aamcore.render import (REGION_COLOURS, draw_landmarks, export_video, layout_frame, layout_size,
-                            render_frames)
+from aamcore.render import REGION_COLOURS, draw_landmarks, export_video, layout_frame, layout_size, render_frames
 from aamcore.video import VideoReader, probe
 
 

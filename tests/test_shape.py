@@ -8,9 +8,14 @@ from hypothesis import strategies as st
 import aam_data as D
 from aamcore.errors import ModelError
 from aamcore.markup import IBUG68
-from aamcore.shape import (align_similarity, apply_similarity, build_shape_model, compose_similarity,
-                           invert_similarity, similarity_basis)
-
+from aamcore.shape import (
+    align_similarity,
+    apply_similarity,
+    build_shape_model,
+    compose_similarity,
+    invert_similarity,
+    similarity_basis,
+)
 
 
 def test_similarity_algebra():

@@ -7,7 +7,6 @@ from skimage.metrics import structural_similarity
 from aamcore.errors import AamError
 from aamcore.expression import distance_vector, expression_image, normalised_distances, suggest_reference
 from aamcore.ssim import gaussian_window, ssim_matrix, ssim_pair
-
 from repo_data import reference
 
 

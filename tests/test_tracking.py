@@ -10,7 +10,6 @@ from aamcore.measures import nme, summary
 from aamcore.tracking import Track, track_clip
 
 
-
 def test_track_unseen_clip_sic():
     """An unseen clip, no annotation: starts from a face detection, stays accurate."""
     aam = D.model("s1")
@@ -84,8 +83,8 @@ def test_detect_and_place_on_unseen_frames():
     for i in range(0, 75, 15):
         box = detect_face(fr[i])
         assert box is not None
-        l, t, r, b = box
-        assert l < lm[i][:, 0].mean() < r and t < lm[i][:, 1].mean() < b
+        left, top, right, bottom = box
+        assert left < lm[i][:, 0].mean() < right and top < lm[i][:, 1].mean() < bottom
         e.append(nme(place_shape(aam.full.mean, box, aam.box_calibration), lm[i]))
     assert max(e) < 0.08, e
     assert detect_face(np.zeros((120, 160, 3), np.uint8)) is None

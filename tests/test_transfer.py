@@ -14,8 +14,17 @@ from aamcore.dynamics import correlations, signals
 from aamcore.errors import AamError
 from aamcore.markup import IBUG68
 from aamcore.shape import apply_similarity
-from aamcore.transfer import (FrameProjector, Transfer, composite, lower_factor, lower_ratios,
-                              mean_maps, rigid_align, transfer_frames)
+from aamcore.transfer import (
+    FrameProjector,
+    Transfer,
+    composite,
+    lower_factor,
+    lower_ratios,
+    mean_maps,
+    rigid_align,
+    transfer_frames,
+)
+
 
 # --------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
@@ -38,7 +47,7 @@ def unseen(source):
     """Frames, reference landmarks and parameters of the unseen clip bbaf2n."""
     frames, pts = td.source_clip(td.UNSEEN)
     project = FrameProjector(source.aam)
-    return frames, pts, [project(f, p) for f, p in zip(frames, pts)]
+    return frames, pts, [project(f, p) for f, p in zip(frames, pts, strict=True)]
 
 
 @pytest.fixture(scope="module")

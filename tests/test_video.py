@@ -86,7 +86,7 @@ def test_every_grid_clip_probes_and_decodes_all_75_frames(subject, clip):
     assert len(frames) == 75
     assert all(f.shape == (288, 360, 3) and f.dtype == np.uint8 for f in frames)
     reference = plain_decode(path)
-    assert all(np.array_equal(a, b) for a, b in zip(frames, reference))
+    assert all(np.array_equal(a, b) for a, b in zip(frames, reference, strict=True))
 
 
 def test_grid_corpus_is_all_there():
@@ -163,11 +163,11 @@ def test_cache_stays_bounded(clip_frames):
 
 def test_iter_frames_streams_without_caching(clip_frames):
     with VideoReader(CLIP, cache_size=16) as r:
-        assert all(np.array_equal(a, b) for a, b in zip(r.iter_frames(), clip_frames))
+        assert all(np.array_equal(a, b) for a, b in zip(r.iter_frames(), clip_frames, strict=True))
         assert r.cached_indices == []
         part = list(r.iter_frames(20, 31))
         assert len(part) == 11
-        assert all(np.array_equal(a, b) for a, b in zip(part, clip_frames[20:31]))
+        assert all(np.array_equal(a, b) for a, b in zip(part, clip_frames[20:31], strict=True))
         assert len(list(r.iter_frames(-5))) == 5
         assert list(r.iter_frames(50, 50)) == []
 
@@ -198,7 +198,7 @@ def test_transcoded_formats(transcoded, clip_frames, name):
         for i in order:
             assert np.array_equal(r[i], reference[i]), f"{name} frame {i}"
     # Lossy, but close to the GRID source frame by frame (0-255 scale).
-    diff = np.mean([np.abs(a.astype(int) - b).mean() for a, b in zip(reference, clip_frames)])
+    diff = np.mean([np.abs(a.astype(int) - b).mean() for a, b in zip(reference, clip_frames, strict=True)])
     assert diff < 6.0
 
 

@@ -8,7 +8,6 @@ from aamcore.shape import build_shape_model
 from aamcore.warp import ReferenceFrame
 
 
-
 @pytest.fixture(scope="module")
 def ref():
     _, shapes, _ = D.training_set("s1")

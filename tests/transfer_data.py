@@ -21,7 +21,7 @@ SOURCE, TARGET = "s1", "s23"
 UNSEEN = "bbaf2n"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def project():
     """The bundled demo project, opened once (read-only: nothing here changes it)."""
     from aamcore.project import Project
@@ -45,7 +45,7 @@ class SubjectData:
     ratio_mean: float  # mean s_lower / s_upper over the annotated frames
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def subject(name: str) -> SubjectData:
     """A subject's AAM built from the demo's annotated frames, with their parameters.
 
@@ -73,7 +73,7 @@ def subject(name: str) -> SubjectData:
     points = np.stack(points)
     points.setflags(write=False)  # cached for the session: no test may change it for the others
     aam = build_aam(images, points)
-    params = [aam.project_frame(im, pt) for im, pt in zip(images, points)]
+    params = [aam.project_frame(im, pt) for im, pt in zip(images, points, strict=True)]
     return SubjectData(aam, ids, points, params, float(lower_ratios(aam, points).mean()))
 
 
@@ -85,7 +85,7 @@ def normalised_distances(points: np.ndarray) -> np.ndarray:
     return d / d[np.argmax(d[:, 5])]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def pairs() -> tuple:
     """(source indices, target indices) into the subjects' annotated frames: nearest d̄."""
     s, t = subject(SOURCE), subject(TARGET)
@@ -97,7 +97,7 @@ def pairs() -> tuple:
     return si, ti
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def maps(method: str) -> dict:
     """The three regressors of ``method`` fitted on :func:`pairs` (cached for the session).
 
@@ -110,7 +110,7 @@ def maps(method: str) -> dict:
     return fit_maps(method, [s.params[i] for i in si], [t.params[j] for j in ti], groups=ti)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def transfer(method: str = "sparse"):
     """A :class:`aamcore.transfer.Transfer` s1 -> s23 with :func:`maps` (cached for the session)."""
     from aamcore.transfer import Transfer

@@ -53,7 +53,8 @@ SCRIPT = textwrap.dedent(
 def test_sigkill_loses_only_the_change_in_progress(project_dir, ref, tmp_path):
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen", CURATOR_GUI_SETTINGS=str(tmp_path / "s.ini"))
     before0 = read_pts(project_dir / "annotations/s1/pripzn/00000.pts")
-    proc = subprocess.Popen([sys.executable, "-c", SCRIPT, str(project_dir)], stdout=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen([sys.executable, "-c", SCRIPT, str(project_dir)], stdout=subprocess.PIPE, text=True,
+                            env=env)
     try:
         line = proc.stdout.readline()
         assert line.strip() == "READY", line

@@ -13,7 +13,6 @@ from PySide6.QtCore import Qt
 from aamcore import pipeline
 from aamcore.project import Project
 
-
 LEFT = Qt.MouseButton.LeftButton
 SLOW = 120_000  # ms: library work on shared cores
 

@@ -199,10 +199,9 @@ def test_suggest_disabled_without_the_library_call(window, monkeypatch):
 
 
 def test_library_errors_become_a_dialog_message(window, qtbot, monkeypatch):
+    import curator_gui.main_window as mw
     from aamcore.errors import ModelError
     from curator_gui import errors
-
-    import curator_gui.main_window as mw
 
     def failing(project, subject, clip, index):
         raise ModelError("models/s1.aam.npz: no model yet; build it first (aamcore build)")
