@@ -57,7 +57,7 @@ def clip_path(speaker: str, clip: str) -> Path:
 
 
 # --------------------------------------------------------------------------- shared data
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def frames(speaker: str, clip: str) -> np.ndarray:
     """All frames of a GRID clip, (N, H, W, 3) uint8 RGB (PyAV), read-only."""
     import av
@@ -68,7 +68,7 @@ def frames(speaker: str, clip: str) -> np.ndarray:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def landmarks(speaker: str, clip: str) -> np.ndarray:
     """dlib reference landmarks of every frame of a clip, (N, 68, 2) float64, read-only."""
     with open(SHARED_DATA / "landmarks" / f"{speaker}_{clip}.landmarks.json", encoding="utf-8") as f:
@@ -123,14 +123,14 @@ def require_demo() -> None:
         raise SystemExit(f"demo project not found at {DEMO}")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def project():
     from aamcore.project import Project
 
     return Project.open(DEMO)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def demo_frames(subject: str, clip: str) -> np.ndarray:
     """All frames of a demo-project clip, (N, H, W, 3) uint8, read-only."""
     from aamcore.video import VideoReader
@@ -152,7 +152,7 @@ class SubjectData:
     ratio_mean: float   # mean s_lower / s_upper over the annotated frames
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def subject(name: str) -> SubjectData:
     from aamcore.model import build_aam
     from aamcore.transfer import lower_ratios
@@ -179,7 +179,7 @@ def normalised_distances(points: np.ndarray) -> np.ndarray:
     return d / d[np.argmax(d[:, 5])]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def nearest_pairs() -> tuple:
     """Pairs made without the correspondence step: every source annotated frame with the
     target annotated frame of nearest normalised distance vector.  Returns (source indices,
@@ -190,7 +190,7 @@ def nearest_pairs() -> tuple:
     return np.arange(len(ds)), dist.argmin(1)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def maps(method: str) -> dict:
     """``{"u", "l", "t"}`` regressors of ``method`` on the nearest pairs (aamcore.mapping's
     public API; cross-validation folds grouped by target frame, as the pipeline does)."""

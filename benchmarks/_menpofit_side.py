@@ -30,9 +30,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import _bench_data as bd  # noqa: E402
+import _bench_data as bd
 
 warnings.filterwarnings("ignore")  # menpo/menpofit warn on Delaunay reference frames etc.
 

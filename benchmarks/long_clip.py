@@ -295,10 +295,10 @@ class _Rows:
 def run(minutes: float, landmarks: str) -> dict:
     """Transfer the first ``minutes`` of the long clip, streaming; returns the measures."""
     from aamcore.mapping import load_regressor
+    from aamcore.measures import nme
     from aamcore.model import AAM
     from aamcore.render import export_video
     from aamcore.transfer import FrameProjector, Transfer, transfer_frames
-    from aamcore.measures import nme
     from aamcore.video import VideoReader, probe
 
     load_before = _results.load_average()
