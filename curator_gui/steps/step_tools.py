@@ -290,12 +290,23 @@ class JobBar(QWidget):
                 self.bar.setValue(int(d))
                 self.bar.setFormat(f"{d} / {t}")
 
+        sent = []  # whether ``finished`` went out for this worker
+
+        def finish():
+            # Once per worker, and right after its result or error: ``busy`` turns
+            # False in the same slot, so no one sees an idle bar whose ``finished``
+            # is still queued behind the worker thread's own signal.
+            if not sent:
+                sent.append(True)
+                self.finished.emit()
+
         def on_res(out, w=w):
             if self.worker is w:
                 self.worker = None
                 self._idle("")
                 if on_result is not None:
                     on_result(out)
+                finish()
 
         def on_err(e, w=w):
             if self.worker is w:
@@ -306,9 +317,10 @@ class JobBar(QWidget):
                 else:
                     self._idle("Failed: " + str(e).splitlines()[0][:120] if str(e) else "Failed")
                     show_error(self.window(), e)
+                finish()
 
         def on_fin(w=w):
-            self.finished.emit()
+            finish()  # a superseded worker (its result was dropped) ends here
 
         w.signals.progress.connect(_guard(on_progress))
         w.signals.result.connect(_guard(on_res))
