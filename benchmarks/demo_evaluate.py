@@ -9,7 +9,10 @@ The result holds the wall time of each command, the exported videos (frames, siz
 the whole ``evaluate --json`` object, so every README number of the form "``aamcore
 evaluate --json``" can be checked against ``benchmarks/results/demo_evaluate.json``.
 
-Usage: python benchmarks/demo_evaluate.py [--json] [--save] [--keep]
+Usage: python benchmarks/demo_evaluate.py [--json] [--save] [--keep] [--variant NAME]
+
+``--variant NAME`` saves to ``benchmarks/results/demo_evaluate_NAME.json`` instead (e.g. a
+run under ``OPENBLAS_NUM_THREADS=1``: the environment is in the provenance).
 """
 
 from __future__ import annotations
@@ -49,8 +52,9 @@ def main(argv=None):
     _results.add_arguments(ap)
     ap.add_argument("--project", type=Path, default=D.DEMO)
     ap.add_argument("--keep", action="store_true", help="keep the temporary project (path on stderr)")
+    ap.add_argument("--variant", help="save as demo_evaluate_VARIANT.json")
     args = ap.parse_args(argv)
-    run = _results.Run("demo_evaluate")
+    run = _results.Run("demo_evaluate" + (f"_{args.variant}" if args.variant else ""))
     tmp = Path(tempfile.mkdtemp(prefix="demo-evaluate-"))
     proj = tmp / "demo"
     try:
