@@ -1,0 +1,160 @@
+"""Wild-footage benchmark (issue 13): the user's path through the CLI on real clips.
+
+For every clip in ``../shared/data/wild`` (and GRID s1 from the bundled demo project):
+
+1. ``aamcore init`` a fresh project (source = the clip; the target subject is the same
+   file, never built),
+2. ``aamcore import-landmarks`` every 10th frame of the reference JSON as annotations and
+   the whole JSON as ``--reference``,
+3. ``aamcore build``, ``aamcore track`` (SIC, then the fast fitter into a copy),
+4. ``aamcore evaluate --json``,
+
+and reports per clip: NME mean / p95 / max over the frames that are not annotations,
+the fraction of frames flagged lost, frames over 0.06 not flagged lost, and the SIC and
+fast tracking rates (frames/s, measured by ``track``).  GRID s1 uses the demo protocol:
+``projects/demo`` is already annotated; it is copied, built and tracked the same way.
+
+    python benchmarks/wild.py --json > benchmarks/out/wild.json
+    python benchmarks/wild.py --clips d12,d9          # a subset, a table
+
+Needs ``../shared/data`` (or ``AAM_SHARED_DIR``).  Runs the CLI of the ``aamcore``
+importable from this checkout (``PYTHONPATH`` is set to the repository root).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+SHARED = Path(os.environ.get("AAM_SHARED_DIR", "/work/shared"))
+WILD = SHARED / "data" / "wild"
+WILD_CLIPS = ("d0", "d3", "d9", "d12", "d18", "d19", "s18")
+STEP = 10
+
+
+def cli(*args, json_out=False):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    cmd = [sys.executable, "-m", "aamcore", *map(str, args)] + (["--json"] if json_out else [])
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if r.returncode:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout) if json_out else None
+
+
+def per_frame(project: Path, subject: str, clip: str, ref_points: np.ndarray) -> dict:
+    sys.path.insert(0, str(ROOT))
+    from aamcore.measures import nme
+
+    t = np.load(project / "tracks" / subject / f"{clip}.npz") if (project / "tracks").exists() else None
+    if t is None:
+        cand = list(project.rglob(f"{clip}.npz"))
+        cand = [c for c in cand if "track" in str(c)]
+        t = np.load(cand[0])
+    keep = ~t["annotated"].astype(bool)
+    e = nme(t["points"][keep], ref_points[keep])
+    lost = t["lost"].astype(bool)[keep]
+    return {"frames": int(keep.sum()), "nme_mean": float(np.nanmean(e)), "nme_median": float(np.nanmedian(e)),
+            "nme_p95": float(np.nanpercentile(e, 95)), "nme_max": float(np.nanmax(e)),
+            "lost_fraction": float(lost.mean()),
+            "over_006_not_lost": int(((e > 0.06) & ~lost).sum()),
+            "nme_mean_not_lost": float(np.nanmean(e[~lost])) if (~lost).any() else None,
+            "fps": float(t["fps"]), "finite": bool(np.isfinite(t["points"]).all())}
+
+
+def run_wild(clip: str, work: Path, algorithms) -> dict:
+    video = WILD / f"{clip}.mp4"
+    lm = WILD / f"{clip}.landmarks.json"
+    ref = np.asarray(json.load(open(lm))["points"], dtype=np.float64)
+    proj = work / clip
+    cli("init", proj, "--source", "src", video, "--target", "tgt", video, "--link")
+    cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--frames", f"every:{STEP}")
+    cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--reference")
+    t0 = time.perf_counter()
+    cli("build", proj, "--subject", "src")
+    out = {"annotated": int(len(range(0, len(ref), STEP))), "build_s": round(time.perf_counter() - t0, 2)}
+    for algo in algorithms:
+        cli("track", proj, "--subject", "src", "--algorithm", algo)
+        if algo == algorithms[0]:
+            ev = cli("evaluate", proj, json_out=True)
+            out["evaluate_fit"] = ev["subjects"]["src"]["fit"]
+        out[algo] = per_frame(proj, "src", clip, ref)
+    return out
+
+
+def run_grid(work: Path, algorithms) -> dict:
+    proj = work / "grid_s1"
+    shutil.copytree(ROOT / "projects" / "demo", proj, ignore=shutil.ignore_patterns("models", "tracks", "exports"))
+    sys.path.insert(0, str(ROOT))
+    from aamcore.project import Project
+
+    p = Project.open(proj)
+    cli("build", proj, "--subject", "s1")
+    out = {"annotated": len(p.annotated_frames("s1"))}
+    for algo in algorithms:
+        cli("track", proj, "--subject", "s1", "--algorithm", algo)
+        if algo == algorithms[0]:
+            out["evaluate_fit"] = cli("evaluate", proj, json_out=True)["subjects"]["s1"]["fit"]
+        rows = []
+        for c in p.clip_names("s1"):
+            ref = p.reference_landmarks("s1", c)
+            if ref is None or not np.isfinite(ref).any():
+                continue
+            r = per_frame(proj, "s1", c, ref)
+            rows.append(r)
+        n = np.array([r["frames"] for r in rows])
+        agg = {"frames": int(n.sum()), "lost_fraction": float(sum(r["lost_fraction"] * k for r, k in zip(rows, n)) / n.sum()),
+               "over_006_not_lost": int(sum(r["over_006_not_lost"] for r in rows)),
+               "fps_median_clip": float(np.median([r["fps"] for r in rows]))}
+        agg.update({k: out["evaluate_fit"][k] for k in ("nme_mean", "nme_median", "nme_p95", "nme_max")}
+                   if algo == algorithms[0] else {})
+        out[algo] = agg
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--clips", default=",".join(WILD_CLIPS + ("grid_s1",)))
+    ap.add_argument("--algorithms", default="sic,fast")
+    ap.add_argument("--keep", metavar="DIR", help="keep the projects in DIR")
+    args = ap.parse_args(argv)
+    algorithms = args.algorithms.split(",")
+    clips = args.clips.split(",")
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="wild_"))
+    work.mkdir(parents=True, exist_ok=True)
+    res = {"load_average_start": os.getloadavg(), "clips": {}}
+    t0 = time.perf_counter()
+    try:
+        for c in clips:
+            print(f"[wild] {c} ...", file=sys.stderr, flush=True)
+            res["clips"][c] = run_grid(work, algorithms) if c == "grid_s1" else run_wild(c, work, algorithms)
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+    res["load_average_end"] = os.getloadavg()
+    res["seconds"] = round(time.perf_counter() - t0, 1)
+    if args.json:
+        print(json.dumps(res, indent=1))
+    else:
+        print(f"{'clip':8s} {'algo':5s} {'mean':>7s} {'p95':>7s} {'max':>7s} {'lost':>6s} {'>.06ok':>6s} {'fps':>7s}")
+        for c, r in res["clips"].items():
+            for a in algorithms:
+                x = r[a]
+                print(f"{c:8s} {a:5s} {x.get('nme_mean', float('nan')):7.4f} {x.get('nme_p95', float('nan')):7.4f} "
+                      f"{x.get('nme_max', float('nan')):7.4f} {x['lost_fraction']:6.3f} {x['over_006_not_lost']:6d} "
+                      f"{x.get('fps', x.get('fps_median_clip')):7.1f}")
+        print(f"load average {res['load_average_start']} -> {res['load_average_end']}, {res['seconds']} s")
+
+
+if __name__ == "__main__":
+    main()
