@@ -76,6 +76,7 @@ def run_wild(clip: str, work: Path, algorithms) -> dict:
     lm = WILD / f"{clip}.landmarks.json"
     ref = np.asarray(json.load(open(lm))["points"], dtype=np.float64)
     proj = work / clip
+    shutil.rmtree(proj, ignore_errors=True)
     cli("init", proj, "--source", "src", video, "--target", "tgt", video, "--link")
     cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--frames", f"every:{STEP}")
     cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--reference")
@@ -93,6 +94,7 @@ def run_wild(clip: str, work: Path, algorithms) -> dict:
 
 def run_grid(work: Path, algorithms) -> dict:
     proj = work / "grid_s1"
+    shutil.rmtree(proj, ignore_errors=True)
     shutil.copytree(ROOT / "projects" / "demo", proj, ignore=shutil.ignore_patterns("models", "tracks", "exports"))
     sys.path.insert(0, str(ROOT))
     from aamcore.project import Project
