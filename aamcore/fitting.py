@@ -44,10 +44,25 @@ import cv2
 import numpy as np
 
 from .errors import ModelError
-from .model import AAM, pyramid_level, points_from_level, points_to_level, single_threaded_blas, to_grey
+from .model import AAM, face_level, points_from_level, points_to_level, rms_radius, single_threaded_blas
 from .shape import similarity_basis
 
 ALGORITHMS = ("sic", "fast")
+
+#: A fit whose :attr:`FitResult.score` is at most this is trusted.
+GOOD_SCORE = 1.0
+#: Per-fit bounds on the similarity (relative to the initial shape): the face's RMS size
+#: may change by at most this factor and its centre move by at most ``MAX_SHIFT`` times
+#: its size.  A step that leaves them is rejected like one that raises the residual.
+MAX_SCALE_CHANGE = 1.35
+MAX_SHIFT = 0.8
+#: Step halvings tried before a level stops on a rejected step.
+MAX_HALVINGS = 3
+#: The score's scales: a fit is trusted while its residual is at most ``RESIDUAL_LIMIT``
+#: times the model's leave-one-out residual and its shape at most ``SHAPE_LIMIT`` sigma
+#: (RMS over the modes) from the mean.
+RESIDUAL_LIMIT = 2.0
+SHAPE_LIMIT = 2.0
 
 
 
@@ -82,6 +97,18 @@ class FitResult:
     converged: bool
     error: float = float("nan")
     level_iters: tuple = ()
+    #: ``error`` divided by the model's typical residual on frames it was not built from
+    #: (leave-one-out residuals of the training textures, see ``FittingLevel.loo_residuals``):
+    #: ~1 on a good fit of an unseen frame, >2 on a poor one.
+    residual_ratio: float = float("nan")
+    #: RMS of the non-rigid parameters in standard deviations, ``sqrt(mean((p / sigma)^2))``:
+    #: ~1 over training shapes; every parameter pinned at the ±3 sigma clamp gives 3.
+    shape_distance: float = float("nan")
+    #: Steps rejected (residual rose or the shape jumped out of bounds) over all levels.
+    rejected: int = 0
+    #: ``max(residual_ratio / 2, shape_distance / 2)``: below 1 a fit is trusted (see
+    #: :data:`GOOD_SCORE`); a caller (tracking) re-initialises above it.
+    score: float = float("nan")
 
 
 # --------------------------------------------------------------------------- per level
@@ -191,6 +218,34 @@ class _Level:
             dp = np.concatenate([dp, np.zeros(self.P - P)])
         return dp, lam + dlam, float(np.sqrt((e.astype(np.float64) ** 2).mean()))
 
+    def sic_prepare(self, iw: np.ndarray):
+        """Appearance projection of a sampled texture: ``(e, lambda, rms)``.
+
+        ``lambda = A^T (iw - A0)`` (A orthonormal) and the residual left after it, the
+        quantity SIC minimises; computed once per accepted iterate and reused by the step.
+        """
+        e = iw - self.A0
+        lam = self.A @ e
+        r2 = max(float(e.astype(np.float64) @ e) - float(lam.astype(np.float64) @ lam), 0.0)
+        return e, lam, float(np.sqrt(r2 / self.N))
+
+    def sic_step_projected(self, e: np.ndarray, lam: np.ndarray, n_active: int | None = None):
+        """SIC Gauss-Newton step at the projected appearance ``lam`` (see :meth:`sic_prepare`).
+
+        With ``lam = A^T e`` the residual ``r = e - A lam`` is orthogonal to the modes, so
+        ``A^T r = 0`` and ``SD^T r = SD^T e - (A^T SD)^T lam``: no reconstruction is needed.
+        """
+        P = self.P if n_active is None else n_active
+        g = self.G0 + (lam @ self.G).reshape(self.N, 2)
+        sd = g[:, 0, None] * self.Jx[:, :P] + g[:, 1, None] * self.Jy[:, :P]  # (N, P)
+        asd = (self.T0 + (lam @ self.T).reshape(self.m, self.P))[:, :P].astype(np.float64)
+        H = (sd.T @ sd).astype(np.float64) - asd.T @ asd
+        b = (sd.T @ e).astype(np.float64) - asd.T @ lam.astype(np.float64)
+        dp = _solve(H, b)
+        if P < self.P:
+            dp = np.concatenate([dp, np.zeros(self.P - P)])
+        return dp
+
     def po_step(self, iw: np.ndarray):
         """One project-out step; returns (dp, rms project-out error)."""
         e = iw - self.A0
@@ -269,6 +324,9 @@ class Fitter:
         self._mean_norm2 = float(np.vdot(self._mean_c, self._mean_c).real)
         self._mean_flat = mean.ravel()
         self._comps = aam.full.components
+        self._sigma = np.sqrt(aam.full.eigenvalues)
+        self._model_radius = rms_radius(aam.reference.shape)
+        self._unseen_residual = aam.levels[-1].unseen_residual
         with single_threaded_blas():
             self.levels = [_Level(aam, i, po_modes) for i in range(n)]
 
@@ -301,29 +359,51 @@ class Fitter:
             raise ModelError(f"image must be an (H, W, 3) uint8 RGB array, got {image.dtype} {image.shape}")
         iters = self.max_iters if max_iters is None else (
             (int(max_iters),) * len(self.levels) if np.isscalar(max_iters) else tuple(max_iters))
-        grey = to_grey(image)
         errors, level_iters = [], []
         converged = False
-        s_frame = pts
+        rejected = 0
+        s_frame = self._project(pts)
+        # Similarity bounds of this fit, from its start (frame pixels).
+        c0, r0 = s_frame.mean(0), rms_radius(s_frame)
         final_err = float("nan")
         for li, lv in enumerate(self.levels):
-            img, f = pyramid_level(grey, lv.scale)
-            s = self._project(points_to_level(s_frame, f))
+            # Each level fits on a crop around the current shape, scaled so that the face
+            # matches the model's reference (model.face_level, as at build time).
+            img, origin, f = face_level(image, s_frame, lv.scale, self._model_radius)
+            s = points_to_level(s_frame - origin, f)
+            bounds = (points_to_level(c0[None] - origin, f)[0], r0 * f[0])
             last = li == len(self.levels) - 1
             if self.algorithm == "sic":
-                s, errs, conv, final_err = self._run_sic(lv, img, s, iters[li],
-                                                         self.rigid_iters if li == 0 else 0)
+                s, errs, conv, final_err, rej = self._run_sic(lv, img, s, iters[li], bounds,
+                                                              self.rigid_iters if li == 0 else 0)
             else:
-                s, errs, conv, final_err = self._run_po(lv, img, s, iters[li],
-                                                        self.sic_polish if last else 0)
+                s, errs, conv, final_err, rej = self._run_po(lv, img, s, iters[li], bounds,
+                                                             self.sic_polish if last else 0)
             errors += errs
+            rejected += rej
             level_iters.append(len(errs))
             converged = conv
-            s_frame = points_from_level(s, f)
+            s_frame = points_from_level(s, f) + origin
+        if not np.isfinite(s_frame).all():  # cannot happen (every step is checked); never return it
+            s_frame = self._project(pts)
         p, sim = self.aam.full.project(s_frame)
+        ratio = final_err / self._unseen_residual if self._unseen_residual > 0 else float("inf")
+        dist = float(np.sqrt(np.mean((p / self._sigma) ** 2))) if len(p) else 0.0
+        if not np.isfinite(ratio):
+            ratio = float("inf")
+        score = max(ratio / RESIDUAL_LIMIT, dist / SHAPE_LIMIT)
         return FitResult(points=s_frame, p=p, similarity=sim, errors=np.asarray(errors),
                          n_iters=len(errors), converged=converged, error=final_err,
-                         level_iters=tuple(level_iters))
+                         level_iters=tuple(level_iters), residual_ratio=float(ratio),
+                         shape_distance=dist, rejected=rejected, score=float(score))
+
+    def residual(self, image: np.ndarray, points: np.ndarray) -> float:
+        """RMS grey residual of the model at ``points`` (full-resolution level, after
+        fitting the appearance), sampled as a fit samples it; no fitting."""
+        pts = np.asarray(points, dtype=np.float64)
+        lv = self.levels[-1]
+        img, origin, f = face_level(np.asarray(image), pts, lv.scale, self._model_radius)
+        return lv.sic_prepare(lv.sample(img, points_to_level(pts - origin, f)))[2]
 
     # ------------------------------------------------------------------ internals
     def _project(self, s: np.ndarray) -> np.ndarray:
@@ -351,63 +431,101 @@ class Fitter:
     def _step_size(self, lv: _Level, dp: np.ndarray) -> float:
         return float(np.sqrt(((dp @ lv.basis) ** 2).reshape(-1, 2).sum(1).mean()))
 
-    def _run_sic(self, lv: _Level, img, s, n_iters, rigid=0):
+    def _run_sic(self, lv: _Level, img, s, n_iters, bounds, rigid=0):
+        """SIC iterations with step halving: a step that raises the residual is halved
+        (up to :data:`MAX_HALVINGS` times) and the level stops if none helps."""
         errs = []
-        iw = lv.sample(img, s)
-        lam = lv.appearance(iw)
+        e, lam, err = lv.sic_prepare(lv.sample(img, s))
         conv = False
+        rejected = 0
         for it in range(n_iters):
-            dp, lam, err = lv.sic_step(iw, lam, 4 if it < rigid else None)
             errs.append(err)
-            new = self._update(lv, s, dp)
+            dp = lv.sic_step_projected(e, lam, 4 if it < rigid else None)
+            new, rej = self._accept(lv, img, s, dp, err, bounds, lv.sic_prepare)
+            rejected += rej
             if new is None:
+                conv = True  # no step lowers the residual: a (local) minimum
                 break
-            s = new
-            iw = lv.sample(img, s)
-            if it >= rigid and (self._step_size(lv, dp) < self.tol * 10 or (
-                    len(errs) > 1 and abs(errs[-2] - errs[-1]) < self.tol * errs[-2])):
+            s, (e, lam, new_err) = new
+            change = abs(err - new_err)
+            err = new_err
+            if it >= rigid and (self._step_size(lv, dp) < self.tol * 10 or change < self.tol * errs[-1]):
                 conv = True
                 break
-        return s, errs, conv, lv.rms(iw)
+        return s, errs, conv, err, rejected
 
-    def _run_po(self, lv: _Level, img, s, n_iters, polish):
+    def _run_po(self, lv: _Level, img, s, n_iters, bounds, polish):
+        """Project-out iterations with step halving on the project-out error, then
+        ``polish`` safeguarded SIC iterations."""
         errs = []
         conv = False
+        rejected = 0
+        iw = lv.sample(img, s)
+        dp, err = lv.po_step(iw)
+
+        def po_eval(iw_new):
+            return lv.po_step(iw_new)
+
         for _ in range(n_iters):
-            iw = lv.sample(img, s)
-            dp, err = lv.po_step(iw)
             errs.append(err)
-            new = self._update(lv, s, dp)
+            new, rej = self._accept(lv, img, s, dp, err, bounds, po_eval, value=lambda r: r[1])
+            rejected += rej
             if new is None:
-                break
-            s = new
-            if self._step_size(lv, dp) < self.tol * 10:
                 conv = True
                 break
-        iw = lv.sample(img, s)
-        if polish:
-            lam = lv.appearance(iw)
-            for _ in range(polish):
-                dp, lam, err = lv.sic_step(iw, lam)
-                errs.append(err)
-                new = self._update(lv, s, dp)
-                if new is None:
-                    break
-                s = new
-                iw = lv.sample(img, s)
-        return s, errs, conv, lv.rms(iw)
+            s_new, (dp_new, err_new) = new
+            small = self._step_size(lv, dp) < self.tol * 10
+            s, dp, err = s_new, dp_new, err_new
+            if small:
+                conv = True
+                break
+        e, lam, err = lv.sic_prepare(lv.sample(img, s))
+        for _ in range(polish):
+            errs.append(err)
+            dp = lv.sic_step_projected(e, lam)
+            new, rej = self._accept(lv, img, s, dp, err, bounds, lv.sic_prepare)
+            rejected += rej
+            if new is None:
+                break
+            s, (e, lam, err) = new
+        return s, errs, conv, err, rejected
 
-    def _update(self, lv: _Level, s: np.ndarray, dp: np.ndarray):
+    def _accept(self, lv: _Level, img, s, dp, err, bounds, evaluate, value=lambda r: r[2]):
+        """Try the step ``dp`` from ``s``, halving it while it raises the residual.
+
+        Returns ``((new_shape, evaluate(new texture)), halvings)`` or ``(None, halvings)``
+        when no step of ``dp / 2**k`` (k <= MAX_HALVINGS) is finite, within the
+        similarity bounds and not worse than ``err``.
+        """
+        for k in range(MAX_HALVINGS + 1):
+            new = self._update(lv, s, dp, bounds)
+            if new is not None:
+                r = evaluate(lv.sample(img, new))
+                v = value(r)
+                if np.isfinite(v) and v <= err * (1 + 1e-4):
+                    return (new, r), k
+            dp = dp * 0.5
+        return None, MAX_HALVINGS + 1
+
+    def _update(self, lv: _Level, s: np.ndarray, dp: np.ndarray, bounds=None):
         """Composed and re-projected shape, or None when the update broke down.
 
-        A shape that collapses or leaves the finite numbers (an image with no structure
-        at all can do that) stops the level; the fit keeps the last good shape.
+        A shape that collapses, leaves the finite numbers, or (``bounds``: start centre and
+        RMS radius, level pixels) moves or scales beyond :data:`MAX_SHIFT` and
+        :data:`MAX_SCALE_CHANGE` is refused; the caller keeps the last good shape.
         """
         if not np.isfinite(dp).all():
             return None
         new = self._project(lv.compose(s, dp))
         if not np.isfinite(new).all() or np.ptp(new, axis=0).min() < 2.0:
             return None
+        if bounds is not None:
+            c0, r0 = bounds
+            r = rms_radius(new)
+            if not (r0 / MAX_SCALE_CHANGE <= r <= r0 * MAX_SCALE_CHANGE):
+                return None
+            if np.hypot(*(new.mean(0) - c0)) > MAX_SHIFT * r0:
+                return None
         return new
 
 

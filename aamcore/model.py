@@ -78,6 +78,68 @@ def pyramid_level(grey: np.ndarray, scale: float):
     return cv2.resize(grey, (W, H), interpolation=cv2.INTER_AREA), (W / w, H / h)
 
 
+#: Below this ratio of the model's face size to the frame's, the frame is fitted (and a
+#: training frame sampled) on a copy scaled so that the face matches the model: sampling
+#: a 250 px face on a reference frame made for ~100 px faces skips pixels (aliasing).
+FACE_MATCH_BELOW = 0.8
+
+
+def rms_radius(points: np.ndarray) -> float:
+    """RMS distance of the points to their centroid (a face's size)."""
+    c = points - points.mean(0)
+    return float(np.sqrt((c**2).sum(1).mean()))
+
+
+def face_level(image: np.ndarray, points: np.ndarray, scale: float, model_radius: float,
+               margin: float = 2.2):
+    """The image a pyramid level fits on: a crop around ``points``, scaled to the model.
+
+    Parameters
+    ----------
+    image : (H, W) float32 grey or (H, W, 3) uint8 RGB ndarray
+    points : (n, 2) ndarray
+        Current (or annotated) shape in frame pixels.
+    scale : float
+        The level's pyramid scale (0.5, 1).
+    model_radius : float
+        RMS radius of the model's full-resolution reference shape.
+    margin : float
+        Crop half-size beyond the shape's box, in shape RMS radii (the fit's position
+        bound is smaller, so the face never leaves the crop).
+
+    Returns
+    -------
+    img : float32 grey ndarray
+        The crop at the level's resolution.
+    origin : (2,) ndarray
+        Top-left corner of the crop in frame pixels.
+    factors : (2,) ndarray
+        Level pixels per frame pixel (x, y).
+
+    A face of about the model's size (ratio >= :data:`FACE_MATCH_BELOW`) keeps the
+    plain pyramid factor; a larger one is scaled down to the model's size first
+    (``INTER_AREA`` averages the skipped pixels).  Faces are never scaled up.
+    """
+    r = rms_radius(points)
+    k = model_radius / r if r > 0 else 1.0
+    f = scale * (k if k < FACE_MATCH_BELOW else 1.0)
+    h, w = image.shape[:2]
+    lo = points.min(0) - margin * r
+    hi = points.max(0) + margin * r
+    x0 = int(np.clip(np.floor(lo[0] / 2) * 2, 0, max(w - 2, 0)))
+    y0 = int(np.clip(np.floor(lo[1] / 2) * 2, 0, max(h - 2, 0)))
+    x1 = int(np.clip(np.ceil(hi[0]) + 1, x0 + 2, w))
+    y1 = int(np.clip(np.ceil(hi[1]) + 1, y0 + 2, h))
+    crop = image[y0:y1, x0:x1]
+    grey = to_grey(crop) if crop.ndim == 3 or crop.dtype != np.float32 else crop
+    if f == 1:
+        return grey, np.array([x0, y0], float), np.array([1.0, 1.0])
+    cw, ch = x1 - x0, y1 - y0
+    W, H = max(int(round(cw * f)), 1), max(int(round(ch * f)), 1)
+    img = cv2.resize(grey, (W, H), interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_LINEAR)
+    return img, np.array([x0, y0], float), np.array([W / cw, H / ch])
+
+
 def points_to_level(points: np.ndarray, factors) -> np.ndarray:
     """Frame coordinates -> pyramid-level coordinates."""
     return (points + 0.5) * np.asarray(factors) - 0.5
@@ -110,6 +172,17 @@ class FittingLevel:
     reference: ReferenceFrame
     appearance: TextureModel
     residuals: np.ndarray
+    #: RMS residual of each training texture under a model built *without* it
+    #: (leave-one-out): what a good fit of an unseen frame leaves, the reference of a
+    #: fit's quality score.  None for models saved before it existed.
+    loo_residuals: np.ndarray | None = None
+
+    @property
+    def unseen_residual(self) -> float:
+        """Typical residual of a good fit of a frame the model was not built from."""
+        if self.loo_residuals is not None and len(self.loo_residuals):
+            return float(np.median(self.loo_residuals))
+        return 2.5 * float(np.median(self.residuals))
 
 
 @dataclass
@@ -217,6 +290,8 @@ class AAM:
         for i, lv in enumerate(self.levels):
             a.update(lv.appearance.to_arrays(f"level{i}_"))
             a[f"level{i}_residuals"] = lv.residuals
+            if lv.loo_residuals is not None:
+                a[f"level{i}_loo_residuals"] = lv.loo_residuals
             a[f"level{i}_reference_shape"] = lv.reference.shape
         return a
 
@@ -264,7 +339,9 @@ class AAM:
             app = TextureModel.from_arrays(a, f"level{i}_")
             if app.components.shape[1] != ref.n_pixels or len(app.mean) != ref.n_pixels:
                 raise ModelError("fitting level does not match its reference frame")
-            levels.append(FittingLevel(float(s), ref, app, np.asarray(a[f"level{i}_residuals"])))
+            loo = a.get(f"level{i}_loo_residuals")
+            levels.append(FittingLevel(float(s), ref, app, np.asarray(a[f"level{i}_residuals"]),
+                                       None if loo is None else np.asarray(loo)))
         texture = TextureModel.from_arrays(a, "texture_")
         if texture.n_pixels != reference.n_pixels:
             raise ModelError("texture model does not match the reference frame")
@@ -292,8 +369,16 @@ def _check_inputs(images, shapes):
     return shapes
 
 
+#: Variance kept by the full-face (fitting) shape model.  The upper and lower models
+#: (transfer) keep METHOD's ``shape_variance``.  95 % is too little for fitting: in a clip
+#: with any head motion the pose dominates the variance, and 95 % kept 2-4 modes on the
+#: wild clips (d0: 2, d18: 3), which cannot represent the expressions at all.
+FIT_SHAPE_VARIANCE = 0.99
+
+
 def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance: float = 0.95,
-              n_scales: int = 2, reference_pixels: int = 9000, progress=None) -> AAM:
+              n_scales: int = 2, reference_pixels: int = 9000, progress=None,
+              fit_shape_variance: float | None = FIT_SHAPE_VARIANCE) -> AAM:
     """Build a subject's AAM from annotated frames.
 
     Parameters
@@ -305,6 +390,8 @@ def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance:
     shape_variance, texture_variance : float
         Fraction of variance kept by the shape and texture PCAs (the grey fitting
         models use ``texture_variance`` too).
+    fit_shape_variance : float or None
+        Variance kept by the full-face shape model the fitters use (None: ``shape_variance``).
     n_scales : int
         Pyramid levels for fitting; scales are ``0.5 ** (n_scales - 1 - i)`` (2: half, full).
     reference_pixels : int
@@ -323,10 +410,11 @@ def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance:
     """
     with single_threaded_blas():
         return _build_aam(images, shapes, shape_variance, texture_variance, n_scales,
-                          reference_pixels, progress)
+                          reference_pixels, progress, fit_shape_variance)
 
 
-def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, reference_pixels, progress):
+def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, reference_pixels, progress,
+               fit_shape_variance=None):
     shapes = _check_inputs(images, shapes)
     if n_scales < 1:
         raise ModelError(f"n_scales must be at least 1, got {n_scales}")
@@ -335,7 +423,7 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
                          f"{n_scales} scales (400 at the coarsest), got {reference_pixels}")
     M = len(images)
     total = M + 2
-    full = build_shape_model(shapes, shape_variance)
+    full = build_shape_model(shapes, fit_shape_variance or shape_variance)
     upper = build_shape_model(shapes[:, IBUG68.upper], shape_variance)
     lower = build_shape_model(shapes[:, IBUG68.lower], shape_variance)
     size2 = (full.mean**2).sum()
@@ -350,18 +438,21 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
 
     colour = np.empty((M, reference.n_pixels, 3), dtype=np.float32)
     grey = [np.empty((M, r.n_pixels), dtype=np.float32) for r in refs]
+    model_radius = rms_radius(reference.shape)
     for i, (im, sh) in enumerate(zip(images, shapes)):
         colour[i] = reference.warp_to_reference(im, sh)
-        g = to_grey(im)
         for j, (s, r) in enumerate(zip(scales, refs)):
-            gl, f = pyramid_level(g, s)
-            grey[j][i] = r.warp_to_reference(gl, points_to_level(sh, f))
+            # The same crop and scale the fitter uses (fitting.Fitter._fit), so that the
+            # grey model is built from textures sampled as a fit samples them.
+            gl, o, f = face_level(im, sh, s, model_radius)
+            grey[j][i] = r.warp_to_reference(gl, points_to_level(sh - o, f))
         report(progress, i + 1, total)
     texture = build_texture_model(colour, texture_variance)
     levels = []
     for s, r, gt in zip(scales, refs, grey):
         app = build_texture_model(gt, texture_variance)
-        levels.append(FittingLevel(s, r, app, app.reconstruction_error(gt)))
+        levels.append(FittingLevel(s, r, app, app.reconstruction_error(gt),
+                                   leave_one_out_residuals(gt, texture_variance)))
     if texture.n_modes == 0 or any(lv.appearance.n_modes == 0 for lv in levels):
         raise ModelError("the annotated frames' textures do not vary (the same image repeated?)")
     report(progress, M + 1, total)
@@ -372,3 +463,38 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
     report(progress, total, total)
     return AAM(full=full, upper=upper, lower=lower, texture=texture, reference=reference,
                levels=levels, box_calibration=calib, n_train=M)
+
+
+def leave_one_out_residuals(textures: np.ndarray, variance: float) -> np.ndarray:
+    """RMS residual of each texture under the PCA (keeping ``variance``) of the others.
+
+    All from the ``M x M`` Gram matrix (no ``M`` rebuilds over ``D`` values): for held-out
+    ``i`` the others' centred Gram matrix gives their modes, and the held-out texture's
+    projection on them is a combination of its dot products with the others.
+    """
+    from .shape import n_components_for
+
+    x = np.asarray(textures, dtype=np.float64).reshape(len(textures), -1)
+    M, D = x.shape
+    if M < 3:
+        return np.zeros(0)
+    y = x - x.mean(0)
+    G = y @ y.T
+    out = np.empty(M)
+    for i in range(M):
+        S = np.delete(np.arange(M), i)
+        Gs = G[np.ix_(S, S)]
+        gi = G[S, i]
+        ms = Gs.mean(1)
+        mss = Gs.mean()
+        Gc = Gs - ms[:, None] - ms[None, :] + mss
+        gc = gi - gi.mean() - ms + mss
+        norm2 = G[i, i] - 2 * gi.mean() + mss
+        w, u = np.linalg.eigh(Gc)
+        order = np.argsort(w)[::-1]
+        w, u = np.clip(w[order], 0, None), u[:, order]
+        k = n_components_for(w / max(M - 2, 1), variance)
+        k = min(k, int((w > w[0] * 1e-12).sum())) if w[0] > 0 else 0
+        c = (u[:, :k].T @ gc) / np.sqrt(w[:k])
+        out[i] = np.sqrt(max(norm2 - float(c @ c), 0.0) / D)
+    return out

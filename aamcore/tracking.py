@@ -23,8 +23,8 @@ import numpy as np
 
 from .detect import detect_face, place_shape
 from .errors import ModelError
-from .fitting import ALGORITHMS, Fitter, get_fitter
-from .model import AAM, single_threaded_blas, to_grey
+from .fitting import ALGORITHMS, GOOD_SCORE, Fitter, get_fitter
+from .model import AAM, single_threaded_blas
 from .progress import report
 
 
@@ -64,6 +64,9 @@ class Track:
     lost: np.ndarray
     annotated: np.ndarray
     algorithm: str = "sic"
+    #: Per-frame fit quality score (``FitResult.score``; 0 on annotated frames): a frame
+    #: is ``lost`` when its best fit scores above the tracker's limit (1 by default).
+    score: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -71,7 +74,8 @@ class Track:
 
     def to_arrays(self) -> dict:
         """Arrays for ``atomic_save_npz`` (``algorithm`` as a 0-d string array)."""
-        a = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "algorithm"}
+        a = {f.name: getattr(self, f.name) for f in fields(self)
+             if f.name != "algorithm" and getattr(self, f.name) is not None}
         a["algorithm"] = np.array(self.algorithm)
         return a
 
@@ -79,7 +83,10 @@ class Track:
     def from_arrays(cls, arrays) -> "Track":
         """Inverse of :meth:`to_arrays` (accepts an ``np.load`` result)."""
         try:
-            kw = {f.name: np.asarray(arrays[f.name]) for f in fields(cls) if f.name != "algorithm"}
+            kw = {f.name: np.asarray(arrays[f.name]) for f in fields(cls)
+                  if f.name not in ("algorithm", "score")}
+            if "score" in arrays:
+                kw["score"] = np.asarray(arrays["score"])
             kw["algorithm"] = str(arrays["algorithm"])
         except KeyError as e:
             raise ModelError(f"track data lacks {e.args[0]!r}") from None
@@ -95,8 +102,8 @@ def _nearest(keys: np.ndarray, i: int):
 
 
 def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progress=None, *,
-               fitter: Fitter | None = None, initial_points=None, error_factor: float = 2.5,
-               shape_factor: float = 3.5) -> Track:
+               fitter: Fitter | None = None, initial_points=None,
+               score_limit: float = GOOD_SCORE) -> Track:
     """Fit every frame of a clip.
 
     Parameters
@@ -116,14 +123,12 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
     initial_points : (68, 2) array, optional
         Start of the first frame's fit (e.g. a rough shape a user dragged onto the face),
         instead of the nearest annotation or a face detection.
-    error_factor : float
-        Divergence when the fit residual exceeds this times the reference residual.
-    shape_factor : float
-        Divergence when the shape's squared Mahalanobis distance ``sum((p / sigma)^2)``
-        exceeds ``shape_factor * k`` (k modes; its mean over training shapes is k).  The
-        fitter keeps every parameter within ±3 sigma, so a diverged fit shows up as many
-        parameters pinned at that limit (measured on GRID: good fits <= 2.4 k, diverged
-        ones >= 4.5 k).
+    score_limit : float
+        A fit is trusted while its ``FitResult.score`` (residual against the model's
+        leave-one-out residual, shape distance in sigma) is at most this.  An untrusted fit
+        is retried from the previous frame without motion prediction, then from a face
+        detection, the last good frame and the nearest annotation; the best-scoring fit is
+        kept, and the frame is flagged ``lost`` if even that one is untrusted.
 
     Returns
     -------
@@ -149,30 +154,22 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
         initial_points = np.asarray(initial_points, dtype=np.float64)
         if initial_points.shape != aam.full.mean.shape or not np.isfinite(initial_points).all():
             raise ModelError(f"initial points must be a finite {aam.full.mean.shape} array")
-    sigma = np.sqrt(aam.full.eigenvalues)
-    train_err = float(np.median(aam.levels[-1].residuals))
-    recent: list = []
-
     out = {k: [] for k in ("points", "u", "l", "t", "p", "sim_full", "sim_upper", "sim_lower",
-                           "fit_error", "lost", "annotated")}
+                           "fit_error", "lost", "annotated", "score")}
     prev = initial_points
-
-    max_maha = shape_factor * len(sigma)
-
-    def limit():
-        # Fits of unseen frames leave ~2x the training (in-sample) residual; once a few
-        # good fits exist their median is the reference, which follows lighting changes.
-        ref = float(np.median(recent[-15:])) if len(recent) >= 3 else 2.0 * train_err
-        return error_factor * ref
+    velocity = np.zeros(2)
+    last_good = None
 
     def bad(r):
-        return r.error > limit() or float(((r.p / sigma) ** 2).sum()) > max_maha
+        return not (r.score <= score_limit)
 
     def fallback_inits(img, i):
         inits = []
         box = detect_face(img)
         if box is not None:
             inits.append(place_shape(aam.full.mean, box, aam.box_calibration))
+        if last_good is not None:
+            inits.append(last_good)
         j = _nearest(keys, i)
         if j is not None:
             inits.append(ann[j])
@@ -188,28 +185,35 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
             if i in ann:
                 pts = ann[i]
                 err = _residual(fitter, img, pts)
+                score = 0.0
             else:
                 if prev is not None:
-                    r = fitter.fit(img, prev)
-                    tried = [r]
-                    if bad(r):
+                    # Constant-velocity prediction of the face centre (fast head motion:
+                    # d12 moves up to half an eye distance per frame).
+                    tried = [fitter.fit(img, prev + velocity)]
+                    if bad(tried[0]) and np.any(velocity):
+                        tried.append(fitter.fit(img, prev))
+                    if all(bad(r) for r in tried):
                         tried += [fitter.fit(img, s) for s in fallback_inits(img, i)]
                 else:
                     tried = [fitter.fit(img, s) for s in fallback_inits(img, i)]
-                ok = [r for r in tried if not bad(r)]
-                best = min(ok or tried, key=lambda r: r.error)
-                lost = not ok
-                pts, err = best.points, best.error
-                if not lost:
-                    recent.append(err)
+                best = min(tried, key=lambda r: r.score)
+                lost = bad(best)
+                pts, err, score = best.points, best.error, best.score
             fp = aam.project_frame(img, pts)
             for k, v in (("points", pts), ("u", fp.u), ("l", fp.l), ("t", fp.t), ("p", fp.p),
                          ("sim_full", fp.sim_full), ("sim_upper", fp.sim_upper),
                          ("sim_lower", fp.sim_lower), ("fit_error", err), ("lost", lost),
-                         ("annotated", i in ann)):
+                         ("annotated", i in ann), ("score", score)):
                 out[k].append(v)
             # A lost frame does not seed the next one: it is re-initialised instead.
-            prev = None if lost else pts
+            if lost:
+                prev, velocity = None, np.zeros(2)
+            else:
+                if prev is not None:
+                    v = pts.mean(0) - prev.mean(0)
+                    velocity = 0.5 * v if i not in ann else np.zeros(2)
+                prev = last_good = pts
             report(progress, i + 1, n)
 
     arr = {k: np.asarray(v) for k, v in out.items()}
@@ -220,5 +224,4 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
 
 def _residual(fitter: Fitter, image: np.ndarray, points: np.ndarray) -> float:
     """RMS grey residual of the model at ``points`` (full resolution), without fitting."""
-    lv = fitter.levels[-1]
-    return lv.rms(lv.sample(to_grey(image), np.asarray(points, dtype=np.float64)))
+    return fitter.residual(image, points)
