@@ -58,6 +58,8 @@ MAX_SCALE_CHANGE = 1.35
 MAX_SHIFT = 0.8
 #: Step halvings tried before a level stops on a rejected step.
 MAX_HALVINGS = 3
+#: Relative rise of the fast fitter's project-out error still accepted.
+PO_SLACK = 0.03
 #: The score's scales: a fit is trusted while its residual is at most ``RESIDUAL_LIMIT``
 #: times the model's leave-one-out residual and its shape at most ``SHAPE_LIMIT`` sigma
 #: (RMS over the modes) from the mean.
@@ -468,7 +470,10 @@ class Fitter:
 
         for _ in range(n_iters):
             errs.append(err)
-            new, rej = self._accept(lv, img, s, dp, err, bounds, po_eval, value=lambda r: r[1])
+            # The gain-normalised project-out error is not the cost the step minimises
+            # exactly: allow it a little slack, reject what is clearly worse.
+            new, rej = self._accept(lv, img, s, dp, err, bounds, po_eval, value=lambda r: r[1],
+                                    slack=PO_SLACK)
             rejected += rej
             if new is None:
                 conv = True
@@ -490,7 +495,7 @@ class Fitter:
             s, (e, lam, err) = new
         return s, errs, conv, err, rejected
 
-    def _accept(self, lv: _Level, img, s, dp, err, bounds, evaluate, value=lambda r: r[2]):
+    def _accept(self, lv: _Level, img, s, dp, err, bounds, evaluate, value=lambda r: r[2], slack=1e-4):
         """Try the step ``dp`` from ``s``, halving it while it raises the residual.
 
         Returns ``((new_shape, evaluate(new texture)), halvings)`` or ``(None, halvings)``
@@ -502,7 +507,7 @@ class Fitter:
             if new is not None:
                 r = evaluate(lv.sample(img, new))
                 v = value(r)
-                if np.isfinite(v) and v <= err * (1 + 1e-4):
+                if np.isfinite(v) and v <= err * (1 + slack):
                     return (new, r), k
             dp = dp * 0.5
         return None, MAX_HALVINGS + 1

@@ -369,11 +369,14 @@ def _check_inputs(images, shapes):
     return shapes
 
 
-#: Variance kept by the full-face (fitting) shape model.  The upper and lower models
-#: (transfer) keep METHOD's ``shape_variance``.  95 % is too little for fitting: in a clip
-#: with any head motion the pose dominates the variance, and 95 % kept 2-4 modes on the
-#: wild clips (d0: 2, d18: 3), which cannot represent the expressions at all.
+#: Variance kept by the full-face (fitting) shape model when ``shape_variance`` keeps
+#: fewer than :data:`FIT_MIN_MODES` modes.  The upper and lower models (transfer) keep
+#: METHOD's ``shape_variance``.  95 % is too little for fitting from a few similar
+#: annotations: in a clip with any head motion the pose dominates the variance and 95 %
+#: kept 2-4 modes on the wild clips (d0: 2, d18: 3), which cannot represent the
+#: expressions (projecting the annotations alone left NME 0.009-0.013).
 FIT_SHAPE_VARIANCE = 0.99
+FIT_MIN_MODES = 15
 
 
 def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance: float = 0.95,
@@ -391,7 +394,8 @@ def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance:
         Fraction of variance kept by the shape and texture PCAs (the grey fitting
         models use ``texture_variance`` too).
     fit_shape_variance : float or None
-        Variance kept by the full-face shape model the fitters use (None: ``shape_variance``).
+        Variance the full-face shape model (the fitters') keeps when ``shape_variance``
+        gives it fewer than ``FIT_MIN_MODES`` modes (at most that many); None: never.
     n_scales : int
         Pyramid levels for fitting; scales are ``0.5 ** (n_scales - 1 - i)`` (2: half, full).
     reference_pixels : int
@@ -423,7 +427,9 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
                          f"{n_scales} scales (400 at the coarsest), got {reference_pixels}")
     M = len(images)
     total = M + 2
-    full = build_shape_model(shapes, fit_shape_variance or shape_variance)
+    full = build_shape_model(shapes, shape_variance)
+    if fit_shape_variance and full.n_modes < FIT_MIN_MODES:
+        full = build_shape_model(shapes, max(fit_shape_variance, shape_variance), max_modes=FIT_MIN_MODES)
     upper = build_shape_model(shapes[:, IBUG68.upper], shape_variance)
     lower = build_shape_model(shapes[:, IBUG68.lower], shape_variance)
     size2 = (full.mean**2).sum()
