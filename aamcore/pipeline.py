@@ -1195,7 +1195,9 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
     if refit:
         with VideoReader(project.clip_path(project.source, clip)) as reader:
             track = track_clip(transfer.source, reader, project.annotations(project.source, clip), algorithm)
-        pts = track.points
+        # A lost frame is never transferred as if it were good: NaN makes transfer_frames
+        # hold the last good frame's parameters (as the stored-track path does).
+        pts = np.where(track.lost[:, None, None], np.nan, track.points)
     else:
         _, pts = _landmarks_or_track(project, project.source, clip)
     with VideoReader(project.clip_path(project.source, clip)) as reader:
