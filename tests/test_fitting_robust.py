@@ -14,8 +14,6 @@ from aamcore.measures import nme
 from aamcore.model import FIT_MIN_MODES, build_aam, rms_radius
 from aamcore.tracking import track_clip
 
-needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
-
 
 def _frame(clip="bbaf2n", i=30):
     return D.frames("s1", clip)[i], D.landmarks("s1", clip)[i]
@@ -46,7 +44,6 @@ def _check_bounded(r, start):
     assert np.isfinite(r.score) or r.score == np.inf
 
 
-@needs_data
 @pytest.mark.parametrize("algorithm", ["sic", "fast"])
 def test_hostile_frames_never_explode(algorithm):
     aam = D.model("s1")
@@ -67,7 +64,6 @@ def test_hostile_frames_never_explode(algorithm):
             assert r.score > GOOD_SCORE, (name, r.score)
 
 
-@needs_data
 @pytest.mark.parametrize("algorithm", ["sic", "fast"])
 def test_good_fit_is_trusted_and_bad_start_is_not(algorithm):
     aam = D.model("s1")
@@ -82,7 +78,6 @@ def test_good_fit_is_trusted_and_bad_start_is_not(algorithm):
     assert np.median(scores) < GOOD_SCORE
 
 
-@needs_data
 @pytest.mark.parametrize("algorithm", ["sic", "fast"])
 def test_fit_from_face_detection(algorithm):
     """The start is a Haar detection with the model's box calibration, not ground truth."""
@@ -102,7 +97,6 @@ def test_fit_from_face_detection(algorithm):
     assert errs.mean() < 0.02 and errs.max() < 0.05, errs
 
 
-@needs_data
 def test_step_rejection_never_raises_the_residual():
     aam = D.model("s1")
     fitter = Fitter(aam, "sic")
@@ -116,7 +110,6 @@ def test_step_rejection_never_raises_the_residual():
         assert r.error <= last[0] * (1 + 1e-4)
 
 
-@needs_data
 def test_tracking_recovers_after_a_cut():
     """A clip with a hard cut to another frame and a black frame: the black frame is lost,
     the track recovers after it, and no point is ever non-finite."""
@@ -150,7 +143,7 @@ def _pose_dominated_set(n=12, seed=0):
     brows = np.zeros_like(base)
     brows[17:27, 1] = -4.0
     shapes = []
-    for k in range(n):
+    for _k in range(n):
         shapes.append(base + pose * rng.uniform(-1, 1) + mouth * rng.uniform(0, 1)
                       + brows * rng.uniform(0, 1) + [180, 140])
     shapes = np.asarray(shapes)
