@@ -125,7 +125,7 @@ def require_demo() -> None:
 
 @functools.cache
 def project():
-    from aamcore.project import Project
+    from aamcore.project.project import Project
 
     return Project.open(DEMO)
 
@@ -133,7 +133,7 @@ def project():
 @functools.cache
 def demo_frames(subject: str, clip: str) -> np.ndarray:
     """All frames of a demo-project clip, (N, H, W, 3) uint8, read-only."""
-    from aamcore.video import VideoReader
+    from aamcore.io.video.reader import VideoReader
 
     with VideoReader(project().clip_path(subject, clip), cache_size=0) as r:
         out = np.stack(list(r.iter_frames()))
@@ -154,8 +154,8 @@ class SubjectData:
 
 @functools.cache
 def subject(name: str) -> SubjectData:
-    from aamcore.model import build_aam
-    from aamcore.transfer import lower_ratios
+    from aamcore.model.aam import build_aam
+    from aamcore.transfer.synthesis import lower_ratios
 
     p = project()
     ids, images, points = [], [], []
@@ -173,7 +173,7 @@ def subject(name: str) -> SubjectData:
 
 def normalised_distances(points: np.ndarray) -> np.ndarray:
     """Distance vectors divided by the subject's widest-inner-mouth frame (Eq. 8)."""
-    from aamcore.expression import distance_vector
+    from aamcore.correspondence.expression import distance_vector
 
     d = distance_vector(points)
     return d / d[np.argmax(d[:, 5])]
@@ -192,9 +192,9 @@ def nearest_pairs() -> tuple:
 
 @functools.cache
 def maps(method: str) -> dict:
-    """``{"u", "l", "t"}`` regressors of ``method`` on the nearest pairs (aamcore.mapping's
+    """``{"u", "l", "t"}`` regressors of ``method`` on the nearest pairs (aamcore.mapping.base's
     public API; cross-validation folds grouped by target frame, as the pipeline does)."""
-    from aamcore.mapping import make_regressor, resolve_method
+    from aamcore.mapping.base import make_regressor, resolve_method
 
     s, t = subject(SOURCE), subject(TARGET)
     si, ti = nearest_pairs()
@@ -208,7 +208,7 @@ def maps(method: str) -> dict:
 
 
 def transfer(method: str = "sparse"):
-    from aamcore.transfer import Transfer
+    from aamcore.transfer.synthesis import Transfer
 
     s, t = subject(SOURCE), subject(TARGET)
     return Transfer(s.aam, t.aam, maps(method), s.ratio_mean, t.ratio_mean)

@@ -7,8 +7,8 @@ annotations (``_data.py``: s1 90 and s23 76 annotated frames, pairs by nearest
 normalised distance vector) and the shared GRID clips.
 
 Where a claim is about code that limits BLAS to one thread, the "without" side switches
-that limit off for the measurement only (monkeypatching ``aamcore.model._POOL``,
-``aamcore.ssim._blas_one_thread`` or ``threadpoolctl.threadpool_limits`` in this process)
+that limit off for the measurement only (monkeypatching ``aamcore.model.aam._POOL``,
+``aamcore.correspondence.ssim._blas_one_thread`` or ``threadpoolctl.threadpool_limits`` in this process)
 and lets OpenBLAS use its default threads (the machine's 2 cores).  Nothing in aamcore is
 changed on disk.
 
@@ -68,8 +68,8 @@ def no_aamcore_blas_limit():
     """Switch off aamcore's one-thread BLAS limits (model, fitting, tracking, ssim, gp)."""
     import threadpoolctl
 
-    import aamcore.model as model
-    import aamcore.ssim as ssim
+    import aamcore.correspondence.ssim as ssim
+    import aamcore.model.aam as model
 
     saved = model._POOL, ssim._blas_one_thread, threadpoolctl.threadpool_limits
     model._POOL = None
@@ -98,7 +98,7 @@ def pair_xy(part):
 
 # --------------------------------------------------------------------------- claims
 def claim_sparse_cv_threads(r):
-    from aamcore.mapping import make_regressor
+    from aamcore.mapping.base import make_regressor
 
     X, Y, g, _, _ = pair_xy("texture")
 
@@ -117,7 +117,7 @@ def claim_sparse_cv_threads(r):
 
 
 def claim_gp_threads(r):
-    from aamcore.mapping import make_regressor
+    from aamcore.mapping.base import make_regressor
 
     X, Y, g, _, _ = pair_xy("upper")
 
@@ -135,7 +135,7 @@ def claim_gp_threads(r):
 
 
 def claim_gp_cost(r):
-    from aamcore.mapping import leave_one_out, make_regressor
+    from aamcore.mapping.base import leave_one_out, make_regressor
 
     X, Y, g, sid, tid = pair_xy("upper")
     _, w, c = timed(lambda: make_regressor("gp").fit(X, Y, groups=g))
@@ -149,7 +149,7 @@ def claim_gp_cost(r):
 
 
 def claim_gp_latent(r):
-    from aamcore.mapping import leave_one_out, make_regressor
+    from aamcore.mapping.base import leave_one_out, make_regressor
 
     X, Y, g, sid, tid = pair_xy("upper")
     out = {}
@@ -182,7 +182,7 @@ def claim_gp_latent(r):
 
 
 def claim_build_threads(r):
-    from aamcore.model import build_aam, single_threaded_blas
+    from aamcore.model.aam import build_aam, single_threaded_blas
 
     images, shapes = [], []
     s = D.project()
@@ -213,8 +213,13 @@ def claim_build_threads(r):
 
 
 def claim_ssim_threads(r):
-    from aamcore.expression import distance_vector, expression_image, normalised_distances, suggest_reference
-    from aamcore.ssim import ssim_matrix
+    from aamcore.correspondence.expression import (
+        distance_vector,
+        expression_image,
+        normalised_distances,
+        suggest_reference,
+    )
+    from aamcore.correspondence.ssim import ssim_matrix
 
     def eis(sp, clips, n):
         pts = np.concatenate([D.landmarks(sp, c) for c in clips])[:n]
@@ -279,7 +284,7 @@ def claim_float32_instance(r):
 
 
 def claim_frame_projector(r):
-    from aamcore.transfer import FrameProjector
+    from aamcore.transfer.synthesis import FrameProjector
 
     s = D.subject(D.SOURCE)
     aam = s.aam
@@ -311,7 +316,7 @@ def claim_frame_projector(r):
 
 
 def claim_x264_preset(r):
-    from aamcore.video import VideoWriter, probe
+    from aamcore.io.video.reader import VideoWriter, probe
 
     fr = np.concatenate([D.frames("s1", "pripzn"), D.frames("s1", "bbaf2n")])
     sizes = {}

@@ -65,7 +65,7 @@ def main(argv=None):
         p_ev, t_ev, c_ev = aamcore("evaluate", str(proj), "--json")
         load2 = _results.load_average()
         evaluation = json.loads(p_ev.stdout)
-        from aamcore.video import probe
+        from aamcore.io.video.reader import probe
 
         exports = {}
         for f in sorted((proj / "exports").glob("**/*.mp4")):

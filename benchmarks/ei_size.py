@@ -4,9 +4,9 @@ The study behind ``expression_image``'s default size (48 px, ``aamcore/expressio
 and the README's "rank correlation 0.985, half the cost".  Data as ``ssim_matrix.py``:
 the reference landmarks of every frame of the demo's training clips, source s1 (pripzn
 swwv9a lgbs8p bbaz5s swwj1a swiu6p, 450 frames), target s23 (priazn lrwp9a, 150 frames);
-each subject's reference frame is :func:`aamcore.expression.suggest_reference`'s.
+each subject's reference frame is :func:`aamcore.correspondence.expression.suggest_reference`'s.
 
-For every size the SSIM matrix (``aamcore.ssim.ssim_matrix``) is compared with the one at
+For every size the SSIM matrix (``aamcore.correspondence.ssim.ssim_matrix``) is compared with the one at
 64 px:
 
 - ``spearman_all``: Spearman rank correlation over all 67,500 pairs;
@@ -45,13 +45,13 @@ sys.path.insert(0, str(HERE))
 
 import _data as D  # noqa: E402
 import _results  # noqa: E402
-from aamcore.expression import (  # noqa: E402
+from aamcore.correspondence.expression import (  # noqa: E402
     distance_vector,
     expression_image,
     normalised_distances,
     suggest_reference,
 )
-from aamcore.ssim import ssim_matrix  # noqa: E402
+from aamcore.correspondence.ssim import ssim_matrix  # noqa: E402
 
 EI_CLIP = 2.5  # expression_image clips d̄ to [0, 2.5]
 

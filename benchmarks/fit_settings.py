@@ -7,7 +7,7 @@ bbaf2n and lrbr4n) from the reference shape under a fixed-seed random similarity
 reference.  All variants fit the same frames from the same starts, interleaved frame by
 frame, so they see the same machine load.
 
-Variants (``aamcore.fitting.Fitter`` options):
+Variants (``aamcore.fitting.fitter.Fitter`` options):
 
 - ``sic``: defaults;  ``sic_no_clip``: ``clip_std=None`` (no +-3 sigma limit);
 - ``fast``: defaults (8 modes projected out, ``tol`` 0.02, one final SIC iteration);
@@ -40,9 +40,9 @@ sys.path.insert(0, str(HERE))
 
 import _data as D  # noqa: E402
 import _results  # noqa: E402
-from aamcore.fitting import Fitter  # noqa: E402
-from aamcore.measures import nme, summary  # noqa: E402
-from aamcore.model import build_aam, single_threaded_blas  # noqa: E402
+from aamcore.fitting.fitter import Fitter  # noqa: E402
+from aamcore.fitting.measures import nme, summary  # noqa: E402
+from aamcore.model.aam import build_aam, single_threaded_blas  # noqa: E402
 
 GOOD, DIVERGED = 0.03, 0.08
 

@@ -43,10 +43,10 @@ sys.path.insert(0, str(HERE))
 
 import _data as D  # noqa: E402
 import _results  # noqa: E402
-from aamcore.fitting import Fitter  # noqa: E402
-from aamcore.measures import nme, summary  # noqa: E402
-from aamcore.model import AAM, build_aam, single_threaded_blas, to_grey  # noqa: E402
-from aamcore.tracking import track_clip  # noqa: E402
+from aamcore.fitting.fitter import Fitter  # noqa: E402
+from aamcore.fitting.measures import nme, summary  # noqa: E402
+from aamcore.fitting.tracking import track_clip  # noqa: E402
+from aamcore.model.aam import AAM, build_aam, single_threaded_blas, to_grey  # noqa: E402
 
 
 def _r(x, n=4):
@@ -62,7 +62,7 @@ def per_iteration_ms(fitter: Fitter, image, points, repeats: int = 200) -> dict:
     """Median cost of one iteration at each pyramid level (sample + update + composition)."""
     out = {}
     grey = to_grey(image)
-    from aamcore.model import points_to_level, pyramid_level
+    from aamcore.model.aam import points_to_level, pyramid_level
 
     with single_threaded_blas():
         for lv in fitter.levels:

@@ -16,7 +16,7 @@ What it does (see benchmarks/README.md for the protocol):
    menpofit is never a dependency of the project) and runs ``_menpofit_side.py`` in it
    as a subprocess: HolisticAAM + LucasKanadeAAMFitter with SIC, Wiberg and
    project-out.
-3. Builds our AAM (``aamcore.model.build_aam``) on the same frames and fits the same
+3. Builds our AAM (``aamcore.model.aam.build_aam``) on the same frames and fits the same
    test frames from the same initial shapes with our SIC and fast fitters, in-process.
 4. Prints ONE JSON object (``--json``) or a table: NME (mean, p95, max), ms per fit,
    ms per iteration, iterations, for every fitter and protocol, the speed-up of our SIC
@@ -153,8 +153,8 @@ def run_ours(data, threads: int, protocols: dict, match_modes=None) -> dict:
     import _bench_data as bd
     sys.path.insert(0, str(ROOT))
     import aamcore
-    from aamcore import fitting
-    from aamcore.model import build_aam
+    from aamcore.fitting import fitter as fitting
+    from aamcore.model.aam import build_aam
 
     if threads > 0:
         # OPENBLAS_NUM_THREADS etc. were set before numpy loaded; this also covers a
@@ -228,11 +228,11 @@ def run_ours(data, threads: int, protocols: dict, match_modes=None) -> dict:
         li = [int(v) for v in getattr(r, "level_iters", ())]
         return np.asarray(r.points, dtype=np.float64), dt, dc, int(r.n_iters), li
 
-    # Our NME (aamcore.measures) and the benchmark's (_bench_data, used for both sides)
+    # Our NME (aamcore.fitting.measures) and the benchmark's (_bench_data, used for both sides)
     # must be the same measure: check on the P1 initial shapes.
     nme_check = None
     try:
-        from aamcore import measures
+        from aamcore.fitting import measures
         ids = data.test_ids
         ours_nme = np.asarray(measures.nme(data.init_p1[ids], data.reference[ids]))
         bench_nme = np.array([bd.nme(data.init_p1[i], data.reference[i]) for i in ids])
@@ -244,7 +244,7 @@ def run_ours(data, threads: int, protocols: dict, match_modes=None) -> dict:
     for algorithm, prots in protocols.items():
         fit = make_fit(algorithm)
         if fit is None:
-            log(f"ours: {algorithm} not available in this aamcore.fitting; skipped")
+            log(f"ours: {algorithm} not available in this aamcore.fitting.fitter; skipped")
             continue
         i0 = data.test_ids[0]
         one(fit, i0, data.init_p1[i0])  # warm-up, not recorded

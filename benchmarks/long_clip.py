@@ -4,7 +4,7 @@ Steps:
 
 1. Prepare (the long clip is cached in ``benchmarks/out/``; the models are rebuilt every run):
    - a 10-minute source clip ``long_s1_600s.mp4`` made by looping the 8 GRID s1 clips
-     (200 x 3 s), written with :class:`aamcore.video.VideoWriter`; its audio is the clips'
+     (200 x 3 s), written with :class:`aamcore.io.video.reader.VideoWriter`; its audio is the clips'
      own audio concatenated in step (each clip's audio cut or padded to exactly its 75
      frames).  ``VideoWriter`` copies audio from a video file only, so the concatenated audio
      is first written, with a tiny 16x16 video, to ``long_s1_600s.audio.mp4`` (PyAV), and the
@@ -20,10 +20,10 @@ Steps:
    last frame), encode it (H.264 + AAC), next frame.
 
 Initialisation (``--landmarks fast``, the default): a streaming version of
-:func:`aamcore.tracking.track_clip`'s logic, with its default thresholds read from its
+:func:`aamcore.fitting.tracking.track_clip`'s logic, with its default thresholds read from its
 signature.  The first frame, and every frame after a lost one, starts from a face
-detection (:func:`aamcore.detect.detect_face`) with the model's mean shape placed in the
-box (:func:`aamcore.detect.place_shape` with ``AAM.box_calibration``); failing a detection,
+detection (:func:`aamcore.model.detect.detect_face`) with the model's mean shape placed in the
+box (:func:`aamcore.model.detect.place_shape` with ``AAM.box_calibration``); failing a detection,
 the last good fit, else the mean shape at the image centre.  Later frames start from the
 previous fit.  A fit is *diverged* when its residual exceeds ``error_factor`` x the median
 of the last 15 good residuals (2x the training residual before there are 3), or its
@@ -150,7 +150,7 @@ def _write_carrier(n_loops: int) -> None:
 
 def prepare() -> dict:
     """Write the long clip and its landmarks unless already there; rebuild the models."""
-    from aamcore.video import VideoReader, VideoWriter
+    from aamcore.io.video.reader import VideoReader, VideoWriter
 
     OUT.mkdir(parents=True, exist_ok=True)
     n_loops = MINUTES * 60 * FPS // (CLIP_FRAMES * len(CLIPS))  # 10 min / 24 s = 25 loops
@@ -189,13 +189,13 @@ def prepare() -> dict:
 
 
 class StreamTracker:
-    """Frame-by-frame tracking with :func:`aamcore.tracking.track_clip`'s divergence test and
+    """Frame-by-frame tracking with :func:`aamcore.fitting.tracking.track_clip`'s divergence test and
     re-initialisation from a face detection; nothing is kept but the last fits' residuals."""
 
     def __init__(self, aam, fitter):
         import inspect
 
-        from aamcore.tracking import track_clip
+        from aamcore.fitting.tracking import track_clip
 
         defaults = inspect.signature(track_clip).parameters
         self.error_factor = float(defaults["error_factor"].default)
@@ -218,7 +218,7 @@ class StreamTracker:
                 or float(((r.p / self.sigma) ** 2).sum()) > self.shape_factor * len(self.sigma))
 
     def _detection_start(self, image):
-        from aamcore.detect import detect_face, place_shape
+        from aamcore.model.detect import detect_face, place_shape
 
         self.counts["detection_starts"] += 1
         box = detect_face(image)
@@ -294,12 +294,12 @@ class _Rows:
 
 def run(minutes: float, landmarks: str) -> dict:
     """Transfer the first ``minutes`` of the long clip, streaming; returns the measures."""
-    from aamcore.mapping import load_regressor
-    from aamcore.measures import nme
-    from aamcore.model import AAM
-    from aamcore.render import export_video
-    from aamcore.transfer import FrameProjector, Transfer, transfer_frames
-    from aamcore.video import VideoReader, probe
+    from aamcore.fitting.measures import nme
+    from aamcore.io.video.reader import VideoReader, probe
+    from aamcore.mapping.base import load_regressor
+    from aamcore.model.aam import AAM
+    from aamcore.transfer.render import export_video
+    from aamcore.transfer.synthesis import FrameProjector, Transfer, transfer_frames
 
     load_before = _results.load_average()
     cfg = json.loads((MODELS / "maps.json").read_text())
@@ -312,7 +312,7 @@ def run(minutes: float, landmarks: str) -> dict:
     scene_pts = np.asarray(cfg["scene_points"])
     tracker = None
     if landmarks == "fast":
-        from aamcore.fitting import Fitter
+        from aamcore.fitting.fitter import Fitter
 
         tracker = StreamTracker(src, Fitter(src, "fast"))
     # Each stage accumulates (wall, cpu) seconds: the machine is shared, so wall time alone

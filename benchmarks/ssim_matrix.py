@@ -3,13 +3,13 @@
 Data: the demo's training clips with their dlib reference landmarks (``_data.py``):
 source s1, all 75 frames of pripzn swwv9a lgbs8p bbaz5s swwj1a swiu6p (450 Expression
 Images), target s23, all frames of priazn and lrwp9a (150 EIs): 67,500 pairs.  Each
-subject's reference frame is :func:`aamcore.expression.suggest_reference`'s choice.  EIs at
+subject's reference frame is :func:`aamcore.correspondence.expression.suggest_reference`'s choice.  EIs at
 each ``--sizes`` (default: 48 px, ``expression_image``'s default).
 
 Three ways to the same matrix, timed side by side in one run, ``--repeats`` rounds,
 interleaved so that all three see the same machine load; medians are reported:
 
-- ``ours``: :func:`aamcore.ssim.ssim_matrix` on the whole matrix (``--threads`` worker
+- ``ours``: :func:`aamcore.correspondence.ssim.ssim_matrix` on the whole matrix (``--threads`` worker
   threads, each value timed).
 - ``skimage``: ``skimage.metrics.structural_similarity(x, y, gaussian_weights=True,
   sigma=1.5, use_sample_covariance=False, data_range=1.0)`` in a Python loop over
@@ -48,8 +48,8 @@ sys.path.insert(0, str(HERE))
 
 import _data as D  # noqa: E402
 import _results  # noqa: E402
-from aamcore.expression import distance_vector, expression_image, normalised_distances, suggest_reference  # noqa: E402
-from aamcore.ssim import ssim_matrix  # noqa: E402
+from aamcore.correspondence.expression import distance_vector, expression_image, normalised_distances, suggest_reference  # noqa: E402
+from aamcore.correspondence.ssim import ssim_matrix  # noqa: E402
 
 SIGMA, TRUNCATE, K1, K2, DATA_RANGE = 1.5, 3.5, 0.01, 0.03, 1.0
 

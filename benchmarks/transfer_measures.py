@@ -3,14 +3,14 @@
 Setting (``_data.py``): both subjects' AAMs from the demo project's annotations; pairs made
 without the correspondence step: every s1 annotated frame with the s23 annotated frame of
 nearest normalised distance vector (90 pairs); mappings fitted on them with
-``aamcore.mapping.make_regressor`` (CV folds grouped by target frame).  Source parameters
+``aamcore.mapping.base.make_regressor`` (CV folds grouped by target frame).  Source parameters
 = ``AAM.project_frame`` of the source frames at their dlib reference landmarks (no
 fitting); scene = s23's first training clip, frame 0 (a still).
 
 Measured:
 
 - ``dynamics``: lip / eye / chin Pearson r between source and result
-  (``aamcore.dynamics.correlations``) on the unseen s1 clips, per method and for the mean
+  (``aamcore.transfer.dynamics.correlations``) on the unseen s1 clips, per method and for the mean
   predictor (``mean`` regressors: only the lower-face factor moves the result);
 - ``lower_factor``: the source's unclipped factor ``f = r / r̄`` over all 8 s1 clips, and
   its correlation with the chin-to-nose-tip signal on each unseen clip;
@@ -37,8 +37,8 @@ sys.path.insert(0, str(HERE))
 
 import _data as D  # noqa: E402
 import _results  # noqa: E402
-from aamcore.dynamics import correlations, signals  # noqa: E402
-from aamcore.transfer import Transfer, lower_factor, transfer_frames  # noqa: E402
+from aamcore.transfer.dynamics import correlations, signals  # noqa: E402
+from aamcore.transfer.synthesis import Transfer, lower_factor, transfer_frames  # noqa: E402
 
 ALL_CLIPS = D.S1_TRAIN_CLIPS + D.S1_UNSEEN_CLIPS
 

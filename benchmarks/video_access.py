@@ -1,4 +1,4 @@
-"""Benchmark of aamcore.video: random-access latency and sequential decode speed.
+"""Benchmark of aamcore.io.video.reader: random-access latency and sequential decode speed.
 
 Prints one JSON object (``--json`` is accepted); ``--save`` writes
 ``benchmarks/results/video_access.json``.  Usage::
@@ -28,7 +28,7 @@ sys.path.insert(0, str(HERE))
 
 import _data as D  # noqa: E402
 import _results  # noqa: E402
-from aamcore.video import VideoReader, VideoWriter, probe  # noqa: E402
+from aamcore.io.video.reader import VideoReader, VideoWriter, probe  # noqa: E402
 
 GRID_CLIP = D.clip_path("s1", "pripzn")
 

@@ -53,7 +53,7 @@ def cli(*args, json_out=False):
 
 def per_frame(project: Path, subject: str, clip: str, ref_points: np.ndarray) -> dict:
     sys.path.insert(0, str(ROOT))
-    from aamcore.measures import nme
+    from aamcore.fitting.measures import nme
 
     t = np.load(project / "tracks" / subject / f"{clip}.npz") if (project / "tracks").exists() else None
     if t is None:
@@ -97,7 +97,7 @@ def run_grid(work: Path, algorithms) -> dict:
     shutil.rmtree(proj, ignore_errors=True)
     shutil.copytree(ROOT / "projects" / "demo", proj, ignore=shutil.ignore_patterns("models", "tracks", "exports"))
     sys.path.insert(0, str(ROOT))
-    from aamcore.project import Project
+    from aamcore.project.project import Project
 
     p = Project.open(proj)
     cli("build", proj, "--subject", "s1")

@@ -3,7 +3,7 @@
 Layers (napari is the model):
 
 - :mod:`curator_gui.model` knows nothing of Qt: the annotation store over a
-  :class:`aamcore.project.Project`, the editor session (current frame, points,
+  :class:`aamcore.project.project.Project`, the editor session (current frame, points,
   selection), undo commands, and a thread-safe frame cache.
 - :mod:`curator_gui.keymap` holds every key binding as a plain function of the
   session, so bindings are tested without a window.

@@ -346,7 +346,7 @@ class MainWindow(QMainWindow):
 
     def open_project(self, folder) -> bool:
         """Open the project in ``folder``; errors appear as a dialog. Returns success."""
-        from aamcore.project import Project
+        from aamcore.project.project import Project
 
         try:
             project = Project.open(folder)
@@ -425,7 +425,7 @@ class MainWindow(QMainWindow):
 
     def create_project(self, root, source, target, link=False) -> Worker:
         """Run ``Project.create`` off the UI thread, then open the new project."""
-        from aamcore.project import Project
+        from aamcore.project.project import Project
 
         w = Worker(Project.create, root, source, target, link=link, with_progress=True)
         self.run_worker(w, "Creating project", on_result=self._install_project)
@@ -450,7 +450,7 @@ class MainWindow(QMainWindow):
         return worker
 
     def _suggest(self, key, done) -> None:
-        """The session's suggester: ``aamcore.pipeline.suggest_landmarks`` on a pool thread."""
+        """The session's suggester: ``aamcore.steps.run.suggest_landmarks`` on a pool thread."""
         kwargs = {}
         frame = self.frames.peek(key)
         if frame is not None and _accepts(self._suggest_fn, "image"):

@@ -1,4 +1,4 @@
-"""The one library call behind "suggest": ``aamcore.pipeline.suggest_landmarks``.
+"""The one library call behind "suggest": ``aamcore.steps.run.suggest_landmarks``.
 
 Imported lazily and guarded, so the GUI runs (with the action disabled) while
 the library does not provide it.
@@ -8,9 +8,9 @@ from __future__ import annotations
 
 
 def suggest_function():
-    """``aamcore.pipeline.suggest_landmarks``, or None when the library lacks it."""
+    """``aamcore.steps.run.suggest_landmarks``, or None when the library lacks it."""
     try:
-        from aamcore.pipeline import suggest_landmarks
+        from aamcore.steps.run import suggest_landmarks
     except ImportError:  # no suggestions; any other error in the import is a bug and shows
         return None
     return suggest_landmarks

@@ -23,10 +23,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from aamcore.atomic import atomic_write_bytes  # noqa: E402
-from aamcore.correspondence import candidates, default_delta  # noqa: E402
-from aamcore.expression import distance_vector, expression_image, normalised_distances, suggest_reference  # noqa: E402
-from aamcore.ssim import ssim_matrix  # noqa: E402
+from aamcore.correspondence.expression import distance_vector, expression_image, normalised_distances, suggest_reference  # noqa: E402
+from aamcore.correspondence.pairs import candidates, default_delta  # noqa: E402
+from aamcore.correspondence.ssim import ssim_matrix  # noqa: E402
+from aamcore.io.atomic import atomic_write_bytes  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 SOURCE = ("s1", ["pripzn", "swwv9a", "lgbs8p", "bbaz5s", "swwj1a", "swiu6p"])

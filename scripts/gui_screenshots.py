@@ -37,7 +37,7 @@ def main(argv=None):
     from PySide6.QtTest import QTest
     from PySide6.QtWidgets import QApplication
 
-    from aamcore.project import Project
+    from aamcore.project.project import Project
     from curator_gui import errors
     from curator_gui import main_window as mw
     from curator_gui.app import make_app
@@ -46,7 +46,7 @@ def main(argv=None):
     errors.suppress_dialogs(True)
     app = make_app()
     project = Project.open(proj_dir)
-    from aamcore import pipeline
+    from aamcore.steps import run as pipeline
 
     pipeline.build_subject(project, "s1")
     pipeline.track_subject(project, "s1", clips=["bbaf2n"])

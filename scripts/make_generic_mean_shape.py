@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from aamcore.landmark_io import read_dlib_xml
-from aamcore.shape import generalized_procrustes
+from aamcore.io.landmarks.formats import read_dlib_xml
+from aamcore.model.shape import generalized_procrustes
 
 ROOT = Path(__file__).resolve().parents[1]
 DLIB = ROOT.parent / "shared" / "data" / "stills" / "dlib"

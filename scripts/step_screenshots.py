@@ -31,9 +31,9 @@ TRACKED = (("s1", "bbaf2n"), ("s23", "lrwp9a"))
 def prepare(root: Path) -> None:
     import numpy as np
 
-    from aamcore import pipeline
-    from aamcore.atomic import atomic_save_npz
-    from aamcore.project import Project
+    from aamcore.io.atomic import atomic_save_npz
+    from aamcore.project.project import Project
+    from aamcore.steps import run as pipeline
 
     p = Project.open(root)
     for s in (p.source, p.target):

@@ -86,9 +86,9 @@ def model(speaker: str):
 
     Returns
     -------
-    aamcore.model.AAM
+    aamcore.model.aam.AAM
     """
-    from aamcore.model import build_aam
+    from aamcore.model.aam import build_aam
 
     images, shapes, _ = training_set(speaker)
     return build_aam(images, shapes)

@@ -5,7 +5,7 @@ import subprocess
 import sys
 
 import repo_data
-from aamcore.project import Project
+from aamcore.project.project import Project
 
 
 def test_demo_project_contents(demo_project):

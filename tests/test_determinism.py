@@ -174,7 +174,7 @@ def test_exported_videos_have_identical_frames(two_runs):
 def test_frame_groups_follow_the_ids_not_the_process():
     """Codes are dense, equal for equal frames, and ordered like the sorted ids
     (so GroupKFold, which breaks ties by code, folds alike in every process)."""
-    from aamcore.mapping import frame_groups
+    from aamcore.mapping.base import frame_groups
 
     ids = [("priazn", 30), ("lrwp9a", 2), ("priazn", 4), ("lrwp9a", 2), ("priazn", 30), ("a", 70)]
     codes = frame_groups(ids)

@@ -12,7 +12,7 @@ QT_MODULES = ("PySide6", "shiboken6", "pyqtgraph", "PyQt5", "PyQt6", "qtpy")
 def test_every_aamcore_module_imports_without_qt():
     # __main__ runs the CLI when imported: it is the only module left out.
     names = [m.name for m in pkgutil.walk_packages(aamcore.__path__, "aamcore.") if m.name != "aamcore.__main__"]
-    assert "aamcore.project" in names and "aamcore.cli" in names
+    assert "aamcore.project.project" in names and "aamcore.cli.main" in names
     # A fresh interpreter: this test process may already hold Qt from GUI tests.
     code = (
         "import importlib, sys\n"

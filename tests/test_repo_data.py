@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import repo_data
-from aamcore import landmark_io as lio
-from aamcore.project import Project
+from aamcore.io.landmarks import formats as lio
+from aamcore.project.project import Project
 
 
 def test_missing_data_fails_naming_the_file(monkeypatch, tmp_path):

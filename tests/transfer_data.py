@@ -24,7 +24,7 @@ UNSEEN = "bbaf2n"
 @functools.cache
 def project():
     """The bundled demo project, opened once (read-only: nothing here changes it)."""
-    from aamcore.project import Project
+    from aamcore.project.project import Project
 
     return Project.open(repo_data.demo_project())
 
@@ -59,8 +59,8 @@ def subject(name: str) -> SubjectData:
     SubjectData
         Cached for the session (shared by every test: do not change it).
     """
-    from aamcore.model import build_aam
-    from aamcore.transfer import lower_ratios
+    from aamcore.model.aam import build_aam
+    from aamcore.transfer.synthesis import lower_ratios
 
     p = project()
     ids, images, points = [], [], []
@@ -79,7 +79,7 @@ def subject(name: str) -> SubjectData:
 
 def normalised_distances(points: np.ndarray) -> np.ndarray:
     """Distance vectors divided by the subject's widest-inner-mouth frame (Eq. 8)."""
-    from aamcore.expression import distance_vector
+    from aamcore.correspondence.expression import distance_vector
 
     d = distance_vector(points)
     return d / d[np.argmax(d[:, 5])]
@@ -103,7 +103,7 @@ def maps(method: str) -> dict:
 
     Groups are the target frames, so pairs sharing a target frame stay in one fold.
     """
-    from aamcore.transfer import fit_maps
+    from aamcore.transfer.synthesis import fit_maps
 
     s, t = subject(SOURCE), subject(TARGET)
     si, ti = pairs()
@@ -112,8 +112,8 @@ def maps(method: str) -> dict:
 
 @functools.cache
 def transfer(method: str = "sparse"):
-    """A :class:`aamcore.transfer.Transfer` s1 -> s23 with :func:`maps` (cached for the session)."""
-    from aamcore.transfer import Transfer
+    """A :class:`aamcore.transfer.synthesis.Transfer` s1 -> s23 with :func:`maps` (cached for the session)."""
+    from aamcore.transfer.synthesis import Transfer
 
     s, t = subject(SOURCE), subject(TARGET)
     return Transfer(s.aam, t.aam, maps(method), s.ratio_mean, t.ratio_mean)

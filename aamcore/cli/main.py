@@ -1,6 +1,6 @@
 """The ``aamcore`` command line (the contract is ``shared/design/CLI.md``).
 
-Each command parses its options, calls :mod:`aamcore.pipeline` or the project
+Each command parses its options, calls :mod:`aamcore.steps.run` or the project
 API, and reports.  User errors (:class:`aamcore.errors.AamError`) print one
 line on stderr and exit 2, with nothing changed on disk; progress goes to
 stderr; ``--json`` prints exactly one JSON object on stdout.
@@ -12,7 +12,7 @@ import argparse
 import json
 import sys
 
-from .errors import AamError
+from aamcore.errors import AamError
 
 EXIT_USER_ERROR = 2
 
@@ -26,14 +26,14 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _progress(label):
-    from .progress import ProgressBar
+    from aamcore.progress import ProgressBar
 
     return ProgressBar(label)
 
 
 # ---------------------------------------------------------------------------- commands
 def cmd_init(args):
-    from .project import Project
+    from aamcore.project.project import Project
 
     proj = Project.create(
         args.project,
@@ -48,7 +48,7 @@ def cmd_init(args):
 
 
 def cmd_add_clip(args):
-    from .project import Project
+    from aamcore.project.project import Project
 
     proj = Project.open(args.project)
     names = proj.add_clips(args.subject, args.clips, link=args.link, progress=_progress("probing clips"))
@@ -56,8 +56,8 @@ def cmd_add_clip(args):
 
 
 def cmd_import_landmarks(args):
-    from .pipeline import import_landmarks
-    from .project import Project
+    from aamcore.project.project import Project
+    from aamcore.steps.run import import_landmarks
 
     proj = Project.open(args.project)
     frames = import_landmarks(
@@ -76,8 +76,8 @@ def cmd_import_landmarks(args):
 
 
 def cmd_export_landmarks(args):
-    from .pipeline import export_landmarks
-    from .project import Project
+    from aamcore.project.project import Project
+    from aamcore.steps.run import export_landmarks
 
     proj = Project.open(args.project)
     counts = export_landmarks(proj, args.subject, args.format, args.out)
@@ -89,11 +89,11 @@ def cmd_export_landmarks(args):
 
 
 def _pipeline_command(name):
-    """A command implemented by the function of the same name in :mod:`aamcore.pipeline`."""
+    """A command implemented by the function of the same name in :mod:`aamcore.steps.run`."""
 
     def run(args):
-        from . import pipeline
-        from .project import Project
+        from aamcore.project.project import Project
+        from aamcore.steps import run as pipeline
 
         project = Project.open(args.project)
         fn = getattr(pipeline, f"cli_{name.replace('-', '_')}", None)
@@ -108,7 +108,7 @@ def _pipeline_command(name):
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command."""
     p = _Parser(prog="aamcore", description="Facial performance transfer with Active Appearance Models.")
-    from . import __version__
+    from aamcore import __version__
 
     p.add_argument("--version", action="version", version=f"aamcore {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")

@@ -4,7 +4,7 @@ An Expression Image (EI) is a small grey picture drawn from a face's
 normalised distance vector alone: two eyes, two brows and a mouth at fixed
 places, whose openings and positions follow d̄.  Texture plays no part, so
 two people with the same expression give the same EI, and SSIM between EIs
-(``aamcore.ssim``) measures how alike two expressions are.
+(``aamcore.correspondence.ssim``) measures how alike two expressions are.
 
 Everything here is vectorised over any leading frame axes: ``points`` of
 shape ``(..., 68, 2)`` give distance vectors ``(..., 6)`` and EIs
@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import AamError
+from aamcore.errors import AamError
 
 __all__ = [
     "DISTANCE_NAMES",

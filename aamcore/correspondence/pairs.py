@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import AamError
+from aamcore.errors import AamError
 
 __all__ = ["candidates", "default_delta", "auto_pairs", "Pair", "PairSet"]
 

@@ -92,7 +92,7 @@ Levers tried, each measured against the others in one run:
   thread vs 1.56 s with two; 64 px 2.41 s vs 2.62 s; table above: within
   10%), so the default is one thread; ``threads=2`` is there for an idle
   machine.
-* Image size (1): chosen in :mod:`aamcore.expression` (default 48 px), see
+* Image size (1): chosen in :mod:`aamcore.correspondence.expression` (default 48 px), see
   its docstring for the check that 48 px discriminates like 64 px.
 * Mirror symmetry (5): the layout is left-right symmetric, but a pair's SSIM
   map is not (d1 != d2), and mirroring moves work without removing it; no
@@ -107,7 +107,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from scipy import ndimage as ndi
 
-from .errors import AamError
+from aamcore.errors import AamError
 
 __all__ = ["ssim_matrix", "ssim_pair", "gaussian_window"]
 

@@ -43,9 +43,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .errors import ModelError
-from .model import AAM, face_level, points_from_level, points_to_level, rms_radius, single_threaded_blas
-from .shape import similarity_basis
+from aamcore.errors import ModelError
+from aamcore.model.aam import AAM, face_level, points_from_level, points_to_level, rms_radius, single_threaded_blas
+from aamcore.model.shape import similarity_basis
 
 ALGORITHMS = ("sic", "fast")
 

@@ -21,11 +21,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .detect import detect_face, place_shape
-from .errors import ModelError
-from .fitting import ALGORITHMS, GOOD_SCORE, Fitter, get_fitter
-from .model import AAM, single_threaded_blas
-from .progress import report
+from aamcore.errors import ModelError
+from aamcore.fitting.fitter import ALGORITHMS, GOOD_SCORE, Fitter, get_fitter
+from aamcore.model.aam import AAM, single_threaded_blas
+from aamcore.model.detect import detect_face, place_shape
+from aamcore.progress import report
 
 
 @dataclass

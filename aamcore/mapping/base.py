@@ -31,8 +31,8 @@ import scipy.sparse
 from sklearn.linear_model import Lasso, Ridge
 from sklearn.model_selection import GroupKFold, KFold
 
-from aamcore.atomic import atomic_save_npz
 from aamcore.errors import AamError, ModelError
+from aamcore.io.atomic import atomic_save_npz
 
 __all__ = [
     "METHODS", "Regressor", "make_regressor", "load_regressor", "resolve_method",
@@ -40,7 +40,7 @@ __all__ = [
     "leave_one_out", "LooResult", "rmse", "point_rmse",
 ]
 
-FORMAT = "aamcore.mapping"
+FORMAT = "aamcore.mapping.base"
 VERSION = 1
 MIN_PAIRS = 3
 #: Methods :func:`make_regressor` knows.

@@ -20,13 +20,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .atomic import atomic_save_npz
-from .errors import AamError, ModelError
-from .markup import IBUG68
-from .progress import report
-from .shape import ShapeModel, build_shape_model, check_shapes
-from .texture import TextureModel, build_texture_model
-from .warp import ReferenceFrame
+from aamcore.errors import AamError, ModelError
+from aamcore.io.atomic import atomic_save_npz
+from aamcore.markup import IBUG68
+from aamcore.model.shape import ShapeModel, build_shape_model, check_shapes
+from aamcore.model.texture import TextureModel, build_texture_model
+from aamcore.model.warp import ReferenceFrame
+from aamcore.progress import report
 
 #: Version of the saved model format; files of a newer version are refused.
 FORMAT_VERSION = 1
@@ -214,7 +214,7 @@ class AAM:
     levels : list of FittingLevel
         Multi-scale fitting data, coarse to fine.
     box_calibration : (4,) ndarray
-        Face-box-to-shape mapping (see :func:`aamcore.detect.place_shape`).
+        Face-box-to-shape mapping (see :func:`aamcore.model.detect.place_shape`).
     n_train : int
         Number of annotated frames the model was built from.
     """
@@ -464,7 +464,7 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
         raise ModelError("the annotated frames' textures do not vary (the same image repeated?)")
     report(progress, M + 1, total)
 
-    from .detect import calibrate_box  # local: detect imports nothing of model, keep it light
+    from aamcore.model.detect import calibrate_box  # local: detect imports nothing of model, keep it light
 
     calib = calibrate_box(images, shapes, full.mean)
     report(progress, total, total)
@@ -479,7 +479,7 @@ def leave_one_out_residuals(textures: np.ndarray, variance: float) -> np.ndarray
     ``i`` the others' centred Gram matrix gives their modes, and the held-out texture's
     projection on them is a combination of its dot products with the others.
     """
-    from .shape import n_components_for
+    from aamcore.model.shape import n_components_for
 
     x = np.asarray(textures, dtype=np.float64).reshape(len(textures), -1)
     M, D = x.shape

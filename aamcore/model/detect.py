@@ -13,7 +13,7 @@ import functools
 import cv2
 import numpy as np
 
-from .shape import align_similarity, apply_similarity
+from aamcore.model.shape import align_similarity, apply_similarity
 
 #: (scale / box width, centre dx / box width, centre dy / box height, rotation):
 #: a mean shape of unit RMS radius placed in a frontal Haar box (measured on GRID s1).

@@ -1,6 +1,6 @@
 """Texture (appearance) model: PCA over shape-normalised textures.
 
-Textures are sampled in the reference frame (:mod:`aamcore.warp`), ``(N, C)`` in mask
+Textures are sampled in the reference frame (:mod:`aamcore.model.warp`), ``(N, C)`` in mask
 order, and flattened to ``N*C`` values (pixel-major: ``[r0, g0, b0, r1, ...]``) for PCA.
 """
 
@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ModelError
-from .shape import n_components_for
+from aamcore.errors import ModelError
+from aamcore.model.shape import n_components_for
 
 
 @dataclass

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from scipy.spatial import Delaunay
 
-from .errors import ModelError
+from aamcore.errors import ModelError
 
 _MARGIN = 2  # pixels of border around the shape in the reference image
 

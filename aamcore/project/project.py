@@ -16,7 +16,7 @@ Layout (human-readable where small, ``.npz`` where large)::
       mappings/<method>.npz             learnt mappings
       exports/                          videos and figures
 
-Every write is atomic (see :mod:`aamcore.atomic`): a crash leaves the old or the
+Every write is atomic (see :mod:`aamcore.io.atomic`): a crash leaves the old or the
 new content, never a broken file.
 """
 
@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_save_npz, atomic_write_json
-from .errors import AamError, FileFormatError, ProjectError
+from aamcore.errors import AamError, FileFormatError, ProjectError
+from aamcore.io.atomic import atomic_save_npz, atomic_write_json
 
 #: Version of the manifest layout this code writes.
 SCHEMA_VERSION = 1
@@ -304,7 +304,7 @@ class Project:
         return self.root / self.clip(subject, clip).file
 
     def _probe_clips(self, items, progress=None) -> list:
-        from .video import probe
+        from aamcore.io.video.reader import probe
 
         seen = {}
         infos = []
@@ -382,7 +382,7 @@ class Project:
 
     def annotation(self, subject: str, clip: str, index: int):
         """The annotation of one frame as (68, 2) points, or None."""
-        from .landmark_io import read_pts
+        from aamcore.io.landmarks.formats import read_pts
 
         path = self.annotation_path(subject, clip, index)
         if not path.exists():
@@ -395,7 +395,7 @@ class Project:
 
     def set_annotation(self, subject: str, clip: str, index: int, points) -> Path:
         """Store (atomically) the annotation of one frame."""
-        from .landmark_io import validate_points, write_pts
+        from aamcore.io.landmarks.formats import validate_points, write_pts
 
         self._check_frame(subject, clip, index)
         c = self.clip(subject, clip)

@@ -22,7 +22,7 @@ def require_matplotlib() -> None:
     """
     import importlib.util
 
-    from .errors import AamError
+    from aamcore.errors import AamError
 
     if importlib.util.find_spec("matplotlib") is None:
         raise AamError("figures need matplotlib, which is not installed: pip install 'aam-curator[plots]'")
@@ -38,7 +38,7 @@ def _figure(w, h):
 def _save(fig, path: Path) -> Path:
     import io
 
-    from .atomic import atomic_write_bytes
+    from aamcore.io.atomic import atomic_write_bytes
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png")

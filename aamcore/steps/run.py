@@ -1,4 +1,4 @@
-"""The steps the CLI and the GUI run on a :class:`~aamcore.project.Project`.
+"""The steps the CLI and the GUI run on a :class:`~aamcore.project.project.Project`.
 
 Each step is a plain function over a project: it reads what earlier steps
 stored, does the work through the algorithm modules, and stores its result in
@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import AamError, LandmarkFileError, ProjectError
-from .progress import report
+from aamcore.errors import AamError, LandmarkFileError, ProjectError
+from aamcore.progress import report
 
 
 # ---------------------------------------------------------------------------- frame specs
@@ -90,7 +90,7 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
     list of int
         The frame indices imported.
     """
-    from . import landmark_io as lio
+    from aamcore.io.landmarks import formats as lio
 
     info = project.clip(subject, clip)
     path = Path(file)
@@ -189,8 +189,8 @@ def export_landmarks(project, subject, fmt, out):
     dict
         Counts of ``annotation`` and ``tracked`` frames written.
     """
-    from . import landmark_io as lio
-    from .atomic import atomic_write_text
+    from aamcore.io.atomic import atomic_write_text
+    from aamcore.io.landmarks import formats as lio
 
     project.subject(subject)
     entries = []
@@ -237,7 +237,7 @@ def annotated_images(project, subject, progress=None):
     images : list of (H, W, 3) uint8 RGB
     shapes : (N, 68, 2) ndarray
     """
-    from .video import VideoReader
+    from aamcore.io.video.reader import VideoReader
 
     ids = project.annotated_frames(subject)
     images, shapes = [], []
@@ -258,8 +258,8 @@ def build_subject(project, subject, progress=None):
     -------
     AAM
     """
-    from .errors import ModelError
-    from .model import build_aam
+    from aamcore.errors import ModelError
+    from aamcore.model.aam import build_aam
 
     ids, images, shapes = annotated_images(project, subject, progress)
     if not ids:
@@ -279,8 +279,8 @@ def build_subject(project, subject, progress=None):
 
 def load_model(project, subject):
     """The saved AAM of a subject (ModelError telling to run build if absent)."""
-    from .errors import ModelError
-    from .model import AAM
+    from aamcore.errors import ModelError
+    from aamcore.model.aam import AAM
 
     path = project.model_path(subject)
     if not path.exists():
@@ -292,7 +292,7 @@ def cli_build(project, args):
     import sys
     import time
 
-    from .progress import ProgressBar
+    from aamcore.progress import ProgressBar
 
     out = {}
     for subject in _subjects(project, args.subject):
@@ -363,8 +363,8 @@ def training_landmarks(project, subject):
 def suggest_reference(project, subject):
     """The suggested reference frame ``(clip, index)``: the widest inner-lip opening
     among frames with the eyes open at least as wide as usual (see
-    :func:`aamcore.expression.suggest_reference`)."""
-    from .expression import suggest_reference as widest
+    :func:`aamcore.correspondence.expression.suggest_reference`)."""
+    from aamcore.correspondence.expression import suggest_reference as widest
 
     ids, pts = training_landmarks(project, subject)
     return ids[widest(pts)]
@@ -372,7 +372,7 @@ def suggest_reference(project, subject):
 
 def expression_data(project, subject, size: int | None = None) -> ExpressionData:
     """Distance vectors, normalised distances and Expression Images of a subject's training frames."""
-    from .expression import distance_vector, expression_image, normalised_distances
+    from aamcore.correspondence.expression import distance_vector, expression_image, normalised_distances
 
     ids, pts = training_landmarks(project, subject)
     d = distance_vector(pts)
@@ -407,8 +407,8 @@ def compute_ssim(project, progress=None, *, source=None, target=None) -> SsimMat
     The cache is keyed by a digest of both subjects' EIs, so it is recomputed
     only when landmarks or reference frames change.
     """
-    from .atomic import atomic_save_npz
-    from .ssim import ssim_matrix
+    from aamcore.correspondence.ssim import ssim_matrix
+    from aamcore.io.atomic import atomic_save_npz
 
     source = source or expression_data(project, project.source)
     target = target or expression_data(project, project.target)
@@ -448,8 +448,8 @@ class Candidates:
 
 def candidates(project, delta=None, top_k: int = 5, progress=None, ssim: SsimMatrix | None = None) -> Candidates:
     """Candidates of every source training frame (delta from the data when None)."""
-    from .correspondence import candidates as ranked
-    from .correspondence import default_delta
+    from aamcore.correspondence.pairs import candidates as ranked
+    from aamcore.correspondence.pairs import default_delta
 
     ssim = ssim or compute_ssim(project, progress)
     if delta is None:
@@ -462,8 +462,8 @@ def load_pairs(project):
     """The accepted pairs of the project (an empty PairSet if none yet)."""
     import json
 
-    from .correspondence import PairSet
-    from .errors import FileFormatError
+    from aamcore.correspondence.pairs import PairSet
+    from aamcore.errors import FileFormatError
 
     path = project.pairs_path()
     if not path.exists():
@@ -478,7 +478,7 @@ def load_pairs(project):
 
 def save_pairs(project, pairs) -> None:
     """Store the accepted pairs (atomically)."""
-    from .atomic import atomic_write_json
+    from aamcore.io.atomic import atomic_write_json
 
     atomic_write_json(project.pairs_path(), pairs.to_json())
 
@@ -489,7 +489,7 @@ def auto_accept(project, max_pairs: int = 100, progress=None, replace: bool = Tr
     With ``replace`` (default) earlier automatic pairs are dropped first;
     pairs a person accepted are kept and their source frames are not re-paired.
     """
-    from .correspondence import auto_pairs
+    from aamcore.correspondence.pairs import auto_pairs
 
     source = expression_data(project, project.source)
     target = expression_data(project, project.target)
@@ -513,7 +513,7 @@ def auto_accept(project, max_pairs: int = 100, progress=None, replace: bool = Tr
 
 def parse_pair(text: str):
     """Parse ``SRC_CLIP:I=TGT_CLIP:J`` into two frame ids."""
-    from .project import parse_frame_id
+    from aamcore.project.project import parse_frame_id
 
     left, sep, right = str(text).partition("=")
     if not sep:
@@ -534,7 +534,7 @@ def _quantiles(x) -> dict:
 def cli_reference(project, args):
     import sys
 
-    from .project import format_frame_id, parse_frame_id
+    from aamcore.project.project import format_frame_id, parse_frame_id
 
     if args.frame:
         fid = parse_frame_id(args.frame)
@@ -554,8 +554,8 @@ def cli_reference(project, args):
 def cli_candidates(project, args):
     import sys
 
-    from .progress import ProgressBar
-    from .project import format_frame_id
+    from aamcore.progress import ProgressBar
+    from aamcore.project.project import format_frame_id
 
     c = candidates(project, args.delta, args.top, ProgressBar("SSIM of expression images"))
     S = compute_ssim(project).matrix
@@ -624,7 +624,7 @@ def frame_params(project, subject, frame_ids, aam=None, progress=None) -> dict:
         ``u`` (N, a), ``l`` (N, b), ``t`` (N, c), ``sim_upper`` / ``sim_lower`` /
         ``sim_full`` (N, 4), ``points`` (N, 68, 2).
     """
-    from .video import VideoReader
+    from aamcore.io.video.reader import VideoReader
 
     aam = aam or load_model(project, subject)
     by_clip: dict[str, list] = {}
@@ -667,7 +667,7 @@ class PairData:
 
 def pair_data(project, pairs=None, source_aam=None, target_aam=None, progress=None) -> PairData:
     """Parameters of the accepted pairs (ModelError when there are too few)."""
-    from .errors import ModelError
+    from aamcore.errors import ModelError
 
     pairs = list(pairs if pairs is not None else load_pairs(project))
     if len(pairs) < 3:
@@ -684,7 +684,7 @@ def pair_data(project, pairs=None, source_aam=None, target_aam=None, progress=No
 
 def theobald_maps(source_aam, target_aam) -> dict:
     """Theobald et al.'s W for upper, lower and texture (no pairs needed)."""
-    from .mapping import theobald_shape_map, theobald_texture_map
+    from aamcore.mapping.base import theobald_shape_map, theobald_texture_map
 
     src_ref, tgt_ref = source_aam.reference, target_aam.reference
     n_ch = source_aam.texture.n_channels
@@ -706,7 +706,7 @@ def theobald_maps(source_aam, target_aam) -> dict:
 
 
 def _regressor(method, part, data, theobald=None):
-    from .mapping import TheobaldRegressor, frame_groups, make_regressor, resolve_method
+    from aamcore.mapping.base import TheobaldRegressor, frame_groups, make_regressor, resolve_method
 
     m = resolve_method(method, part)
     if m == "theobald":
@@ -719,7 +719,7 @@ def _regressor(method, part, data, theobald=None):
 
 def save_mapping(project, method, regs) -> None:
     """Store one method's three regressors in ``mappings/<method>.npz``."""
-    from .atomic import atomic_save_npz
+    from aamcore.io.atomic import atomic_save_npz
 
     arrays = {}
     for part, reg in regs.items():
@@ -729,8 +729,8 @@ def save_mapping(project, method, regs) -> None:
 
 def load_mapping(project, method) -> dict:
     """One method's trained regressors ``{"upper", "lower", "texture"}``."""
-    from .errors import ModelError
-    from .mapping import Regressor
+    from aamcore.errors import ModelError
+    from aamcore.mapping.base import Regressor
 
     path = project.mapping_path(method)
     if not path.exists():
@@ -757,7 +757,7 @@ def _one_blas_thread(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        from .model import single_threaded_blas
+        from aamcore.model.aam import single_threaded_blas
 
         with single_threaded_blas():
             return fn(*args, **kwargs)
@@ -810,7 +810,14 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
     Held-out pairs take with them every pair sharing their target frame or
     with a source frame within 2 frames (METHOD §7).
     """
-    from .mapping import RidgeRegressor, SparseRegressor, TheobaldRegressor, frame_groups, leave_one_out, make_regressor
+    from aamcore.mapping.base import (
+        RidgeRegressor,
+        SparseRegressor,
+        TheobaldRegressor,
+        frame_groups,
+        leave_one_out,
+        make_regressor,
+    )
 
     methods = [m for m in (methods or MAPPING_METHODS) if m != "mean"] + ["mean"]
     src, tgt = load_model(project, project.source), load_model(project, project.target)
@@ -825,7 +832,7 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
                 assert theo is not None
                 pred[part] = TheobaldRegressor(W=theo[part]).fit().predict(data.X(part))
             else:
-                from .mapping import resolve_method
+                from aamcore.mapping.base import resolve_method
 
                 m = resolve_method(method, part)
                 options: dict[str, Any] = {}
@@ -854,7 +861,7 @@ def cli_train(project, args):
     import sys
     import time
 
-    from .progress import ProgressBar
+    from aamcore.progress import ProgressBar
 
     methods = list(MAPPING_METHODS) if args.method == "all" else [args.method]
     t0 = time.perf_counter()
@@ -931,10 +938,10 @@ def suggest_landmarks(project, subject, clip, index, image=None) -> Suggestion:
     image : (H, W, 3) uint8 ndarray, optional
         The decoded frame, if the caller has it (saves a decode).
     """
-    from .detect import detect_face, place_shape
-    from .fitting import get_fitter
-    from .generic_shape import GENERIC_MEAN_SHAPE
-    from .video import VideoReader
+    from aamcore.fitting.fitter import get_fitter
+    from aamcore.io.video.reader import VideoReader
+    from aamcore.model.detect import detect_face, place_shape
+    from aamcore.model.generic_shape import GENERIC_MEAN_SHAPE
 
     project._check_frame(subject, clip, index)
     if image is None:
@@ -977,9 +984,9 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None) -
     """
     import time
 
-    from .atomic import atomic_save_npz
-    from .tracking import track_clip
-    from .video import VideoReader
+    from aamcore.fitting.tracking import track_clip
+    from aamcore.io.atomic import atomic_save_npz
+    from aamcore.io.video.reader import VideoReader
 
     aam = load_model(project, subject)
     algorithm = algorithm or project.settings.get("fit_algorithm", "sic")
@@ -1008,7 +1015,7 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None) -
 def cli_track(project, args):
     import sys
 
-    from .progress import ProgressBar
+    from aamcore.progress import ProgressBar
 
     out = {}
     for subject in _subjects(project, args.subject):
@@ -1029,7 +1036,7 @@ TRANSFER_METHODS = MAPPING_METHODS + ("mean",)
 
 
 def _frame_params_from_track(track: dict, i: int):
-    from .model import FrameParams
+    from aamcore.model.aam import FrameParams
 
     return FrameParams(u=track["u"][i], l=track["l"][i], t=track["t"][i], p=track["p"][i],
                        sim_full=track["sim_full"][i], sim_upper=track["sim_upper"][i],
@@ -1038,7 +1045,7 @@ def _frame_params_from_track(track: dict, i: int):
 
 def mean_mapping(project, data=None) -> dict:
     """The mean predictor's three regressors, fitted on the pairs (METHOD §7)."""
-    from .mapping import make_regressor
+    from aamcore.mapping.base import make_regressor
 
     data = data or pair_data(project, source_aam=cached_model(project, project.source),
                              target_aam=cached_model(project, project.target))
@@ -1046,9 +1053,9 @@ def mean_mapping(project, data=None) -> dict:
 
 
 def prepare_transfer(project, method="sparse", data=None):
-    """A :class:`aamcore.transfer.Transfer` for the project's subjects and a mapping method."""
-    from .errors import ModelError
-    from .transfer import Transfer, lower_ratios
+    """A :class:`aamcore.transfer.synthesis.Transfer` for the project's subjects and a mapping method."""
+    from aamcore.errors import ModelError
+    from aamcore.transfer.synthesis import Transfer, lower_ratios
 
     if method not in TRANSFER_METHODS:
         raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
@@ -1073,7 +1080,7 @@ def annotated_shapes(project, subject):
 
 def parse_onto(project, onto):
     """The target scene: ``(clip, index or None)``; default the target's first clip by name."""
-    from .project import parse_frame_id
+    from aamcore.project.project import parse_frame_id
 
     if onto is None:
         clips = project.clip_names(project.target)
@@ -1098,7 +1105,7 @@ def _landmarks_or_track(project, subject, clip, algorithm=None):
 
 def _scene(project, onto):
     """Iterator of (image, points) of the target scene, or one (image, points) still."""
-    from .video import VideoReader
+    from aamcore.io.video.reader import VideoReader
 
     clip, index = parse_onto(project, onto)
     _, pts = _landmarks_or_track(project, project.target, clip)
@@ -1132,8 +1139,8 @@ def transfer_frames(project, clip, onto=None, method="sparse", transfer=None):
     ------
     TransferFrame
     """
-    from .transfer import transfer_frames as stream
-    from .video import VideoReader
+    from aamcore.io.video.reader import VideoReader
+    from aamcore.transfer.synthesis import transfer_frames as stream
 
     transfer = transfer or prepare_transfer(project, method)
     track, pts = _landmarks_or_track(project, project.source, clip)
@@ -1153,8 +1160,8 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
         ``source`` and ``result``: ``{"eye", "lip", "chin"}`` -> (N,) arrays;
         ``r``: ``{"eye_r", "lip_r", "chin_r"}``.
     """
-    from .dynamics import correlations, signals
-    from .transfer import lower_factor
+    from aamcore.transfer.dynamics import correlations, signals
+    from aamcore.transfer.synthesis import lower_factor
 
     transfer = transfer or prepare_transfer(project, method)
     track, pts = _landmarks_or_track(project, project.source, clip)
@@ -1191,9 +1198,9 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
     """
     import time
 
-    from .render import transfer_video
-    from .tracking import track_clip
-    from .video import VideoReader
+    from aamcore.fitting.tracking import track_clip
+    from aamcore.io.video.reader import VideoReader
+    from aamcore.transfer.render import transfer_video
 
     info = project.clip(project.source, clip)
     out = Path(out)
@@ -1222,7 +1229,7 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
 def cli_transfer(project, args):
     import sys
 
-    from .progress import ProgressBar
+    from aamcore.progress import ProgressBar
 
     method = args.method or project.settings.get("default_method", "sparse")
     project.clip(project.source, args.clip)
@@ -1240,7 +1247,7 @@ def fit_measures(project, subject):
     Only frames with a reference that are not annotations count (they did not
     build the model).
     """
-    from .measures import nme
+    from aamcore.fitting.measures import nme
 
     errs, ids, fps, algos, n_frames = [], [], [], set(), 0
     for clip in project.clip_names(subject):
@@ -1286,7 +1293,7 @@ def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
     import tempfile
 
     if plots:
-        from .plots import require_matplotlib
+        from aamcore.steps.plots import require_matplotlib
 
         require_matplotlib()  # before the measures, not after them
     out: dict[str, Any] = {"subjects": {}}
@@ -1307,7 +1314,7 @@ def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
     unseen = project.unseen_clips(project.source)
     plot_dir = Path(plots) if plots else None
     if plot_dir is not None:
-        from . import plots as figs
+        from aamcore.steps import plots as figs
 
         for m in methods:
             regs = load_mapping(project, m)
@@ -1323,7 +1330,7 @@ def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
             d = dynamics(project, clip, m, transfer=prepare_transfer(project, m, data=data))
             by[m] = d["r"]
             if plot_dir is not None and m in (default, "mean"):
-                from . import plots as figs
+                from aamcore.steps import plots as figs
 
                 figs.dynamics(d, f"{clip}: source and {m} result", plot_dir / f"dynamics_{m}.png")
         out["dynamics"] = {"clip": clip, "method": default, **by[default], "by_method": by}
@@ -1390,7 +1397,7 @@ def run(project, progress_factory=None, log=None) -> dict:
 def cli_run(project, args):
     import sys
 
-    from .progress import ProgressBar
+    from aamcore.progress import ProgressBar
 
     r = run(project, ProgressBar, lambda m: print(m, file=sys.stderr))
     for v in r["videos"]:

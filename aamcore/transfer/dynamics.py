@@ -1,7 +1,7 @@
 """Temporal-dynamics signals of a face track (METHOD.md §7; paper §5.2, Fig. 8b).
 
 Three per-frame signals, measured on the similarity-normalised shape
-(:func:`aamcore.expression.normalise_shape`: outer eye corners at ``(±0.5, 0)``, so the unit
+(:func:`aamcore.correspondence.expression.normalise_shape`: outer eye corners at ``(±0.5, 0)``, so the unit
 is the outer-eye-corner distance and head pose and camera distance are gone):
 
 - ``eye``: eye opening, the mean of the four upper-lower lid distances 37-41, 38-40, 43-47,
@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import AamError
-from .expression import normalise_shape
+from aamcore.correspondence.expression import normalise_shape
+from aamcore.errors import AamError
 
 __all__ = ["SIGNALS", "signals", "pearson", "correlations"]
 

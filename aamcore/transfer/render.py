@@ -5,7 +5,7 @@
 - :func:`draw_landmarks` draws the markup's lines anti-aliased, coloured as the paper's
   Fig. 1: upper face red, lower face green, the shared points blue.
 - :func:`export_video` writes frames from any iterator to H.264 through
-  :class:`aamcore.video.VideoWriter` (with a source clip's audio), one frame at a time;
+  :class:`aamcore.io.video.reader.VideoWriter` (with a source clip's audio), one frame at a time;
   :func:`transfer_video` runs a whole transfer into a file that way.
 """
 
@@ -14,9 +14,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .errors import AamError
-from .markup import IBUG68
-from .progress import report
+from aamcore.errors import AamError
+from aamcore.markup import IBUG68
+from aamcore.progress import report
 
 __all__ = ["LAYOUTS", "REGION_COLOURS", "layout_frame", "layout_size", "draw_landmarks",
            "render_frames", "transfer_video", "export_video"]
@@ -174,14 +174,14 @@ def transfer_video(transfer, source_frames, source_points, scene, out_path, fps,
 
     Parameters
     ----------
-    transfer : aamcore.transfer.Transfer
+    transfer : aamcore.transfer.synthesis.Transfer
     source_frames : iterable of (h, w, 3) uint8 ndarray
         The source clip's frames (e.g. ``VideoReader.iter_frames()``).
     source_points : iterable of (68, 2) ndarray
         Their landmarks (a track or annotations), in step with ``source_frames``; NaN for a
         lost frame (the last good frame's face is repeated).
     scene : iterable of (image, points), or one (image, points) tuple
-        The target scene (see :func:`aamcore.transfer.transfer_frames`).
+        The target scene (see :func:`aamcore.transfer.synthesis.transfer_frames`).
     out_path, fps, audio_from, progress, total, **writer_options
         As :func:`export_video`.
     layout, overlay
@@ -192,7 +192,7 @@ def transfer_video(transfer, source_frames, source_points, scene, out_path, fps,
     int
         Frames written: one per source frame.
     """
-    from .transfer import FrameProjector, transfer_frames
+    from aamcore.transfer.synthesis import FrameProjector, transfer_frames
 
     _check_layout(layout)
     project = FrameProjector(transfer.source)
@@ -228,7 +228,7 @@ def export_video(frames, out_path, fps, size=None, audio_from=None, progress=Non
     ----------
     frames : iterable of (H, W, 3) uint8 ndarray
     out_path : str or Path
-        Output ``.mp4``; appears only once complete (:class:`aamcore.video.VideoWriter`).
+        Output ``.mp4``; appears only once complete (:class:`aamcore.io.video.reader.VideoWriter`).
     fps : float
         Frame rate (the source clip's).
     size : (width, height), optional
@@ -250,7 +250,7 @@ def export_video(frames, out_path, fps, size=None, audio_from=None, progress=Non
     int
         Frames written.
     """
-    from .video import VideoWriter
+    from aamcore.io.video.reader import VideoWriter
 
     writer_options.setdefault("preset", "veryfast")
     it = iter(frames)

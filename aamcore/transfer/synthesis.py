@@ -25,10 +25,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .errors import AamError, ModelError
-from .markup import IBUG68
-from .model import AAM, FrameParams
-from .shape import apply_similarity, rotation
+from aamcore.errors import AamError, ModelError
+from aamcore.markup import IBUG68
+from aamcore.model.aam import AAM, FrameParams
+from aamcore.model.shape import apply_similarity, rotation
 
 __all__ = [
     "MAP_KEYS", "TransferResult", "Transfer", "lower_ratio", "lower_ratios", "lower_factor",
@@ -89,7 +89,7 @@ def lower_factor(params: FrameParams, source_ratio_mean: float, limits=FACTOR_RA
 def rigid_align(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Least-squares rotation + translation (unit scale) mapping ``source`` onto ``target``.
 
-    Returns ``(1, rotation, tx, ty)``, a similarity for :func:`aamcore.shape.apply_similarity`.
+    Returns ``(1, rotation, tx, ty)``, a similarity for :func:`aamcore.model.shape.apply_similarity`.
     """
     mu_s, mu_t = source.mean(0), target.mean(0)
     a, b = source - mu_s, target - mu_t
@@ -188,7 +188,7 @@ class Transfer:
     source_aam, target_aam : AAM
     maps : dict
         ``{"u": reg, "l": reg, "t": reg}``; each has ``predict(X (K, a)) -> (K, b)`` mapping
-        source to target parameters (:mod:`aamcore.mapping` regressors).
+        source to target parameters (:mod:`aamcore.mapping.base` regressors).
     source_lower_ratio_mean, target_lower_ratio_mean : float
         Mean of ``s_lower / s_upper`` over each subject's training frames
         (:func:`lower_ratios`).
@@ -366,14 +366,14 @@ def fit_maps(method: str, source_params, target_params, groups=None, **options) 
     Parameters
     ----------
     method : str
-        An :mod:`aamcore.mapping` method (``gp`` falls back to ``sparse`` for texture, as
-        :func:`aamcore.mapping.resolve_method` decides).
+        An :mod:`aamcore.mapping.base` method (``gp`` falls back to ``sparse`` for texture, as
+        :func:`aamcore.mapping.base.resolve_method` decides).
     source_params, target_params : sequence of FrameParams
         The pairs, row by row.
     groups : array, optional
         Passed to ``fit`` (cross-validation groups, e.g. the target frame of each pair).
     """
-    from .mapping import make_regressor, resolve_method
+    from aamcore.mapping.base import make_regressor, resolve_method
 
     if len(source_params) != len(target_params):
         raise TransferError(f"{len(source_params)} source but {len(target_params)} target frames in the pairs")
@@ -399,7 +399,7 @@ def mean_maps(source_params, target_params) -> dict:
 class FrameProjector:
     """``AAM.project_frame`` with the texture projection in float32, for streaming a clip.
 
-    Same parameters as :meth:`aamcore.model.AAM.project_frame` (texture parameters to
+    Same parameters as :meth:`aamcore.model.aam.AAM.project_frame` (texture parameters to
     ~1e-4 of a grey level), at a fraction of its cost per frame.
     """
 

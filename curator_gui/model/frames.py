@@ -2,7 +2,7 @@
 
 Frame switching must feel instant (< 30 ms), and decoding a frame after a seek
 costs a GOP's worth of decoding.  So the GUI keeps its own bounded LRU of decoded
-frames on top of each ``aamcore.video.VideoReader``'s cache: the thumbnail worker
+frames on top of each ``aamcore.io.video.reader.VideoReader``'s cache: the thumbnail worker
 decodes a whole clip sequentially (cheap) and puts every frame here, so that
 stepping through the clip afterwards never decodes at all.
 """
@@ -18,7 +18,7 @@ class FrameCache:
 
     Parameters
     ----------
-    project : aamcore.project.Project
+    project : aamcore.project.project.Project
         Where the clips are.
     max_frames : int
         Most frames kept (a 360x288 RGB frame is 0.3 MB).
@@ -35,7 +35,7 @@ class FrameCache:
 
     def reader(self, subject: str, clip: str):
         """The shared ``VideoReader`` of a clip (opened once; readers serialise access themselves)."""
-        from aamcore.video import VideoReader
+        from aamcore.io.video.reader import VideoReader
 
         k = (subject, clip)
         with self._lock:

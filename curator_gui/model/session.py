@@ -19,7 +19,7 @@ from .store import AnnotationStore, FrameKey
 #: What the points on screen are.
 ANNOTATION, TRACKED, SUGGESTION, EMPTY = "annotation", "tracked", "suggestion", "none"
 
-#: How the info bar names a suggestion's kind (``Suggestion.kind`` of aamcore.pipeline).
+#: How the info bar names a suggestion's kind (``Suggestion.kind`` of aamcore.steps.run).
 SUGGESTION_KINDS = {
     "aam": "AAM fit",
     "detector": "Mean shape on the detected face",
@@ -104,7 +104,7 @@ class EditorSession:
 
     Parameters
     ----------
-    project : aamcore.project.Project
+    project : aamcore.project.project.Project
         The open project.
     undo_stack : object, optional
         Anything with ``push(cmd)``, ``undo()``, ``redo()`` (the GUI passes a
@@ -384,7 +384,7 @@ class EditorSession:
         if self.key is None:
             return
         if self.suggester is None:
-            self.events.message.emit("Suggestions are not available (aamcore.pipeline.suggest_landmarks is missing)")
+            self.events.message.emit("Suggestions are not available (aamcore.steps.run.suggest_landmarks is missing)")
             return
         if self.busy_suggesting:
             self.events.message.emit("A suggestion is already being computed")

@@ -1,6 +1,6 @@
 """The annotations and tracks of a project, as the editor sees them.
 
-:class:`AnnotationStore` is a thin, cached layer over :class:`aamcore.project.Project`:
+:class:`AnnotationStore` is a thin, cached layer over :class:`aamcore.project.project.Project`:
 every write goes straight to ``Project.set_annotation`` (atomic on disk), so what the
 store holds is always what a reopened project shows.
 """
@@ -60,7 +60,7 @@ class AnnotationStore:
 
     Parameters
     ----------
-    project : aamcore.project.Project
+    project : aamcore.project.project.Project
         The open project.
 
     Notes

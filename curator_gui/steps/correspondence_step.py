@@ -337,14 +337,14 @@ class CorrespondenceStep(StepWidget):
     def _load_pairs(self) -> None:
         lp = pipeline_fn("load_pairs")
         if lp is None:
-            from aamcore.correspondence import PairSet
+            from aamcore.correspondence.pairs import PairSet
 
             self.pairs = PairSet()
             return
         try:
             self.pairs = lp(self.project)
         except AamError as e:
-            from aamcore.correspondence import PairSet
+            from aamcore.correspondence.pairs import PairSet
 
             self.pairs = PairSet()
             show_error(self.window, e)
@@ -454,7 +454,7 @@ class CorrespondenceStep(StepWidget):
         thumbs = self.thumbs
 
         def work(progress):
-            from aamcore.video import VideoReader
+            from aamcore.io.video.reader import VideoReader
 
             for k, (subject, clip) in enumerate(todo):
                 with VideoReader(pr.clip_path(subject, clip)) as r:

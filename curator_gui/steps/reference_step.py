@@ -51,9 +51,9 @@ from .step_tools import (
 
 
 def distance_labels() -> list:
-    """Readable names of the six distances (from ``aamcore.expression.DISTANCE_NAMES``)."""
+    """Readable names of the six distances (from ``aamcore.correspondence.expression.DISTANCE_NAMES``)."""
     try:
-        from aamcore.expression import DISTANCE_NAMES
+        from aamcore.correspondence.expression import DISTANCE_NAMES
     except ImportError:  # an older aamcore: plain names
         DISTANCE_NAMES = ("d1", "d2", "d3", "d4", "d5", "d6")
     return [n.replace("_", " ") for n in DISTANCE_NAMES]

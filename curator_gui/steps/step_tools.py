@@ -1,6 +1,6 @@
 """Shared pieces of the steps after landmarking (Reference, Correspondences, Train, Preview).
 
-- :func:`pipeline_fn`: the one way these steps reach the library (``aamcore.pipeline``),
+- :func:`pipeline_fn`: the one way these steps reach the library (``aamcore.steps.run``),
   guarded so a step can say which call is missing instead of crashing;
 - :class:`JobBar`: a progress bar with a Cancel button that runs one
   :class:`curator_gui.workers.Worker` at a time (errors in a dialog, cancel silent);
@@ -54,9 +54,9 @@ TITLE = "font-size: 15px; font-weight: 600;"
 
 
 def pipeline_fn(name: str):
-    """``aamcore.pipeline.<name>``, or None while the library does not provide it."""
+    """``aamcore.steps.run.<name>``, or None while the library does not provide it."""
     try:
-        from aamcore import pipeline
+        from aamcore.steps import run as pipeline
     except ImportError:  # the step says what is missing; any other error is a bug and shows
         return None
     return getattr(pipeline, name, None)

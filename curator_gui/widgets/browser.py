@@ -58,7 +58,7 @@ class ThumbnailWorker(QRunnable):
         self.cancelled = True
 
     def run(self) -> None:
-        from aamcore.video import VideoReader
+        from aamcore.io.video.reader import VideoReader
 
         try:
             with VideoReader(self.project.clip_path(self.subject, self.clip), cache_size=0) as r:

@@ -39,7 +39,7 @@ class ExportDialog(QDialog):
 
     Parameters
     ----------
-    project : aamcore.project.Project
+    project : aamcore.project.project.Project
     clip, onto, method : str, optional
         Initial choices (the preview's); ``onto`` may be ``clip`` or ``clip:index``.
     """

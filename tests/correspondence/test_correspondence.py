@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from aamcore.correspondence import PairSet, auto_pairs, candidates, default_delta
+from aamcore.correspondence.expression import distance_vector, expression_image, normalised_distances, suggest_reference
+from aamcore.correspondence.pairs import PairSet, auto_pairs, candidates, default_delta
+from aamcore.correspondence.ssim import ssim_matrix
 from aamcore.errors import AamError
-from aamcore.expression import distance_vector, expression_image, normalised_distances, suggest_reference
-from aamcore.ssim import ssim_matrix
 from repo_data import reference
 
 SOURCE = ("s1", ["pripzn", "swwv9a", "lgbs8p", "bbaz5s", "swwj1a", "swiu6p"])

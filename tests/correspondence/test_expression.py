@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from aamcore.errors import AamError
-from aamcore.expression import (
+from aamcore.correspondence.expression import (
     distance_vector,
     expression_image,
     normalise_shape,
     normalised_distances,
     suggest_reference,
 )
+from aamcore.errors import AamError
 from repo_data import reference as load  # the demo's reference landmarks, read-only
 
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from skimage.metrics import structural_similarity
 
+from aamcore.correspondence.expression import distance_vector, expression_image, normalised_distances, suggest_reference
+from aamcore.correspondence.ssim import gaussian_window, ssim_matrix, ssim_pair
 from aamcore.errors import AamError
-from aamcore.expression import distance_vector, expression_image, normalised_distances, suggest_reference
-from aamcore.ssim import gaussian_window, ssim_matrix, ssim_pair
 from repo_data import reference
 
 

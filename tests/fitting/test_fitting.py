@@ -5,9 +5,9 @@ import pytest
 
 import aam_data as D
 from aamcore.errors import ModelError
-from aamcore.fitting import FitResult, Fitter, fit
-from aamcore.measures import nme, summary
-from aamcore.model import AAM
+from aamcore.fitting.fitter import FitResult, Fitter, fit
+from aamcore.fitting.measures import nme, summary
+from aamcore.model.aam import AAM
 
 
 def _held_out_frames(speaker, per_clip):

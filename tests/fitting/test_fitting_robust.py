@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import aam_data as D
-from aamcore.detect import detect_face, place_shape
-from aamcore.fitting import GOOD_SCORE, MAX_SCALE_CHANGE, MAX_SHIFT, Fitter
-from aamcore.measures import nme
-from aamcore.model import FIT_MIN_MODES, build_aam, rms_radius
-from aamcore.tracking import track_clip
+from aamcore.fitting.fitter import GOOD_SCORE, MAX_SCALE_CHANGE, MAX_SHIFT, Fitter
+from aamcore.fitting.measures import nme
+from aamcore.fitting.tracking import track_clip
+from aamcore.model.aam import FIT_MIN_MODES, build_aam, rms_radius
+from aamcore.model.detect import detect_face, place_shape
 
 
 def _frame(clip="bbaf2n", i=30):
@@ -167,7 +167,7 @@ def test_fitting_shape_model_represents_expressions_under_pose():
 
 def test_rich_annotations_keep_the_95_percent_model():
     aam = D.model("s1")
-    from aamcore.shape import build_shape_model
+    from aamcore.model.shape import build_shape_model
 
     _, shapes, _ = D.training_set("s1")
     assert aam.full.n_modes == build_shape_model(np.asarray(shapes), 0.95).n_modes

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 import aam_data as D
-from aamcore.atomic import atomic_save_npz
 from aamcore.errors import ModelError
-from aamcore.measures import nme, summary
-from aamcore.tracking import Track, track_clip
+from aamcore.fitting.measures import nme, summary
+from aamcore.fitting.tracking import Track, track_clip
+from aamcore.io.atomic import atomic_save_npz
 
 
 def test_track_unseen_clip_sic():
@@ -53,7 +53,7 @@ def test_divergence_is_reinitialised():
     # Frame 0 annotated far from the face: frame 1 starts there, diverges, and is re-seeded
     # from a face detection.
     bad = lm[0] + [60.0, 40.0]
-    from aamcore.fitting import fit
+    from aamcore.fitting.fitter import fit
 
     assert nme(fit(aam, fr[1], bad).points, lm[1]) > 0.1  # a plain fit from there is lost
     tr = track_clip(aam, fr[:6], {0: bad}, "sic")
@@ -75,7 +75,7 @@ def test_bad_arguments():
 
 def test_detect_and_place_on_unseen_frames():
     """The Haar box with the model's calibration puts the mean shape on the face."""
-    from aamcore.detect import detect_face, place_shape
+    from aamcore.model.detect import detect_face, place_shape
 
     aam = D.model("s1")
     fr, lm = D.frames("s1", "bbaf2n"), D.landmarks("s1", "bbaf2n")

@@ -80,8 +80,8 @@ def _show_window(qtbot, folder: Path, size: tuple[int, int]):
 @pytest.fixture(scope="session")
 def template_project(tmp_path_factory) -> Path:
     """The small project, built once per run (tests use copies: ``project_dir``)."""
-    from aamcore.atomic import atomic_save_npz
-    from aamcore.project import Project
+    from aamcore.io.atomic import atomic_save_npz
+    from aamcore.project.project import Project
 
     root = tmp_path_factory.mktemp("tpl") / "proj"
     clip = repo_data.clip_path
@@ -113,7 +113,7 @@ def project_dir(template_project, tmp_path) -> Path:
 
 @pytest.fixture
 def project(project_dir):
-    from aamcore.project import Project
+    from aamcore.project.project import Project
 
     return Project.open(project_dir)
 
@@ -128,7 +128,7 @@ def window(qtbot, project_dir):
 
 # ------------------------------------------------------------------ the prepared demo
 def _reference_tracks(project) -> None:
-    from aamcore.atomic import atomic_save_npz
+    from aamcore.io.atomic import atomic_save_npz
 
     for s in (project.source, project.target):
         for c in project.clip_names(s):
@@ -140,8 +140,8 @@ def _reference_tracks(project) -> None:
 @pytest.fixture(scope="session")
 def prepared_template(tmp_path_factory, demo_project) -> Path:
     """A demo copy after build, tracks, SSIM, automatic pairs and training (made once; tests use ``demo_dir``)."""
-    from aamcore import pipeline
-    from aamcore.project import Project
+    from aamcore.project.project import Project
+    from aamcore.steps import run as pipeline
 
     root = repo_data.copy_project(demo_project, tmp_path_factory.mktemp("gui-demo") / "demo")
     p = Project.open(root)

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
-from aamcore import pipeline
-from aamcore.project import Project
+from aamcore.project.project import Project
+from aamcore.steps import run as pipeline
 
 LEFT = Qt.MouseButton.LeftButton
 SLOW = 120_000  # ms: library work on shared cores
@@ -238,7 +238,7 @@ def test_errors_are_a_dialog_with_the_message(demo_window, qtbot, open_step, dem
 
 # ------------------------------------------------------------------ preview and export
 def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_step, demo_dir, tmp_path, monkeypatch):
-    from aamcore.video import probe
+    from aamcore.io.video.reader import probe
 
     st = open_step(demo_window, "export")
     assert st.clip_box.currentData() == "bbaf2n"  # unseen clips first

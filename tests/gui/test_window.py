@@ -7,7 +7,7 @@ import pytest
 from PySide6.QtCore import QPoint, Qt
 
 import repo_data
-from aamcore.landmark_io import read_pts
+from aamcore.io.landmarks.formats import read_pts
 from curator_gui.model import FrameKey
 
 
@@ -408,7 +408,7 @@ def test_window_layout_is_remembered(qtbot, project_dir, gui_settings):
 
 
 def test_refresh_picks_up_tracks_written_behind_the_gui(window, ref):
-    from aamcore.atomic import atomic_save_npz
+    from aamcore.io.atomic import atomic_save_npz
 
     s = window.session
     s.goto(("s1", "pripzn", 40))
@@ -426,10 +426,10 @@ def test_refresh_picks_up_tracks_written_behind_the_gui(window, ref):
 
 
 def test_real_suggestion_from_the_library(window, qtbot):
-    """The actual ``aamcore.pipeline.suggest_landmarks`` (no model here: a detection)."""
+    """The actual ``aamcore.steps.run.suggest_landmarks`` (no model here: a detection)."""
     from curator_gui.suggest import suggest_function
 
-    assert suggest_function() is not None, "aamcore.pipeline.suggest_landmarks is missing"
+    assert suggest_function() is not None, "aamcore.steps.run.suggest_landmarks is missing"
     view, s = view_of(window), window.session
     s.goto(("s23", "priazn", 3))
     assert s.doc.kind == "none"

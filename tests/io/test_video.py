@@ -1,4 +1,4 @@
-"""Tests of aamcore.video on the demo project's GRID clips and on files transcoded from them."""
+"""Tests of aamcore.io.video.reader on the demo project's GRID clips and on files transcoded from them."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 
 import repo_data
 from aamcore.errors import VideoError
-from aamcore.video import ClipInfo, VideoReader, VideoWriter, probe
+from aamcore.io.video.reader import ClipInfo, VideoReader, VideoWriter, probe
 
 #: Every clip the demo project ships, as (subject, clip): the list is fixed, so a
 #: missing file fails its test instead of silently dropping out of the parametrisation.

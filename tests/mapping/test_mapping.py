@@ -1,4 +1,4 @@
-"""Tests of aamcore.mapping on real paired parameters (tests/mapping_data.py).
+"""Tests of aamcore.mapping.base on real paired parameters (tests/mapping_data.py).
 
 The data: lower-face PCA parameters of GRID s1 (a = 22) and s23 (b = 8), 75 pairs
 (every frame of s1 pripzn with its nearest s23 priazn frame by mouth opening and
@@ -13,7 +13,7 @@ import scipy.optimize
 import scipy.sparse
 
 from aamcore.errors import AamError, ModelError
-from aamcore.mapping import (
+from aamcore.mapping.base import (
     Regressor,
     _ConvKernel,
     _gp_nll,

@@ -7,7 +7,7 @@ import pytest
 
 import aam_data as D
 from aamcore.errors import Cancelled, ModelError
-from aamcore.model import AAM, FORMAT_VERSION, build_aam
+from aamcore.model.aam import AAM, FORMAT_VERSION, build_aam
 
 
 @pytest.mark.parametrize("speaker", ["s1", "s23"])

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 import aam_data as D
 from aamcore.errors import ModelError
 from aamcore.markup import IBUG68
-from aamcore.shape import (
+from aamcore.model.shape import (
     align_similarity,
     apply_similarity,
     build_shape_model,

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import aam_data as D
-from aamcore.shape import build_shape_model
-from aamcore.warp import ReferenceFrame
+from aamcore.model.shape import build_shape_model
+from aamcore.model.warp import ReferenceFrame
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import pytest
 
 import repo_data
 from aamcore.errors import ProjectError
-from aamcore.project import SCHEMA_VERSION, Project, parse_frame_id
+from aamcore.project.project import SCHEMA_VERSION, Project, parse_frame_id
 
 
 @pytest.fixture()
@@ -108,7 +108,7 @@ def test_broken_manifest_names_the_file(small_project):
 
 _WRITER = r"""
 import sys, numpy as np
-from aamcore.project import Project
+from aamcore.project.project import Project
 p = Project.open(sys.argv[1])
 pts = np.load(sys.argv[2])
 k = p.settings.get("counter", 0)

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import repo_data
-from aamcore.project import Project
-from aamcore.video import VideoReader, probe
+from aamcore.io.video.reader import VideoReader, probe
+from aamcore.project.project import Project
 
 
 def aamcore(*args, check=True):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 import transfer_data as td
-from aamcore.dynamics import SIGNALS, correlations, pearson, signals
 from aamcore.errors import AamError
-from aamcore.shape import apply_similarity
+from aamcore.model.shape import apply_similarity
+from aamcore.transfer.dynamics import SIGNALS, correlations, pearson, signals
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Layouts, landmark overlay and streaming export (aamcore.render)."""
+"""Layouts, landmark overlay and streaming export (aamcore.transfer.render)."""
 
 from fractions import Fraction
 
@@ -8,9 +8,16 @@ import pytest
 
 import transfer_data as td
 from aamcore.errors import AamError, Cancelled
+from aamcore.io.video.reader import VideoReader, probe
 from aamcore.markup import IBUG68
-from aamcore.render import REGION_COLOURS, draw_landmarks, export_video, layout_frame, layout_size, render_frames
-from aamcore.video import VideoReader, probe
+from aamcore.transfer.render import (
+    REGION_COLOURS,
+    draw_landmarks,
+    export_video,
+    layout_frame,
+    layout_size,
+    render_frames,
+)
 
 
 def _face():
@@ -69,7 +76,7 @@ def test_overlay_colours_follow_fig_1_and_are_anti_aliased():
 
 
 def test_every_markup_line_gets_a_region_colour():
-    from aamcore.render import _line_region
+    from aamcore.transfer.render import _line_region
 
     regions = {_line_region(i, j, IBUG68) for i, j in IBUG68.lines}
     assert regions == {"upper", "lower"}  # no line joins two shared points in iBUG 68
@@ -140,7 +147,7 @@ def test_export_unknown_length_cancel_and_empty(tmp_path):
 
 
 def test_transfer_video_side_by_side_streams_one_frame_per_source_frame(tmp_path):
-    from aamcore.render import transfer_video
+    from aamcore.transfer.render import transfer_video
 
     frames, pts = td.source_clip(td.UNSEEN)
     src = td.project().clip_path(td.SOURCE, td.UNSEEN)

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import transfer_data as td
-from aamcore.dynamics import correlations, signals
 from aamcore.errors import AamError
 from aamcore.markup import IBUG68
-from aamcore.shape import apply_similarity
-from aamcore.transfer import (
+from aamcore.model.shape import apply_similarity
+from aamcore.transfer.dynamics import correlations, signals
+from aamcore.transfer.synthesis import (
     FrameProjector,
     Transfer,
     composite,
@@ -261,7 +261,7 @@ def test_bad_inputs_raise_one_line_aam_errors(source, target, sparse, unseen, sc
 
 
 def test_lost_frames_do_not_stop_the_stream(sparse, unseen, scene):
-    from aamcore.transfer import project_frames
+    from aamcore.transfer.synthesis import project_frames
 
     frames, pts = unseen[0][:6], unseen[1][:6].copy()
     pts[[0, 3]] = np.nan  # lost by the tracker: the first frame and one in the middle

@@ -35,7 +35,7 @@ truncated, wrong point count, non-numeric text, NaN or infinity, points far
 outside the image, unknown format -- raises :class:`LandmarkFileError`, whose
 message names the file (and the line, where the format has lines) and what
 was expected.  Writers check everything before writing and write through
-:mod:`aamcore.atomic`, so a failed write leaves no file behind.
+:mod:`aamcore.io.atomic`, so a failed write leaves no file behind.
 """
 
 from __future__ import annotations
@@ -51,9 +51,9 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .atomic import atomic_write_text
-from .errors import LandmarkFileError
-from .markup import IBUG68
+from aamcore.errors import LandmarkFileError
+from aamcore.io.atomic import atomic_write_text
+from aamcore.markup import IBUG68
 
 __all__ = [
     "LandmarkEntry",

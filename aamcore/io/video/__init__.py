@@ -1,0 +1,1 @@
+"""aamcore.io.video."""
