@@ -25,10 +25,13 @@ signature.  The first frame, and every frame after a lost one, starts from a fac
 detection (:func:`aamcore.model.detect.detect_face`) with the model's mean shape placed in the
 box (:func:`aamcore.model.detect.place_shape` with ``AAM.box_calibration``); failing a detection,
 the last good fit, else the mean shape at the image centre.  Later frames start from the
-previous fit.  A fit is *diverged* when its residual exceeds ``error_factor`` x the median
-of the last 15 good residuals (2x the training residual before there are 3), or its
-squared Mahalanobis distance exceeds ``shape_factor`` x k; a diverged fit is retried from a
-detection, and the frame is *lost* when neither passes.  The reference landmarks play no
+previous fit.  A fit is *diverged* when it fails ``track_clip``'s test (``FitResult.score``
+above ``score_limit``; with an older aamcore, the residual above ``error_factor`` x the
+median of the last 15 good residuals or the squared Mahalanobis distance above
+``shape_factor`` x k); a diverged fit is retried from a detection, and the frame is *lost*
+when neither passes.  (``track_clip``'s constant-velocity prediction and its other
+fallbacks, the last good frame and the nearest annotation, are left out: a detection is
+the only restart.)  The reference landmarks play no
 part.  ``--landmarks reference`` uses the reference landmarks as the points (no fitting:
 the transfer's own cost).
 
@@ -190,7 +193,12 @@ def prepare() -> dict:
 
 class StreamTracker:
     """Frame-by-frame tracking with :func:`aamcore.fitting.tracking.track_clip`'s divergence test and
-    re-initialisation from a face detection; nothing is kept but the last fits' residuals."""
+    re-initialisation from a face detection; nothing is kept but the last fits' residuals.
+
+    The test follows the library's ``track_clip``: with a ``score_limit`` parameter, a fit is
+    trusted while ``FitResult.score <= score_limit``; with ``error_factor`` / ``shape_factor``
+    (older aamcore), the residual and Mahalanobis tests.  Defaults are read from its signature.
+    """
 
     def __init__(self, aam, fitter):
         import inspect
@@ -198,9 +206,14 @@ class StreamTracker:
         from aamcore.fitting.tracking import track_clip
 
         defaults = inspect.signature(track_clip).parameters
-        self.error_factor = float(defaults["error_factor"].default)
-        self.shape_factor = float(defaults["shape_factor"].default)
         self.aam, self.fitter = aam, fitter
+        if "score_limit" in defaults:
+            self.test = {"rule": "FitResult.score <= score_limit",
+                         "score_limit": float(defaults["score_limit"].default)}
+        else:
+            self.test = {"rule": "residual <= error_factor x recent median and Mahalanobis <= shape_factor x k",
+                         "error_factor": float(defaults["error_factor"].default),
+                         "shape_factor": float(defaults["shape_factor"].default)}
         self.sigma = np.sqrt(aam.full.eigenvalues)
         self.train_err = float(np.median(aam.levels[-1].residuals))
         self.recent: list = []
@@ -211,11 +224,13 @@ class StreamTracker:
 
     def _limit(self) -> float:
         ref = float(np.median(self.recent[-15:])) if len(self.recent) >= 3 else 2.0 * self.train_err
-        return self.error_factor * ref
+        return self.test["error_factor"] * ref
 
     def _bad(self, r) -> bool:
+        if "score_limit" in self.test:
+            return not (r.score <= self.test["score_limit"])
         return (r.error > self._limit()
-                or float(((r.p / self.sigma) ** 2).sum()) > self.shape_factor * len(self.sigma))
+                or float(((r.p / self.sigma) ** 2).sum()) > self.test["shape_factor"] * len(self.sigma))
 
     def _detection_start(self, image):
         from aamcore.model.detect import detect_face, place_shape
@@ -391,8 +406,7 @@ def run(minutes: float, landmarks: str) -> dict:
                      "p95": round(float(np.quantile(errs, 0.95)), 5), "max": round(float(np.max(errs)), 5),
                      "frames_over_0.05": int(np.sum(np.asarray(errs) > 0.05))} if errs else None),
         "tracking": tracker.counts if tracker is not None else None,
-        "tracking_thresholds": ({"error_factor": tracker.error_factor, "shape_factor": tracker.shape_factor}
-                                if tracker is not None else None),
+        "divergence_test": tracker.test if tracker is not None else None,
         "out": str(out_path.relative_to(ROOT)), "out_frames": info.n_frames,
         "out_has_audio": info.has_audio, "out_duration_s": round(info.duration, 2),
     }
@@ -432,7 +446,7 @@ def main(argv=None) -> int:
         "source_clip": str(LONG.relative_to(ROOT)), "source_audio": "concatenated GRID s1 audio",
         "landmarks": a.landmarks,
         "initialisation": (
-            "streaming track_clip logic (its default error_factor / shape_factor): first frame and "
+            "streaming track_clip logic (its divergence test and defaults, see divergence_test): first frame and "
             "every frame after a lost one start from a Haar face detection with the model's mean "
             "shape placed in the box (detect_face + place_shape with box_calibration; no face: the "
             "last good fit, else the mean shape at the image centre); later frames from the previous "
