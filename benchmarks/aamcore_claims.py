@@ -109,7 +109,7 @@ def claim_sparse_cv_threads(r):
         return f
 
     out = side_by_side({"blas_1_thread": fit(1), "blas_2_threads": fit(2)}, r)
-    return {"where": "aamcore/pipeline.py (_one_blas_thread docstring)",
+    return {"where": "aamcore/threads.py (module docstring)",
             "claim": "a multi-threaded OpenBLAS ... measured 14x slower on sparse cross-validation "
                      "on a loaded 2-core machine",
             "what": f"sparse regressor fit with its lambda cross-validation, texture part, "
@@ -182,7 +182,8 @@ def claim_gp_latent(r):
 
 
 def claim_build_threads(r):
-    from aamcore.model.aam import build_aam, single_threaded_blas
+    from aamcore.model.aam import build_aam
+    from aamcore.threads import single_threaded_blas
 
     images, shapes = [], []
     s = D.project()
@@ -204,7 +205,7 @@ def claim_build_threads(r):
             pass
 
     _, w, c = timed(enter, 2000)
-    return {"where": "aamcore/model.py (single_threaded_blas docstring)",
+    return {"where": "aamcore/threads.py (single_threaded_blas docstring)",
             "claim": "a multi-threaded OpenBLAS spends longer waking and synchronising its threads than "
                      "computing, and on a loaded machine that costs 3-10x.  Entering costs ~20 us.",
             "what": f"build_aam on s1's {len(images)} annotated demo frames, with and without the limit; "

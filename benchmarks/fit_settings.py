@@ -42,7 +42,8 @@ import _data as D  # noqa: E402
 import _results  # noqa: E402
 from aamcore.fitting.fitter import Fitter  # noqa: E402
 from aamcore.fitting.measures import nme, summary  # noqa: E402
-from aamcore.model.aam import build_aam, single_threaded_blas  # noqa: E402
+from aamcore.model.aam import build_aam  # noqa: E402
+from aamcore.threads import single_threaded_blas  # noqa: E402
 
 GOOD, DIVERGED = 0.03, 0.08
 

@@ -46,7 +46,8 @@ import _results  # noqa: E402
 from aamcore.fitting.fitter import Fitter  # noqa: E402
 from aamcore.fitting.measures import nme, summary  # noqa: E402
 from aamcore.fitting.tracking import track_clip  # noqa: E402
-from aamcore.model.aam import AAM, build_aam, single_threaded_blas, to_grey  # noqa: E402
+from aamcore.model.aam import AAM, build_aam, to_grey  # noqa: E402
+from aamcore.threads import single_threaded_blas  # noqa: E402
 
 
 def _r(x, n=4):

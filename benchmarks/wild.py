@@ -114,7 +114,8 @@ def run_grid(work: Path, algorithms) -> dict:
             r = per_frame(proj, "s1", c, ref)
             rows.append(r)
         n = np.array([r["frames"] for r in rows])
-        agg = {"frames": int(n.sum()), "lost_fraction": float(sum(r["lost_fraction"] * k for r, k in zip(rows, n, strict=False)) / n.sum()),
+        lost = sum(r["lost_fraction"] * k for r, k in zip(rows, n, strict=False))
+        agg = {"frames": int(n.sum()), "lost_fraction": float(lost / n.sum()),
                "over_006_not_lost": int(sum(r["over_006_not_lost"] for r in rows)),
                "fps_median_clip": float(np.median([r["fps"] for r in rows]))}
         agg.update({k: out["evaluate_fit"][k] for k in ("nme_mean", "nme_median", "nme_p95", "nme_max")}

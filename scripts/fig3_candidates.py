@@ -104,7 +104,7 @@ def main(argv=None):
                           (255, 255, 255) if sc[i, col] >= delta else (150, 150, 150)))
         lines.append(np.concatenate(r, 1))
         print(f"source {c}:{k} d6bar={sdbar[i, 5]:.2f} candidates={counts[i]} "
-              f"top5={[(tid[j], round(float(s), 3)) for j, s in zip(idx[i], sc[i]) if j >= 0]}")
+              f"top5={[(tid[j], round(float(s), 3)) for j, s in zip(idx[i], sc[i], strict=True) if j >= 0]}")
     fig = np.concatenate(lines, 0)
     ok, png = cv2.imencode(".png", cv2.cvtColor(fig, cv2.COLOR_RGB2BGR))
     atomic_write_bytes(args.out, png.tobytes())

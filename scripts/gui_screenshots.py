@@ -1,8 +1,8 @@
 """Save screenshots of every state of the GUI to docs/screenshots/ (offscreen).
 
 Works on a temporary copy of the demo project (the demo is never changed) with
-temporary settings.  The copy gets s1's AAM (``pipeline.build_subject``) and a
-track of the unseen clip bbaf2n (``pipeline.track_subject``), so the "tracked"
+temporary settings.  The copy gets s1's AAM (``aamcore.steps.models.build_subject``) and a
+track of the unseen clip bbaf2n (``aamcore.steps.landmarks.track_subject``), so the "tracked"
 and "suggestion" states show the library's real results (about 15 s).
 
 Usage: python scripts/gui_screenshots.py [--project projects/demo] [--out docs/screenshots]
@@ -46,10 +46,10 @@ def main(argv=None):
     errors.suppress_dialogs(True)
     app = make_app()
     project = Project.open(proj_dir)
-    from aamcore.steps import run as pipeline
+    from aamcore.steps import landmarks, models
 
-    pipeline.build_subject(project, "s1")
-    pipeline.track_subject(project, "s1", clips=["bbaf2n"])
+    models.build_subject(project, "s1")
+    landmarks.track_subject(project, "s1", clips=["bbaf2n"])
 
     def settle(ms=60):
         for _ in range(5):

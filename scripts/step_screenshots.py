@@ -2,7 +2,7 @@
 
 Works on a temporary copy of the demo project (the demo is never changed) with
 temporary settings, offscreen.  The copy is prepared through the pipeline:
-both models built, the clips the preview uses tracked (``pipeline.track_subject``;
+both models built, the clips the preview uses tracked (``aamcore.steps.landmarks.track_subject``;
 the other clips get their reference landmarks as tracks, which is all the
 Reference and Correspondence steps need), automatic pairs, ridge / sparse /
 theobald trained.  Pass ``--prepared DIR`` to reuse a project prepared earlier
@@ -31,25 +31,26 @@ TRACKED = (("s1", "bbaf2n"), ("s23", "lrwp9a"))
 def prepare(root: Path) -> None:
     import numpy as np
 
-    from aamcore.io.atomic import atomic_save_npz
+    from aamcore.fitting.tracking import Track
+    from aamcore.project import store
     from aamcore.project.project import Project
-    from aamcore.steps import run as pipeline
+    from aamcore.steps import correspondence, landmarks, mappings, models
 
     p = Project.open(root)
     for s in (p.source, p.target):
         print(f"building {s}", flush=True)
-        pipeline.build_subject(p, s)
+        models.build_subject(p, s)
         for c in p.clip_names(s):
             ref = p.reference_landmarks(s, c)
             lost = ~np.isfinite(ref).all(axis=(1, 2))
-            atomic_save_npz(p.track_path(s, c), points=ref, lost=lost, annotated=np.zeros(len(ref), bool))
+            store.save_track(p, s, c, Track.from_points(ref, lost))
     for s, c in TRACKED:
         print(f"tracking {s}/{c}", flush=True)
-        pipeline.track_subject(p, s, [c])
+        landmarks.track_subject(p, s, [c])
     print("SSIM, automatic pairs, training", flush=True)
-    pipeline.compute_ssim(p)
-    pipeline.auto_accept(p, max_pairs=60)
-    pipeline.train(p, ["theobald", "ridge", "sparse"])
+    correspondence.compute_ssim(p)
+    correspondence.auto_accept(p, max_pairs=60)
+    mappings.train(p, ["theobald", "ridge", "sparse"])
 
 
 def main(argv=None):

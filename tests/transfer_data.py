@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 import repo_data
+from aamcore.mapping.base import PARTS
+from aamcore.steps.mappings import PairData, fit_mapping
 
 SOURCE, TARGET = "s1", "s23"
 UNSEEN = "bbaf2n"
@@ -103,11 +105,15 @@ def maps(method: str) -> dict:
 
     Groups are the target frames, so pairs sharing a target frame stay in one fold.
     """
-    from aamcore.transfer.synthesis import fit_maps
-
     s, t = subject(SOURCE), subject(TARGET)
     si, ti = pairs()
-    return fit_maps(method, [s.params[i] for i in si], [t.params[j] for j in ti], groups=ti)
+    fields = {part: key for part, key in PARTS.items()}
+    data = PairData(
+        source_ids=[("source", int(i)) for i in si], target_ids=[("target", int(j)) for j in ti],
+        source={k: np.stack([getattr(s.params[i], k) for i in si]) for k in fields.values()},
+        target={k: np.stack([getattr(t.params[j], k) for j in ti]) for k in fields.values()},
+    )
+    return {PARTS[part]: reg for part, reg in fit_mapping(method, data).items()}
 
 
 @functools.cache

@@ -1,7 +1,8 @@
 """The ``aamcore`` command line (the contract is ``shared/design/CLI.md``).
 
-Each command parses its options, calls :mod:`aamcore.steps.run` or the project
-API, and reports.  User errors (:class:`aamcore.errors.AamError`) print one
+This module is the parser and the dispatch table (:data:`COMMANDS`); each
+command is a function of :mod:`aamcore.cli.commands`, which calls the steps
+(:mod:`aamcore.steps`) and reports.  User errors (:class:`aamcore.errors.AamError`) print one
 line on stderr and exit 2, with nothing changed on disk; progress goes to
 stderr; ``--json`` prints exactly one JSON object on stdout.
 """
@@ -10,8 +11,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
+import numpy as np
+
+from aamcore import __version__
+from aamcore.cli import commands
 from aamcore.errors import AamError
 
 EXIT_USER_ERROR = 2
@@ -25,112 +31,49 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(EXIT_USER_ERROR)
 
 
-def _progress(label):
-    from aamcore.progress import ProgressBar
-
-    return ProgressBar(label)
-
-
-# ---------------------------------------------------------------------------- commands
-def cmd_init(args):
-    from aamcore.project.project import Project
-
-    proj = Project.create(
-        args.project,
-        source=(args.source[0], args.source[1:]),
-        target=(args.target[0], args.target[1:]),
-        link=args.link,
-        progress=_progress("probing clips"),
-    )
-    n = sum(len(s.clips) for s in proj.subjects.values())
-    print(f"created project {proj.root} with {n} clips", file=sys.stderr)
-    return {"project": str(proj.root), "subjects": {k: sorted(v.clips) for k, v in proj.subjects.items()}}
-
-
-def cmd_add_clip(args):
-    from aamcore.project.project import Project
-
-    proj = Project.open(args.project)
-    names = proj.add_clips(args.subject, args.clips, link=args.link, progress=_progress("probing clips"))
-    return {"subject": args.subject, "added": names}
-
-
-def cmd_import_landmarks(args):
-    from aamcore.project.project import Project
-    from aamcore.steps.run import import_landmarks
-
-    proj = Project.open(args.project)
-    frames = import_landmarks(
-        proj,
-        args.subject,
-        args.clip,
-        args.file,
-        frames=args.frames,
-        reference=args.reference,
-        check_checksum=not args.ignore_checksum,
-        progress=_progress("importing landmarks"),
-    )
-    kind = "reference landmarks" if args.reference else "annotations"
-    print(f"imported {len(frames)} frames of {kind} into {args.subject}/{args.clip}", file=sys.stderr)
-    return {"subject": args.subject, "clip": args.clip, "frames": frames, "reference": args.reference}
-
-
-def cmd_export_landmarks(args):
-    from aamcore.project.project import Project
-    from aamcore.steps.run import export_landmarks
-
-    proj = Project.open(args.project)
-    counts = export_landmarks(proj, args.subject, args.format, args.out)
-    print(
-        f"exported {counts['annotation']} annotated and {counts['tracked']} tracked frames to {args.out}",
-        file=sys.stderr,
-    )
-    return {"out": str(args.out), **counts}
-
-
-def _pipeline_command(name):
-    """A command implemented by the function of the same name in :mod:`aamcore.steps.run`."""
-
-    def run(args):
-        from aamcore.project.project import Project
-        from aamcore.steps import run as pipeline
-
-        project = Project.open(args.project)
-        fn = getattr(pipeline, f"cli_{name.replace('-', '_')}", None)
-        if fn is None:
-            raise AamError(f"'{name}' is not available in this version of aamcore yet")
-        return fn(project, args)
-
-    return run
+#: Every command and the function that runs it (:mod:`aamcore.cli.commands`).
+COMMANDS = {
+    "init": commands.cli_init,
+    "add-clip": commands.cli_add_clip,
+    "import-landmarks": commands.cli_import_landmarks,
+    "export-landmarks": commands.cli_export_landmarks,
+    "build": commands.cli_build,
+    "track": commands.cli_track,
+    "reference": commands.cli_reference,
+    "candidates": commands.cli_candidates,
+    "accept": commands.cli_accept,
+    "train": commands.cli_train,
+    "evaluate": commands.cli_evaluate,
+    "transfer": commands.cli_transfer,
+    "run": commands.cli_run,
+}
 
 
 # ---------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command."""
     p = _Parser(prog="aamcore", description="Facial performance transfer with Active Appearance Models.")
-    from aamcore import __version__
-
     p.add_argument("--version", action="version", version=f"aamcore {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
 
-    def add(name, fn, help):
+    def add(name, help):
         sp = sub.add_parser(name, help=help, description=help)
         sp.add_argument("project", metavar="PROJECT", help="project folder")
         sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-        sp.set_defaults(func=fn)
+        sp.set_defaults(func=COMMANDS[name])
         return sp
 
-    sp = add("init", cmd_init, "make a new project folder from video clips")
+    sp = add("init", "make a new project folder from video clips")
     sp.add_argument("--source", nargs="+", required=True, metavar=("NAME", "CLIP"), help="source subject and clips")
     sp.add_argument("--target", nargs="+", required=True, metavar=("NAME", "CLIP"), help="target subject and clips")
     sp.add_argument("--link", action="store_true", help="symlink the clips instead of copying them")
 
-    sp = add("add-clip", cmd_add_clip, "add clips to a subject")
+    sp = add("add-clip", "add clips to a subject")
     sp.add_argument("--subject", required=True)
     sp.add_argument("clips", nargs="+", metavar="CLIP")
     sp.add_argument("--link", action="store_true", help="symlink the clips instead of copying them")
 
-    sp = add("import-landmarks", cmd_import_landmarks, "import landmarks as annotations or reference")
+    sp = add("import-landmarks", "import landmarks as annotations or reference")
     sp.add_argument("--subject", required=True)
     sp.add_argument("--clip", required=True)
     sp.add_argument("file", metavar="FILE", help=".pts, .ljson, dlib XML, CSV or landmark-track JSON")
@@ -138,40 +81,40 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--reference", action="store_true", help="store as reference (evaluation only)")
     sp.add_argument("--ignore-checksum", action="store_true", help="accept a track JSON made for another video file")
 
-    sp = add("export-landmarks", cmd_export_landmarks, "export annotations and fitted tracks")
+    sp = add("export-landmarks", "export annotations and fitted tracks")
     sp.add_argument("--subject", required=True)
     sp.add_argument("--format", required=True, choices=["pts", "ljson", "coco", "csv"])
     sp.add_argument("out", metavar="OUT", help="output file (coco, csv) or folder (pts, ljson)")
 
-    sp = add("build", _pipeline_command("build"), "build each subject's AAM from its annotations")
+    sp = add("build", "build each subject's AAM from its annotations")
     sp.add_argument("--subject")
 
-    sp = add("track", _pipeline_command("track"), "fit every frame of the clips")
+    sp = add("track", "fit every frame of the clips")
     sp.add_argument("--subject")
     sp.add_argument("--clip")
     sp.add_argument("--algorithm", choices=["sic", "fast"], default=None)
 
-    sp = add("reference", _pipeline_command("reference"), "set or suggest a subject's reference frame")
+    sp = add("reference", "set or suggest a subject's reference frame")
     sp.add_argument("--subject", required=True)
     sp.add_argument("--frame", metavar="CLIP:INDEX")
 
-    sp = add("candidates", _pipeline_command("candidates"), "SSIM-ranked candidate target frames")
+    sp = add("candidates", "SSIM-ranked candidate target frames")
     sp.add_argument("--delta", type=float)
     sp.add_argument("--top", type=int, default=5)
 
-    sp = add("accept", _pipeline_command("accept"), "accept correspondence pairs")
+    sp = add("accept", "accept correspondence pairs")
     g = sp.add_mutually_exclusive_group(required=True)
     g.add_argument("--pair", nargs="+", metavar="SRC_CLIP:I=TGT_CLIP:J")
     g.add_argument("--auto", action="store_true")
     sp.add_argument("--max", type=int, default=100)
 
-    sp = add("train", _pipeline_command("train"), "learn the mappings W_u, W_l, W_t")
+    sp = add("train", "learn the mappings W_u, W_l, W_t")
     sp.add_argument("--method", default="all", choices=["theobald", "ridge", "sparse", "gp", "all"])
 
-    sp = add("evaluate", _pipeline_command("evaluate"), "the measures of METHOD.md section 7")
+    sp = add("evaluate", "the measures of METHOD.md section 7")
     sp.add_argument("--plots", metavar="DIR", help="also write PNG figures to DIR")
 
-    sp = add("transfer", _pipeline_command("transfer"), "transfer a source clip onto the target")
+    sp = add("transfer", "transfer a source clip onto the target")
     sp.add_argument("--clip", required=True)
     sp.add_argument("--onto", metavar="TARGET_CLIP[:INDEX]")
     sp.add_argument("--method", default=None)
@@ -179,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--landmarks", action="store_true", help="overlay the transferred landmarks")
     sp.add_argument("--out", required=True, metavar="FILE.mp4")
 
-    add("run", _pipeline_command("run"), "every step with defaults, end to end")
+    add("run", "every step with defaults, end to end")
     return p
 
 
@@ -203,8 +146,6 @@ def main(argv=None) -> int:
 
 def _finite(o):
     """``o`` with every non-finite float replaced by None (JSON has no NaN)."""
-    import math
-
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if isinstance(o, dict):
@@ -215,8 +156,6 @@ def _finite(o):
 
 
 def _json_default(o):
-    import numpy as np
-
     if isinstance(o, np.generic):
         return o.item()
     if isinstance(o, np.ndarray):

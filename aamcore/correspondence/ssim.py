@@ -101,13 +101,13 @@ Levers tried, each measured against the others in one run:
 
 from __future__ import annotations
 
-import contextlib
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy import ndimage as ndi
 
 from aamcore.errors import AamError
+from aamcore.threads import single_threaded_blas
 
 __all__ = ["ssim_matrix", "ssim_pair", "gaussian_window"]
 
@@ -157,14 +157,6 @@ def _check(a, b, data_range, sigma):
 def _active(u, gv, gh):
     """Output pixels whose window touches a True pixel of ``u``, flattened."""
     return ((gv @ u.astype(np.float64) @ gh.T) > 0).ravel()
-
-
-def _blas_one_thread():
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - scikit-learn brings it
-        return contextlib.nullcontext()
-    return threadpool_limits(1, user_api="blas")
 
 
 def ssim_matrix(a, b, data_range, *, sigma: float = 1.5, K1: float = 0.01, K2: float = 0.03,
@@ -217,7 +209,7 @@ def ssim_matrix(a, b, data_range, *, sigma: float = 1.5, K1: float = 0.01, K2: f
     if bad_b.any():
         b = np.where(bad_b[:, None, None], 0.0, b)
 
-    with _blas_one_thread():
+    with single_threaded_blas():
         return _matrix(a, b, bad_a, bad_b, g, gv, gh, c1, c2, chunk, progress, threads)
 
 

@@ -44,8 +44,9 @@ import cv2
 import numpy as np
 
 from aamcore.errors import ModelError
-from aamcore.model.aam import AAM, face_level, points_from_level, points_to_level, rms_radius, single_threaded_blas
+from aamcore.model.aam import AAM, face_level, points_from_level, points_to_level, rms_radius
 from aamcore.model.shape import similarity_basis
+from aamcore.threads import single_threaded_blas
 
 ALGORITHMS = ("sic", "fast")
 

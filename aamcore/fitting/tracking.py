@@ -17,15 +17,18 @@
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass, fields
 
 import numpy as np
 
-from aamcore.errors import ModelError
+from aamcore.errors import FileFormatError, ModelError
 from aamcore.fitting.fitter import ALGORITHMS, GOOD_SCORE, Fitter, get_fitter
-from aamcore.model.aam import AAM, single_threaded_blas
+from aamcore.io.atomic import atomic_save_npz
+from aamcore.model.aam import AAM, FrameParams
 from aamcore.model.detect import detect_face, place_shape
 from aamcore.progress import report
+from aamcore.threads import single_threaded_blas
 
 
 @dataclass
@@ -67,16 +70,62 @@ class Track:
     #: Per-frame fit quality score (``FitResult.score``; 0 on annotated frames): a frame
     #: is ``lost`` when its best fit scores above the tracker's limit (1 by default).
     score: np.ndarray | None = None
+    #: Fitting speed of the run that made the track, frames per second (``evaluate`` reports it).
+    fps: float | None = None
 
     @property
     def n_frames(self) -> int:
         return len(self.points)
 
+    def usable(self, index: int) -> bool:
+        """Whether frame ``index`` has fitted points worth showing (in range, not lost, finite)."""
+        if not 0 <= index < len(self.points):
+            return False
+        return not bool(self.lost[index]) and bool(np.isfinite(self.points[index]).all())
+
+    def frame_params(self, i: int) -> FrameParams:
+        """The model parameters of frame ``i``."""
+        return FrameParams(u=self.u[i], l=self.l[i], t=self.t[i], p=self.p[i], sim_full=self.sim_full[i],
+                           sim_upper=self.sim_upper[i], sim_lower=self.sim_lower[i])
+
+    @classmethod
+    def from_points(cls, points, lost=None, algorithm: str = "reference") -> Track:
+        """A track of landmarks only (no model parameters): e.g. reference landmarks or
+        another tool's fits standing in for aamcore's, for what shows and edits landmarks."""
+        points = np.asarray(points, dtype=float)
+        n = len(points)
+        empty, sims = np.zeros((n, 0)), np.zeros((n, 4))
+        return cls(points=points, u=empty, l=empty, t=empty, p=empty, sim_full=sims, sim_upper=sims.copy(),
+                   sim_lower=sims.copy(), fit_error=np.zeros(n),
+                   lost=np.zeros(n, bool) if lost is None else np.asarray(lost, bool),
+                   annotated=np.zeros(n, bool), algorithm=algorithm)
+
+    def save(self, path) -> None:
+        """Write the track to ``path`` (``.npz``, atomically)."""
+        atomic_save_npz(path, **self.to_arrays())
+
+    @classmethod
+    def load(cls, path, n_frames: int | None = None) -> Track:
+        """Read a track written by :meth:`save` (FileFormatError if it is not one, or
+        does not have ``n_frames`` frames when that is given)."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                track = cls.from_arrays({k: z[k] for k in z.files})
+        except (OSError, ValueError, zipfile.BadZipFile) as e:
+            raise FileFormatError(path, f"not a readable track ({e})") from None
+        except ModelError as e:
+            raise FileFormatError(path, f"not a readable track ({e})") from None
+        if n_frames is not None and track.points.shape != (n_frames, 68, 2):
+            raise FileFormatError(path, f"track points have shape {track.points.shape}, expected {(n_frames, 68, 2)}")
+        return track
+
     def to_arrays(self) -> dict:
         """Arrays for ``atomic_save_npz`` (``algorithm`` as a 0-d string array)."""
         a = {f.name: getattr(self, f.name) for f in fields(self)
-             if f.name != "algorithm" and getattr(self, f.name) is not None}
+             if f.name not in ("algorithm", "fps") and getattr(self, f.name) is not None}
         a["algorithm"] = np.array(self.algorithm)
+        if self.fps is not None:
+            a["fps"] = np.array(self.fps)
         return a
 
     @classmethod
@@ -84,9 +133,11 @@ class Track:
         """Inverse of :meth:`to_arrays` (accepts an ``np.load`` result)."""
         try:
             kw: dict = {f.name: np.asarray(arrays[f.name]) for f in fields(cls)
-                  if f.name not in ("algorithm", "score")}
+                  if f.name not in ("algorithm", "score", "fps")}
             if "score" in arrays:
                 kw["score"] = np.asarray(arrays["score"])
+            if "fps" in arrays:
+                kw["fps"] = float(arrays["fps"])
             kw["algorithm"] = str(arrays["algorithm"])
         except KeyError as e:
             raise ModelError(f"track data lacks {e.args[0]!r}") from None
@@ -219,7 +270,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
     arr = {k: np.asarray(v) for k, v in out.items()}
     arr["lost"] = arr["lost"].astype(bool)
     arr["annotated"] = arr["annotated"].astype(bool)
-    return Track(algorithm=fitter.algorithm, **arr)
+    return Track(algorithm=fitter.algorithm, **arr)  # type: ignore[arg-type]
 
 
 def _residual(fitter: Fitter, image: np.ndarray, points: np.ndarray) -> float:

@@ -33,9 +33,10 @@ from sklearn.model_selection import GroupKFold, KFold
 
 from aamcore.errors import AamError, ModelError
 from aamcore.io.atomic import atomic_save_npz
+from aamcore.threads import single_threaded_blas
 
 __all__ = [
-    "METHODS", "Regressor", "make_regressor", "load_regressor", "resolve_method",
+    "METHODS", "PARTS", "Regressor", "make_regressor", "load_regressor", "resolve_method",
     "theobald_shape_map", "theobald_texture_map", "frame_groups", "loo_exclusion_masks",
     "leave_one_out", "LooResult", "rmse", "point_rmse",
 ]
@@ -43,6 +44,8 @@ __all__ = [
 FORMAT = "aamcore.mapping.base"
 VERSION = 1
 MIN_PAIRS = 3
+#: The three parameter sets a mapping maps, and the FrameParams field of each.
+PARTS = {"upper": "u", "lower": "l", "texture": "t"}
 #: Methods :func:`make_regressor` knows.
 METHODS = ("theobald", "ridge", "sparse", "gp", "independent_gp", "mean")
 
@@ -710,7 +713,6 @@ class ConvolutionGP(Regressor):
         return [width] * (b + Q) + [(-10.0, 10.0)] * (b * Q) + [width] * b + [amp] * (2 * b)
 
     def _optimise(self, R, Yb, init):
-        from threadpoolctl import threadpool_limits
         M, b = Yb.shape
         kern = self._kernel(b)
         y = Yb.T.ravel()                      # output-major: y[d*M + i]
@@ -726,7 +728,7 @@ class ConvolutionGP(Regressor):
         best = None
         # Matrices of a few hundred rows: BLAS threads cost more than they give
         # (4x slower on a busy 2-core machine), so one thread while optimising.
-        with threadpool_limits(1):
+        with single_threaded_blas():
             for th0 in starts:
                 res = scipy.optimize.minimize(_gp_nll, th0, args=(kern, R, y, M), jac=True, method="L-BFGS-B",
                                               bounds=self._bounds(b, kern.Q), options={"maxiter": self.max_iter})
@@ -737,9 +739,8 @@ class ConvolutionGP(Regressor):
         return best
 
     def _alpha(self, theta, R, Yb):
-        from threadpoolctl import threadpool_limits
         K = self._kernel(Yb.shape[1]).matrix(theta, R, noise=True)
-        with threadpool_limits(1):
+        with single_threaded_blas():
             return scipy.linalg.cho_solve(scipy.linalg.cho_factor(K, lower=True), Yb.T.ravel())
 
     def log_marginal_likelihood(self, theta=None) -> float:

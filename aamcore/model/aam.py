@@ -27,35 +27,12 @@ from aamcore.model.shape import ShapeModel, build_shape_model, check_shapes
 from aamcore.model.texture import TextureModel, build_texture_model
 from aamcore.model.warp import ReferenceFrame
 from aamcore.progress import report
+from aamcore.threads import single_threaded_blas
 
 #: Version of the saved model format; files of a newer version are refused.
 FORMAT_VERSION = 1
 _FORMAT_NAME = "aamcore-aam"
 MIN_FRAMES = 5
-
-
-# --------------------------------------------------------------------------- threads
-try:  # threadpoolctl is a dependency; a controller that cannot inspect the loaded
-    # libraries (an unusual BLAS build) leaves the threads as they are rather than fail
-    from threadpoolctl import ThreadpoolController
-
-    _POOL: ThreadpoolController | None = ThreadpoolController()
-except Exception:  # pragma: no cover - depends on the BLAS build
-    _POOL = None
-
-
-def single_threaded_blas():
-    """Context manager limiting BLAS to one thread.
-
-    The model's products are small (~10 MFLOP in a fitting iteration, ~100 MFLOP in a
-    build): a multi-threaded OpenBLAS spends longer waking and synchronising its threads
-    than computing, and on a loaded machine that costs 3-10x.  Entering costs ~20 µs.
-    """
-    import contextlib
-
-    if _POOL is None:
-        return contextlib.nullcontext()
-    return _POOL.limit(limits=1, user_api="blas")
 
 
 # --------------------------------------------------------------------------- images

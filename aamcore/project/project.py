@@ -356,7 +356,7 @@ class Project:
         clips = self.clip_names(subject) if clips is None else clips
         return [(c, i) for c in clips for i in range(self.clip(subject, c).n_frames)]
 
-    def _check_frame(self, subject: str, clip: str, index: int) -> None:
+    def check_frame(self, subject: str, clip: str, index: int) -> None:
         n = self.clip(subject, clip).n_frames
         if not 0 <= int(index) < n:
             raise ProjectError(f"{subject}/{clip}: frame {index} out of range (the clip has {n} frames, 0-{n - 1})")
@@ -397,7 +397,7 @@ class Project:
         """Store (atomically) the annotation of one frame."""
         from aamcore.io.landmarks.formats import validate_points, write_pts
 
-        self._check_frame(subject, clip, index)
+        self.check_frame(subject, clip, index)
         c = self.clip(subject, clip)
         path = self.annotation_path(subject, clip, index)
         pts = validate_points(np.asarray(points, dtype=float), path, image_size=(c.width, c.height))
@@ -434,7 +434,7 @@ class Project:
         pts = self.reference_landmarks(subject, clip).copy()
         idx = np.asarray(list(indices), dtype=int)
         for i in idx:
-            self._check_frame(subject, clip, i)
+            self.check_frame(subject, clip, i)
         pts[idx] = np.asarray(points, dtype=float)
         atomic_save_npz(self.reference_path(subject, clip), points=pts)
 
@@ -446,7 +446,7 @@ class Project:
     def set_reference_frame(self, subject: str, frame_id) -> None:
         """Choose the subject's reference frame and save the manifest."""
         clip, index = frame_id
-        self._check_frame(subject, clip, index)
+        self.check_frame(subject, clip, index)
         self.subject(subject).reference_frame = (clip, int(index))
         self.save()
 

@@ -9,9 +9,14 @@ and :func:`require_matplotlib` says in one line what to install when it is missi
 
 from __future__ import annotations
 
+import importlib.util
+import io
 from pathlib import Path
 
 import numpy as np
+
+from aamcore.errors import AamError
+from aamcore.io.atomic import atomic_write_bytes
 
 
 def require_matplotlib() -> None:
@@ -20,10 +25,6 @@ def require_matplotlib() -> None:
     matplotlib is the ``plots`` extra, not a dependency of the core library, so
     callers check before doing the work whose figures they want.
     """
-    import importlib.util
-
-    from aamcore.errors import AamError
-
     if importlib.util.find_spec("matplotlib") is None:
         raise AamError("figures need matplotlib, which is not installed: pip install 'aam-curator[plots]'")
 
@@ -36,10 +37,6 @@ def _figure(w, h):
 
 
 def _save(fig, path: Path) -> Path:
-    import io
-
-    from aamcore.io.atomic import atomic_write_bytes
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return atomic_write_bytes(path, buf.getvalue())

@@ -32,7 +32,7 @@ from aamcore.model.shape import apply_similarity, rotation
 
 __all__ = [
     "MAP_KEYS", "TransferResult", "Transfer", "lower_ratio", "lower_ratios", "lower_factor",
-    "rigid_align", "composite", "fit_maps", "mean_maps", "FrameProjector", "project_frames", "hold_last",
+    "rigid_align", "composite", "FrameProjector", "project_frames", "hold_last",
     "transfer_frames",
 ]
 
@@ -357,42 +357,6 @@ class Transfer:
         image, alpha = composite(scene_image, synth, cover, self.sigma(pts), self.truncate)
         return TransferResult(image=image, points=pts, mask=alpha, upper=upper, lower=lower,
                               join_residual=resid, lower_factor=f)
-
-
-# --------------------------------------------------------------------------- mappings
-def fit_maps(method: str, source_params, target_params, groups=None, **options) -> dict:
-    """Fit the three regressors ``{"u", "l", "t"}`` on paired frames' parameters.
-
-    Parameters
-    ----------
-    method : str
-        An :mod:`aamcore.mapping.base` method (``gp`` falls back to ``sparse`` for texture, as
-        :func:`aamcore.mapping.base.resolve_method` decides).
-    source_params, target_params : sequence of FrameParams
-        The pairs, row by row.
-    groups : array, optional
-        Passed to ``fit`` (cross-validation groups, e.g. the target frame of each pair).
-    """
-    from aamcore.mapping.base import make_regressor, resolve_method
-
-    if len(source_params) != len(target_params):
-        raise TransferError(f"{len(source_params)} source but {len(target_params)} target frames in the pairs")
-    parts = {"u": "upper", "l": "lower", "t": "texture"}
-    maps = {}
-    for k in MAP_KEYS:
-        X = np.stack([getattr(p, k) for p in source_params])
-        Y = np.stack([getattr(p, k) for p in target_params])
-        reg = make_regressor(resolve_method(method, parts[k]), **options)
-        maps[k] = reg.fit(X, Y, groups) if groups is not None else reg.fit(X, Y)
-    return maps
-
-
-def mean_maps(source_params, target_params) -> dict:
-    """The mean predictor (METHOD §7): every frame maps to the target's mean over the pairs.
-
-    Only the lower-face scale of the source then moves the result.
-    """
-    return fit_maps("mean", source_params, target_params)
 
 
 # --------------------------------------------------------------------------- streaming

@@ -20,7 +20,6 @@ from aamcore.transfer.synthesis import (
     composite,
     lower_factor,
     lower_ratios,
-    mean_maps,
     rigid_align,
     transfer_frames,
 )
@@ -178,10 +177,7 @@ def test_rigid_align_recovers_rotation_and_translation_at_unit_scale():
 # --------------------------------------------------------------------------- dynamics targets
 def test_sparse_transfer_carries_the_dynamics_and_beats_the_mean_predictor(source, target, unseen, scene,
                                                                            results):
-    si, ti = td.pairs()
-    mean = Transfer(source.aam, target.aam, mean_maps([source.params[i] for i in si],
-                                                       [target.params[j] for j in ti]),
-                    source.ratio_mean, target.ratio_mean)
+    mean = Transfer(source.aam, target.aam, td.maps("mean"), source.ratio_mean, target.ratio_mean)
     mres = list(transfer_frames(mean, unseen[2], scene))
     sp = correlations(unseen[1], np.stack([r.points for r in results]))
     mp = correlations(unseen[1], np.stack([r.points for r in mres]))

@@ -277,6 +277,20 @@ class VideoReader:
     def __iter__(self):
         return self.iter_frames()
 
+    def peek(self, index) -> np.ndarray | None:
+        """Frame ``index`` if it is in the cache (read-only, shared), else None: never decodes."""
+        i = self._normalise(index)
+        with self._lock:
+            return self._cache.get(i)
+
+    def keep(self, index, frame: np.ndarray) -> None:
+        """Put a frame decoded elsewhere (e.g. by a sequential pass) into the cache."""
+        i = self._normalise(index)
+        frame = np.array(frame, dtype=np.uint8)
+        frame.setflags(write=False)
+        with self._lock:
+            self._remember(i, frame)
+
     @property
     def cached_indices(self) -> list[int]:
         """Indices of the frames now in the cache, least recently used first."""

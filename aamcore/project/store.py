@@ -1,0 +1,145 @@
+"""What the steps store in a project folder, read and written in one place.
+
+The steps (:mod:`aamcore.steps`) and the GUI read and write a project's tracks,
+models, mappings, pairs and the SSIM cache only through these functions; the
+file formats themselves belong to the types (:class:`~aamcore.fitting.tracking.Track`,
+:class:`~aamcore.model.aam.AAM`, :class:`~aamcore.mapping.base.Regressor`,
+:class:`~aamcore.correspondence.pairs.PairSet`).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from aamcore.correspondence.pairs import PairSet
+from aamcore.errors import AamError, FileFormatError, ModelError
+from aamcore.fitting.tracking import Track
+from aamcore.io.atomic import atomic_save_npz, atomic_write_json
+from aamcore.mapping.base import PARTS, Regressor
+from aamcore.model.aam import AAM
+
+
+# ---------------------------------------------------------------------------- tracks
+def load_track(project, subject, clip) -> Track | None:
+    """The stored track of a clip, or None (FileFormatError if the file is broken)."""
+    path = project.track_path(subject, clip)
+    if not path.exists():
+        return None
+    return Track.load(path, project.clip(subject, clip).n_frames)
+
+
+def save_track(project, subject, clip, track: Track) -> None:
+    """Store a clip's track (atomically)."""
+    track.save(project.track_path(subject, clip))
+
+
+# ---------------------------------------------------------------------------- models
+def load_model(project, subject) -> AAM:
+    """The saved AAM of a subject (ModelError telling to run build if absent)."""
+    path = project.model_path(subject)
+    if not path.exists():
+        raise ModelError(f"{project.root}: subject {subject!r} has no model yet; run 'aamcore build' first")
+    return AAM.load(path)
+
+
+_MODEL_CACHE: dict = {}
+
+
+def cached_model(project, subject) -> AAM | None:
+    """The subject's AAM (None if not built), loaded once per file version (the GUI asks often)."""
+    path = project.model_path(subject)
+    if not path.exists():
+        return None
+    key = (str(path), path.stat().st_mtime_ns)
+    aam = _MODEL_CACHE.get(key)
+    if aam is None:
+        # Keep memory flat: drop older versions of this file, and hold at most the
+        # two subjects of one project (plus one spare) at a time.
+        for k in [k for k in _MODEL_CACHE if k[0] == key[0]]:
+            del _MODEL_CACHE[k]
+        while len(_MODEL_CACHE) >= 3:
+            del _MODEL_CACHE[next(iter(_MODEL_CACHE))]
+        aam = _MODEL_CACHE[key] = load_model(project, subject)
+    return aam
+
+
+# ---------------------------------------------------------------------------- mappings
+def save_mapping(project, method, regs) -> None:
+    """Store one method's three regressors in ``mappings/<method>.npz``."""
+    arrays = {}
+    for part, reg in regs.items():
+        arrays.update({f"{part}.{k}": v for k, v in reg.to_arrays().items()})
+    atomic_save_npz(project.mapping_path(method), **arrays)
+
+
+def load_mapping(project, method) -> dict:
+    """One method's trained regressors ``{"upper", "lower", "texture"}``."""
+    path = project.mapping_path(method)
+    if not path.exists():
+        raise ModelError(f"{project.root}: no trained '{method}' mapping; run 'aamcore train' first")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as e:  # zip/numpy raise many types for a damaged file
+        raise ModelError(f"{path}: cannot read mapping file ({type(e).__name__})") from None
+    regs = {}
+    for part in PARTS:
+        sub = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(part + ".")}
+        if not sub:
+            raise ModelError(f"{path}: no {part} mapping in the file")
+        regs[part] = Regressor.from_arrays(sub, where=f"{path} ({part})")
+    return regs
+
+
+# ---------------------------------------------------------------------------- pairs
+def load_pairs(project) -> PairSet:
+    """The accepted pairs of the project (an empty PairSet if none yet)."""
+    path = project.pairs_path()
+    if not path.exists():
+        return PairSet()
+    try:
+        return PairSet.from_json(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise FileFormatError(path, f"not a readable pairs file ({e})") from None
+    except AamError as e:
+        raise FileFormatError(path, str(e)) from None
+
+
+def save_pairs(project, pairs) -> None:
+    """Store the accepted pairs (atomically)."""
+    atomic_write_json(project.pairs_path(), pairs.to_json())
+
+
+# ---------------------------------------------------------------------------- SSIM cache
+def _ids_to_arrays(ids):
+    return np.array([c for c, _ in ids], dtype=str), np.array([i for _, i in ids], dtype=np.int64)
+
+
+def _ids_from_arrays(clips, idx):
+    return [(str(c), int(i)) for c, i in zip(clips, idx, strict=True)]
+
+
+def load_ssim(project, key: str):
+    """``(matrix, source_ids, target_ids)`` cached under ``key``, or None (also for a stale
+    or damaged cache: it is simply recomputed)."""
+    path = project.ssim_path()
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"]) == key:
+                return (z["matrix"], _ids_from_arrays(z["source_clips"], z["source_index"]),
+                        _ids_from_arrays(z["target_clips"], z["target_index"]))
+    except (OSError, KeyError, ValueError):
+        pass
+    return None
+
+
+def save_ssim(project, key: str, matrix, source_ids, target_ids) -> None:
+    """Cache an SSIM matrix under ``key`` (atomically)."""
+    sc, si = _ids_to_arrays(source_ids)
+    tc, ti = _ids_to_arrays(target_ids)
+    atomic_save_npz(project.ssim_path(), key=np.array(key), matrix=matrix, source_clips=sc, source_index=si,
+                    target_clips=tc, target_index=ti)

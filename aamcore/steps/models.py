@@ -1,0 +1,62 @@
+"""Building each subject's AAM from its annotations (METHOD §2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from aamcore.errors import ModelError
+from aamcore.io.video.reader import VideoReader
+from aamcore.model.aam import build_aam
+from aamcore.progress import report
+
+
+def _subjects(project, name=None) -> list:
+    """The named subject, or every subject (source first)."""
+    if name is not None:
+        project.subject(name)
+        return [name]
+    return [project.source, project.target]
+
+
+def annotated_images(project, subject, progress=None):
+    """Decode every annotated frame of a subject.
+
+    Returns
+    -------
+    frame_ids : list of (clip, index)
+    images : list of (H, W, 3) uint8 RGB
+    shapes : (N, 68, 2) ndarray
+    """
+    ids = project.annotated_frames(subject)
+    images, shapes = [], []
+    for clip in project.training_clips(subject):
+        marks = project.annotations(subject, clip)
+        with VideoReader(project.clip_path(subject, clip)) as reader:
+            for i in sorted(marks):
+                images.append(reader[i])
+                shapes.append(marks[i])
+                report(progress, len(images), len(ids))
+    return ids, images, np.asarray(shapes, dtype=float).reshape(-1, 68, 2)
+
+
+def build_subject(project, subject, progress=None):
+    """Build and save a subject's AAM from its annotations.
+
+    Returns
+    -------
+    AAM
+    """
+    ids, images, shapes = annotated_images(project, subject, progress)
+    if not ids:
+        raise ModelError(f"{project.root}: subject {subject!r} has no annotated frame; annotate some first")
+    s = project.settings
+    try:
+        aam = build_aam(
+            images, shapes,
+            shape_variance=s["shape_variance"], texture_variance=s["texture_variance"],
+            n_scales=s["n_scales"], reference_pixels=s["reference_pixels"],
+        )
+    except ModelError as e:
+        raise ModelError(f"subject {subject!r}: {e}") from None
+    aam.save(project.model_path(subject))
+    return aam

@@ -1,0 +1,211 @@
+"""Transfer (METHOD §6): a source clip's expressions onto the target, as a preview
+stream, as dynamics, or exported to a video."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from aamcore.errors import AamError, ModelError
+from aamcore.fitting.tracking import track_clip
+from aamcore.io.video.reader import VideoReader
+from aamcore.mapping.base import PARTS
+from aamcore.project.project import parse_frame_id
+from aamcore.project.store import cached_model, load_mapping, load_model, load_track
+from aamcore.steps.landmarks import annotated_shapes, frame_landmarks
+from aamcore.steps.mappings import MAPPING_METHODS, fit_mapping, pair_data, trained_methods
+from aamcore.transfer import synthesis
+from aamcore.transfer.dynamics import correlations, signals
+from aamcore.transfer.render import transfer_video
+
+#: Methods a transfer can use: the trained mappings and the mean predictor.
+TRANSFER_METHODS = MAPPING_METHODS + ("mean",)
+
+
+def transfer_methods(project) -> list:
+    """Methods a transfer can use now: the trained mappings, then ``mean`` (the baseline,
+    fitted on the pairs when used) once there are pairs to fit it on."""
+    have = trained_methods(project)
+    if have and project.pairs_path().exists():
+        have.append("mean")
+    return have
+
+
+def mean_mapping(project, data=None) -> dict:
+    """The mean predictor's three regressors, fitted on the pairs (METHOD §7)."""
+    data = data or pair_data(project, source_aam=cached_model(project, project.source),
+                             target_aam=cached_model(project, project.target))
+    return fit_mapping("mean", data)
+
+
+def _models(project):
+    # Cached: evaluate prepares one transfer per method on the same two models.
+    src = cached_model(project, project.source) or load_model(project, project.source)
+    tgt = cached_model(project, project.target) or load_model(project, project.target)
+    return src, tgt
+
+
+def lower_face_ratios(project) -> tuple:
+    """Mean lower-face scale ratio of the source's and of the target's annotations (METHOD §6)."""
+    ratios = []
+    for subject, aam in zip((project.source, project.target), _models(project), strict=True):
+        _, shapes = annotated_shapes(project, subject)
+        ratios.append(float(np.mean(synthesis.lower_ratios(aam, shapes))))
+    return ratios[0], ratios[1]
+
+
+def prepare_transfer(project, method="sparse", data=None, ratios=None):
+    """A :class:`aamcore.transfer.synthesis.Transfer` for the project's subjects and a mapping method.
+
+    ``data`` (:func:`~aamcore.steps.mappings.pair_data`) and ``ratios``
+    (:func:`lower_face_ratios`) are computed when not given.
+    """
+    if method not in TRANSFER_METHODS:
+        raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
+    src, tgt = _models(project)
+    regs = mean_mapping(project, data) if method == "mean" else load_mapping(project, method)
+    maps = {PARTS[part]: reg for part, reg in regs.items()}
+    source_ratio, target_ratio = ratios or lower_face_ratios(project)
+    return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio)
+
+
+def parse_onto(project, onto):
+    """The target scene: ``(clip, index or None)``; default the target's first clip by name."""
+    if onto is None:
+        clips = project.clip_names(project.target)
+        return clips[0], None
+    if ":" in str(onto):
+        clip, index = parse_frame_id(onto)
+        project.check_frame(project.target, clip, index)
+        return clip, index
+    project.clip(project.target, onto)
+    return str(onto), None
+
+
+def _tracked_landmarks(project, subject, clip):
+    """A clip's track and every frame's landmarks (annotations over the track).
+
+    A clip without a track is an error naming it (tracking is a step of its own:
+    nothing here tracks behind the caller's back).
+    """
+    track = load_track(project, subject, clip)
+    if track is None:
+        raise AamError(f"{subject}/{clip} is not tracked yet; run 'aamcore track --subject {subject} "
+                       f"--clip {clip}' (or Track in the GUI) first")
+    pts, _ = frame_landmarks(project, subject, clip, track)
+    return track, pts
+
+
+def _scene(project, onto):
+    """Iterator of (image, points) of the target scene, or one (image, points) still."""
+    clip, index = parse_onto(project, onto)
+    _, pts = _tracked_landmarks(project, project.target, clip)
+    reader = VideoReader(project.clip_path(project.target, clip))
+    if index is not None:
+        return (reader[index], pts[index])
+
+    def frames():
+        with reader:
+            for i, image in enumerate(reader.iter_frames()):
+                yield image, pts[i]
+
+    return frames()
+
+
+@dataclass
+class TransferFrame:
+    """One previewed frame: the source, the result, and both shapes."""
+
+    index: int
+    source: np.ndarray
+    result: np.ndarray
+    source_points: np.ndarray
+    result_points: np.ndarray
+
+
+def transfer_frames(project, clip, onto=None, method="sparse", transfer=None):
+    """Stream the transfer of a source clip, frame by frame (for the GUI preview).
+
+    Yields
+    ------
+    TransferFrame
+    """
+    transfer = transfer or prepare_transfer(project, method)
+    track, pts = _tracked_landmarks(project, project.source, clip)
+    params = (track.frame_params(i) for i in range(len(pts)))
+    with VideoReader(project.clip_path(project.source, clip)) as reader:
+        frames = reader.iter_frames()
+        for i, res in enumerate(synthesis.transfer_frames(transfer, params, _scene(project, onto))):
+            yield TransferFrame(i, next(frames), res.image, pts[i], res.points)
+
+
+def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
+    """Temporal dynamics of source and result for a clip (shapes only: no pixels).
+
+    Returns
+    -------
+    dict
+        ``source`` and ``result``: ``{"eye", "lip", "chin"}`` -> (N,) arrays;
+        ``r``: ``{"eye_r", "lip_r", "chin_r"}``.
+    """
+    transfer = transfer or prepare_transfer(project, method)
+    track, pts = _tracked_landmarks(project, project.source, clip)
+    scene_clip, index = parse_onto(project, onto)
+    _, scene_pts = _tracked_landmarks(project, project.target, scene_clip)
+    n = len(pts)
+    if index is not None:
+        scene_pts = np.repeat(scene_pts[index][None], n, axis=0)
+    elif len(scene_pts) < n:  # held on its last frame
+        scene_pts = np.concatenate([scene_pts, np.repeat(scene_pts[-1:], n - len(scene_pts), axis=0)])
+    result = np.empty((n, 68, 2))
+    for i in range(n):  # per frame: two small regressions and a 3-point fit
+        prm = track.frame_params(i)
+        f = synthesis.lower_factor(prm, transfer.source_ratio, transfer.factor_range)
+        result[i] = transfer.shape(prm.u, prm.l, f, transfer.scene_similarity(scene_pts[i]))
+    return {"source": signals(pts), "result": signals(result), "r": correlations(pts, result),
+            "result_points": result}
+
+
+def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target", landmarks=False,
+                  progress=None, refit=False, algorithm="fast", transfer=None) -> dict:
+    """Transfer a source clip onto the target scene and export an H.264 ``.mp4`` with its audio.
+
+    Parameters
+    ----------
+    refit : bool
+        Fit every source frame now (with ``algorithm``) instead of reading the stored
+        track: what a new clip goes through; ``transfer_fps`` is measured this way.
+
+    transfer : Transfer, optional
+        Prepared by :func:`prepare_transfer` for ``method`` (prepared here when not given).
+
+    Returns
+    -------
+    dict
+        ``path``, ``frames``, ``fps`` (source clip), ``seconds``, ``transfer_fps``.
+    """
+    info = project.clip(project.source, clip)
+    out = Path(out)
+    if out.suffix.lower() != ".mp4":
+        raise AamError(f"{out}: the output must be an .mp4 file")
+    transfer = transfer or prepare_transfer(project, method)
+    scene = _scene(project, onto)
+    t0 = time.perf_counter()
+    if refit:
+        with VideoReader(project.clip_path(project.source, clip)) as reader:
+            track = track_clip(transfer.source, reader, project.annotations(project.source, clip), algorithm)
+        # A lost frame is never transferred as if it were good: NaN makes transfer_frames
+        # hold the last good frame's parameters (as the stored-track path does).
+        pts = np.where(track.lost[:, None, None], np.nan, track.points)
+    else:
+        _, pts = _tracked_landmarks(project, project.source, clip)
+    with VideoReader(project.clip_path(project.source, clip)) as reader:
+        n = transfer_video(transfer, reader.iter_frames(), iter(pts), scene, out, info.fps, layout=layout,
+                           overlay=landmarks, audio_from=project.clip_path(project.source, clip),
+                           progress=progress, total=info.n_frames)
+    dt = time.perf_counter() - t0
+    return {"path": str(out), "frames": int(n), "fps": info.fps, "seconds": round(dt, 3),
+            "transfer_fps": round(n / dt, 2) if dt > 0 else None}
