@@ -2,6 +2,6 @@
 
 import sys
 
-from .app import main
+from curator_gui.app import main
 
 sys.exit(main())

@@ -10,7 +10,7 @@ def make_app(argv=None):
     """The QApplication (created once), with the app's names and a consistent style."""
     from PySide6.QtWidgets import QApplication
 
-    from .settings import APPLICATION, ORGANIZATION
+    from curator_gui.settings import APPLICATION, ORGANIZATION
 
     app = QApplication.instance()
     if app is None:
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
                          "install the desktop extra: pip install 'aam-curator[gui]'\n")
         return 2
     app = make_app()
-    from .main_window import MainWindow
+    from curator_gui.main_window import MainWindow
 
     win = MainWindow()
     win.show()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
-
 from PySide6.QtCore import QByteArray, QSize, Qt, QThreadPool, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
@@ -24,20 +22,20 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import AamError
-
-from . import keymap
-from .browser import FrameStrip, SubjectTree, ThumbnailWorker
-from .errors import show_error
-from .model.frames import FrameCache
-from .model.session import EditorSession
-from .model.store import FrameKey
-from .new_project_dialog import NewProjectDialog
-from .settings import add_recent_project, last_frame, make_settings, recent_projects, set_last_frame
-from .steps import STEP_CLASSES
-from .suggest import suggest_function
-from .undo import QtUndoStack
-from .welcome import WelcomePage
-from .workers import Worker, start
+from aamcore.project.project import Project
+from aamcore.steps.landmarks import suggest_landmarks
+from curator_gui import keymap
+from curator_gui.errors import show_error
+from curator_gui.model.frames import FrameCache
+from curator_gui.model.session import EditorSession
+from curator_gui.model.store import FrameKey
+from curator_gui.new_project_dialog import NewProjectDialog
+from curator_gui.settings import add_recent_project, last_frame, make_settings, recent_projects, set_last_frame
+from curator_gui.steps import STEP_CLASSES
+from curator_gui.undo import QtUndoStack
+from curator_gui.welcome import WelcomePage
+from curator_gui.widgets.browser import FrameStrip, SubjectTree, ThumbnailWorker
+from curator_gui.workers import Worker, start
 
 #: Prefetch this many frames either side of the current one (cheap: the clip decode warms the cache anyway).
 PREFETCH = 3
@@ -85,14 +83,6 @@ class StepStack:
 
     def is_built(self, i: int) -> bool:
         return self._steps[i] is not None
-
-
-def _accepts(fn, name: str) -> bool:
-    """Whether ``fn`` takes a keyword argument ``name``."""
-    try:
-        return name in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
 
 
 class Activity:
@@ -155,7 +145,6 @@ class MainWindow(QMainWindow):
         self._workers: set = set()  # keep Python wrappers alive until they finish
         self._thumb_worker = None
         self._thumb_done = True
-        self._suggest_fn = None
         self._last_clip = None
         self.setWindowTitle("AAM Curator")
         self.resize(1280, 820)
@@ -346,8 +335,6 @@ class MainWindow(QMainWindow):
 
     def open_project(self, folder) -> bool:
         """Open the project in ``folder``; errors appear as a dialog. Returns success."""
-        from aamcore.project.project import Project
-
         try:
             project = Project.open(folder)
         except AamError as e:
@@ -361,9 +348,7 @@ class MainWindow(QMainWindow):
         self.project = project
         self.frames = FrameCache(project)
         self.undo_stack.clear()
-        fn = suggest_function()
-        self.session = EditorSession(project, undo_stack=self.undo_stack, suggester=self._suggest if fn else None)
-        self._suggest_fn = fn
+        self.session = EditorSession(project, undo_stack=self.undo_stack, suggester=self._suggest)
         ev = self.session.events
         ev.frame_changed.connect(self._on_frame_changed)
         ev.message.connect(lambda text: self.statusBar().showMessage(text, 5000))
@@ -379,9 +364,6 @@ class MainWindow(QMainWindow):
         self._refresh_recent()
         self.session.goto(self._start_frame(project))
         self._enable_editor_actions()
-        if fn is None:
-            self.actions["suggest"].setToolTip(
-                "Suggest landmarks: not available in this aamcore (no pipeline.suggest_landmarks)")
         self.statusBar().showMessage(f"Opened {project.root}", 5000)
 
     def _start_frame(self, project) -> FrameKey:
@@ -425,8 +407,6 @@ class MainWindow(QMainWindow):
 
     def create_project(self, root, source, target, link=False) -> Worker:
         """Run ``Project.create`` off the UI thread, then open the new project."""
-        from aamcore.project.project import Project
-
         w = Worker(Project.create, root, source, target, link=link, with_progress=True)
         self.run_worker(w, "Creating project", on_result=self._install_project)
         return w
@@ -450,12 +430,9 @@ class MainWindow(QMainWindow):
         return worker
 
     def _suggest(self, key, done) -> None:
-        """The session's suggester: ``aamcore.steps.run.suggest_landmarks`` on a pool thread."""
-        kwargs = {}
-        frame = self.frames.peek(key)
-        if frame is not None and _accepts(self._suggest_fn, "image"):
-            kwargs["image"] = frame  # saves the library a decode
-        w = Worker(self._suggest_fn, self.project, key.subject, key.clip, key.index, **kwargs)
+        """The session's suggester: ``aamcore.steps.landmarks.suggest_landmarks`` on a pool thread."""
+        frame = self.frames.peek(key)  # when cached, saves the library a decode
+        w = Worker(suggest_landmarks, self.project, key.subject, key.clip, key.index, image=frame)
         self._workers.add(w)
         task = self.activity.begin(f"Suggesting landmarks for {key.clip}:{key.index}")
         w.signals.result.connect(lambda s: done(key, s))
@@ -605,7 +582,7 @@ class MainWindow(QMainWindow):
         if on:
             self.actions["undo"].setEnabled(self.undo_stack.canUndo())
             self.actions["redo"].setEnabled(self.undo_stack.canRedo())
-            self.actions["suggest"].setEnabled(self._suggest_fn is not None and not self.session.busy_suggesting)
+            self.actions["suggest"].setEnabled(not self.session.busy_suggesting)
 
     def _set_project_ui(self, on: bool) -> None:
         self.pages.setCurrentIndex(1 if on else 0)

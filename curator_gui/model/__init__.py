@@ -4,10 +4,10 @@ Nothing in this package imports Qt, so the editor's behaviour (navigation,
 edits, undo, autosave) is tested without a window.
 """
 
-from .commands import SetPoints, UndoStack
-from .frames import FrameCache
-from .session import EditorSession, LandmarkDocument
-from .store import AnnotationStore, FrameKey
+from curator_gui.model.commands import SetPoints
+from curator_gui.model.frames import FrameCache
+from curator_gui.model.session import EditorSession, LandmarkDocument
+from curator_gui.model.store import AnnotationStore, FrameKey
 
 __all__ = [
     "AnnotationStore",
@@ -16,5 +16,4 @@ __all__ = [
     "FrameKey",
     "LandmarkDocument",
     "SetPoints",
-    "UndoStack",
 ]

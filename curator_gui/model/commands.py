@@ -8,8 +8,8 @@ a copy, an accepted suggestion or a removed annotation.
 ``redo`` and ``undo`` write through the session's store, i.e. through
 ``Project.set_annotation`` (atomic): undo and redo are autosaved like any edit.
 
-The Qt GUI wraps each command in a ``QUndoCommand`` (see ``curator_gui.undo``);
-:class:`UndoStack` is the same behaviour without Qt, for tests and scripts.
+The GUI's one undo stack is a ``QUndoStack`` (``curator_gui.undo.QtUndoStack``),
+which wraps each command in a ``QUndoCommand``; the commands stay free of Qt.
 """
 
 from __future__ import annotations
@@ -86,63 +86,3 @@ def is_noop(cmd: SetPoints) -> bool:
     if cmd.before is None or cmd.after is None:
         return cmd.before is None and cmd.after is None
     return bool(np.array_equal(cmd.before, cmd.after))
-
-
-class UndoStack:
-    """Unlimited undo / redo with merging, without Qt.
-
-    Same contract as ``QUndoStack``: ``push`` runs ``redo`` at once, then tries
-    to merge into the top command when both have the same ``id() != -1``.
-    """
-
-    def __init__(self):
-        self._commands: list = []
-        self._index = 0  # commands[:index] are done
-        self.listeners: list = []  # called with no argument after any change
-
-    def push(self, cmd) -> None:
-        cmd.redo()
-        del self._commands[self._index :]
-        top = self._commands[-1] if self._commands else None
-        if top is not None and cmd.id() != -1 and top.id() == cmd.id() and top.merge_with(cmd):
-            pass
-        else:
-            self._commands.append(cmd)
-        self._index = len(self._commands)
-        self._changed()
-
-    def undo(self) -> None:
-        if self.can_undo():
-            self._index -= 1
-            self._commands[self._index].undo()
-            self._changed()
-
-    def redo(self) -> None:
-        if self.can_redo():
-            self._commands[self._index].redo()
-            self._index += 1
-            self._changed()
-
-    def can_undo(self) -> bool:
-        return self._index > 0
-
-    def can_redo(self) -> bool:
-        return self._index < len(self._commands)
-
-    def count(self) -> int:
-        return len(self._commands)
-
-    def undo_text(self) -> str:
-        return self._commands[self._index - 1].text if self.can_undo() else ""
-
-    def redo_text(self) -> str:
-        return self._commands[self._index].text if self.can_redo() else ""
-
-    def clear(self) -> None:
-        self._commands.clear()
-        self._index = 0
-        self._changed()
-
-    def _changed(self) -> None:
-        for f in list(self.listeners):
-            f()

@@ -12,9 +12,8 @@ import numpy as np
 
 from aamcore.errors import AamError
 from aamcore.markup import IBUG68
-
-from .commands import SetPoints, UndoStack, is_noop, new_gesture
-from .store import AnnotationStore, FrameKey
+from curator_gui.model.commands import SetPoints, is_noop, new_gesture
+from curator_gui.model.store import AnnotationStore, FrameKey
 
 #: What the points on screen are.
 ANNOTATION, TRACKED, SUGGESTION, EMPTY = "annotation", "tracked", "suggestion", "none"
@@ -106,9 +105,9 @@ class EditorSession:
     ----------
     project : aamcore.project.project.Project
         The open project.
-    undo_stack : object, optional
-        Anything with ``push(cmd)``, ``undo()``, ``redo()`` (the GUI passes a
-        ``QUndoStack`` adapter); a plain :class:`UndoStack` by default.
+    undo_stack : curator_gui.undo.QtUndoStack
+        Where the edits go (``push(cmd)``, ``undo()``, ``redo()``): the window's
+        ``QUndoStack``.
     suggester : callable, optional
         ``suggester(key, done)``: computes a suggestion for a frame, possibly off
         the UI thread, and later calls ``done(key, suggestion)`` or
@@ -117,10 +116,10 @@ class EditorSession:
 
     markup = IBUG68
 
-    def __init__(self, project, undo_stack=None, suggester=None):
+    def __init__(self, project, undo_stack, suggester=None):
         self.project = project
         self.store = AnnotationStore(project)
-        self.undo_stack = undo_stack if undo_stack is not None else UndoStack()
+        self.undo_stack = undo_stack
         self.suggester = suggester
         self.suggestions: dict = {}  # FrameKey -> Suggestion (kept so undoing an accept shows it again)
         self.doc = LandmarkDocument()

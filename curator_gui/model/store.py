@@ -8,12 +8,12 @@ store holds is always what a reopened project shows.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from aamcore.errors import FileFormatError
+from aamcore.fitting.tracking import Track
+from aamcore.project.store import load_track
 
 #: Annotation states of a frame, as the browser shows them.
 ANNOTATED, TRACKED, NONE = "annotated", "tracked", "none"
@@ -28,31 +28,6 @@ class FrameKey(NamedTuple):
 
     def __str__(self) -> str:
         return f"{self.subject}/{self.clip}:{self.index}"
-
-
-@dataclass
-class Track:
-    """A clip's fitted landmarks, as read from ``project.track_path``.
-
-    Attributes
-    ----------
-    points : ndarray, (N, 68, 2)
-        Fitted points per frame (NaN where none).
-    lost : ndarray of bool, (N,)
-        Frames where the tracker lost the face.
-    annotated : ndarray of bool, (N,)
-        Frames that were annotations when the track was made.
-    """
-
-    points: np.ndarray
-    lost: np.ndarray
-    annotated: np.ndarray
-
-    def usable(self, index: int) -> bool:
-        """Whether frame ``index`` has fitted points worth showing."""
-        if not 0 <= index < len(self.points):
-            return False
-        return not bool(self.lost[index]) and bool(np.isfinite(self.points[index]).all())
 
 
 class AnnotationStore:
@@ -119,8 +94,8 @@ class AnnotationStore:
             f(key)
 
     # ------------------------------------------------------------ tracks
-    def track(self, subject: str, clip: str):
-        """The clip's :class:`Track`, or None; re-read when the file changes on disk.
+    def track(self, subject: str, clip: str) -> Track | None:
+        """The clip's :class:`aamcore.fitting.tracking.Track`, or None; re-read when the file changes on disk.
 
         A broken track file raises :class:`aamcore.errors.FileFormatError`.
         """
@@ -133,17 +108,7 @@ class AnnotationStore:
         cached = self._tracks.get((subject, clip))
         if cached is not None and cached[0] == mtime:
             return cached[1]
-        n = self.project.clip(subject, clip).n_frames
-        try:
-            with np.load(path) as z:
-                pts = np.asarray(z["points"], dtype=float)
-                lost = np.asarray(z["lost"], dtype=bool) if "lost" in z else np.zeros(len(pts), bool)
-                ann = np.asarray(z["annotated"], dtype=bool) if "annotated" in z else np.zeros(len(pts), bool)
-        except (OSError, KeyError, ValueError) as e:
-            raise FileFormatError(path, f"not a readable track ({e})") from None
-        if pts.shape != (n, 68, 2):
-            raise FileFormatError(path, f"track points have shape {pts.shape}, expected {(n, 68, 2)}")
-        t = Track(pts, lost, ann)
+        t = load_track(self.project, subject, clip)
         self._tracks[(subject, clip)] = (mtime, t)
         return t
 

@@ -33,10 +33,11 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import AamError
-
-from ..errors import show_error
-from .base import StepWidget
-from .step_tools import (
+from aamcore.project.store import load_pairs, save_pairs
+from aamcore.steps.correspondence import auto_accept, candidates, compute_ssim, expression_data
+from curator_gui.errors import show_error
+from curator_gui.steps.base import StepWidget
+from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
     Background,
@@ -46,8 +47,6 @@ from .step_tools import (
     ei_view,
     face_crop,
     frame_id_text,
-    missing_text,
-    pipeline_fn,
     side_by_side,
 )
 
@@ -319,11 +318,11 @@ class CorrespondenceStep(StepWidget):
     def activated(self) -> None:
         if self.project is None:
             return
-        miss = missing_text("compute_ssim", "candidates", "load_pairs", "save_pairs", "auto_accept")
+        miss = ""
         self.missing.setText(miss)
         self.missing.setVisible(bool(miss))
         refs = self._references()
-        if pipeline_fn("compute_ssim") is not None and not self.job.busy and (not self._loaded or refs != self._refs):
+        if not self.job.busy and (not self._loaded or refs != self._refs):
             # First visit, or a reference frame changed since (every EI changes with it).
             self._loaded = True
             self.compute()  # fast when cached; the bar shows the work otherwise
@@ -335,7 +334,7 @@ class CorrespondenceStep(StepWidget):
         return (pr.reference_frame(pr.source), pr.reference_frame(pr.target)) if pr is not None else None
 
     def _load_pairs(self) -> None:
-        lp = pipeline_fn("load_pairs")
+        lp = load_pairs
         if lp is None:
             from aamcore.correspondence.pairs import PairSet
 
@@ -351,7 +350,7 @@ class CorrespondenceStep(StepWidget):
 
     def compute(self) -> None:
         """Expression data of both subjects and the SSIM matrix, off the UI thread."""
-        cs, ed = pipeline_fn("compute_ssim"), pipeline_fn("expression_data")
+        cs, ed = compute_ssim, expression_data
         if cs is None or ed is None:
             return
         pr = self.project
@@ -390,7 +389,7 @@ class CorrespondenceStep(StepWidget):
         self.goto_row(min(self.row, n - 1) if self.row else self._first_open_row())
 
     def _recandidate(self, delta) -> None:
-        fn = pipeline_fn("candidates")
+        fn = candidates
         if fn is None or self.ssim is None:
             return
         try:
@@ -606,7 +605,7 @@ class CorrespondenceStep(StepWidget):
         self._history(True)
 
     def _save(self, message: str) -> None:
-        fn = pipeline_fn("save_pairs")
+        fn = save_pairs
         try:
             if fn is not None:
                 fn(self.project, self.pairs)  # a small atomic JSON write
@@ -618,7 +617,7 @@ class CorrespondenceStep(StepWidget):
         self._update_buttons()
 
     def auto_choose(self) -> None:
-        fn = pipeline_fn("auto_accept")
+        fn = auto_accept
         if fn is None:
             return
         n = self.n_spin.value()
@@ -690,8 +689,8 @@ class CorrespondenceStep(StepWidget):
         have = self.ssim is not None
         busy = self.job.busy
         self.compute_button.setEnabled(
-            self.project is not None and not busy and pipeline_fn("compute_ssim") is not None)
-        self.auto_button.setEnabled(self.project is not None and not busy and pipeline_fn("auto_accept") is not None)
+            self.project is not None and not busy)
+        self.auto_button.setEnabled(self.project is not None and not busy)
         self.undo_button.setEnabled(self.pairs is not None and self.pairs.can_undo)
         self.redo_button.setEnabled(self.pairs is not None and self.pairs.can_redo)
         self.remove_button.setEnabled(self.pairs is not None and len(self.pairs) > 0)

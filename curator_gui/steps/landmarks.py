@@ -5,10 +5,10 @@ from __future__ import annotations
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QHBoxLayout, QLabel, QSizePolicy, QVBoxLayout, QWidget
 
-from ..editor_view import LandmarkView
-from ..help_overlay import HelpOverlay
-from ..model.session import ANNOTATION, SUGGESTION, TRACKED
-from .base import StepWidget
+from curator_gui.model.session import ANNOTATION, SUGGESTION, TRACKED
+from curator_gui.steps.base import StepWidget
+from curator_gui.widgets.editor_view import LandmarkView
+from curator_gui.widgets.help_overlay import HelpOverlay
 
 _PILLS = {
     ANNOTATION: ("ANNOTATED", "#34c759", "#0b2e15"),

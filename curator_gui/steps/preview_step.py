@@ -26,18 +26,17 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
-from .base import StepWidget
-from .step_tools import (
+from aamcore.steps.transfer import dynamics, transfer_clip, transfer_frames, transfer_methods
+from curator_gui.steps.base import StepWidget
+from curator_gui.widgets.export_dialog import ExportDialog
+from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
     Background,
     ImageView,
     JobBar,
     _guard,
-    missing_text,
-    pipeline_fn,
     to_qimage,
-    trained_methods,
     with_points,
 )
 
@@ -204,10 +203,10 @@ class PreviewStep(StepWidget):
         if self.project is None:
             return
         self.refresh_methods()
-        miss = missing_text("transfer_frames", "dynamics", "transfer_clip")
+        miss = ""
         self.missing.setText(miss)
         self.missing.setVisible(bool(miss))
-        self.export_button.setEnabled(pipeline_fn("transfer_clip") is not None)
+        self.export_button.setEnabled(transfer_clip is not None)
         self._drop_stale()
         if self._producing is None and self.selection() not in self.cache:
             self.selection_changed()
@@ -231,7 +230,7 @@ class PreviewStep(StepWidget):
     def refresh_methods(self) -> None:
         if self.project is None:
             return
-        have = trained_methods(self.project)
+        have = transfer_methods(self.project)
         current = self.method_box.currentData()
         if [self.method_box.itemData(i) for i in range(self.method_box.count())] == have:
             return
@@ -293,7 +292,7 @@ class PreviewStep(StepWidget):
         self.show_frame(self.index)
 
     def _produce(self, sel) -> None:
-        fn = pipeline_fn("transfer_frames")
+        fn = transfer_frames
         if fn is None:
             self.result_view.set_placeholder("pipeline.transfer_frames is not available yet")
             return
@@ -353,7 +352,7 @@ class PreviewStep(StepWidget):
             self.plot_items[s].setTitle(dict(SIGNALS)[s])
 
     def _load_dynamics(self, sel) -> None:
-        fn = pipeline_fn("dynamics")
+        fn = dynamics
         self._clear_dynamics()
         if fn is None:
             return
@@ -452,8 +451,6 @@ class PreviewStep(StepWidget):
 
     # ---------------------------------------------------------------- export
     def open_export(self):
-        from ..export_dialog import ExportDialog
-
         self.stop()
         sel = self.selection()
         dlg = ExportDialog(self.project, self, clip=sel[0] if sel else None, onto=sel[1] if sel else None,

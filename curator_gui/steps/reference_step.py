@@ -31,11 +31,14 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
+from aamcore.correspondence.expression import DISTANCE_NAMES
 from aamcore.errors import AamError
-
-from ..errors import show_error
-from .base import StepWidget
-from .step_tools import (
+from aamcore.steps.correspondence import expression_data, suggest_reference
+from aamcore.steps.landmarks import track_subject
+from aamcore.steps.models import build_subject
+from curator_gui.errors import show_error
+from curator_gui.steps.base import StepWidget
+from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
     Background,
@@ -43,8 +46,6 @@ from .step_tools import (
     JobBar,
     ei_view,
     frame_id_text,
-    missing_text,
-    pipeline_fn,
     to_qimage,
     with_points,
 )
@@ -52,10 +53,6 @@ from .step_tools import (
 
 def distance_labels() -> list:
     """Readable names of the six distances (from ``aamcore.correspondence.expression.DISTANCE_NAMES``)."""
-    try:
-        from aamcore.correspondence.expression import DISTANCE_NAMES
-    except ImportError:  # an older aamcore: plain names
-        DISTANCE_NAMES = ("d1", "d2", "d3", "d4", "d5", "d6")
     return [n.replace("_", " ") for n in DISTANCE_NAMES]
 
 
@@ -373,7 +370,7 @@ class ReferenceStep(StepWidget):
         ready = all(pr.model_path(s).exists() and all(pr.track_path(s, c).exists() for c in pr.clip_names(s))
                     for s in (pr.source, pr.target))
         self.prepare_button.setText("Rebuild and retrack" if ready else "Build models and track clips")
-        miss = missing_text("build_subject", "track_subject")
+        miss = ""
         self.prepare_button.setEnabled(not miss and not self.job.busy)
         if miss:
             self.prepare_button.setToolTip(miss)
@@ -381,7 +378,7 @@ class ReferenceStep(StepWidget):
     def load(self) -> None:
         """Distances, EIs and suggestions of both subjects, off the UI thread."""
         self._loaded = True
-        miss = missing_text("expression_data", "suggest_reference")
+        miss = ""
         self.missing.setText(miss)
         self.missing.setVisible(bool(miss))
         for p in self.panels:
@@ -391,7 +388,7 @@ class ReferenceStep(StepWidget):
 
     def _load_panel(self, panel: SubjectPanel) -> None:
         pr, s = self.project, panel.subject
-        ed, sr = pipeline_fn("expression_data"), pipeline_fn("suggest_reference")
+        ed, sr = expression_data, suggest_reference
         if sr is not None:
             self.bg.call(("suggest", s), sr, pr, s, on_result=panel.set_suggestion,
                          on_error=lambda e, p=panel: self._no_suggestion(p, e))
@@ -431,14 +428,14 @@ class ReferenceStep(StepWidget):
         self.window.statusBar().showMessage(
             f"Reference frame of {panel.subject}: {frame_id_text(panel.reference())} (saved)", 5000)
         panel.refresh()
-        ed = pipeline_fn("expression_data")
+        ed = expression_data
         if ed is not None:
             self.bg.call(("data", panel.subject), ed, self.project, panel.subject, on_result=panel.set_data,
                          on_error=lambda e, p=panel: self._no_data(p, e))
 
     # ---------------------------------------------------------------- build and track
     def prepare(self) -> None:
-        build, track = pipeline_fn("build_subject"), pipeline_fn("track_subject")
+        build, track = build_subject, track_subject
         if build is None or track is None:
             return
         pr = self.project

@@ -26,8 +26,10 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
-from .base import StepWidget
-from .step_tools import MUTED, TITLE, Background, JobBar, missing_text, pipeline_fn
+from aamcore.project.store import load_mapping, load_model, load_pairs
+from aamcore.steps.mappings import evaluate_mappings, pair_data, train
+from curator_gui.steps.base import StepWidget
+from curator_gui.widgets.tools import MUTED, TITLE, Background, JobBar
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
 METHOD_HELP = {
@@ -203,9 +205,9 @@ class TrainStep(StepWidget):
 
     def update_info(self) -> None:
         pr = self.project
-        miss = missing_text("train", "evaluate_mappings", "load_mapping")
+        miss = ""
         n_pairs = None
-        lp = pipeline_fn("load_pairs")
+        lp = load_pairs
         if lp is not None:
             try:
                 n_pairs = len(lp(pr))
@@ -218,14 +220,14 @@ class TrainStep(StepWidget):
             text += "  ·  " + miss
         self.info.setText(text)
         busy = self.job.busy
-        self.train_button.setEnabled(not busy and pipeline_fn("train") is not None)
+        self.train_button.setEnabled(not busy)
         self.eval_button.setEnabled(
-            not busy and pipeline_fn("evaluate_mappings") is not None and bool(trained or n_pairs))
+            not busy and bool(trained or n_pairs))
 
     # ---------------------------------------------------------------- work
     def load_saved(self) -> None:
         """Matrices of the methods trained earlier (small files; off the UI thread anyway)."""
-        fn = pipeline_fn("load_mapping")
+        fn = load_mapping
         pr = self.project
         methods = [m for m in METHODS if pr.mapping_path(m).exists()]
         if fn is None or not methods:
@@ -241,36 +243,27 @@ class TrainStep(StepWidget):
         if not methods:
             self.info.setText("Choose at least one method")
             return
-        fns = {n: pipeline_fn(n) for n in ("train", "evaluate_mappings", "pair_data", "load_model")}
-        if fns["train"] is None:
-            return
         pr = self.project
 
         def work(progress):
             st = stages(progress, [3, 1, 3])
-            data = None
-            if fns["pair_data"] is not None and fns["load_model"] is not None:
-                # The pairs' parameters once, for both training and evaluation.
-                src = fns["load_model"](pr, pr.source)
-                tgt = fns["load_model"](pr, pr.target)
-                data = fns["pair_data"](pr, source_aam=src, target_aam=tgt, progress=st(0))
-            regs = fns["train"](pr, methods, progress=st(1), data=data)
-            ev = None
-            if fns["evaluate_mappings"] is not None:
-                ev = fns["evaluate_mappings"](pr, methods, progress=st(2), data=data)
+            # The pairs' parameters once, for both training and evaluation.
+            src, tgt = load_model(pr, pr.source), load_model(pr, pr.target)
+            data = pair_data(pr, source_aam=src, target_aam=tgt, progress=st(0))
+            regs = train(pr, methods, progress=st(1), data=data)
+            ev = evaluate_mappings(pr, methods, progress=st(2), data=data)
             return regs, ev
 
         self._busy(True)
         self.job.run(work, label=f"Training {', '.join(methods)}", on_result=self._trained)
 
     def evaluate(self) -> None:
-        fn = pipeline_fn("evaluate_mappings")
         pr = self.project
         methods = self.chosen_methods()
-        if fn is None or not methods:
+        if not methods:
             return
         self._busy(True)
-        self.job.run(fn, pr, methods, label="Leave-one-out evaluation", on_result=self._evaluated)
+        self.job.run(evaluate_mappings, pr, methods, label="Leave-one-out evaluation", on_result=self._evaluated)
 
     def _busy(self, on: bool) -> None:
         self.train_button.setEnabled(not on)

@@ -21,9 +21,8 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import Cancelled
-
-from .editor_view import qimage_from_rgb
-from .model.store import ANNOTATED, NONE, TRACKED
+from curator_gui.model.store import ANNOTATED, NONE, TRACKED
+from curator_gui.widgets.editor_view import qimage_from_rgb
 
 THUMB_W, THUMB_H = 96, 77  # 360x288 scaled by 0.27: the demo clips' aspect
 STATE_COLOURS = {

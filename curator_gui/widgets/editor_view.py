@@ -25,8 +25,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.markup import IBUG68
-
-from .model.session import ANNOTATION, SUGGESTION, TRACKED
+from curator_gui.model.session import ANNOTATION, SUGGESTION, TRACKED
 
 #: Fig. 1 colours, chosen bright enough to read on skin and on a dark background.
 REGION_COLOURS = {

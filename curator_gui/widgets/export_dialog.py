@@ -28,7 +28,8 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
-from .steps.step_tools import MUTED, JobBar, pipeline_fn, trained_methods
+from aamcore.steps.transfer import transfer_clip, transfer_methods
+from curator_gui.widgets.tools import MUTED, JobBar
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
 SCENE_CLIP = -1
@@ -76,7 +77,7 @@ class ExportDialog(QDialog):
         form.addRow("Onto (target scene)", onto_row)
 
         self.method_box = QComboBox()
-        trained = trained_methods(project)
+        trained = transfer_methods(project)
         for m in trained or METHODS:
             self.method_box.addItem(m, m)
         form.addRow("Method", self.method_box)
@@ -153,7 +154,7 @@ class ExportDialog(QDialog):
         self.onto_frame.valueChanged.connect(lambda _: self._default_name())
         self.layout_side.toggled.connect(lambda _: self._default_name())
         self._default_name()
-        if pipeline_fn("transfer_clip") is None:
+        if transfer_clip is None:
             self.export_button.setEnabled(False)
             self.export_button.setToolTip("pipeline.transfer_clip is not available in this aamcore yet")
 
@@ -193,7 +194,7 @@ class ExportDialog(QDialog):
 
     # ---------------------------------------------------------------- export
     def export(self) -> None:
-        fn = pipeline_fn("transfer_clip")
+        fn = transfer_clip
         if fn is None or self.job.busy:
             return
         v = self.values()

@@ -26,6 +26,13 @@ import numpy as np
 import pytest
 
 import repo_data
+from aamcore.project.project import Project
+from aamcore.project.store import load_model
+from aamcore.steps.correspondence import auto_accept, compute_ssim
+from aamcore.steps.landmarks import track_subject
+from aamcore.steps.mappings import pair_data, train
+from aamcore.steps.models import build_subject
+from gui_data import save_points_track
 
 #: The small test project: s1 with two clips (pripzn annotated on 0, 5, 10; swwv9a tracked), s23 with one.
 ANNOTATED = {("s1", "pripzn"): (0, 5, 10)}
@@ -80,7 +87,6 @@ def _show_window(qtbot, folder: Path, size: tuple[int, int]):
 @pytest.fixture(scope="session")
 def template_project(tmp_path_factory) -> Path:
     """The small project, built once per run (tests use copies: ``project_dir``)."""
-    from aamcore.io.atomic import atomic_save_npz
     from aamcore.project.project import Project
 
     root = tmp_path_factory.mktemp("tpl") / "proj"
@@ -101,7 +107,7 @@ def template_project(tmp_path_factory) -> Path:
     lost[[20, 21, 22]] = True
     tracked = pts.copy()
     tracked[lost] = np.nan
-    atomic_save_npz(p.track_path("s1", "swwv9a"), points=tracked, lost=lost, annotated=np.zeros(len(pts), bool))
+    save_points_track(p, "s1", "swwv9a", tracked, lost)
     return root
 
 
@@ -128,36 +134,31 @@ def window(qtbot, project_dir):
 
 # ------------------------------------------------------------------ the prepared demo
 def _reference_tracks(project) -> None:
-    from aamcore.io.atomic import atomic_save_npz
-
     for s in (project.source, project.target):
         for c in project.clip_names(s):
             ref = project.reference_landmarks(s, c)
             lost = ~np.isfinite(ref).all(axis=(1, 2))
-            atomic_save_npz(project.track_path(s, c), points=ref, lost=lost, annotated=np.zeros(len(ref), bool))
+            save_points_track(project, s, c, ref, lost)
 
 
 @pytest.fixture(scope="session")
 def prepared_template(tmp_path_factory, demo_project) -> Path:
     """A demo copy after build, tracks, SSIM, automatic pairs and training (made once; tests use ``demo_dir``)."""
-    from aamcore.project.project import Project
-    from aamcore.steps import run as pipeline
-
     root = repo_data.copy_project(demo_project, tmp_path_factory.mktemp("gui-demo") / "demo")
     p = Project.open(root)
     t0 = time.perf_counter()
     for s in (p.source, p.target):
-        pipeline.build_subject(p, s)
+        build_subject(p, s)
     _reference_tracks(p)
     for subject, clip in TRACKED:
-        pipeline.track_subject(p, subject, [clip])
+        track_subject(p, subject, [clip])
     stages = {"build+tracks": time.perf_counter() - t0}
     t = time.perf_counter()
-    pipeline.compute_ssim(p)  # cached in correspondence/ssim.npz (the suggested references)
-    pipeline.auto_accept(p, max_pairs=PAIRS)
-    src, tgt = pipeline.load_model(p, p.source), pipeline.load_model(p, p.target)
-    data = pipeline.pair_data(p, source_aam=src, target_aam=tgt)
-    pipeline.train(p, list(TEMPLATE_METHODS), data=data)
+    compute_ssim(p)  # cached in correspondence/ssim.npz (the suggested references)
+    auto_accept(p, max_pairs=PAIRS)
+    src, tgt = load_model(p, p.source), load_model(p, p.target)
+    data = pair_data(p, source_aam=src, target_aam=tgt)
+    train(p, list(TEMPLATE_METHODS), data=data)
     stages["ssim+pairs+train"] = time.perf_counter() - t
     print(f"\nprepared the GUI test project in {stages}")
     return root

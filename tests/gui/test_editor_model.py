@@ -8,12 +8,12 @@ import pytest
 from aamcore.io.landmarks.formats import read_pts
 from curator_gui import keymap
 from curator_gui.model import EditorSession, FrameKey
-from curator_gui.model.commands import UndoStack
+from curator_gui.undo import QtUndoStack
 
 
 @pytest.fixture
 def session(project):
-    s = EditorSession(project)
+    s = EditorSession(project, QtUndoStack())
     s.goto(("s1", "pripzn", 5))
     return s
 
@@ -163,7 +163,7 @@ def test_suggestion_shown_then_accepted(project, ref):
         calls.append(key)
         done(key, Sugg(ref("s1", "pripzn")[key.index] + 1.0))
 
-    s = EditorSession(project, suggester=suggester)
+    s = EditorSession(project, QtUndoStack(), suggester=suggester)
     s.goto(("s1", "pripzn", 20))
     keymap.suggest(s)
     assert calls == [FrameKey("s1", "pripzn", 20)]
@@ -180,7 +180,8 @@ def test_suggestion_errors_become_messages(project):
     from aamcore.errors import ModelError
 
     errors = []
-    s = EditorSession(project, suggester=lambda key, done: done(key, ModelError("s1: no model, annotate 10 frames")))
+    s = EditorSession(project, QtUndoStack(),
+                      suggester=lambda key, done: done(key, ModelError("s1: no model, annotate 10 frames")))
     s.events.error.connect(errors.append)
     s.goto(("s1", "pripzn", 20))
     keymap.suggest(s)
@@ -215,7 +216,7 @@ def test_every_binding_has_unique_keys_and_help():
             seen[k] = b.name
 
 
-def test_plain_undo_stack_merges():
+def test_undo_stack_merges(qapp):
     class C:
         def __init__(self, g, v, log):
             self.g, self.v, self.log, self.text = g, v, log, "c"
@@ -236,7 +237,7 @@ def test_plain_undo_stack_merges():
             return True
 
     log = []
-    st = UndoStack()
+    st = QtUndoStack()
     st.push(C(1, 1, log))
     st.push(C(1, 2, log))
     st.push(C(None, 3, log))

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
+from aamcore.project import store
 from aamcore.project.project import Project
-from aamcore.steps import run as pipeline
+from aamcore.steps import correspondence
+from curator_gui.steps import correspondence_step, reference_step
 
 LEFT = Qt.MouseButton.LeftButton
 SLOW = 120_000  # ms: library work on shared cores
@@ -28,7 +30,7 @@ def test_reference_step_preselects_the_suggestion_and_saves_a_choice(demo_window
     src, tgt = st.panels
     qtbot.waitUntil(lambda: all(p.data is not None and p.suggestion is not None for p in st.panels), timeout=SLOW)
     for p, subject in ((src, "s1"), (tgt, "s23")):
-        sug = pipeline.suggest_reference(demo_window.project, subject)
+        sug = correspondence.suggest_reference(demo_window.project, subject)
         assert p.shown == sug, "the suggestion is preselected"
         assert "suggested" in p.frame_label.text()
         assert demo_window.project.reference_frame(subject) is None  # nothing saved until the user says so
@@ -104,7 +106,7 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     # Enter accepts the first candidate, saves, and moves on.
     src, top = st.current_source(), cards[0].target
     qtbot.keyClick(st, Qt.Key.Key_Return)
-    saved = pipeline.load_pairs(Project.open(demo_dir))
+    saved = store.load_pairs(Project.open(demo_dir))
     assert saved.get(src).target == top and saved.get(src).how == "manual"
     assert st.current_source() != src
     assert st.pair_list.count() == 1 and "→" in st.pair_list.item(0).text()
@@ -116,7 +118,7 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
         second = st.cards[0]
     target2 = second.target
     qtbot.mouseClick(second, LEFT)
-    assert pipeline.load_pairs(Project.open(demo_dir)).get(src2).target == target2
+    assert store.load_pairs(Project.open(demo_dir)).get(src2).target == target2
     assert len(st.pairs) == 2
 
     # S skips (nothing accepted); Ctrl+Z undoes the click (and shows that frame), Ctrl+Shift+Z redoes it.
@@ -124,23 +126,23 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     qtbot.keyClick(st, Qt.Key.Key_S)
     assert st.current_source() != here and len(st.pairs) == 2
     qtbot.keyClick(st, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier)
-    assert src2 not in pipeline.load_pairs(Project.open(demo_dir)) and len(st.pairs) == 1
+    assert src2 not in store.load_pairs(Project.open(demo_dir)) and len(st.pairs) == 1
     assert st.current_source() == src2
     qtbot.keyClick(st, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier | Qt.KeyboardModifier.ShiftModifier)
-    assert pipeline.load_pairs(Project.open(demo_dir)).get(src2).target == target2
+    assert store.load_pairs(Project.open(demo_dir)).get(src2).target == target2
     click(qtbot, st.undo_button)
-    assert len(pipeline.load_pairs(Project.open(demo_dir))) == 1
+    assert len(store.load_pairs(Project.open(demo_dir))) == 1
 
     # Choose N automatically: the user's pair is kept; one undo removes the automatic ones.
     st.n_spin.setValue(15)
     click(qtbot, st.auto_button)
     qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
-    on_disk = pipeline.load_pairs(Project.open(demo_dir))
+    on_disk = store.load_pairs(Project.open(demo_dir))
     auto = [p for p in on_disk if p.how == "auto"]
     assert 1 <= len(auto) <= 15 and on_disk.get(src).target == top
     assert st.pair_list.count() == len(on_disk) and "automatic" in st.pairs_count.text()
     click(qtbot, st.undo_button)
-    after = pipeline.load_pairs(Project.open(demo_dir))
+    after = store.load_pairs(Project.open(demo_dir))
     assert len(after) == 1 and after.get(src).target == top
     from curator_gui import errors
 
@@ -151,13 +153,13 @@ def test_ssim_is_computed_off_the_ui_thread_and_cached(demo_window, qtbot, open_
     import threading
 
     (demo_dir / "correspondence" / "ssim.npz").unlink()  # no cache: the real computation
-    real, where, reports = pipeline.compute_ssim, [], []
+    real, where, reports = correspondence.compute_ssim, [], []
 
     def recorded(project, progress=None, **kw):
         where.append(threading.get_ident())
         return real(project, lambda d, t: (reports.append((d, t)), progress(d, t)), **kw)
 
-    monkeypatch.setattr(pipeline, "compute_ssim", recorded)
+    monkeypatch.setattr(correspondence_step, "compute_ssim", recorded)
     assert demo_window.open_project(demo_dir)
     st = open_step(demo_window, "correspondences")
     assert st.job.busy and st.job.bar.isVisible() and st.job.cancel_button.isVisible()
@@ -177,7 +179,7 @@ def test_ssim_cancel(demo_window, qtbot, open_step, demo_dir, monkeypatch):
             threading.Event().wait(0.01)
         raise AssertionError("not cancelled")
 
-    monkeypatch.setattr(pipeline, "compute_ssim", endless)
+    monkeypatch.setattr(correspondence_step, "compute_ssim", endless)
     assert demo_window.open_project(demo_dir)
     st = open_step(demo_window, "correspondences")
     qtbot.waitUntil(lambda: st.job.bar.maximum() > 0, timeout=SLOW)  # the first progress report
@@ -211,7 +213,7 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     assert st.table.item(rows["sparse"], 1).text() == "-"  # trained earlier, not evaluated now
     # Heatmaps of the chosen method: W is (target params x source params).
     st.method_box.setCurrentText("ridge")
-    regs = pipeline.load_mapping(Project.open(demo_dir), "ridge")
+    regs = store.load_mapping(Project.open(demo_dir), "ridge")
     for part in ("upper", "lower", "texture"):
         W = regs[part].matrices()["W"]
         assert st.images[part].image.shape == W.shape
@@ -278,7 +280,7 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
 
     # Export: side by side with landmarks, to a file the test reads back.
     opened = []
-    monkeypatch.setattr("curator_gui.export_dialog.QDesktopServices.openUrl", lambda url: opened.append(url))
+    monkeypatch.setattr("curator_gui.widgets.export_dialog.QDesktopServices.openUrl", lambda url: opened.append(url))
     click(qtbot, st.export_button)
     dlg = st.export_dialog
     assert dlg.clip_box.currentData() == "bbaf2n" and dlg.method_box.currentData() == "sparse"
@@ -302,7 +304,7 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
 
 
 def test_export_cancel_leaves_no_file(demo_window, qtbot, open_step, demo_dir, tmp_path):
-    from curator_gui.export_dialog import ExportDialog
+    from curator_gui.widgets.export_dialog import ExportDialog
 
     dlg = ExportDialog(demo_window.project, demo_window, clip="bbaf2n", method="ridge")
     qtbot.addWidget(dlg)
@@ -345,8 +347,8 @@ def test_build_and_track_button_runs_both_subjects_off_thread(demo_window, qtbot
         if subject == "s23":
             gate.wait(10)
 
-    monkeypatch.setattr(pipeline, "build_subject", build)
-    monkeypatch.setattr(pipeline, "track_subject", track)
+    monkeypatch.setattr(reference_step, "build_subject", build)
+    monkeypatch.setattr(reference_step, "track_subject", track)
     st = open_step(demo_window, "reference")
     assert st.prepare_button.text() == "Rebuild and retrack"  # the template has models and tracks
     click(qtbot, st.prepare_button)
@@ -365,7 +367,7 @@ def test_build_and_track_button_runs_both_subjects_off_thread(demo_window, qtbot
             threading.Event().wait(0.01)
         raise AssertionError("not cancelled")
 
-    monkeypatch.setattr(pipeline, "build_subject", slow_build)
+    monkeypatch.setattr(reference_step, "build_subject", slow_build)
     click(qtbot, st.prepare_button)
     qtbot.waitUntil(lambda: st.job.bar.maximum() > 0, timeout=10_000)
     click(qtbot, st.job.cancel_button)

@@ -408,15 +408,14 @@ def test_window_layout_is_remembered(qtbot, project_dir, gui_settings):
 
 
 def test_refresh_picks_up_tracks_written_behind_the_gui(window, ref):
-    from aamcore.io.atomic import atomic_save_npz
+    from gui_data import save_points_track
 
     s = window.session
     s.goto(("s1", "pripzn", 40))
     assert s.doc.kind == "none"
     pts = ref("s1", "pripzn")
     n = len(pts)
-    atomic_save_npz(window.project.track_path("s1", "pripzn"), points=pts, lost=np.zeros(n, bool),
-                    annotated=np.zeros(n, bool))
+    save_points_track(window.project, "s1", "pripzn", pts, np.zeros(n, bool))
     window.project.set_annotation("s1", "pripzn", 41, pts[41])  # e.g. by the CLI
     window.refresh_project_state()
     assert s.doc.kind == "tracked"
@@ -426,10 +425,7 @@ def test_refresh_picks_up_tracks_written_behind_the_gui(window, ref):
 
 
 def test_real_suggestion_from_the_library(window, qtbot):
-    """The actual ``aamcore.steps.run.suggest_landmarks`` (no model here: a detection)."""
-    from curator_gui.suggest import suggest_function
-
-    assert suggest_function() is not None, "aamcore.steps.run.suggest_landmarks is missing"
+    """The actual ``aamcore.steps.landmarks.suggest_landmarks`` (no model here: a detection)."""
     view, s = view_of(window), window.session
     s.goto(("s23", "priazn", 3))
     assert s.doc.kind == "none"

@@ -1,7 +1,5 @@
-"""Shared pieces of the steps after landmarking (Reference, Correspondences, Train, Preview).
+"""Shared widgets of the steps after landmarking (Reference, Correspondences, Train, Preview) and the export dialog.
 
-- :func:`pipeline_fn`: the one way these steps reach the library (``aamcore.steps.run``),
-  guarded so a step can say which call is missing instead of crashing;
 - :class:`JobBar`: a progress bar with a Cancel button that runs one
   :class:`curator_gui.workers.Worker` at a time (errors in a dialog, cancel silent);
 - :func:`to_qimage` / :class:`ImageView`: numpy images on screen, scaled to fit;
@@ -25,9 +23,8 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import Cancelled
-
-from ..errors import show_error
-from ..workers import Worker, start
+from curator_gui.errors import show_error
+from curator_gui.workers import Worker, start
 
 MUTED = "color: #8e8e93;"
 
@@ -51,34 +48,6 @@ def _keep_until_finished(w: Worker) -> None:
     _RUNNING.add(w)
     w.signals.finished.connect(lambda w=w: _RUNNING.discard(w))
 TITLE = "font-size: 15px; font-weight: 600;"
-
-
-def pipeline_fn(name: str):
-    """``aamcore.steps.run.<name>``, or None while the library does not provide it."""
-    try:
-        from aamcore.steps import run as pipeline
-    except ImportError:  # the step says what is missing; any other error is a bug and shows
-        return None
-    return getattr(pipeline, name, None)
-
-
-def missing_text(*names: str) -> str:
-    """The message a step shows when pipeline calls are missing ('' when all exist)."""
-    gone = [n for n in names if pipeline_fn(n) is None]
-    if not gone:
-        return ""
-    return "Not available in this aamcore yet: " + ", ".join(f"pipeline.{n}" for n in gone)
-
-
-def trained_methods(project) -> list:
-    """Methods a transfer can use now: the trained mappings, then ``mean`` (the baseline,
-    fitted on the pairs when used) once there are pairs to fit it on."""
-    order = ("theobald", "ridge", "sparse", "gp")
-    have = [m for m in order if project.mapping_path(m).exists()]
-    usable = pipeline_fn("TRANSFER_METHODS") or ()
-    if have and "mean" in usable and project.pairs_path().exists():
-        have.append("mean")
-    return have
 
 
 def frame_id_text(fid) -> str:
