@@ -7,8 +7,9 @@ annotations (``_data.py``: s1 90 and s23 76 annotated frames, pairs by nearest
 normalised distance vector) and the shared GRID clips.
 
 Where a claim is about code that limits BLAS to one thread, the "without" side switches
-that limit off for the measurement only (monkeypatching ``aamcore.model.aam._POOL``,
-``aamcore.correspondence.ssim._blas_one_thread`` or ``threadpoolctl.threadpool_limits`` in this process)
+that limit off for the measurement only (monkeypatching ``aamcore.threads._POOL``, or in an
+older layout the model's ``_POOL``, the SSIM module's ``_blas_one_thread`` and
+``threadpoolctl.threadpool_limits``, in this process)
 and lets OpenBLAS use its default threads (the machine's 2 cores).  Nothing in aamcore is
 changed on disk.
 
@@ -65,20 +66,40 @@ def side_by_side(fns: dict, repeats: int, n=1, warmup=False) -> dict:
 
 @contextlib.contextmanager
 def no_aamcore_blas_limit():
-    """Switch off aamcore's one-thread BLAS limits (model, fitting, tracking, ssim, gp)."""
+    """Switch off aamcore's one-thread BLAS limits (model, fitting, tracking, ssim, gp, mappings).
+
+    Today every limit goes through ``aamcore.threads.single_threaded_blas``, which reads the
+    module's ``_POOL`` on each call; older layouts had ``_POOL`` in the model module, a
+    private limiter in the SSIM module and ``threadpoolctl.threadpool_limits`` in the GP.
+    Whatever of these exists is switched off, and put back afterwards.
+    """
+    import importlib
+
     import threadpoolctl
 
-    import aamcore.correspondence.ssim as ssim
-    import aamcore.model.aam as model
+    saved = []
 
-    saved = model._POOL, ssim._blas_one_thread, threadpoolctl.threadpool_limits
-    model._POOL = None
-    ssim._blas_one_thread = contextlib.nullcontext
+    def patch(module, name, value):
+        try:
+            mod = importlib.import_module(module)
+        except ImportError:
+            return
+        if hasattr(mod, name):
+            saved.append((mod, name, getattr(mod, name)))
+            setattr(mod, name, value)
+
+    patch("aamcore.threads", "_POOL", None)
+    patch("aamcore.model.aam", "_POOL", None)
+    patch("aamcore.model", "_POOL", None)
+    patch("aamcore.correspondence.ssim", "_blas_one_thread", contextlib.nullcontext)
+    patch("aamcore.ssim", "_blas_one_thread", contextlib.nullcontext)
+    saved.append((threadpoolctl, "threadpool_limits", threadpoolctl.threadpool_limits))
     threadpoolctl.threadpool_limits = lambda *a, **k: contextlib.nullcontext()
     try:
         yield
     finally:
-        model._POOL, ssim._blas_one_thread, threadpoolctl.threadpool_limits = saved
+        for mod, name, value in reversed(saved):
+            setattr(mod, name, value)
 
 
 def blas(n):
@@ -109,7 +130,8 @@ def claim_sparse_cv_threads(r):
         return f
 
     out = side_by_side({"blas_1_thread": fit(1), "blas_2_threads": fit(2)}, r)
-    return {"where": "aamcore/threads.py (module docstring)",
+    return {"where": "aamcore/threads.py (module docstring: 3-10x; the mappings' cross-validation is one "
+                     "of the calls it names) and, before the layout move, pipeline._one_blas_thread",
             "claim": "a multi-threaded OpenBLAS ... measured 14x slower on sparse cross-validation "
                      "on a loaded 2-core machine",
             "what": f"sparse regressor fit with its lambda cross-validation, texture part, "
@@ -129,7 +151,7 @@ def claim_gp_threads(r):
             return make_regressor("gp").fit(X, Y, groups=g)
 
     out = side_by_side({"limited_1_thread": limited, "unlimited": unlimited}, r)
-    return {"where": "aamcore/mapping.py (ConvolutionGP._optimise comment)",
+    return {"where": "aamcore/mapping/base.py (ConvolutionGP._optimise comment)",
             "claim": "BLAS threads cost more than they give (4x slower on a busy 2-core machine)",
             "what": f"gp fit with default options, upper part, X {X.shape}, Y {Y.shape}", **out}
 
@@ -235,7 +257,7 @@ def claim_ssim_threads(r):
 
     out = side_by_side({"limited_1_thread": lambda: ssim_matrix(a, b, data_range=1.0),
                         "unlimited": unlimited}, r)
-    return {"where": "aamcore/ssim.py (module docstring, point 3)",
+    return {"where": "aamcore/correspondence/ssim.py (module docstring, point 3)",
             "claim": "OpenBLAS's own threads on these small products were 8x slower on the loaded 2-core "
                      "machine (73 s vs 9.2 s, 150 x 150 pairs at 64 px)  [measured on an older version]",
             "what": "this version's ssim_matrix, 150 s1 x 150 s23 EIs at 64 px, with and without its "
@@ -259,7 +281,7 @@ def claim_texture_pca(r):
             return np.linalg.svd(xc, full_matrices=False, compute_uv=True)[1]
 
     out = side_by_side({"gram_eigh": gram, "svd_wide": svd}, r, warmup=True)
-    return {"where": "aamcore/texture.py (comment in the PCA)",
+    return {"where": "aamcore/model/texture.py (comment in the PCA)",
             "claim": "Eigen-decomposition of the small M x M Gram matrix rather than an SVD of the wide "
                      "M x D matrix: same modes, ~20x faster with LAPACK on a 2-core machine",
             "what": f"s1's {xc.shape[0]} annotated frames' colour textures, M x D = {xc.shape}, BLAS 1 thread",
@@ -277,7 +299,7 @@ def claim_float32_instance(r):
         out = side_by_side({"float32": lambda: m32 + t32 @ b32, "float64": lambda: m64 + t @ b64}, r, n=200,
                            warmup=True)
         diff = float(np.abs((m32 + t32 @ b32) - (m64 + t @ b64)).max())
-    return {"where": "aamcore/transfer.py (Transfer.__init__ comment)",
+    return {"where": "aamcore/transfer/synthesis.py (Transfer.__init__ comment)",
             "claim": "the instance is one (k, D) product per frame, 8x faster than float64 and exact to far "
                      "below one grey level",
             "what": f"s23 texture instance, k x D = {b64.shape}, BLAS 1 thread, mean of 200",
@@ -305,7 +327,7 @@ def claim_frame_projector(r):
     dt = max(float(np.abs(x.t - y.t).max()) for x, y in zip(a, b, strict=True))
     du = max(float(np.abs(np.concatenate([x.u, x.l, x.p]) - np.concatenate([y.u, y.l, y.p])).max())
              for x, y in zip(a, b, strict=True))
-    return {"where": "docs/TRANSFER.md (Streaming) and aamcore/transfer.py (FrameProjector)",
+    return {"where": "docs/TRANSFER.md (Streaming) and aamcore/transfer/synthesis.py (FrameProjector)",
             "claim": "AAM.project_frame with the texture projection in float32 (same u, l, p and "
                      "similarities; t within 1e-4 of a grey level), ~7x cheaper",
             "what": "30 of s1's annotated demo frames (per call = 30 frames); the main comparison with "
@@ -335,7 +357,7 @@ def claim_x264_preset(r):
 
     out = side_by_side({"veryfast": enc("veryfast"), "medium": enc("medium")}, r)
     n = len(fr)
-    return {"where": "aamcore/render.py (export_video docstring)",
+    return {"where": "aamcore/transfer/render.py (export_video docstring)",
             "claim": "at crf 18 it halves x264's cost per frame against medium (3.8 vs 7.4 ms CPU at "
                      "360x288) for files of about the same size",
             "what": f"{n} GRID frames (pripzn + bbaf2n) at 360x288, crf 18, VideoWriter",
@@ -348,7 +370,7 @@ def claim_blend_product(r):
     W = aam.reference.blend_matrix
     shape = aam.reference.shape
     out = side_by_side({"blend_matrix_at_shape": lambda: W @ shape}, r, n=1000, warmup=True)
-    return {"where": "aamcore/fitting.py (comment on blend_matrix)",
+    return {"where": "aamcore/fitting/fitter.py (comment on blend_matrix)",
             "claim": "sparse (N, n): pixel positions = W @ shape in ~0.05 ms",
             "what": f"reference blend matrix {W.shape} @ (68, 2), mean of 1000",
             "ms": out["wall_s"]["blend_matrix_at_shape"] * 1e3, **out}
