@@ -172,12 +172,11 @@ def test_suggestion_via_library_call(window, qtbot, monkeypatch, ref):
 
     calls = []
 
-    def fake_suggest(project, subject, clip, index):
+    def fake_suggest(project, subject, clip, index, image=None):
         calls.append((subject, clip, index))
         return SimpleNamespace(points=ref(subject, clip)[index], confidence=0.73, kind="aam")
 
-    monkeypatch.setattr(mw, "suggest_function", lambda: fake_suggest)
-    window.open_project(window.project.root)  # reopen: the window picks the call up
+    monkeypatch.setattr(mw, "suggest_landmarks", fake_suggest)
     view, s = view_of(window), window.session
     assert window.actions["suggest"].isEnabled()
     s.goto(("s1", "pripzn", 30))
@@ -190,24 +189,15 @@ def test_suggestion_via_library_call(window, qtbot, monkeypatch, ref):
     np.testing.assert_allclose(disk(window, s.key), ref("s1", "pripzn")[30], atol=1e-3)
 
 
-def test_suggest_disabled_without_the_library_call(window, monkeypatch):
-    import curator_gui.main_window as mw
-
-    monkeypatch.setattr(mw, "suggest_function", lambda: None)
-    window.open_project(window.project.root)
-    assert not window.actions["suggest"].isEnabled()
-
-
 def test_library_errors_become_a_dialog_message(window, qtbot, monkeypatch):
     import curator_gui.main_window as mw
     from aamcore.errors import ModelError
     from curator_gui import errors
 
-    def failing(project, subject, clip, index):
+    def failing(project, subject, clip, index, image=None):
         raise ModelError("models/s1.aam.npz: no model yet; build it first (aamcore build)")
 
-    monkeypatch.setattr(mw, "suggest_function", lambda: failing)
-    window.open_project(window.project.root)
+    monkeypatch.setattr(mw, "suggest_landmarks", failing)
     qtbot.keyClick(view_of(window), Qt.Key.Key_S)
     qtbot.waitUntil(lambda: bool(errors.ERRORS_SHOWN), timeout=5000)
     assert errors.ERRORS_SHOWN == ["models/s1.aam.npz: no model yet; build it first (aamcore build)"]
