@@ -820,7 +820,11 @@ class VideoWriter:
             # A key frame every 2 s keeps seeking in the output fast (the GUI
             # scrubs exports too) at little cost in size.
             gop = max(1, round(2 * float(self.fps)))
-            vs.options = {"crf": str(int(crf)), "preset": preset, "g": str(gop)}
+            # mbtree off: with it, the bundled x264 encodes identical frames differently
+            # from one process to the next (also with one thread; seen on side-by-side
+            # exports of the demo), and exports must be reproducible.  Costs size at a
+            # given crf, not quality.
+            vs.options = {"crf": str(int(crf)), "preset": preset, "g": str(gop), "x264-params": "mbtree=0"}
             # Frames are converted with the BT.601 matrix; say so in the file
             # so players do not assume BT.709 for HD sizes.
             vs.codec_context.colorspace = av.video.reformatter.Colorspace.ITU601
