@@ -150,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--subject")
     sp.add_argument("--clip")
     sp.add_argument("--algorithm", choices=["sic", "fast"], default=None)
+    sp.add_argument("--motion", choices=["flow", "velocity"], default=None,
+                    help="start prediction from the previous frame (default: optical flow)")
 
     sp = add("reference", _pipeline_command("reference"), "set or suggest a subject's reference frame")
     sp.add_argument("--subject", required=True)

@@ -954,11 +954,12 @@ def suggest_landmarks(project, subject, clip, index, image=None) -> Suggestion:
 
 
 # ---------------------------------------------------------------------------- tracking
-def track_subject(project, subject, clips=None, algorithm=None, progress=None) -> dict:
+def track_subject(project, subject, clips=None, algorithm=None, progress=None, motion=None) -> dict:
     """Fit every frame of a subject's clips (all by default) and store the tracks.
 
     Annotated frames keep their annotations.  Each track also records the
-    fitting speed (``fps``) so that ``evaluate`` can report it.
+    fitting speed (``fps``) so that ``evaluate`` can report it.  ``motion`` is
+    ``track_clip``'s start prediction (project setting ``track_motion``, default "flow").
 
     Returns
     -------
@@ -973,6 +974,7 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None) -
 
     aam = load_model(project, subject)
     algorithm = algorithm or project.settings.get("fit_algorithm", "sic")
+    motion = motion or project.settings.get("track_motion", "flow")
     clips = clips or project.clip_names(subject)
     total = sum(project.clip(subject, c).n_frames for c in clips)
     done = 0
@@ -985,7 +987,8 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None) -
 
         with VideoReader(project.clip_path(subject, clip)) as reader:
             t0 = time.perf_counter()
-            track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step)
+            track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step,
+                               motion=motion)
             dt = time.perf_counter() - t0
         arrays = track.to_arrays()
         arrays["fps"] = np.array(n / dt if dt > 0 else 0.0)
@@ -1005,7 +1008,8 @@ def cli_track(project, args):
         clips = [args.clip] if args.clip else None
         if args.clip:
             project.clip(subject, args.clip)
-        tracks = track_subject(project, subject, clips, args.algorithm, ProgressBar(f"tracking {subject}"))
+        tracks = track_subject(project, subject, clips, args.algorithm, ProgressBar(f"tracking {subject}"),
+                               motion=getattr(args, "motion", None))
         lost = int(sum(t.lost.sum() for t in tracks.values()))
         frames = int(sum(t.n_frames for t in tracks.values()))
         print(f"tracked {subject}: {frames} frames in {len(tracks)} clips, {lost} lost", file=sys.stderr)

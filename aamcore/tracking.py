@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import cv2
 import numpy as np
 
 from .detect import detect_face, place_shape
@@ -95,6 +96,104 @@ class Track:
         return cls(**kw)
 
 
+# --------------------------------------------------------------------------- motion
+#: Ways to predict a frame's starting shape from the previous one (``track_clip(motion=)``).
+MOTIONS = ("flow", "velocity")
+#: Optical flow: the face is tracked on a crop scaled so that its RMS radius is at most
+#: this many pixels (LK's accuracy does not need more; an HD face costs the same).
+FLOW_RADIUS = 60.0
+#: Forward-backward error (crop pixels) above which a point's flow is not trusted.
+FLOW_FB_MAX = 1.0
+_LK = dict(winSize=(21, 21), maxLevel=3,
+           criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+
+
+def _grey_crop(image: np.ndarray, x0: int, y0: int, x1: int, y1: int, f: float) -> np.ndarray:
+    crop = np.ascontiguousarray(image[y0:y1, x0:x1])
+    g = crop if crop.ndim == 2 else cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY)
+    if f < 1.0:
+        g = cv2.resize(g, (max(int(round(g.shape[1] * f)), 8), max(int(round(g.shape[0] * f)), 8)),
+                       interpolation=cv2.INTER_AREA)
+    return g
+
+
+def _phase_shift(g0: np.ndarray, g1: np.ndarray) -> np.ndarray:
+    """Global translation from ``g0`` to ``g1`` (pixels) by phase correlation; 0 if unsure."""
+    key = g0.shape[::-1]
+    win = _HANN.get(key)
+    if win is None:
+        if len(_HANN) > 8:
+            _HANN.clear()
+        win = _HANN[key] = cv2.createHanningWindow(key, cv2.CV_32F)
+    (dx, dy), response = cv2.phaseCorrelate(g0.astype(np.float32), g1.astype(np.float32), win)
+    if not (np.isfinite(dx) and np.isfinite(dy)) or response < 0.05:
+        return np.zeros(2, np.float32)
+    return np.array([dx, dy], np.float32)
+
+
+_HANN: dict = {}
+
+
+def flow_predict(prev_image: np.ndarray, image: np.ndarray, points: np.ndarray):
+    """The previous frame's shape carried into ``image`` by pyramidal Lucas-Kanade flow.
+
+    The 68 landmarks and up to 40 corners inside the face are tracked forward and back
+    (``cv2.calcOpticalFlowPyrLK``, on a crop around the face scaled so that its RMS radius
+    is at most :data:`FLOW_RADIUS` px); points whose forward-backward error exceeds
+    :data:`FLOW_FB_MAX` are dropped, and a similarity is fitted to the rest by least
+    median of squares (``cv2.estimateAffinePartial2D``, LMEDS).
+
+    Returns
+    -------
+    (68, 2) ndarray or None
+        ``points`` moved by that similarity, or None when fewer than 8 points survive
+        (flat or vanished face).
+    inliers : float
+        Fraction of tracked points that survived (0 when None).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    h, w = image.shape[:2]
+    c = pts.mean(0)
+    r = float(np.sqrt(((pts - c) ** 2).sum(1).mean()))
+    if not (np.isfinite(r) and r > 2):
+        return None, 0.0
+    lo = np.floor(pts.min(0) - 1.2 * r).astype(int)
+    hi = np.ceil(pts.max(0) + 1.2 * r).astype(int)
+    x0, y0 = max(lo[0], 0), max(lo[1], 0)
+    x1, y1 = min(hi[0], w), min(hi[1], h)
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None, 0.0
+    f = min(1.0, FLOW_RADIUS / r)
+    g0 = _grey_crop(prev_image, x0, y0, x1, y1, f)
+    g1 = _grey_crop(image, x0, y0, x1, y1, f)
+    p0 = ((pts - [x0, y0]) * f).astype(np.float32)
+    mask = np.zeros(g0.shape, np.uint8)
+    cv2.fillConvexPoly(mask, cv2.convexHull(p0.astype(np.int32)), 255)
+    corners = cv2.goodFeaturesToTrack(g0, 40, 0.01, 4, mask=mask)
+    if corners is not None:
+        p0 = np.concatenate([p0, corners.reshape(-1, 2)], 0)
+    # A large motion (head shaking: up to 0.7 eye distances per frame) is beyond LK's
+    # pyramid: its global translation, from phase correlation of the two crops (Hann
+    # window: the face, not the static background, dominates), is LK's initial flow.
+    shift = _phase_shift(g0, g1)
+    guess = (p0 + shift).astype(np.float32)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(g0, g1, p0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **_LK)
+    if p1 is None:
+        return None, 0.0
+    back = (p1 - shift).astype(np.float32)
+    pb, st2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, back, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **_LK)
+    fb = np.linalg.norm(pb - p0, axis=1)
+    ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < FLOW_FB_MAX) & np.isfinite(p1).all(1)
+    if ok.sum() < 8:
+        return None, 0.0
+    M, _ = cv2.estimateAffinePartial2D(p0[ok], p1[ok], method=cv2.LMEDS)
+    if M is None or not np.isfinite(M).all():
+        return None, 0.0
+    q = (pts - [x0, y0]) * f
+    q = q @ M[:, :2].T + M[:, 2]
+    return q / f + [x0, y0], float(ok.mean())
+
+
 def _nearest(keys: np.ndarray, i: int):
     if len(keys) == 0:
         return None
@@ -103,7 +202,7 @@ def _nearest(keys: np.ndarray, i: int):
 
 def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progress=None, *,
                fitter: Fitter | None = None, initial_points=None,
-               score_limit: float = GOOD_SCORE) -> Track:
+               score_limit: float = GOOD_SCORE, motion: str = "flow") -> Track:
     """Fit every frame of a clip.
 
     Parameters
@@ -129,6 +228,11 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
         is retried from the previous frame without motion prediction, then from a face
         detection, the last good frame and the nearest annotation; the best-scoring fit is
         kept, and the frame is flagged ``lost`` if even that one is untrusted.
+    motion : {"flow", "velocity"}
+        How a frame's starting shape is predicted from the previous frame's fit:
+        ``"flow"`` carries it by Lucas-Kanade optical flow (:func:`flow_predict`; the
+        damped velocity when the flow fails), ``"velocity"`` shifts it by half the last
+        frame's motion.
 
     Returns
     -------
@@ -136,6 +240,8 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
     """
     if algorithm not in ALGORITHMS:
         raise ModelError(f"unknown fitting algorithm {algorithm!r}; use one of {', '.join(ALGORITHMS)}")
+    if motion not in MOTIONS:
+        raise ModelError(f"unknown motion model {motion!r}; use one of {', '.join(MOTIONS)}")
     fitter = fitter if fitter is not None else get_fitter(aam, algorithm)
     n = len(frames)
     if n == 0:
@@ -157,6 +263,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
     out = {k: [] for k in ("points", "u", "l", "t", "p", "sim_full", "sim_upper", "sim_lower",
                            "fit_error", "lost", "annotated", "score")}
     prev = initial_points
+    prev_img = None
     velocity = np.zeros(2)
     last_good = None
 
@@ -188,11 +295,18 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
                 score = 0.0
             else:
                 if prev is not None:
-                    # Constant-velocity prediction of the face centre (fast head motion:
+                    # Prediction of the start: optical flow of the previous frame's shape
+                    # or a damped constant velocity of its centre (fast head motion:
                     # d12 moves up to half an eye distance per frame).
-                    tried = [fitter.fit(img, prev + velocity)]
-                    if bad(tried[0]) and np.any(velocity):
-                        tried.append(fitter.fit(img, prev))
+                    start = None
+                    if motion == "flow" and prev_img is not None:
+                        start, _ = flow_predict(prev_img, img, prev)
+                    if start is None:
+                        start = prev + velocity
+                    tried = [fitter.fit(img, start)]
+                    retry = prev + velocity if motion == "flow" else prev
+                    if bad(tried[0]) and np.abs(retry - start).max() > 0.5:
+                        tried.append(fitter.fit(img, retry))
                     if all(bad(r) for r in tried):
                         tried += [fitter.fit(img, s) for s in fallback_inits(img, i)]
                 else:
@@ -207,6 +321,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
                          ("annotated", i in ann), ("score", score)):
                 out[k].append(v)
             # A lost frame does not seed the next one: it is re-initialised instead.
+            prev_img = img
             if lost:
                 prev, velocity = None, np.zeros(2)
             else:

@@ -68,10 +68,16 @@ def per_frame(project: Path, subject: str, clip: str, ref_points: np.ndarray) ->
             "lost_fraction": float(lost.mean()),
             "over_006_not_lost": int(((e > 0.06) & ~lost).sum()),
             "nme_mean_not_lost": float(np.nanmean(e[~lost])) if (~lost).any() else None,
-            "fps": float(t["fps"]), "finite": bool(np.isfinite(t["points"]).all())}
+            "fps": float(t["fps"]), "finite": bool(np.isfinite(t["points"]).all()),
+            "errors": e}
 
 
-def run_wild(clip: str, work: Path, algorithms) -> dict:
+def variants(algorithms, motions):
+    """(key, algorithm, motion): the first motion keeps the plain algorithm name."""
+    return [(a if m == motions[0] else f"{a}/{m}", a, m) for m in motions for a in algorithms]
+
+
+def run_wild(clip: str, work: Path, algorithms, motions=("flow",)) -> dict:
     video = WILD / f"{clip}.mp4"
     lm = WILD / f"{clip}.landmarks.json"
     ref = np.asarray(json.load(open(lm))["points"], dtype=np.float64)
@@ -83,16 +89,17 @@ def run_wild(clip: str, work: Path, algorithms) -> dict:
     t0 = time.perf_counter()
     cli("build", proj, "--subject", "src")
     out = {"annotated": int(len(range(0, len(ref), STEP))), "build_s": round(time.perf_counter() - t0, 2)}
-    for algo in algorithms:
-        cli("track", proj, "--subject", "src", "--algorithm", algo)
-        if algo == algorithms[0]:
+    for key, algo, motion in variants(algorithms, motions):
+        cli("track", proj, "--subject", "src", "--algorithm", algo, "--motion", motion)
+        if key == algorithms[0]:
             ev = cli("evaluate", proj, json_out=True)
             out["evaluate_fit"] = ev["subjects"]["src"]["fit"]
-        out[algo] = per_frame(proj, "src", clip, ref)
+        out[key] = per_frame(proj, "src", clip, ref)
+        out[key].pop("errors")
     return out
 
 
-def run_grid(work: Path, algorithms) -> dict:
+def run_grid(work: Path, algorithms, motions=("flow",)) -> dict:
     proj = work / "grid_s1"
     shutil.rmtree(proj, ignore_errors=True)
     shutil.copytree(ROOT / "projects" / "demo", proj, ignore=shutil.ignore_patterns("models", "tracks", "exports"))
@@ -102,9 +109,9 @@ def run_grid(work: Path, algorithms) -> dict:
     p = Project.open(proj)
     cli("build", proj, "--subject", "s1")
     out = {"annotated": len(p.annotated_frames("s1"))}
-    for algo in algorithms:
-        cli("track", proj, "--subject", "s1", "--algorithm", algo)
-        if algo == algorithms[0]:
+    for key, algo, motion in variants(algorithms, motions):
+        cli("track", proj, "--subject", "s1", "--algorithm", algo, "--motion", motion)
+        if key == algorithms[0]:
             out["evaluate_fit"] = cli("evaluate", proj, json_out=True)["subjects"]["s1"]["fit"]
         rows = []
         for c in p.clip_names("s1"):
@@ -117,9 +124,10 @@ def run_grid(work: Path, algorithms) -> dict:
         agg = {"frames": int(n.sum()), "lost_fraction": float(sum(r["lost_fraction"] * k for r, k in zip(rows, n)) / n.sum()),
                "over_006_not_lost": int(sum(r["over_006_not_lost"] for r in rows)),
                "fps_median_clip": float(np.median([r["fps"] for r in rows]))}
-        agg.update({k: out["evaluate_fit"][k] for k in ("nme_mean", "nme_median", "nme_p95", "nme_max")}
-                   if algo == algorithms[0] else {})
-        out[algo] = agg
+        e = np.concatenate([r.pop("errors") for r in rows])
+        agg.update({"nme_mean": float(np.nanmean(e)), "nme_median": float(np.nanmedian(e)),
+                    "nme_p95": float(np.nanpercentile(e, 95)), "nme_max": float(np.nanmax(e))})
+        out[key] = agg
     return out
 
 
@@ -128,9 +136,12 @@ def main(argv=None):
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--clips", default=",".join(WILD_CLIPS + ("grid_s1",)))
     ap.add_argument("--algorithms", default="sic,fast")
+    ap.add_argument("--motions", default="flow",
+                    help="track's start prediction(s), comma-separated (flow, velocity): side by side")
     ap.add_argument("--keep", metavar="DIR", help="keep the projects in DIR")
     args = ap.parse_args(argv)
     algorithms = args.algorithms.split(",")
+    motions = args.motions.split(",")
     clips = args.clips.split(",")
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="wild_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -139,7 +150,8 @@ def main(argv=None):
     try:
         for c in clips:
             print(f"[wild] {c} ...", file=sys.stderr, flush=True)
-            res["clips"][c] = run_grid(work, algorithms) if c == "grid_s1" else run_wild(c, work, algorithms)
+            res["clips"][c] = (run_grid(work, algorithms, motions) if c == "grid_s1"
+                              else run_wild(c, work, algorithms, motions))
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
@@ -148,11 +160,11 @@ def main(argv=None):
     if args.json:
         print(json.dumps(res, indent=1))
     else:
-        print(f"{'clip':8s} {'algo':5s} {'mean':>7s} {'p95':>7s} {'max':>7s} {'lost':>6s} {'>.06ok':>6s} {'fps':>7s}")
+        print(f"{'clip':8s} {'variant':14s} {'mean':>7s} {'p95':>7s} {'max':>7s} {'lost':>6s} {'>.06ok':>6s} {'fps':>7s}")
         for c, r in res["clips"].items():
-            for a in algorithms:
+            for a, _, _ in variants(algorithms, motions):
                 x = r[a]
-                print(f"{c:8s} {a:5s} {x.get('nme_mean', float('nan')):7.4f} {x.get('nme_p95', float('nan')):7.4f} "
+                print(f"{c:8s} {a:14s} {x.get('nme_mean', float('nan')):7.4f} {x.get('nme_p95', float('nan')):7.4f} "
                       f"{x.get('nme_max', float('nan')):7.4f} {x['lost_fraction']:6.3f} {x['over_006_not_lost']:6d} "
                       f"{x.get('fps', x.get('fps_median_clip')):7.1f}")
         print(f"load average {res['load_average_start']} -> {res['load_average_end']}, {res['seconds']} s")

@@ -4,6 +4,7 @@ fitting from a face detection, and the shape model's root-cause regression test.
 Data: the bundled demo project's GRID frames (tests/aam_data.py) and synthetic shapes.
 """
 
+import cv2
 import numpy as np
 import pytest
 
@@ -12,7 +13,7 @@ from aamcore.detect import detect_face, place_shape
 from aamcore.fitting import GOOD_SCORE, MAX_SCALE_CHANGE, MAX_SHIFT, Fitter
 from aamcore.measures import nme
 from aamcore.model import FIT_MIN_MODES, build_aam, rms_radius
-from aamcore.tracking import track_clip
+from aamcore.tracking import flow_predict, track_clip
 
 needs_data = pytest.mark.skipif(not D.available(), reason=D.SKIP_REASON)
 
@@ -178,3 +179,60 @@ def test_rich_annotations_keep_the_95_percent_model():
 
     _, shapes, _ = D.training_set("s1")
     assert aam.full.n_modes == build_shape_model(np.asarray(shapes), 0.95).n_modes
+
+
+# ---------------------------------------------------------------- motion prediction (issue 13)
+def _moved(img, pts, dx, dy, angle_deg=0.0, scale=1.0):
+    """``img`` and ``pts`` under a similarity about the face centre, then a shift."""
+    c = pts.mean(0)
+    M = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), angle_deg, scale)
+    M[:, 2] += [dx, dy]
+    out = cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), borderMode=cv2.BORDER_REPLICATE)
+    return out, pts @ M[:, :2].T + M[:, 2]
+
+
+@needs_data
+def test_flow_predict_follows_a_moved_face():
+    """Optical flow carries the shape through a large similarity motion (d12 moves up to
+    0.58 eye distances between frames) to within a pixel or two; a flat frame gives None."""
+    img, ref = _frame()
+    iod = np.linalg.norm(ref[36] - ref[45])
+    for dx, dy, a, s in [(0.5 * iod, 0.1 * iod, 0, 1), (-0.4 * iod, 0.2 * iod, 8, 1.08), (3, -2, -5, 0.95)]:
+        moved, truth = _moved(img, ref, dx, dy, a, s)
+        pred, inliers = flow_predict(img, moved, ref)
+        assert pred is not None and inliers > 0.2
+        assert np.sqrt(((pred - truth) ** 2).sum(1).mean()) < 2.0, (dx, dy, a, s)
+    black = np.zeros_like(img)
+    assert flow_predict(black, black, ref)[0] is None
+
+
+@needs_data
+def test_tracking_follows_head_shaking_with_flow():
+    """A head shaking left and right by 0.7 eye distances per frame: a velocity prediction
+    starts frames on the wrong side and needs retries (previous frame, detection); the
+    optical-flow prediction starts each frame on the face, so one fit per frame does."""
+    aam = D.model("s1")
+    img, ref = _frame()
+    iod = np.linalg.norm(ref[36] - ref[45])
+    offsets = [0, 0.7, 0, -0.7, 0, 0.7, 1.4, 0.7, 0, -0.7]
+    frames, truth = zip(*[_moved(img, ref, o * iod, 0.3 * o * iod) for o in offsets])
+    frames, truth = np.asarray(frames), np.asarray(truth)
+
+    class Counting(Fitter):
+        calls = 0
+
+        def fit(self, *a, **k):
+            Counting.calls += 1
+            return super().fit(*a, **k)
+
+    fitter = Counting(aam, "sic")
+    calls = {}
+    for motion in ("velocity", "flow"):
+        Counting.calls = 0
+        t = track_clip(aam, frames, {0: ref}, fitter=fitter, motion=motion)
+        calls[motion] = Counting.calls
+        assert np.isfinite(t.points).all() and not t.lost.any()
+        assert nme(t.points, truth)[1:].max() < 0.03
+    assert calls["flow"] == len(frames) - 1 < calls["velocity"], calls
+    with pytest.raises(Exception):
+        track_clip(aam, frames[:2], {0: ref}, "sic", motion="bogus")
