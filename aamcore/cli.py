@@ -145,6 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = add("build", _pipeline_command("build"), "build each subject's AAM from its annotations")
     sp.add_argument("--subject")
+    sp.add_argument("--features", choices=["grey", "igo"], default=None,
+                    help="what the fitters run on: grey pixels or image gradient orientations")
 
     sp = add("track", _pipeline_command("track"), "fit every frame of the clips")
     sp.add_argument("--subject")

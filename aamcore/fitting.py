@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from .errors import ModelError
-from .model import AAM, face_level, points_from_level, points_to_level, rms_radius, single_threaded_blas
+from .model import AAM, face_level, level_features, points_from_level, points_to_level, rms_radius, single_threaded_blas
 from .shape import similarity_basis
 
 ALGORITHMS = ("sic", "fast")
@@ -124,6 +124,11 @@ class _Level:
         self.ref = ref
         self.W = ref.blend_matrix  # sparse (N, n): pixel positions = W @ shape in ~0.05 ms
         self.N = ref.n_pixels
+        app = lv.appearance
+        # Feature channels per pixel (grey 1, IGO 2); vectors are channel-major (C*N,).
+        self.C = len(app.mean) // self.N
+        self.D = self.C * self.N
+        C = self.C
         s0 = ref.shape
         n = len(s0)
         # Warp basis in reference coordinates: 4 orthonormal similarity directions of the
@@ -134,15 +139,16 @@ class _Level:
         phi = basis.reshape(self.P, n, 2)
         # dW/dp at p = 0 for each pixel: barycentric blend of its triangle's vertex bases.
         J = np.einsum("nk,pnkd->ndp", ref.barycentric, phi[:, ref.pixel_vertices])  # (N, 2, P)
+        J = np.tile(J, (C, 1, 1))  # every channel moves with its pixel: (D, 2, P)
         self.Jx = np.ascontiguousarray(J[:, 0]).astype(np.float32)
         self.Jy = np.ascontiguousarray(J[:, 1]).astype(np.float32)
-        app = lv.appearance
         self.A0 = app.mean.astype(np.float32)
-        self.A = app.components.astype(np.float32)  # (m, N), orthonormal
+        self.A = app.components.astype(np.float32)  # (m, D), orthonormal
         self.m = len(self.A)
-        grads = ref.gradient(np.concatenate([app.mean[None], app.components], 0))  # (m+1, N, 2)
+        imgs = np.concatenate([app.mean[None], app.components], 0).reshape(-1, self.N)  # per channel
+        grads = ref.gradient(imgs).reshape(self.m + 1, self.D, 2)  # (m+1, D, 2)
         self.G0 = grads[0].astype(np.float32)
-        self.G = np.ascontiguousarray(grads[1:].reshape(self.m, -1)).astype(np.float32)  # (m, 2N)
+        self.G = np.ascontiguousarray(grads[1:].reshape(self.m, -1)).astype(np.float32)  # (m, 2D)
         # SIC's costly product A^T SD(λ) is linear in λ: SD(λ) = SD_0 + Σ λ_i SD_i with SD_i
         # the steepest-descent images of appearance image i.  Precomputing
         # T_i = A^T SD_i ((m+1) products of O(m N n), ~0.1 s per model) turns the per-iteration
@@ -168,7 +174,7 @@ class _Level:
         # Project-out data (fast fitter): steepest descent images of the mean template with
         # the constant and the leading po_modes appearance modes projected out.
         k = min(po_modes, self.m)
-        Q = np.concatenate([np.ones((1, self.N)) / np.sqrt(self.N), app.components[:k]], 0)
+        Q = np.concatenate([np.ones((1, self.D)) / np.sqrt(self.D), app.components[:k]], 0)
         Q, _ = np.linalg.qr(Q.T)
         self.Q = Q.T.astype(np.float32)  # (k+1, N) orthonormal
         sd = grads[0][:, 0, None] * J[:, 0] + grads[0][:, 1, None] * J[:, 1]  # (N, P)
@@ -182,10 +188,11 @@ class _Level:
 
     # ------------------------------------------------------------------ pieces
     def sample(self, img: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Grey image under shape ``s`` (level coords), in mask order: (N,) float32."""
+        """Feature image under shape ``s`` (level coords), in mask order: (C*N,) float32."""
         p = (self.W @ s).astype(np.float32)  # barycentric blend of the pixel's vertices
-        return cv2.remap(img, p[None, :, 0], p[None, :, 1], cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)[0]
+        out = cv2.remap(img, p[None, :, 0], p[None, :, 1], cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)[0]
+        return out if out.ndim == 1 else np.ascontiguousarray(out.T).reshape(-1)
 
     def compose(self, s: np.ndarray, dp: np.ndarray) -> np.ndarray:
         """Current shape ``s`` composed with the inverse of the incremental warp ``dp``."""
@@ -208,7 +215,7 @@ class _Level:
         """
         P = self.P if n_active is None else n_active
         e = iw - self.A0 - lam @ self.A
-        g = self.G0 + (lam @ self.G).reshape(self.N, 2)
+        g = self.G0 + (lam @ self.G).reshape(self.D, 2)
         sd = g[:, 0, None] * self.Jx[:, :P] + g[:, 1, None] * self.Jy[:, :P]  # (N, P)
         asd = (self.T0 + (lam @ self.T).reshape(self.m, self.P))[:, :P]  # A^T SD, (m, P)
         ae = self.A @ e
@@ -229,7 +236,7 @@ class _Level:
         e = iw - self.A0
         lam = self.A @ e
         r2 = max(float(e.astype(np.float64) @ e) - float(lam.astype(np.float64) @ lam), 0.0)
-        return e, lam, float(np.sqrt(r2 / self.N))
+        return e, lam, float(np.sqrt(r2 / self.D))
 
     def sic_step_projected(self, e: np.ndarray, lam: np.ndarray, n_active: int | None = None):
         """SIC Gauss-Newton step at the projected appearance ``lam`` (see :meth:`sic_prepare`).
@@ -238,7 +245,7 @@ class _Level:
         ``A^T r = 0`` and ``SD^T r = SD^T e - (A^T SD)^T lam``: no reconstruction is needed.
         """
         P = self.P if n_active is None else n_active
-        g = self.G0 + (lam @ self.G).reshape(self.N, 2)
+        g = self.G0 + (lam @ self.G).reshape(self.D, 2)
         sd = g[:, 0, None] * self.Jx[:, :P] + g[:, 1, None] * self.Jy[:, :P]  # (N, P)
         asd = (self.T0 + (lam @ self.T).reshape(self.m, self.P))[:, :P].astype(np.float64)
         H = (sd.T @ sd).astype(np.float64) - asd.T @ asd
@@ -329,6 +336,7 @@ class Fitter:
         self._sigma = np.sqrt(aam.full.eigenvalues)
         self._model_radius = rms_radius(aam.reference.shape)
         self._unseen_residual = aam.levels[-1].unseen_residual
+        self._features = getattr(aam, "fit_features", "grey")
         with single_threaded_blas():
             self.levels = [_Level(aam, i, po_modes) for i in range(n)]
 
@@ -372,6 +380,7 @@ class Fitter:
             # Each level fits on a crop around the current shape, scaled so that the face
             # matches the model's reference (model.face_level, as at build time).
             img, origin, f = face_level(image, s_frame, lv.scale, self._model_radius)
+            img = level_features(img, self._features)
             s = points_to_level(s_frame - origin, f)
             bounds = (points_to_level(c0[None] - origin, f)[0], r0 * f[0])
             last = li == len(self.levels) - 1
@@ -405,6 +414,7 @@ class Fitter:
         pts = np.asarray(points, dtype=np.float64)
         lv = self.levels[-1]
         img, origin, f = face_level(np.asarray(image), pts, lv.scale, self._model_radius)
+        img = level_features(img, self._features)
         return lv.sic_prepare(lv.sample(img, points_to_level(pts - origin, f)))[2]
 
     # ------------------------------------------------------------------ internals

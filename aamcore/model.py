@@ -150,6 +150,39 @@ def points_from_level(points: np.ndarray, factors) -> np.ndarray:
     return (points + 0.5) / np.asarray(factors) - 0.5
 
 
+#: Features the fitters can run on (``build_aam(fit_features=)``): ``"grey"`` raw grey
+#: pixels, ``"igo"`` image gradient orientations (Tzimiropoulos et al. 2012): per pixel
+#: the gradient divided by its (softened) magnitude, two channels.
+FIT_FEATURES = ("grey", "igo")
+#: Softening of the IGO normalisation (grey levels per pixel): a gradient much weaker than
+#: this (a flat cheek, sensor noise) tends to 0 instead of a random unit vector.
+IGO_EPS = 2.0
+#: Scale of the IGO channels, so that residuals are of the order of grey levels.
+IGO_SCALE = 100.0
+
+
+def level_features(grey: np.ndarray, kind: str = "grey") -> np.ndarray:
+    """A level's grey image (float32) -> the image the fitter samples.
+
+    ``"grey"``: itself (H, W).  ``"igo"``: (H, W, 2) float32, ``IGO_SCALE * g / sqrt(|g|^2 +
+    IGO_EPS^2)`` with ``g`` the central-difference gradient: invariant to gain and bias of
+    the lighting, a glasses' glare or a low-texture chin only change where it is weak.
+    """
+    if kind == "grey":
+        return grey
+    if kind != "igo":
+        raise ModelError(f"unknown fitting features {kind!r}; use one of {', '.join(FIT_FEATURES)}")
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
+    k = IGO_SCALE / np.sqrt(gx * gx + gy * gy + np.float32(IGO_EPS ** 2))
+    return cv2.merge([gx * k, gy * k])
+
+
+def texture_vector(t: np.ndarray) -> np.ndarray:
+    """A sampled (N,) or (N, C) feature texture -> one vector, channel-major (C*N,)."""
+    return t if t.ndim == 1 else np.ascontiguousarray(t.T).reshape(-1)
+
+
 # --------------------------------------------------------------------------- model
 @dataclass
 class FittingLevel:
@@ -228,6 +261,8 @@ class AAM:
     n_train: int
     upper_index: np.ndarray = field(default_factory=lambda: IBUG68.upper.copy())
     lower_index: np.ndarray = field(default_factory=lambda: IBUG68.lower.copy())
+    #: What the fitting levels' appearance models are built on (:data:`FIT_FEATURES`).
+    fit_features: str = "grey"
 
     @property
     def n_modes(self) -> dict:
@@ -282,7 +317,8 @@ class AAM:
              "n_train": np.array(self.n_train), "box_calibration": self.box_calibration,
              "upper_index": self.upper_index, "lower_index": self.lower_index,
              "reference_shape": self.reference.shape, "triangles": self.reference.triangles,
-             "level_scales": np.array([lv.scale for lv in self.levels], dtype=np.float64)}
+             "level_scales": np.array([lv.scale for lv in self.levels], dtype=np.float64),
+             "fit_features": np.array(self.fit_features)}
         a.update(self.full.to_arrays("full_"))
         a.update(self.upper.to_arrays("upper_"))
         a.update(self.lower.to_arrays("lower_"))
@@ -334,10 +370,14 @@ class AAM:
         tris = np.asarray(a["triangles"], dtype=np.int64)
         reference = ReferenceFrame.from_shape(a["reference_shape"], tris)
         levels = []
+        features = str(a["fit_features"]) if "fit_features" in a else "grey"
+        if features not in FIT_FEATURES:
+            raise ModelError(f"unknown fitting features {features!r}")
         for i, s in enumerate(np.asarray(a["level_scales"], dtype=np.float64)):
             ref = ReferenceFrame.from_shape(a[f"level{i}_reference_shape"], tris)
             app = TextureModel.from_arrays(a, f"level{i}_")
-            if app.components.shape[1] != ref.n_pixels or len(app.mean) != ref.n_pixels:
+            channels = 2 if features == "igo" else 1
+            if app.components.shape[1] != channels * ref.n_pixels or len(app.mean) != channels * ref.n_pixels:
                 raise ModelError("fitting level does not match its reference frame")
             loo = a.get(f"level{i}_loo_residuals")
             levels.append(FittingLevel(float(s), ref, app, np.asarray(a[f"level{i}_residuals"]),
@@ -349,7 +389,7 @@ class AAM:
                    lower=ShapeModel.from_arrays(a, "lower_"), texture=texture, reference=reference,
                    levels=levels, box_calibration=np.asarray(a["box_calibration"], dtype=np.float64),
                    n_train=int(a["n_train"]), upper_index=np.asarray(a["upper_index"], dtype=np.int64),
-                   lower_index=np.asarray(a["lower_index"], dtype=np.int64))
+                   lower_index=np.asarray(a["lower_index"], dtype=np.int64), fit_features=features)
 
 
 # --------------------------------------------------------------------------- build
@@ -381,7 +421,7 @@ FIT_MIN_MODES = 15
 
 def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance: float = 0.95,
               n_scales: int = 2, reference_pixels: int = 9000, progress=None,
-              fit_shape_variance: float | None = FIT_SHAPE_VARIANCE) -> AAM:
+              fit_shape_variance: float | None = FIT_SHAPE_VARIANCE, fit_features: str = "grey") -> AAM:
     """Build a subject's AAM from annotated frames.
 
     Parameters
@@ -396,6 +436,8 @@ def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance:
     fit_shape_variance : float or None
         Variance the full-face shape model (the fitters') keeps when ``shape_variance``
         gives it fewer than ``FIT_MIN_MODES`` modes (at most that many); None: never.
+    fit_features : {"grey", "igo"}
+        What the fitters' appearance models are built on (:func:`level_features`).
     n_scales : int
         Pyramid levels for fitting; scales are ``0.5 ** (n_scales - 1 - i)`` (2: half, full).
     reference_pixels : int
@@ -414,11 +456,13 @@ def build_aam(images, shapes, *, shape_variance: float = 0.95, texture_variance:
     """
     with single_threaded_blas():
         return _build_aam(images, shapes, shape_variance, texture_variance, n_scales,
-                          reference_pixels, progress, fit_shape_variance)
+                          reference_pixels, progress, fit_shape_variance, fit_features)
 
 
 def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, reference_pixels, progress,
-               fit_shape_variance=None):
+               fit_shape_variance=None, fit_features="grey"):
+    if fit_features not in FIT_FEATURES:
+        raise ModelError(f"unknown fitting features {fit_features!r}; use one of {', '.join(FIT_FEATURES)}")
     shapes = _check_inputs(images, shapes)
     if n_scales < 1:
         raise ModelError(f"n_scales must be at least 1, got {n_scales}")
@@ -443,7 +487,8 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
     refs = [reference if s == 1 else reference.scaled(s) for s in scales]
 
     colour = np.empty((M, reference.n_pixels, 3), dtype=np.float32)
-    grey = [np.empty((M, r.n_pixels), dtype=np.float32) for r in refs]
+    ch = 2 if fit_features == "igo" else 1
+    grey = [np.empty((M, ch * r.n_pixels), dtype=np.float32) for r in refs]
     model_radius = rms_radius(reference.shape)
     for i, (im, sh) in enumerate(zip(images, shapes)):
         colour[i] = reference.warp_to_reference(im, sh)
@@ -451,7 +496,8 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
             # The same crop and scale the fitter uses (fitting.Fitter._fit), so that the
             # grey model is built from textures sampled as a fit samples them.
             gl, o, f = face_level(im, sh, s, model_radius)
-            grey[j][i] = r.warp_to_reference(gl, points_to_level(sh - o, f))
+            grey[j][i] = texture_vector(r.warp_to_reference(level_features(gl, fit_features),
+                                                            points_to_level(sh - o, f)))
         report(progress, i + 1, total)
     texture = build_texture_model(colour, texture_variance)
     levels = []
@@ -468,7 +514,7 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
     calib = calibrate_box(images, shapes, full.mean)
     report(progress, total, total)
     return AAM(full=full, upper=upper, lower=lower, texture=texture, reference=reference,
-               levels=levels, box_calibration=calib, n_train=M)
+               levels=levels, box_calibration=calib, n_train=M, fit_features=fit_features)
 
 
 def leave_one_out_residuals(textures: np.ndarray, variance: float) -> np.ndarray:

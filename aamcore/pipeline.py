@@ -249,8 +249,11 @@ def annotated_images(project, subject, progress=None):
     return ids, images, np.asarray(shapes, dtype=float).reshape(-1, 68, 2)
 
 
-def build_subject(project, subject, progress=None):
+def build_subject(project, subject, progress=None, features=None):
     """Build and save a subject's AAM from its annotations.
+
+    ``features``: what the fitters run on (``model.FIT_FEATURES``; project setting
+    ``fit_features``, default "grey").
 
     Returns
     -------
@@ -268,6 +271,7 @@ def build_subject(project, subject, progress=None):
             images, shapes,
             shape_variance=s["shape_variance"], texture_variance=s["texture_variance"],
             n_scales=s["n_scales"], reference_pixels=s["reference_pixels"],
+            fit_features=features or s.get("fit_features", "grey"),
         )
     except ModelError as e:
         raise ModelError(f"subject {subject!r}: {e}") from None
@@ -295,7 +299,8 @@ def cli_build(project, args):
     out = {}
     for subject in _subjects(project, args.subject):
         t0 = time.perf_counter()
-        aam = build_subject(project, subject, ProgressBar(f"building {subject}: decoding frames"))
+        aam = build_subject(project, subject, ProgressBar(f"building {subject}: decoding frames"),
+                            features=getattr(args, "features", None))
         dt = time.perf_counter() - t0
         print(f"built {subject}: modes {aam.n_modes} in {dt:.1f} s", file=sys.stderr)
         out[subject] = {"annotated_frames": aam.n_train, "modes": aam.n_modes, "seconds": round(dt, 2)}

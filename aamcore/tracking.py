@@ -101,10 +101,13 @@ class Track:
 MOTIONS = ("flow", "velocity")
 #: Optical flow: the face is tracked on a crop scaled so that its RMS radius is at most
 #: this many pixels (LK's accuracy does not need more; an HD face costs the same).
-FLOW_RADIUS = 60.0
+#: Measured on d12 (flow of the reference landmarks to the next frame): radius 60, 21 px
+#: windows, 3 levels and 40 extra corners predict no better (NME 0.0209) at 6.6 ms CPU
+#: per frame than this setting at 2.9 ms.
+FLOW_RADIUS = 40.0
 #: Forward-backward error (crop pixels) above which a point's flow is not trusted.
 FLOW_FB_MAX = 1.0
-_LK = dict(winSize=(21, 21), maxLevel=3,
+_LK = dict(winSize=(15, 15), maxLevel=2,
            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
 
 
@@ -137,7 +140,7 @@ _HANN: dict = {}
 def flow_predict(prev_image: np.ndarray, image: np.ndarray, points: np.ndarray):
     """The previous frame's shape carried into ``image`` by pyramidal Lucas-Kanade flow.
 
-    The 68 landmarks and up to 40 corners inside the face are tracked forward and back
+    The 68 landmarks are tracked forward and back
     (``cv2.calcOpticalFlowPyrLK``, on a crop around the face scaled so that its RMS radius
     is at most :data:`FLOW_RADIUS` px); points whose forward-backward error exceeds
     :data:`FLOW_FB_MAX` are dropped, and a similarity is fitted to the rest by least
@@ -167,11 +170,6 @@ def flow_predict(prev_image: np.ndarray, image: np.ndarray, points: np.ndarray):
     g0 = _grey_crop(prev_image, x0, y0, x1, y1, f)
     g1 = _grey_crop(image, x0, y0, x1, y1, f)
     p0 = ((pts - [x0, y0]) * f).astype(np.float32)
-    mask = np.zeros(g0.shape, np.uint8)
-    cv2.fillConvexPoly(mask, cv2.convexHull(p0.astype(np.int32)), 255)
-    corners = cv2.goodFeaturesToTrack(g0, 40, 0.01, 4, mask=mask)
-    if corners is not None:
-        p0 = np.concatenate([p0, corners.reshape(-1, 2)], 0)
     # A large motion (head shaking: up to 0.7 eye distances per frame) is beyond LK's
     # pyramid: its global translation, from phase correlation of the two crops (Hann
     # window: the face, not the static background, dominates), is LK's initial flow.

@@ -72,12 +72,19 @@ def per_frame(project: Path, subject: str, clip: str, ref_points: np.ndarray) ->
             "errors": e}
 
 
-def variants(algorithms, motions):
-    """(key, algorithm, motion): the first motion keeps the plain algorithm name."""
-    return [(a if m == motions[0] else f"{a}/{m}", a, m) for m in motions for a in algorithms]
+def variants(algorithms, motions, features=("grey",)):
+    """(key, algorithm, motion, features): the first motion and features keep the plain
+    algorithm name; others are suffixed (``sic/flow``, ``sic/igo``)."""
+    out = []
+    for ft in features:
+        for m in motions:
+            for a in algorithms:
+                key = a + ("" if m == motions[0] else f"/{m}") + ("" if ft == features[0] else f"/{ft}")
+                out.append((key, a, m, ft))
+    return out
 
 
-def run_wild(clip: str, work: Path, algorithms, motions=("flow",)) -> dict:
+def run_wild(clip: str, work: Path, algorithms, motions=("flow",), features=("grey",)) -> dict:
     video = WILD / f"{clip}.mp4"
     lm = WILD / f"{clip}.landmarks.json"
     ref = np.asarray(json.load(open(lm))["points"], dtype=np.float64)
@@ -86,10 +93,14 @@ def run_wild(clip: str, work: Path, algorithms, motions=("flow",)) -> dict:
     cli("init", proj, "--source", "src", video, "--target", "tgt", video, "--link")
     cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--frames", f"every:{STEP}")
     cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--reference")
-    t0 = time.perf_counter()
-    cli("build", proj, "--subject", "src")
-    out = {"annotated": int(len(range(0, len(ref), STEP))), "build_s": round(time.perf_counter() - t0, 2)}
-    for key, algo, motion in variants(algorithms, motions):
+    out = {"annotated": int(len(range(0, len(ref), STEP)))}
+    built = None
+    for key, algo, motion, ft in variants(algorithms, motions, features):
+        if ft != built:
+            t0 = time.perf_counter()
+            cli("build", proj, "--subject", "src", "--features", ft)
+            out["build_s" if ft == features[0] else f"build_s/{ft}"] = round(time.perf_counter() - t0, 2)
+            built = ft
         cli("track", proj, "--subject", "src", "--algorithm", algo, "--motion", motion)
         if key == algorithms[0]:
             ev = cli("evaluate", proj, json_out=True)
@@ -99,7 +110,7 @@ def run_wild(clip: str, work: Path, algorithms, motions=("flow",)) -> dict:
     return out
 
 
-def run_grid(work: Path, algorithms, motions=("flow",)) -> dict:
+def run_grid(work: Path, algorithms, motions=("flow",), features=("grey",)) -> dict:
     proj = work / "grid_s1"
     shutil.rmtree(proj, ignore_errors=True)
     shutil.copytree(ROOT / "projects" / "demo", proj, ignore=shutil.ignore_patterns("models", "tracks", "exports"))
@@ -107,9 +118,12 @@ def run_grid(work: Path, algorithms, motions=("flow",)) -> dict:
     from aamcore.project import Project
 
     p = Project.open(proj)
-    cli("build", proj, "--subject", "s1")
     out = {"annotated": len(p.annotated_frames("s1"))}
-    for key, algo, motion in variants(algorithms, motions):
+    built = None
+    for key, algo, motion, ft in variants(algorithms, motions, features):
+        if ft != built:
+            cli("build", proj, "--subject", "s1", "--features", ft)
+            built = ft
         cli("track", proj, "--subject", "s1", "--algorithm", algo, "--motion", motion)
         if key == algorithms[0]:
             out["evaluate_fit"] = cli("evaluate", proj, json_out=True)["subjects"]["s1"]["fit"]
@@ -138,10 +152,13 @@ def main(argv=None):
     ap.add_argument("--algorithms", default="sic,fast")
     ap.add_argument("--motions", default="flow",
                     help="track's start prediction(s), comma-separated (flow, velocity): side by side")
+    ap.add_argument("--features", default="grey",
+                    help="build's fitting features, comma-separated (grey, igo): side by side")
     ap.add_argument("--keep", metavar="DIR", help="keep the projects in DIR")
     args = ap.parse_args(argv)
     algorithms = args.algorithms.split(",")
     motions = args.motions.split(",")
+    features = args.features.split(",")
     clips = args.clips.split(",")
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="wild_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -150,8 +167,8 @@ def main(argv=None):
     try:
         for c in clips:
             print(f"[wild] {c} ...", file=sys.stderr, flush=True)
-            res["clips"][c] = (run_grid(work, algorithms, motions) if c == "grid_s1"
-                              else run_wild(c, work, algorithms, motions))
+            res["clips"][c] = (run_grid(work, algorithms, motions, features) if c == "grid_s1"
+                              else run_wild(c, work, algorithms, motions, features))
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
@@ -162,7 +179,7 @@ def main(argv=None):
     else:
         print(f"{'clip':8s} {'variant':14s} {'mean':>7s} {'p95':>7s} {'max':>7s} {'lost':>6s} {'>.06ok':>6s} {'fps':>7s}")
         for c, r in res["clips"].items():
-            for a, _, _ in variants(algorithms, motions):
+            for a, *_ in variants(algorithms, motions, features):
                 x = r[a]
                 print(f"{c:8s} {a:14s} {x.get('nme_mean', float('nan')):7.4f} {x.get('nme_p95', float('nan')):7.4f} "
                       f"{x.get('nme_max', float('nan')):7.4f} {x['lost_fraction']:6.3f} {x['over_006_not_lost']:6d} "
