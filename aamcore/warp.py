@@ -143,8 +143,7 @@ class ReferenceFrame:
         p = self.sampling_points(np.asarray(shape, dtype=np.float64)).astype(np.float32)
         img = image if image.dtype == np.float32 else image.astype(np.float32)
         # A (1, N) map makes cv2.remap sample only the mask pixels.
-        out = cv2.remap(img, p[None, :, 0], p[None, :, 1], cv2.INTER_LINEAR, borderMode=border)
-        return out[0]
+        return remap_points(img, p[:, 0], p[:, 1], border)
 
     def texture_to_image(self, texture: np.ndarray) -> np.ndarray:
         """Texture (mask order) -> reference image ``(h, w[, C])``, zero outside the mask."""
@@ -211,7 +210,7 @@ class ReferenceFrame:
         fy = ys + y0
         mx = (a[:, 0, 0] * fx + a[:, 0, 1] * fy + a[:, 0, 2]).astype(np.float32)
         my = (a[:, 1, 0] * fx + a[:, 1, 1] * fy + a[:, 1, 2]).astype(np.float32)
-        vals = cv2.remap(ref, mx[None], my[None], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]
+        vals = remap_points(ref, mx, my)
         out[fy, fx] = vals
         cover[fy, fx] = True
         return out, cover
@@ -261,6 +260,30 @@ class ReferenceFrame:
 
 
 # --------------------------------------------------------------------------- helpers
+#: cv2.remap refuses maps of SHRT_MAX (32767) columns or more; point lists are folded
+#: into rows of this many.
+_REMAP_ROW = 8192
+
+
+def remap_points(image: np.ndarray, x: np.ndarray, y: np.ndarray, border=cv2.BORDER_REPLICATE) -> np.ndarray:
+    """Bilinear samples of ``image`` at the points ``(x, y)``: ``(K,)`` or ``(K, C)`` float32.
+
+    One ``cv2.remap`` whatever ``K`` (a face of 500 px has ~200,000 pixels, beyond
+    OpenCV's 32767-column limit of a map: the points are folded into rows).
+    """
+    x = np.asarray(x, dtype=np.float32).ravel()
+    y = np.asarray(y, dtype=np.float32).ravel()
+    k = len(x)
+    if k < _REMAP_ROW:
+        return cv2.remap(image, x[None], y[None], cv2.INTER_LINEAR, borderMode=border)[0]
+    rows = -(-k // _REMAP_ROW)
+    pad = rows * _REMAP_ROW - k
+    mx = np.concatenate([x, np.zeros(pad, np.float32)]).reshape(rows, _REMAP_ROW)
+    my = np.concatenate([y, np.zeros(pad, np.float32)]).reshape(rows, _REMAP_ROW)
+    out = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=border)
+    return out.reshape((rows * _REMAP_ROW,) + out.shape[2:])[:k]
+
+
 def _locate(shape: np.ndarray, triangles: np.ndarray, pix: np.ndarray, chunk: int = 4096):
     """Triangle index and barycentric coordinates of points ``pix`` (-1 when outside).
 

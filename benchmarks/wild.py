@@ -145,6 +145,36 @@ def run_grid(work: Path, algorithms, motions=("flow",), features=("grey",)) -> d
     return out
 
 
+def run_transfer(src: str, tgt: str, work: Path, algorithm="sic") -> dict:
+    """Transfer with export, source clip ``src`` onto target clip ``tgt`` (the CLI path:
+    annotate every 10th frame of both, build, track, references, candidates, automatic
+    pairs, train the sparse mapping, ``transfer`` to an MP4); its frames/s as measured by
+    ``transfer`` (decode, fit the source, map, synthesise, composite, encode)."""
+    proj = work / f"transfer_{src}_{tgt}"
+    shutil.rmtree(proj, ignore_errors=True)
+    cli("init", proj, "--source", "src", WILD / f"{src}.mp4", "--target", "tgt", WILD / f"{tgt}.mp4", "--link")
+    for subject, clip in (("src", src), ("tgt", tgt)):
+        cli("import-landmarks", proj, "--subject", subject, "--clip", clip, WILD / f"{clip}.landmarks.json",
+            "--frames", f"every:{STEP}")
+    t0 = time.perf_counter()
+    cli("build", proj)
+    cli("track", proj, "--algorithm", algorithm)
+    for subject in ("src", "tgt"):
+        cli("reference", proj, "--subject", subject)
+    cli("candidates", proj)
+    cli("accept", proj, "--auto")
+    cli("train", proj, "--method", "sparse")
+    prep = time.perf_counter() - t0
+    out = proj / "exports" / f"{src}_on_{tgt}.mp4"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    r = cli("transfer", proj, "--clip", src, "--method", "sparse", "--out", out, json_out=True)
+    wall = time.perf_counter() - t0
+    return {"source": src, "target": tgt, "frames": r.get("frames"), "transfer_fps": r.get("transfer_fps"),
+            "transfer_wall_s": round(wall, 2), "prepare_s": round(prep, 1),
+            "load_average": os.getloadavg()}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
@@ -154,12 +184,14 @@ def main(argv=None):
                     help="track's start prediction(s), comma-separated (flow, velocity): side by side")
     ap.add_argument("--features", default="grey",
                     help="build's fitting features, comma-separated (grey, igo): side by side")
+    ap.add_argument("--transfers", default="d3:d18,d3:s18",
+                    help="SOURCE:TARGET wild clips transferred with export ('' for none)")
     ap.add_argument("--keep", metavar="DIR", help="keep the projects in DIR")
     args = ap.parse_args(argv)
     algorithms = args.algorithms.split(",")
     motions = args.motions.split(",")
     features = args.features.split(",")
-    clips = args.clips.split(",")
+    clips = [c for c in args.clips.split(",") if c]
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="wild_"))
     work.mkdir(parents=True, exist_ok=True)
     res = {"load_average_start": os.getloadavg(), "clips": {}}
@@ -169,6 +201,12 @@ def main(argv=None):
             print(f"[wild] {c} ...", file=sys.stderr, flush=True)
             res["clips"][c] = (run_grid(work, algorithms, motions, features) if c == "grid_s1"
                               else run_wild(c, work, algorithms, motions, features))
+            res["clips"][c]["load_average"] = os.getloadavg()
+        res["transfers"] = {}
+        for pair in filter(None, args.transfers.split(",")):
+            a, b = pair.split(":")
+            print(f"[wild] transfer {a} -> {b} ...", file=sys.stderr, flush=True)
+            res["transfers"][pair] = run_transfer(a, b, work)
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
@@ -184,6 +222,8 @@ def main(argv=None):
                 print(f"{c:8s} {a:14s} {x.get('nme_mean', float('nan')):7.4f} {x.get('nme_p95', float('nan')):7.4f} "
                       f"{x.get('nme_max', float('nan')):7.4f} {x['lost_fraction']:6.3f} {x['over_006_not_lost']:6d} "
                       f"{x.get('fps', x.get('fps_median_clip')):7.1f}")
+        for pair, t in res.get("transfers", {}).items():
+            print(f"transfer {pair}: {t['frames']} frames, {t['transfer_fps']} frames/s (load {t['load_average'][0]:.1f})")
         print(f"load average {res['load_average_start']} -> {res['load_average_end']}, {res['seconds']} s")
 
 

@@ -57,3 +57,25 @@ def test_texture_to_frame_and_back(ref):
     img2, cover2 = ref.warp_to_image(tex, lm[10], fr.shape[1:3])
     d2 = np.abs(img2[cover2] - fr[10][cover2].astype(np.float32))
     assert np.median(d2) < 3, np.median(d2)
+
+
+def test_warp_to_image_of_a_face_beyond_remap_limits():
+    """A face covering more than 32767 pixels (480x480 webcam, HD) synthesises: OpenCV's
+    remap refuses maps that wide, so the points are folded into rows (issue 13)."""
+    import cv2
+
+    from aamcore.warp import ReferenceFrame, remap_points
+
+    rng = np.random.default_rng(0)
+    img = rng.random((60, 70, 3)).astype(np.float32)
+    x = rng.uniform(0, 69, 40000).astype(np.float32)
+    y = rng.uniform(0, 59, 40000).astype(np.float32)
+    got = remap_points(img, x, y)
+    want = np.concatenate([cv2.remap(img, x[None, i:i + 1000], y[None, i:i + 1000], cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REPLICATE)[0] for i in range(0, 40000, 1000)])
+    assert got.shape == (40000, 3) and np.allclose(got, want)
+    square = np.array([[0, 0], [100, 0], [100, 100], [0, 100], [50, 50]], float)
+    ref = ReferenceFrame.from_shape(square, np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]]))
+    tex = np.full((ref.n_pixels, 3), 200, np.float32)
+    out, cover = ref.warp_to_image(tex, square * 3 + 10, (330, 330))
+    assert cover.sum() > 32767 and np.allclose(out[cover], 200)
