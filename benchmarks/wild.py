@@ -206,7 +206,10 @@ def main(argv=None):
         for pair in filter(None, args.transfers.split(",")):
             a, b = pair.split(":")
             print(f"[wild] transfer {a} -> {b} ...", file=sys.stderr, flush=True)
-            res["transfers"][pair] = run_transfer(a, b, work)
+            try:
+                res["transfers"][pair] = run_transfer(a, b, work)
+            except RuntimeError as e:  # record it, keep the tracking results
+                res["transfers"][pair] = {"error": str(e)[-1500:]}
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
@@ -223,6 +226,9 @@ def main(argv=None):
                       f"{x.get('nme_max', float('nan')):7.4f} {x['lost_fraction']:6.3f} {x['over_006_not_lost']:6d} "
                       f"{x.get('fps', x.get('fps_median_clip')):7.1f}")
         for pair, t in res.get("transfers", {}).items():
+            if "error" in t:
+                print(f"transfer {pair}: FAILED {t['error'][-300:]}")
+                continue
             print(f"transfer {pair}: {t['frames']} frames, {t['transfer_fps']} frames/s (load {t['load_average'][0]:.1f})")
         print(f"load average {res['load_average_start']} -> {res['load_average_end']}, {res['seconds']} s")
 
