@@ -236,3 +236,36 @@ def test_tracking_follows_head_shaking_with_flow():
     assert calls["flow"] == len(frames) - 1 < calls["velocity"], calls
     with pytest.raises(Exception):
         track_clip(aam, frames[:2], {0: ref}, "sic", motion="bogus")
+
+
+# ---------------------------------------------------------------- fitting features (issue 13)
+@needs_data
+def test_igo_features_fit_and_survive_a_save():
+    """A model built on image gradient orientations fits a held-out GRID frame as well as
+    the grey one, its score trusts the fit, a lighting change (gain 0.6, bias +40) does not
+    move it, and the feature kind survives save/load."""
+    import tempfile
+    from pathlib import Path
+
+    from aamcore.model import AAM, FIT_FEATURES, level_features
+
+    images, shapes, _ = D.training_set("s1")
+    aam = build_aam(images, shapes, fit_features="igo")
+    assert aam.fit_features == "igo" and "igo" in FIT_FEATURES
+    assert len(aam.levels[-1].appearance.mean) == 2 * aam.levels[-1].reference.n_pixels
+    img, ref = _frame("bbaf2n", 40)
+    start = D.perturb(ref, np.random.default_rng(1))
+    f = Fitter(aam, "sic")
+    r = f.fit(img, start)
+    assert nme(r.points, ref) < 0.02 and r.score <= GOOD_SCORE
+    dark = np.clip(img.astype(np.float32) * 0.6 + 40, 0, 255).astype(np.uint8)
+    r2 = f.fit(dark, start)
+    assert nme(r2.points, r.points) < 0.01
+    g = level_features(np.full((20, 20), 100, np.float32), "igo")
+    assert g.shape == (20, 20, 2) and np.abs(g).max() == 0
+    with tempfile.TemporaryDirectory() as d:
+        b = AAM.load(aam.save(Path(d) / "m.aam.npz"))
+    assert b.fit_features == "igo"
+    assert np.allclose(Fitter(b, "sic").fit(img, start).points, r.points, atol=1e-3)
+    with pytest.raises(Exception):
+        build_aam(images, shapes, fit_features="hog")
