@@ -3,7 +3,10 @@
 - The first frame (unless annotated, or given ``initial_points``) is fitted from the
   nearest annotated frame's landmarks and from a face detection (OpenCV Haar cascade,
   box-to-shape mapping calibrated at build time), keeping the better fit.
-- Later frames start from the previous frame's result.
+- Later frames start from the previous frame's result carried into the new frame by
+  optical flow (:func:`flow_predict`: pyramidal Lucas-Kanade of the landmarks with a
+  forward-backward check, a robust similarity, phase correlation for large motion), or
+  by a damped velocity (``motion="velocity"``, also the fallback when the flow fails).
 - Annotated frames keep their annotations exactly (fitting never overwrites what a user
   placed); their parameters come from projecting the annotation, and they re-seed the
   tracking of the frames after them.
