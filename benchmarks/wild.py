@@ -68,10 +68,23 @@ def per_frame(project: Path, subject: str, clip: str, ref_points: np.ndarray) ->
             "lost_fraction": float(lost.mean()),
             "over_006_not_lost": int(((e > 0.06) & ~lost).sum()),
             "nme_mean_not_lost": float(np.nanmean(e[~lost])) if (~lost).any() else None,
-            "fps": float(t["fps"]), "finite": bool(np.isfinite(t["points"]).all())}
+            "fps": float(t["fps"]), "finite": bool(np.isfinite(t["points"]).all()),
+            "errors": e}
 
 
-def run_wild(clip: str, work: Path, algorithms) -> dict:
+def variants(algorithms, motions, features=("grey",)):
+    """(key, algorithm, motion, features): the first motion and features keep the plain
+    algorithm name; others are suffixed (``sic/flow``, ``sic/igo``)."""
+    out = []
+    for ft in features:
+        for m in motions:
+            for a in algorithms:
+                key = a + ("" if m == motions[0] else f"/{m}") + ("" if ft == features[0] else f"/{ft}")
+                out.append((key, a, m, ft))
+    return out
+
+
+def run_wild(clip: str, work: Path, algorithms, motions=("flow",), features=("grey",)) -> dict:
     video = WILD / f"{clip}.mp4"
     lm = WILD / f"{clip}.landmarks.json"
     ref = np.asarray(json.load(open(lm))["points"], dtype=np.float64)
@@ -80,19 +93,24 @@ def run_wild(clip: str, work: Path, algorithms) -> dict:
     cli("init", proj, "--source", "src", video, "--target", "tgt", video, "--link")
     cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--frames", f"every:{STEP}")
     cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--reference")
-    t0 = time.perf_counter()
-    cli("build", proj, "--subject", "src")
-    out = {"annotated": int(len(range(0, len(ref), STEP))), "build_s": round(time.perf_counter() - t0, 2)}
-    for algo in algorithms:
-        cli("track", proj, "--subject", "src", "--algorithm", algo)
-        if algo == algorithms[0]:
+    out = {"annotated": int(len(range(0, len(ref), STEP)))}
+    built = None
+    for key, algo, motion, ft in variants(algorithms, motions, features):
+        if ft != built:
+            t0 = time.perf_counter()
+            cli("build", proj, "--subject", "src", "--features", ft)
+            out["build_s" if ft == features[0] else f"build_s/{ft}"] = round(time.perf_counter() - t0, 2)
+            built = ft
+        cli("track", proj, "--subject", "src", "--algorithm", algo, "--motion", motion)
+        if key == algorithms[0]:
             ev = cli("evaluate", proj, json_out=True)
             out["evaluate_fit"] = ev["subjects"]["src"]["fit"]
-        out[algo] = per_frame(proj, "src", clip, ref)
+        out[key] = per_frame(proj, "src", clip, ref)
+        out[key].pop("errors")
     return out
 
 
-def run_grid(work: Path, algorithms) -> dict:
+def run_grid(work: Path, algorithms, motions=("flow",), features=("grey",)) -> dict:
     proj = work / "grid_s1"
     shutil.rmtree(proj, ignore_errors=True)
     shutil.copytree(ROOT / "projects" / "demo", proj, ignore=shutil.ignore_patterns("models", "tracks", "exports"))
@@ -100,11 +118,14 @@ def run_grid(work: Path, algorithms) -> dict:
     from aamcore.project.project import Project
 
     p = Project.open(proj)
-    cli("build", proj, "--subject", "s1")
     out = {"annotated": len(p.annotated_frames("s1"))}
-    for algo in algorithms:
-        cli("track", proj, "--subject", "s1", "--algorithm", algo)
-        if algo == algorithms[0]:
+    built = None
+    for key, algo, motion, ft in variants(algorithms, motions, features):
+        if ft != built:
+            cli("build", proj, "--subject", "s1", "--features", ft)
+            built = ft
+        cli("track", proj, "--subject", "s1", "--algorithm", algo, "--motion", motion)
+        if key == algorithms[0]:
             out["evaluate_fit"] = cli("evaluate", proj, json_out=True)["subjects"]["s1"]["fit"]
         rows = []
         for c in p.clip_names("s1"):
@@ -118,10 +139,41 @@ def run_grid(work: Path, algorithms) -> dict:
         agg = {"frames": int(n.sum()), "lost_fraction": float(lost / n.sum()),
                "over_006_not_lost": int(sum(r["over_006_not_lost"] for r in rows)),
                "fps_median_clip": float(np.median([r["fps"] for r in rows]))}
-        agg.update({k: out["evaluate_fit"][k] for k in ("nme_mean", "nme_median", "nme_p95", "nme_max")}
-                   if algo == algorithms[0] else {})
-        out[algo] = agg
+        e = np.concatenate([r.pop("errors") for r in rows])
+        agg.update({"nme_mean": float(np.nanmean(e)), "nme_median": float(np.nanmedian(e)),
+                    "nme_p95": float(np.nanpercentile(e, 95)), "nme_max": float(np.nanmax(e))})
+        out[key] = agg
     return out
+
+
+def run_transfer(src: str, tgt: str, work: Path, algorithm="sic") -> dict:
+    """Transfer with export, source clip ``src`` onto target clip ``tgt`` (the CLI path:
+    annotate every 10th frame of both, build, track, references, candidates, automatic
+    pairs, train the sparse mapping, ``transfer`` to an MP4); its frames/s as measured by
+    ``transfer`` (decode, fit the source, map, synthesise, composite, encode)."""
+    proj = work / f"transfer_{src}_{tgt}"
+    shutil.rmtree(proj, ignore_errors=True)
+    cli("init", proj, "--source", "src", WILD / f"{src}.mp4", "--target", "tgt", WILD / f"{tgt}.mp4", "--link")
+    for subject, clip in (("src", src), ("tgt", tgt)):
+        cli("import-landmarks", proj, "--subject", subject, "--clip", clip, WILD / f"{clip}.landmarks.json",
+            "--frames", f"every:{STEP}")
+    t0 = time.perf_counter()
+    cli("build", proj)
+    cli("track", proj, "--algorithm", algorithm)
+    for subject in ("src", "tgt"):
+        cli("reference", proj, "--subject", subject)
+    cli("candidates", proj)
+    cli("accept", proj, "--auto")
+    cli("train", proj, "--method", "sparse")
+    prep = time.perf_counter() - t0
+    out = proj / "exports" / f"{src}_on_{tgt}.mp4"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    r = cli("transfer", proj, "--clip", src, "--method", "sparse", "--out", out, json_out=True)
+    wall = time.perf_counter() - t0
+    return {"source": src, "target": tgt, "frames": r.get("frames"), "transfer_fps": r.get("transfer_fps"),
+            "transfer_wall_s": round(wall, 2), "prepare_s": round(prep, 1),
+            "load_average": os.getloadavg()}
 
 
 def main(argv=None):
@@ -129,10 +181,18 @@ def main(argv=None):
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--clips", default=",".join(WILD_CLIPS + ("grid_s1",)))
     ap.add_argument("--algorithms", default="sic,fast")
+    ap.add_argument("--motions", default="flow",
+                    help="track's start prediction(s), comma-separated (flow, velocity): side by side")
+    ap.add_argument("--features", default="grey",
+                    help="build's fitting features, comma-separated (grey, igo): side by side")
+    ap.add_argument("--transfers", default="d3:d18,d3:s18",
+                    help="SOURCE:TARGET wild clips transferred with export ('' for none)")
     ap.add_argument("--keep", metavar="DIR", help="keep the projects in DIR")
     args = ap.parse_args(argv)
     algorithms = args.algorithms.split(",")
-    clips = args.clips.split(",")
+    motions = args.motions.split(",")
+    features = args.features.split(",")
+    clips = [c for c in args.clips.split(",") if c]
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="wild_"))
     work.mkdir(parents=True, exist_ok=True)
     res = {"load_average_start": os.getloadavg(), "clips": {}}
@@ -140,7 +200,17 @@ def main(argv=None):
     try:
         for c in clips:
             print(f"[wild] {c} ...", file=sys.stderr, flush=True)
-            res["clips"][c] = run_grid(work, algorithms) if c == "grid_s1" else run_wild(c, work, algorithms)
+            res["clips"][c] = (run_grid(work, algorithms, motions, features) if c == "grid_s1"
+                              else run_wild(c, work, algorithms, motions, features))
+            res["clips"][c]["load_average"] = os.getloadavg()
+        res["transfers"] = {}
+        for pair in filter(None, args.transfers.split(",")):
+            a, b = pair.split(":")
+            print(f"[wild] transfer {a} -> {b} ...", file=sys.stderr, flush=True)
+            try:
+                res["transfers"][pair] = run_transfer(a, b, work)
+            except RuntimeError as e:  # record it, keep the tracking results
+                res["transfers"][pair] = {"error": str(e)[-1500:]}
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
@@ -149,13 +219,20 @@ def main(argv=None):
     if args.json:
         print(json.dumps(res, indent=1))
     else:
-        print(f"{'clip':8s} {'algo':5s} {'mean':>7s} {'p95':>7s} {'max':>7s} {'lost':>6s} {'>.06ok':>6s} {'fps':>7s}")
+        head = ("clip", "variant", "mean", "p95", "max", "lost", ">.06ok", "fps")
+        print(f"{head[0]:8s} {head[1]:14s} " + " ".join(f"{h:>7s}" for h in head[2:]))
         for c, r in res["clips"].items():
-            for a in algorithms:
+            for a, *_ in variants(algorithms, motions, features):
                 x = r[a]
-                print(f"{c:8s} {a:5s} {x.get('nme_mean', float('nan')):7.4f} {x.get('nme_p95', float('nan')):7.4f} "
+                print(f"{c:8s} {a:14s} {x.get('nme_mean', float('nan')):7.4f} {x.get('nme_p95', float('nan')):7.4f} "
                       f"{x.get('nme_max', float('nan')):7.4f} {x['lost_fraction']:6.3f} {x['over_006_not_lost']:6d} "
                       f"{x.get('fps', x.get('fps_median_clip')):7.1f}")
+        for pair, t in res.get("transfers", {}).items():
+            if "error" in t:
+                print(f"transfer {pair}: FAILED {t['error'][-300:]}")
+                continue
+            load = t["load_average"][0]
+            print(f"transfer {pair}: {t['frames']} frames, {t['transfer_fps']} frames/s (load {load:.1f})")
         print(f"load average {res['load_average_start']} -> {res['load_average_end']}, {res['seconds']} s")
 
 

@@ -82,7 +82,8 @@ def cli_build(args):
     out = {}
     for subject in _subjects(project, args.subject):
         t0 = time.perf_counter()
-        aam = build_subject(project, subject, ProgressBar(f"building {subject}: decoding frames"))
+        aam = build_subject(project, subject, ProgressBar(f"building {subject}: decoding frames"),
+                            features=getattr(args, "features", None))
         dt = time.perf_counter() - t0
         print(f"built {subject}: modes {aam.n_modes} in {dt:.1f} s", file=sys.stderr)
         out[subject] = {"annotated_frames": aam.n_train, "modes": aam.n_modes, "seconds": round(dt, 2)}
@@ -96,7 +97,8 @@ def cli_track(args):
         clips = [args.clip] if args.clip else None
         if args.clip:
             project.clip(subject, args.clip)
-        tracks = track_subject(project, subject, clips, args.algorithm, ProgressBar(f"tracking {subject}"))
+        tracks = track_subject(project, subject, clips, args.algorithm, ProgressBar(f"tracking {subject}"),
+                               motion=getattr(args, "motion", None))
         lost = int(sum(t.lost.sum() for t in tracks.values()))
         frames = int(sum(t.n_frames for t in tracks.values()))
         print(f"tracked {subject}: {frames} frames in {len(tracks)} clips, {lost} lost", file=sys.stderr)

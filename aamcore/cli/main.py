@@ -88,11 +88,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = add("build", "build each subject's AAM from its annotations")
     sp.add_argument("--subject")
+    sp.add_argument("--features", choices=["grey", "igo"], default=None,
+                    help="what the fitters run on: grey pixels or image gradient orientations")
 
     sp = add("track", "fit every frame of the clips")
     sp.add_argument("--subject")
     sp.add_argument("--clip")
     sp.add_argument("--algorithm", choices=["sic", "fast"], default=None)
+    sp.add_argument("--motion", choices=["flow", "velocity"], default=None,
+                    help="start prediction from the previous frame (default: optical flow)")
 
     sp = add("reference", "set or suggest a subject's reference frame")
     sp.add_argument("--subject", required=True)

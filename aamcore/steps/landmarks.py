@@ -283,11 +283,12 @@ def suggest_landmarks(project, subject, clip, index, image=None) -> Suggestion:
     raise AamError(f"{subject}/{clip}: no face found in frame {index}; place the points by hand")
 
 
-def track_subject(project, subject, clips=None, algorithm=None, progress=None) -> dict:
+def track_subject(project, subject, clips=None, algorithm=None, progress=None, motion=None) -> dict:
     """Fit every frame of a subject's clips (all by default) and store the tracks.
 
     Annotated frames keep their annotations.  Each track also records the
-    fitting speed (``fps``) so that ``evaluate`` can report it.
+    fitting speed (``fps``) so that ``evaluate`` can report it.  ``motion`` is
+    ``track_clip``'s start prediction (project setting ``track_motion``, default "flow").
 
     Returns
     -------
@@ -296,6 +297,7 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None) -
     """
     aam = load_model(project, subject)
     algorithm = algorithm or project.settings.get("fit_algorithm", "sic")
+    motion = motion or project.settings.get("track_motion", "flow")
     clips = clips or project.clip_names(subject)
     total = sum(project.clip(subject, c).n_frames for c in clips)
     done = 0
@@ -308,7 +310,8 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None) -
 
         with VideoReader(project.clip_path(subject, clip)) as reader:
             t0 = time.perf_counter()
-            track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step)
+            track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step,
+                               motion=motion)
             dt = time.perf_counter() - t0
         track.fps = n / dt if dt > 0 else 0.0
         save_track(project, subject, clip, track)

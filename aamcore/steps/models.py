@@ -39,8 +39,11 @@ def annotated_images(project, subject, progress=None):
     return ids, images, np.asarray(shapes, dtype=float).reshape(-1, 68, 2)
 
 
-def build_subject(project, subject, progress=None):
+def build_subject(project, subject, progress=None, features=None):
     """Build and save a subject's AAM from its annotations.
+
+    ``features``: what the fitters run on (``model.FIT_FEATURES``; project setting
+    ``fit_features``, default "grey").
 
     Returns
     -------
@@ -55,6 +58,7 @@ def build_subject(project, subject, progress=None):
             images, shapes,
             shape_variance=s["shape_variance"], texture_variance=s["texture_variance"],
             n_scales=s["n_scales"], reference_pixels=s["reference_pixels"],
+            fit_features=features or s.get("fit_features", "grey"),
         )
     except ModelError as e:
         raise ModelError(f"subject {subject!r}: {e}") from None
