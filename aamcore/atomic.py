@@ -3,6 +3,13 @@
 A reader (or a crash) only ever sees the old content or the new one, never a
 half-written file: ``os.replace`` is atomic on POSIX and Windows when source
 and destination are on the same file system, which a sibling temp file is.
+
+The temporary file is named ``.<name>.<random>`` + :data:`TEMP_SUFFIX`, so that one
+left behind by a killed process is recognised and removed
+(:func:`remove_stale_temps`, called when a project opens).  The new file gets the
+permissions a plain ``open(path, "w")`` would give: those of the file it replaces,
+or ``0o666`` less the umask for a new one (not ``mkstemp``'s ``0o600``, which made a
+team's shared project unreadable to the others).
 """
 
 from __future__ import annotations
@@ -10,10 +17,79 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
+import stat
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
+
+#: Suffix of every temporary file of an atomic write (and of a clip being copied in).
+TEMP_SUFFIX = ".aamtmp"
+# Temporary names: ours (".<name>.<random>.aamtmp"), and those of earlier versions
+# (".<name>.<8 random>.tmp" from mkstemp, ".<clip file>.tmp" while copying a clip).
+_TEMP_RE = re.compile(r"^\..+(\.aamtmp|\.[A-Za-z0-9_]{8}\.tmp|\.(mpg|mp4|avi|mov|mkv|webm)\.tmp)$", re.IGNORECASE)
+_umask_guard = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the system allows."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _umask_guard:  # elsewhere: set and restore (briefly process-wide)
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
+def plain_write_mode(path) -> int:
+    """The permission bits ``open(path, "w")`` would leave ``path`` with."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return 0o666 & ~current_umask()
+    if stat.S_ISREG(st.st_mode):
+        return stat.S_IMODE(st.st_mode)
+    return 0o666 & ~current_umask()
+
+
+def is_temp_name(name: str) -> bool:
+    """Whether a file name is that of an atomic write's temporary file."""
+    return _TEMP_RE.match(name) is not None
+
+
+def remove_stale_temps(root, min_age: float = 0.0) -> list:
+    """Remove the temporary files that killed writers left under ``root``.
+
+    Only files named as :func:`is_temp_name` recognises, only regular files (not
+    symlinks), not following symlinked folders, and only those at least
+    ``min_age`` seconds old.  The caller makes sure no writer is running (it holds
+    the project's lock).  Returns the paths removed.
+    """
+    removed = []
+    now = time.time()
+    for folder, dirs, files in os.walk(root, followlinks=False):
+        dirs[:] = [d for d in dirs if not os.path.islink(os.path.join(folder, d))]
+        for name in files:
+            if not is_temp_name(name):
+                continue
+            path = os.path.join(folder, name)
+            try:
+                st = os.lstat(path)
+                if not stat.S_ISREG(st.st_mode) or now - st.st_mtime < min_age:
+                    continue
+                os.unlink(path)
+            except OSError:
+                continue
+            removed.append(Path(path))
+    return removed
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -48,9 +124,12 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    mode = plain_write_mode(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMP_SUFFIX)
     try:
         with os.fdopen(fd, "wb") as f:
+            if hasattr(os, "fchmod"):
+                os.fchmod(f.fileno(), mode)
             f.write(data)
             f.flush()
             os.fsync(f.fileno())

@@ -18,27 +18,51 @@ Layout (human-readable where small, ``.npz`` where large)::
 
 Every write is atomic (see :mod:`aamcore.atomic`): a crash leaves the old or the
 new content, never a broken file.
+
+Safety (see ``docs/RELIABILITY.md``):
+
+- **confinement** (:mod:`aamcore.confine`): every subject and clip name in the
+  manifest follows one name rule, checked on every :meth:`Project.open`; every path
+  method resolves its path and refuses one outside the project folder.  A clip file
+  may point outside only when the manifest records it as linked (``"link": true``,
+  ``add-clip --link``), and such a file is only ever read;
+- **one writer at a time** (:mod:`aamcore.lock`): :meth:`Project.writing` holds the
+  project's lock; every method here that writes takes it, and manifest updates are
+  read-modify-write under it (:meth:`Project.save` merges what another process wrote
+  since this one read the manifest), so no update is lost;
+- **clip checksums** (:mod:`aamcore.integrity`): each clip's sha256 is recorded; a
+  changed clip's tracks, models and exports are :meth:`Project.stale_outputs`;
+- **settings** are checked against a schema (:mod:`aamcore.settings`), ``.npz`` files
+  are read by :func:`aamcore.npz.read_npz`, and temporary files left by killed
+  writers are removed on open.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
-import re
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_save_npz, atomic_write_json
+from . import lock as _lock
+from .atomic import TEMP_SUFFIX, atomic_save_npz, atomic_write_json, is_temp_name, remove_stale_temps
+from .confine import NAME_RULE, UnsafePathError, check_name, check_relative_file, inside, is_valid_name
 from .errors import AamError, FileFormatError, ProjectError
+from .integrity import SHA256_RE, file_sha256
+from .settings import validate_settings
+
+__all__ = ["Clip", "Project", "ProjectError", "Subject", "UnsafePathError", "format_frame_id", "parse_frame_id"]
 
 #: Version of the manifest layout this code writes.
 SCHEMA_VERSION = 1
 MANIFEST = "project.json"
 ROLES = ("source", "target")
-_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+#: Largest manifest the library reads (bytes): a project.json is a few KiB.
+MAX_MANIFEST_BYTES = 64 << 20
 
 DEFAULT_SETTINGS = {
     "shape_variance": 0.95,
@@ -64,28 +88,77 @@ class Clip:
     width: int
     height: int
     has_audio: bool
+    #: The file is a symlink to a video outside the project (``--link``): only ever read.
+    #: None in a manifest written before this was recorded (decided on open).
+    link: bool | None = False
+    #: sha256 of the video file when it was added (None: not recorded yet).
+    sha256: str | None = None
 
     def to_json(self) -> dict:
-        return {
+        d = {
             "file": self.file,
             "n_frames": self.n_frames,
             "fps": self.fps,
             "width": self.width,
             "height": self.height,
             "has_audio": self.has_audio,
+            "link": bool(self.link),
         }
+        if self.sha256 is not None:
+            d["sha256"] = self.sha256
+        return d
 
     @classmethod
     def from_json(cls, name: str, d: dict) -> Clip:
+        """Read a manifest entry (ValueError / TypeError / KeyError naming the field if bad)."""
+        if not isinstance(d, dict):
+            raise TypeError(f"expected an object, got {type(d).__name__}")
+        try:
+            file = check_relative_file(d["file"])
+        except ValueError as e:
+            raise ValueError(f"file {_show(d.get('file'))} {e}") from None
+        n_frames, fps = _int(d, "n_frames", 0, 10**8), _float(d, "fps", 0.0, 10_000.0)
+        width, height = _int(d, "width", 1, 100_000), _int(d, "height", 1, 100_000)
+        link = d.get("link")
+        if link is not None and not isinstance(link, bool):
+            raise ValueError(f"link {_show(link)}: expected true or false")
+        sha = d.get("sha256")
+        if sha is not None and not (isinstance(sha, str) and SHA256_RE.match(sha)):
+            raise ValueError(f"sha256 {_show(sha)}: expected 64 lower-case hex digits")
         return cls(
             name=name,
-            file=str(d["file"]),
-            n_frames=int(d["n_frames"]),
-            fps=float(d["fps"]),
-            width=int(d["width"]),
-            height=int(d["height"]),
-            has_audio=bool(d["has_audio"]),
+            file=file,
+            n_frames=n_frames,
+            fps=fps,
+            width=width,
+            height=height,
+            has_audio=bool(d.get("has_audio", False)),
+            link=link,
+            sha256=sha,
         )
+
+
+def _show(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:60] + "...'"
+
+
+def _int(d: dict, key: str, lo: int, hi: int) -> int:
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v != int(v):
+        raise ValueError(f"{key} {_show(v)}: expected an integer")
+    if not lo <= int(v) <= hi:
+        raise ValueError(f"{key} {_show(v)}: expected {lo} to {hi}")
+    return int(v)
+
+
+def _float(d: dict, key: str, lo: float, hi: float) -> float:
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{key} {_show(v)}: expected a number")
+    if not lo < float(v) <= hi:
+        raise ValueError(f"{key} {_show(v)}: expected above {lo:g} up to {hi:g}")
+    return float(v)
 
 
 @dataclass
@@ -108,14 +181,46 @@ class Subject:
         }
 
     @classmethod
-    def from_json(cls, name: str, d: dict) -> Subject:
+    def from_json(cls, name: str, d: dict, path=None) -> Subject:
+        """Read a manifest entry; FileFormatError naming the manifest key and value if bad."""
+        where = f"subjects.{name}"
+        if not isinstance(d, dict):
+            raise FileFormatError(path, f"{where}: expected an object, got {_show(d)}")
+        clips_in = d.get("clips", {})
+        if clips_in is None:
+            clips_in = {}
+        if not isinstance(clips_in, dict):
+            raise FileFormatError(path, f"{where}.clips: expected an object of clips, got {_show(clips_in)}")
+        clips = {}
+        for n, c in clips_in.items():
+            if not is_valid_name(n):
+                raise FileFormatError(path, f"{where}.clips key {_show(n)}: not a valid clip name (use {NAME_RULE})")
+            try:
+                clips[n] = Clip.from_json(n, c)
+            except (KeyError, TypeError, ValueError) as e:
+                what = f"missing {e.args[0]!r}" if isinstance(e, KeyError) else str(e)
+                raise FileFormatError(path, f"{where}.clips.{n}: {what}") from None
+        role = d.get("role")
+        if role not in ROLES:
+            raise FileFormatError(path, f"{where}.role = {_show(role)}: expected source or target")
         ref = d.get("reference_frame")
-        return cls(
-            name=name,
-            role=str(d["role"]),
-            clips={n: Clip.from_json(n, c) for n, c in d.get("clips", {}).items()},
-            reference_frame=(str(ref["clip"]), int(ref["index"])) if ref else None,
-        )
+        frame = None
+        if ref is not None:
+            try:
+                rc, ri = ref["clip"], ref["index"]
+                if not isinstance(rc, str) or isinstance(ri, bool) or not isinstance(ri, int):
+                    raise TypeError
+            except (KeyError, TypeError):
+                raise FileFormatError(path, f"{where}.reference_frame = {_show(ref)}: "
+                                            'expected {"clip": NAME, "index": N} or null') from None
+            if rc not in clips:
+                raise FileFormatError(path, f"{where}.reference_frame: clip {_show(rc)} is not a clip of "
+                                            f"subject {name!r}")
+            if not 0 <= ri < clips[rc].n_frames:
+                raise FileFormatError(path, f"{where}.reference_frame: frame {ri} is past the end of clip "
+                                            f"{rc!r} ({clips[rc].n_frames} frames)")
+            frame = (rc, ri)
+        return cls(name=name, role=role, clips=clips, reference_frame=frame)
 
 
 def parse_frame_id(text: str) -> tuple:
@@ -153,15 +258,19 @@ def _migrate(data: dict, path: Path) -> dict:
         )
     if version == 0:
         subjects = {}
-        for s in data.get("subjects", []):
-            subjects[s["name"]] = {
-                "role": s["role"],
-                "clips": {c["name"]: {k: v for k, v in c.items() if k != "name"} for c in s.get("clips", [])},
-                "reference_frame": s.get("reference_frame"),
-            }
+        try:
+            for s in data.get("subjects", []):
+                subjects[s["name"]] = {
+                    "role": s["role"],
+                    "clips": {c["name"]: {k: v for k, v in c.items() if k != "name"} for c in s.get("clips", [])},
+                    "reference_frame": s.get("reference_frame"),
+                }
+        except (KeyError, TypeError, AttributeError) as e:
+            what = f"lacks {e.args[0]!r}" if isinstance(e, KeyError) else f"is malformed ({e})"
+            raise FileFormatError(path, f"version-0 manifest: a subject or clip entry {what}") from None
         data = {
             "schema_version": 1,
-            "name": data.get("name", path.parent.name),
+            "name": str(data.get("name", path.parent.name)),
             "subjects": subjects,
             "settings": {},
         }
@@ -178,9 +287,13 @@ class Project:
 
     def __init__(self, root, name: str, subjects: dict, settings: dict):
         self.root = Path(root)
+        self._root_real = Path(os.path.realpath(self.root))
         self.name = name
         self.subjects = subjects
-        self.settings = {**DEFAULT_SETTINGS, **settings}
+        self.settings = {**DEFAULT_SETTINGS, **validate_settings(settings, self.root / MANIFEST)}
+        #: The manifest as last read from or written to disk (to_json form): the base
+        #: of the three-way merge in :meth:`save`.
+        self._base: dict | None = None
 
     # ------------------------------------------------------------------ open / save
     @classmethod
@@ -214,33 +327,58 @@ class Project:
             proj.subjects[name] = Subject(name, role)
         probed = proj._probe_clips([(s, Path(c)) for s, _, c in plan], progress)
         root.mkdir(parents=True, exist_ok=True)
-        for (subject, path), info in zip([(s, Path(c)) for s, _, c in plan], probed, strict=True):
-            proj._install_clip(subject, path, info, link)
-        proj.save()
+        proj._root_real = Path(os.path.realpath(root))
+        with proj.writing("init"):
+            for (subject, path), info in zip([(s, Path(c)) for s, _, c in plan], probed, strict=True):
+                proj._install_clip(subject, path, info, link)
+            proj.save()
         return proj
 
     @classmethod
     def open(cls, root) -> Project:
-        """Open an existing project folder (migrating an older manifest in memory)."""
+        """Open an existing project folder (migrating an older manifest in memory).
+
+        Every name and path in the manifest is checked (:mod:`aamcore.confine`), the
+        settings too (:mod:`aamcore.settings`); temporary files that killed writers
+        left behind are removed when no writer is at work.
+
+        Raises
+        ------
+        ProjectError
+            Not a project folder, or written by a newer aamcore.
+        FileFormatError
+            A broken manifest, naming the key and value at fault.
+        """
         root = Path(root)
         path = root / MANIFEST
         if not path.is_file():
             raise ProjectError(f"{root}: not a project folder (no {MANIFEST})")
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise FileFormatError(path, f"not a readable project manifest ({e})") from None
-        if not isinstance(data, dict):
-            raise FileFormatError(path, "not a project manifest (expected a JSON object)")
-        data = _migrate(data, path)
-        try:
-            subjects = {n: Subject.from_json(n, s) for n, s in data["subjects"].items()}
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
-            raise FileFormatError(path, f"broken subject entry ({e!r})") from None
-        for s in subjects.values():
-            if s.role not in ROLES:
-                raise FileFormatError(path, f"subject {s.name!r} has role {s.role!r}, expected source or target")
-        return cls(root, data.get("name", root.name), subjects, data.get("settings", {}) or {})
+        proj = cls._from_manifest(root, _read_manifest(path))
+        proj._base = proj.to_json()
+        proj._remove_stale_temps()
+        return proj
+
+    @classmethod
+    def _from_manifest(cls, root: Path, data: dict) -> Project:
+        """A Project from a parsed (and migrated) manifest, every entry checked."""
+        path = root / MANIFEST
+        subjects_in = data.get("subjects")
+        if not isinstance(subjects_in, dict):
+            raise FileFormatError(path, f"subjects = {_show(subjects_in)}: expected an object of subjects")
+        subjects = {}
+        for n, s in subjects_in.items():
+            if not is_valid_name(n):
+                raise FileFormatError(path, f"subjects key {_show(n)}: not a valid subject name (use {NAME_RULE})")
+            subjects[n] = Subject.from_json(n, s, path)
+        name = data.get("name", root.name)
+        if not isinstance(name, str):
+            raise FileFormatError(path, f"name = {_show(name)}: expected a text")
+        proj = cls(root, name, subjects, validate_settings(data.get("settings"), path))
+        for s in proj.subjects.values():
+            for c in s.clips.values():
+                if c.link is None:  # written before links were recorded: what --link made
+                    c.link = os.path.islink(root / c.file) and c.file.startswith(f"clips/{s.name}/")
+        return proj
 
     def to_json(self) -> dict:
         """The manifest as a JSON-able dict."""
@@ -251,14 +389,88 @@ class Project:
             "settings": self.settings,
         }
 
+    # ------------------------------------------------------------------ writing, locking
+    def writing(self, command: str = "aamcore", timeout: float | None = None):
+        """Context manager holding the project's write lock (see :mod:`aamcore.lock`).
+
+        Every command that writes into the project holds it for its whole run; the
+        methods of this class that write take it too (re-entrant in one thread).
+        A second writer waits ``timeout`` seconds (default 5), then gets
+        :class:`aamcore.lock.ProjectBusyError`: "project in use by PID N (command)".
+        """
+        return _lock.writing(self.root, command, timeout)
+
+    def _disk_state(self) -> dict | None:
+        """The manifest on disk now, in :meth:`to_json` form (None when unreadable)."""
+        path = self.root / MANIFEST
+        try:
+            data = _read_manifest(path)
+            return type(self)._from_manifest(self.root, data).to_json()
+        except FileFormatError:
+            return None
+        except ProjectError as e:
+            if "newer aamcore" in str(e):
+                raise
+            return None
+
+    def _adopt(self, state: dict) -> None:
+        fresh = type(self)._from_manifest(self.root, state)
+        self.name, self.subjects, self.settings = fresh.name, fresh.subjects, fresh.settings
+
+    def refresh(self) -> bool:
+        """Take in what other processes wrote to the manifest, keeping unsaved changes here.
+
+        Returns whether anything changed (the GUI's file watcher calls this).
+        """
+        disk = self._disk_state()
+        if disk is None:
+            return False
+        mine = self.to_json()
+        merged = _merge3(self._base if self._base is not None else mine, mine, disk)
+        self._base = disk
+        if merged != mine:
+            self._adopt(merged)
+            return True
+        return False
+
     def save(self) -> None:
-        """Write the manifest atomically."""
-        atomic_write_json(self.root / MANIFEST, self.to_json())
+        """Write the manifest atomically, under the lock, merging what others wrote.
+
+        Read-modify-write: the manifest on disk is read again, and the changes made
+        here since this project was read (or last saved) are applied to it, key by key
+        (three-way merge); where both changed the same value, this one's wins.  A clip
+        another process added, or a reference frame it set, is never dropped.
+        """
+        with self.writing("save"):
+            mine = self.to_json()
+            disk = self._disk_state()
+            merged = mine if disk is None or self._base is None else _merge3(self._base, mine, disk)
+            if merged != mine:
+                self._adopt(merged)
+                merged = self.to_json()
+            atomic_write_json(self._inside(self.root / MANIFEST, "manifest"), merged)
+            self._base = merged
+
+    def _remove_stale_temps(self) -> list:
+        """Remove temporary files of killed writers (only when no writer is at work)."""
+        found = False
+        for _folder, dirs, files in os.walk(self.root, followlinks=False):
+            dirs[:] = [d for d in dirs if not os.path.islink(os.path.join(_folder, d))]
+            if any(is_temp_name(f) for f in files):
+                found = True
+                break
+        if not found:
+            return []
+        with _lock.try_writing(self.root, "open") as ok:
+            return remove_stale_temps(self.root) if ok else []
 
     # ------------------------------------------------------------------ subjects, clips
     def _check_name(self, name: str, what: str) -> None:
-        if not _NAME_RE.match(name or ""):
-            raise ProjectError(f"{what} name {name!r}: use letters, digits, '_', '-' or '.'")
+        check_name(name, what)
+
+    def _inside(self, path: Path, what: str) -> Path:
+        """``path`` if it resolves inside the project folder (UnsafePathError if not)."""
+        return inside(self.root, path, what, root_real=self._root_real)
 
     @property
     def source(self) -> str:
@@ -300,10 +512,20 @@ class Project:
         return sorted(self.subject(subject).clips)
 
     def clip_path(self, subject: str, clip: str) -> Path:
-        """Absolute path of a clip's video file."""
-        return self.root / self.clip(subject, clip).file
+        """Absolute path of a clip's video file (to read only).
+
+        Resolved and checked inside the project, except for a linked clip (``--link``):
+        then its symlink must lie inside the project and may point anywhere.
+        """
+        c = self.clip(subject, clip)
+        p = self.root / check_relative_file(c.file)
+        if c.link:
+            self._inside(p.parent, f"folder of linked clip {subject}/{clip}")
+            return p
+        return self._inside(p, f"clip file of {subject}/{clip} (not recorded as linked)")
 
     def _probe_clips(self, items, progress=None) -> list:
+        from .errors import VideoError
         from .video import probe
 
         seen = {}
@@ -316,21 +538,38 @@ class Project:
             seen[(subject, name)] = True
             if not path.is_file():
                 raise ProjectError(f"{path}: no such video file")
-            infos.append(probe(path))
+            try:
+                infos.append(probe(path))
+            except OSError as e:
+                raise VideoError(path, f"cannot read the video ({e.strerror or e})") from None
             if progress is not None:
                 progress(k + 1, len(items))
         return infos
 
     def _install_clip(self, subject: str, path: Path, info, link: bool) -> None:
+        check_name(subject, "subject")
         rel = Path("clips") / subject / path.name
+        check_relative_file(rel.as_posix())
         dest = self.root / rel
+        self._inside(dest.parent.parent, "clips folder")
         dest.parent.mkdir(parents=True, exist_ok=True)
+        self._inside(dest, f"clip file of {subject}/{path.stem}")
+        sha = file_sha256(path)
         if link:
+            if os.path.lexists(dest):  # left by an add that was killed before the manifest was saved
+                os.unlink(dest)
             os.symlink(path.resolve(), dest)
         else:
-            tmp = dest.with_name(f".{dest.name}.tmp")
-            shutil.copyfile(path, tmp)
-            os.replace(tmp, dest)
+            tmp = dest.with_name(f".{dest.name}.{os.getpid()}{TEMP_SUFFIX}")
+            try:
+                shutil.copyfile(path, tmp)
+                os.replace(tmp, dest)
+            except BaseException:
+                try:
+                    os.unlink(tmp)
+                except OSError:
+                    pass
+                raise
         self.subject(subject).clips[path.stem] = Clip(
             name=path.stem,
             file=rel.as_posix(),
@@ -339,16 +578,24 @@ class Project:
             width=int(info.width),
             height=int(info.height),
             has_audio=bool(info.has_audio),
+            link=bool(link),
+            sha256=sha,
         )
 
     def add_clips(self, subject: str, paths, link: bool = False, progress=None) -> list:
-        """Add video files to a subject; returns the new clip names."""
-        self.subject(subject)
-        items = [(subject, Path(p)) for p in paths]
-        infos = self._probe_clips(items, progress)
-        for (s, p), info in zip(items, infos, strict=True):
-            self._install_clip(s, p, info, link)
-        self.save()
+        """Add video files to a subject; returns the new clip names.
+
+        Under the project's lock, from the manifest as it is on disk then (a clip
+        another process added meanwhile is kept, and its name is taken).
+        """
+        with self.writing("add-clip"):
+            self.refresh()
+            self.subject(subject)
+            items = [(subject, Path(p)) for p in paths]
+            infos = self._probe_clips(items, progress)
+            for (s, p), info in zip(items, infos, strict=True):
+                self._install_clip(s, p, info, link)
+            self.save()
         return [p.stem for _, p in items]
 
     def frame_ids(self, subject: str, clips=None) -> list:
@@ -362,19 +609,42 @@ class Project:
             raise ProjectError(f"{subject}/{clip}: frame {index} out of range (the clip has {n} frames, 0-{n - 1})")
 
     # ------------------------------------------------------------------ annotations
+    def _path(self, what: str, *parts, names=()) -> Path:
+        """``root/parts...``, each name in ``names`` checked, the result checked inside."""
+        for kind, n in names:
+            check_name(n, kind)
+        return self._inside(self.root.joinpath(*parts), what)
+
     def _annotation_dir(self, subject: str, clip: str) -> Path:
-        return self.root / "annotations" / subject / clip
+        return self._path(f"annotation folder of {subject}/{clip}", "annotations", subject, clip,
+                          names=(("subject", subject), ("clip", clip)))
 
     def annotation_path(self, subject: str, clip: str, index: int) -> Path:
         """Path of the ``.pts`` file of one annotated frame."""
-        return self._annotation_dir(subject, clip) / f"{int(index):05d}.pts"
+        index = int(index)
+        if not 0 <= index < 10**8:
+            raise ProjectError(f"{subject}/{clip}: frame {index} out of range")
+        return self._inside(self._annotation_dir(subject, clip) / f"{index:05d}.pts",
+                            f"annotation of {subject}/{clip}:{index}")
 
     def annotated_indices(self, subject: str, clip: str) -> list:
-        """Sorted frame indices of a clip that carry a user annotation."""
+        """Sorted frame indices of a clip that carry a user annotation.
+
+        Raises
+        ------
+        FileFormatError
+            For an annotation file past the clip's last frame (naming it).
+        """
         folder = self._annotation_dir(subject, clip)
         if not folder.is_dir():
             return []
-        return sorted(int(p.stem) for p in folder.glob("*.pts") if p.stem.isdigit())
+        found = sorted(int(p.stem) for p in folder.glob("*.pts") if p.stem.isdigit() and p.stem.isascii())
+        n = self.clip(subject, clip).n_frames if clip in self.subject(subject).clips else None
+        if n is not None and found and found[-1] >= n:
+            bad = folder / f"{found[-1]:05d}.pts"
+            raise FileFormatError(bad, f"annotation of frame {found[-1]}, past the last frame of clip "
+                                       f"{subject}/{clip} ({n} frames, 0-{n - 1}); remove or rename it")
+        return found
 
     def annotated_frames(self, subject: str) -> list:
         """All annotated ``(clip, index)`` of a subject, clips by name."""
@@ -382,12 +652,13 @@ class Project:
 
     def annotation(self, subject: str, clip: str, index: int):
         """The annotation of one frame as (68, 2) points, or None."""
-        from .landmark_io import read_pts
+        from .landmark_io import read_pts, validate_points
 
         path = self.annotation_path(subject, clip, index)
         if not path.exists():
             return None
-        return read_pts(path)
+        c = self.clip(subject, clip)
+        return validate_points(read_pts(path), path, image_size=(c.width, c.height))
 
     def annotations(self, subject: str, clip: str) -> dict:
         """All annotations of a clip: ``{index: (68, 2) points}``."""
@@ -401,21 +672,24 @@ class Project:
         c = self.clip(subject, clip)
         path = self.annotation_path(subject, clip, index)
         pts = validate_points(np.asarray(points, dtype=float), path, image_size=(c.width, c.height))
-        write_pts(path, pts)
+        with self.writing("annotate"):
+            write_pts(path, pts)
         return path
 
     def delete_annotation(self, subject: str, clip: str, index: int) -> bool:
         """Remove one frame's annotation; returns whether there was one."""
         path = self.annotation_path(subject, clip, index)
-        if path.exists():
-            path.unlink()
-            return True
+        with self.writing("annotate"):
+            if path.exists():
+                path.unlink()
+                return True
         return False
 
     # ------------------------------------------------------------------ reference landmarks
     def reference_path(self, subject: str, clip: str) -> Path:
         """Path of a clip's reference landmarks (evaluation only)."""
-        return self.root / "reference" / subject / f"{clip}.npz"
+        return self._path(f"reference landmarks of {subject}/{clip}", "reference", subject, f"{clip}.npz",
+                          names=(("subject", subject), ("clip", clip)))
 
     def reference_landmarks(self, subject: str, clip: str) -> np.ndarray:
         """(n_frames, 68, 2) reference landmarks; NaN where a frame has none."""
@@ -423,11 +697,9 @@ class Project:
         path = self.reference_path(subject, clip)
         if not path.exists():
             return np.full((n, 68, 2), np.nan)
-        with np.load(path) as z:
-            pts = z["points"]
-        if pts.shape != (n, 68, 2):
-            raise FileFormatError(path, f"reference landmarks have shape {pts.shape}, expected {(n, 68, 2)}")
-        return pts
+        from .npz import REFERENCE_SPEC, read_npz
+
+        return read_npz(path, REFERENCE_SPEC, sizes={"n": n})["points"].astype(np.float64)
 
     def set_reference_landmarks(self, subject: str, clip: str, indices, points) -> None:
         """Store reference landmarks for some frames of a clip (others kept)."""
@@ -435,8 +707,10 @@ class Project:
         idx = np.asarray(list(indices), dtype=int)
         for i in idx:
             self._check_frame(subject, clip, i)
-        pts[idx] = np.asarray(points, dtype=float)
-        atomic_save_npz(self.reference_path(subject, clip), points=pts)
+        with self.writing("import-landmarks"):
+            pts = self.reference_landmarks(subject, clip).copy()  # re-read under the lock
+            pts[idx] = np.asarray(points, dtype=float)
+            atomic_save_npz(self.reference_path(subject, clip), points=pts)
 
     # ------------------------------------------------------------------ reference frame
     def reference_frame(self, subject: str):
@@ -446,9 +720,11 @@ class Project:
     def set_reference_frame(self, subject: str, frame_id) -> None:
         """Choose the subject's reference frame and save the manifest."""
         clip, index = frame_id
-        self._check_frame(subject, clip, index)
-        self.subject(subject).reference_frame = (clip, int(index))
-        self.save()
+        with self.writing("reference"):
+            self.refresh()
+            self._check_frame(subject, clip, index)
+            self.subject(subject).reference_frame = (clip, int(index))
+            self.save()
 
     # ------------------------------------------------------------------ derived data
     def training_clips(self, subject: str) -> list:
@@ -460,20 +736,188 @@ class Project:
         return [c for c in self.clip_names(subject) if not self.annotated_indices(subject, c)]
 
     def model_path(self, subject: str) -> Path:
-        return self.root / "models" / f"{subject}.aam.npz"
+        return self._path(f"model of {subject}", "models", f"{subject}.aam.npz", names=(("subject", subject),))
 
     def track_path(self, subject: str, clip: str) -> Path:
-        return self.root / "tracks" / subject / f"{clip}.npz"
+        return self._path(f"track of {subject}/{clip}", "tracks", subject, f"{clip}.npz",
+                          names=(("subject", subject), ("clip", clip)))
 
     def ssim_path(self) -> Path:
-        return self.root / "correspondence" / "ssim.npz"
+        return self._path("SSIM cache", "correspondence", "ssim.npz")
 
     def pairs_path(self) -> Path:
-        return self.root / "correspondence" / "pairs.json"
+        return self._path("pairs", "correspondence", "pairs.json")
 
     def mapping_path(self, method: str) -> Path:
-        return self.root / "mappings" / f"{method}.npz"
+        return self._path(f"{method} mapping", "mappings", f"{method}.npz", names=(("method", method),))
 
     @property
     def exports_dir(self) -> Path:
-        return self.root / "exports"
+        return self._path("exports folder", "exports")
+
+    def export_path(self, name: str) -> Path:
+        """A file directly in ``exports/`` (``name`` a plain file name)."""
+        if not isinstance(name, str) or "/" in name or "\\" in name or name in ("", ".", "..") or "\x00" in name:
+            raise UnsafePathError(f"{self.root}: export name {_show(name)}: expected a plain file name")
+        return self._inside(self.exports_dir / name, "export")
+
+    # ------------------------------------------------------------------ outputs the project reads
+    def protected_paths(self) -> list:
+        """Resolved paths of every file and folder the project reads as input.
+
+        Clip videos (linked ones' targets too), the annotation and reference folders,
+        the models and the manifest: no output (an export, ``transfer --out``,
+        ``export-landmarks OUT``) may be written onto or into one of them.
+        """
+        out = [self.root / MANIFEST, self.root / "annotations", self.root / "reference", self.root / "models",
+               self.root / "clips"]
+        for s in self.subjects.values():
+            for c in s.clips.values():
+                out.append(self.root / c.file)
+        return [Path(os.path.realpath(p)) for p in out]
+
+    def check_output_path(self, path, what: str = "output") -> Path:
+        """``path`` if writing there overwrites nothing the project reads; ProjectError if not."""
+        real = Path(os.path.realpath(path))
+        for p in self.protected_paths():
+            if real == p or p in real.parents:
+                raise ProjectError(f"{path}: {what} would overwrite {p}, which the project reads; "
+                                   "choose another path")
+        return Path(path)
+
+    # ------------------------------------------------------------------ clip checksums
+    def clip_checksum(self, subject: str, clip: str) -> str | None:
+        """The sha256 recorded for a clip when it was added (None: not recorded yet)."""
+        return self.clip(subject, clip).sha256
+
+    def check_clip(self, subject: str, clip: str) -> bool:
+        """Whether a clip's video still has the checksum recorded when it was added.
+
+        A clip added before checksums were recorded gets its checksum now (trusted on
+        first use; stored in the manifest when the project is writable).
+
+        Raises
+        ------
+        VideoError
+            When the video file is missing or unreadable (naming it).
+        """
+        from .errors import VideoError
+
+        path = self.clip_path(subject, clip)
+        try:
+            actual = file_sha256(path)
+        except OSError as e:
+            raise VideoError(path, f"clip {subject}/{clip}: cannot read the video ({e.strerror or e})") from None
+        c = self.clip(subject, clip)
+        if c.sha256 is None:
+            c.sha256 = actual
+            try:
+                self.save()
+            except (ProjectError, OSError):
+                pass  # read-only project: kept in memory only
+            return True
+        return c.sha256 == actual
+
+    def outputs_of(self, subject: str, clip: str) -> list:
+        """Every derived file that depends on a clip's video (existing ones only).
+
+        Its track; if it is a training clip (annotated), the subject's model, every
+        track fitted with that model, the SSIM cache and every mapping; the exports
+        made from it (``exports/<clip>_*`` for a source clip, every export for a
+        target clip, which may have been the scene of any of them).
+        """
+        self.clip(subject, clip)
+        out = [self.track_path(subject, clip)]
+        if self.annotated_indices(subject, clip):
+            out.append(self.model_path(subject))
+            out += [self.track_path(subject, c) for c in self.clip_names(subject)]
+            out.append(self.ssim_path())
+            mdir = self._path("mappings folder", "mappings")
+            if mdir.is_dir():
+                out += sorted(mdir.glob("*.npz"))
+        exports = self.exports_dir
+        if exports.is_dir():
+            if self.subject(subject).role == "target" or self.annotated_indices(subject, clip):
+                out += sorted(p for p in exports.iterdir() if p.is_file() and not is_temp_name(p.name))
+            else:
+                out += sorted(p for p in exports.glob(f"{clip}_*") if p.is_file())
+        seen, result = set(), []
+        for p in out:
+            if p not in seen and os.path.lexists(p):
+                seen.add(p)
+                result.append(p)
+        return result
+
+    def stale_outputs(self, subject: str, clip: str) -> list:
+        """The derived files made stale by a change of the clip's video ([] if unchanged)."""
+        return [] if self.check_clip(subject, clip) else self.outputs_of(subject, clip)
+
+    def invalidate_clip(self, subject: str, clip: str) -> list:
+        """Accept a clip's changed video: remove what depended on the old one.
+
+        Under the lock: the clip is probed again (frames, size, rate), its new checksum
+        recorded, and :meth:`outputs_of` removed.  Annotations and reference landmarks
+        are the user's and are kept.  Returns the paths removed.
+        """
+        from .video import probe
+
+        with self.writing("invalidate"):
+            self.refresh()
+            path = self.clip_path(subject, clip)
+            removed = []
+            for p in self.outputs_of(subject, clip):
+                self._inside(p, "stale output")
+                try:
+                    p.unlink()
+                    removed.append(p)
+                except FileNotFoundError:
+                    pass
+            info = probe(path)
+            c = self.clip(subject, clip)
+            c.n_frames, c.fps = int(info.n_frames), float(info.fps)
+            c.width, c.height, c.has_audio = int(info.width), int(info.height), bool(info.has_audio)
+            c.sha256 = file_sha256(path)
+            ref = self.subject(subject).reference_frame
+            if ref is not None and ref[0] == clip and ref[1] >= c.n_frames:
+                self.subject(subject).reference_frame = None
+            self.save()
+        return removed
+
+
+# ----------------------------------------------------------------------------- manifest helpers
+def _read_manifest(path: Path) -> dict:
+    """Read, parse and migrate a manifest (FileFormatError naming it if broken)."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_MANIFEST_BYTES:
+            raise FileFormatError(path, f"{size} bytes: too large for a project manifest")
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise FileFormatError(path, f"not a readable project manifest ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict):
+        raise FileFormatError(path, "not a project manifest (expected a JSON object)")
+    return _migrate(data, path)
+
+
+_MISSING = object()
+
+
+def _merge3(base, mine, theirs):
+    """Three-way merge of JSON values: the changes of ``mine`` and ``theirs`` since ``base``.
+
+    Objects merge key by key (a key added or removed on one side is added or removed);
+    for any other value, the side that changed it wins, and ``mine`` where both did.
+    """
+    if mine == base:
+        return theirs
+    if theirs == base or theirs == mine:
+        return mine
+    if isinstance(mine, dict) and isinstance(theirs, dict):
+        b = base if isinstance(base, dict) else {}
+        out = {}
+        for k in list(mine) + [k for k in theirs if k not in mine]:
+            v = _merge3(b.get(k, _MISSING), mine.get(k, _MISSING), theirs.get(k, _MISSING))
+            if v is not _MISSING:
+                out[k] = v
+        return out
+    return mine

@@ -1,0 +1,175 @@
+"""One writer at a time per project: an advisory lock file (the ``filelock`` package).
+
+Every command and GUI action that writes into a project holds the lock of that
+project while it writes::
+
+    with project.writing("import-landmarks"):
+        ...
+
+A second writer waits up to :data:`DEFAULT_TIMEOUT` seconds for it, then fails with
+:class:`ProjectBusyError`: ``project in use by PID N (command)``.  The lock is
+advisory (readers never take it) and the operating system drops it when its holder
+dies, so a killed command never leaves a project locked.  The holder's PID and
+command are written next to the lock (:data:`OWNER_FILE`) for that message only.
+
+Within one process the lock is re-entrant for the thread that holds it (a command
+that saves the manifest while it holds the lock does not wait for itself); another
+thread of the same process waits like another process would.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import threading
+import time
+from pathlib import Path
+
+from .errors import ProjectError
+
+LOCK_FILE = ".aamcore.lock"
+OWNER_FILE = ".aamcore.lock.owner"
+#: Seconds a second writer waits before giving up (``AAMCORE_LOCK_TIMEOUT`` overrides).
+DEFAULT_TIMEOUT = 5.0
+
+
+class ProjectBusyError(ProjectError):
+    """Another process (or thread) is writing into the project."""
+
+
+_registry: dict = {}  # real root -> _Held
+_registry_guard = threading.Lock()
+
+
+class _Held:
+    def __init__(self, lock, thread: int, command: str):
+        self.lock = lock
+        self.thread = thread
+        self.command = command
+        self.depth = 1
+
+
+def default_timeout() -> float:
+    try:
+        return float(os.environ.get("AAMCORE_LOCK_TIMEOUT", DEFAULT_TIMEOUT))
+    except ValueError:
+        return DEFAULT_TIMEOUT
+
+
+def owner(root) -> dict | None:
+    """``{"pid", "command", "since"}`` of the lock's last holder, or None."""
+    try:
+        data = json.loads((Path(root) / OWNER_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _busy_message(root, waited: float) -> str:
+    info = owner(root) or {}
+    pid, command = info.get("pid"), info.get("command")
+    who = f"PID {pid}" if isinstance(pid, int) else "another process"
+    what = f" ({command})" if isinstance(command, str) and command else ""
+    return f"{root}: project in use by {who}{what}; waited {waited:g} s, try again when it has finished"
+
+
+def is_held(root) -> bool:
+    """Whether this process holds the lock of ``root`` (in any thread)."""
+    with _registry_guard:
+        return os.path.realpath(root) in _registry
+
+
+@contextlib.contextmanager
+def writing(root, command: str = "aamcore", timeout: float | None = None):
+    """Hold the project's write lock for the duration of the block.
+
+    Parameters
+    ----------
+    root : Path
+        The project folder.
+    command : str
+        What is writing, shown to a writer that has to wait (``"run"``, ``"gui"``...).
+    timeout : float, optional
+        Seconds to wait for another writer (default :func:`default_timeout`);
+        0 tries once.
+
+    Raises
+    ------
+    ProjectBusyError
+        When another writer still holds the lock after ``timeout`` seconds.
+    ProjectError
+        When the lock file cannot be created (a read-only project).
+    """
+    import filelock
+
+    key = os.path.realpath(root)
+    me = threading.get_ident()
+    with _registry_guard:
+        held = _registry.get(key)
+        if held is not None and held.thread == me:
+            held.depth += 1
+            reentrant = True
+        else:
+            reentrant = False
+    if reentrant:
+        try:
+            yield
+        finally:
+            with _registry_guard:
+                held.depth -= 1
+        return
+
+    timeout = default_timeout() if timeout is None else float(timeout)
+    lock = filelock.FileLock(str(Path(root) / LOCK_FILE))
+    t0 = time.monotonic()
+    try:
+        lock.acquire(timeout=timeout, poll_interval=0.05)
+    except filelock.Timeout:
+        raise ProjectBusyError(_busy_message(root, round(time.monotonic() - t0, 1))) from None
+    except OSError as e:
+        raise ProjectError(f"{root}: cannot take the project's write lock ({e.strerror or e}); "
+                           "is the folder read-only?") from None
+    try:
+        _write_owner(root, command)
+        with _registry_guard:
+            _registry[key] = _Held(lock, me, command)
+        try:
+            yield
+        finally:
+            with _registry_guard:
+                _registry.pop(key, None)
+            with contextlib.suppress(OSError):
+                (Path(root) / OWNER_FILE).unlink()
+    finally:
+        lock.release()
+
+
+def try_writing(root, command: str = "aamcore"):
+    """Like :func:`writing` with no wait, but yields False instead of raising when busy."""
+
+    @contextlib.contextmanager
+    def cm():
+        try:
+            ctx = writing(root, command, timeout=0)
+            ctx.__enter__()
+        except ProjectError:
+            yield False
+            return
+        try:
+            yield True
+        except BaseException as e:
+            if not ctx.__exit__(type(e), e, e.__traceback__):
+                raise
+        else:
+            ctx.__exit__(None, None, None)
+
+    return cm()
+
+
+def _write_owner(root, command: str) -> None:
+    from .atomic import atomic_write_json
+
+    with contextlib.suppress(OSError):
+        atomic_write_json(Path(root) / OWNER_FILE,
+                          {"pid": os.getpid(), "command": str(command), "since": time.time()})
