@@ -39,6 +39,7 @@ Safety (see ``docs/RELIABILITY.md``):
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -386,7 +387,7 @@ class Project:
             "schema_version": SCHEMA_VERSION,
             "name": self.name,
             "subjects": {n: s.to_json() for n, s in self.subjects.items()},
-            "settings": self.settings,
+            "settings": copy.deepcopy(self.settings),  # a copy: the merge base must not change with it
         }
 
     # ------------------------------------------------------------------ writing, locking
