@@ -42,8 +42,9 @@ class _Num:
 
     def describe(self) -> str:
         kind = "an integer" if self.integer else "a number"
-        lo = f"above {self.lo:g}" if self.lo_open else f"from {self.lo:g}"
-        return f"{kind} {lo} to {self.hi:g}" + (", or null" if self.allow_none else "")
+        fmt = (lambda v: str(int(v))) if self.integer else (lambda v: f"{v:g}")
+        lo = f"above {fmt(self.lo)}" if self.lo_open else f"from {fmt(self.lo)}"
+        return f"{kind} {lo} to {fmt(self.hi)}" + (", or null" if self.allow_none else "")
 
 
 @dataclass(frozen=True)
