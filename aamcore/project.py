@@ -103,8 +103,9 @@ class Clip:
             "width": self.width,
             "height": self.height,
             "has_audio": self.has_audio,
-            "link": bool(self.link),
         }
+        if self.link:  # absent: a symlink directly in clips/<subject>/ is taken as a link
+            d["link"] = True
         if self.sha256 is not None:
             d["sha256"] = self.sha256
         return d

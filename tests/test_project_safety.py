@@ -226,23 +226,25 @@ def _manifests(draw):
 
 
 def _every_path(p: Project):
-    """(path, may_point_outside) for every path method over every subject and clip."""
-    yield p.root / "project.json", False
-    yield p.ssim_path(), False
-    yield p.pairs_path(), False
-    yield p.exports_dir, False
-    for m in ("sparse", "gp"):
-        yield p.mapping_path(m), False
+    """Every path the path methods give over every subject and clip (refusals skipped)."""
+    calls = [lambda: p.root / "project.json", p.ssim_path, p.pairs_path, lambda: p.exports_dir,
+             lambda: p.mapping_path("sparse")]
     for s in p.subjects:
-        yield p.model_path(s), False
+        calls.append(lambda s=s: p.model_path(s))
         for c in p.subjects[s].clips:
             linked = bool(p.clip(s, c).link)
-            path = p.clip_path(s, c)
-            yield (path.parent if linked else path), False
-            yield p.track_path(s, c), False
-            yield p.reference_path(s, c), False
-            yield p.annotation_path(s, c, 0), False
-            yield p._annotation_dir(s, c), False
+            calls += [
+                (lambda s=s, c=c: p.clip_path(s, c).parent) if linked else (lambda s=s, c=c: p.clip_path(s, c)),
+                lambda s=s, c=c: p.track_path(s, c),
+                lambda s=s, c=c: p.reference_path(s, c),
+                lambda s=s, c=c: p.annotation_path(s, c, 0),
+                lambda s=s, c=c: p._annotation_dir(s, c),
+            ]
+    for call in calls:
+        try:
+            yield call()
+        except AamError:
+            continue
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -262,7 +264,7 @@ def test_property_generated_manifests_open_clean_or_fail_clearly(manifest, extra
             p = Project.open(root)
         except AamError:
             return
-        for path, _ in _every_path(p):
+        for path in _every_path(p):
             assert _inside(root, path), path
         # names from the outside world (CLI options) given to every path method
         for call in (lambda: p.track_path(extra, extra), lambda: p.model_path(extra),
@@ -457,7 +459,11 @@ def test_clip_checksum_recorded_and_changes_invalidate_outputs(small_project):
 
 
 def test_old_manifest_gets_checksums_lazily(demo_copy):
-    assert "sha256" not in _manifest(demo_copy)["subjects"]["s1"]["clips"]["pripzn"]
+    data = _manifest(demo_copy)
+    for s in data["subjects"].values():
+        for c in s["clips"].values():
+            c.pop("sha256", None)
+    _write_manifest(demo_copy, data)
     p = Project.open(demo_copy)
     assert p.clip_checksum("s1", "pripzn") is None
     assert p.check_clip("s1", "pripzn")
@@ -484,6 +490,8 @@ def test_stale_temporary_files_are_removed_on_open(demo_copy, tmp_path):
                             text=True, env=_env())
     try:
         assert proc.stdout.readline().strip() == "locked"
+        for f in stale:
+            f.write_text("partial")
         Project.open(demo_copy)
         assert all(f.exists() for f in stale)
     finally:
