@@ -113,6 +113,7 @@ def writing(root, command: str = "aamcore", timeout: float | None = None):
         else:
             reentrant = False
     if reentrant:
+        assert held is not None
         try:
             yield
         finally:

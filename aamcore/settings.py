@@ -61,7 +61,7 @@ class _Choice:
 
 
 #: Each known setting: its type and range.
-SCHEMA = {
+SCHEMA: dict[str, _Num | _Choice] = {
     "shape_variance": _Num(False, 0.0, 1.0, lo_open=True),
     "texture_variance": _Num(False, 0.0, 1.0, lo_open=True),
     "n_scales": _Num(True, 1, 6),

@@ -97,7 +97,8 @@ def test_open_refuses_clip_files_outside(demo_copy, file):
     "change, match",
     [
         (lambda d: d["settings"].update(n_scales="abc"), r"settings\.n_scales = \"abc\": expected an integer"),
-        (lambda d: d["settings"].update(reference_pixels=1e13), r"settings\.reference_pixels = 10000000000000.0: expected an integer from 100 to 1000000"),
+        (lambda d: d["settings"].update(reference_pixels=1e13),
+         r"settings\.reference_pixels = 10000000000000.0: expected an integer from 100 to 1000000"),
         (lambda d: d.update(settings="garbage"), r"settings = \"garbage\": expected an object"),
         (lambda d: d["settings"].update(shape_variance=0), r"settings\.shape_variance"),
         (lambda d: d["settings"].update(delta=float("nan")), r"settings\.delta"),
@@ -158,7 +159,7 @@ def test_path_methods_refuse_names_and_symlinks_outside(demo_copy, tmp_path):
         p.track_path("s1", "pripzn")
     (demo_copy / "exports").symlink_to(outside, target_is_directory=True)
     with pytest.raises(UnsafePathError):
-        p.exports_dir
+        p.export_path("x.mp4")
     # an annotation folder swapped for a link outside: no read, no write there
     ann = demo_copy / "annotations" / "s1" / "pripzn"
     shutil.rmtree(ann)
