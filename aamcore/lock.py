@@ -169,8 +169,7 @@ def try_writing(root, command: str = "aamcore"):
 
 
 def _write_owner(root, command: str) -> None:
-    from .atomic import atomic_write_json
-
+    # Informational only (the message of a waiting writer): no fsync, no atomic rename.
+    text = json.dumps({"pid": os.getpid(), "command": str(command), "since": time.time()})
     with contextlib.suppress(OSError):
-        atomic_write_json(Path(root) / OWNER_FILE,
-                          {"pid": os.getpid(), "command": str(command), "since": time.time()})
+        (Path(root) / OWNER_FILE).write_text(text, encoding="utf-8")
