@@ -69,6 +69,7 @@ def cli_import_landmarks(args):
 
 def cli_export_landmarks(args):
     proj = Project.open(args.project)
+    proj.check_output_path(args.out, "export")
     counts = export_landmarks(proj, args.subject, args.format, args.out)
     print(
         f"exported {counts['annotation']} annotated and {counts['tracked']} tracked frames to {args.out}",
@@ -200,6 +201,7 @@ def cli_transfer(args):
     project = Project.open(args.project)
     method = args.method or project.settings.get("default_method", "sparse")
     project.clip(project.source, args.clip)
+    project.check_output_path(args.out, "transfer output")
     r = transfer_clip(project, args.clip, args.out, args.onto, method, args.layout, args.landmarks,
                       ProgressBar(f"transferring {args.clip}"))
     print(f"wrote {r['path']} ({r['frames']} frames at {r['fps']:g} fps, {r['transfer_fps']} frames/s)",

@@ -13,12 +13,15 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 
 from aamcore import __version__
 from aamcore.cli import commands
 from aamcore.errors import AamError
+from aamcore.project import lock
+from aamcore.project.project import MANIFEST
 
 EXIT_USER_ERROR = 2
 
@@ -47,6 +50,10 @@ COMMANDS = {
     "transfer": commands.cli_transfer,
     "run": commands.cli_run,
 }
+
+#: Commands that only read the project: every other command (but ``init``, which makes
+#: a new one) holds the project's write lock for its whole run (``docs/RELIABILITY.md``).
+READ_ONLY = frozenset({"init", "export-landmarks"})
 
 
 # ---------------------------------------------------------------------------- parser
@@ -135,7 +142,11 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        result = args.func(args)
+        if args.command in READ_ONLY or not (Path(args.project) / MANIFEST).is_file():
+            result = args.func(args)  # not a project: the command says so
+        else:
+            with lock.writing(args.project, args.command):
+                result = args.func(args)
     except AamError as e:
         sys.stderr.write(f"aamcore {args.command}: error: {e}\n")
         return EXIT_USER_ERROR
