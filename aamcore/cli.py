@@ -104,6 +104,13 @@ def _pipeline_command(name):
     return run
 
 
+def _batch_command(args):
+    from .batch import cli_batch
+    from .project import Project
+
+    return cli_batch(Project.open(args.project), args)
+
+
 # ---------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command."""
@@ -180,6 +187,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, metavar="FILE.mp4")
 
     add("run", _pipeline_command("run"), "every step with defaults, end to end")
+
+    from .batch import add_batch_arguments, add_executor_arguments  # issue 18: batch on Dask
+
+    add_executor_arguments(sub.choices["track"])
+    add_batch_arguments(add("batch", _batch_command, "many transfers as jobs on Dask (resumable)"))
     return p
 
 
@@ -191,7 +203,7 @@ def main(argv=None) -> int:
         result = args.func(args)
     except AamError as e:
         sys.stderr.write(f"aamcore {args.command}: error: {e}\n")
-        return EXIT_USER_ERROR
+        return getattr(e, "exit_code", EXIT_USER_ERROR)  # batch: 1 when some jobs failed
     except KeyboardInterrupt:
         sys.stderr.write(f"aamcore {args.command}: interrupted\n")
         return 130

@@ -1000,6 +1000,11 @@ def cli_track(project, args):
 
     from .progress import ProgressBar
 
+    if getattr(args, "workers", None) or getattr(args, "scheduler", None):  # one job per clip on Dask
+        from .batch import cli_track_many
+
+        return cli_track_many(project, args)
+
     out = {}
     for subject in _subjects(project, args.subject):
         clips = [args.clip] if args.clip else None

@@ -1,0 +1,708 @@
+"""Batch transfer (and tracking) as jobs on Dask (``aamcore batch``, issue 18).
+
+The same code runs on a local cluster (``dask.distributed.LocalCluster``: one
+worker *process* per core, one thread each) and on an existing cluster given
+by its scheduler address (``dask scheduler`` + ``dask worker``, Kubernetes,
+Slurm through dask-jobqueue).  On a cluster every worker must see the project
+folder at the same path (a shared file system) and have ``aamcore`` installed.
+
+A job is one transfer: source clip, target scene (``onto``), mapping method and
+layout, and the ``.mp4`` it writes.  Each job
+
+* opens the project and reads only what it needs (two models, one mapping, two
+  clips and their tracks); frames stream through, so a worker's memory does not
+  grow with the clip's length;
+* writes its video atomically (:class:`aamcore.video.VideoWriter`: a temporary
+  file renamed when complete).  A temporary file left by a worker that was
+  killed is removed when the job is retried and at the end of the batch;
+* records what it was made from in a small sidecar JSON next to the output,
+  ``.<output name>.batch.json``: the sha256 of every input file (clips, tracks,
+  models, mapping, annotations), the parameters and the library version.  A job
+  whose output exists and whose record matches the inputs now is skipped.
+
+A user error inside a job (:class:`aamcore.errors.AamError`: a corrupt clip, a
+missing mapping) fails that job with its one-line message; the other jobs go
+on.  An unexpected exception is retried (``retries``); a worker that dies is
+replaced (by its nanny) and the scheduler runs its task again elsewhere (up to
+``distributed.scheduler.allowed-failures`` times).
+
+Dask is an optional dependency (``pip install 'aam-curator[distributed]'``):
+this module imports it only when a batch runs.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .errors import AamError
+
+#: Dask retries of a job that raised something other than an AamError.
+RETRIES = 2
+RECORD_SUFFIX = ".batch.json"
+LAYOUTS = ("target", "side-by-side")
+
+
+class BatchFailed(AamError):
+    """Some jobs failed (the others finished): exit status 1, and names the jobs."""
+
+    exit_code = 1
+
+    def __init__(self, failed: list, total: int):
+        self.failed = list(failed)
+        names = ", ".join(self.failed[:10]) + (", ..." if len(self.failed) > 10 else "")
+        super().__init__(f"{len(self.failed)} of {total} jobs failed: {names} (see exports/batch.json)")
+
+
+# ---------------------------------------------------------------------------- jobs
+@dataclass
+class Job:
+    """One transfer.  ``out`` is relative to the project root (or absolute)."""
+
+    clip: str
+    onto: str
+    method: str
+    layout: str = "target"
+    out: str = ""
+    landmarks: bool = False
+    id: str = ""
+
+    def __post_init__(self):
+        if not self.out:
+            suffix = "" if self.layout == "target" else f"_{self.layout}"
+            self.out = f"exports/{self.clip}_{self.method}_on_{self.onto.replace(':', '-')}{suffix}.mp4"
+        if not self.id:
+            self.id = Path(self.out).stem
+
+    def params(self) -> dict:
+        return {"clip": self.clip, "onto": self.onto, "method": self.method, "layout": self.layout,
+                "landmarks": bool(self.landmarks)}
+
+
+def split_list(text) -> list:
+    """``"a,b, c"`` -> ``["a", "b", "c"]`` (a list is passed through)."""
+    if text is None:
+        return []
+    if isinstance(text, (list, tuple)):
+        return [str(t).strip() for t in text if str(t).strip()]
+    return [t.strip() for t in str(text).split(",") if t.strip()]
+
+
+def _check_job(project, job: Job, where: str = "") -> Job:
+    from .pipeline import TRANSFER_METHODS, parse_onto
+
+    pre = f"{where}: " if where else ""
+    try:
+        project.clip(project.source, job.clip)
+        parse_onto(project, job.onto)
+    except AamError as e:
+        raise AamError(f"{pre}{e}") from None
+    if job.method not in TRANSFER_METHODS:
+        raise AamError(f"{pre}unknown method {job.method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
+    if job.layout not in LAYOUTS:
+        raise AamError(f"{pre}unknown layout {job.layout!r}; choose one of {', '.join(LAYOUTS)}")
+    if not job.out.lower().endswith(".mp4"):
+        raise AamError(f"{pre}{job.out}: the output must be an .mp4 file")
+    return job
+
+
+def plan_jobs(project, clips="unseen", onto=None, methods=None, layout="target") -> list:
+    """The jobs of ``aamcore batch``'s flags: every clip x scene x method.
+
+    Parameters
+    ----------
+    clips : "unseen", "all", or a list / comma-separated names of source clips
+    onto : None (the target's first clip), "all" (every target clip), or a list of
+        ``TARGET_CLIP[:INDEX]``
+    methods : None (the project's default method), "all" (every trained one), or a list
+    layout : "target" or "side-by-side"
+    """
+    from .pipeline import trained_methods
+
+    if clips in (None, "unseen"):
+        names = project.unseen_clips(project.source)
+    elif clips == "all":
+        names = project.clip_names(project.source)
+    else:
+        names = split_list(clips)
+    if onto in (None, ""):
+        scenes = [project.clip_names(project.target)[0]]
+    elif onto == "all":
+        scenes = project.clip_names(project.target)
+    else:
+        scenes = split_list(onto)
+    if methods in (None, ""):
+        ms = [project.settings.get("default_method", "sparse")]
+    elif methods == "all":
+        ms = trained_methods(project)
+        if not ms:
+            raise AamError(f"{project.root}: no trained mapping; run 'aamcore train' first")
+    else:
+        ms = split_list(methods)
+    if not names:
+        raise AamError(f"{project.root}: no source clip to transfer (--clips {clips})")
+    jobs = [_check_job(project, Job(c, s, m, layout)) for c in names for s in scenes for m in ms]
+    return _unique(jobs)
+
+
+def _unique(jobs) -> list:
+    seen, out = {}, []
+    for j in jobs:
+        if j.out in seen:
+            if seen[j.out].params() != j.params():
+                raise AamError(f"two jobs write {j.out}: {seen[j.out].id} and {j.id}")
+            continue
+        seen[j.out] = j
+        out.append(j)
+    ids = [j.id for j in out]
+    if len(set(ids)) != len(ids):
+        raise AamError("two jobs have the same name; give each a distinct 'out'")
+    return out
+
+
+def load_plan(project, path) -> list:
+    """Jobs from a TOML or JSON plan file.
+
+    TOML::
+
+        [defaults]            # optional: any job key
+        method = "sparse"
+        layout = "target"
+
+        [[job]]
+        clip = "bbaf2n"
+        onto = "lrwp9a"       # optional: the target's first clip
+        method = "ridge"      # optional: defaults, then the project's default method
+        out = "exports/bbaf2n_ridge.mp4"   # optional, relative to the project
+
+    JSON: ``{"defaults": {...}, "jobs": [{...}, ...]}`` or just the list of jobs.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise AamError(f"{path}: cannot read plan ({e.strerror})") from None
+    try:
+        if path.suffix.lower() == ".toml":
+            import tomllib
+
+            data = tomllib.loads(raw.decode("utf-8"))
+        else:
+            data = json.loads(raw.decode("utf-8"))
+    except (ValueError, UnicodeDecodeError) as e:  # tomllib.TOMLDecodeError, JSONDecodeError
+        raise AamError(f"{path}: not a valid {'TOML' if path.suffix.lower() == '.toml' else 'JSON'} plan ({e})") from None
+    if isinstance(data, list):
+        data = {"jobs": data}
+    if not isinstance(data, dict):
+        raise AamError(f"{path}: a plan is a table with 'job' entries (or a JSON list of jobs)")
+    defaults = data.get("defaults", {})
+    entries = data.get("job", data.get("jobs"))
+    if not isinstance(defaults, dict) or not isinstance(entries, list) or not entries:
+        raise AamError(f"{path}: expected [defaults] and at least one [[job]] entry (JSON: \"jobs\": [...])")
+    keys = {"clip", "onto", "method", "layout", "out", "landmarks", "id"}
+    default_onto = project.clip_names(project.target)[0]
+    jobs = []
+    for k, entry in enumerate(entries, 1):
+        where = f"{path}: job {k}"
+        if not isinstance(entry, dict):
+            raise AamError(f"{where}: expected a table of keys {sorted(keys)}")
+        e = {**defaults, **entry}
+        bad = sorted(set(e) - keys)
+        if bad:
+            raise AamError(f"{where}: unknown key {bad[0]!r}; expected some of {sorted(keys)}")
+        if "clip" not in e:
+            raise AamError(f"{where}: no 'clip'")
+        job = Job(clip=str(e["clip"]), onto=str(e.get("onto") or default_onto),
+                  method=str(e.get("method") or project.settings.get("default_method", "sparse")),
+                  layout=str(e.get("layout", "target")), out=str(e.get("out", "")),
+                  landmarks=bool(e.get("landmarks", False)), id=str(e.get("id", "")))
+        jobs.append(_check_job(project, job, where))
+    return _unique(jobs)
+
+
+# ---------------------------------------------------------------------------- inputs
+class Hasher:
+    """sha256 of files, cached by (size, mtime) in ``exports/.batch-hashes.json``."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.path = self.root / "exports" / ".batch-hashes.json"
+        try:
+            self.cache = json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            self.cache = {}
+        self.dirty = False
+
+    def __call__(self, rel: str):
+        p = self.root / rel
+        try:
+            st = p.stat()
+        except OSError:
+            return None  # missing: never matches a record
+        key = [st.st_size, st.st_mtime_ns]
+        hit = self.cache.get(rel)
+        if hit and hit[:2] == key:
+            return hit[2]
+        h = hashlib.sha256()
+        with open(p, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        self.cache[rel] = key + [h.hexdigest()]
+        self.dirty = True
+        return h.hexdigest()
+
+    def tree(self, rel: str):
+        """One digest of every file under a folder (names and contents)."""
+        folder = self.root / rel
+        h = hashlib.sha256()
+        for p in sorted(folder.rglob("*")) if folder.is_dir() else []:
+            if p.is_file():
+                r = p.relative_to(self.root).as_posix()
+                h.update(f"{r}\0{self(r)}\0".encode())
+        return h.hexdigest()
+
+    def save(self) -> None:
+        if self.dirty:
+            from .atomic import atomic_write_json
+
+            atomic_write_json(self.path, self.cache)
+            self.dirty = False
+
+
+def job_inputs(project, job: Job, hasher: Hasher) -> dict:
+    """What a job's output is made from: file hashes, parameters, library version."""
+    from . import __version__
+    from .pipeline import parse_onto
+
+    def rel(p):
+        return Path(p).relative_to(project.root).as_posix()
+
+    src, tgt = project.source, project.target
+    scene, _ = parse_onto(project, job.onto)
+    files = [project.clip_path(src, job.clip), project.track_path(src, job.clip),
+             project.clip_path(tgt, scene), project.track_path(tgt, scene),
+             project.model_path(src), project.model_path(tgt)]
+    if job.method == "mean":
+        files.append(project.pairs_path())
+    else:
+        files.append(project.mapping_path(job.method))
+    digests = {rel(p): hasher(rel(p)) for p in files}
+    for subject in (src, tgt):  # the annotated shapes set the lower-face ratios
+        digests[f"annotations/{subject}/"] = hasher.tree(f"annotations/{subject}")
+    return {"files": digests, "params": job.params(), "version": __version__}
+
+
+def _out_path(root: Path, job: Job) -> Path:
+    p = Path(job.out)
+    return p if p.is_absolute() else Path(root) / p
+
+
+def record_path(out: Path) -> Path:
+    return out.parent / f".{out.name}{RECORD_SUFFIX}"
+
+
+def _stale_temps(out: Path) -> list:
+    return sorted(out.parent.glob(f".{out.name}.*.tmp")) if out.parent.is_dir() else []
+
+
+def remove_stale_temps(out: Path) -> int:
+    """Delete temporary files a killed writer of ``out`` left; returns how many."""
+    n = 0
+    for p in _stale_temps(out):
+        try:
+            p.unlink()
+            n += 1
+        except OSError:
+            pass
+    return n
+
+
+def is_current(root: Path, job: Job, inputs: dict) -> bool:
+    """True when ``job``'s output exists and its record matches ``inputs``."""
+    out = _out_path(root, job)
+    if not out.is_file():
+        return False
+    try:
+        rec = json.loads(record_path(out).read_text())
+    except (OSError, ValueError):
+        return False
+    return rec.get("inputs") == inputs and None not in inputs["files"].values()
+
+
+# ---------------------------------------------------------------------------- tasks (run on workers)
+def _row(job: Job, **kw) -> dict:
+    row = {"job": job.id, "inputs": job.params(), "output": job.out, "frames": None, "fps": None,
+           "seconds": None, "status": "", "error": None, "worker": None}
+    row.update(kw)
+    return row
+
+
+def track_task(root: str, subject: str, clip: str, algorithm=None) -> dict:
+    """Fit one clip and store its track (a task: runs on a worker)."""
+    from .pipeline import track_subject
+    from .project import Project
+
+    t0 = time.perf_counter()
+    try:
+        project = Project.open(root)
+        tracks = track_subject(project, subject, [clip], algorithm)
+    except AamError as e:
+        return {"subject": subject, "clip": clip, "status": "failed", "error": str(e), "pid": os.getpid()}
+    t = tracks[clip]
+    return {"subject": subject, "clip": clip, "status": "done", "error": None, "frames": int(t.n_frames),
+            "lost": int(t.lost.sum()), "seconds": round(time.perf_counter() - t0, 3), "pid": os.getpid()}
+
+
+def transfer_task(root: str, job: dict, *after) -> dict:
+    """One transfer job (a task: runs on a worker).  ``after``: results of the track
+    tasks it waited for; a failed one fails this job with its message."""
+    from .pipeline import transfer_clip
+    from .project import Project
+
+    job = Job(**job)
+    for dep in after:
+        if dep and dep.get("status") == "failed":
+            return _row(job, status="failed", error=dep["error"], worker=os.getpid())
+    out = _out_path(Path(root), job)
+    remove_stale_temps(out)  # an earlier attempt on a worker that died
+    t0 = time.perf_counter()
+    try:
+        from . import atomic
+
+        project = Project.open(root)
+        inputs = job_inputs(project, job, Hasher(project.root))  # tracks made just before are in
+        r = transfer_clip(project, job.clip, out, job.onto, job.method, job.layout, job.landmarks)
+        atomic.atomic_write_json(record_path(out), {"job": job.id, "inputs": inputs,
+                                                    "frames": r["frames"], "fps": r["fps"]})
+    except AamError as e:
+        return _row(job, status="failed", error=str(e), seconds=round(time.perf_counter() - t0, 3),
+                    worker=os.getpid())
+    return _row(job, status="done", frames=r["frames"], fps=r["fps"],
+                seconds=round(time.perf_counter() - t0, 3), worker=os.getpid())
+
+
+def noop_task(x):
+    """A job that does nothing (the scheduling-overhead benchmark)."""
+    return x
+
+
+# ---------------------------------------------------------------------------- executor
+def _import_distributed():
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise AamError("batch work needs Dask: pip install 'aam-curator[distributed]' "
+                       "(or 'dask[distributed]')") from None
+    return distributed
+
+
+class Executor:
+    """A Dask client: on a new local cluster, or connected to ``scheduler``.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local cluster size (default: one worker process per core).  Ignored with
+        ``scheduler``.
+    scheduler : str, optional
+        Address of an existing scheduler (``tcp://host:8786``).
+    client : distributed.Client, optional
+        Use this client (not closed on exit): tests share one cluster.
+    dashboard : bool
+        Serve the local cluster's dashboard (when bokeh is installed).
+    """
+
+    def __init__(self, workers=None, scheduler=None, client=None, dashboard=True):
+        self.workers, self.scheduler, self.client = workers, scheduler, client
+        self.dashboard = dashboard
+        self._own = client is None
+        self.cluster = None
+
+    def __enter__(self):
+        if self.client is not None:
+            return self
+        _import_distributed()
+        import logging
+
+        from distributed import Client, LocalCluster
+
+        if self.scheduler:
+            try:
+                self.client = Client(self.scheduler, timeout="20s")
+            except (OSError, TimeoutError) as e:
+                raise AamError(f"cannot reach the Dask scheduler at {self.scheduler} ({e})") from None
+        else:
+            n = int(self.workers or os.cpu_count() or 1)
+            if n < 1:
+                raise AamError(f"--workers must be at least 1, got {n}")
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                        host="127.0.0.1", silence_logs=logging.ERROR,
+                                        dashboard_address=":8787" if self.dashboard else None)
+            self.client = Client(self.cluster)
+        return self
+
+    def __exit__(self, *exc):
+        if self._own:
+            for c in (self.client, self.cluster):
+                if c is not None:
+                    try:
+                        c.close()
+                    except Exception:  # noqa: BLE001 - closing a cluster that lost workers
+                        pass
+        return False
+
+    @property
+    def dashboard_link(self):
+        """The dashboard's address, or None when there is none (bokeh absent)."""
+        try:
+            services = self.client.scheduler_info().get("services", {})
+        except Exception:  # noqa: BLE001
+            return None
+        return self.client.dashboard_link if "dashboard" in services else None
+
+    def submit(self, fn, *args, key=None, retries=RETRIES):
+        return self.client.submit(fn, *args, key=key, pure=False, retries=retries)
+
+    def gather(self, futures, on_result=None):
+        """Wait for ``{name: future}``; ``{name: result or exception}`` as they complete."""
+        from distributed import as_completed
+
+        back = {f.key: name for name, f in futures.items()}
+        out = {}
+        for f in as_completed(list(futures.values())):
+            name = back[f.key]
+            try:
+                out[name] = f.result()
+            except Exception as e:  # noqa: BLE001 - a task's own exception, or KilledWorker
+                out[name] = e
+            if on_result is not None:
+                on_result(name, out[name])
+        return out
+
+
+def _key(prefix: str, name: str) -> str:
+    import uuid
+
+    return f"{prefix}-{name}-{uuid.uuid4().hex[:8]}"
+
+
+def _error_text(e: BaseException) -> str:
+    if isinstance(e, AamError):
+        return str(e)
+    name = type(e).__name__
+    if name == "KilledWorker":
+        return "its worker died too many times (distributed.scheduler.allowed-failures)"
+    return f"{name}: {e}"
+
+
+# ---------------------------------------------------------------------------- the batch
+def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progress=None, log=None,
+              force=False, dashboard=True) -> dict:
+    """Run transfer jobs on Dask; skip the current ones; write ``exports/batch.json`` and ``.csv``.
+
+    Parameters
+    ----------
+    project : Project
+    jobs : list of Job
+    workers, scheduler, client, dashboard
+        As :class:`Executor`.
+    progress : callable, optional
+        ``progress(done, total)`` as jobs finish (skipped ones count at once).
+    log : callable, optional
+        ``log(message)``: the dashboard address, each failure.
+    force : bool
+        Run every job even when its output is current.
+
+    Returns
+    -------
+    dict
+        ``jobs`` (rows of the results table), ``done``, ``skipped``, ``failed`` (names),
+        ``seconds``, ``dashboard``, ``workers``.
+    """
+    from .progress import report
+
+    say = log or (lambda m: None)
+    t0 = time.perf_counter()
+    root = Path(project.root)
+    hasher = Hasher(root)
+    rows, todo = {}, []
+    for job in jobs:
+        inputs = job_inputs(project, job, hasher)
+        if not force and is_current(root, job, inputs):
+            rec = json.loads(record_path(_out_path(root, job)).read_text())
+            rows[job.id] = _row(job, status="skipped", frames=rec.get("frames"), fps=rec.get("fps"), seconds=0.0)
+        else:
+            todo.append(job)
+    hasher.save()
+    total = len(jobs)
+    report(progress, len(rows), total)
+    dash, n_workers = None, 0
+    if todo:
+        with Executor(workers, scheduler, client, dashboard) as ex:
+            dash = ex.dashboard_link
+            if dash:
+                say(f"Dask dashboard: {dash}")
+            n_workers = len(ex.client.scheduler_info().get("workers", {}))
+            # A clip without a track is tracked once, before the jobs that need it.
+            tracks = {}
+            for job in todo:
+                from .pipeline import parse_onto
+
+                for subject, clip in ((project.source, job.clip), (project.target, parse_onto(project, job.onto)[0])):
+                    if (subject, clip) not in tracks and not project.track_path(subject, clip).exists():
+                        tracks[(subject, clip)] = ex.submit(track_task, str(root), subject, clip,
+                                                            key=_key("track", f"{subject}.{clip}"))
+            futures = {}
+            for job in todo:
+                deps = [tracks[k] for k in ((project.source, job.clip),
+                                            (project.target, parse_onto(project, job.onto)[0])) if k in tracks]
+                futures[job.id] = ex.submit(transfer_task, str(root), asdict(job), *deps,
+                                            key=_key("transfer", job.id))
+            by_id = {j.id: j for j in todo}
+
+            def finished(name, res):
+                if isinstance(res, BaseException):
+                    res = _row(by_id[name], status="failed", error=_error_text(res))
+                rows[name] = res
+                if res["status"] == "failed":
+                    say(f"job {name} failed: {res['error']}")
+                report(progress, len(rows), total)
+
+            ex.gather(futures, finished)
+    for job in jobs:  # nothing half-written stays behind, whatever happened to the workers
+        remove_stale_temps(_out_path(root, job))
+    table = [rows[j.id] for j in jobs]
+    failed = [r["job"] for r in table if r["status"] == "failed"]
+    result = {"jobs": table, "done": sum(r["status"] == "done" for r in table),
+              "skipped": sum(r["status"] == "skipped" for r in table), "failed": failed,
+              "seconds": round(time.perf_counter() - t0, 3), "dashboard": dash, "workers": n_workers}
+    write_table(project, table)
+    return result
+
+
+CSV_FIELDS = ("job", "clip", "onto", "method", "layout", "output", "frames", "fps", "seconds", "status", "error")
+
+
+def write_table(project, table) -> None:
+    """``exports/batch.json`` (the rows as they are) and ``exports/batch.csv`` (inputs flattened)."""
+    from .atomic import atomic_write_json, atomic_write_text
+
+    exports = Path(project.root) / "exports"
+    atomic_write_json(exports / "batch.json", {"jobs": table})
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in table:
+        w.writerow({**r, **{k: r["inputs"].get(k) for k in ("clip", "onto", "method", "layout")}})
+    atomic_write_text(exports / "batch.csv", buf.getvalue())
+
+
+def track_many(project, items, algorithm=None, *, workers=None, scheduler=None, client=None, progress=None,
+               log=None) -> dict:
+    """Track many ``(subject, clip)`` on the batch executor: ``{(subject, clip): result}``."""
+    from .progress import report
+
+    say = log or (lambda m: None)
+    items = list(items)
+    out = {}
+    with Executor(workers, scheduler, client) as ex:
+        if ex.dashboard_link:
+            say(f"Dask dashboard: {ex.dashboard_link}")
+        futures = {it: ex.submit(track_task, str(project.root), it[0], it[1], algorithm,
+                                 key=_key("track", f"{it[0]}.{it[1]}")) for it in items}
+
+        def finished(name, res):
+            if isinstance(res, BaseException):
+                res = {"subject": name[0], "clip": name[1], "status": "failed", "error": _error_text(res)}
+            out[name] = res
+            report(progress, len(out), len(items))
+
+        ex.gather(futures, finished)
+    return out
+
+
+# ---------------------------------------------------------------------------- CLI
+def add_batch_arguments(sp) -> None:
+    """The options of ``aamcore batch`` on its subparser."""
+    sp.add_argument("--clips", default="unseen", metavar="unseen|all|LIST", help="source clips (default: unseen)")
+    sp.add_argument("--onto", default=None, metavar="all|LIST",
+                    help="target scenes TARGET_CLIP[:INDEX] (default: the target's first clip)")
+    sp.add_argument("--methods", default=None, metavar="all|LIST", help="mapping methods (default: the project's)")
+    sp.add_argument("--layout", choices=list(LAYOUTS), default="target")
+    sp.add_argument("--landmarks", action="store_true", help="overlay the transferred landmarks")
+    sp.add_argument("--plan", metavar="FILE", help="TOML or JSON plan, one entry per job (instead of the flags)")
+    add_executor_arguments(sp)
+    sp.add_argument("--force", action="store_true", help="redo jobs whose output is current")
+    sp.add_argument("--dry-run", action="store_true", help="list the jobs and which are current; run nothing")
+
+
+def add_executor_arguments(sp) -> None:
+    sp.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="local cluster of N worker processes (default: one per core)")
+    sp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="use an existing Dask scheduler, e.g. tcp://host:8786")
+
+
+def cli_batch(project, args) -> dict:
+    from .progress import ProgressBar
+
+    if args.plan:
+        jobs = load_plan(project, args.plan)
+    else:
+        jobs = plan_jobs(project, args.clips, args.onto, args.methods, args.layout)
+        for j in jobs:
+            j.landmarks = bool(args.landmarks)
+    if args.workers is not None and args.workers < 1:
+        raise AamError(f"--workers must be at least 1, got {args.workers}")
+    if args.dry_run:
+        hasher = Hasher(project.root)
+        rows = [{"job": j.id, "output": j.out, "inputs": j.params(),
+                 "current": is_current(project.root, j, job_inputs(project, j, hasher))} for j in jobs]
+        for r in rows:
+            print(f"{'current' if r['current'] else 'to do  '}  {r['job']}", file=sys.stderr)
+        return {"jobs": rows}
+    r = run_batch(project, jobs, workers=args.workers, scheduler=args.scheduler, progress=ProgressBar("batch"),
+                  log=lambda m: print(m, file=sys.stderr, flush=True), force=args.force)
+    print(f"batch: {r['done']} done, {r['skipped']} skipped, {len(r['failed'])} failed "
+          f"in {r['seconds']:.1f} s; results in {Path(project.root) / 'exports' / 'batch.json'}", file=sys.stderr)
+    if r["failed"]:
+        if args.json:  # the CLI prints nothing on stdout after an error: the table goes first
+            print(json.dumps(r, allow_nan=False, default=str))
+        raise BatchFailed(r["failed"], len(jobs))
+    return r
+
+
+def cli_track_many(project, args) -> dict:
+    """``aamcore track --workers N`` / ``--scheduler``: one job per clip on the executor."""
+    from .pipeline import _subjects
+    from .progress import ProgressBar
+
+    items = []
+    for subject in _subjects(project, args.subject):
+        if args.clip:
+            project.clip(subject, args.clip)
+        items += [(subject, c) for c in ([args.clip] if args.clip else project.clip_names(subject))]
+    if not items:
+        raise AamError(f"{project.root}: no clip to track")
+    res = track_many(project, items, args.algorithm, workers=args.workers, scheduler=args.scheduler,
+                     progress=ProgressBar("tracking"), log=lambda m: print(m, file=sys.stderr, flush=True))
+    out = {}
+    for (subject, clip), r in res.items():
+        s = out.setdefault(subject, {"clips": 0, "frames": 0, "lost": 0})
+        if r["status"] == "done":
+            s["clips"] += 1
+            s["frames"] += r["frames"]
+            s["lost"] += r["lost"]
+    for subject, s in out.items():
+        print(f"tracked {subject}: {s['frames']} frames in {s['clips']} clips, {s['lost']} lost", file=sys.stderr)
+    failed = [f"{s}/{c}: {r['error']}" for (s, c), r in res.items() if r["status"] == "failed"]
+    if failed:
+        raise AamError(f"{len(failed)} of {len(items)} clips failed to track; first: {failed[0]}")
+    return {"subjects": out}
