@@ -339,7 +339,7 @@ def is_current(root: Path, job: Job, inputs: dict) -> bool:
 # ---------------------------------------------------------------------------- tasks (run on workers)
 def _row(job: Job, **kw) -> dict:
     row = {"job": job.id, "inputs": job.params(), "output": job.out, "frames": None, "fps": None,
-           "seconds": None, "status": "", "error": None, "worker": None}
+           "seconds": None, "cpu_seconds": None, "status": "", "error": None, "worker": None}
     row.update(kw)
     return row
 
@@ -372,7 +372,7 @@ def transfer_task(root: str, job: dict, *after) -> dict:
             return _row(job, status="failed", error=dep["error"], worker=os.getpid())
     out = _out_path(Path(root), job)
     remove_stale_temps(out)  # an earlier attempt on a worker that died
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         from . import atomic
 
@@ -384,8 +384,8 @@ def transfer_task(root: str, job: dict, *after) -> dict:
     except AamError as e:
         return _row(job, status="failed", error=str(e), seconds=round(time.perf_counter() - t0, 3),
                     worker=os.getpid())
-    return _row(job, status="done", frames=r["frames"], fps=r["fps"],
-                seconds=round(time.perf_counter() - t0, 3), worker=os.getpid())
+    return _row(job, status="done", frames=r["frames"], fps=r["fps"], seconds=round(time.perf_counter() - t0, 3),
+                cpu_seconds=round(time.process_time() - c0, 3), worker=os.getpid())
 
 
 def noop_task(x):
@@ -587,7 +587,7 @@ def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progr
     return result
 
 
-CSV_FIELDS = ("job", "clip", "onto", "method", "layout", "output", "frames", "fps", "seconds", "status", "error")
+CSV_FIELDS = ("job", "clip", "onto", "method", "layout", "output", "frames", "fps", "seconds", "cpu_seconds", "status", "error")
 
 
 def write_table(project, table) -> None:

@@ -1,0 +1,221 @@
+"""Batch scaling on Dask (issue 18): jobs per minute with 1 and 2 workers, overhead
+against the same transfers run one after another in one process, and the
+scheduling overhead per job.
+
+Steps (a copy of the demo project in ``benchmarks/out/batch_scaling/``, trained
+once: ridge and sparse, source and target clips tracked, so that every job is a
+transfer and nothing else):
+
+1. ``sequential``: the jobs' transfers one after another in one fresh Python
+   process (``transfer_clip`` in a loop), with BLAS at one thread as on a Dask
+   worker (the nanny sets ``OMP/OPENBLAS/MKL_NUM_THREADS=1``).  Timed from the
+   process start (imports and model loading included, as in a worker).
+2. ``batch`` with 1 and with 2 workers, each twice: ``end_to_end`` is
+   ``run_batch`` starting its own local cluster, what ``aamcore batch`` costs;
+   ``warm`` runs on a cluster already started whose workers imported aamcore
+   (the steady state of a long batch).  Every job is redone (``force``).
+3. ``scheduling``: 200 jobs that do nothing, through the same submit / gather path,
+   on 2 workers: wall time per job.
+
+Usage::
+
+    .venv/bin/python benchmarks/batch_scaling.py --json > benchmarks/results/batch_scaling.json
+
+The machine has 2 cores and may be shared: the load average before and after
+each phase is in the output; ratios are from one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+OUT = ROOT / "benchmarks" / "out" / "batch_scaling"
+CLIPS = ["bbaf2n", "lrbr4n"]
+METHODS = ["ridge", "sparse"]
+LAYOUTS = ["target", "side-by-side"]
+ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def say(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+def load():
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def prepare(fresh: bool) -> Path:
+    from aamcore import pipeline as pl
+    from aamcore.project import Project
+
+    root = OUT / "project"
+    stamp = root / ".prepared"
+    if stamp.exists() and not fresh:
+        return root
+    shutil.rmtree(root, ignore_errors=True)
+    shutil.copytree(ROOT / "projects" / "demo", root)
+    p = Project.open(root)
+    say("preparing the project (build, pairs, train, track)")
+    for s in (p.source, p.target):
+        pl.build_subject(p, s)
+        if p.reference_frame(s) is None:
+            p.set_reference_frame(s, pl.suggest_reference(p, s))
+    pl.candidates(p, p.settings.get("delta"), p.settings.get("top_k", 5))
+    pl.auto_accept(p, p.settings.get("auto_pairs", 100))
+    pl.train(p, METHODS)
+    pl.track_subject(p, p.source, CLIPS)
+    pl.track_subject(p, p.target, [p.clip_names(p.target)[0]])
+    stamp.write_text("ok\n")
+    return root
+
+
+def plan(project):
+    from aamcore.batch import plan_jobs
+
+    return [j for lay in LAYOUTS for j in plan_jobs(project, ",".join(CLIPS), None, ",".join(METHODS), lay)]
+
+
+SEQUENTIAL = r"""
+import json, sys, time
+t0 = time.perf_counter()
+from aamcore.pipeline import transfer_clip
+from aamcore.project import Project
+root, jobs = sys.argv[1], json.loads(sys.argv[2])
+p = Project.open(root)
+cpu = []
+for j in jobs:
+    c0 = time.process_time()
+    transfer_clip(p, j["clip"], f"{root}/exports/seq/{j['id']}.mp4", j["onto"], j["method"], j["layout"])
+    cpu.append(time.process_time() - c0)
+print(json.dumps({"seconds_in_process": time.perf_counter() - t0, "job_cpu_seconds": cpu,
+                  "process_cpu_seconds": time.process_time()}))
+"""
+
+
+def sequential(root: Path, jobs) -> dict:
+    from dataclasses import asdict
+
+    env = {**os.environ, **ONE_THREAD, "PYTHONPATH": str(ROOT)}
+    l0 = load()
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-c", SEQUENTIAL, str(root), json.dumps([asdict(j) for j in jobs])],
+                       env=env, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - t0
+    inner = json.loads(r.stdout.strip().splitlines()[-1])
+    return {"seconds": round(wall, 2), "seconds_in_process": round(inner["seconds_in_process"], 2),
+            "job_cpu_seconds_sum": round(sum(inner["job_cpu_seconds"]), 2),
+            "process_cpu_seconds": round(inner["process_cpu_seconds"], 2),
+            "jobs_per_min": round(60 * len(jobs) / wall, 2), "load_before": l0, "load_after": load()}
+
+
+def cluster(n):
+    from distributed import Client, LocalCluster
+
+    c = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                     dashboard_address=None, silence_logs=logging.ERROR)
+    return c, Client(c)
+
+
+def _warm_import():
+    import aamcore.pipeline  # noqa: F401
+    import aamcore.render  # noqa: F401
+
+    return os.getpid()
+
+
+def batch_run(project, jobs, n, warm: bool) -> dict:
+    from aamcore.batch import run_batch
+
+    l0 = load()
+    if warm:
+        c, client = cluster(n)
+        client.run(_warm_import)
+        t0 = time.perf_counter()
+        r = run_batch(project, jobs, client=client, force=True)
+        wall = time.perf_counter() - t0
+        client.close()
+        c.close()
+    else:
+        t0 = time.perf_counter()
+        r = run_batch(project, jobs, workers=n, force=True, dashboard=False)
+        wall = time.perf_counter() - t0
+    assert not r["failed"], r["failed"]
+    job_s = sum(row["seconds"] for row in r["jobs"])
+    cpu_s = sum(row["cpu_seconds"] for row in r["jobs"])
+    return {"workers": n, "seconds": round(wall, 2), "jobs_per_min": round(60 * len(jobs) / wall, 2),
+            "job_seconds_sum": round(job_s, 2), "job_cpu_seconds_sum": round(cpu_s, 2), "load_before": l0, "load_after": load()}
+
+
+def scheduling(n_jobs=200, n_workers=2) -> dict:
+    from aamcore.batch import Executor, _key, noop_task
+
+    c, client = cluster(n_workers)
+    client.run(_warm_import)
+    l0 = load()
+    with Executor(client=client) as ex:
+        t0 = time.perf_counter()
+        futures = {i: ex.submit(noop_task, i, key=_key("noop", str(i))) for i in range(n_jobs)}
+        res = ex.gather(futures)
+        wall = time.perf_counter() - t0
+    client.close()
+    c.close()
+    assert res == {i: i for i in range(n_jobs)}
+    return {"jobs": n_jobs, "workers": n_workers, "seconds": round(wall, 3),
+            "ms_per_job": round(1000 * wall / n_jobs, 2), "load_before": l0, "load_after": load()}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    ap.add_argument("--fresh", action="store_true", help="prepare the project again")
+    args = ap.parse_args(argv)
+
+    from aamcore.project import Project
+
+    root = prepare(args.fresh)
+    project = Project.open(root)
+    jobs = plan(project)
+    out = {"machine": {"cpus": os.cpu_count(), "load_at_start": load(),
+                       "note": "2-core machine shared with other engineers' work during the run: "
+                               "absolute times are inflated by their load; ratios from one run"},
+           "jobs": len(jobs), "job_kinds": f"{len(CLIPS)} clips x {len(METHODS)} methods x {len(LAYOUTS)} layouts, "
+                                           "75 frames each"}
+    say(f"sequential: {len(jobs)} transfers in one process")
+    out["sequential"] = sequential(root, jobs)
+    for warm in (False, True):
+        name = "warm" if warm else "end_to_end"
+        out[name] = {}
+        for n in (1, 2):
+            say(f"batch {name}, {n} worker(s)")
+            out[name][str(n)] = batch_run(project, jobs, n, warm)
+        one, two = out[name]["1"], out[name]["2"]
+        out[name]["speedup_2_vs_1"] = round(two["jobs_per_min"] / one["jobs_per_min"], 3)
+        out[name]["overhead_1_worker_vs_sequential"] = round(one["seconds"] / out["sequential"]["seconds"] - 1, 3)
+    say("scheduling: 200 tiny jobs")
+    out["scheduling"] = scheduling()
+    out["targets"] = {
+        "speedup_2_vs_1 >= 1.7": out["warm"]["speedup_2_vs_1"] >= 1.7,
+        "overhead <= 10 %": out["end_to_end"]["overhead_1_worker_vs_sequential"] <= 0.10,
+        "scheduling < 50 ms per job": out["scheduling"]["ms_per_job"] < 50,
+    }
+    out["machine"]["load_at_end"] = load()
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, v in out.items():
+            say(f"{k}: {v}")
+
+
+if __name__ == "__main__":
+    main()
