@@ -403,6 +403,23 @@ def _import_distributed():
     return distributed
 
 
+#: Dask settings of the local cluster's workers: the statistical profiler samples every
+#: thread's stack every 10 ms, which costs a one-thread job a measurable share of its CPU.
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
+
+def local_cluster(n_workers: int, dashboard: bool = True):
+    """A local cluster: ``n_workers`` processes of one thread each, on the loopback."""
+    import logging
+
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set(WORKER_CONFIG):  # nannies keep the config they were made with
+        return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            silence_logs=logging.ERROR, dashboard_address=":8787" if dashboard else None)
+
+
 class Executor:
     """A Dask client: on a new local cluster, or connected to ``scheduler``.
 
@@ -429,9 +446,7 @@ class Executor:
         if self.client is not None:
             return self
         _import_distributed()
-        import logging
-
-        from distributed import Client, LocalCluster
+        from distributed import Client
 
         if self.scheduler:
             try:
@@ -442,9 +457,7 @@ class Executor:
             n = int(self.workers or os.cpu_count() or 1)
             if n < 1:
                 raise AamError(f"--workers must be at least 1, got {n}")
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", silence_logs=logging.ERROR,
-                                        dashboard_address=":8787" if self.dashboard else None)
+            self.cluster = local_cluster(n, dashboard=self.dashboard)
             self.client = Client(self.cluster)
         return self
 

@@ -13,7 +13,8 @@ transfer and nothing else):
 2. ``batch`` with 1 and with 2 workers, each twice: ``end_to_end`` is
    ``run_batch`` starting its own local cluster, what ``aamcore batch`` costs;
    ``warm`` runs on a cluster already started whose workers imported aamcore
-   (the steady state of a long batch).  Every job is redone (``force``).
+   and loaded the models and mappings (the steady state of a long batch), against the
+   sequential run's time after the same warm-up.  Every job is redone (``force``).
 3. ``scheduling``: 200 jobs that do nothing, through the same submit / gather path,
    on 2 workers: wall time per job.
 
@@ -29,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import shutil
 import subprocess
@@ -55,6 +55,15 @@ def load():
     return [round(x, 2) for x in os.getloadavg()]
 
 
+def autogroup():
+    """Linux's autogroup shares the CPU between sessions, not processes: on a busy machine
+    a session's share does not grow with its number of worker processes."""
+    try:
+        return Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
+    except OSError:
+        return None
+
+
 def prepare(fresh: bool) -> Path:
     from aamcore import pipeline as pl
     from aamcore.project import Project
@@ -75,7 +84,7 @@ def prepare(fresh: bool) -> Path:
     pl.auto_accept(p, p.settings.get("auto_pairs", 100))
     pl.train(p, METHODS)
     pl.track_subject(p, p.source, CLIPS)
-    pl.track_subject(p, p.target, [p.clip_names(p.target)[0]])
+    pl.track_subject(p, p.target)
     stamp.write_text("ok\n")
     return root
 
@@ -83,7 +92,7 @@ def prepare(fresh: bool) -> Path:
 def plan(project):
     from aamcore.batch import plan_jobs
 
-    return [j for lay in LAYOUTS for j in plan_jobs(project, ",".join(CLIPS), None, ",".join(METHODS), lay)]
+    return [j for lay in LAYOUTS for j in plan_jobs(project, ",".join(CLIPS), "all", ",".join(METHODS), lay)]
 
 
 SEQUENTIAL = r"""
@@ -93,12 +102,17 @@ from aamcore.pipeline import transfer_clip
 from aamcore.project import Project
 root, jobs = sys.argv[1], json.loads(sys.argv[2])
 p = Project.open(root)
+from aamcore.pipeline import prepare_transfer
+for m in sorted({j["method"] for j in jobs}):  # models and mappings cached, as on a warm worker
+    prepare_transfer(p, m)
+t_warm = time.perf_counter()
 cpu = []
 for j in jobs:
     c0 = time.process_time()
     transfer_clip(p, j["clip"], f"{root}/exports/seq/{j['id']}.mp4", j["onto"], j["method"], j["layout"])
     cpu.append(time.process_time() - c0)
 print(json.dumps({"seconds_in_process": time.perf_counter() - t0, "job_cpu_seconds": cpu,
+                  "seconds_jobs_only": time.perf_counter() - t_warm,
                   "process_cpu_seconds": time.process_time()}))
 """
 
@@ -114,16 +128,19 @@ def sequential(root: Path, jobs) -> dict:
     wall = time.perf_counter() - t0
     inner = json.loads(r.stdout.strip().splitlines()[-1])
     return {"seconds": round(wall, 2), "seconds_in_process": round(inner["seconds_in_process"], 2),
+            "cores_used": round(inner["process_cpu_seconds"] / inner["seconds_in_process"], 2),
+            "seconds_jobs_only": round(inner["seconds_jobs_only"], 2),
             "job_cpu_seconds_sum": round(sum(inner["job_cpu_seconds"]), 2),
             "process_cpu_seconds": round(inner["process_cpu_seconds"], 2),
             "jobs_per_min": round(60 * len(jobs) / wall, 2), "load_before": l0, "load_after": load()}
 
 
 def cluster(n):
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
-    c = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                     dashboard_address=None, silence_logs=logging.ERROR)
+    from aamcore.batch import local_cluster
+
+    c = local_cluster(n, dashboard=False)
     return c, Client(c)
 
 
@@ -134,13 +151,23 @@ def _warm_import():
     return os.getpid()
 
 
+def _warm_models(root, methods):
+    from aamcore.pipeline import prepare_transfer
+    from aamcore.project import Project
+
+    p = Project.open(root)
+    for m in methods:
+        prepare_transfer(p, m)
+    return os.getpid()
+
+
 def batch_run(project, jobs, n, warm: bool) -> dict:
     from aamcore.batch import run_batch
 
     l0 = load()
     if warm:
         c, client = cluster(n)
-        client.run(_warm_import)
+        client.run(_warm_models, str(project.root), sorted({j.method for j in jobs}))
         t0 = time.perf_counter()
         r = run_batch(project, jobs, client=client, force=True)
         wall = time.perf_counter() - t0
@@ -154,7 +181,9 @@ def batch_run(project, jobs, n, warm: bool) -> dict:
     job_s = sum(row["seconds"] for row in r["jobs"])
     cpu_s = sum(row["cpu_seconds"] for row in r["jobs"])
     return {"workers": n, "seconds": round(wall, 2), "jobs_per_min": round(60 * len(jobs) / wall, 2),
-            "job_seconds_sum": round(job_s, 2), "job_cpu_seconds_sum": round(cpu_s, 2), "load_before": l0, "load_after": load()}
+            "job_seconds_sum": round(job_s, 2), "job_cpu_seconds_sum": round(cpu_s, 2),
+            # jobs in flight on average, and the cores they actually got (CPU / wall)
+            "concurrency": round(job_s / wall, 2), "cores_used": round(cpu_s / wall, 2), "load_before": l0, "load_after": load()}
 
 
 def scheduling(n_jobs=200, n_workers=2) -> dict:
@@ -186,10 +215,10 @@ def main(argv=None):
     root = prepare(args.fresh)
     project = Project.open(root)
     jobs = plan(project)
-    out = {"machine": {"cpus": os.cpu_count(), "load_at_start": load(),
+    out = {"machine": {"cpus": os.cpu_count(), "load_at_start": load(), "sched_autogroup": autogroup(),
                        "note": "2-core machine shared with other engineers' work during the run: "
                                "absolute times are inflated by their load; ratios from one run"},
-           "jobs": len(jobs), "job_kinds": f"{len(CLIPS)} clips x {len(METHODS)} methods x {len(LAYOUTS)} layouts, "
+           "jobs": len(jobs), "job_kinds": f"{len(CLIPS)} clips x 2 target scenes x {len(METHODS)} methods x {len(LAYOUTS)} layouts, "
                                            "75 frames each"}
     say(f"sequential: {len(jobs)} transfers in one process")
     out["sequential"] = sequential(root, jobs)
@@ -201,7 +230,8 @@ def main(argv=None):
             out[name][str(n)] = batch_run(project, jobs, n, warm)
         one, two = out[name]["1"], out[name]["2"]
         out[name]["speedup_2_vs_1"] = round(two["jobs_per_min"] / one["jobs_per_min"], 3)
-        out[name]["overhead_1_worker_vs_sequential"] = round(one["seconds"] / out["sequential"]["seconds"] - 1, 3)
+        seq = out["sequential"]["seconds_jobs_only" if warm else "seconds"]
+        out[name]["overhead_1_worker_vs_sequential"] = round(one["seconds"] / seq - 1, 3)
     say("scheduling: 200 tiny jobs")
     out["scheduling"] = scheduling()
     out["targets"] = {

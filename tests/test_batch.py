@@ -62,12 +62,9 @@ def proj(trained, tmp_path) -> Project:
 @pytest.fixture(scope="session")
 def client():
     """One local cluster of 2 worker processes for the API tests."""
-    import logging
+    from distributed import Client
 
-    from distributed import Client, LocalCluster
-
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, Client(cluster) as c:
+    with batch.local_cluster(2, dashboard=False) as cluster, Client(cluster) as c:
         yield c
 
 
