@@ -557,6 +557,27 @@ def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progr
     total = len(jobs)
     report(progress, len(rows), total)
     dash, n_workers = None, 0
+    try:
+        dash, n_workers = _run_todo(project, todo, rows, total, workers, scheduler, client, dashboard,
+                                    progress, say)
+    finally:  # nothing half-written stays behind, whatever happened to the workers (or to us)
+        for job in jobs:
+            remove_stale_temps(_out_path(root, job))
+    table = [rows[j.id] for j in jobs]
+    failed = [r["job"] for r in table if r["status"] == "failed"]
+    result = {"jobs": table, "done": sum(r["status"] == "done" for r in table),
+              "skipped": sum(r["status"] == "skipped" for r in table), "failed": failed,
+              "seconds": round(time.perf_counter() - t0, 3), "dashboard": dash, "workers": n_workers}
+    write_table(project, table)
+    return result
+
+
+def _run_todo(project, todo, rows, total, workers, scheduler, client, dashboard, progress, say):
+    from .pipeline import parse_onto
+    from .progress import report
+
+    root = Path(project.root)
+    dash, n_workers = None, 0
     if todo:
         with Executor(workers, scheduler, client, dashboard) as ex:
             dash = ex.dashboard_link
@@ -566,8 +587,6 @@ def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progr
             # A clip without a track is tracked once, before the jobs that need it.
             tracks = {}
             for job in todo:
-                from .pipeline import parse_onto
-
                 for subject, clip in ((project.source, job.clip), (project.target, parse_onto(project, job.onto)[0])):
                     if (subject, clip) not in tracks and not project.track_path(subject, clip).exists():
                         tracks[(subject, clip)] = ex.submit(track_task, str(root), subject, clip,
@@ -589,15 +608,7 @@ def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progr
                 report(progress, len(rows), total)
 
             ex.gather(futures, finished)
-    for job in jobs:  # nothing half-written stays behind, whatever happened to the workers
-        remove_stale_temps(_out_path(root, job))
-    table = [rows[j.id] for j in jobs]
-    failed = [r["job"] for r in table if r["status"] == "failed"]
-    result = {"jobs": table, "done": sum(r["status"] == "done" for r in table),
-              "skipped": sum(r["status"] == "skipped" for r in table), "failed": failed,
-              "seconds": round(time.perf_counter() - t0, 3), "dashboard": dash, "workers": n_workers}
-    write_table(project, table)
-    return result
+    return dash, n_workers
 
 
 CSV_FIELDS = ("job", "clip", "onto", "method", "layout", "output", "frames", "fps", "seconds", "cpu_seconds", "status", "error")

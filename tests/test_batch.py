@@ -126,7 +126,7 @@ def test_cli_two_clips_two_methods_make_four_videos(proj):
     table = json.loads((proj.root / "exports" / "batch.json").read_text())["jobs"]
     assert {t["job"] for t in table} == {f"{c}_{m}_on_{proj.clip_names(proj.target)[0]}" for c in UNSEEN for m in METHODS}
     csv = (proj.root / "exports" / "batch.csv").read_text().splitlines()
-    assert csv[0].startswith("job,clip,onto,method,layout,output,frames,fps,seconds,status,error") and len(csv) == 5
+    assert csv[0].startswith("job,clip,onto,method,layout,output,frames,fps,seconds,cpu_seconds,status,error") and len(csv) == 5
     assert temps(proj.root) == []
 
 
@@ -201,3 +201,14 @@ def test_killed_worker_is_replaced_and_its_job_retried(proj, client):
     for row in r["jobs"]:
         check_video(proj.root / row["output"])
     assert temps(proj.root) == []
+
+
+# ---------------------------------------------------------------------------- track on the executor
+def test_cli_track_with_workers(proj):
+    r = aamcore("track", proj.root, "--subject", proj.target, "--workers", "2", "--json")
+    assert r.returncode == 0, r.stderr
+    clips = proj.clip_names(proj.target)
+    assert json.loads(r.stdout) == {"subjects": {proj.target: {"clips": len(clips), "frames": 75 * len(clips),
+                                                                "lost": 0}}}
+    assert all(proj.track_path(proj.target, c).is_file() for c in clips)
+    assert not proj.track_path(proj.source, "bbaf2n").exists()
