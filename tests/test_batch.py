@@ -182,19 +182,24 @@ def test_killed_worker_is_replaced_and_its_job_retried(proj, client):
     holder = {}
     t = threading.Thread(target=lambda: holder.update(r=batch.run_batch(proj, jobs, client=client)))
     t.start()
-    killed = None
+    by_name = {Path(j.out).name: j for j in jobs}
+    killed = partial = None
     deadline = time.monotonic() + 240
     while killed is None and time.monotonic() < deadline and t.is_alive():
-        if temps(proj.root):  # a video is being written: kill the worker writing it
+        for tmp in temps(proj.root):  # a video is being written: kill the worker writing it
+            job = by_name[tmp.name[1:].rsplit(".", 2)[0]]
             for addr, keys in client.processing().items():
-                if any(str(k).startswith("transfer-") for k in keys):
+                if any(str(k).startswith(f"transfer-{job.id}-") for k in keys):
                     pid = client.run(os.getpid, workers=[addr])[addr]
                     os.kill(pid, signal.SIGKILL)
-                    killed = pid
+                    killed, partial = pid, tmp.exists()  # the dead writer's half-written file
                     break
+            if killed:
+                break
         time.sleep(0.05)
     t.join(300)
     assert killed is not None, "no job was caught writing its video"
+    assert partial, "the killed job had finished writing already"
     r = holder["r"]
     assert r["failed"] == [] and r["done"] == 2, r
     assert all(row["worker"] != killed for row in r["jobs"])
