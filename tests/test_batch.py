@@ -187,7 +187,9 @@ def test_killed_worker_is_replaced_and_its_job_retried(proj, client):
     deadline = time.monotonic() + 240
     while killed is None and time.monotonic() < deadline and t.is_alive():
         for tmp in temps(proj.root):  # a video is being written: kill the worker writing it
-            job = by_name[tmp.name[1:].rsplit(".", 2)[0]]
+            job = by_name.get(tmp.name[1:].rsplit(".", 2)[0])  # not a record's or the table's
+            if job is None:
+                continue
             for addr, keys in client.processing().items():
                 if any(str(k).startswith(f"transfer-{job.id}-") for k in keys):
                     pid = client.run(os.getpid, workers=[addr])[addr]
