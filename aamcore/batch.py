@@ -76,7 +76,7 @@ class Job:
 
     def __post_init__(self):
         if not self.out:
-            suffix = "" if self.layout == "target" else f"_{self.layout}"
+            suffix = ("" if self.layout == "target" else f"_{self.layout}") + ("_landmarks" if self.landmarks else "")
             self.out = f"exports/{self.clip}_{self.method}_on_{self.onto.replace(':', '-')}{suffix}.mp4"
         if not self.id:
             self.id = Path(self.out).stem
@@ -113,7 +113,7 @@ def _check_job(project, job: Job, where: str = "") -> Job:
     return job
 
 
-def plan_jobs(project, clips="unseen", onto=None, methods=None, layout="target") -> list:
+def plan_jobs(project, clips="unseen", onto=None, methods=None, layout="target", landmarks=False) -> list:
     """The jobs of ``aamcore batch``'s flags: every clip x scene x method.
 
     Parameters
@@ -148,7 +148,7 @@ def plan_jobs(project, clips="unseen", onto=None, methods=None, layout="target")
         ms = split_list(methods)
     if not names:
         raise AamError(f"{project.root}: no source clip to transfer (--clips {clips})")
-    jobs = [_check_job(project, Job(c, s, m, layout)) for c in names for s in scenes for m in ms]
+    jobs = [_check_job(project, Job(c, s, m, layout, landmarks=landmarks)) for c in names for s in scenes for m in ms]
     return _unique(jobs)
 
 
@@ -680,9 +680,7 @@ def cli_batch(project, args) -> dict:
     if args.plan:
         jobs = load_plan(project, args.plan)
     else:
-        jobs = plan_jobs(project, args.clips, args.onto, args.methods, args.layout)
-        for j in jobs:
-            j.landmarks = bool(args.landmarks)
+        jobs = plan_jobs(project, args.clips, args.onto, args.methods, args.layout, args.landmarks)
     if args.workers is not None and args.workers < 1:
         raise AamError(f"--workers must be at least 1, got {args.workers}")
     if args.dry_run:
