@@ -576,7 +576,7 @@ def _run_todo(project, todo, rows, total, workers, scheduler, client, dashboard,
     from .pipeline import parse_onto
     from .progress import report
 
-    root = Path(project.root)
+    root = Path(project.root).resolve()  # workers elsewhere have another working directory
     dash, n_workers = None, 0
     if todo:
         with Executor(workers, scheduler, client, dashboard) as ex:
@@ -639,7 +639,7 @@ def track_many(project, items, algorithm=None, *, workers=None, scheduler=None, 
     with Executor(workers, scheduler, client) as ex:
         if ex.dashboard_link:
             say(f"Dask dashboard: {ex.dashboard_link}")
-        futures = {it: ex.submit(track_task, str(project.root), it[0], it[1], algorithm,
+        futures = {it: ex.submit(track_task, str(Path(project.root).resolve()), it[0], it[1], algorithm,
                                  key=_key("track", f"{it[0]}.{it[1]}")) for it in items}
 
         def finished(name, res):
