@@ -403,9 +403,22 @@ def _import_distributed():
     return distributed
 
 
-#: Dask settings of the local cluster's workers: the statistical profiler samples every
-#: thread's stack every 10 ms, which costs a one-thread job a measurable share of its CPU.
-WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+def worker_config() -> dict:
+    """Dask settings of the local cluster's workers.
+
+    * No statistical profiler (it samples every thread's stack every 10 ms).
+    * No ``MALLOC_TRIM_THRESHOLD_=65536``, which Dask's nanny sets by default so that
+      freed memory goes back to the system at once: a transfer allocates and frees
+      frame-sized arrays all the time, and with it the same job took about 35 % more
+      CPU on a worker than in a plain process (measured: 0.95 vs 0.70 s per 75-frame
+      job on its own thread; the plain process with the variable set was as slow).
+      Memory stays flat without it: frames stream.
+    """
+    import dask
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
+    env["MALLOC_TRIM_THRESHOLD_"] = None  # None: not set in the worker's environment
+    return {"distributed.worker.profile.enabled": False, "distributed.nanny.pre-spawn-environ": env}
 
 
 def local_cluster(n_workers: int, dashboard: bool = True):
@@ -415,7 +428,7 @@ def local_cluster(n_workers: int, dashboard: bool = True):
     import dask
     from distributed import LocalCluster
 
-    with dask.config.set(WORKER_CONFIG):  # nannies keep the config they were made with
+    with dask.config.set(worker_config()):  # nannies keep the config they were made with
         return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                             silence_logs=logging.ERROR, dashboard_address=":8787" if dashboard else None)
 
