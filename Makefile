@@ -14,7 +14,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[gui,plots,test]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[gui,plots,distributed,test]'
 	touch $(STAMP)
 
 setup: $(STAMP)

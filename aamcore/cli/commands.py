@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from aamcore.cli.batch import cli_track_many
 from aamcore.cli.progress import ProgressBar
 from aamcore.project.project import Project, format_frame_id, parse_frame_id
 from aamcore.project.store import load_pairs, save_pairs
@@ -93,6 +94,8 @@ def cli_build(args):
 
 def cli_track(args):
     project = Project.open(args.project)
+    if args.workers or args.scheduler:  # one job per clip on Dask
+        return cli_track_many(project, args)
     out = {}
     for subject in _subjects(project, args.subject):
         clips = [args.clip] if args.clip else None

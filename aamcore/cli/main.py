@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from aamcore import __version__
-from aamcore.cli import commands
+from aamcore.cli import batch, commands
 from aamcore.errors import AamError
 from aamcore.project import lock
 from aamcore.project.project import MANIFEST
@@ -49,10 +49,14 @@ COMMANDS = {
     "evaluate": commands.cli_evaluate,
     "transfer": commands.cli_transfer,
     "run": commands.cli_run,
+    "batch": batch.cli_batch_command,
 }
 
-#: Commands that only read the project: every other command (but ``init``, which makes
-#: a new one) holds the project's write lock for its whole run (``docs/RELIABILITY.md``).
+#: Commands that run without the project's write lock: ``init`` (a new project locks
+#: itself) and ``export-landmarks`` (reads only).  Every other command holds the lock
+#: for its whole run (``docs/RELIABILITY.md``); for ``batch`` and ``track --workers``
+#: that also keeps the workers' ``Project.open`` from sweeping each other's temporary
+#: files as stale (the sweep runs only when nobody holds the lock).
 READ_ONLY = frozenset({"init", "export-landmarks"})
 
 
@@ -134,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, metavar="FILE.mp4")
 
     add("run", "every step with defaults, end to end")
+
+    batch.add_executor_arguments(sub.choices["track"])
+    batch.add_batch_arguments(add("batch", "many transfers as jobs on Dask (resumable, fault-tolerant)"))
     return p
 
 
@@ -149,7 +156,7 @@ def main(argv=None) -> int:
                 result = args.func(args)
     except AamError as e:
         sys.stderr.write(f"aamcore {args.command}: error: {e}\n")
-        return EXIT_USER_ERROR
+        return getattr(e, "exit_code", EXIT_USER_ERROR)  # batch: 1 when some jobs failed
     except KeyboardInterrupt:
         sys.stderr.write(f"aamcore {args.command}: interrupted\n")
         return 130
