@@ -211,7 +211,7 @@ class ReferenceFrame:
         fy = ys + y0
         mx = (a[:, 0, 0] * fx + a[:, 0, 1] * fy + a[:, 0, 2]).astype(np.float32)
         my = (a[:, 1, 0] * fx + a[:, 1, 1] * fy + a[:, 1, 2]).astype(np.float32)
-        vals = cv2.remap(ref, mx[None], my[None], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]
+        vals = _remap_points(ref, mx, my)
         out[fy, fx] = vals
         cover[fy, fx] = True
         return out, cover
@@ -290,6 +290,21 @@ def _locate(shape: np.ndarray, triangles: np.ndarray, pix: np.ndarray, chunk: in
         bb = np.clip(b[rows, t[rows]], 0, 1)
         bary[s + rows] = bb / bb.sum(1, keepdims=True)
     return tri_idx, bary
+
+
+def _remap_points(image: np.ndarray, mx: np.ndarray, my: np.ndarray, width: int = 4096) -> np.ndarray:
+    """Bilinear samples of ``image`` at N points ``(mx, my)``: ``(N[, C])`` float32.
+
+    cv2.remap takes maps of fewer than 32767 columns, so the points go in rows of ``width``
+    (a face over ~180x180 pixels failed as one ``(1, N)`` map).
+    """
+    n = len(mx)
+    rows = max(-(-n // width), 1)
+    pad = rows * width - n
+    fx = np.pad(np.asarray(mx, np.float32), (0, pad)).reshape(rows, width)
+    fy = np.pad(np.asarray(my, np.float32), (0, pad)).reshape(rows, width)
+    out = cv2.remap(image, fx, fy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape((rows * width,) + out.shape[2:])[:n]
 
 
 def rasterize_triangles(shape: np.ndarray, triangles: np.ndarray, size: tuple) -> np.ndarray:

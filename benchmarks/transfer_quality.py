@@ -1,0 +1,399 @@
+"""Benchmark: transfer quality as a viewer sees it, measured from outside (issue 17).
+
+Run with the project's venv::
+
+    .venv/bin/python benchmarks/transfer_quality.py --json > benchmarks/out/transfer_quality.json
+    .venv/bin/python benchmarks/transfer_quality.py --fresh     # rebuild the projects first
+    .venv/bin/python benchmarks/transfer_quality.py --methods sparse --no-wild   # quick
+
+What it does:
+
+1. Projects, under ``benchmarks/out/quality/`` (rebuilt with ``--fresh`` or when missing):
+   ``demo``, a copy of ``projects/demo`` run through ``aamcore run`` (s1 -> s23, unseen
+   clips bbaf2n and lrbr4n); ``wild``, the pair d3 (source) -> d18 (target) of
+   ``../shared/data/wild``, made with ``aamcore init`` + ``import-landmarks`` (every 10th
+   frame of the reference landmarks as annotations, all of them as reference) + ``run``.
+2. For every clip and method (theobald, ridge, sparse, gp and the mean predictor) the
+   transfer is exported (``pipeline.transfer_clip``, the stored track, like
+   ``aamcore transfer``), and an independent landmarker, dlib's 68-point predictor
+   (``_dlib_side.py``, in its own venv ``benchmarks/.quality-venv``: dlib-bin and
+   face-recognition-models, non-commercial licence, never imported by aamcore), marks every
+   exported frame.
+3. Signals on the similarity-normalised shape (outer eye corners at (+-0.5, 0)): lip opening
+   (inner lips), eye opening (lids), mouth width (48-54), chin to nose tip (8-30), brow raise
+   (brow middles 19/24 to their eye's centre); Pearson r of the export's against the
+   source's reference landmarks.
+4. A/V sync: the lag (frames, |lag| <= 8) maximising the cross-correlation of the mouth
+   opening with the audio's RMS envelope (per video frame), for the export (its own audio
+   track) and for the source (reference landmarks, source clip's audio).
+5. Blink depth: relative closure ``1 - min / median`` of the eye opening, result over source.
+6. Sharpness: variance of the Laplacian (grey) inside the face polygon (jaw + brows, shrunk
+   by 15 %), median over the export's frames over the median over the real target scene
+   frames (the frames the face is put into, with their reference landmarks).
+7. Colour at the mask edge (method sparse, from the in-process stream, so the mask is known):
+   ``ring_delta_e``: CIE76 distance between the mean Lab colour of the result and of the
+   scene on the ring just inside the mask edge (alpha = 1, within 3 blur sigmas of alpha < 1);
+   ``edge_step``: |mean Lab inside - outside| across the edge for the result, minus the same
+   for the scene itself (0 = no step beyond the scene's own shading).
+8. Speed: ``transfer_fps`` of the export (in-process, stored track: what ``aamcore transfer``
+   does after start-up), and the wall clock of the ``aamcore transfer`` command itself
+   (start-up, model loading, everything) on each demo clip.
+
+Prints ONE JSON object (``--json``) or a table. Needs ``../shared/data`` and, on first run,
+PyPI (for the landmarker's venv).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+SHARED = Path(os.environ.get("AAM_SHARED_DIR", ROOT.parent / "shared"))
+WILD = SHARED / "data" / "wild"
+OUT = HERE / "out" / "quality"
+VENV = HERE / ".quality-venv"
+VENV_PY = VENV / "bin" / "python"
+REQUIREMENTS = ["dlib-bin==20.0.1.post1", "face-recognition-models==0.3.0", "numpy", "av"]
+METHODS = ("theobald", "ridge", "sparse", "gp", "mean")
+SIGNALS = ("lip", "eye", "width", "chin", "brow")
+MAX_LAG = 8
+TARGETS = {"lip": 0.96, "eye": 0.9, "width": 0.6, "chin": 0.85, "blink_depth": 0.7, "sharpness_ratio": 0.8}
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------- landmarker
+def ensure_venv():
+    check = [str(VENV_PY), "-c", "import dlib, face_recognition_models, av, numpy"]
+    if VENV_PY.exists() and subprocess.run(check, capture_output=True).returncode == 0:
+        return
+    log(f"creating {VENV} (dlib-bin, face-recognition-models)")
+    subprocess.run(["python3", "-m", "venv", str(VENV)], check=True)
+    subprocess.run([str(VENV_PY), "-m", "pip", "install", "-q", *REQUIREMENTS], check=True)
+
+
+def landmark_videos(paths) -> list:
+    out = OUT / "dlib_landmarks.npz"
+    subprocess.run([str(VENV_PY), str(HERE / "_dlib_side.py"), str(out), *map(str, paths)], check=True)
+    with np.load(out) as z:
+        return [z[str(i)] for i in range(len(paths))]
+
+
+# ----------------------------------------------------------------------------- signals
+def normalise(points):
+    """Similarity-normalised shapes: outer eye corners (36, 45) at (-0.5, 0) and (0.5, 0)."""
+    p = np.asarray(points, dtype=np.float64)
+    a, b = p[:, 36], p[:, 45]
+    c = (a + b) / 2
+    d = b - a
+    z = d[:, 0] + 1j * d[:, 1]
+    q = (p[..., 0] + 1j * p[..., 1] - (c[:, 0] + 1j * c[:, 1])[:, None]) / z[:, None]
+    return np.stack([q.real, q.imag], -1)
+
+
+def signals(points) -> dict:
+    q = normalise(points)
+    dist = lambda i, j: np.linalg.norm(q[:, i] - q[:, j], axis=-1)  # noqa: E731
+    eye_l, eye_r = q[:, 36:42].mean(1), q[:, 42:48].mean(1)
+    return {
+        "lip": (dist(61, 67) + dist(62, 66) + dist(63, 65)) / 3,
+        "eye": (dist(37, 41) + dist(38, 40) + dist(43, 47) + dist(44, 46)) / 4,
+        "width": dist(48, 54),
+        "chin": dist(8, 30),
+        "brow": (np.linalg.norm(q[:, 19] - eye_l, axis=-1) + np.linalg.norm(q[:, 24] - eye_r, axis=-1)) / 2,
+    }
+
+
+def pearson(x, y):
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    if len(x) < 3 or x.std() < 1e-12 or y.std() < 1e-12:
+        return None
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+def audio_envelope(path, n_frames, fps):
+    """RMS of the audio in each video frame's interval (mono), or None without audio."""
+    import av
+
+    with av.open(str(path)) as c:
+        if not c.streams.audio:
+            return None
+        st = c.streams.audio[0]
+        chunks, rate = [], st.rate
+        for fr in c.decode(audio=0):
+            a = fr.to_ndarray().astype(np.float64)
+            if a.ndim == 2 and a.shape[0] > 1 and not fr.format.is_planar:
+                a = a.reshape(-1, len(fr.layout.channels)).T
+            chunks.append(a.mean(0) if a.ndim == 2 else a)
+    s = np.concatenate(chunks)
+    hop = rate / fps
+    env = np.array([np.sqrt(np.mean(s[int(i * hop):int((i + 1) * hop)] ** 2) + 1e-20) for i in range(n_frames)])
+    return env
+
+
+def best_lag(signal, env, max_lag=MAX_LAG):
+    """Lag L (frames) maximising corr(signal[t], env[t - L]): the mouth follows the sound by L."""
+    x = np.asarray(signal, float)
+    best, arg = -np.inf, 0
+    for L in range(-max_lag, max_lag + 1):
+        if L >= 0:
+            a, b = x[L:], env[:len(env) - L]
+        else:
+            a, b = x[:L], env[-L:]
+        r = pearson(a, b)
+        if r is not None and r > best:
+            best, arg = r, L
+    return arg, float(best)
+
+
+def closure(eye):
+    e = np.asarray(eye, float)
+    e = e[np.isfinite(e)]
+    return float(1 - e.min() / np.median(e))
+
+
+# ----------------------------------------------------------------------------- pixels
+def face_polygon(points, shrink=0.15):
+    import cv2  # noqa: F401
+
+    p = np.asarray(points, float)
+    poly = np.concatenate([p[0:17], p[26:16:-1]])
+    c = poly.mean(0)
+    return c + (poly - c) * (1 - shrink)
+
+
+def sharpness(image, points):
+    import cv2
+
+    if not np.isfinite(points).all():
+        return np.nan
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float64)
+    lap = cv2.Laplacian(grey, cv2.CV_64F, ksize=1)
+    mask = np.zeros(grey.shape, np.uint8)
+    cv2.fillPoly(mask, [np.round(face_polygon(points)).astype(np.int32)], 1)
+    return float(lap[mask > 0].var())
+
+
+def read_frames(path):
+    from aamcore.video import VideoReader
+
+    with VideoReader(path) as r:
+        return list(r.iter_frames())
+
+
+def lab(img):
+    import cv2
+
+    return cv2.cvtColor(img, cv2.COLOR_RGB2LAB).astype(np.float64) * np.array([100 / 255, 1, 1]) - np.array([0, 128, 128])
+
+
+def edge_colour(project, clip, method, n_max=None):
+    """ring_delta_e and edge_step (see the module docstring), medians over the frames."""
+    import cv2
+
+    from aamcore import pipeline
+    from aamcore.transfer import transfer_frames
+
+    transfer = pipeline.prepare_transfer(project, method)
+    track, _ = pipeline._landmarks_or_track(project, project.source, clip)
+    n = len(track["u"])
+    params = (pipeline._frame_params_from_track(track, i) for i in range(n))
+    scene = pipeline._scene(project, None)
+    scene_frames = []
+
+    def keep(it):
+        for image, pts in it:
+            scene_frames.append(image)
+            yield image, pts
+
+    ring_de, steps = [], []
+    for i, res in enumerate(transfer_frames(transfer, params, keep(scene))):
+        if n_max and i >= n_max:
+            break
+        a = res.mask
+        if not (a > 0).any():
+            continue
+        sig = transfer.sigma(res.points)
+        w = max(int(round(3 * sig)), 2)
+        k = np.ones((2 * w + 1, 2 * w + 1), np.uint8)
+        full = (a >= 1).astype(np.uint8)
+        some = (a > 0).astype(np.uint8)
+        inner = full.astype(bool) & ~cv2.erode(full, k).astype(bool)
+        outer = cv2.dilate(some, k).astype(bool) & ~some.astype(bool)
+        sc = scene_frames[min(i, len(scene_frames) - 1)]
+        L_res, L_sc = lab(res.image), lab(sc)
+        ring_de.append(float(np.linalg.norm(L_res[inner].mean(0) - L_sc[inner].mean(0))))
+        step_res = np.linalg.norm(L_res[inner].mean(0) - L_res[outer].mean(0))
+        step_sc = np.linalg.norm(L_sc[inner].mean(0) - L_sc[outer].mean(0))
+        steps.append(float(step_res - step_sc))
+    return {"ring_delta_e": float(np.median(ring_de)), "edge_step": float(np.median(steps))}
+
+
+# ----------------------------------------------------------------------------- projects
+def aamcore(*args, check=True):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-m", "aamcore", *map(str, args)], env=env, capture_output=True, text=True)
+    if check and r.returncode != 0:
+        raise SystemExit(f"aamcore {' '.join(map(str, args))} failed:\n{r.stderr[-2000:]}")
+    return r
+
+
+def make_demo(fresh):
+    p = OUT / "demo"
+    if fresh and p.exists():
+        shutil.rmtree(p)
+    if not (p / "mappings").exists() or not any((p / "mappings").glob("*")):
+        if p.exists():
+            shutil.rmtree(p)
+        shutil.copytree(ROOT / "projects" / "demo", p, ignore=shutil.ignore_patterns("exports", "cache"))
+        log("aamcore run demo ...")
+        t0 = time.perf_counter()
+        aamcore("run", p)
+        log(f"  {time.perf_counter() - t0:.0f} s")
+    return p
+
+
+def make_wild(fresh):
+    p = OUT / "wild"
+    if fresh and p.exists():
+        shutil.rmtree(p)
+    if not (p / "mappings").exists() or not any((p / "mappings").glob("*")):
+        if p.exists():
+            shutil.rmtree(p)
+        log("aamcore init/import/run wild (d3 -> d18) ...")
+        t0 = time.perf_counter()
+        aamcore("init", p, "--source", "d3", WILD / "d3.mp4", "--target", "d18", WILD / "d18.mp4", "--link")
+        for subj in ("d3", "d18"):
+            lm = WILD / f"{subj}.landmarks.json"
+            aamcore("import-landmarks", p, "--subject", subj, "--clip", subj, lm, "--frames", "every:10")
+            aamcore("import-landmarks", p, "--subject", subj, "--clip", subj, lm, "--frames", "all", "--reference")
+        aamcore("run", p)
+        log(f"  {time.perf_counter() - t0:.0f} s")
+    return p
+
+
+# ----------------------------------------------------------------------------- measuring
+def measure_clip(project, clip, methods, out_dir, colour=True):
+    from aamcore import pipeline
+
+    src_pts = project.reference_landmarks(project.source, clip)
+    info = project.clip(project.source, clip)
+    src_path = project.clip_path(project.source, clip)
+    src_sig = signals(src_pts)
+    env_src = audio_envelope(src_path, info.n_frames, info.fps)
+    scene_clip, _ = pipeline.parse_onto(project, None)
+    scene_frames = read_frames(project.clip_path(project.target, scene_clip))
+    scene_pts = project.reference_landmarks(project.target, scene_clip)
+    sharp_real = float(np.nanmedian([sharpness(f, p) for f, p in zip(scene_frames, scene_pts)]))
+
+    videos, speed = [], {}
+    for m in methods:
+        out = out_dir / f"{clip}_{m}.mp4"
+        r = pipeline.transfer_clip(project, clip, out, method=m)
+        speed[m] = r["transfer_fps"]
+        videos.append(out)
+    t0 = time.perf_counter()
+    marks = landmark_videos(videos)
+    log(f"  dlib on {len(videos)} videos: {time.perf_counter() - t0:.1f} s")
+
+    res = {"source": {"lag": None, "blink_closure": closure(src_sig["eye"])}, "methods": {}}
+    if env_src is not None:
+        res["source"]["lag"], res["source"]["lag_corr"] = best_lag(src_sig["lip"], env_src)
+    res["source"]["sharpness_real"] = sharp_real
+    for m, v, pts in zip(methods, videos, marks):
+        sig = signals(pts)
+        row = {k: pearson(sig[k], src_sig[k]) for k in SIGNALS}
+        row["faces_found"] = int(np.isfinite(pts).all((1, 2)).sum())
+        env = audio_envelope(v, len(pts), info.fps)
+        if env is not None:
+            row["lag"], row["lag_corr"] = best_lag(sig["lip"], env)
+        row["blink_closure"] = closure(sig["eye"])
+        row["blink_depth"] = row["blink_closure"] / res["source"]["blink_closure"]
+        frames = read_frames(v)
+        row["sharpness_ratio"] = float(np.nanmedian([sharpness(f, p) for f, p in zip(frames, pts)])) / sharp_real
+        row["transfer_fps"] = speed[m]
+        res["methods"][m] = row
+    if colour and "sparse" in methods:
+        res["colour"] = edge_colour(project, clip, "sparse")
+    return res
+
+
+def cli_speed(project, clips, repeats=3):
+    """Wall clock of ``aamcore transfer`` (start-up included) per demo clip: frames/s, median."""
+    out = {}
+    for clip in clips:
+        walls = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            aamcore("transfer", project.root, "--clip", clip, "--out", OUT / f"cli_{clip}.mp4")
+            walls.append(time.perf_counter() - t0)
+        n = project.clip(project.source, clip).n_frames
+        out[clip] = {"wall_s": [round(w, 3) for w in walls], "fps_median": round(n / float(np.median(walls)), 2)}
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--fresh", action="store_true", help="rebuild the benchmark projects")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--no-wild", action="store_true")
+    ap.add_argument("--no-cli", action="store_true", help="skip the aamcore transfer wall-clock runs")
+    args = ap.parse_args(argv)
+    methods = [m for m in args.methods.split(",") if m]
+    OUT.mkdir(parents=True, exist_ok=True)
+    ensure_venv()
+    from aamcore.project import Project
+
+    report = {"load_average_start": os.getloadavg(), "clips": {}}
+    demo = Project.open(make_demo(args.fresh))
+    jobs = [("demo", demo, c) for c in ("bbaf2n", "lrbr4n")]
+    if not args.no_wild:
+        wild = Project.open(make_wild(args.fresh))
+        jobs.append(("wild", wild, "d3"))
+    for name, proj, clip in jobs:
+        log(f"{name} {clip} ...")
+        d = OUT / "exports"
+        d.mkdir(exist_ok=True)
+        report["clips"][f"{name}:{clip}"] = measure_clip(proj, clip, methods, d)
+    if not args.no_cli:
+        report["cli_transfer"] = cli_speed(demo, ("bbaf2n", "lrbr4n"))
+    report["load_average_end"] = os.getloadavg()
+    report["targets"] = TARGETS
+    if args.json:
+        print(json.dumps(report, indent=1))
+    else:
+        print_table(report)
+    return 0
+
+
+def print_table(report):
+    cols = ["lip", "eye", "width", "chin", "brow", "lag", "blink_depth", "sharpness_ratio", "transfer_fps"]
+    for key, c in report["clips"].items():
+        s = c["source"]
+        print(f"\n{key}: source lag {s.get('lag')}, closure {s['blink_closure']:.2f}; colour {c.get('colour')}")
+        print(f"{'method':10s}" + "".join(f"{k:>9.9s}" for k in cols))
+        for m, row in c["methods"].items():
+            vals = [row.get(k) for k in cols]
+            print(f"{m:10s}" + "".join(f"{'-':>9s}" if v is None else f"{v:9.3f}" for v in vals))
+    if "cli_transfer" in report:
+        print("\naamcore transfer (wall, start-up included):", report["cli_transfer"])
+    print("load average:", report["load_average_start"], "->", report["load_average_end"])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
