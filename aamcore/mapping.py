@@ -27,8 +27,6 @@ import scipy.linalg
 import scipy.linalg.lapack
 import scipy.optimize
 import scipy.sparse
-from sklearn.linear_model import Lasso, Ridge
-from sklearn.model_selection import GroupKFold, KFold
 
 from aamcore.atomic import atomic_save_npz
 from aamcore.errors import AamError, ModelError
@@ -86,7 +84,11 @@ def _splits(M: int, groups, n_splits: int = 5) -> list:
             raise ModelError(f"groups has {len(groups)} entries for {M} pairs")
         k = min(n_splits, len(np.unique(groups)))
         if k >= 2:
+            from sklearn.model_selection import GroupKFold
+
             return list(GroupKFold(n_splits=k).split(idx, groups=groups))
+    from sklearn.model_selection import KFold  # lazily: importing scikit-learn costs ~1 s of start-up
+
     return list(KFold(n_splits=min(n_splits, M)).split(idx))
 
 
@@ -191,12 +193,19 @@ def load_regressor(path) -> Regressor:
 
 # ----------------------------------------------------------------------------- linear
 class _Linear(Regressor):
-    """Y = y_mean + (X - x_mean) W^T; subclasses learn W."""
+    """Y = y_mean + (X - x_mean) W^T; subclasses learn W.
 
-    def __init__(self, lam=None, n_splits: int = 5):
+    ``prior`` (a ``(b, a)`` matrix W0, e.g. Theobald's map) makes the penalty pull W towards
+    W0 instead of towards 0: the subclass learns ``W - W0`` from the residuals
+    ``Y_c - X_c W0^T``.  Where the pairs say little (a direction the pairs' targets do not
+    follow), the prediction keeps W0's instead of shrinking to the mean.
+    """
+
+    def __init__(self, lam=None, n_splits: int = 5, prior=None):
         super().__init__()
         self.lam = lam                 # fixed lambda (paper units); None = cross-validate
         self.n_splits = n_splits
+        self.prior = None if prior is None else _as_matrix(prior, "prior W0")
         self.lambda_ = None            # the lambda used, in the paper's units
         self.W = self.x_mean = self.y_mean = None
 
@@ -227,7 +236,14 @@ class _Linear(Regressor):
         X, Y = _check_pairs(X, Y)
         self.n_in, self.n_out = X.shape[1], Y.shape[1]
         self.x_mean, self.y_mean = X.mean(0), Y.mean(0)
-        return X, Y, X - self.x_mean, Y - self.y_mean
+        if self.prior is not None:
+            if self.prior.shape != (Y.shape[1], X.shape[1]):
+                raise ModelError(f"prior W0 is {self.prior.shape}, the pairs need {(Y.shape[1], X.shape[1])}")
+            Y = Y - X @ self.prior.T   # learn the correction to W0 (the intercept absorbs the rest)
+        return X, Y, X - self.x_mean, Y - Y.mean(0)
+
+    def _finish(self, W):
+        self.W = W if self.prior is None else W + self.prior
 
 
 class RidgeRegressor(_Linear):
@@ -249,8 +265,10 @@ class RidgeRegressor(_Linear):
         else:
             self.lambda_ = float(self.lam)
         # sklearn's Ridge minimises ||y - Xw||^2 + alpha ||w||^2: alpha is the paper's lambda.
+        from sklearn.linear_model import Ridge
+
         r = Ridge(alpha=self.lambda_, fit_intercept=False, solver="svd").fit(Xc, Yc)
-        self.W = np.atleast_2d(r.coef_)
+        self._finish(np.atleast_2d(r.coef_))
         return self
 
     @staticmethod
@@ -282,8 +300,8 @@ class SparseRegressor(_Linear):
 
     method = "sparse"
 
-    def __init__(self, lam=None, n_splits: int = 5, tol: float = 1e-10):
-        super().__init__(lam, n_splits)
+    def __init__(self, lam=None, n_splits: int = 5, tol: float = 1e-10, prior=None):
+        super().__init__(lam, n_splits, prior)
         self.tol = tol
 
     def fit(self, X, Y, groups=None):
@@ -298,8 +316,10 @@ class SparseRegressor(_Linear):
         if alpha <= 0:
             raise ModelError("the sparse mapping needs lambda > 0")
         # A tight tolerance: the solution is checked against an independent QP solver.
+        from sklearn.linear_model import Lasso
+
         las = Lasso(alpha=alpha, fit_intercept=False, tol=self.tol, max_iter=200_000).fit(Xc, Yc)
-        self.W = np.atleast_2d(las.coef_)
+        self._finish(np.atleast_2d(las.coef_))
         return self
 
     @staticmethod
@@ -887,6 +907,26 @@ def make_regressor(method: str, **options) -> Regressor:
         return _CLASSES[method](**options)
     except TypeError as e:
         raise ModelError(f"bad option for the {method} mapping: {e}") from None
+
+
+#: Methods and parts whose penalty pulls towards Theobald's map (``prior``) instead of 0.
+PRIOR_METHODS = ("ridge", "sparse")
+PRIOR_PARTS = ("upper", "lower")
+
+
+def shape_prior_options(method: str, part: str, theobald=None) -> dict:
+    """``{"prior": W0}`` for a learnt linear shape mapping, else ``{}``.
+
+    The pairs of an automatic correspondence follow the source's lip opening closely
+    (r 0.99 across the demo's 100 pairs) but its mouth width and chin much less (0.58,
+    0.48): a penalty towards 0 then shrinks exactly those directions to the target's mean
+    and the transferred mouth stops rounding and spreading.  Pulling towards Theobald's
+    map (which carries the source's deviation geometrically, METHOD §5) keeps them where
+    the pairs say little (docs/MAPPING.md).
+    """
+    if theobald is None or method not in PRIOR_METHODS or part not in PRIOR_PARTS:
+        return {}
+    return {"prior": np.asarray(theobald[part], dtype=np.float64)}
 
 
 def resolve_method(method: str, part: str, gp_texture: bool = False) -> str:

@@ -701,13 +701,13 @@ def theobald_maps(source_aam, target_aam) -> dict:
 
 
 def _regressor(method, part, data, theobald=None):
-    from .mapping import make_regressor, resolve_method
+    from .mapping import make_regressor, resolve_method, shape_prior_options
 
     m = resolve_method(method, part)
     if m == "theobald":
         return make_regressor("theobald", W=theobald[part]).fit()
     tc = np.array([hash(t) for t in data.target_ids])  # group CV folds by target frame
-    return make_regressor(m).fit(data.X(part), data.Y(part), groups=tc)
+    return make_regressor(m, **shape_prior_options(m, part, theobald)).fit(data.X(part), data.Y(part), groups=tc)
 
 
 def save_mapping(project, method, regs) -> None:
@@ -770,7 +770,8 @@ def train(project, methods=None, progress=None, data=None) -> dict:
     methods = list(methods or MAPPING_METHODS)
     src, tgt = load_model(project, project.source), load_model(project, project.target)
     data = data or pair_data(project, source_aam=src, target_aam=tgt)
-    theo = theobald_maps(src, tgt) if "theobald" in methods else None
+    # Theobald's shape maps are also the learnt linear methods' prior (mapping.shape_prior_options).
+    theo = theobald_maps(src, tgt)
     out = {}
     for k, method in enumerate(methods):
         regs = {part: _regressor(method, part, data, theo) for part in PARTS}
@@ -809,7 +810,7 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
     src, tgt = load_model(project, project.source), load_model(project, project.target)
     data = data or pair_data(project, source_aam=src, target_aam=tgt)
     shapes, textures = _reconstructors(tgt)
-    theo = theobald_maps(src, tgt) if "theobald" in methods else None
+    theo = theobald_maps(src, tgt)  # also the learnt linear shape maps' prior
     out = {}
     for k, method in enumerate(methods):
         pred = {}
@@ -819,15 +820,17 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
             else:
                 from .mapping import resolve_method
 
+                from .mapping import shape_prior_options
+
                 m = resolve_method(method, part)
-                options = {}
+                options = shape_prior_options(m, part, theo)
                 if m in ("ridge", "sparse"):
                     # Lambda is chosen once, by cross-validation over all pairs grouped by
                     # target frame, then held fixed while each pair is left out (as gp's
                     # hyperparameters are): a nested search per held-out pair would cost
                     # 100 cross-validations for a lambda that barely moves.
                     groups = np.array([hash(t) for t in data.target_ids])
-                    options["lam"] = make_regressor(m).fit(data.X(part), data.Y(part), groups=groups).lambda_
+                    options["lam"] = make_regressor(m, **options).fit(data.X(part), data.Y(part), groups=groups).lambda_
                 pred[part] = leave_one_out(m, data.X(part), data.Y(part),
                                            data.source_ids, data.target_ids, **options).predictions
         ds = shapes(pred["upper"], pred["lower"]) - shapes(data.Y("upper"), data.Y("lower"))
@@ -1051,7 +1054,9 @@ def prepare_transfer(project, method="sparse", data=None):
     for subject, aam in ((project.source, src), (project.target, tgt)):
         _, shapes = annotated_shapes(project, subject)
         ratios.append(float(np.mean(lower_ratios(aam, shapes))))
-    return Transfer(src, tgt, maps, ratios[0], ratios[1])
+    # The geometric map carries the source's width itself: its lower-face factor stays isotropic.
+    return Transfer(src, tgt, maps, ratios[0], ratios[1],
+                    lower_scale="isotropic" if method == "theobald" else "vertical")
 
 
 def annotated_shapes(project, subject):

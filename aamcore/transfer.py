@@ -101,6 +101,34 @@ def rigid_align(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- compositing
+def mask_alpha(coverage: np.ndarray, sigma: float, truncate: float = 2.5):
+    """The blending alpha of :func:`composite` and the face's box ``(y0, y1, x0, x1)``.
+
+    The coverage is eroded by ``r = ceil(truncate * sigma)`` (square element) and blurred by
+    a Gaussian of ``sigma`` truncated at ``r``: exactly 0 on and outside the outline.  An
+    empty coverage gives a zero alpha and an empty box.
+    """
+    H, W = coverage.shape
+    alpha = np.zeros((H, W), np.float32)
+    ys, xs = np.nonzero(coverage.any(1))[0], np.nonzero(coverage.any(0))[0]
+    if len(ys) == 0:
+        return alpha, (0, 0, 0, 0)
+    y0, y1, x0, x1 = ys[0], ys[-1] + 1, xs[0], xs[-1] + 1
+    r = max(int(np.ceil(truncate * sigma)), 1)
+    k = 2 * r + 1
+    m = coverage[y0:y1, x0:x1].astype(np.float32)
+    # Pad so the blur near the crop's edge sees zeros, not reflected mask.
+    m = np.pad(m, r)
+    m = cv2.erode(m, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    a = cv2.GaussianBlur(m, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)[r:-r, r:-r]
+    # Round-off of the blur leaves ~1e-8 where the kernel ends and 1 - 1e-7 in the interior:
+    # snap both, so outside is the scene and the interior the synthesis, exactly.
+    a[a < 1e-6] = 0
+    a[a > 1 - 1e-6] = 1
+    alpha[y0:y1, x0:x1] = a
+    return alpha, (int(y0), int(y1), int(x0), int(x1))
+
+
 def composite(scene: np.ndarray, synth: np.ndarray, coverage: np.ndarray, sigma: float,
               truncate: float = 2.5):
     """Blend a synthesised face into a scene through its eroded, Gaussian-blurred mask.
@@ -125,25 +153,11 @@ def composite(scene: np.ndarray, synth: np.ndarray, coverage: np.ndarray, sigma:
     image : (H, W, 3) uint8 ndarray
     alpha : (H, W) float32 ndarray in [0, 1]
     """
-    H, W = coverage.shape
-    alpha = np.zeros((H, W), np.float32)
     out = scene.copy()
-    ys, xs = np.nonzero(coverage.any(1))[0], np.nonzero(coverage.any(0))[0]
-    if len(ys) == 0:
+    alpha, (y0, y1, x0, x1) = mask_alpha(coverage, sigma, truncate)
+    if y1 <= y0:
         return out, alpha
-    y0, y1, x0, x1 = ys[0], ys[-1] + 1, xs[0], xs[-1] + 1
-    r = max(int(np.ceil(truncate * sigma)), 1)
-    k = 2 * r + 1
-    m = coverage[y0:y1, x0:x1].astype(np.float32)
-    # Pad so the blur near the crop's edge sees zeros, not reflected mask.
-    m = np.pad(m, r)
-    m = cv2.erode(m, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    a = cv2.GaussianBlur(m, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)[r:-r, r:-r]
-    # Round-off of the blur leaves ~1e-8 where the kernel ends and 1 - 1e-7 in the interior:
-    # snap both, so outside is the scene and the interior the synthesis, exactly.
-    a[a < 1e-6] = 0
-    a[a > 1 - 1e-6] = 1
-    alpha[y0:y1, x0:x1] = a
+    a = alpha[y0:y1, x0:x1]
     sc = scene[y0:y1, x0:x1].astype(np.float32)
     sy = np.clip(synth[y0:y1, x0:x1], 0, 255).astype(np.float32)
     blend = sc + a[..., None] * (sy - sc)
@@ -203,11 +217,28 @@ class Transfer:
         target's modes (a regressor extrapolating far must not tear the face); None: off.
     factor_range : (float, float) or None
         Limits of the source's lower-face factor (see :func:`lower_factor`).
+    lower_scale : {"vertical", "isotropic"}
+        How the source's lower-face factor ``f`` is applied: ``"vertical"`` (default)
+        stretches the placed lower face by ``f`` along the face's vertical axis only (the
+        jaw drop), about its shared points, and leaves the mouth's width to the mapped
+        shape; ``"isotropic"`` scales it by ``f`` in both directions (METHOD §6.2 as
+        written). Measured with dlib on the demo (docs/TRANSFER.md): isotropic scaling
+        makes the mouth widen whenever the jaw drops, so the transferred width follows the
+        chin (width r 0.54 / 0.49 vs 0.73 / 0.57 vertical, sparse, bbaf2n / lrbr4n); the
+        geometric ``theobald`` map, which carries the source's normalised width faithfully,
+        is better isotropic.
+    blender : "scene", None or callable
+        How the synthesised face goes into the scene: ``"scene"`` (default) is
+        :class:`aamcore.blending.SceneBlender` (the scene warped onto the new shape, colour
+        matched on the ring inside the mask, the scene's skin detail kept); None is the
+        plain :func:`composite` of the texture into the untouched scene; a callable is
+        used as a ``SceneBlender``.
     """
 
     def __init__(self, source_aam: AAM, target_aam: AAM, maps: dict, source_lower_ratio_mean: float,
                  target_lower_ratio_mean: float, *, blur: float = 0.05, truncate: float = 2.5,
-                 clip_std: float | None = 3.0, factor_range=FACTOR_RANGE):
+                 clip_std: float | None = 3.0, factor_range=FACTOR_RANGE, blender="scene",
+                 lower_scale: str = "vertical"):
         missing = [k for k in MAP_KEYS if k not in maps]
         if missing:
             raise TransferError(f"transfer needs mappings for {', '.join(MAP_KEYS)}; missing {', '.join(missing)}")
@@ -221,12 +252,21 @@ class Transfer:
         self.blur, self.truncate = float(blur), float(truncate)
         self.clip_std = clip_std
         self.factor_range = factor_range
+        if lower_scale not in ("vertical", "isotropic"):
+            raise TransferError(f"lower_scale must be 'vertical' or 'isotropic', got {lower_scale!r}")
+        self.lower_scale = lower_scale
+        if blender == "scene":
+            from .blending import SceneBlender
+
+            blender = SceneBlender()
+        self.blender = blender
 
         # Where the shared points sit in each subset, and which lower points fill the
         # 68-point shape (the shared ones come from the upper face, step 3).
         up, lo = np.asarray(target_aam.upper_index), np.asarray(target_aam.lower_index)
         shared = IBUG68.shared
         self._up_index, self._lo_index = up, lo
+        self._up_corners = [int(np.flatnonzero(up == i)[0]) for i in (36, 45)]
         self._up_shared = np.array([int(np.flatnonzero(up == i)[0]) for i in shared])
         self._lo_shared = np.array([int(np.flatnonzero(lo == i)[0]) for i in shared])
         only = ~np.isin(lo, shared)
@@ -299,10 +339,18 @@ class Transfer:
         upper = self.target.upper.instance(u2, sim)
         # Lower face at the scene's scale times the target's typical lower/upper ratio times
         # the source's factor; rotation and position come from the shared points alone.
-        scale = sim[0] * self.target_ratio * float(lower_factor)
+        iso = self.lower_scale == "isotropic"
+        scale = sim[0] * self.target_ratio * (float(lower_factor) if iso else 1.0)
         lower = self.target.lower.instance(l2) * scale
         rigid = rigid_align(lower[self._lo_shared], upper[self._up_shared])
         lower = apply_similarity(lower, rigid)
+        if not iso:
+            # Stretch by f along the face's vertical (perpendicular to the outer eye
+            # corners' line), about the shared points: the jaw drops, the width stays.
+            e = upper[self._up_corners[1]] - upper[self._up_corners[0]]
+            v = np.array([-e[1], e[0]]) / max(float(np.hypot(*e)), 1e-12)
+            c = lower[self._lo_shared].mean(0)
+            lower = lower + np.outer(((lower - c) @ v) * (float(lower_factor) - 1.0), v)
         resid = float(np.sqrt(((lower[self._lo_shared] - upper[self._up_shared]) ** 2).sum(1).mean()))
         pts = np.empty((IBUG68.n_points, 2))
         pts[self._up_index] = upper
@@ -342,7 +390,8 @@ class Transfer:
             The scene frame's landmarks (annotation or track).
         scene_sim_upper : (4,) array, optional
             The scene's upper-face similarity, when already known (a still): then
-            ``scene_points`` is not needed.
+            ``scene_points`` is only used by the blender (the scene warp; without them the
+            scene is not warped).
 
         Returns
         -------
@@ -355,7 +404,11 @@ class Transfer:
         u2, l2, t2, f = self.map(params)
         pts, upper, lower, resid = self.assemble(u2, l2, f, sim)
         synth, cover = self.synthesise(t2, pts, scene_image.shape[:2])
-        image, alpha = composite(scene_image, synth, cover, self.sigma(pts), self.truncate)
+        if self.blender is not None:
+            image, alpha = self.blender(scene_image, scene_points, synth, cover, pts, self.sigma(pts),
+                                        self.truncate)
+        else:
+            image, alpha = composite(scene_image, synth, cover, self.sigma(pts), self.truncate)
         return TransferResult(image=image, points=pts, mask=alpha, upper=upper, lower=lower,
                               join_residual=resid, lower_factor=f)
 
@@ -489,6 +542,7 @@ def transfer_frames(transfer: Transfer, source_params, scene, *, hold: bool = Tr
         still = False
     # A still's similarity is the same every frame: project it once.
     sim = transfer.scene_similarity(scene[1]) if still else None
+    sim_pts = np.asarray(scene[1], dtype=np.float64) if still else None
     last_params = None
     for params, (image, pts) in zip(source_params, scene_iter):
         # One lost frame must not stop a video: a source frame without parameters repeats
@@ -502,6 +556,7 @@ def transfer_frames(transfer: Transfer, source_params, scene, *, hold: bool = Tr
             pts = np.asarray(pts, dtype=np.float64)
             if np.isfinite(pts).all():
                 sim = transfer.scene_similarity(pts)
+                sim_pts = pts
             elif sim is None:
                 image = np.asarray(image)
                 yield TransferResult(image=image.copy(), points=np.full((IBUG68.n_points, 2), np.nan),
@@ -510,4 +565,6 @@ def transfer_frames(transfer: Transfer, source_params, scene, *, hold: bool = Tr
                                      lower=np.full((len(transfer._lo_index), 2), np.nan),
                                      join_residual=float("nan"), lower_factor=float("nan"))
                 continue
-        yield transfer.frame(params, image, scene_sim_upper=sim)
+        # A scene frame without landmarks keeps the last pose, and is not warped.
+        warp_pts = sim_pts if still or np.isfinite(pts).all() else None
+        yield transfer.frame(params, image, warp_pts, scene_sim_upper=sim)

@@ -23,9 +23,10 @@ What it does:
    (inner lips), eye opening (lids), mouth width (48-54), chin to nose tip (8-30), brow raise
    (brow middles 19/24 to their eye's centre); Pearson r of the export's against the
    source's reference landmarks.
-4. A/V sync: the lag (frames, |lag| <= 8) maximising the cross-correlation of the mouth
-   opening with the audio's RMS envelope (per video frame), for the export (its own audio
-   track) and for the source (reference landmarks, source clip's audio).
+4. A/V sync: the lag (frames, |lag| <= 5, i.e. 200 ms at 25 fps) maximising the
+   cross-correlation of the mouth opening with the audio's log-RMS envelope (per video
+   frame), for the export (its own audio track) and for the source (reference landmarks,
+   source clip's audio).
 5. Blink depth: relative closure ``1 - min / median`` of the eye opening, result over source.
 6. Sharpness: variance of the Laplacian (grey) inside the face polygon (jaw + brows, shrunk
    by 15 %), median over the export's frames over the median over the real target scene
@@ -67,7 +68,7 @@ VENV_PY = VENV / "bin" / "python"
 REQUIREMENTS = ["dlib-bin==20.0.1.post1", "face-recognition-models==0.3.0", "numpy", "av"]
 METHODS = ("theobald", "ridge", "sparse", "gp", "mean")
 SIGNALS = ("lip", "eye", "width", "chin", "brow")
-MAX_LAG = 8
+MAX_LAG = 5
 TARGETS = {"lip": 0.96, "eye": 0.9, "width": 0.6, "chin": 0.85, "blink_depth": 0.7, "sharpness_ratio": 0.8}
 
 
@@ -142,7 +143,9 @@ def audio_envelope(path, n_frames, fps):
     s = np.concatenate(chunks)
     hop = rate / fps
     env = np.array([np.sqrt(np.mean(s[int(i * hop):int((i + 1) * hop)] ** 2) + 1e-20) for i in range(n_frames)])
-    return env
+    # Log energy: the raw RMS is dominated by a few loud syllables and its cross-correlation
+    # with the mouth is flat (on bbaf2n its argmax jumped between -8 and +4 frames).
+    return np.log(np.maximum(env, 1e-4 * env.max()))
 
 
 def best_lag(signal, env, max_lag=MAX_LAG):

@@ -1,0 +1,213 @@
+"""Putting a synthesised face into a scene frame so that a viewer sees a real face (issue 17).
+
+The plain composite (:func:`aamcore.transfer.composite`) pastes the model's texture through a
+blurred mask into the untouched scene.  Measured from outside (dlib on the exported video,
+``benchmarks/transfer_quality.py``) that loses three things:
+
+- **the scene's own jaw shows through**: where the scene's chin is lower than the
+  synthesised one (a talking target clip), the scene's chin outline stays visible under the
+  blend, and an independent landmarker follows the scene's jaw, not the transferred one
+  (chin-to-nose r 0.92 in the transferred shapes, 0.47 in the export on lrbr4n);
+- **skin detail**: the texture is a PCA reconstruction, smoother than real skin;
+- **colour**: the model's mean colour differs from the scene's lighting.
+
+:class:`SceneBlender` fixes the three in one pass over the face's bounding box:
+
+1. **Scene warp** (:func:`warp_scene`): the scene frame is warped piecewise-affinely so its
+   68 landmarks move onto the synthesised shape, over a Delaunay triangulation of the
+   landmarks plus fixed anchor points on a box around the face (``margin`` face sizes out):
+   the scene's jaw, neck and hairline follow the new face; outside the box the frame is
+   the scene's own, bit for bit.
+2. **Colour transfer**: a per-channel gain and offset fitted between the synthesised face
+   and the warped scene on the ring just inside the mask edge (mean and standard deviation
+   matched; the gain clipped to ``gain_range``), applied to the whole synthesised face.
+3. **Detail layer**: on the skin, the synthesised face's high frequencies (above a Gaussian
+   of ``detail_sigma`` pixels) are replaced by the warped scene's; the eyes and the inner
+   mouth, whose state differs between the scene and the result (blinks, teeth), keep the
+   synthesis alone (the weight fades over a few pixels around them).
+4. The result is blended into the warped scene through the eroded, blurred face mask, as
+   :func:`aamcore.transfer.composite` does.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.spatial import Delaunay
+
+from .warp import _affines, rasterize_triangles
+
+__all__ = ["SceneBlender", "warp_scene", "anchor_points", "colour_transfer", "ring_mask"]
+
+_EYES = (tuple(range(36, 42)), tuple(range(42, 48)))
+_INNER_MOUTH = tuple(range(60, 68))
+_OUTER_MOUTH = tuple(range(48, 60))
+
+
+def anchor_points(points, margin: float = 0.35, image_size=None) -> np.ndarray:
+    """16 fixed points on a box around the landmarks, ``margin`` face sizes out (clipped to the image)."""
+    p = np.asarray(points, dtype=np.float64)
+    lo, hi = p.min(0), p.max(0)
+    size = float(np.sqrt(np.prod(hi - lo)))
+    lo, hi = lo - margin * size, hi + margin * size
+    if image_size is not None:
+        H, W = image_size
+        lo = np.maximum(lo, [0, 0])
+        hi = np.minimum(hi, [W - 1, H - 1])
+    t = np.linspace(0, 1, 5)
+    xs, ys = lo[0] + t * (hi[0] - lo[0]), lo[1] + t * (hi[1] - lo[1])
+    top = np.stack([xs, np.full(5, lo[1])], 1)
+    bottom = np.stack([xs, np.full(5, hi[1])], 1)
+    left = np.stack([np.full(3, lo[0]), ys[1:4]], 1)
+    right = np.stack([np.full(3, hi[0]), ys[1:4]], 1)
+    return np.concatenate([top, bottom, left, right])
+
+
+def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35):
+    """Warp ``image`` so that ``scene_points`` move onto ``new_points`` (piecewise affine).
+
+    Parameters
+    ----------
+    image : (H, W, C) uint8 ndarray
+    scene_points, new_points : (n, 2) ndarray
+    margin : float
+        Anchor box distance from the landmarks, in face sizes (``sqrt`` of the bounding
+        box area of both point sets).
+
+    Returns
+    -------
+    warped : (H, W, C) ndarray, same dtype
+        Equal to ``image`` outside the anchor box.
+    box : (y0, y1, x0, x1)
+        The region that was warped.
+    """
+    src = np.asarray(scene_points, dtype=np.float64)
+    dst = np.asarray(new_points, dtype=np.float64)
+    H, W = image.shape[:2]
+    anchors = anchor_points(np.concatenate([src, dst]), margin, (H, W))
+    S = np.concatenate([src, anchors])
+    D = np.concatenate([dst, anchors])
+    tris = Delaunay(D).simplices
+    x0, y0 = np.floor(anchors.min(0)).astype(int)
+    x1, y1 = np.ceil(anchors.max(0)).astype(int) + 1
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    out = image.copy()
+    if x1 <= x0 or y1 <= y0:
+        return out, (0, 0, 0, 0)
+    idx = rasterize_triangles(D - [x0, y0], tris, (y1 - y0, x1 - x0))
+    A = _affines(D, S, tris).astype(np.float32)  # output -> scene, (T, 2, 3)
+    inside = idx >= 0
+    a = A[np.where(inside, idx, 0)]  # (h, w, 2, 3)
+    gy, gx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+    mx = a[..., 0, 0] * gx + a[..., 0, 1] * gy + a[..., 0, 2]
+    my = a[..., 1, 0] * gx + a[..., 1, 1] * gy + a[..., 1, 2]
+    mx = np.where(inside, mx, gx)
+    my = np.where(inside, my, gy)
+    out[y0:y1, x0:x1] = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out, (y0, y1, x0, x1)
+
+
+def ring_mask(alpha: np.ndarray, width: int) -> np.ndarray:
+    """Pixels fully inside the mask (alpha = 1) within ``width`` pixels of its soft edge."""
+    full = (alpha >= 1).astype(np.uint8)
+    k = np.ones((2 * width + 1, 2 * width + 1), np.uint8)
+    return full.astype(bool) & ~cv2.erode(full, k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+
+
+def colour_transfer(synth, reference, ring, gain_range=(0.7, 1.4)):
+    """Per-channel gain and offset matching ``synth``'s mean and spread on ``ring`` to ``reference``'s.
+
+    Returns ``(gain (C,), offset (C,))`` with ``corrected = gain * synth + offset``; the
+    identity when the ring is empty.
+    """
+    C = synth.shape[2]
+    if ring.sum() < 10:
+        return np.ones(C, np.float32), np.zeros(C, np.float32)
+    s = synth[ring].astype(np.float64)
+    r = reference[ring].astype(np.float64)
+    gain = np.clip(r.std(0) / np.maximum(s.std(0), 1e-6), *gain_range)
+    offset = r.mean(0) - gain * s.mean(0)
+    return gain.astype(np.float32), offset.astype(np.float32)
+
+
+def _feature_mask(points, shape, grow: float, mouth=_INNER_MOUTH):
+    """1 inside the eyes and the mouth (grown by ``grow`` pixels), else 0: float32."""
+    m = np.zeros(shape, np.uint8)
+    for part in _EYES + (mouth,):
+        poly = np.asarray(points)[list(part)]
+        c = poly.mean(0)
+        d = poly - c
+        n = np.linalg.norm(d, axis=1, keepdims=True)
+        poly = c + d * (1 + grow / np.maximum(n, 1e-6))
+        cv2.fillConvexPoly(m, np.round(poly * 16).astype(np.int32), 1, cv2.LINE_AA, 4)
+    return m.astype(np.float32)
+
+
+class SceneBlender:
+    """Scene warp + colour transfer + detail layer + mask blend (see the module docstring).
+
+    Parameters
+    ----------
+    margin : float
+        Anchor box of the scene warp, in face sizes out from the landmarks.
+    detail_sigma : float
+        Gaussian (as a fraction of the outer-eye-corner distance) splitting low from high
+        frequencies for the detail layer; 0 turns the detail layer off.
+    colour : bool
+        Fit the colour transfer on the ring inside the mask.
+    warp : bool
+        Warp the scene onto the new shape (else the scene is used as it is).
+    """
+
+    def __init__(self, margin: float = 0.35, detail_sigma: float = 0.025, colour: bool = True,
+                 warp: bool = True, gain_range=(0.7, 1.4), feature_gain: float = 2.0, features: bool = True,
+                 mouth: str = "inner"):
+        self.margin = float(margin)
+        self.detail_sigma = float(detail_sigma)
+        self.colour = bool(colour)
+        self.warp = bool(warp)
+        self.gain_range = gain_range
+        self.feature_gain = float(feature_gain)
+        self.features = bool(features)
+        self.mouth = _OUTER_MOUTH if mouth == "outer" else _INNER_MOUTH
+
+    def __call__(self, scene, scene_points, synth, coverage, points, sigma, truncate=2.5):
+        """Blend: returns ``(image uint8 (H, W, 3), alpha float32 (H, W))``.
+
+        ``scene_points`` may be None (no warp). ``sigma`` is the mask blur in pixels.
+        """
+        from .transfer import mask_alpha
+
+        if self.warp and scene_points is not None and np.isfinite(scene_points).all():
+            base, _ = warp_scene(scene, scene_points, points, self.margin)
+        else:
+            base = scene
+        alpha, (y0, y1, x0, x1) = mask_alpha(coverage, sigma, truncate)
+        if y1 <= y0:
+            return base.copy(), alpha
+        # Work on the face's box only (plus the blur's reach).
+        a = alpha[y0:y1, x0:x1]
+        sy = synth[y0:y1, x0:x1].astype(np.float32)
+        bs = base[y0:y1, x0:x1].astype(np.float32)
+        if self.colour:
+            ring = ring_mask(a, max(int(round(2 * sigma)), 2))
+            gain, offset = colour_transfer(sy, bs, ring, self.gain_range)
+            sy = sy * gain + offset
+        if self.detail_sigma > 0:
+            iod = float(np.linalg.norm(points[36] - points[45]))
+            ds = max(self.detail_sigma * iod, 0.8)
+            k = 2 * int(np.ceil(3 * ds)) + 1
+            hi_scene = bs - cv2.GaussianBlur(bs, (k, k), ds, borderType=cv2.BORDER_REPLICATE)
+            hi_synth = sy - cv2.GaussianBlur(sy, (k, k), ds, borderType=cv2.BORDER_REPLICATE)
+            if self.features:
+                feat = _feature_mask(np.asarray(points) - [x0, y0], a.shape, grow=0.6 * ds + 1,
+                                     mouth=self.mouth)
+                feat = cv2.GaussianBlur(feat, (k, k), ds)
+                w = (1 - np.clip(feat * 2, 0, 1))[..., None]
+            else:
+                w = np.ones(a.shape + (1,), np.float32)
+            sy = sy + w * (hi_scene - hi_synth) + (1 - w) * (self.feature_gain - 1) * hi_synth
+        out = base.copy()
+        blend = bs + a[..., None] * (np.clip(sy, 0, 255) - bs)
+        out[y0:y1, x0:x1] = np.clip(np.rint(blend), 0, 255).astype(np.uint8)
+        return out, alpha
