@@ -41,7 +41,7 @@ FORMAT = "aamcore.mapping"
 VERSION = 1
 MIN_PAIRS = 3
 #: Methods :func:`make_regressor` knows.
-METHODS = ("theobald", "ridge", "sparse", "gp", "independent_gp", "mean")
+METHODS = ("theobald", "ridge", "sparse", "gp", "convolution_gp", "independent_gp", "mean")
 
 
 # ----------------------------------------------------------------------------- checks
@@ -653,7 +653,7 @@ class ConvolutionGP(Regressor):
         the posterior is computed.
     """
 
-    method = "gp"
+    method = "convolution_gp"
 
     def __init__(self, n_latent: int = 1, restarts: int = 0, max_iter: int = 40, init=None,
                  seed: int = 0, max_joint: int = 600, split=None):
@@ -826,6 +826,249 @@ class ConvolutionGP(Regressor):
         return reg
 
 
+class CoregionalGP(Regressor):
+    """Multi-output GP over ALL outputs of a part jointly: the intrinsic coregionalisation
+    model (ICM), exact (the ``gp`` method; docs/MAPPING.md).
+
+    ``cov(f_d(x), f_e(x')) = B_de k(x, x')`` with ``k`` a squared exponential of length
+    ``ell`` on the normalised inputs and ``B = W W^T + diag(kappa)`` (``W``: ``b x Q``
+    shared amplitudes, ``kappa``: each output's own variance), plus per-output noise
+    ``delta_d``.  This is the convolution-process covariance of :class:`ConvolutionGP`
+    with the output smoothing kernels' widths tied (every output sees the latent processes
+    through one input kernel); in exchange the ``(M b) x (M b)`` covariance
+    ``B (x) K + diag(delta) (x) I`` is handled exactly through two small
+    eigendecompositions, ``K = V S V^T`` (``M x M``) and
+    ``D^-1/2 B D^-1/2 = U L U^T`` (``b x b``):
+
+        log|C| = M sum log delta + sum_id log(1 + L_d S_i),
+        y^T C^-1 y = sum_id (V^T Y D^-1/2 U)_id^2 / (1 + L_d S_i),
+
+    so one likelihood costs ``O(M^3 + b^3)`` and all the demo's ~10 outputs of a face part
+    (``M b`` ~ 1000 joint rows) are one GP, trained in about a second.  Hyperparameters
+    ``(log ell, W, log kappa, log delta)`` by maximum marginal likelihood (L-BFGS-B; the
+    eigendecomposition of ``K`` is reused by every step that keeps ``ell``).
+
+    Parameters
+    ----------
+    rank : int or None
+        Q, the rank of the shared part of ``B`` (None: ``b``, a full coregionalisation).
+    max_iter : int
+        L-BFGS-B iterations (0 with ``init``: keep those hyperparameters, posterior only).
+    prior : (b, a) ndarray, optional
+        A linear mean function ``x W0^T`` (e.g. Theobald's map): the GP models the residual.
+    init : ndarray, optional
+        Starting hyperparameters (``theta_`` of another fit).
+    independent : bool
+        No shared part (``W = 0``, ``B`` diagonal): independent GPs, one per output, that
+        share the input length scale: the baseline showing what the coupling gains.
+    select : bool
+        With ``groups`` (the pairs' target frames), fit both the coupled and the independent
+        model and keep the one with the lower leave-one-group-out error (``coupled_`` says
+        which): the marginal likelihood always prefers the coupling, but with ~100 pairs
+        reusing ~36 target frames a full ``B`` over 27 upper-face outputs fits the repeated
+        targets and predicts held-out frames worse (docs/MAPPING.md).
+    """
+
+    method = "gp"
+
+    def __init__(self, rank=None, max_iter: int = 100, prior=None, seed: int = 0, init=None,
+                 independent: bool = False, select: bool = True):
+        super().__init__()
+        self.select = bool(select)
+        self.rank, self.max_iter, self.seed = rank, max_iter, seed
+        self.independent = bool(independent)
+        self.shared_start = 0.8
+        self.init = None if init is None else np.asarray(init, dtype=np.float64).ravel()
+        self.prior = None if prior is None else _as_matrix(prior, "prior W0")
+
+    # ---------------------------------------------------------------- likelihood
+    def _unpack(self, theta):
+        b, Q = self.n_out, self._Q
+        ell = np.exp(theta[0])
+        W = theta[1:1 + b * Q].reshape(b, Q)
+        kappa = np.exp(theta[1 + b * Q:1 + b * Q + b])
+        delta = np.exp(theta[1 + b * Q + b:])
+        return ell, W, kappa, delta
+
+    def _eig_k(self, ell):
+        key = float(ell)
+        if self._cache is None or self._cache[0] != key:
+            K = np.exp(-self._R / (2 * ell ** 2))
+            S, V = np.linalg.eigh(K)
+            # diag(V^T dK/dlog(ell) V), for the length scale's gradient.
+            P = V.T @ (K * self._R / ell ** 2) @ V
+            self._cache = (key, np.maximum(S, 0.0), V, V.T @ self._Yn, K, np.diag(P).copy(), K * self._R / ell ** 2)
+        return self._cache[1:]
+
+    def _nll(self, theta):
+        return self._nll_grad(theta)[0]
+
+    def _nll_grad(self, theta):
+        """Negative log marginal likelihood and its analytic gradient (docs/MAPPING.md)."""
+        ell, W, kappa, delta = self._unpack(theta)
+        S, V, VtY, K, Pdiag, P = self._eig_k(ell)
+        B = W @ W.T + np.diag(kappa)
+        di = 1 / np.sqrt(delta)
+        L, U = np.linalg.eigh(B * np.outer(di, di))
+        L = np.maximum(L, 0.0)
+        M, b = len(S), self.n_out
+        den = 1 + S[:, None] * L[None, :]                      # (M, b): 1 + s_i l_f
+        Z = (VtY * di) @ U / den
+        nll = float(0.5 * (Z * Z * den).sum() + 0.5 * (M * np.log(delta).sum() + np.log(den).sum())
+                    + 0.5 * M * b * np.log(2 * np.pi))
+        A = (V @ Z @ U.T) * di                                  # C^-1 y as (M, b)
+        Ut = U * di[:, None]                                    # D^-1/2 U
+        om = 1 / den
+        # dNLL/dB = (G - A^T K A) / 2, G_de = tr(C^-1_de K) = sum_f Ut_df Ut_ef sum_i s_i om_if
+        G = (Ut * (S @ om)) @ Ut.T
+        dB = 0.5 * (G - A.T @ K @ A)
+        g_W = 2 * dB @ W
+        g_kappa = np.diag(dB) * kappa
+        # dNLL/d delta_d = (tr(C^-1_dd) - |a_d|^2) / 2
+        g_delta = 0.5 * ((Ut ** 2) @ om.sum(0) - (A ** 2).sum(0)) * delta
+        # dNLL/d log ell = (sum_f l_f q_f - tr(B A^T P A)) / 2, q_f = sum_i om_if (V^T P V)_ii
+        g_ell = 0.5 * (L @ (Pdiag @ om) - np.sum(B * (A.T @ P @ A)))
+        return nll, np.concatenate([[g_ell], g_W.ravel(), g_kappa, g_delta])
+
+    def fit(self, X, Y, groups=None):
+        """Learn hyperparameters and the posterior (``groups``: see ``select``)."""
+        if self.select and groups is not None and self.init is None and not self.independent:
+            X, Y = _check_pairs(X, Y)
+            opts = dict(rank=self.rank, max_iter=self.max_iter, prior=self.prior, seed=self.seed, select=False)
+            fits = [CoregionalGP(**opts).fit(X, Y), CoregionalGP(independent=True, **opts).fit(X, Y)]
+            errs = [f._logo_rmse(X, Y, groups) for f in fits]
+            best = fits[int(np.argmin(errs))]
+            self.__dict__.update(best.__dict__)
+            self.select, self.logo_rmse_ = True, {"coupled": errs[0], "independent": errs[1]}
+            return self
+        X, Y = _check_pairs(X, Y)
+        M = len(X)
+        self.n_in, self.n_out = X.shape[1], Y.shape[1]
+        if self.prior is not None:
+            if self.prior.shape != (Y.shape[1], X.shape[1]):
+                raise ModelError(f"prior W0 is {self.prior.shape}, the pairs need {(Y.shape[1], X.shape[1])}")
+            Y = Y - X @ self.prior.T
+        self.x_mean = X.mean(0)
+        self.x_scale = float(np.sqrt(((X - self.x_mean) ** 2).sum(1).mean())) or 1.0
+        self.y_mean, self.y_scale = Y.mean(0), Y.std(0)
+        self.y_scale[self.y_scale <= 0] = 1.0
+        self.Xn = (X - self.x_mean) / self.x_scale
+        self._Yn = (Y - self.y_mean) / self.y_scale
+        self._R = _sqdist(self.Xn, self.Xn)
+        self._cache = None
+        b = self.n_out
+        self._Q = Q = 0 if self.independent else (b if self.rank is None else max(1, min(int(self.rank), b)))
+        # Start: 80 % of the output covariance shared (its leading Q eigenvectors), the rest
+        # each output's own, a fifth as noise; unit length scale (inputs have unit RMS norm).
+        ev, E = np.linalg.eigh(np.atleast_2d(np.cov(self._Yn.T, bias=True)))
+        ev, E = ev[::-1], E[:, ::-1]
+        W0 = E[:, :Q] * np.sqrt(np.maximum(self.shared_start * ev[:Q], 1e-4))
+        kappa0 = np.maximum(0.8 * np.diag(np.cov(self._Yn.T, bias=True)) - (W0 ** 2).sum(1), 0.05)
+        theta0 = np.concatenate([[0.0], W0.ravel(), np.log(kappa0), np.log(np.full(b, 0.2))])
+        bounds = ([(np.log(0.05), np.log(20.0))] + [(-10.0, 10.0)] * (b * Q)
+                  + [(np.log(1e-4), np.log(10.0))] * b + [(np.log(1e-4), np.log(10.0))] * b)
+        if self.init is not None:
+            if len(self.init) != len(theta0):
+                raise ModelError(f"gp init has {len(self.init)} hyperparameters, this gp needs {len(theta0)}")
+            theta0 = self.init
+        if self.max_iter > 0:
+            from threadpoolctl import threadpool_limits
+
+            # 100 x 100 eigendecompositions: BLAS threads cost more than they give here.
+            with threadpool_limits(1):
+                res = scipy.optimize.minimize(self._nll_grad, theta0, jac=True, method="L-BFGS-B", bounds=bounds,
+                                              options={"maxiter": self.max_iter})
+            theta = res.x
+        else:
+            theta = theta0
+        self.theta_ = theta
+        self.nll_ = self._nll(theta)
+        ell, W, kappa, delta = self._unpack(theta)
+        self.ell_, self.B_, self.delta_ = float(ell), W @ W.T + np.diag(kappa), delta
+        self.A_ = self._solve(self._Yn)
+        self._cache = None
+        return self
+
+    @property
+    def coupled_(self) -> bool:
+        return not self.independent
+
+    def _logo_rmse(self, X, Y, groups) -> float:
+        """RMSE (parameter units) of leave-one-group-out predictions at these hyperparameters."""
+        groups = np.asarray(groups)
+        sq, n = 0.0, 0
+        for g in np.unique(groups):
+            out = groups == g
+            if out.all() or (~out).sum() < MIN_PAIRS:
+                continue
+            h = CoregionalGP(rank=self.rank, prior=self.prior, init=self.theta_, max_iter=0,
+                             independent=self.independent, select=False).fit(X[~out], Y[~out])
+            sq += float(((h.predict(X[out]) - Y[out]) ** 2).sum())
+            n += int(out.sum())
+        return float(np.sqrt(sq / max(n, 1)))
+
+    def _solve(self, Yn):
+        """``C^-1 vec(Yn)`` as an ``(M, b)`` matrix, through the two eigendecompositions."""
+        S, V = self._eig_k(self.ell_)[:2]
+        di = 1 / np.sqrt(self.delta_)
+        L, U = np.linalg.eigh(self.B_ * np.outer(di, di))
+        Z = ((V.T @ Yn) * di) @ U / (1 + S[:, None] * np.maximum(L, 0)[None, :])
+        return (V @ Z @ U.T) * di
+
+    def log_marginal_likelihood(self, theta=None) -> float:
+        if getattr(self, "_R", None) is None:
+            raise ModelError("log_marginal_likelihood needs a gp fitted in this session")
+        self._cache = None
+        return -self._nll(self.theta_ if theta is None else np.asarray(theta, float))
+
+    def predict(self, X):
+        X = self._check_fitted_input(X)
+        Kx = np.exp(-_sqdist((X - self.x_mean) / self.x_scale, self.Xn) / (2 * self.ell_ ** 2))
+        out = self.y_mean + (Kx @ self.A_ @ self.B_.T) * self.y_scale
+        if self.prior is not None:
+            out = out + X @ self.prior.T
+        return out
+
+    def matrices(self):
+        """``W``: mean Jacobian of the predictive mean over the training inputs (b x a);
+        ``output_covariance`` (B in target units), ``output_correlation``."""
+        K = np.exp(-_sqdist(self.Xn, self.Xn) / (2 * self.ell_ ** 2))
+        diff = self.Xn[:, None, :] - self.Xn[None, :, :]                 # (M, M, a)
+        G = self.A_ @ self.B_.T                                          # (M, b)
+        J = -np.einsum("kj,kja,jd->da", K, diff, G) / (self.ell_ ** 2 * len(self.Xn))
+        W = J * (self.y_scale[:, None] / self.x_scale)
+        if self.prior is not None:
+            W = W + self.prior
+        C = self.B_ * np.outer(self.y_scale, self.y_scale)
+        sd = np.sqrt(np.maximum(np.diag(C), 1e-300))
+        return {"W": W, "output_covariance": C, "output_correlation": C / np.outer(sd, sd)}
+
+    def _arrays(self):
+        a = {"kind": np.array("icm"), "independent": np.array(self.independent), "x_mean": self.x_mean, "x_scale": np.array(self.x_scale),
+             "y_mean": self.y_mean, "y_scale": self.y_scale, "X_train": self.Xn, "ell": np.array(self.ell_),
+             "B": self.B_, "delta": self.delta_, "A": self.A_, "theta": self.theta_}
+        if self.prior is not None:
+            a["prior"] = self.prior
+        return a
+
+    @classmethod
+    def _from(cls, arrays):
+        if "kind" not in arrays:  # a file of the earlier block-wise convolution gp
+            return ConvolutionGP._from(arrays)
+        reg = cls(prior=arrays["prior"] if "prior" in arrays else None, independent=bool(arrays["independent"]))
+        reg.x_mean = np.asarray(arrays["x_mean"], float)
+        reg.x_scale = float(arrays["x_scale"])
+        reg.y_mean, reg.y_scale = np.asarray(arrays["y_mean"], float), np.asarray(arrays["y_scale"], float)
+        reg.Xn = np.asarray(arrays["X_train"], float)
+        reg.ell_, reg.B_ = float(arrays["ell"]), np.asarray(arrays["B"], float)
+        reg.delta_, reg.A_ = np.asarray(arrays["delta"], float), np.asarray(arrays["A"], float)
+        reg.theta_ = np.asarray(arrays["theta"], float)
+        b = len(reg.y_mean)
+        if reg.B_.shape != (b, b) or reg.A_.shape != (len(reg.Xn), b):
+            raise ModelError("corrupt mapping file: gp B / A do not match the outputs")
+        return reg
+
+
 class IndependentGP(Regressor):
     """Baseline: one scikit-learn GaussianProcessRegressor per output
     (Constant * RBF + White), same input/output normalisation as :class:`ConvolutionGP`;
@@ -886,7 +1129,8 @@ class IndependentGP(Regressor):
 
 # ----------------------------------------------------------------------------- factory
 _CLASSES = {"ridge": RidgeRegressor, "sparse": SparseRegressor, "mean": MeanRegressor,
-            "theobald": TheobaldRegressor, "gp": ConvolutionGP, "independent_gp": IndependentGP}
+            "theobald": TheobaldRegressor, "gp": CoregionalGP, "convolution_gp": ConvolutionGP,
+            "independent_gp": IndependentGP}
 
 
 def make_regressor(method: str, **options) -> Regressor:
@@ -1059,11 +1303,14 @@ def leave_one_out(method: str, X, Y, source_ids, target_ids, reconstruct=None, *
     excl = loo_exclusion_masks(source_ids, target_ids, window)
     tc, ti = _id_codes(target_ids, "target ids")
     groups = tc * (ti.max() + 1) + ti
-    if method == "gp" and gp_hyper == "fixed":
-        full = make_regressor("gp", **options).fit(X, Y)
+    if method == "convolution_gp" and gp_hyper == "fixed":
+        full = make_regressor(method, **options).fit(X, Y)
         # Every held-out fit keeps the full fit's output blocks and hyperparameters.
         options = dict(options, init=[th for _, th, _ in full.blocks],
                        split=[idx for idx, _, _ in full.blocks], max_iter=0)
+    elif method == "gp" and gp_hyper == "fixed":
+        full = make_regressor(method, **options).fit(X, Y, groups=groups)
+        options = dict(options, init=full.theta_, max_iter=0, independent=full.independent)
     pred = np.zeros_like(Y)
     n_train = np.zeros(M, dtype=int)
     for i in range(M):
