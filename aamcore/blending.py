@@ -33,11 +33,9 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.spatial import Delaunay
-
 from .warp import _affines, rasterize_triangles
 
-__all__ = ["SceneBlender", "warp_scene", "anchor_points", "colour_transfer", "ring_mask"]
+__all__ = ["SceneBlender", "warp_scene", "delaunay", "anchor_points", "colour_transfer", "ring_mask"]
 
 _EYES = (tuple(range(36, 42)), tuple(range(42, 48)))
 _INNER_MOUTH = tuple(range(60, 68))
@@ -63,7 +61,28 @@ def anchor_points(points, margin: float = 0.35, image_size=None) -> np.ndarray:
     return np.concatenate([top, bottom, left, right])
 
 
-def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35):
+def delaunay(points) -> np.ndarray:
+    """Delaunay triangles ``(T, 3)`` (vertex indices) of 2-D points, with OpenCV's Subdiv2D.
+
+    (scipy.spatial would do too, but importing it costs ~0.4 s of every command's
+    start-up.)  Coinciding points (closed inner lips) are inserted once; their twins
+    belong to no triangle.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    lo, hi = p.min(0) - 1, p.max(0) + 1
+    sub = cv2.Subdiv2D((int(np.floor(lo[0])), int(np.floor(lo[1])),
+                        int(np.ceil(hi[0] - lo[0])) + 2, int(np.ceil(hi[1] - lo[1])) + 2))
+    sub.insert([(float(x), float(y)) for x, y in p.astype(np.float32)])
+    corners = sub.getTriangleList().reshape(-1, 2)
+    # Map each corner back to its point (Subdiv2D returns coordinates; the triangles that
+    # touch its virtual outer vertices match no point and are dropped).
+    d = ((corners[:, None, :] - p[None, :, :].astype(np.float32)) ** 2).sum(-1)
+    near = d.argmin(1)
+    ok = (d[np.arange(len(near)), near] < 1e-6).reshape(-1, 3).all(1)
+    return near.reshape(-1, 3)[ok].astype(np.int64)
+
+
+def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35, step: int = 4):
     """Warp ``image`` so that ``scene_points`` move onto ``new_points`` (piecewise affine).
 
     Parameters
@@ -73,6 +92,10 @@ def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35
     margin : float
         Anchor box distance from the landmarks, in face sizes (``sqrt`` of the bounding
         box area of both point sets).
+    step : int
+        The backward map is computed exactly every ``step`` pixels and bilinearly
+        interpolated in between (the map is continuous and piecewise affine: the error is
+        sub-pixel, near triangle edges only; 16x fewer pixels to locate).
 
     Returns
     -------
@@ -87,23 +110,46 @@ def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35
     anchors = anchor_points(np.concatenate([src, dst]), margin, (H, W))
     S = np.concatenate([src, anchors])
     D = np.concatenate([dst, anchors])
-    tris = Delaunay(D).simplices
+    tris = delaunay(D)
     x0, y0 = np.floor(anchors.min(0)).astype(int)
     x1, y1 = np.ceil(anchors.max(0)).astype(int) + 1
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     out = image.copy()
-    if x1 <= x0 or y1 <= y0:
+    if x1 <= x0 or y1 <= y0 or len(tris) == 0:
         return out, (0, 0, 0, 0)
-    idx = rasterize_triangles(D - [x0, y0], tris, (y1 - y0, x1 - x0))
-    A = _affines(D, S, tris).astype(np.float32)  # output -> scene, (T, 2, 3)
+    h, w = y1 - y0, x1 - x0
+    hs, ws = -(-(h - 1) // step) + 1, -(-(w - 1) // step) + 1
+    # Coarse grid of output pixels (the last row/column at the box's edge).
+    gx = np.minimum(np.arange(ws) * step, w - 1).astype(np.float64)
+    gy = np.minimum(np.arange(hs) * step, h - 1).astype(np.float64)
+    # Triangles rasterised at the coarse grid's scale: pixel (j, i) of it is output (gx_i, gy_j).
+    idx = rasterize_triangles((D - [x0, y0]) / step, tris, (hs, ws))
+    edge = np.zeros((hs, ws), bool)
+    edge[-1, :] = edge[:, -1] = True
+    miss = idx < 0
+    if miss.any():
+        # Grid points a rasteriser left out (on an edge): the nearest triangle's map is exact enough.
+        from_idx = idx.copy()
+        for _ in range(2):
+            miss = from_idx < 0
+            if not miss.any():
+                break
+            shifted = np.maximum(np.roll(from_idx, 1, 0), np.roll(from_idx, 1, 1))
+            from_idx = np.where(miss, shifted, from_idx)
+        idx = from_idx
+    A = _affines(D, S, tris).reshape(-1, 6)  # output -> scene
     inside = idx >= 0
-    a = A[np.where(inside, idx, 0)]  # (h, w, 2, 3)
-    gy, gx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
-    mx = a[..., 0, 0] * gx + a[..., 0, 1] * gy + a[..., 0, 2]
-    my = a[..., 1, 0] * gx + a[..., 1, 1] * gy + a[..., 1, 2]
-    mx = np.where(inside, mx, gx)
-    my = np.where(inside, my, gy)
-    out[y0:y1, x0:x1] = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    c = A[np.where(inside, idx, 0)]                          # (hs, ws, 6)
+    X, Y = gx[None, :] + x0, gy[:, None] + y0
+    mx = np.where(inside, c[..., 0] * X + c[..., 1] * Y + c[..., 2], X)
+    my = np.where(inside, c[..., 3] * X + c[..., 4] * Y + c[..., 5], Y)
+    # Bilinear upsampling of the coarse map to every pixel (exact at the grid points).
+    fx = np.interp(np.arange(w), gx, np.arange(ws)).astype(np.float32)
+    fy = np.interp(np.arange(h), gy, np.arange(hs)).astype(np.float32)
+    FX, FY = np.meshgrid(fx, fy)
+    MX = cv2.remap(mx.astype(np.float32), FX, FY, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    MY = cv2.remap(my.astype(np.float32), FX, FY, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out[y0:y1, x0:x1] = cv2.remap(image, MX, MY, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out, (y0, y1, x0, x1)
 
 

@@ -23,10 +23,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
-import scipy.linalg.lapack
-import scipy.optimize
-import scipy.sparse
 
 from aamcore.atomic import atomic_save_npz
 from aamcore.errors import AamError, ModelError
@@ -484,6 +480,8 @@ def theobald_texture_map(src_texture_components, tgt_texture_components, warp_sr
         if Wp.shape != (Bt.shape[1], Bs.shape[1]):
             raise ModelError(f"the warp matrix must be (N2, N1) = {(Bt.shape[1], Bs.shape[1])}, got {Wp.shape}")
         moved = Wp @ Bs.T
+        import scipy.sparse
+
         moved = moved.toarray() if scipy.sparse.issparse(moved) else np.asarray(moved)
     if moved.shape[0] != Bt.shape[1]:
         raise ModelError(f"the warp gives {moved.shape[0]} values, the target texture has {Bt.shape[1]}")
@@ -596,6 +594,9 @@ class _ConvKernel:
 def _gp_nll(theta, kern: _ConvKernel, R, y, M):
     """Negative log marginal likelihood and its analytic gradient (checked by finite
     differences in the tests)."""
+    import scipy.linalg
+    import scipy.linalg.lapack
+
     b, a = kern.b, kern.a
     v, u, s, w, h, noise = kern.unpack(theta)
     K = kern.matrix(theta, R, noise=True)
@@ -723,6 +724,7 @@ class ConvolutionGP(Regressor):
         return [width] * (b + Q) + [(-10.0, 10.0)] * (b * Q) + [width] * b + [amp] * (2 * b)
 
     def _optimise(self, R, Yb, init):
+        import scipy.optimize
         from threadpoolctl import threadpool_limits
         M, b = Yb.shape
         kern = self._kernel(b)
@@ -749,6 +751,7 @@ class ConvolutionGP(Regressor):
         return best
 
     def _alpha(self, theta, R, Yb):
+        import scipy.linalg
         from threadpoolctl import threadpool_limits
         K = self._kernel(Yb.shape[1]).matrix(theta, R, noise=True)
         with threadpool_limits(1):
@@ -972,6 +975,7 @@ class CoregionalGP(Regressor):
                 raise ModelError(f"gp init has {len(self.init)} hyperparameters, this gp needs {len(theta0)}")
             theta0 = self.init
         if self.max_iter > 0:
+            import scipy.optimize
             from threadpoolctl import threadpool_limits
 
             # 100 x 100 eigendecompositions: BLAS threads cost more than they give here.

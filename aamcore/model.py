@@ -214,7 +214,11 @@ class AAM:
         a.update(self.upper.to_arrays("upper_"))
         a.update(self.lower.to_arrays("lower_"))
         a.update(self.texture.to_arrays("texture_"))
+        # Warp tables: loading then skips locating every reference pixel (0.57 s of every
+        # `aamcore transfer` on the demo went into rebuilding them for the two models).
+        a.update(self.reference.tables("reference_"))
         for i, lv in enumerate(self.levels):
+            a.update(lv.reference.tables(f"level{i}_reference_"))
             a.update(lv.appearance.to_arrays(f"level{i}_"))
             a[f"level{i}_residuals"] = lv.residuals
             a[f"level{i}_reference_shape"] = lv.reference.shape
@@ -257,10 +261,19 @@ class AAM:
     @classmethod
     def _from_arrays(cls, a) -> "AAM":
         tris = np.asarray(a["triangles"], dtype=np.int64)
-        reference = ReferenceFrame.from_shape(a["reference_shape"], tris)
+
+        def frame(prefix):
+            # Saved tables when the file has them (files written before them: rebuilt).
+            if f"{prefix}pixel_triangle" in a:
+                return ReferenceFrame.from_tables(a[f"{prefix}shape"], tris, a[f"{prefix}mask"],
+                                                  a[f"{prefix}pixel_triangle"], a[f"{prefix}barycentric"],
+                                                  a.get(f"{prefix}nearest"))
+            return ReferenceFrame.from_shape(a[f"{prefix}shape"], tris)
+
+        reference = frame("reference_")
         levels = []
         for i, s in enumerate(np.asarray(a["level_scales"], dtype=np.float64)):
-            ref = ReferenceFrame.from_shape(a[f"level{i}_reference_shape"], tris)
+            ref = frame(f"level{i}_reference_")
             app = TextureModel.from_arrays(a, f"level{i}_")
             if app.components.shape[1] != ref.n_pixels or len(app.mean) != ref.n_pixels:
                 raise ModelError("fitting level does not match its reference frame")

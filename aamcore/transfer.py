@@ -400,6 +400,14 @@ class Transfer:
         scene_image = np.asarray(scene_image)
         if scene_image.ndim != 3 or scene_image.shape[2] != 3 or scene_image.dtype != np.uint8:
             raise TransferError(f"scene image must be (H, W, 3) uint8 RGB, got {scene_image.shape} {scene_image.dtype}")
+        from .model import single_threaded_blas
+
+        # One (k, 27000) product per frame: a multi-threaded BLAS took 23 ms for it on a
+        # loaded 2-core machine, one thread 1.4 ms.
+        with single_threaded_blas():
+            return self._frame(params, scene_image, scene_points, scene_sim_upper)
+
+    def _frame(self, params, scene_image, scene_points, scene_sim_upper):
         sim = self.scene_similarity(scene_points) if scene_sim_upper is None else np.asarray(scene_sim_upper, float)
         u2, l2, t2, f = self.map(params)
         pts, upper, lower, resid = self.assemble(u2, l2, f, sim)

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial import Delaunay
 
 from .errors import ModelError
 
@@ -61,6 +60,8 @@ class ReferenceFrame:
         """
         shape = np.asarray(shape, dtype=np.float64)
         if triangles is None:
+            from scipy.spatial import Delaunay  # lazily: only building a model needs it
+
             triangles = Delaunay(shape).simplices
         triangles = np.asarray(triangles, dtype=np.int64)
         w = int(np.ceil(shape[:, 0].max())) + _MARGIN + 1
@@ -73,11 +74,45 @@ class ReferenceFrame:
         return cls(shape=shape, triangles=triangles, mask=mask,
                    pixel_triangle=tri_idx[inside], barycentric=bary[inside])
 
+    def tables(self, prefix: str = "") -> dict:
+        """The per-pixel lookup tables, for saving with a model (so loading needs no
+        :func:`_locate`, ~0.1-0.3 s per reference frame)."""
+        iy, ix = self._nearest_index()
+        return {f"{prefix}mask": self.mask, f"{prefix}pixel_triangle": self.pixel_triangle.astype(np.int32),
+                f"{prefix}barycentric": self.barycentric,
+                f"{prefix}nearest": np.stack([iy, ix]).astype(np.int32)}
+
+    @classmethod
+    def from_tables(cls, shape, triangles, mask, pixel_triangle, barycentric, nearest=None) -> "ReferenceFrame":
+        """A reference frame from saved :meth:`tables` (checked against the shape's size)."""
+        shape = np.asarray(shape, dtype=np.float64)
+        triangles = np.asarray(triangles, dtype=np.int64)
+        mask = np.asarray(mask, dtype=bool)
+        w = int(np.ceil(shape[:, 0].max())) + _MARGIN + 1
+        h = int(np.ceil(shape[:, 1].max())) + _MARGIN + 1
+        tri = np.asarray(pixel_triangle, dtype=np.int64)
+        bary = np.asarray(barycentric, dtype=np.float64)
+        if (mask.shape != (h, w) or len(tri) != int(mask.sum()) or bary.shape != (len(tri), 3)
+                or (len(tri) and (tri.min() < 0 or tri.max() >= len(triangles)))):
+            raise ModelError("saved warp tables do not match the reference shape")
+        ref = cls(shape=shape, triangles=triangles, mask=mask, pixel_triangle=tri, barycentric=bary)
+        if nearest is not None:
+            nearest = np.asarray(nearest, dtype=np.intp)
+            if nearest.shape != (2, h, w) or nearest.min() < 0 or nearest[0].max() >= h or nearest[1].max() >= w:
+                raise ModelError("saved warp tables do not match the reference shape")
+            # The nearest-mask-pixel lookup of extend(): saved, so no scipy.ndimage at load.
+            object.__setattr__(ref, "_nearest_cache", (nearest[0], nearest[1]))
+        return ref
+
     @classmethod
     def from_mean(cls, mean: np.ndarray, reference_pixels: int = 9000, triangles=None) -> "ReferenceFrame":
         """Reference frame of a (centred) mean shape scaled to ~``reference_pixels`` mask pixels."""
         mean = np.asarray(mean, dtype=np.float64)
-        tris = Delaunay(mean).simplices if triangles is None else np.asarray(triangles)
+        if triangles is None:
+            from scipy.spatial import Delaunay
+
+            triangles = Delaunay(mean).simplices
+        tris = np.asarray(triangles)
         v = mean[tris]
         area = 0.5 * np.abs((v[:, 1, 0] - v[:, 0, 0]) * (v[:, 2, 1] - v[:, 0, 1])
                             - (v[:, 2, 0] - v[:, 0, 0]) * (v[:, 1, 1] - v[:, 0, 1])).sum()
@@ -122,7 +157,18 @@ class ReferenceFrame:
 
     def sampling_points(self, shape: np.ndarray) -> np.ndarray:
         """Where each mask pixel lands in a frame whose landmarks are ``shape``: (N, 2)."""
-        return self.blend_matrix @ np.asarray(shape, dtype=np.float64)
+        shape = np.asarray(shape, dtype=np.float64)
+        # A gather and three products: the same numbers as ``blend_matrix @ shape`` without
+        # importing scipy.sparse (~0.3 s of start-up on the transfer path).
+        v, b = self._vertices(), self.barycentric
+        return (b[:, 0:1] * shape[v[:, 0]] + b[:, 1:2] * shape[v[:, 1]] + b[:, 2:3] * shape[v[:, 2]])
+
+    def _vertices(self):
+        v = getattr(self, "_vertex_cache", None)
+        if v is None:
+            v = self.pixel_vertices
+            object.__setattr__(self, "_vertex_cache", v)
+        return v
 
     # ------------------------------------------------------------------ warps
     def warp_to_reference(self, image: np.ndarray, shape: np.ndarray,
