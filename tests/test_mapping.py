@@ -43,7 +43,7 @@ def _split(d):
 def gp_split(data):
     tr, te = _split(data)
     # The thorough setting (restarts, long optimisation): what this comparison is about.
-    gp = make_regressor("gp", restarts=2, max_iter=150).fit(data.X[tr], data.Y[tr])
+    gp = make_regressor("convolution_gp", restarts=2, max_iter=150).fit(data.X[tr], data.Y[tr])
     ind = make_regressor("independent_gp", restarts=0).fit(data.X[tr], data.Y[tr])
     return tr, te, gp, ind
 
@@ -158,7 +158,7 @@ def test_gp_sensitivity_is_the_mean_jacobian(data, gp_split):
 
 def test_gp_block_fallback_for_many_outputs(data, tmp_path):
     X, Y = data.X[::3], data.Y[::3]                      # 25 pairs x 8 outputs = 200 > 80
-    gp = make_regressor("gp", max_joint=80, restarts=0, max_iter=20).fit(X, Y)
+    gp = make_regressor("convolution_gp", max_joint=80, restarts=0, max_iter=20).fit(X, Y)
     assert [len(b[0]) for b in gp.blocks] == [3, 3, 2]
     C = gp.matrices()["output_covariance"]
     assert C[0, 5] == 0 and C[0, 1] != 0                 # coupling only within a block
@@ -231,7 +231,7 @@ def test_every_learnt_method_beats_mean_in_leave_one_out(data, gp_split):
     res = {m: leave_one_out(m, *args) for m in ("mean", "ridge", "sparse")}
     # gp: hyperparameters of the split fit held fixed (max_iter=0), posterior recomputed
     # for every held-out pair; a full re-optimisation per pair takes minutes.
-    res["gp"] = leave_one_out("gp", *args, init=gp_split[2].theta_, max_iter=0)
+    res["gp"] = leave_one_out("convolution_gp", *args, init=gp_split[2].theta_, max_iter=0)
     for m in ("ridge", "sparse", "gp"):
         assert res[m].rmse < 0.75 * res["mean"].rmse, {k: r.rmse for k, r in res.items()}
     # Exclusion is active: shared target frames remove more than the 5-frame window.

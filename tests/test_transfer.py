@@ -63,16 +63,36 @@ def test_result_is_uint8_finite_and_scene_sized(results, scene):
         assert np.isfinite(r.mask).all() and r.mask.min() >= 0 and r.mask.max() <= 1
 
 
-def test_outside_the_blurred_mask_the_scene_is_untouched(results, scene):
-    img = scene[0]
+def test_outside_the_warped_box_the_scene_is_untouched(results, sparse, scene):
+    # The default blender warps the scene onto the new shape inside a box around the face
+    # (aamcore.blending): everything outside that box is the scene's own, bit for bit.
+    from aamcore.blending import anchor_points
+
+    img, pts = scene
     for r in results[::7]:
-        out = r.mask == 0
-        assert out.mean() > 0.7  # the face is a small part of a GRID frame
+        a = anchor_points(np.concatenate([pts, r.points]), sparse.blender.margin, img.shape[:2])
+        (x0, y0), (x1, y1) = np.floor(a.min(0)).astype(int), np.ceil(a.max(0)).astype(int) + 1
+        out = np.ones(img.shape[:2], bool)
+        out[max(y0, 0):y1, max(x0, 0):x1] = False
+        assert out.mean() > 0.3
         assert np.array_equal(r.image[out], img[out])
         # ...and the face really was replaced inside.
         inside = r.mask > 0.99
         assert inside.sum() > 2000
         assert np.abs(r.image[inside].astype(int) - img[inside]).mean() > 1
+
+
+def test_plain_composite_leaves_everything_outside_the_mask(sparse, unseen, scene):
+    import copy
+
+    plain = copy.copy(sparse)
+    plain.blender = None  # the plain composite of the texture into the untouched scene
+    img = scene[0]
+    for p in unseen[2][::15]:
+        r = plain.frame(p, *scene)
+        out = r.mask == 0
+        assert out.mean() > 0.7  # the face is a small part of a GRID frame
+        assert np.array_equal(r.image[out], img[out])
 
 
 def test_mask_fades_in_smoothly_and_stays_inside_the_face(results, sparse, scene):
@@ -142,12 +162,25 @@ def test_halves_join_at_the_three_shared_points(sparse, results):
 
 
 def test_lower_face_scale_is_scene_scale_times_target_ratio_times_factor(sparse, unseen, scene):
+    import copy
+
+    iso = copy.copy(sparse)
+    iso.lower_scale = "isotropic"
     sim = sparse.scene_similarity(scene[1])
     u2, l2, _, _ = sparse.map(unseen[2][0])
     for f in (0.9, 1.0, 1.1):
-        _, upper, lower, _ = sparse.assemble(u2, l2, f, sim)
-        _, s_lower = sparse.target.lower.project(lower)
+        _, upper, lower, _ = iso.assemble(u2, l2, f, sim)
+        _, s_lower = iso.target.lower.project(lower)
         assert s_lower[0] == pytest.approx(sim[0] * sparse.target_ratio * f, rel=1e-6)
+        # The default stretches by f along the face's vertical only: the width stays.
+        _, _, ver, _ = sparse.assemble(u2, l2, f, sim)
+        _, _, one, _ = sparse.assemble(u2, l2, 1.0, sim)
+        e = upper[sparse._up_corners[1]] - upper[sparse._up_corners[0]]
+        e = e / np.linalg.norm(e)
+        v = np.array([-e[1], e[0]])
+        c = one[sparse._lo_shared].mean(0)
+        np.testing.assert_allclose((ver - c) @ e, (one - c) @ e, atol=1e-9)
+        np.testing.assert_allclose((ver - c) @ v, f * ((one - c) @ v), atol=1e-9)
 
 
 def test_lower_factor_is_one_on_average_and_grows_with_the_jaw(source, unseen):
@@ -190,8 +223,12 @@ def test_sparse_transfer_carries_the_dynamics_and_beats_the_mean_predictor(sourc
 def test_short_target_clip_is_held_on_its_last_frame(sparse, unseen):
     frames = td.clip_frames(td.TARGET, "priazn")
     pts = td.project().reference_landmarks(td.TARGET, "priazn")
+    import copy
+
+    plain = copy.copy(sparse)
+    plain.blender = None  # the plain composite: every pixel outside the mask is the scene's
     scene = ((frames[i], pts[i]) for i in range(3))
-    out = list(transfer_frames(sparse, unseen[2][:6], scene))
+    out = list(transfer_frames(plain, unseen[2][:6], scene))
     assert len(out) == 6
     for k, r in enumerate(out):
         img = frames[min(k, 2)]

@@ -1,0 +1,306 @@
+"""What a viewer sees (issue 17): scene warp, colour on the ring, skin detail, blinks, mouth
+width, the multi-output GP, and the start-up of the transfer path.
+
+Only the bundled demo project (tests/transfer_data.py) and synthetic data are used.
+"""
+
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+import transfer_data as td
+from aamcore import blending, mapping
+from aamcore.transfer import FrameProjector, lower_factor
+
+pytestmark = pytest.mark.skipif(not td.available(), reason=td.SKIP_REASON)
+
+
+# --------------------------------------------------------------------------- helpers
+def face_polygon(points, shrink=0.15):
+    p = np.asarray(points, float)
+    poly = np.concatenate([p[0:17], p[26:16:-1]])
+    c = poly.mean(0)
+    return c + (poly - c) * (1 - shrink)
+
+
+def sharpness(image, points):
+    """Variance of the Laplacian (grey) inside the face polygon."""
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float64)
+    lap = cv2.Laplacian(grey, cv2.CV_64F, ksize=1)
+    mask = np.zeros(grey.shape, np.uint8)
+    cv2.fillPoly(mask, [np.round(face_polygon(points)).astype(np.int32)], 1)
+    return float(lap[mask > 0].var())
+
+
+def closure(eye):
+    return 1 - eye.min() / np.median(eye)
+
+
+def norm_signals(points):
+    from aamcore.dynamics import signals
+
+    p = np.asarray(points, float)
+    s = signals(p)
+    from aamcore.expression import normalise_shape
+
+    q = normalise_shape(p)
+    s["width"] = np.linalg.norm(q[:, 48] - q[:, 54], axis=-1)
+    return s
+
+
+@pytest.fixture(scope="module")
+def sparse():
+    return td.transfer("sparse")
+
+
+@pytest.fixture(scope="module")
+def unseen(sparse):
+    frames, pts = td.source_clip(td.UNSEEN)
+    project = FrameProjector(sparse.source)
+    return frames, pts, [project(f, p) for f, p in zip(frames, pts)]
+
+
+@pytest.fixture(scope="module")
+def scene_clip():
+    clip = td.project().training_clips(td.TARGET)[0]
+    return td.clip_frames(td.TARGET, clip), td.project().reference_landmarks(td.TARGET, clip)
+
+
+@pytest.fixture(scope="module")
+def rendered(sparse, unseen, scene_clip):
+    """(scene-warp results, plain-composite results, scene frames, scene points) every 5th frame."""
+    import copy
+
+    plain = copy.copy(sparse)
+    plain.blender = None
+    frames, pts = scene_clip
+    idx = list(range(0, len(unseen[2]), 5))
+    new = [sparse.frame(unseen[2][i], frames[i], pts[i]) for i in idx]
+    old = [plain.frame(unseen[2][i], frames[i], pts[i]) for i in idx]
+    return new, old, frames[idx], pts[idx]
+
+
+# --------------------------------------------------------------------------- scene warp
+def test_delaunay_matches_scipy():
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(1)
+    p = rng.uniform(0, 300, (80, 2))
+    ours = {tuple(sorted(t)) for t in blending.delaunay(p)}
+    ref = {tuple(sorted(t)) for t in Delaunay(p).simplices}
+    assert ours == ref
+
+
+def test_scene_warp_is_identity_for_unmoved_points_and_moves_a_landmark(scene_clip):
+    frames, pts = scene_clip
+    img, p = frames[0], pts[0]
+    same, _ = blending.warp_scene(img, p, p)
+    assert np.array_equal(same, img)
+    # A bright dot on the chin (point 8) follows the chin when it moves 6 px down.
+    dotted = img.copy()
+    cx, cy = np.round(p[8]).astype(int)
+    cv2.circle(dotted, (int(cx), int(cy)), 2, (255, 0, 255), -1)
+    moved = p.copy()
+    moved[3:14, 1] += 6
+    out, (y0, y1, x0, x1) = blending.warp_scene(dotted, p, moved)
+    mag = (out[..., 0].astype(int) > 200) & (out[..., 1] < 60) & (out[..., 2] > 200)
+    ys, xs = np.nonzero(mag)
+    assert len(ys) > 3
+    assert abs(ys.mean() - (cy + 6)) < 1.5 and abs(xs.mean() - cx) < 1.5
+    # Outside the warped box the frame is untouched.
+    outside = np.ones(img.shape[:2], bool)
+    outside[y0:y1, x0:x1] = False
+    assert outside.any() and np.array_equal(out[outside], dotted[outside])
+
+
+# --------------------------------------------------------------------------- pixels
+def test_detail_layer_keeps_the_scenes_sharpness(rendered):
+    new, old, frames, pts = rendered
+    real = np.median([sharpness(f, p) for f, p in zip(frames, pts)])
+    s_new = np.median([sharpness(r.image, r.points) for r in new])
+    s_old = np.median([sharpness(r.image, r.points) for r in old])
+    # The model's texture alone is far smoother than the real face (measured ~0.35 with dlib);
+    # the detail layer brings it to the real frames' level.
+    assert s_old / real < 0.6
+    assert s_new / real >= 0.8
+    assert s_new / real < 1.6  # not an over-sharpened cartoon either
+
+
+def test_colour_matches_the_warped_scene_on_the_ring(rendered, sparse):
+    new, old, frames, pts = rendered
+
+    def lab(img):
+        return cv2.cvtColor(img, cv2.COLOR_RGB2LAB).astype(np.float64)
+
+    d_new, d_old = [], []
+    for r, o, f, p in zip(new, old, frames, pts):
+        base, _ = blending.warp_scene(f, p, r.points, sparse.blender.margin)
+        ring = blending.ring_mask(r.mask, max(int(round(2 * sparse.sigma(r.points))), 2))
+        d_new.append(np.linalg.norm(lab(r.image)[ring].mean(0) - lab(base)[ring].mean(0)))
+        ring_o = blending.ring_mask(o.mask, max(int(round(2 * sparse.sigma(o.points))), 2))
+        d_old.append(np.linalg.norm(lab(o.image)[ring_o].mean(0) - lab(f)[ring_o].mean(0)))
+    # Mean colour on the ring just inside the mask edge: the fitted gain/offset matches it.
+    assert np.median(d_new) < 1.0
+    assert np.median(d_new) < 0.5 * np.median(d_old)
+
+
+def test_colour_transfer_recovers_a_known_gain_and_offset():
+    rng = np.random.default_rng(0)
+    synth = rng.uniform(50, 200, (40, 40, 3)).astype(np.float32)
+    ref = synth * np.array([1.1, 0.9, 1.0], np.float32) + np.array([5, -8, 3], np.float32)
+    ring = np.zeros((40, 40), bool)
+    ring[5:10] = True
+    gain, offset = blending.colour_transfer(synth, ref, ring)
+    assert np.allclose(gain, [1.1, 0.9, 1.0], atol=1e-4)
+    assert np.allclose(offset, [5, -8, 3], atol=1e-2)
+
+
+# --------------------------------------------------------------------------- shapes
+def _result_shapes(transfer, unseen, scene_pts, lower_scale=None):
+    old = transfer.lower_scale
+    if lower_scale is not None:
+        transfer.lower_scale = lower_scale
+    try:
+        out = []
+        for i, prm in enumerate(unseen[2]):
+            f = lower_factor(prm, transfer.source_ratio, transfer.factor_range)
+            sim = transfer.scene_similarity(scene_pts[min(i, len(scene_pts) - 1)])
+            out.append(transfer.shape(prm.u, prm.l, f, sim))
+        return np.array(out)
+    finally:
+        transfer.lower_scale = old
+
+
+def test_blink_arrives_in_the_result(sparse, unseen, scene_clip):
+    src = norm_signals(unseen[1])["eye"]
+    res = norm_signals(_result_shapes(sparse, unseen, scene_clip[1]))["eye"]
+    assert closure(src) > 0.4  # bbaf2n has a blink
+    assert closure(res) / closure(src) >= 0.7
+
+
+def test_vertical_lower_factor_keeps_width_and_chin(sparse, unseen, scene_clip):
+    src = norm_signals(unseen[1])
+    iso = norm_signals(_result_shapes(sparse, unseen, scene_clip[1], "isotropic"))
+    ver = norm_signals(_result_shapes(sparse, unseen, scene_clip[1], "vertical"))
+
+    def r(a, b):
+        return np.corrcoef(a, b)[0, 1]
+
+    # Scaling the whole lower face makes the mouth widen whenever the jaw drops.
+    assert r(ver["width"], src["width"]) > r(iso["width"], src["width"]) + 0.05
+    assert r(ver["chin"], src["chin"]) > 0.85
+
+
+# --------------------------------------------------------------------------- mappings
+def test_sparse_prior_is_where_a_large_penalty_leads():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(60, 5))
+    W0 = rng.normal(size=(3, 5))
+    Y = X @ W0.T + 0.1 * rng.normal(size=(60, 3))
+    strong = mapping.make_regressor("sparse", lam=1e6, prior=W0).fit(X, Y)
+    assert np.allclose(strong.W, W0)
+    plain = mapping.make_regressor("sparse", lam=1e6).fit(X, Y)
+    assert np.allclose(plain.W, 0)
+    # Round trip through the file format (a prior-fitted W is a plain linear map).
+    again = mapping.Regressor.from_arrays(strong.to_arrays())
+    assert np.allclose(again.predict(X[:4]), strong.predict(X[:4]))
+
+
+def test_gp_likelihood_and_gradient_are_exact():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(25, 4))
+    Y = np.tanh(X @ rng.normal(size=(4, 5))) + 0.1 * rng.normal(size=(25, 5))
+    g = mapping.CoregionalGP(max_iter=0).fit(X, Y)
+    th = g.theta_ + rng.normal(0, 0.1, g.theta_.shape)
+    g._cache = None
+    f, grad = g._nll_grad(th)
+    num = np.zeros_like(th)
+    for k in range(len(th)):
+        e = np.zeros_like(th)
+        e[k] = 1e-6
+        g._cache = None
+        a = g._nll(th + e)
+        g._cache = None
+        num[k] = (a - g._nll(th - e)) / 2e-6
+    assert np.abs(grad - num).max() < 1e-5 * max(1, np.abs(num).max())
+    ell, W, kappa, delta = g._unpack(th)
+    B = W @ W.T + np.diag(kappa)
+    C = np.kron(B, np.exp(-g._R / (2 * ell ** 2))) + np.kron(np.diag(delta), np.eye(25))
+    y = g._Yn.T.ravel()
+    dense = 0.5 * y @ np.linalg.solve(C, y) + 0.5 * np.linalg.slogdet(C)[1] + 0.5 * len(y) * np.log(2 * np.pi)
+    assert f == pytest.approx(dense, rel=1e-9)
+
+
+def test_gp_is_one_model_over_all_outputs_and_beats_independent_gps_on_held_out_inputs():
+    # Eight outputs driven by two shared smooth functions, each seen through heavy noise:
+    # the coupled model pools the outputs' evidence, independent GPs cannot.
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-2, 2, (80, 3))
+    f = np.stack([np.sin(X @ [1.0, 0.5, 0.0]), np.cos(X @ [0.0, 0.7, -0.6])], 1)
+    A = rng.normal(size=(2, 8))
+    Y = f @ A + 0.6 * rng.normal(size=(80, 8))
+    held = X[:, 0] > 1.0  # a held-out region of the input space
+    coupled = mapping.CoregionalGP(select=False).fit(X[~held], Y[~held])
+    indep = mapping.CoregionalGP(independent=True).fit(X[~held], Y[~held])
+    assert coupled.B_.shape == (8, 8)  # every output, jointly
+    truth = f[held] @ A
+    err_c = np.sqrt(((coupled.predict(X[held]) - truth) ** 2).mean())
+    err_i = np.sqrt(((indep.predict(X[held]) - truth) ** 2).mean())
+    assert err_c < 0.95 * err_i
+    assert coupled.log_marginal_likelihood() > indep.log_marginal_likelihood()
+    # The learnt output correlation recovers the true one (A^T A).
+    C = A.T @ A
+    true_corr = C / np.sqrt(np.outer(np.diag(C), np.diag(C)))
+    est = coupled.matrices()["output_correlation"]
+    off = ~np.eye(8, dtype=bool)
+    assert np.corrcoef(est[off], true_corr[off])[0, 1] > 0.9
+    # Saved and loaded, the same predictions.
+    again = mapping.Regressor.from_arrays(coupled.to_arrays())
+    assert np.allclose(again.predict(X[:5]), coupled.predict(X[:5]))
+
+
+def test_gp_keeps_the_coupling_only_where_held_out_frames_say_so():
+    # On the demo's own pairs (pairs reuse target frames) the choice is made by
+    # leave-one-target-frame-out; the kept model is the one with the lower error.
+    s, t = td.subject(td.SOURCE), td.subject(td.TARGET)
+    si, ti = td.pairs()
+    X = np.stack([s.params[i].l for i in si])
+    Y = np.stack([t.params[j].l for j in ti])
+    g = mapping.make_regressor("gp").fit(X, Y, groups=ti)
+    errs = g.logo_rmse_
+    assert g.coupled_ == (errs["coupled"] <= errs["independent"])
+    assert np.isfinite(g.predict(X[:3])).all()
+
+
+# --------------------------------------------------------------------------- start-up
+def test_saved_warp_tables_load_without_locating_pixels(tmp_path, monkeypatch, sparse):
+    from aamcore import warp
+    from aamcore.model import AAM
+
+    aam = sparse.target
+    path = aam.save(tmp_path / "t.aam.npz")
+
+    def boom(*a, **k):
+        raise AssertionError("warp tables were rebuilt on load")
+
+    monkeypatch.setattr(warp, "_locate", boom)
+    loaded = AAM.load(path)
+    assert np.array_equal(loaded.reference.mask, aam.reference.mask)
+    assert np.array_equal(loaded.reference.pixel_triangle, aam.reference.pixel_triangle)
+    assert np.array_equal(loaded.reference.barycentric, aam.reference.barycentric)
+    for a, b in zip(loaded.levels, aam.levels):
+        assert np.array_equal(a.reference.pixel_triangle, b.reference.pixel_triangle)
+    img = td.scene(0)[0]
+    pts = td.scene(0)[1]
+    assert np.array_equal(loaded.reference.warp_to_reference(img, pts), aam.reference.warp_to_reference(img, pts))
+
+
+def test_transfer_path_imports_neither_scipy_nor_sklearn():
+    code = ("import sys, aamcore.cli, aamcore.pipeline, aamcore.transfer, aamcore.render, aamcore.mapping, "
+            "aamcore.blending, aamcore.model, aamcore.video\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'sklearn'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
