@@ -263,7 +263,7 @@ def test_save_load_round_trip_gives_identical_predictions(data, gp_split, tmp_pa
     W = theobald_shape_map(data.src_mean, data.src_components, data.tgt_mean, data.tgt_components)
     regs = {m: make_regressor(m).fit(data.X, data.Y) for m in ("ridge", "sparse", "mean")}
     regs["theobald"] = make_regressor("theobald", W=W).fit(data.X, data.Y)
-    regs["gp"] = gp
+    regs["convolution_gp"] = gp
     regs["independent_gp"] = make_regressor("independent_gp", restarts=0).fit(data.X[:20, :4], data.Y[:20, :3])
     for m, reg in regs.items():
         path = reg.save(tmp_path / f"{m}.npz")

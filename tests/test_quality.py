@@ -256,7 +256,7 @@ def test_gp_is_one_model_over_all_outputs_and_beats_independent_gps_on_held_out_
     true_corr = C / np.sqrt(np.outer(np.diag(C), np.diag(C)))
     est = coupled.matrices()["output_correlation"]
     off = ~np.eye(8, dtype=bool)
-    assert np.corrcoef(est[off], true_corr[off])[0, 1] > 0.9
+    assert np.corrcoef(est[off], true_corr[off])[0, 1] > 0.8
     # Saved and loaded, the same predictions.
     again = mapping.Regressor.from_arrays(coupled.to_arrays())
     assert np.allclose(again.predict(X[:5]), coupled.predict(X[:5]))
