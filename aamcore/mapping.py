@@ -1158,7 +1158,7 @@ def make_regressor(method: str, **options) -> Regressor:
 
 
 #: Methods and parts whose penalty pulls towards Theobald's map (``prior``) instead of 0.
-PRIOR_METHODS = ("ridge", "sparse")
+PRIOR_METHODS = ("ridge", "sparse", "gp")
 PRIOR_PARTS = ("upper", "lower")
 
 
