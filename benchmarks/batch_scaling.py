@@ -148,7 +148,7 @@ def cluster(n):
 
 
 def _warm_import():
-    import aamcore.pipeline
+    import aamcore.steps.transfer
     import aamcore.transfer.render  # noqa: F401
 
     return os.getpid()

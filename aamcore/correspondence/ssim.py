@@ -104,7 +104,6 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from scipy import ndimage as ndi
 
 from aamcore.errors import AamError
 from aamcore.threads import single_threaded_blas
@@ -123,6 +122,9 @@ def gaussian_window(sigma: float = 1.5) -> np.ndarray:
     r = int(_TRUNCATE * sigma + 0.5)
     delta = np.zeros(2 * r + 1)
     delta[r] = 1.0
+    # Imported here: every CLI command imports this module, and scipy costs ~0.3 s of start-up.
+    from scipy import ndimage as ndi
+
     return ndi.gaussian_filter1d(delta, sigma, truncate=_TRUNCATE, mode="constant")
 
 

@@ -19,6 +19,7 @@ from aamcore.mapping.base import (
     leave_one_out,
     make_regressor,
     resolve_method,
+    shape_prior_options,
     theobald_shape_map,
     theobald_texture_map,
 )
@@ -130,7 +131,8 @@ def fit_mapping(method, data: PairData, theobald=None) -> dict:
             assert theobald is not None, "the theobald method needs theobald_maps"
             regs[part] = TheobaldRegressor(W=theobald[part]).fit()
         else:
-            regs[part] = make_regressor(m).fit(data.X(part), data.Y(part), groups=groups)
+            opts = shape_prior_options(m, part, theobald)
+            regs[part] = make_regressor(m, **opts).fit(data.X(part), data.Y(part), groups=groups)
     return regs
 
 
@@ -146,7 +148,8 @@ def train(project, methods=None, progress=None, data=None) -> dict:
     methods = list(methods or MAPPING_METHODS)
     src, tgt = load_model(project, project.source), load_model(project, project.target)
     data = data or pair_data(project, source_aam=src, target_aam=tgt)
-    theo = theobald_maps(src, tgt) if "theobald" in methods else None
+    # Theobald's shape maps are also the learnt linear methods' prior (mapping.shape_prior_options).
+    theo = theobald_maps(src, tgt)
     out = {}
     for k, method in enumerate(methods):
         regs = fit_mapping(method, data, theo)
@@ -183,7 +186,7 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
     src, tgt = load_model(project, project.source), load_model(project, project.target)
     data = data or pair_data(project, source_aam=src, target_aam=tgt)
     shapes, textures = _reconstructors(tgt)
-    theo = theobald_maps(src, tgt) if "theobald" in methods else None
+    theo = theobald_maps(src, tgt)  # also the learnt linear shape maps' prior
     out = {}
     for k, method in enumerate(methods):
         pred = {}
@@ -193,14 +196,14 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
                 pred[part] = TheobaldRegressor(W=theo[part]).fit().predict(data.X(part))
             else:
                 m = resolve_method(method, part)
-                options: dict[str, Any] = {}
+                options: dict[str, Any] = shape_prior_options(m, part, theo)
                 if m in ("ridge", "sparse"):
                     # Lambda is chosen once, by cross-validation over all pairs grouped by
                     # target frame, then held fixed while each pair is left out (as gp's
                     # hyperparameters are): a nested search per held-out pair would cost
                     # 100 cross-validations for a lambda that barely moves.
                     groups = frame_groups(data.target_ids, "target frames")
-                    fitted = make_regressor(m).fit(data.X(part), data.Y(part), groups=groups)
+                    fitted = make_regressor(m, **options).fit(data.X(part), data.Y(part), groups=groups)
                     assert isinstance(fitted, (RidgeRegressor, SparseRegressor))
                     options["lam"] = fitted.lambda_
                 pred[part] = leave_one_out(m, data.X(part), data.Y(part),

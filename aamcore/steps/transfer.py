@@ -69,7 +69,9 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None):
     regs = mean_mapping(project, data) if method == "mean" else load_mapping(project, method)
     maps = {PARTS[part]: reg for part, reg in regs.items()}
     source_ratio, target_ratio = ratios or lower_face_ratios(project)
-    return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio)
+    # The geometric map carries the source's width itself: its lower-face factor stays isotropic.
+    return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio,
+                              lower_scale="isotropic" if method == "theobald" else "vertical")
 
 
 def parse_onto(project, onto):
