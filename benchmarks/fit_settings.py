@@ -15,12 +15,13 @@ Variants (``aamcore.fitting.fitter.Fitter`` options):
   ``fast_all_modes``: every grey appearance mode projected out, then the SIC step;
   ``fast_all_modes_no_polish``: plain project-out (every mode, no SIC step).
 
-Also the divergence test of ``track_clip`` (``tracking.py``: good fits <= 2.4 k, diverged
->= 4.5 k, residual 3x-15x higher): fits of the same frames from far starts (scale
+Also the divergence tests (``track_clip`` trusts a fit while ``FitResult.score <= 1``;
+before that, residual and Mahalanobis tests: good fits <= 2.4 k, diverged >= 4.5 k,
+residual 3x-15x higher): fits of the same frames from far starts (scale
 +-20 %, rotation +-20 deg, translation +-30 % of the face size); a fit is "good" when its
 NME < 0.03 and "diverged" when > 0.08.  For each: the squared Mahalanobis distance of the
 shape parameters over k (``sum((p / sigma)^2) / k``) and the residual over the median
-residual of the good P1 fits.
+residual of the good P1 fits, and ``FitResult.score``.
 
 Usage: python benchmarks/fit_settings.py [--json] [--save] [--frames-step 1]
 """
@@ -40,7 +41,7 @@ sys.path.insert(0, str(HERE))
 
 import _data as D  # noqa: E402
 import _results  # noqa: E402
-from aamcore.fitting.fitter import Fitter  # noqa: E402
+from aamcore.fitting.fitter import GOOD_SCORE, Fitter  # noqa: E402
 from aamcore.fitting.measures import nme, summary  # noqa: E402
 from aamcore.model.aam import build_aam  # noqa: E402
 from aamcore.threads import single_threaded_blas  # noqa: E402
@@ -101,10 +102,12 @@ def main(argv=None):
                 rec[name]["iters"].append(r.n_iters)
                 if name in good_p1:
                     good_p1[name].append((float(nme(r.points, lm)), r.error,
-                                          float(((r.p / sigma) ** 2).sum()) / k_modes))
+                                          float(((r.p / sigma) ** 2).sum()) / k_modes,
+                                          float(getattr(r, "score", np.nan))))
             for name in far:
                 r = fitters[name].fit(im, start_far)
-                far[name].append((float(nme(r.points, lm)), r.error, float(((r.p / sigma) ** 2).sum()) / k_modes))
+                far[name].append((float(nme(r.points, lm)), r.error, float(((r.p / sigma) ** 2).sum()) / k_modes,
+                                   float(getattr(r, "score", np.nan))))
     out = {"frames": len(frames), "frames_step": args.frames_step, "model_modes": aam.n_modes,
            "fitting_modes": [lv.appearance.n_modes for lv in aam.levels], "variants": {}}
     for name, r in rec.items():
@@ -121,15 +124,22 @@ def main(argv=None):
     div = {}
     for name in far:
         allfits = np.array(good_p1[name] + far[name])
-        e, res, maha = allfits[:, 0], allfits[:, 1], allfits[:, 2]
+        e, res, maha, score = allfits[:, 0], allfits[:, 1], allfits[:, 2], allfits[:, 3]
         ref_res = float(np.median(np.array(good_p1[name])[:, 1]))
         g, d = e < GOOD, e > DIVERGED
         q = lambda x: ({"min": float(x.min()), "p01": float(np.quantile(x, 0.01)),  # noqa: E731
                         "median": float(np.median(x)), "p99": float(np.quantile(x, 0.99)),
                         "max": float(x.max()), "n": int(len(x))} if len(x) else None)
         div[name] = {
-            "good_fits": {"mahalanobis_over_k": q(maha[g]), "residual_over_good_median": q(res[g] / ref_res)},
-            "diverged_fits": {"mahalanobis_over_k": q(maha[d]), "residual_over_good_median": q(res[d] / ref_res)},
+            "good_fits": {"mahalanobis_over_k": q(maha[g]), "residual_over_good_median": q(res[g] / ref_res),
+                          "score": q(score[g]) if np.isfinite(score).all() else None},
+            "diverged_fits": {"mahalanobis_over_k": q(maha[d]), "residual_over_good_median": q(res[d] / ref_res),
+                              "score": q(score[d]) if np.isfinite(score).all() else None},
+            # track_clip's current test: a fit is trusted while FitResult.score <= GOOD_SCORE
+            f"score_test_{GOOD_SCORE:g}": (
+                {"diverged_caught": float(np.mean(score[d] > GOOD_SCORE)) if d.any() else None,
+                 "good_flagged": float(np.mean(score[g] > GOOD_SCORE))}
+                if np.isfinite(score).all() else None),
             "shape_test_3.5k": {"diverged_caught": float(np.mean(maha[d] > 3.5)) if d.any() else None,
                                 "good_flagged": float(np.mean(maha[g] > 3.5))},
             "residual_test_2.5x": {"diverged_caught": float(np.mean(res[d] > 2.5 * ref_res)) if d.any() else None,

@@ -31,3 +31,8 @@ run video_access
 run gui_latency
 run long_clip
 run demo_evaluate --json
+# The same with one BLAS thread (the streaming transfer does not limit BLAS itself).
+if [ -z "$ONLY" ] || echo " $ONLY " | grep -q " demo_evaluate_blas1 "; then
+    echo "== demo_evaluate_blas1: OPENBLAS_NUM_THREADS=1 $PY benchmarks/demo_evaluate.py --variant blas1" >&2
+    OPENBLAS_NUM_THREADS=1 "$PY" benchmarks/demo_evaluate.py --variant blas1 --save > /dev/null
+fi
