@@ -35,6 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _results
+
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = Path(os.environ.get("AAM_SHARED_DIR", "/work/shared"))
 WILD = SHARED / "data" / "wild"
@@ -178,7 +181,7 @@ def run_transfer(src: str, tgt: str, work: Path, algorithm="sic") -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", action="store_true")
+    _results.add_arguments(ap)
     ap.add_argument("--clips", default=",".join(WILD_CLIPS + ("grid_s1",)))
     ap.add_argument("--algorithms", default="sic,fast")
     ap.add_argument("--motions", default="flow",
@@ -189,6 +192,7 @@ def main(argv=None):
                     help="SOURCE:TARGET wild clips transferred with export ('' for none)")
     ap.add_argument("--keep", metavar="DIR", help="keep the projects in DIR")
     args = ap.parse_args(argv)
+    run = _results.Run("wild", argv)
     algorithms = args.algorithms.split(",")
     motions = args.motions.split(",")
     features = args.features.split(",")
@@ -216,9 +220,8 @@ def main(argv=None):
             shutil.rmtree(work, ignore_errors=True)
     res["load_average_end"] = os.getloadavg()
     res["seconds"] = round(time.perf_counter() - t0, 1)
-    if args.json:
-        print(json.dumps(res, indent=1))
-    else:
+    run.finish(res, save=args.save, print_json=args.json)
+    if not args.json:
         head = ("clip", "variant", "mean", "p95", "max", "lost", ">.06ok", "fps")
         print(f"{head[0]:8s} {head[1]:14s} " + " ".join(f"{h:>7s}" for h in head[2:]))
         for c, r in res["clips"].items():
