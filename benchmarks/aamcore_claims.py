@@ -35,6 +35,14 @@ import _data as D  # noqa: E402
 import _results  # noqa: E402
 
 
+def _conv_gp() -> str:
+    """The convolution-process GP's method name ("gp" before issue 17 made that the
+    coregionalisation GP and renamed this one "convolution_gp")."""
+    from aamcore.mapping.base import METHODS
+
+    return "convolution_gp" if "convolution_gp" in METHODS else "gp"
+
+
 def timed(fn, n=1):
     t, c = time.perf_counter(), time.process_time()
     for _ in range(n):
@@ -142,32 +150,38 @@ def claim_gp_threads(r):
     from aamcore.mapping.base import make_regressor
 
     X, Y, g, _, _ = pair_xy("upper")
+    m = _conv_gp()
 
     def limited():
-        return make_regressor("gp").fit(X, Y, groups=g)
+        return make_regressor(m).fit(X, Y, groups=g)
 
     def unlimited():
         with no_aamcore_blas_limit():
-            return make_regressor("gp").fit(X, Y, groups=g)
+            return make_regressor(m).fit(X, Y, groups=g)
 
     out = side_by_side({"limited_1_thread": limited, "unlimited": unlimited}, r)
     return {"where": "aamcore/mapping/base.py (ConvolutionGP._optimise comment)",
             "claim": "BLAS threads cost more than they give (4x slower on a busy 2-core machine)",
-            "what": f"gp fit with default options, upper part, X {X.shape}, Y {Y.shape}", **out}
+            "what": f"{m} fit with default options, upper part, X {X.shape}, Y {Y.shape}", **out}
 
 
 def claim_gp_cost(r):
-    from aamcore.mapping.base import leave_one_out, make_regressor
+    from aamcore.mapping.base import METHODS, leave_one_out, make_regressor
 
     X, Y, g, sid, tid = pair_xy("upper")
-    _, w, c = timed(lambda: make_regressor("gp").fit(X, Y, groups=g))
-    _, lw, lc = timed(lambda: leave_one_out("gp", X, Y, sid, tid))
-    return {"where": "docs/MAPPING.md (gp defaults)",
+    out = {}
+    for m in dict.fromkeys(["gp", _conv_gp()]):  # the default gp and the convolution GP
+        if m not in METHODS:
+            continue
+        _, w, c = timed(lambda m=m: make_regressor(m).fit(X, Y, groups=g))
+        _, lw, lc = timed(lambda m=m: leave_one_out(m, X, Y, sid, tid))
+        out[m] = {"fit_wall_s": w, "fit_cpu_s": c, "loo_wall_s": lw, "loo_cpu_s": lc}
+    return {"where": "docs/MAPPING.md (convolution_gp defaults; formerly gp)",
             "claim": "on the demo (66 pairs, 27 upper-face outputs) that trains in about 5 s and its "
                      "leave-one-out in 9 s",
-            "what": f"gp with default options on {X.shape[0]} nearest pairs, upper part, "
+            "what": f"each GP with default options on {X.shape[0]} nearest pairs, upper part, "
                     f"{Y.shape[1]} outputs; one run each",
-            "fit_wall_s": w, "fit_cpu_s": c, "loo_wall_s": lw, "loo_cpu_s": lc}
+            **out}
 
 
 def claim_gp_latent(r):
@@ -177,7 +191,7 @@ def claim_gp_latent(r):
     out = {}
 
     def fit(q):
-        reg = make_regressor("gp", n_latent=q)
+        reg = make_regressor(_conv_gp(), n_latent=q)
         nll, opt = [], reg._optimise
 
         def record(*a):  # sum the optimum over the output blocks
@@ -191,7 +205,7 @@ def claim_gp_latent(r):
 
     for q in (1, 2):
         (nll, blocks), w, c = timed(lambda q=q: fit(q))
-        loo, lw, lc = timed(lambda q=q: leave_one_out("gp", X, Y, sid, tid, n_latent=q))
+        loo, lw, lc = timed(lambda q=q: leave_one_out(_conv_gp(), X, Y, sid, tid, n_latent=q))
         out[f"n_latent_{q}"] = {"neg_log_likelihood": nll, "blocks": blocks,
                                 "loo_rmse_params": float(loo.rmse), "fit_wall_s": w, "fit_cpu_s": c,
                                 "loo_wall_s": lw, "loo_cpu_s": lc}
