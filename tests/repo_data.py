@@ -18,12 +18,13 @@ many tests that use the same clip decode it once and cannot change it for the ot
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import shutil
 from pathlib import Path
 
 import numpy as np
+
+from aamcore.project.integrity import file_sha256
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The bundled demo project (read-only for tests: copy it with :func:`copy_project`).
@@ -175,14 +176,6 @@ def track_files() -> list[Path]:
     return files
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def write_track_json(subject: str, clip: str, path: Path) -> Path:
     """Write a demo clip's reference landmarks as a landmark-track JSON file.
 
@@ -211,7 +204,7 @@ def write_track_json(subject: str, clip: str, path: Path) -> Path:
     pts = reference(subject, clip)
     doc = {
         "clip": f"{subject}_{clip}",
-        "sha256": _sha256(video),
+        "sha256": file_sha256(video),
         "fps": meta["fps"],
         "width": meta["width"],
         "height": meta["height"],

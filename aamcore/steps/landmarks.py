@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from aamcore.io.video.reader import VideoReader
 from aamcore.model.detect import detect_face, place_shape
 from aamcore.model.generic_shape import GENERIC_MEAN_SHAPE
 from aamcore.progress import report
+from aamcore.project.integrity import file_sha256
 from aamcore.project.store import cached_model, load_model, load_track, save_track
 
 
@@ -59,14 +59,6 @@ def parse_frames(spec: str | None, n_frames: int, *, path=None) -> list:
     return idx
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def import_landmarks(project, subject, clip, file, *, frames=None, reference=False, check_checksum=True, progress=None):
     """Import a landmark file into a clip, as annotations or as reference.
 
@@ -106,7 +98,7 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
             raise LandmarkFileError(
                 path, f"is for {track.width}x{track.height} frames, the clip is {size[0]}x{size[1]}")
         if check_checksum and track.sha256:
-            actual = _sha256(project.clip_path(subject, clip))
+            actual = file_sha256(project.clip_path(subject, clip))
             if actual != track.sha256:
                 raise LandmarkFileError(
                     path,
