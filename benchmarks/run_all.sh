@@ -26,6 +26,7 @@ run fit_settings --json
 run ssim_matrix --sizes 48 32 64 --threads 1 2 --json
 run ei_size --json
 run aamcore_claims --json
+run blas_limiter --json
 run transfer_measures --json
 run video_access
 run gui_latency
