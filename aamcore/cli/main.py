@@ -34,6 +34,28 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(EXIT_USER_ERROR)
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: a whole number >= 1 (``--max 0`` once deleted every automatic pair)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text} is below 1")
+    return n
+
+
+def _finite_float(text: str) -> float:
+    """argparse type: a finite number (``--delta nan`` was accepted)."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"{text} is not finite")
+    return x
+
+
 #: Every command and the function that runs it (:mod:`aamcore.cli.commands`).
 COMMANDS = {
     "init": commands.cli_init,
@@ -114,14 +136,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--frame", metavar="CLIP:INDEX")
 
     sp = add("candidates", "SSIM-ranked candidate target frames")
-    sp.add_argument("--delta", type=float)
-    sp.add_argument("--top", type=int, default=5)
+    sp.add_argument("--delta", type=_finite_float, help="SSIM threshold (a finite number)")
+    sp.add_argument("--top", type=_positive_int, default=5, help="candidates per source frame (>= 1)")
 
     sp = add("accept", "accept correspondence pairs")
     g = sp.add_mutually_exclusive_group(required=True)
     g.add_argument("--pair", nargs="+", metavar="SRC_CLIP:I=TGT_CLIP:J")
     g.add_argument("--auto", action="store_true")
-    sp.add_argument("--max", type=int, default=100)
+    sp.add_argument("--max", type=_positive_int, default=100, help="automatic pairs at most (>= 1)")
 
     sp = add("train", "learn the mappings W_u, W_l, W_t")
     sp.add_argument("--method", default="all", choices=["theobald", "ridge", "sparse", "gp", "all"])

@@ -99,6 +99,12 @@ def test_truncated_pts_is_one_clear_line_and_changes_nothing(project, tmp_path):
         (["import-landmarks", "{p}", "--subject", "s1", "--clip", "pripzn", "{f}", "--frames", "80"], "out of range"),
         (["build", "{p}/missing"], "not a project folder"),
         (["import-landmarks", "{p}", "--subject", "s1"], "required"),
+        # Numeric options are checked by the parser, before anything runs.
+        (["accept", "{p}", "--auto", "--max", "0"], "--max: 0 is below 1"),
+        (["accept", "{p}", "--auto", "--max", "-5"], "--max: -5 is below 1"),
+        (["candidates", "{p}", "--top", "0"], "--top: 0 is below 1"),
+        (["candidates", "{p}", "--delta", "nan"], "--delta: nan is not finite"),
+        (["candidates", "{p}", "--delta", "high"], "--delta: 'high' is not a number"),
     ],
 )
 def test_user_errors_are_one_line(project, marks, args, needle):
