@@ -60,8 +60,10 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
-SHARED = Path(os.environ.get("AAM_SHARED_DIR", ROOT.parent / "shared"))
-WILD = SHARED / "data" / "wild"
+sys.path.insert(0, str(HERE))
+from _data import SHARED_DATA  # noqa: E402  (the benchmarks' one data locator: ../shared/data or $AAM_SHARED_DATA)
+
+WILD = SHARED_DATA / "wild"
 OUT = HERE / "out" / "quality"
 VENV = HERE / ".quality-venv"
 VENV_PY = VENV / "bin" / "python"

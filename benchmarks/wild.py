@@ -17,7 +17,7 @@ fast tracking rates (frames/s, measured by ``track``).  GRID s1 uses the demo pr
     python benchmarks/wild.py --json > benchmarks/out/wild.json
     python benchmarks/wild.py --clips d12,d9          # a subset, a table
 
-Needs ``../shared/data`` (or ``AAM_SHARED_DIR``).  Runs the CLI of the ``aamcore``
+Needs ``../shared/data`` (or ``AAM_SHARED_DATA``).  Runs the CLI of the ``aamcore``
 importable from this checkout (``PYTHONPATH`` is set to the repository root).
 """
 
@@ -37,10 +37,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _results
+from _data import SHARED_DATA  # the benchmarks' one data locator (../shared/data or $AAM_SHARED_DATA)
 
 ROOT = Path(__file__).resolve().parent.parent
-SHARED = Path(os.environ.get("AAM_SHARED_DIR", "/work/shared"))
-WILD = SHARED / "data" / "wild"
+WILD = SHARED_DATA / "wild"
 WILD_CLIPS = ("d0", "d3", "d9", "d12", "d18", "d19", "s18")
 STEP = 10
 

@@ -25,7 +25,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-WILD = Path("/work/shared/data/wild")
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _data import SHARED_DATA  # noqa: E402  (the benchmarks' one data locator)
+
+WILD = SHARED_DATA / "wild"
 
 
 def auc(x, y):
