@@ -1234,7 +1234,7 @@ def frame_groups(frame_ids, what: str = "frame ids") -> np.ndarray:
     """Cross-validation group codes of frames: equal for equal ``(clip, index)``.
 
     The codes are dense integers in the order of the sorted ids, so they are the
-    same in every process.  (``hash()`` of a frame id is not: Python salts string
+    same in every process.  (The built-in hash of a frame id is not: Python salts string
     hashes per process, and GroupKFold breaks ties between groups of equal size by
     their code, so salted codes moved the folds and the chosen lambdas.)
 
