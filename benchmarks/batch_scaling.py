@@ -39,6 +39,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _results  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "out" / "batch_scaling"
 CLIPS = ["bbaf2n", "lrbr4n"]
@@ -210,9 +213,10 @@ def scheduling(n_jobs=200, n_workers=2) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    _results.add_arguments(ap)
     ap.add_argument("--fresh", action="store_true", help="prepare the project again")
     args = ap.parse_args(argv)
+    run = _results.Run("batch_scaling", argv)
 
     from aamcore.project.project import Project
 
@@ -245,9 +249,8 @@ def main(argv=None):
         "scheduling < 50 ms per job": out["scheduling"]["ms_per_job"] < 50,
     }
     out["machine"]["load_at_end"] = load()
-    if args.json:
-        print(json.dumps(out, indent=2))
-    else:
+    run.finish(out, save=args.save, print_json=args.json)
+    if not args.json:
         for k, v in out.items():
             say(f"{k}: {v}")
 

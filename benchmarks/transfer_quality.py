@@ -47,7 +47,6 @@ PyPI (for the landmarker's venv).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import subprocess
@@ -61,6 +60,8 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
+
+import _results  # noqa: E402
 from _data import SHARED_DATA  # noqa: E402  (the benchmarks' one data locator: ../shared/data or $AAM_SHARED_DATA)
 
 WILD = SHARED_DATA / "wild"
@@ -355,12 +356,13 @@ def cli_speed(project, clips, repeats=3):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--json", action="store_true")
+    _results.add_arguments(ap)
     ap.add_argument("--fresh", action="store_true", help="rebuild the benchmark projects")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--no-wild", action="store_true")
     ap.add_argument("--no-cli", action="store_true", help="skip the aamcore transfer wall-clock runs")
     args = ap.parse_args(argv)
+    run = _results.Run("transfer_quality", argv)
     methods = [m for m in args.methods.split(",") if m]
     OUT.mkdir(parents=True, exist_ok=True)
     ensure_venv()
@@ -381,9 +383,8 @@ def main(argv=None):
         report["cli_transfer"] = cli_speed(demo, ("bbaf2n", "lrbr4n"))
     report["load_average_end"] = os.getloadavg()
     report["targets"] = TARGETS
-    if args.json:
-        print(json.dumps(report, indent=1))
-    else:
+    run.finish(report, save=args.save, print_json=args.json)
+    if not args.json:
         print_table(report)
     return 0
 
