@@ -20,7 +20,7 @@ transfer and nothing else):
 
 Usage::
 
-    .venv/bin/python benchmarks/batch_scaling.py --json > benchmarks/results/batch_scaling.json
+    .venv/bin/python benchmarks/batch_scaling.py --save    # writes benchmarks/results/batch_scaling.json
 
 The machine has 2 cores and may be shared: the load average before and after
 each phase is in the output; ratios are from one run.
