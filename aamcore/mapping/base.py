@@ -27,7 +27,6 @@ import numpy as np
 
 from aamcore.errors import AamError, ModelError
 from aamcore.io.atomic import atomic_save_npz
-from aamcore.io.npz import NpzFormatError, read_npz
 from aamcore.threads import single_threaded_blas
 
 __all__ = [
@@ -184,12 +183,13 @@ class Regressor:
 def load_regressor(path) -> Regressor:
     """Read a mapping file written by :meth:`Regressor.save`."""
     path = Path(path)
-    if not path.is_file():
-        raise ModelError(f"{path}: mapping file not found")
-    try:  # the safe reader: no pickle, declared sizes checked before anything is allocated
-        arrays = read_npz(path)
-    except NpzFormatError as e:
-        raise ModelError(f"{path}: cannot read mapping file ({e})") from None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise ModelError(f"{path}: mapping file not found") from None
+    except Exception as e:  # zipfile / numpy raise many types for a damaged file
+        raise ModelError(f"{path}: cannot read mapping file ({type(e).__name__}: {e})") from None
     return Regressor.from_arrays(arrays, where=str(path))
 
 
