@@ -5,27 +5,53 @@ The library's matrix products are small (a fitting iteration ~10 MFLOP, a model 
 cross-validation): a multi-threaded OpenBLAS spends longer waking and synchronising its
 threads than computing, and on a loaded machine that costs 3-10x.  Every such call is
 wrapped in :func:`single_threaded_blas`.
+
+The limit can only reach the BLAS libraries loaded when it is entered: numpy's OpenBLAS
+comes with numpy, scipy's own copy only with ``scipy.linalg`` (often imported lazily, by
+the GP or the sparse mapping).  A controller built once at import therefore missed
+scipy's pools (a GP fit ran 9x slower, ``benchmarks/blas_limiter.py``), so the
+controller is rebuilt whenever new modules have been imported since it was built
+(``len(sys.modules)`` is the cheap sign of that; a rebuild costs under 3 ms).
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import sys
 
-try:  # threadpoolctl is a dependency; a controller that cannot inspect the loaded
-    # libraries (an unusual BLAS build) leaves the threads as they are rather than fail
-    from threadpoolctl import ThreadpoolController
+#: Set to False to leave BLAS threads alone (benchmarks measure the limit's effect).
+ENABLED = True
 
-    _POOL: ThreadpoolController | None = ThreadpoolController()
-except Exception:  # pragma: no cover - depends on the BLAS build
-    _POOL = None
+_controller = None
+_modules_seen = -1
+
+
+def blas_controller():
+    """The threadpoolctl controller of the BLAS libraries loaded now, or None.
+
+    None when threadpoolctl cannot inspect the loaded libraries (an unusual BLAS
+    build): the threads are then left as they are rather than fail.
+    """
+    global _controller, _modules_seen
+    n = len(sys.modules)
+    if n != _modules_seen:
+        try:  # threadpoolctl is a dependency; only its inspection can fail
+            from threadpoolctl import ThreadpoolController
+
+            _controller = ThreadpoolController()
+        except Exception:  # pragma: no cover - depends on the BLAS build
+            _controller = None
+        _modules_seen = len(sys.modules)
+    return _controller
 
 
 def single_threaded_blas():
     """Context manager limiting BLAS to one thread (entering costs ~20 µs)."""
-    if _POOL is None:
+    pool = blas_controller() if ENABLED else None
+    if pool is None:
         return contextlib.nullcontext()
-    return _POOL.limit(limits=1, user_api="blas")
+    return pool.limit(limits=1, user_api="blas")
 
 
 def one_blas_thread(fn):

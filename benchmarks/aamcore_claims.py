@@ -77,7 +77,8 @@ def no_aamcore_blas_limit():
     """Switch off aamcore's one-thread BLAS limits (model, fitting, tracking, ssim, gp, mappings).
 
     Today every limit goes through ``aamcore.threads.single_threaded_blas``, which reads the
-    module's ``_POOL`` on each call; older layouts had ``_POOL`` in the model module, a
+    module's ``ENABLED`` flag on each call (an earlier layout read ``_POOL`` there); older
+    layouts had ``_POOL`` in the model module, a
     private limiter in the SSIM module and ``threadpoolctl.threadpool_limits`` in the GP.
     Whatever of these exists is switched off, and put back afterwards.
     """
@@ -96,6 +97,7 @@ def no_aamcore_blas_limit():
             saved.append((mod, name, getattr(mod, name)))
             setattr(mod, name, value)
 
+    patch("aamcore.threads", "ENABLED", False)
     patch("aamcore.threads", "_POOL", None)
     patch("aamcore.model.aam", "_POOL", None)
     patch("aamcore.model", "_POOL", None)

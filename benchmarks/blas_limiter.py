@@ -47,7 +47,8 @@ def pools():
     return [{{"api": d["internal_api"], "version": d["version"], "file": d["filepath"].rsplit("/", 1)[-1],
               "threads": d["num_threads"]}} for d in threadpool_info()]
 
-out = {{"controller_knows": [c.filepath.rsplit("/", 1)[-1] for c in (T._POOL.lib_controllers if T._POOL else [])],
+pool = T.blas_controller()
+out = {{"controller_knows": [c.filepath.rsplit("/", 1)[-1] for c in (pool.lib_controllers if pool else [])],
         "outside": pools()}}
 with T.single_threaded_blas():
     out["inside_single_threaded_blas"] = pools()

@@ -1,0 +1,37 @@
+"""The BLAS limiter reaches every BLAS library, including ones loaded after aamcore."""
+
+import json
+import subprocess
+import sys
+
+# Imported in this order on purpose: aamcore.threads before numpy and before scipy's own
+# OpenBLAS (scipy.linalg), as happens when the CLI starts and the GP loads scipy lazily.
+CHILD = """
+import aamcore.threads as T
+import numpy, scipy.linalg
+from threadpoolctl import threadpool_info
+with T.single_threaded_blas():
+    inside = [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"]
+outside = [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"]
+T.ENABLED = False
+with T.single_threaded_blas():
+    off = [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"]
+print(json.dumps({"inside": inside, "outside": outside, "off": off}))
+"""
+
+
+def _run(threads):
+    env = {"OPENBLAS_NUM_THREADS": str(threads), "PATH": "/usr/bin:/bin"}
+    out = subprocess.run([sys.executable, "-c", "import json\n" + CHILD], env=env,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout)
+
+
+def test_limit_reaches_libraries_loaded_after_import():
+    got = _run(2)
+    # numpy's and scipy's OpenBLAS are two libraries; both must be held to one thread.
+    assert len(got["inside"]) >= 2
+    assert got["inside"] == [1] * len(got["inside"])
+    # ...and put back afterwards; disabled, the limit leaves the threads alone.
+    assert got["outside"] == [2] * len(got["outside"])
+    assert got["off"] == [2] * len(got["off"])
