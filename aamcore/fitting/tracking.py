@@ -153,6 +153,14 @@ class Track:
 # --------------------------------------------------------------------------- motion
 #: Ways to predict a frame's starting shape from the previous one (``track_clip(motion=)``).
 MOTIONS = ("flow", "velocity")
+
+#: Frames before an annotation tracked backwards from it (``track_clip(backward=...)``):
+#: half the gap of the every-10th-frame protocol, with room; their images are held in
+#: memory (30 HD frames: 83 MB).
+BACKWARD_FRAMES = 30
+
+#: A backward fit within this many pixels (every point) of the forward fit agrees with it.
+AGREE_PX = 0.5
 #: Optical flow: the face is tracked on a crop scaled so that its RMS radius is at most
 #: this many pixels (LK's accuracy does not need more; an HD face costs the same).
 #: Measured on d12 (flow of the reference landmarks to the next frame): radius 60, 21 px
@@ -256,7 +264,8 @@ def _nearest(keys: np.ndarray, i: int):
 
 def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progress=None, *,
                fitter: Fitter | None = None, initial_points=None,
-               score_limit: float = GOOD_SCORE, motion: str = "flow") -> Track:
+               score_limit: float = GOOD_SCORE, motion: str = "flow",
+               backward: int = BACKWARD_FRAMES) -> Track:
     """Fit every frame of a clip.
 
     Parameters
@@ -287,6 +296,10 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
         ``"flow"`` carries it by Lucas-Kanade optical flow (:func:`flow_predict`; the
         damped velocity when the flow fails), ``"velocity"`` shifts it by half the last
         frame's motion.
+    backward : int
+        Up to this many frames before each annotated frame are also tracked backwards
+        from that annotation, and each keeps whichever of its two fits scores better
+        (0: forward only).  The pass stops where it agrees with the forward fit.
 
     Returns
     -------
@@ -339,11 +352,51 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
             inits.append(aam.full.mean - aam.full.mean.mean(0) + [w / 2, h / 2])
         return inits
 
+    def record(i, img, pts, err, score, lost, replace=False):
+        fp = aam.project_frame(img, pts)
+        row = (("points", pts), ("u", fp.u), ("l", fp.l), ("t", fp.t), ("p", fp.p),
+               ("sim_full", fp.sim_full), ("sim_upper", fp.sim_upper),
+               ("sim_lower", fp.sim_lower), ("fit_error", err), ("lost", lost),
+               ("annotated", i in ann), ("score", score))
+        for k, v in row:
+            if replace:
+                out[k][i] = v
+            else:
+                out[k].append(v)
+
+    def refine_backwards(k, recent):
+        """Track the buffered frames before annotation ``k`` backwards from it.
+
+        Fast head motion (d12 moves up to a third of an eye distance per frame) makes a
+        forward fit drift between annotations; seen from the next annotation the same
+        frames are often easy.  Each frame keeps the better-scoring of its two fits; the
+        pass ends where the backward fit meets the forward one (nothing left to gain),
+        or where it fails.
+        """
+        prev_b, prev_img_b = ann[k], np.asarray(frames[k]) if recent else None
+        for j, img_j in reversed(recent):
+            start = None
+            if motion == "flow":
+                start, _ = flow_predict(prev_img_b, img_j, prev_b)
+            r = fitter.fit(img_j, prev_b if start is None else start)
+            if bad(r):
+                break
+            fwd = out["points"][j]
+            if r.score < out["score"][j]:
+                record(j, img_j, r.points, r.error, r.score, False, replace=True)
+            if np.abs(r.points - fwd).max() < AGREE_PX:
+                break
+            prev_b, prev_img_b = r.points, img_j
+
+    recent: list = []  # the last ``backward`` fitted frames (index, image), for refine_backwards
     with single_threaded_blas():
         for i in range(n):
             img = np.asarray(frames[i])
             lost = False
             if i in ann:
+                if backward > 0 and recent:
+                    refine_backwards(i, recent)
+                recent = []
                 pts = ann[i]
                 err = _residual(fitter, img, pts)
                 score = 0.0
@@ -368,12 +421,9 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
                 best = min(tried, key=lambda r: r.score)
                 lost = bad(best)
                 pts, err, score = best.points, best.error, best.score
-            fp = aam.project_frame(img, pts)
-            for k, v in (("points", pts), ("u", fp.u), ("l", fp.l), ("t", fp.t), ("p", fp.p),
-                         ("sim_full", fp.sim_full), ("sim_upper", fp.sim_upper),
-                         ("sim_lower", fp.sim_lower), ("fit_error", err), ("lost", lost),
-                         ("annotated", i in ann), ("score", score)):
-                out[k].append(v)
+            record(i, img, pts, err, score, lost)
+            if i not in ann and backward > 0:
+                recent = (recent + [(i, img)])[-backward:]
             # A lost frame does not seed the next one: it is re-initialised instead.
             prev_img = img
             if lost:

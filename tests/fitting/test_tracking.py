@@ -99,3 +99,37 @@ def test_track_from_a_perturbed_start():
     assert e[0] < nme(init, lm[0]) and e.max() < 0.03, e
     with pytest.raises(ModelError):
         track_clip(aam, fr[:2], None, initial_points=np.zeros((5, 2)))
+
+
+def _jittered(fr, lm, amp=8.0, seed=0):
+    """Frames moved by a random similarity per frame (fast head motion), with their landmarks."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    F, L = [], []
+    for im, p in zip(fr, lm, strict=True):
+        M = cv2.getRotationMatrix2D(tuple(p.mean(0)), rng.uniform(-8, 8), 1.0)
+        M[:, 2] += rng.uniform(-amp, amp, 2)
+        F.append(cv2.warpAffine(im, M, (im.shape[1], im.shape[0]), borderMode=cv2.BORDER_REPLICATE))
+        L.append(p @ M[:, :2].T + M[:, 2])
+    return F, np.array(L)
+
+
+def test_backward_pass_keeps_the_better_fit_of_each_frame():
+    """Frames before an annotation are also tracked back from it; each keeps its better fit."""
+    aam = D.model("s1")
+    F, L = _jittered(D.frames("s1", "lrbr4n")[:31], D.landmarks("s1", "lrbr4n")[:31])
+    ann = {i: L[i] for i in (0, 10, 20, 30)}
+    fwd = track_clip(aam, F, ann, "sic", backward=0)
+    both = track_clip(aam, F, ann, "sic")
+    changed = np.abs(both.points - fwd.points).max(axis=(1, 2)) > 0
+    assert changed.any()                              # the pass did replace some fits...
+    assert (both.score[changed] < fwd.score[changed]).all()   # ...only by better-scoring ones
+    np.testing.assert_array_equal(both.score[~changed], fwd.score[~changed])
+    for i in ann:
+        np.testing.assert_array_equal(both.points[i], L[i])
+    # A replaced frame's parameters are those of its new points.
+    for i in np.flatnonzero(changed):
+        np.testing.assert_allclose(both.l[i], aam.project_frame(F[i], both.points[i]).l)
+    free = np.array([i not in ann for i in range(len(F))])
+    assert nme(both.points[free], L[free]).mean() <= nme(fwd.points[free], L[free]).mean() + 1e-4
