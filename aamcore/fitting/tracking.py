@@ -364,8 +364,8 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
             else:
                 out[k].append(v)
 
-    def refine_backwards(k, recent):
-        """Track the buffered frames before annotation ``k`` backwards from it.
+    def refine_backwards(k, image, recent):
+        """Track the buffered frames before annotation ``k`` (its frame ``image``) backwards from it.
 
         Fast head motion (d12 moves up to a third of an eye distance per frame) makes a
         forward fit drift between annotations; seen from the next annotation the same
@@ -373,7 +373,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
         pass ends where the backward fit meets the forward one (nothing left to gain),
         or where it fails.
         """
-        prev_b, prev_img_b = ann[k], np.asarray(frames[k]) if recent else None
+        prev_b, prev_img_b = ann[k], image
         for j, img_j in reversed(recent):
             start = None
             if motion == "flow":
@@ -395,7 +395,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
             lost = False
             if i in ann:
                 if backward > 0 and recent:
-                    refine_backwards(i, recent)
+                    refine_backwards(i, img, recent)
                 recent = []
                 pts = ann[i]
                 err = _residual(fitter, img, pts)

@@ -101,13 +101,24 @@ def _tracked_landmarks(project, subject, clip):
     return track, pts
 
 
+def _open_clip(project, subject, clip):
+    """A reader of a project clip that is about to be read through.
+
+    The clip was probed in full when it was added; skipping the tail check saves
+    decoding its last group of pictures again on every transfer (0.7 s for an HD
+    clip), and a damaged frame there still raises when it is reached.
+    """
+    return VideoReader(project.clip_path(subject, clip), check_tail=False)
+
+
 def _scene(project, onto):
     """Iterator of (image, points) of the target scene, or one (image, points) still."""
     clip, index = parse_onto(project, onto)
     _, pts = _tracked_landmarks(project, project.target, clip)
-    reader = VideoReader(project.clip_path(project.target, clip))
     if index is not None:
-        return (reader[index], pts[index])
+        with _open_clip(project, project.target, clip) as still:
+            return (still[index], pts[index])
+    reader = _open_clip(project, project.target, clip)
 
     def frames():
         with reader:
@@ -138,7 +149,7 @@ def transfer_frames(project, clip, onto=None, method="sparse", transfer=None):
     transfer = transfer or prepare_transfer(project, method)
     track, pts = _tracked_landmarks(project, project.source, clip)
     params = (track.frame_params(i) for i in range(len(pts)))
-    with VideoReader(project.clip_path(project.source, clip)) as reader:
+    with _open_clip(project, project.source, clip) as reader:
         frames = reader.iter_frames()
         for i, res in enumerate(synthesis.transfer_frames(transfer, params, _scene(project, onto))):
             yield TransferFrame(i, next(frames), res.image, pts[i], res.points)
@@ -197,14 +208,14 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
     scene = _scene(project, onto)
     t0 = time.perf_counter()
     if refit:
-        with VideoReader(project.clip_path(project.source, clip)) as reader:
+        with _open_clip(project, project.source, clip) as reader:
             track = track_clip(transfer.source, reader, project.annotations(project.source, clip), algorithm)
         # A lost frame is never transferred as if it were good: NaN makes transfer_frames
         # hold the last good frame's parameters (as the stored-track path does).
         pts = np.where(track.lost[:, None, None], np.nan, track.points)
     else:
         _, pts = _tracked_landmarks(project, project.source, clip)
-    with VideoReader(project.clip_path(project.source, clip)) as reader:
+    with _open_clip(project, project.source, clip) as reader:
         n = transfer_video(transfer, reader.iter_frames(), iter(pts), scene, out, info.fps, layout=layout,
                            overlay=landmarks, audio_from=project.clip_path(project.source, clip),
                            progress=progress, total=info.n_frames)

@@ -302,6 +302,24 @@ def test_truncated_clip_is_a_video_error(tmp_path):
             VideoReader(bad)
 
 
+def test_reader_without_tail_check_reads_alike_and_still_fails_on_a_cut_file(tmp_path, transcoded):
+    """check_tail=False (a project clip about to be read through): same frames, same
+    count; a truncated file still fails with a VideoError, at the latest when its end is read."""
+    path = transcoded["h264.mp4"]
+    with VideoReader(path) as a, VideoReader(path, check_tail=False) as b:
+        assert len(a) == len(b) and a.info == b.info
+        for fa, fb in zip(a.iter_frames(), b.iter_frames(), strict=True):
+            np.testing.assert_array_equal(fa, fb)
+    data = CLIP.read_bytes()
+    for frac in (0.5, 0.9):
+        bad = tmp_path / f"cut{int(frac * 100)}.mpg"
+        bad.write_bytes(data[: int(len(data) * frac)])
+        with pytest.raises(VideoError, match=bad.name):
+            with VideoReader(bad, check_tail=False) as r:
+                for _ in r.iter_frames():
+                    pass
+
+
 def test_truncated_mp4_is_a_video_error(tmp_path, transcoded):
     data = transcoded["h264.mp4"].read_bytes()
     bad = tmp_path / "cut.mp4"

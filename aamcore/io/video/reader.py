@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import av
+import cv2
 import numpy as np
 
 from aamcore.errors import VideoError
@@ -192,6 +193,12 @@ class VideoReader:
         The video file.
     cache_size : int
         Most decoded frames to keep (0 disables the cache).
+    check_tail : bool
+        Decode the last group of pictures on opening, to fail at once on a truncated
+        file (default).  False for a file already probed (a project's clip, whose
+        checksum is recorded) that is about to be read through: the count comes
+        from the packet table, and a damaged frame in the last group of pictures
+        still raises when it is decoded.
 
     Raises
     ------
@@ -206,7 +213,7 @@ class VideoReader:
     ...         pass
     """
 
-    def __init__(self, path, cache_size: int = 64):
+    def __init__(self, path, cache_size: int = 64, check_tail: bool = True):
         if int(cache_size) < 0:
             raise ValueError(f"cache_size must be >= 0, got {cache_size}")
         self.path = Path(path)
@@ -231,7 +238,12 @@ class VideoReader:
         self.seeks = 0  # seeks made so far (for tests and benchmarks)
         try:
             self._index()
-            self._check_tail()
+            if check_tail:
+                self._check_tail()
+            elif self._pts is not None:
+                self._strict_from = self._keyframes[-1]
+            else:
+                self._count_all()  # no usable timestamps: counting is the only way
         except BaseException:
             self.close()
             raise
@@ -633,6 +645,15 @@ class VideoReader:
 # ----------------------------------------------------------------------------
 
 
+def _has_audio(path) -> bool:
+    """Whether the video file ``path`` has an audio stream (VideoError if unreadable)."""
+    container, _ = _open_input(Path(path))
+    try:
+        return bool(container.streams.audio)
+    finally:
+        container.close()
+
+
 class _AudioCopier:
     """Re-encode a source clip's audio into an output stream, in step with video.
 
@@ -802,11 +823,10 @@ class VideoWriter:
         self._audio = None
         self._closed = False
 
-        if self.audio_from is not None:
-            src = probe(self.audio_from)  # a bad source fails before any file appears
-            has_audio = src.has_audio
-        else:
-            has_audio = False
+        # A bad audio source fails before any file appears.  Opening it is enough to
+        # know: a full probe would also decode the source's last group of pictures
+        # (0.7 s for an HD clip, on every export).
+        has_audio = self.audio_from is not None and _has_audio(self.audio_from)
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
@@ -847,8 +867,11 @@ class VideoWriter:
         if self.encoded_size != self.size:
             ew, eh = self.encoded_size
             frame = np.pad(frame, ((0, eh - h), (0, ew - w), (0, 0)), mode="edge")
-        vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
-        vf = vf.reformat(format="yuv420p")
+        # RGB -> YUV 4:2:0 by OpenCV: the same BT.601 limited-range matrix as FFmpeg's
+        # swscale (within 1-2 levels), 25x faster (0.5 vs 12.5 ms at 1280x720, where it
+        # was a third of an HD export).  The encoded size is even, as 4:2:0 needs.
+        yuv = np.ascontiguousarray(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2YUV_I420), dtype=np.uint8)
+        vf = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
         vf.pts = self.n_written
         vf.time_base = 1 / self.fps
         try:
