@@ -160,13 +160,14 @@ def claim_gp_threads(r):
             return make_regressor(m).fit(X, Y, groups=g)
 
     out = side_by_side({"limited_1_thread": limited, "unlimited": unlimited}, r)
-    return {"where": "aamcore/mapping/base.py (ConvolutionGP._optimise comment)",
+    return {"where": "aamcore/mapping/gp.py (ConvolutionGP._optimise comment)",
             "claim": "BLAS threads cost more than they give (4x slower on a busy 2-core machine)",
             "what": f"{m} fit with default options, upper part, X {X.shape}, Y {Y.shape}", **out}
 
 
 def claim_gp_cost(r):
-    from aamcore.mapping.base import METHODS, leave_one_out, make_regressor
+    from aamcore.mapping.base import METHODS, make_regressor
+    from aamcore.mapping.evaluation import leave_one_out
 
     X, Y, g, sid, tid = pair_xy("upper")
     out = {}
@@ -185,7 +186,8 @@ def claim_gp_cost(r):
 
 
 def claim_gp_latent(r):
-    from aamcore.mapping.base import leave_one_out, make_regressor
+    from aamcore.mapping.base import make_regressor
+    from aamcore.mapping.evaluation import leave_one_out
 
     X, Y, g, sid, tid = pair_xy("upper")
     out = {}

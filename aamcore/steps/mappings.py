@@ -10,19 +10,10 @@ import numpy as np
 
 from aamcore.errors import ModelError, ProjectError
 from aamcore.io.video.reader import VideoReader
-from aamcore.mapping.base import (
-    PARTS,
-    RidgeRegressor,
-    SparseRegressor,
-    TheobaldRegressor,
-    frame_groups,
-    leave_one_out,
-    make_regressor,
-    resolve_method,
-    shape_prior_options,
-    theobald_shape_map,
-    theobald_texture_map,
-)
+from aamcore.mapping.base import PARTS, frame_groups, make_regressor, resolve_method
+from aamcore.mapping.evaluation import leave_one_out
+from aamcore.mapping.linear import RidgeRegressor, SparseRegressor
+from aamcore.mapping.theobald import TheobaldRegressor, shape_prior_options, theobald_shape_map, theobald_texture_map
 from aamcore.progress import report
 from aamcore.project.store import load_model, load_pairs, save_mapping
 from aamcore.steps.landmarks import frame_landmarks

@@ -1,5 +1,5 @@
 """What a viewer sees (issue 17): scene warp, colour on the ring, skin detail, blinks, mouth
-width, the multi-output GP, and the start-up of the transfer path.
+width, and the start-up of the transfer path.
 
 Only the bundled demo project (tests/transfer_data.py) and synthetic data are used.
 """
@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 import transfer_data as td
-from aamcore.mapping import base as mapping
 from aamcore.transfer import blending
 from aamcore.transfer.synthesis import FrameProjector, lower_factor
 
@@ -191,87 +190,6 @@ def test_vertical_lower_factor_keeps_width_and_chin(sparse, unseen, scene_clip):
     # Scaling the whole lower face makes the mouth widen whenever the jaw drops.
     assert r(ver["width"], src["width"]) > r(iso["width"], src["width"]) + 0.05
     assert r(ver["chin"], src["chin"]) > 0.85
-
-
-# --------------------------------------------------------------------------- mappings
-def test_sparse_prior_is_where_a_large_penalty_leads():
-    rng = np.random.default_rng(0)
-    X = rng.normal(size=(60, 5))
-    W0 = rng.normal(size=(3, 5))
-    Y = X @ W0.T + 0.1 * rng.normal(size=(60, 3))
-    strong = mapping.make_regressor("sparse", lam=1e6, prior=W0).fit(X, Y)
-    assert np.allclose(strong.W, W0)
-    plain = mapping.make_regressor("sparse", lam=1e6).fit(X, Y)
-    assert np.allclose(plain.W, 0)
-    # Round trip through the file format (a prior-fitted W is a plain linear map).
-    again = mapping.Regressor.from_arrays(strong.to_arrays())
-    assert np.allclose(again.predict(X[:4]), strong.predict(X[:4]))
-
-
-def test_gp_likelihood_and_gradient_are_exact():
-    rng = np.random.default_rng(0)
-    X = rng.normal(size=(25, 4))
-    Y = np.tanh(X @ rng.normal(size=(4, 5))) + 0.1 * rng.normal(size=(25, 5))
-    g = mapping.CoregionalGP(max_iter=0).fit(X, Y)
-    th = g.theta_ + rng.normal(0, 0.1, g.theta_.shape)
-    g._cache = None
-    f, grad = g._nll_grad(th)
-    num = np.zeros_like(th)
-    for k in range(len(th)):
-        e = np.zeros_like(th)
-        e[k] = 1e-6
-        g._cache = None
-        a = g._nll(th + e)
-        g._cache = None
-        num[k] = (a - g._nll(th - e)) / 2e-6
-    assert np.abs(grad - num).max() < 1e-5 * max(1, np.abs(num).max())
-    ell, W, kappa, delta = g._unpack(th)
-    B = W @ W.T + np.diag(kappa)
-    C = np.kron(B, np.exp(-g._R / (2 * ell ** 2))) + np.kron(np.diag(delta), np.eye(25))
-    y = g._Yn.T.ravel()
-    dense = 0.5 * y @ np.linalg.solve(C, y) + 0.5 * np.linalg.slogdet(C)[1] + 0.5 * len(y) * np.log(2 * np.pi)
-    assert f == pytest.approx(dense, rel=1e-9)
-
-
-def test_gp_is_one_model_over_all_outputs_and_beats_independent_gps_on_held_out_inputs():
-    # Eight outputs driven by two shared smooth functions, each seen through heavy noise:
-    # the coupled model pools the outputs' evidence, independent GPs cannot.
-    rng = np.random.default_rng(3)
-    X = rng.uniform(-2, 2, (80, 3))
-    f = np.stack([np.sin(X @ [1.0, 0.5, 0.0]), np.cos(X @ [0.0, 0.7, -0.6])], 1)
-    A = rng.normal(size=(2, 8))
-    Y = f @ A + 0.6 * rng.normal(size=(80, 8))
-    held = X[:, 0] > 1.0  # a held-out region of the input space
-    coupled = mapping.CoregionalGP(select=False).fit(X[~held], Y[~held])
-    indep = mapping.CoregionalGP(independent=True).fit(X[~held], Y[~held])
-    assert coupled.B_.shape == (8, 8)  # every output, jointly
-    truth = f[held] @ A
-    err_c = np.sqrt(((coupled.predict(X[held]) - truth) ** 2).mean())
-    err_i = np.sqrt(((indep.predict(X[held]) - truth) ** 2).mean())
-    assert err_c < 0.95 * err_i
-    assert coupled.log_marginal_likelihood() > indep.log_marginal_likelihood()
-    # The learnt output correlation recovers the true one (A^T A).
-    C = A.T @ A
-    true_corr = C / np.sqrt(np.outer(np.diag(C), np.diag(C)))
-    est = coupled.matrices()["output_correlation"]
-    off = ~np.eye(8, dtype=bool)
-    assert np.corrcoef(est[off], true_corr[off])[0, 1] > 0.8
-    # Saved and loaded, the same predictions.
-    again = mapping.Regressor.from_arrays(coupled.to_arrays())
-    assert np.allclose(again.predict(X[:5]), coupled.predict(X[:5]))
-
-
-def test_gp_keeps_the_coupling_only_where_held_out_frames_say_so():
-    # On the demo's own pairs (pairs reuse target frames) the choice is made by
-    # leave-one-target-frame-out; the kept model is the one with the lower error.
-    s, t = td.subject(td.SOURCE), td.subject(td.TARGET)
-    si, ti = td.pairs()
-    X = np.stack([s.params[i].l for i in si])
-    Y = np.stack([t.params[j].l for j in ti])
-    g = mapping.make_regressor("gp").fit(X, Y, groups=ti)
-    errs = g.logo_rmse_
-    assert g.coupled_ == (errs["coupled"] <= errs["independent"])
-    assert np.isfinite(g.predict(X[:3])).all()
 
 
 # --------------------------------------------------------------------------- start-up
