@@ -155,7 +155,7 @@ class SubjectData:
 @functools.cache
 def subject(name: str) -> SubjectData:
     from aamcore.model.aam import build_aam
-    from aamcore.transfer.synthesis import lower_ratios
+    from aamcore.transfer.pose import lower_ratios
 
     p = project()
     ids, images, points = [], [], []

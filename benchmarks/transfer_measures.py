@@ -38,7 +38,8 @@ sys.path.insert(0, str(HERE))
 import _data as D  # noqa: E402
 import _results  # noqa: E402
 from aamcore.transfer.dynamics import correlations, signals  # noqa: E402
-from aamcore.transfer.synthesis import Transfer, lower_factor, transfer_frames  # noqa: E402
+from aamcore.transfer.pose import lower_factor  # noqa: E402
+from aamcore.transfer.synthesis import Transfer, transfer_frames  # noqa: E402
 
 ALL_CLIPS = D.S1_TRAIN_CLIPS + D.S1_UNSEEN_CLIPS
 

@@ -62,7 +62,7 @@ def subject(name: str) -> SubjectData:
         Cached for the session (shared by every test: do not change it).
     """
     from aamcore.model.aam import build_aam
-    from aamcore.transfer.synthesis import lower_ratios
+    from aamcore.transfer.pose import lower_ratios
 
     p = project()
     ids, images, points = [], [], []

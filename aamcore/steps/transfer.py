@@ -19,6 +19,7 @@ from aamcore.steps.landmarks import annotated_shapes, frame_landmarks
 from aamcore.steps.mappings import MAPPING_METHODS, fit_mapping, pair_data, trained_methods
 from aamcore.transfer import synthesis
 from aamcore.transfer.dynamics import correlations, signals
+from aamcore.transfer.pose import lower_factor, lower_ratios
 from aamcore.transfer.render import transfer_video
 
 #: Methods a transfer can use: the trained mappings and the mean predictor.
@@ -53,7 +54,7 @@ def lower_face_ratios(project) -> tuple:
     ratios = []
     for subject, aam in zip((project.source, project.target), _models(project), strict=True):
         _, shapes = annotated_shapes(project, subject)
-        ratios.append(float(np.mean(synthesis.lower_ratios(aam, shapes))))
+        ratios.append(float(np.mean(lower_ratios(aam, shapes))))
     return ratios[0], ratios[1]
 
 
@@ -165,7 +166,7 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
     result = np.empty((n, 68, 2))
     for i in range(n):  # per frame: two small regressions and a 3-point fit
         prm = track.frame_params(i)
-        f = synthesis.lower_factor(prm, transfer.source_ratio, transfer.factor_range)
+        f = lower_factor(prm, transfer.source_ratio, transfer.factor_range)
         result[i] = transfer.shape(prm.u, prm.l, f, transfer.scene_similarity(scene_pts[i]))
     return {"source": signals(pts), "result": signals(result), "r": correlations(pts, result),
             "result_points": result}

@@ -1,6 +1,6 @@
 """Putting a synthesised face into a scene frame so that a viewer sees a real face (issue 17).
 
-The plain composite (:func:`aamcore.transfer.composite`) pastes the model's texture through a
+The plain composite (:func:`aamcore.transfer.composite.composite`) pastes the model's texture through a
 blurred mask into the untouched scene.  Measured from outside (dlib on the exported video,
 ``benchmarks/transfer_quality.py``) that loses three things:
 
@@ -26,7 +26,7 @@ blurred mask into the untouched scene.  Measured from outside (dlib on the expor
    mouth, whose state differs between the scene and the result (blinks, teeth), keep the
    synthesis alone (the weight fades over a few pixels around them).
 4. The result is blended into the warped scene through the eroded, blurred face mask, as
-   :func:`aamcore.transfer.composite` does.
+   :func:`aamcore.transfer.composite.composite` does.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from aamcore.model.warp import _affines, rasterize_triangles
+from aamcore.transfer.composite import mask_alpha
 
 __all__ = ["SceneBlender", "warp_scene", "delaunay", "anchor_points", "colour_transfer", "ring_mask"]
 
@@ -223,8 +224,6 @@ class SceneBlender:
 
         ``scene_points`` may be None (no warp). ``sigma`` is the mask blur in pixels.
         """
-        from aamcore.transfer.synthesis import mask_alpha
-
         if self.warp and scene_points is not None and np.isfinite(scene_points).all():
             base, _ = warp_scene(scene, scene_points, points, self.margin)
         else:

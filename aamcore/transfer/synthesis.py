@@ -1,4 +1,4 @@
-"""Facial performance transfer: map, synthesise, composite (METHOD.md §6; paper §3.1).
+"""Facial performance transfer: map, place, synthesise, blend (METHOD.md §6; paper §3.1).
 
 For every source frame, its parameters ``(u1, l1, t1)`` and its lower-face scale are mapped
 to the target's ``(u2, l2, t2)`` by three regressors, and the target face is rebuilt in a
@@ -6,15 +6,18 @@ to the target's ``(u2, l2, t2)`` by three regressors, and the target face is reb
 
 1. the upper face ``mean_u + B_u u2`` is placed with the scene's upper-face similarity;
 2. the lower face ``mean_l + B_l l2`` is scaled to ``s_u^scene * rbar_t * f`` (see
-   :func:`lower_factor`), then rotated and translated (unit scale) so that its three shared
+   :func:`~aamcore.transfer.pose.lower_factor`), then rotated and translated (unit scale) so that its three shared
    points (31, 33, 35) best fit the placed upper face's;
 3. the 68-point shape is the upper points plus the lower points not shared;
 4. the texture ``mean_t + B_t t2`` is warped from the reference frame onto that shape in the
    scene frame and blended in through the face mask, eroded and blurred by a Gaussian so the
    seam is invisible and every pixel outside the mask is the scene's own.
 
-:class:`Transfer` does the per-model work once; :func:`transfer_frames` streams a clip of any
-length.  docs/TRANSFER.md gives the formulas and the choices made.
+Steps 1-3 take the lower-face scale and the rigid fit from :mod:`aamcore.transfer.pose`;
+step 4 blends through :mod:`aamcore.transfer.blending` (the default) or
+:mod:`aamcore.transfer.composite`.  :class:`Transfer` does the per-model work once;
+:func:`transfer_frames` streams a clip of any length.  docs/TRANSFER.md gives the formulas
+and the choices made.
 """
 
 from __future__ import annotations
@@ -22,146 +25,27 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from aamcore.errors import AamError, ModelError
 from aamcore.markup import IBUG68
 from aamcore.model.aam import AAM, FrameParams
-from aamcore.model.shape import apply_similarity, rotation
+from aamcore.model.shape import apply_similarity
+from aamcore.transfer.blending import SceneBlender
+from aamcore.transfer.composite import composite
+from aamcore.transfer.pose import FACTOR_RANGE, lower_factor, rigid_align
 
 __all__ = [
-    "MAP_KEYS", "TransferResult", "Transfer", "lower_ratio", "lower_ratios", "lower_factor",
-    "rigid_align", "composite", "FrameProjector", "project_frames", "hold_last",
+    "MAP_KEYS", "TransferError", "TransferResult", "Transfer", "FrameProjector", "project_frames", "hold_last",
     "transfer_frames",
 ]
 
 #: Keys of the regressor dict: upper shape, lower shape, texture.
 MAP_KEYS = ("u", "l", "t")
 
-#: Default range the source's lower-face factor is clipped to: a diverged fit must not
-#: blow the jaw up (speech stays well inside it: GRID s1 spans 0.96-1.06 over all 8 clips).
-FACTOR_RANGE = (0.75, 1.33)
-
 
 class TransferError(AamError):
     """Transfer inputs that do not fit together (wrong sizes, NaN parameters...)."""
-
-
-# --------------------------------------------------------------------------- lower-face scale
-def lower_ratio(sim_upper, sim_lower) -> float:
-    """Lower-face scale relative to the upper face of one frame: ``s_lower / s_upper``.
-
-    The scales come from each subset's global similarity ``(scale, rotation, tx, ty)``.  The
-    upper face is nearly rigid, so dividing by its scale removes the head's distance to the
-    camera and leaves the elongation of the lower face (jaw drop, lip motion).
-    """
-    return float(sim_lower[0]) / float(sim_upper[0])
-
-
-def lower_ratios(aam: AAM, shapes) -> np.ndarray:
-    """:func:`lower_ratio` of each of ``(N, 68, 2)`` landmark sets under ``aam``'s models.
-
-    The mean over a subject's training frames is the ``rbar`` :class:`Transfer` needs.
-    """
-    shapes = np.asarray(shapes, dtype=np.float64).reshape(-1, IBUG68.n_points, 2)
-    out = np.empty(len(shapes))
-    for i, s in enumerate(shapes):  # 2 Procrustes fits per frame, no pixels involved
-        _, su = aam.upper.project(s[aam.upper_index])
-        _, sl = aam.lower.project(s[aam.lower_index])
-        out[i] = lower_ratio(su, sl)
-    return out
-
-
-def lower_factor(params: FrameParams, source_ratio_mean: float, limits=FACTOR_RANGE) -> float:
-    """The source's lower-face scale factor relative to its model.
-
-    ``f = (s_lower / s_upper) / rbar_s``, where ``rbar_s`` is the mean ratio over the
-    source's training frames: 1 for a typical frame, above 1 when speech elongates the lower
-    face.  Clipped to ``limits`` (None: not clipped).
-    """
-    f = lower_ratio(params.sim_upper, params.sim_lower) / float(source_ratio_mean)
-    if limits is not None:
-        f = float(np.clip(f, *limits))
-    return f
-
-
-def rigid_align(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Least-squares rotation + translation (unit scale) mapping ``source`` onto ``target``.
-
-    Returns ``(1, rotation, tx, ty)``, a similarity for :func:`aamcore.model.shape.apply_similarity`.
-    """
-    mu_s, mu_t = source.mean(0), target.mean(0)
-    a, b = source - mu_s, target - mu_t
-    # Complex form: the best rotation is the argument of sum(conj(a) b) (Kabsch in 2-D).
-    z = np.vdot(a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1])
-    ang = float(np.angle(z))
-    t = mu_t - rotation(ang) @ mu_s
-    return np.array([1.0, ang, t[0], t[1]])
-
-
-# --------------------------------------------------------------------------- compositing
-def mask_alpha(coverage: np.ndarray, sigma: float, truncate: float = 2.5):
-    """The blending alpha of :func:`composite` and the face's box ``(y0, y1, x0, x1)``.
-
-    The coverage is eroded by ``r = ceil(truncate * sigma)`` (square element) and blurred by
-    a Gaussian of ``sigma`` truncated at ``r``: exactly 0 on and outside the outline.  An
-    empty coverage gives a zero alpha and an empty box.
-    """
-    H, W = coverage.shape
-    alpha = np.zeros((H, W), np.float32)
-    ys, xs = np.nonzero(coverage.any(1))[0], np.nonzero(coverage.any(0))[0]
-    if len(ys) == 0:
-        return alpha, (0, 0, 0, 0)
-    y0, y1, x0, x1 = ys[0], ys[-1] + 1, xs[0], xs[-1] + 1
-    r = max(int(np.ceil(truncate * sigma)), 1)
-    k = 2 * r + 1
-    # Pad so the blur near the crop's edge sees zeros, not reflected mask.
-    padded = np.pad(coverage[y0:y1, x0:x1].astype(np.float32), r)
-    m = cv2.erode(padded, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    a = np.asarray(cv2.GaussianBlur(m, (k, k), sigma, borderType=cv2.BORDER_CONSTANT))[r:-r, r:-r]
-    # Round-off of the blur leaves ~1e-8 where the kernel ends and 1 - 1e-7 in the interior:
-    # snap both, so outside is the scene and the interior the synthesis, exactly.
-    a[a < 1e-6] = 0
-    a[a > 1 - 1e-6] = 1
-    alpha[y0:y1, x0:x1] = a
-    return alpha, (int(y0), int(y1), int(x0), int(x1))
-
-
-def composite(scene: np.ndarray, synth: np.ndarray, coverage: np.ndarray, sigma: float,
-              truncate: float = 2.5):
-    """Blend a synthesised face into a scene through its eroded, Gaussian-blurred mask.
-
-    The mask is eroded by ``r = ceil(truncate * sigma)`` pixels (square element) and blurred
-    by a Gaussian of ``sigma`` truncated at the same radius, so the blurred alpha is exactly 0
-    on and outside the face outline: the output equals the scene there, bit for bit, and the
-    synthetic pixels fade in over about ``2 r`` pixels inside the outline.
-
-    Parameters
-    ----------
-    scene : (H, W, 3) uint8 ndarray
-    synth : (H, W, 3) float ndarray
-        Synthesised face (any values; clipped to 0-255), meaningful where ``coverage``.
-    coverage : (H, W) bool ndarray
-        Pixels the face covers.
-    sigma : float
-        Blur in pixels.
-
-    Returns
-    -------
-    image : (H, W, 3) uint8 ndarray
-    alpha : (H, W) float32 ndarray in [0, 1]
-    """
-    out = scene.copy()
-    alpha, (y0, y1, x0, x1) = mask_alpha(coverage, sigma, truncate)
-    if y1 <= y0:
-        return out, alpha
-    a = alpha[y0:y1, x0:x1]
-    sc = scene[y0:y1, x0:x1].astype(np.float32)
-    sy = np.clip(synth[y0:y1, x0:x1], 0, 255).astype(np.float32)
-    blend = sc + a[..., None] * (sy - sc)
-    out[y0:y1, x0:x1] = np.clip(np.rint(blend), 0, 255).astype(np.uint8)
-    return out, alpha
 
 
 # --------------------------------------------------------------------------- the transfer
@@ -202,10 +86,10 @@ class Transfer:
     source_aam, target_aam : AAM
     maps : dict
         ``{"u": reg, "l": reg, "t": reg}``; each has ``predict(X (K, a)) -> (K, b)`` mapping
-        source to target parameters (:mod:`aamcore.mapping.base` regressors).
+        source to target parameters (:mod:`aamcore.mapping` regressors).
     source_lower_ratio_mean, target_lower_ratio_mean : float
         Mean of ``s_lower / s_upper`` over each subject's training frames
-        (:func:`lower_ratios`).
+        (:func:`aamcore.transfer.pose.lower_ratios`).
     blur : float
         Gaussian sigma of the mask, as a fraction of the synthesised face's outer-eye-corner
         distance (so the seam scales with the face).
@@ -215,7 +99,7 @@ class Transfer:
         Mapped shape parameters are clipped to ``±clip_std`` standard deviations of the
         target's modes (a regressor extrapolating far must not tear the face); None: off.
     factor_range : (float, float) or None
-        Limits of the source's lower-face factor (see :func:`lower_factor`).
+        Limits of the source's lower-face factor (see :func:`aamcore.transfer.pose.lower_factor`).
     lower_scale : {"vertical", "isotropic"}
         How the source's lower-face factor ``f`` is applied: ``"vertical"`` (default)
         stretches the placed lower face by ``f`` along the face's vertical axis only (the
@@ -230,8 +114,8 @@ class Transfer:
         How the synthesised face goes into the scene: ``"scene"`` (default) is
         :class:`aamcore.transfer.blending.SceneBlender` (the scene warped onto the new shape, colour
         matched on the ring inside the mask, the scene's skin detail kept); None is the
-        plain :func:`composite` of the texture into the untouched scene; a callable is
-        used as a ``SceneBlender``.
+        plain :func:`aamcore.transfer.composite.composite` of the texture into the untouched
+        scene; a callable is used as a ``SceneBlender``.
     """
 
     def __init__(self, source_aam: AAM, target_aam: AAM, maps: dict, source_lower_ratio_mean: float,
@@ -255,8 +139,6 @@ class Transfer:
             raise TransferError(f"lower_scale must be 'vertical' or 'isotropic', got {lower_scale!r}")
         self.lower_scale = lower_scale
         if blender == "scene":
-            from aamcore.transfer.blending import SceneBlender
-
             blender = SceneBlender()
         self.blender = blender
 
@@ -321,7 +203,7 @@ class Transfer:
         u1, l1 : (a,) ndarray
             Source upper and lower shape parameters (mapped here by ``maps["u"]``, ``["l"]``).
         lower_factor : float
-            The source's lower-face factor (:func:`lower_factor`).
+            The source's lower-face factor (:func:`aamcore.transfer.pose.lower_factor`).
         scene_sim_upper : (4,) array
             The scene's upper-face similarity under the target's upper model.
 

@@ -13,7 +13,8 @@ import pytest
 
 import transfer_data as td
 from aamcore.transfer import blending
-from aamcore.transfer.synthesis import FrameProjector, lower_factor
+from aamcore.transfer.pose import lower_factor
+from aamcore.transfer.synthesis import FrameProjector
 
 
 # --------------------------------------------------------------------------- helpers

@@ -13,16 +13,10 @@ import transfer_data as td
 from aamcore.errors import AamError
 from aamcore.markup import IBUG68
 from aamcore.model.shape import apply_similarity
+from aamcore.transfer.composite import composite
 from aamcore.transfer.dynamics import correlations, signals
-from aamcore.transfer.synthesis import (
-    FrameProjector,
-    Transfer,
-    composite,
-    lower_factor,
-    lower_ratios,
-    rigid_align,
-    transfer_frames,
-)
+from aamcore.transfer.pose import lower_factor, lower_ratios, rigid_align
+from aamcore.transfer.synthesis import FrameProjector, Transfer, transfer_frames
 
 
 # --------------------------------------------------------------------------- fixtures
