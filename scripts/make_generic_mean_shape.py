@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aamcore.io.landmarks.formats import read_dlib_xml
+from aamcore.io.landmarks.dlib_xml import read_dlib_xml
 from aamcore.model.shape import generalized_procrustes
 
 ROOT = Path(__file__).resolve().parents[1]

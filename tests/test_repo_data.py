@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import repo_data
-from aamcore.io.landmarks import formats as lio
+from aamcore.io.landmarks.track_json import read_track_json
 from aamcore.project.project import Project
 
 
@@ -60,7 +60,7 @@ def test_written_track_json_is_the_format_the_demo_was_made_from(tmp_path):
     assert {k: v for k, v in a.items() if k != "boxes"} == b
     # compact JSON, like the original: the written file is the original minus its boxes
     assert len(written.read_bytes()) < len(committed.read_bytes())
-    np.testing.assert_array_equal(lio.read_track_json(written).points, lio.read_track_json(committed).points)
+    np.testing.assert_array_equal(read_track_json(written).points, read_track_json(committed).points)
 
 
 def test_a_project_copy_is_private(demo_project, demo_copy):

@@ -654,7 +654,8 @@ class Project:
 
     def annotation(self, subject: str, clip: str, index: int):
         """The annotation of one frame as (68, 2) points, or None."""
-        from aamcore.io.landmarks.formats import read_pts, validate_points
+        from aamcore.io.landmarks.pts import read_pts
+        from aamcore.io.landmarks.validation import validate_points
 
         path = self.annotation_path(subject, clip, index)
         if not path.exists():
@@ -668,7 +669,8 @@ class Project:
 
     def set_annotation(self, subject: str, clip: str, index: int, points) -> Path:
         """Store (atomically) the annotation of one frame."""
-        from aamcore.io.landmarks.formats import validate_points, write_pts
+        from aamcore.io.landmarks.pts import write_pts
+        from aamcore.io.landmarks.validation import validate_points
 
         self.check_frame(subject, clip, index)
         c = self.clip(subject, clip)

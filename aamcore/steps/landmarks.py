@@ -12,7 +12,13 @@ from aamcore.errors import AamError, LandmarkFileError, ProjectError
 from aamcore.fitting.fitter import get_fitter
 from aamcore.fitting.tracking import track_clip
 from aamcore.io.atomic import atomic_write_text
-from aamcore.io.landmarks import formats
+from aamcore.io.landmarks.coco import write_coco
+from aamcore.io.landmarks.csv import write_csv
+from aamcore.io.landmarks.formats import detect_format, read_landmarks
+from aamcore.io.landmarks.ljson import write_ljson
+from aamcore.io.landmarks.pts import write_pts
+from aamcore.io.landmarks.track_json import LandmarkTrack, read_track_json
+from aamcore.io.landmarks.validation import LandmarkEntry, validate_points
 from aamcore.io.video.reader import VideoReader
 from aamcore.model.detect import detect_face, place_shape
 from aamcore.model.generic_shape import GENERIC_MEAN_SHAPE
@@ -87,9 +93,9 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
     if not path.is_file():
         raise LandmarkFileError(path, "no such file")
     size = (info.width, info.height)
-    fmt = formats.detect_format(path)
+    fmt = detect_format(path)
     if fmt == "track_json":
-        track = formats.read_track_json(path)
+        track = read_track_json(path)
         if track.points.shape[0] != info.n_frames:
             raise LandmarkFileError(
                 path, f"holds {track.points.shape[0]} frames, but clip {subject}/{clip} has {info.n_frames}"
@@ -108,11 +114,11 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
         idx = parse_frames(frames, info.n_frames, path=path)
         pts = track.points[idx]
         for p in pts:
-            formats.validate_points(p, path, image_size=size)
+            validate_points(p, path, image_size=size)
     else:
-        entries = formats.read_landmarks(path, image_size=size)
-        if isinstance(entries, formats.LandmarkTrack):  # pragma: no cover - handled above
-            entries = [formats.LandmarkEntry(points=p) for p in entries.points]
+        entries = read_landmarks(path, image_size=size)
+        if isinstance(entries, LandmarkTrack):  # pragma: no cover - handled above
+            entries = [LandmarkEntry(points=p) for p in entries.points]
         if frames is None:
             if len(entries) == 1:
                 raise AamError(f"{path}: holds one frame; say which with --frames INDEX")
@@ -175,14 +181,14 @@ def export_landmarks(project, subject, fmt, out):
     for clip in project.clip_names(subject):
         pts, kind = frame_landmarks(project, subject, clip)
         for i in np.flatnonzero(kind != ""):
-            entries.append(formats.LandmarkEntry(points=pts[i], clip=clip, frame=int(i), kind=str(kind[i])))
+            entries.append(LandmarkEntry(points=pts[i], clip=clip, frame=int(i), kind=str(kind[i])))
     if not entries:
         raise ProjectError(f"{project.root}: subject {subject!r} has no annotated or tracked frame to export")
     out = Path(out)
     if fmt in ("coco", "csv"):
-        (formats.write_coco if fmt == "coco" else formats.write_csv)(out, entries)
+        (write_coco if fmt == "coco" else write_csv)(out, entries)
     elif fmt in ("pts", "ljson"):
-        writer = formats.write_pts if fmt == "pts" else formats.write_ljson
+        writer = write_pts if fmt == "pts" else write_ljson
         lines = ["clip,frame,kind,file"]
         for e in entries:
             rel = f"{e.clip}/{e.frame:05d}.{fmt}"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import repo_data
-from aamcore.io.landmarks.formats import read_pts
+from aamcore.io.landmarks.pts import read_pts
 from aamcore.project.project import Project
 
 
@@ -60,7 +60,7 @@ def test_import_single_pts_needs_frames(project, tmp_path):
     r = aamcore("import-landmarks", project, "--subject", "s1", "--clip", "pripzn", pts, check=False)
     assert r.returncode != 0 and "takeo.pts" in r.stderr and "--frames" in r.stderr
     # points far outside the 360x288 frame are refused, naming the file
-    from aamcore.io.landmarks.formats import read_pts, write_pts
+    from aamcore.io.landmarks.pts import read_pts, write_pts
 
     far = tmp_path / "far.pts"
     write_pts(far, read_pts(pts) + [2000.0, 0.0])
@@ -72,7 +72,7 @@ def test_import_single_pts_needs_frames(project, tmp_path):
 
 def test_truncated_pts_is_one_clear_line_and_changes_nothing(project, tmp_path):
     good = repo_data.reference("s1", "pripzn")[0]
-    from aamcore.io.landmarks.formats import write_pts
+    from aamcore.io.landmarks.pts import write_pts
 
     write_pts(tmp_path / "f.pts", np.asarray(good))
     text = (tmp_path / "f.pts").read_text().splitlines()

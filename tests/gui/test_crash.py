@@ -10,7 +10,7 @@ import textwrap
 
 import numpy as np
 
-from aamcore.io.landmarks.formats import read_pts
+from aamcore.io.landmarks.pts import read_pts
 
 SCRIPT = textwrap.dedent(
     """

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aamcore.io.landmarks.formats import read_pts
+from aamcore.io.landmarks.pts import read_pts
 from curator_gui import keymap
 from curator_gui.model import EditorSession, FrameKey
 from curator_gui.undo import QtUndoStack

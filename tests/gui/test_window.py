@@ -7,7 +7,7 @@ import pytest
 from PySide6.QtCore import QPoint, Qt
 
 import repo_data
-from aamcore.io.landmarks.formats import read_pts
+from aamcore.io.landmarks.pts import read_pts
 from curator_gui.model import FrameKey
 
 
