@@ -14,10 +14,12 @@ team's shared project unreadable to the others).
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
 import re
+import shutil
 import stat
 import tempfile
 import threading
@@ -107,6 +109,35 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+@contextlib.contextmanager
+def _replacing(path):
+    """A binary file to write ``path``'s new content into; it replaces ``path`` on success.
+
+    The content goes to a temporary sibling (``.<name>.<random>`` + TEMP_SUFFIX) with the
+    permissions of a plain write, is synced, and is renamed over ``path``; on any error
+    the temporary file is removed and ``path`` keeps its old content.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mode = plain_write_mode(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMP_SUFFIX)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            if hasattr(os, "fchmod"):
+                os.fchmod(f.fileno(), mode)
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    _fsync_dir(path.parent)
+
+
 def atomic_write_bytes(path, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically.
 
@@ -122,26 +153,34 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     Path
         The destination path.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    mode = plain_write_mode(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMP_SUFFIX)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            if hasattr(os, "fchmod"):
-                os.fchmod(f.fileno(), mode)
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    _fsync_dir(path.parent)
-    return path
+    with _replacing(path) as f:
+        f.write(data)
+    return Path(path)
+
+
+def atomic_copy(source, path, chunk: int = 1 << 20) -> Path:
+    """Copy the file ``source`` to ``path`` atomically, streamed in ``chunk``-byte pieces.
+
+    For files too large to hold in memory (a video clip): the copy never holds more than
+    one chunk, and ``path`` is the old file or the whole copy, never part of it.
+
+    Parameters
+    ----------
+    source : str or Path
+        The file to copy (read in binary).
+    path : str or Path
+        Destination; its folder is created if needed.
+    chunk : int
+        Bytes read and written at a time.
+
+    Returns
+    -------
+    Path
+        The destination path.
+    """
+    with open(source, "rb") as src, _replacing(path) as f:
+        shutil.copyfileobj(src, f, chunk)
+    return Path(path)
 
 
 def atomic_write_text(path, text: str) -> Path:

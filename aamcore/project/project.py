@@ -43,14 +43,13 @@ import copy
 import json
 import math
 import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from aamcore.errors import AamError, FileFormatError, ProjectError
-from aamcore.io.atomic import TEMP_SUFFIX, atomic_save_npz, atomic_write_json, is_temp_name, remove_stale_temps
+from aamcore.io.atomic import atomic_copy, atomic_save_npz, atomic_write_json, is_temp_name, remove_stale_temps
 from aamcore.project import lock as _lock
 from aamcore.project.confine import NAME_RULE, UnsafePathError, check_name, check_relative_file, inside, is_valid_name
 from aamcore.project.integrity import SHA256_RE, file_sha256
@@ -562,16 +561,7 @@ class Project:
                 os.unlink(dest)
             os.symlink(path.resolve(), dest)
         else:
-            tmp = dest.with_name(f".{dest.name}.{os.getpid()}{TEMP_SUFFIX}")
-            try:
-                shutil.copyfile(path, tmp)
-                os.replace(tmp, dest)
-            except BaseException:
-                try:
-                    os.unlink(tmp)
-                except OSError:
-                    pass
-                raise
+            atomic_copy(path, dest)
         self.subject(subject).clips[path.stem] = Clip(
             name=path.stem,
             file=rel.as_posix(),

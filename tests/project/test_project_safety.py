@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 import repo_data
 from aamcore.errors import AamError, FileFormatError, ProjectError
-from aamcore.io.atomic import atomic_save_npz, atomic_write_text, npz_bytes
+from aamcore.io.atomic import atomic_copy, atomic_save_npz, atomic_write_text, npz_bytes
 from aamcore.io.npz import Member, NpzFormatError, read_npz
 from aamcore.project.confine import MAX_NAME, UnsafePathError, is_valid_name
 from aamcore.project.lock import ProjectBusyError
@@ -526,6 +526,33 @@ def test_atomic_write_keeps_an_existing_files_mode(tmp_path):
     f.chmod(0o664)
     atomic_write_text(f, "{\"a\": 1}")
     assert stat.S_IMODE(f.stat().st_mode) == 0o664
+
+
+
+def test_atomic_copy_streams_the_whole_file_and_leaves_no_temporary(tmp_path):
+    src = tmp_path / "clip.mpg"
+    data = os.urandom(3 * 1000 + 7)
+    src.write_bytes(data)
+    dest = tmp_path / "clips" / "clip.mpg"
+    assert atomic_copy(src, dest, chunk=1000) == dest          # several chunks, folder created
+    assert dest.read_bytes() == data
+    assert sorted(p.name for p in dest.parent.iterdir()) == ["clip.mpg"]
+
+
+def test_a_copy_that_fails_half_way_keeps_the_old_file(tmp_path, monkeypatch):
+    src, dest = tmp_path / "new.mpg", tmp_path / "clip.mpg"
+    src.write_bytes(b"new content")
+    dest.write_bytes(b"old")
+
+    def half_then_fail(fsrc, fdst, length=0):
+        fdst.write(fsrc.read(3))
+        raise OSError("disk full")
+
+    monkeypatch.setattr(shutil, "copyfileobj", half_then_fail)
+    with pytest.raises(OSError, match="disk full"):
+        atomic_copy(src, dest)
+    assert dest.read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.mpg", "new.mpg"]
 
 
 # ----------------------------------------------------------------------------- safe .npz
