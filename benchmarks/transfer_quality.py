@@ -63,6 +63,8 @@ sys.path.insert(0, str(HERE))
 
 import _results  # noqa: E402
 from _data import SHARED_DATA  # noqa: E402  (the benchmarks' one data locator: ../shared/data or $AAM_SHARED_DATA)
+from aamcore.transfer.blending import face_sharpness  # noqa: E402
+from aamcore.transfer.dynamics import blink_closure, signals  # noqa: E402
 
 WILD = SHARED_DATA / "wild"
 OUT = HERE / "out" / "quality"
@@ -97,30 +99,6 @@ def landmark_videos(paths) -> list:
 
 
 # ----------------------------------------------------------------------------- signals
-def normalise(points):
-    """Similarity-normalised shapes: outer eye corners (36, 45) at (-0.5, 0) and (0.5, 0)."""
-    p = np.asarray(points, dtype=np.float64)
-    a, b = p[:, 36], p[:, 45]
-    c = (a + b) / 2
-    d = b - a
-    z = d[:, 0] + 1j * d[:, 1]
-    q = (p[..., 0] + 1j * p[..., 1] - (c[:, 0] + 1j * c[:, 1])[:, None]) / z[:, None]
-    return np.stack([q.real, q.imag], -1)
-
-
-def signals(points) -> dict:
-    q = normalise(points)
-    dist = lambda i, j: np.linalg.norm(q[:, i] - q[:, j], axis=-1)  # noqa: E731
-    eye_l, eye_r = q[:, 36:42].mean(1), q[:, 42:48].mean(1)
-    return {
-        "lip": (dist(61, 67) + dist(62, 66) + dist(63, 65)) / 3,
-        "eye": (dist(37, 41) + dist(38, 40) + dist(43, 47) + dist(44, 46)) / 4,
-        "width": dist(48, 54),
-        "chin": dist(8, 30),
-        "brow": (np.linalg.norm(q[:, 19] - eye_l, axis=-1) + np.linalg.norm(q[:, 24] - eye_r, axis=-1)) / 2,
-    }
-
-
 def pearson(x, y):
     ok = np.isfinite(x) & np.isfinite(y)
     x, y = x[ok], y[ok]
@@ -164,34 +142,6 @@ def best_lag(signal, env, max_lag=MAX_LAG):
         if r is not None and r > best:
             best, arg = r, L
     return arg, float(best)
-
-
-def closure(eye):
-    e = np.asarray(eye, float)
-    e = e[np.isfinite(e)]
-    return float(1 - e.min() / np.median(e))
-
-
-# ----------------------------------------------------------------------------- pixels
-def face_polygon(points, shrink=0.15):
-    import cv2  # noqa: F401
-
-    p = np.asarray(points, float)
-    poly = np.concatenate([p[0:17], p[26:16:-1]])
-    c = poly.mean(0)
-    return c + (poly - c) * (1 - shrink)
-
-
-def sharpness(image, points):
-    import cv2
-
-    if not np.isfinite(points).all():
-        return np.nan
-    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float64)
-    lap = cv2.Laplacian(grey, cv2.CV_64F, ksize=1)
-    mask = np.zeros(grey.shape, np.uint8)
-    cv2.fillPoly(mask, [np.round(face_polygon(points)).astype(np.int32)], 1)
-    return float(lap[mask > 0].var())
 
 
 def read_frames(path):
@@ -300,12 +250,12 @@ def measure_clip(project, clip, methods, out_dir, colour=True):
     src_pts = project.reference_landmarks(project.source, clip)
     info = project.clip(project.source, clip)
     src_path = project.clip_path(project.source, clip)
-    src_sig = signals(src_pts)
+    src_sig = signals(src_pts, extra=True)
     env_src = audio_envelope(src_path, info.n_frames, info.fps)
     scene_clip, _ = pipeline.parse_onto(project, None)
     scene_frames = read_frames(project.clip_path(project.target, scene_clip))
     scene_pts = project.reference_landmarks(project.target, scene_clip)
-    sharp_real = float(np.nanmedian([sharpness(f, p) for f, p in zip(scene_frames, scene_pts, strict=False)]))
+    sharp_real = float(np.nanmedian([face_sharpness(f, p) for f, p in zip(scene_frames, scene_pts, strict=False)]))
 
     videos, speed = [], {}
     for m in methods:
@@ -317,21 +267,21 @@ def measure_clip(project, clip, methods, out_dir, colour=True):
     marks = landmark_videos(videos)
     log(f"  dlib on {len(videos)} videos: {time.perf_counter() - t0:.1f} s")
 
-    res = {"source": {"lag": None, "blink_closure": closure(src_sig["eye"])}, "methods": {}}
+    res = {"source": {"lag": None, "blink_closure": blink_closure(src_sig["eye"])}, "methods": {}}
     if env_src is not None:
         res["source"]["lag"], res["source"]["lag_corr"] = best_lag(src_sig["lip"], env_src)
     res["source"]["sharpness_real"] = sharp_real
     for m, v, pts in zip(methods, videos, marks, strict=False):
-        sig = signals(pts)
+        sig = signals(pts, extra=True)
         row = {k: pearson(sig[k], src_sig[k]) for k in SIGNALS}
         row["faces_found"] = int(np.isfinite(pts).all((1, 2)).sum())
         env = audio_envelope(v, len(pts), info.fps)
         if env is not None:
             row["lag"], row["lag_corr"] = best_lag(sig["lip"], env)
-        row["blink_closure"] = closure(sig["eye"])
+        row["blink_closure"] = blink_closure(sig["eye"])
         row["blink_depth"] = row["blink_closure"] / res["source"]["blink_closure"]
         frames = read_frames(v)
-        sharp = [sharpness(f, p) for f, p in zip(frames, pts, strict=False)]
+        sharp = [face_sharpness(f, p) for f, p in zip(frames, pts, strict=False)]
         row["sharpness_ratio"] = float(np.nanmedian(sharp)) / sharp_real
         row["transfer_fps"] = speed[m]
         res["methods"][m] = row

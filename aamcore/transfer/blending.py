@@ -37,7 +37,8 @@ import numpy as np
 from aamcore.model.warp import _affines, rasterize_triangles
 from aamcore.transfer.composite import mask_alpha
 
-__all__ = ["SceneBlender", "warp_scene", "delaunay", "anchor_points", "colour_transfer", "ring_mask"]
+__all__ = ["SceneBlender", "warp_scene", "delaunay", "anchor_points", "colour_transfer", "ring_mask",
+           "face_sharpness"]
 
 _EYES = (tuple(range(36, 42)), tuple(range(42, 48)))
 _INNER_MOUTH = tuple(range(60, 68))
@@ -257,3 +258,36 @@ class SceneBlender:
         blend = bs + a[..., None] * (np.clip(sy, 0, 255) - bs)
         out[y0:y1, x0:x1] = np.clip(np.rint(blend), 0, 255).astype(np.uint8)
         return out, alpha
+
+
+def face_sharpness(image: np.ndarray, points, shrink: float = 0.15) -> float:
+    """Skin detail of a face: the variance of the grey Laplacian inside its outline.
+
+    What the detail layer is judged by (its tests and ``benchmarks/transfer_quality.py``):
+    a PCA texture blended without it is visibly smoother than the real scene.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 ndarray
+        RGB.
+    points : (68, 2) array_like
+        The face's landmarks; the outline is the jaw (0-16) and the brows (26-17), shrunk
+        by ``shrink`` towards its centroid so that the background at its border does not count.
+    shrink : float
+
+    Returns
+    -------
+    float
+        NaN when the landmarks are not all finite (a frame where no face was found).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if not np.isfinite(p).all():
+        return float("nan")
+    poly = np.concatenate([p[0:17], p[26:16:-1]])
+    c = poly.mean(0)
+    poly = c + (poly - c) * (1 - shrink)
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float64)
+    lap = cv2.Laplacian(grey, cv2.CV_64F, ksize=1)
+    mask = np.zeros(grey.shape, np.uint8)
+    cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1)
+    return float(lap[mask > 0].var())

@@ -10,6 +10,10 @@ is the outer-eye-corner distance and head pose and camera distance are gone):
 - ``chin``: chin to nose tip, 8-30.
 
 :func:`correlations` compares a source track with its transfer (Pearson ``r`` per signal).
+Two more signals (:data:`EXTRA_SIGNALS`, ``signals(points, extra=True)``) and
+:func:`blink_closure` serve the quality measures that judge a transfer from outside
+(``benchmarks/transfer_quality.py`` and its tests): ``width``, mouth width 48-54, and
+``brow``, the brow middles 19 / 24 to the centre of their eye (36-41 / 42-47).
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import numpy as np
 from aamcore.correspondence.expression import normalise_shape
 from aamcore.errors import AamError
 
-__all__ = ["SIGNALS", "signals", "pearson", "correlations"]
+__all__ = ["SIGNALS", "EXTRA_SIGNALS", "signals", "blink_closure", "pearson", "correlations"]
 
 #: Signal names and the point pairs whose mean distance each one is.
 SIGNALS = {
@@ -27,20 +31,25 @@ SIGNALS = {
     "lip": ((61, 67), (62, 66), (63, 65)),
     "chin": ((8, 30),),
 }
+#: What ``signals(points, extra=True)`` adds.
+EXTRA_SIGNALS = ("width", "brow")
 
 
-def signals(points) -> dict:
+def signals(points, extra: bool = False) -> dict:
     """Per-frame eye opening, lip opening and chin-to-nose distance.
 
     Parameters
     ----------
     points : array_like, shape (N, 68, 2)
         Landmarks of N frames (pixels, any pose); NaN frames give NaN.
+    extra : bool
+        Also the :data:`EXTRA_SIGNALS`: mouth width and brow raise.
 
     Returns
     -------
     dict
-        ``{"eye", "lip", "chin"}`` -> ``(N,)`` float arrays, in outer-eye-corner units.
+        ``{"eye", "lip", "chin"}`` (and ``"width"``, ``"brow"`` with ``extra``) -> ``(N,)``
+        float arrays, in outer-eye-corner units.
     """
     p = np.asarray(points, dtype=np.float64)
     if p.ndim == 2:
@@ -52,7 +61,30 @@ def signals(points) -> dict:
     for name, pairs in SIGNALS.items():
         a, b = np.array(pairs).T
         out[name] = np.linalg.norm(q[:, a] - q[:, b], axis=-1).mean(1)
+    if extra:
+        out["width"] = np.linalg.norm(q[:, 48] - q[:, 54], axis=-1)
+        eye_r, eye_l = q[:, 36:42].mean(1), q[:, 42:48].mean(1)
+        out["brow"] = (np.linalg.norm(q[:, 19] - eye_r, axis=-1) + np.linalg.norm(q[:, 24] - eye_l, axis=-1)) / 2
     return out
+
+
+def blink_closure(eye) -> float:
+    """How far the eyes close over a clip: ``1 - min / median`` of the eye opening.
+
+    Parameters
+    ----------
+    eye : array_like, shape (N,)
+        The ``"eye"`` signal of :func:`signals`; frames that are not finite are left out.
+
+    Returns
+    -------
+    float
+        0 for eyes that never close more than their typical opening, towards 1 for a full
+        blink.
+    """
+    e = np.asarray(eye, dtype=np.float64)
+    e = e[np.isfinite(e)]
+    return float(1 - e.min() / np.median(e))
 
 
 def pearson(x, y) -> float:

@@ -6,7 +6,7 @@ import pytest
 import transfer_data as td
 from aamcore.errors import AamError
 from aamcore.model.shape import apply_similarity
-from aamcore.transfer.dynamics import SIGNALS, correlations, pearson, signals
+from aamcore.transfer.dynamics import EXTRA_SIGNALS, SIGNALS, blink_closure, correlations, pearson, signals
 
 
 @pytest.fixture(scope="module")
@@ -28,6 +28,16 @@ def test_signals_are_the_documented_distances_in_eye_corner_units(track):
     np.testing.assert_allclose(s["lip"], (d(61, 67) + d(62, 66) + d(63, 65)) / 3)
     np.testing.assert_allclose(s["chin"], d(8, 30))
     assert set(s) == set(SIGNALS)
+    x = signals(p, extra=True)
+    assert set(x) == set(SIGNALS) | set(EXTRA_SIGNALS)
+    np.testing.assert_allclose(x["width"], d(48, 54))
+    right, left = p[:, 36:42].mean(1), p[:, 42:48].mean(1)
+    brow = (np.linalg.norm(p[:, 19] - right, axis=1) + np.linalg.norm(p[:, 24] - left, axis=1)) / (2 * iod)
+    np.testing.assert_allclose(x["brow"], brow)
+
+
+def test_blink_closure_is_one_minus_min_over_median_of_the_finite_frames():
+    assert blink_closure([0.2, 0.3, np.nan, 0.1, 0.3, 0.25]) == pytest.approx(1 - 0.1 / 0.25)
 
 
 def test_signals_ignore_head_pose(track):

@@ -13,41 +13,10 @@ import pytest
 
 import transfer_data as td
 from aamcore.transfer import blending
+from aamcore.transfer.blending import face_sharpness
+from aamcore.transfer.dynamics import blink_closure, signals
 from aamcore.transfer.pose import lower_factor
 from aamcore.transfer.synthesis import FrameProjector
-
-
-# --------------------------------------------------------------------------- helpers
-def face_polygon(points, shrink=0.15):
-    p = np.asarray(points, float)
-    poly = np.concatenate([p[0:17], p[26:16:-1]])
-    c = poly.mean(0)
-    return c + (poly - c) * (1 - shrink)
-
-
-def sharpness(image, points):
-    """Variance of the Laplacian (grey) inside the face polygon."""
-    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float64)
-    lap = cv2.Laplacian(grey, cv2.CV_64F, ksize=1)
-    mask = np.zeros(grey.shape, np.uint8)
-    cv2.fillPoly(mask, [np.round(face_polygon(points)).astype(np.int32)], 1)
-    return float(lap[mask > 0].var())
-
-
-def closure(eye):
-    return 1 - eye.min() / np.median(eye)
-
-
-def norm_signals(points):
-    from aamcore.transfer.dynamics import signals
-
-    p = np.asarray(points, float)
-    s = signals(p)
-    from aamcore.correspondence.expression import normalise_shape
-
-    q = normalise_shape(p)
-    s["width"] = np.linalg.norm(q[:, 48] - q[:, 54], axis=-1)
-    return s
 
 
 @pytest.fixture(scope="module")
@@ -118,9 +87,9 @@ def test_scene_warp_is_identity_for_unmoved_points_and_moves_a_landmark(scene_cl
 # --------------------------------------------------------------------------- pixels
 def test_detail_layer_keeps_the_scenes_sharpness(rendered):
     new, old, frames, pts = rendered
-    real = np.median([sharpness(f, p) for f, p in zip(frames, pts, strict=False)])
-    s_new = np.median([sharpness(r.image, r.points) for r in new])
-    s_old = np.median([sharpness(r.image, r.points) for r in old])
+    real = np.median([face_sharpness(f, p) for f, p in zip(frames, pts, strict=False)])
+    s_new = np.median([face_sharpness(r.image, r.points) for r in new])
+    s_old = np.median([face_sharpness(r.image, r.points) for r in old])
     # The model's texture alone is far smoother than the real face (measured ~0.35 with dlib);
     # the detail layer brings it to the real frames' level.
     assert s_old / real < 0.6
@@ -174,16 +143,16 @@ def _result_shapes(transfer, unseen, scene_pts, lower_scale=None):
 
 
 def test_blink_arrives_in_the_result(sparse, unseen, scene_clip):
-    src = norm_signals(unseen[1])["eye"]
-    res = norm_signals(_result_shapes(sparse, unseen, scene_clip[1]))["eye"]
-    assert closure(src) > 0.4  # bbaf2n has a blink
-    assert closure(res) / closure(src) >= 0.7
+    src = signals(unseen[1])["eye"]
+    res = signals(_result_shapes(sparse, unseen, scene_clip[1]))["eye"]
+    assert blink_closure(src) > 0.4  # bbaf2n has a blink
+    assert blink_closure(res) / blink_closure(src) >= 0.7
 
 
 def test_vertical_lower_factor_keeps_width_and_chin(sparse, unseen, scene_clip):
-    src = norm_signals(unseen[1])
-    iso = norm_signals(_result_shapes(sparse, unseen, scene_clip[1], "isotropic"))
-    ver = norm_signals(_result_shapes(sparse, unseen, scene_clip[1], "vertical"))
+    src = signals(unseen[1], extra=True)
+    iso = signals(_result_shapes(sparse, unseen, scene_clip[1], "isotropic"), extra=True)
+    ver = signals(_result_shapes(sparse, unseen, scene_clip[1], "vertical"), extra=True)
 
     def r(a, b):
         return np.corrcoef(a, b)[0, 1]
