@@ -34,6 +34,10 @@ from aamcore.model.detect import detect_face, place_shape
 from aamcore.progress import report
 from aamcore.threads import single_threaded_blas
 
+#: The model parameters a track holds for every frame: the fields of FrameParams, each
+#: stacked over the frames as a Track field of the same name (and a file member).
+PARAM_FIELDS = tuple(f.name for f in fields(FrameParams))
+
 
 @dataclass
 class Track:
@@ -89,8 +93,7 @@ class Track:
 
     def frame_params(self, i: int) -> FrameParams:
         """The model parameters of frame ``i``."""
-        return FrameParams(u=self.u[i], l=self.l[i], t=self.t[i], p=self.p[i], sim_full=self.sim_full[i],
-                           sim_upper=self.sim_upper[i], sim_lower=self.sim_lower[i])
+        return FrameParams(**{k: getattr(self, k)[i] for k in PARAM_FIELDS})
 
     @classmethod
     def from_points(cls, points, lost=None, algorithm: str = "reference") -> Track:
@@ -314,8 +317,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
         initial_points = np.asarray(initial_points, dtype=np.float64)
         if initial_points.shape != aam.full.mean.shape or not np.isfinite(initial_points).all():
             raise ModelError(f"initial points must be a finite {aam.full.mean.shape} array")
-    out: dict[str, list] = {k: [] for k in ("points", "u", "l", "t", "p", "sim_full", "sim_upper", "sim_lower",
-                           "fit_error", "lost", "annotated", "score")}
+    out: dict[str, list] = {k: [] for k in ("points", *PARAM_FIELDS, "fit_error", "lost", "annotated", "score")}
     prev = initial_points
     prev_img = None
     velocity = np.zeros(2)
@@ -369,10 +371,10 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
                 lost = bad(best)
                 pts, err, score = best.points, best.error, best.score
             fp = aam.project_frame(img, pts)
-            for k, v in (("points", pts), ("u", fp.u), ("l", fp.l), ("t", fp.t), ("p", fp.p),
-                         ("sim_full", fp.sim_full), ("sim_upper", fp.sim_upper),
-                         ("sim_lower", fp.sim_lower), ("fit_error", err), ("lost", lost),
-                         ("annotated", i in ann), ("score", score)):
+            for k in PARAM_FIELDS:
+                out[k].append(getattr(fp, k))
+            for k, v in (("points", pts), ("fit_error", err), ("lost", lost), ("annotated", i in ann),
+                         ("score", score)):
                 out[k].append(v)
             # A lost frame does not seed the next one: it is re-initialised instead.
             prev_img = img

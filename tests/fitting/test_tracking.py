@@ -1,12 +1,14 @@
 """Tracking whole real clips: accuracy against the reference landmarks, annotations kept."""
 
+from dataclasses import fields
+
 import numpy as np
 import pytest
 
 import aam_data as D
 from aamcore.errors import ModelError
 from aamcore.fitting.measures import nme, summary
-from aamcore.fitting.tracking import Track, track_clip
+from aamcore.fitting.tracking import PARAM_FIELDS, Track, track_clip
 from aamcore.io.atomic import atomic_save_npz
 
 
@@ -22,6 +24,17 @@ def test_track_unseen_clip_sic():
     assert tr.u.shape == (len(fr), aam.upper.n_modes) and tr.l.shape == (len(fr), aam.lower.n_modes)
     assert tr.t.shape == (len(fr), aam.texture.n_modes) and tr.sim_lower.shape == (len(fr), 4)
     assert np.isfinite(tr.fit_error).all()
+
+
+def test_a_tracks_frame_params_are_the_frameparams_fields_of_that_frame():
+    assert set(PARAM_FIELDS) <= {f.name for f in fields(Track)}  # the same names, one array per field
+    rng = np.random.default_rng(0)
+    tr = Track.from_points(rng.normal(size=(3, 68, 2)))
+    for k in PARAM_FIELDS:
+        setattr(tr, k, rng.normal(size=(3, 5)))
+    fp = tr.frame_params(1)
+    for k in PARAM_FIELDS:
+        np.testing.assert_array_equal(getattr(fp, k), getattr(tr, k)[1])
 
 
 def test_track_training_clip_keeps_annotations_fast(tmp_path):
