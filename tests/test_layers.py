@@ -10,7 +10,9 @@
 - curator_gui reaches aamcore only by plain imports (no importlib, no getattr on a module,
   no import inside try/except);
 - curator_gui.widgets never imports curator_gui.steps;
-- nothing outside aamcore.project calls a private Project method.
+- nothing outside aamcore.project calls a private Project method;
+- inside the split packages (mapping, transfer, io.landmarks) each module imports only the
+  sibling modules below it (docs/ARCHITECTURE.md): no cycles, one direction.
 """
 
 from __future__ import annotations
@@ -126,3 +128,57 @@ def test_no_private_project_calls_from_outside_the_project(path):
         return
     text = path.read_text(encoding="utf-8")
     assert "project._" not in text and ".project._" not in text, f"{package_of(path)} calls a private Project method"
+
+
+#: Sibling modules each module of a split package may import (anywhere in the module).
+SIBLINGS = {
+    "aamcore.mapping": {
+        "__init__": {"gp", "linear", "theobald"},  # importing them registers their methods
+        "base": set(),
+        "linear": {"base"},
+        "theobald": {"base"},
+        "gp": {"base"},
+        "evaluation": {"base", "gp"},
+    },
+    "aamcore.transfer": {
+        "__init__": set(),
+        "pose": set(),
+        "composite": set(),
+        "dynamics": set(),
+        "blending": {"composite"},
+        "synthesis": {"pose", "composite", "blending"},
+        "render": {"synthesis"},
+    },
+    "aamcore.io.landmarks": {
+        "__init__": set(),
+        "validation": set(),
+        **{fmt: {"validation"} for fmt in ("pts", "ljson", "dlib_xml", "track_json", "csv", "coco")},
+        "formats": {"validation", "pts", "ljson", "dlib_xml", "track_json", "csv", "coco"},
+    },
+}
+
+
+def _siblings_imported(tree: ast.AST, package: str) -> set:
+    """The modules of ``package`` a module imports (``from package import mod`` included)."""
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        else:
+            continue
+        for name in names:
+            if name.startswith(package + ".") and name.count(".") == package.count(".") + 1:
+                found.add(name.rsplit(".", 1)[1])
+    return found
+
+
+@pytest.mark.parametrize("package", sorted(SIBLINGS))
+def test_split_packages_import_their_modules_in_one_direction(package):
+    folder = ROOT.joinpath(*package.split("."))
+    on_disk = {p.stem for p in folder.glob("*.py")}
+    assert on_disk == set(SIBLINGS[package]), f"{package}: modules {sorted(on_disk)} vs the contract"
+    for name, allowed in SIBLINGS[package].items():
+        got = _siblings_imported(parse(folder / f"{name}.py"), package) - {name}
+        assert got <= allowed, f"{package}.{name} imports {sorted(got - allowed)} (allowed: {sorted(allowed)})"
