@@ -89,3 +89,14 @@ def scene(index: int = 0, clip: str | None = None):
 def source_clip(clip: str = UNSEEN):
     """(frames, reference landmarks) of a source clip."""
     return clip_frames(SOURCE, clip), project().reference_landmarks(SOURCE, clip)
+
+
+@functools.cache
+def unseen() -> tuple:
+    """(frames, reference landmarks, FrameParams of each frame) of the unseen source clip,
+    under the source's model (cached for the session: do not change them)."""
+    from aamcore.transfer.synthesis import FrameProjector
+
+    frames, pts = source_clip(UNSEEN)
+    project = FrameProjector(subject(SOURCE).aam)
+    return frames, pts, [project(f, p) for f, p in zip(frames, pts, strict=True)]

@@ -16,7 +16,6 @@ from aamcore.transfer import blending
 from aamcore.transfer.blending import face_sharpness
 from aamcore.transfer.dynamics import blink_closure, signals
 from aamcore.transfer.pose import lower_factor
-from aamcore.transfer.synthesis import FrameProjector
 
 
 @pytest.fixture(scope="module")
@@ -25,10 +24,8 @@ def sparse():
 
 
 @pytest.fixture(scope="module")
-def unseen(sparse):
-    frames, pts = td.source_clip(td.UNSEEN)
-    project = FrameProjector(sparse.source)
-    return frames, pts, [project(f, p) for f, p in zip(frames, pts, strict=False)]
+def unseen():
+    return td.unseen()
 
 
 @pytest.fixture(scope="module")

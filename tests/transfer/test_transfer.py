@@ -16,7 +16,7 @@ from aamcore.model.shape import apply_similarity
 from aamcore.transfer.composite import composite
 from aamcore.transfer.dynamics import correlations, signals
 from aamcore.transfer.pose import lower_factor, lower_ratios, rigid_align
-from aamcore.transfer.synthesis import FrameProjector, Transfer, transfer_frames
+from aamcore.transfer.synthesis import Transfer, transfer_frames
 
 
 # --------------------------------------------------------------------------- fixtures
@@ -36,11 +36,9 @@ def sparse(source, target):
 
 
 @pytest.fixture(scope="module")
-def unseen(source):
+def unseen():
     """Frames, reference landmarks and parameters of the unseen clip bbaf2n."""
-    frames, pts = td.source_clip(td.UNSEEN)
-    project = FrameProjector(source.aam)
-    return frames, pts, [project(f, p) for f, p in zip(frames, pts, strict=True)]
+    return td.unseen()
 
 
 @pytest.fixture(scope="module")
