@@ -43,14 +43,13 @@ import copy
 import json
 import math
 import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from aamcore.errors import AamError, FileFormatError, ProjectError
-from aamcore.io.atomic import TEMP_SUFFIX, atomic_save_npz, atomic_write_json, is_temp_name, remove_stale_temps
+from aamcore.io.atomic import atomic_copy, atomic_save_npz, atomic_write_json, is_temp_name, remove_stale_temps
 from aamcore.project import lock as _lock
 from aamcore.project.confine import NAME_RULE, UnsafePathError, check_name, check_relative_file, inside, is_valid_name
 from aamcore.project.integrity import SHA256_RE, file_sha256
@@ -562,16 +561,7 @@ class Project:
                 os.unlink(dest)
             os.symlink(path.resolve(), dest)
         else:
-            tmp = dest.with_name(f".{dest.name}.{os.getpid()}{TEMP_SUFFIX}")
-            try:
-                shutil.copyfile(path, tmp)
-                os.replace(tmp, dest)
-            except BaseException:
-                try:
-                    os.unlink(tmp)
-                except OSError:
-                    pass
-                raise
+            atomic_copy(path, dest)
         self.subject(subject).clips[path.stem] = Clip(
             name=path.stem,
             file=rel.as_posix(),
@@ -654,7 +644,8 @@ class Project:
 
     def annotation(self, subject: str, clip: str, index: int):
         """The annotation of one frame as (68, 2) points, or None."""
-        from aamcore.io.landmarks.formats import read_pts, validate_points
+        from aamcore.io.landmarks.pts import read_pts
+        from aamcore.io.landmarks.validation import validate_points
 
         path = self.annotation_path(subject, clip, index)
         if not path.exists():
@@ -668,7 +659,8 @@ class Project:
 
     def set_annotation(self, subject: str, clip: str, index: int, points) -> Path:
         """Store (atomically) the annotation of one frame."""
-        from aamcore.io.landmarks.formats import validate_points, write_pts
+        from aamcore.io.landmarks.pts import write_pts
+        from aamcore.io.landmarks.validation import validate_points
 
         self.check_frame(subject, clip, index)
         c = self.clip(subject, clip)

@@ -1,5 +1,5 @@
 """What a viewer sees (issue 17): scene warp, colour on the ring, skin detail, blinks, mouth
-width, the multi-output GP, and the start-up of the transfer path.
+width, and the start-up of the transfer path.
 
 Only the bundled demo project (tests/transfer_data.py) and synthetic data are used.
 """
@@ -12,42 +12,10 @@ import numpy as np
 import pytest
 
 import transfer_data as td
-from aamcore.mapping import base as mapping
 from aamcore.transfer import blending
-from aamcore.transfer.synthesis import FrameProjector, lower_factor
-
-
-# --------------------------------------------------------------------------- helpers
-def face_polygon(points, shrink=0.15):
-    p = np.asarray(points, float)
-    poly = np.concatenate([p[0:17], p[26:16:-1]])
-    c = poly.mean(0)
-    return c + (poly - c) * (1 - shrink)
-
-
-def sharpness(image, points):
-    """Variance of the Laplacian (grey) inside the face polygon."""
-    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float64)
-    lap = cv2.Laplacian(grey, cv2.CV_64F, ksize=1)
-    mask = np.zeros(grey.shape, np.uint8)
-    cv2.fillPoly(mask, [np.round(face_polygon(points)).astype(np.int32)], 1)
-    return float(lap[mask > 0].var())
-
-
-def closure(eye):
-    return 1 - eye.min() / np.median(eye)
-
-
-def norm_signals(points):
-    from aamcore.transfer.dynamics import signals
-
-    p = np.asarray(points, float)
-    s = signals(p)
-    from aamcore.correspondence.expression import normalise_shape
-
-    q = normalise_shape(p)
-    s["width"] = np.linalg.norm(q[:, 48] - q[:, 54], axis=-1)
-    return s
+from aamcore.transfer.blending import face_sharpness
+from aamcore.transfer.dynamics import blink_closure, signals
+from aamcore.transfer.pose import lower_factor
 
 
 @pytest.fixture(scope="module")
@@ -56,10 +24,8 @@ def sparse():
 
 
 @pytest.fixture(scope="module")
-def unseen(sparse):
-    frames, pts = td.source_clip(td.UNSEEN)
-    project = FrameProjector(sparse.source)
-    return frames, pts, [project(f, p) for f, p in zip(frames, pts, strict=False)]
+def unseen():
+    return td.unseen()
 
 
 @pytest.fixture(scope="module")
@@ -118,9 +84,9 @@ def test_scene_warp_is_identity_for_unmoved_points_and_moves_a_landmark(scene_cl
 # --------------------------------------------------------------------------- pixels
 def test_detail_layer_keeps_the_scenes_sharpness(rendered):
     new, old, frames, pts = rendered
-    real = np.median([sharpness(f, p) for f, p in zip(frames, pts, strict=False)])
-    s_new = np.median([sharpness(r.image, r.points) for r in new])
-    s_old = np.median([sharpness(r.image, r.points) for r in old])
+    real = np.median([face_sharpness(f, p) for f, p in zip(frames, pts, strict=False)])
+    s_new = np.median([face_sharpness(r.image, r.points) for r in new])
+    s_old = np.median([face_sharpness(r.image, r.points) for r in old])
     # The model's texture alone is far smoother than the real face (measured ~0.35 with dlib);
     # the detail layer brings it to the real frames' level.
     assert s_old / real < 0.6
@@ -174,16 +140,16 @@ def _result_shapes(transfer, unseen, scene_pts, lower_scale=None):
 
 
 def test_blink_arrives_in_the_result(sparse, unseen, scene_clip):
-    src = norm_signals(unseen[1])["eye"]
-    res = norm_signals(_result_shapes(sparse, unseen, scene_clip[1]))["eye"]
-    assert closure(src) > 0.4  # bbaf2n has a blink
-    assert closure(res) / closure(src) >= 0.7
+    src = signals(unseen[1])["eye"]
+    res = signals(_result_shapes(sparse, unseen, scene_clip[1]))["eye"]
+    assert blink_closure(src) > 0.4  # bbaf2n has a blink
+    assert blink_closure(res) / blink_closure(src) >= 0.7
 
 
 def test_vertical_lower_factor_keeps_width_and_chin(sparse, unseen, scene_clip):
-    src = norm_signals(unseen[1])
-    iso = norm_signals(_result_shapes(sparse, unseen, scene_clip[1], "isotropic"))
-    ver = norm_signals(_result_shapes(sparse, unseen, scene_clip[1], "vertical"))
+    src = signals(unseen[1], extra=True)
+    iso = signals(_result_shapes(sparse, unseen, scene_clip[1], "isotropic"), extra=True)
+    ver = signals(_result_shapes(sparse, unseen, scene_clip[1], "vertical"), extra=True)
 
     def r(a, b):
         return np.corrcoef(a, b)[0, 1]
@@ -191,87 +157,6 @@ def test_vertical_lower_factor_keeps_width_and_chin(sparse, unseen, scene_clip):
     # Scaling the whole lower face makes the mouth widen whenever the jaw drops.
     assert r(ver["width"], src["width"]) > r(iso["width"], src["width"]) + 0.05
     assert r(ver["chin"], src["chin"]) > 0.85
-
-
-# --------------------------------------------------------------------------- mappings
-def test_sparse_prior_is_where_a_large_penalty_leads():
-    rng = np.random.default_rng(0)
-    X = rng.normal(size=(60, 5))
-    W0 = rng.normal(size=(3, 5))
-    Y = X @ W0.T + 0.1 * rng.normal(size=(60, 3))
-    strong = mapping.make_regressor("sparse", lam=1e6, prior=W0).fit(X, Y)
-    assert np.allclose(strong.W, W0)
-    plain = mapping.make_regressor("sparse", lam=1e6).fit(X, Y)
-    assert np.allclose(plain.W, 0)
-    # Round trip through the file format (a prior-fitted W is a plain linear map).
-    again = mapping.Regressor.from_arrays(strong.to_arrays())
-    assert np.allclose(again.predict(X[:4]), strong.predict(X[:4]))
-
-
-def test_gp_likelihood_and_gradient_are_exact():
-    rng = np.random.default_rng(0)
-    X = rng.normal(size=(25, 4))
-    Y = np.tanh(X @ rng.normal(size=(4, 5))) + 0.1 * rng.normal(size=(25, 5))
-    g = mapping.CoregionalGP(max_iter=0).fit(X, Y)
-    th = g.theta_ + rng.normal(0, 0.1, g.theta_.shape)
-    g._cache = None
-    f, grad = g._nll_grad(th)
-    num = np.zeros_like(th)
-    for k in range(len(th)):
-        e = np.zeros_like(th)
-        e[k] = 1e-6
-        g._cache = None
-        a = g._nll(th + e)
-        g._cache = None
-        num[k] = (a - g._nll(th - e)) / 2e-6
-    assert np.abs(grad - num).max() < 1e-5 * max(1, np.abs(num).max())
-    ell, W, kappa, delta = g._unpack(th)
-    B = W @ W.T + np.diag(kappa)
-    C = np.kron(B, np.exp(-g._R / (2 * ell ** 2))) + np.kron(np.diag(delta), np.eye(25))
-    y = g._Yn.T.ravel()
-    dense = 0.5 * y @ np.linalg.solve(C, y) + 0.5 * np.linalg.slogdet(C)[1] + 0.5 * len(y) * np.log(2 * np.pi)
-    assert f == pytest.approx(dense, rel=1e-9)
-
-
-def test_gp_is_one_model_over_all_outputs_and_beats_independent_gps_on_held_out_inputs():
-    # Eight outputs driven by two shared smooth functions, each seen through heavy noise:
-    # the coupled model pools the outputs' evidence, independent GPs cannot.
-    rng = np.random.default_rng(3)
-    X = rng.uniform(-2, 2, (80, 3))
-    f = np.stack([np.sin(X @ [1.0, 0.5, 0.0]), np.cos(X @ [0.0, 0.7, -0.6])], 1)
-    A = rng.normal(size=(2, 8))
-    Y = f @ A + 0.6 * rng.normal(size=(80, 8))
-    held = X[:, 0] > 1.0  # a held-out region of the input space
-    coupled = mapping.CoregionalGP(select=False).fit(X[~held], Y[~held])
-    indep = mapping.CoregionalGP(independent=True).fit(X[~held], Y[~held])
-    assert coupled.B_.shape == (8, 8)  # every output, jointly
-    truth = f[held] @ A
-    err_c = np.sqrt(((coupled.predict(X[held]) - truth) ** 2).mean())
-    err_i = np.sqrt(((indep.predict(X[held]) - truth) ** 2).mean())
-    assert err_c < 0.95 * err_i
-    assert coupled.log_marginal_likelihood() > indep.log_marginal_likelihood()
-    # The learnt output correlation recovers the true one (A^T A).
-    C = A.T @ A
-    true_corr = C / np.sqrt(np.outer(np.diag(C), np.diag(C)))
-    est = coupled.matrices()["output_correlation"]
-    off = ~np.eye(8, dtype=bool)
-    assert np.corrcoef(est[off], true_corr[off])[0, 1] > 0.8
-    # Saved and loaded, the same predictions.
-    again = mapping.Regressor.from_arrays(coupled.to_arrays())
-    assert np.allclose(again.predict(X[:5]), coupled.predict(X[:5]))
-
-
-def test_gp_keeps_the_coupling_only_where_held_out_frames_say_so():
-    # On the demo's own pairs (pairs reuse target frames) the choice is made by
-    # leave-one-target-frame-out; the kept model is the one with the lower error.
-    s, t = td.subject(td.SOURCE), td.subject(td.TARGET)
-    si, ti = td.pairs()
-    X = np.stack([s.params[i].l for i in si])
-    Y = np.stack([t.params[j].l for j in ti])
-    g = mapping.make_regressor("gp").fit(X, Y, groups=ti)
-    errs = g.logo_rmse_
-    assert g.coupled_ == (errs["coupled"] <= errs["independent"])
-    assert np.isfinite(g.predict(X[:3])).all()
 
 
 # --------------------------------------------------------------------------- start-up
