@@ -20,7 +20,6 @@
 
 from __future__ import annotations
 
-import zipfile
 from dataclasses import dataclass, fields
 
 import cv2
@@ -29,6 +28,7 @@ import numpy as np
 from aamcore.errors import FileFormatError, ModelError
 from aamcore.fitting.fitter import ALGORITHMS, GOOD_SCORE, Fitter, get_fitter
 from aamcore.io.atomic import atomic_save_npz
+from aamcore.io.npz import TRACK_SPEC, read_npz
 from aamcore.model.aam import AAM, FrameParams
 from aamcore.model.detect import detect_face, place_shape
 from aamcore.progress import report
@@ -112,15 +112,13 @@ class Track:
     def load(cls, path, n_frames: int | None = None) -> Track:
         """Read a track written by :meth:`save` (FileFormatError if it is not one, or
         does not have ``n_frames`` frames when that is given)."""
+        # The safe reader: no pickle, member names, dtypes and shapes (all members of one
+        # length, ``n_frames`` when given) checked before anything is allocated.
+        arrays = read_npz(path, TRACK_SPEC, sizes=None if n_frames is None else {"n": int(n_frames)})
         try:
-            with np.load(path, allow_pickle=False) as z:
-                track = cls.from_arrays({k: z[k] for k in z.files})
-        except (OSError, ValueError, zipfile.BadZipFile) as e:
+            track = cls.from_arrays(arrays)
+        except (ModelError, ValueError, TypeError) as e:
             raise FileFormatError(path, f"not a readable track ({e})") from None
-        except ModelError as e:
-            raise FileFormatError(path, f"not a readable track ({e})") from None
-        if n_frames is not None and track.points.shape != (n_frames, 68, 2):
-            raise FileFormatError(path, f"track points have shape {track.points.shape}, expected {(n_frames, 68, 2)}")
         return track
 
     def to_arrays(self) -> dict:

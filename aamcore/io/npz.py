@@ -183,7 +183,10 @@ def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path, name: s
     if len(data) != nbytes:
         raise NpzFormatError(path, f"truncated ({len(data)} of {nbytes} bytes)", name)
     arr = np.frombuffer(data, dtype=dtype, count=count)
-    return arr.reshape(shape, order="F" if fortran else "C").copy()
+    # order="K": keep the file's memory layout, as np.load does.  A plain .copy() turned
+    # every Fortran-ordered member (a model's PCA components) into C order: equal values,
+    # but BLAS then sums in another order and fits after a load differed by ~1e-6 px.
+    return arr.reshape(shape, order="F" if fortran else "C").copy(order="K")
 
 
 def _check(arr: np.ndarray, m: Member, path: Path, name: str, dims: dict) -> None:

@@ -13,7 +13,6 @@ An :class:`AAM` holds (METHOD §2):
 
 from __future__ import annotations
 
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import numpy as np
 
 from aamcore.errors import AamError, ModelError
 from aamcore.io.atomic import atomic_save_npz
+from aamcore.io.npz import NpzFormatError, read_npz
 from aamcore.markup import IBUG68
 from aamcore.model.shape import ShapeModel, build_shape_model, check_shapes
 from aamcore.model.texture import TextureModel, build_texture_model
@@ -327,13 +327,16 @@ class AAM:
             When the file is missing, corrupt, not an aamcore model, or of a newer version.
         """
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                a = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise ModelError(f"{path}: model file not found") from None
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
-            raise ModelError(f"{path}: not a readable model file ({type(e).__name__})") from None
+        if not path.is_file():
+            raise ModelError(f"{path}: model file not found")
+        try:  # the safe reader: no pickle, declared sizes checked before anything is allocated
+            a = read_npz(path)
+        except NpzFormatError as e:
+            raise ModelError(f"{e.path}: not a readable model file ({e.reason})") from None
+        for name, arr in a.items():
+            # NaN in a model spreads silently into every fit and transfer made with it.
+            if arr.dtype.kind == "f" and arr.size and not np.isfinite(arr).all():
+                raise ModelError(f"{path}: damaged model file (member {name!r} holds NaN or infinity)")
         if str(a.get("format", "")) != _FORMAT_NAME or "format_version" not in a:
             raise ModelError(f"{path}: not an aamcore AAM file")
         v = int(a["format_version"])

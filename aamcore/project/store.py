@@ -17,6 +17,7 @@ from aamcore.correspondence.pairs import PairSet
 from aamcore.errors import AamError, FileFormatError, ModelError
 from aamcore.fitting.tracking import Track
 from aamcore.io.atomic import atomic_save_npz, atomic_write_json
+from aamcore.io.npz import Member, NpzFormatError, read_npz
 from aamcore.mapping.base import PARTS, Regressor
 from aamcore.model.aam import AAM
 
@@ -79,11 +80,10 @@ def load_mapping(project, method) -> dict:
     path = project.mapping_path(method)
     if not path.exists():
         raise ModelError(f"{project.root}: no trained '{method}' mapping; run 'aamcore train' first")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except Exception as e:  # zip/numpy raise many types for a damaged file
-        raise ModelError(f"{path}: cannot read mapping file ({type(e).__name__})") from None
+    try:  # the safe reader: no pickle, declared sizes checked before anything is allocated
+        arrays = read_npz(path)
+    except NpzFormatError as e:
+        raise ModelError(f"{path}: cannot read mapping file ({e.reason})") from None
     regs = {}
     for part in PARTS:
         sub = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(part + ".")}
@@ -121,6 +121,14 @@ def _ids_from_arrays(clips, idx):
     return [(str(c), int(i)) for c, i in zip(clips, idx, strict=True)]
 
 
+_SSIM_SPEC = {
+    "key": Member("U", ()),
+    "matrix": Member("f", ("n", "m")),
+    "source_clips": Member("U", ("n",)), "source_index": Member("iu", ("n",)),
+    "target_clips": Member("U", ("m",)), "target_index": Member("iu", ("m",)),
+}
+
+
 def load_ssim(project, key: str):
     """``(matrix, source_ids, target_ids)`` cached under ``key``, or None (also for a stale
     or damaged cache: it is simply recomputed)."""
@@ -128,13 +136,13 @@ def load_ssim(project, key: str):
     if not path.exists():
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["key"]) == key:
-                return (z["matrix"], _ids_from_arrays(z["source_clips"], z["source_index"]),
-                        _ids_from_arrays(z["target_clips"], z["target_index"]))
-    except (OSError, KeyError, ValueError):
-        pass
-    return None
+        z = read_npz(path, _SSIM_SPEC)
+    except NpzFormatError:
+        return None
+    if str(z["key"]) != key:
+        return None
+    return (z["matrix"], _ids_from_arrays(z["source_clips"], z["source_index"]),
+            _ids_from_arrays(z["target_clips"], z["target_index"]))
 
 
 def save_ssim(project, key: str, matrix, source_ids, target_ids) -> None:
