@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+from aamcore.cli.argtypes import bounded_int
 from aamcore.cli.progress import ProgressBar
 from aamcore.errors import AamError
 from aamcore.project.project import Project
@@ -21,6 +22,9 @@ from aamcore.steps.batch import (
     track_many,
 )
 from aamcore.steps.models import _subjects
+
+#: Most local worker processes ``--workers`` starts (each holds two models in memory).
+MAX_WORKERS = 256
 
 
 def add_batch_arguments(sp) -> None:
@@ -38,8 +42,8 @@ def add_batch_arguments(sp) -> None:
 
 
 def add_executor_arguments(sp) -> None:
-    sp.add_argument("--workers", type=int, default=None, metavar="N",
-                    help="local cluster of N worker processes (default: one per core)")
+    sp.add_argument("--workers", type=bounded_int(1, MAX_WORKERS), default=None, metavar="N",
+                    help=f"local cluster of N worker processes, 1 to {MAX_WORKERS} (default: one per core)")
     sp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="use an existing Dask scheduler, e.g. tcp://host:8786")
 

@@ -10,6 +10,7 @@ stderr; ``--json`` prints exactly one JSON object on stdout.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import sys
@@ -19,6 +20,7 @@ import numpy as np
 
 from aamcore import __version__
 from aamcore.cli import batch, commands
+from aamcore.cli.argtypes import finite_float, positive_int
 from aamcore.errors import AamError
 from aamcore.project import lock
 from aamcore.project.project import MANIFEST
@@ -34,26 +36,9 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(EXIT_USER_ERROR)
 
 
-def _positive_int(text: str) -> int:
-    """argparse type: a whole number >= 1 (``--max 0`` once deleted every automatic pair)."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{text} is below 1")
-    return n
-
-
-def _finite_float(text: str) -> float:
-    """argparse type: a finite number (``--delta nan`` was accepted)."""
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(x):
-        raise argparse.ArgumentTypeError(f"{text} is not finite")
-    return x
+# The numeric option types (kept under these names for callers of this module).
+_positive_int = positive_int
+_finite_float = finite_float
 
 
 #: Every command and the function that runs it (:mod:`aamcore.cli.commands`).
@@ -179,6 +164,15 @@ def main(argv=None) -> int:
     except AamError as e:
         sys.stderr.write(f"aamcore {args.command}: error: {e}\n")
         return getattr(e, "exit_code", EXIT_USER_ERROR)  # batch: 1 when some jobs failed
+    except OSError as e:
+        # The environment said no (read-only project, disk full, a file missing or a folder
+        # where a file should be, a dangling link): one line naming the path, no traceback.
+        sys.stderr.write(f"aamcore {args.command}: error: {os_error_line(e, args.project)}\n")
+        return EXIT_USER_ERROR
+    except MemoryError:
+        sys.stderr.write(f"aamcore {args.command}: error: {args.project}: out of memory (the input is too large "
+                         "for this machine, or a setting asks for too much)\n")
+        return EXIT_USER_ERROR
     except KeyboardInterrupt:
         sys.stderr.write(f"aamcore {args.command}: interrupted\n")
         return 130
@@ -186,6 +180,34 @@ def main(argv=None) -> int:
         # Strict JSON: NaN (e.g. the correlation of a constant signal) becomes null.
         print(json.dumps(_finite(result if result is not None else {}), default=_json_default, allow_nan=False))
     return 0
+
+
+def os_error_line(e: OSError, project) -> str:
+    """One line for an ``OSError``: the path (the project's when the error names none),
+    what the system said, and a hint for the usual causes.
+
+    Parameters
+    ----------
+    e : OSError
+        The error.
+    project : str or Path
+        The project folder of the command (named when ``e`` has no file name).
+    """
+    path = e.filename if e.filename is not None else project
+    where = f"{path} -> {e.filename2}" if e.filename2 is not None else f"{path}"
+    reason = e.strerror or type(e).__name__
+    hint = _OS_HINTS.get(e.errno or 0, "")
+    return f"{where}: {reason}{hint}"
+
+
+_OS_HINTS = {
+    errno.EROFS: " (the project is on a read-only file system; copy it somewhere writable)",
+    errno.EACCES: " (no permission; check the owner and mode of the file and its folder)",
+    errno.ENOSPC: " (the disk is full; free some space and run the command again)",
+    errno.ENOTDIR: " (a file stands where a folder is expected)",
+    errno.EISDIR: " (a folder stands where a file is expected)",
+    errno.ENOENT: " (missing; for a linked clip, the file the link points to may be gone)",
+}
 
 
 def _finite(o):

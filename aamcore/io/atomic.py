@@ -14,6 +14,7 @@ team's shared project unreadable to the others).
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 import os
@@ -123,9 +124,15 @@ def atomic_write_bytes(path, data: bytes) -> Path:
         The destination path.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    mode = plain_write_mode(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMP_SUFFIX)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except FileExistsError as e:  # mkdir's word for "a file stands where the folder should be"
+        raise NotADirectoryError(errno.ENOTDIR, "Not a directory", e.filename or str(path.parent)) from None
+    try:
+        mode = plain_write_mode(path)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMP_SUFFIX)
+    except OSError as e:
+        raise _naming(e, path) from None
     try:
         with os.fdopen(fd, "wb") as f:
             if hasattr(os, "fchmod"):
@@ -134,14 +141,25 @@ def atomic_write_bytes(path, data: bytes) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(e, OSError):
+            raise _naming(e, path) from None
         raise
     _fsync_dir(path.parent)
     return path
+
+
+def _naming(e: OSError, path: Path) -> OSError:
+    """``e`` as the same kind of OSError naming ``path``: a full disk fails a write on an
+    open file (no file name), a read-only folder fails on a random temporary name; the
+    user needs the file that could not be written."""
+    if e.errno is None:
+        return e
+    return OSError(e.errno, e.strerror, str(path))  # OSError(errno, ...) picks the subclass
 
 
 def atomic_write_text(path, text: str) -> Path:
