@@ -246,3 +246,35 @@ def copy_project(src: Path, dest: Path) -> Path:
     _require(Path(src) / "project.json", "a project")
     shutil.copytree(src, dest, symlinks=True, copy_function=link_videos)
     return Path(dest)
+
+
+def write_rotated_clip(subject: str, clip: str, path: Path) -> Path:
+    """A demo clip turned a quarter turn (a portrait recording played sideways), with its audio.
+
+    A real video in which no upright face can be tracked: what a transfer must not pass
+    off as a result (issue 15: "wrote 75 frames" with 75 of 75 lost).
+
+    Parameters
+    ----------
+    subject, clip : str
+        A demo clip.
+    path : Path
+        Where to write the ``.mp4`` (parent folders are made).
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    from aamcore.io.video.reader import VideoReader, VideoWriter
+
+    src = clip_path(subject, clip)
+    with VideoReader(src) as r:
+        frames = [np.ascontiguousarray(np.rot90(f)) for f in r.iter_frames()]
+        fps = r.info.fps
+    h, w = frames[0].shape[:2]
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with VideoWriter(path, fps, (w, h), audio_from=src) as out:
+        for f in frames:
+            out.write(f)
+    return Path(path)

@@ -71,7 +71,7 @@ def cli_import_landmarks(args):
 def cli_export_landmarks(args):
     proj = Project.open(args.project)
     proj.check_output_path(args.out, "export")
-    counts = export_landmarks(proj, args.subject, args.format, args.out)
+    counts = export_landmarks(proj, args.subject, args.format, args.out, overwrite=args.overwrite)
     print(
         f"exported {counts['annotation']} annotated and {counts['tracked']} tracked frames to {args.out}",
         file=sys.stderr,
@@ -206,8 +206,10 @@ def cli_transfer(args):
     project.clip(project.source, args.clip)
     project.check_output_path(args.out, "transfer output")
     r = transfer_clip(project, args.clip, args.out, args.onto, method, args.layout, args.landmarks,
-                      ProgressBar(f"transferring {args.clip}"))
-    print(f"wrote {r['path']} ({r['frames']} frames at {r['fps']:g} fps, {r['transfer_fps']} frames/s)",
+                      ProgressBar(f"transferring {args.clip}"), allow_lost=args.allow_lost,
+                      overwrite=args.overwrite)
+    lost = f"; {r['lost']} source and {r['scene_lost']} scene frames lost" if r["lost"] or r["scene_lost"] else ""
+    print(f"wrote {r['path']} ({r['frames']} frames at {r['fps']:g} fps, {r['transfer_fps']} frames/s{lost})",
           file=sys.stderr)
     return r
 
@@ -223,3 +225,15 @@ def cli_run(args):
     for v in r["videos"]:
         print(f"video: {v}", file=sys.stderr)
     return r
+
+
+def cli_invalidate(args):
+    project = Project.open(args.project)
+    if project.check_clip(args.subject, args.clip):  # nothing to accept: remove nothing
+        print(f"{args.subject}/{args.clip}: the video is unchanged; nothing removed", file=sys.stderr)
+        return {"subject": args.subject, "clip": args.clip, "changed": False, "removed": []}
+    removed = project.invalidate_clip(args.subject, args.clip)
+    rel = [p.relative_to(project.root).as_posix() for p in removed]
+    print(f"{args.subject}/{args.clip}: new video accepted; removed {len(rel)} files made from the old one"
+          + (f": {', '.join(rel)}" if rel else ""), file=sys.stderr)
+    return {"subject": args.subject, "clip": args.clip, "changed": True, "removed": rel}

@@ -56,6 +56,7 @@ COMMANDS = {
     "evaluate": commands.cli_evaluate,
     "transfer": commands.cli_transfer,
     "run": commands.cli_run,
+    "invalidate": commands.cli_invalidate,
     "batch": batch.cli_batch_command,
 }
 
@@ -103,6 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--subject", required=True)
     sp.add_argument("--format", required=True, choices=["pts", "ljson", "coco", "csv"])
     sp.add_argument("out", metavar="OUT", help="output file (coco, csv) or folder (pts, ljson)")
+    sp.add_argument("--overwrite", action="store_true", help="replace an existing OUT (or write into a full folder)")
 
     sp = add("build", "build each subject's AAM from its annotations")
     sp.add_argument("--subject")
@@ -143,8 +145,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--layout", choices=["target", "side-by-side"], default="target")
     sp.add_argument("--landmarks", action="store_true", help="overlay the transferred landmarks")
     sp.add_argument("--out", required=True, metavar="FILE.mp4")
+    sp.add_argument("--overwrite", action="store_true", help="replace FILE.mp4 if it exists")
+    sp.add_argument("--allow-lost", action="store_true",
+                    help="transfer even when most frames of the source clip or of the scene are lost")
 
     add("run", "every step with defaults, end to end")
+
+    sp = add("invalidate", "accept a clip's changed video: remove the tracks, models and exports made from the old one")
+    sp.add_argument("--subject", required=True)
+    sp.add_argument("--clip", required=True)
 
     batch.add_executor_arguments(sub.choices["track"])
     batch.add_batch_arguments(add("batch", "many transfers as jobs on Dask (resumable, fault-tolerant)"))

@@ -56,7 +56,12 @@ from aamcore.project.confine import NAME_RULE, UnsafePathError, check_name, chec
 from aamcore.project.integrity import SHA256_RE, file_sha256
 from aamcore.project.settings import validate_settings
 
-__all__ = ["Clip", "Project", "ProjectError", "Subject", "UnsafePathError", "format_frame_id", "parse_frame_id"]
+__all__ = ["Clip", "Project", "ProjectError", "StaleClipError", "Subject", "UnsafePathError", "format_frame_id",
+           "parse_frame_id"]
+
+
+class StaleClipError(ProjectError):
+    """A clip's video changed since its track, model or exports were made from it."""
 
 #: Version of the manifest layout this code writes.
 SCHEMA_VERSION = 1
@@ -853,6 +858,56 @@ class Project:
     def stale_outputs(self, subject: str, clip: str) -> list:
         """The derived files made stale by a change of the clip's video ([] if unchanged)."""
         return [] if self.check_clip(subject, clip) else self.outputs_of(subject, clip)
+
+    def stale_inputs(self, paths) -> dict:
+        """Which of ``paths`` a changed clip made stale: ``{(subject, clip): [paths]}``.
+
+        ``paths`` are files a step is about to read (tracks, models, mappings, the SSIM
+        cache, exports, or clip videos).  A changed clip's dependents are
+        :meth:`outputs_of` and its own video (a step reading the video of a changed clip
+        would mix it with annotations, frame counts or a model made from the old one).
+        Only clips with a dependent among ``paths`` are hashed (checksums are cached
+        per file state, so a second check of the same files costs a ``stat`` each).
+        """
+        want = {os.path.realpath(p) for p in paths}
+        out: dict = {}
+        if not want:
+            return out
+        for subject in self.subjects.values():
+            for clip in subject.clips:
+                deps = [self.clip_path(subject.name, clip), *self.outputs_of(subject.name, clip)]
+                hit = [p for p in deps if os.path.realpath(p) in want]
+                if hit and not self.check_clip(subject.name, clip):
+                    out[(subject.name, clip)] = hit
+        return out
+
+    def require_fresh(self, paths, what: str = "this step") -> None:
+        """Refuse to use outputs made from an older version of a clip's video.
+
+        Raises
+        ------
+        StaleClipError
+            Naming the first changed clip, what it made stale, and the way out
+            (``aamcore invalidate``, which removes them, then rebuilding).
+        """
+        stale = self.stale_inputs(paths)
+        if not stale:
+            return
+        (subject, clip), hit = next(iter(stale.items()))
+        rel = []
+        for p in hit:
+            try:
+                rel.append(Path(p).relative_to(self.root).as_posix())
+            except ValueError:
+                rel.append(str(p))
+        more = f" (and {len(stale) - 1} more changed clips)" if len(stale) > 1 else ""
+        raise StaleClipError(
+            f"{self.clip_path(subject, clip)}: the video of clip {subject}/{clip} changed since it was added "
+            f"(sha256 no longer {(self.clip(subject, clip).sha256 or '')[:12]}...){more}; {what} would use "
+            f"{', '.join(rel[:3])}{' ...' if len(rel) > 3 else ''} made from the old video. Run 'aamcore "
+            f"invalidate {self.root} --subject {subject} --clip {clip}' to accept the new video (it removes "
+            "what the old one made), then build/track again"
+        )
 
     def invalidate_clip(self, subject: str, clip: str) -> list:
         """Accept a clip's changed video: remove what depended on the old one.

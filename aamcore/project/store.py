@@ -28,6 +28,9 @@ def load_track(project, subject, clip) -> Track | None:
     path = project.track_path(subject, clip)
     if not path.exists():
         return None
+    # A track fitted on an older version of the video (or with a model made from one) is
+    # never used silently (docs/RELIABILITY.md).
+    project.require_fresh([path], f"the track of {subject}/{clip}")
     return Track.load(path, project.clip(subject, clip).n_frames)
 
 
@@ -42,6 +45,7 @@ def load_model(project, subject) -> AAM:
     path = project.model_path(subject)
     if not path.exists():
         raise ModelError(f"{project.root}: subject {subject!r} has no model yet; run 'aamcore build' first")
+    project.require_fresh([path], f"the model of {subject}")
     return AAM.load(path)
 
 
@@ -80,6 +84,7 @@ def load_mapping(project, method) -> dict:
     path = project.mapping_path(method)
     if not path.exists():
         raise ModelError(f"{project.root}: no trained '{method}' mapping; run 'aamcore train' first")
+    project.require_fresh([path], f"the {method} mapping")
     try:  # the safe reader: no pickle, declared sizes checked before anything is allocated
         arrays = read_npz(path)
     except NpzFormatError as e:

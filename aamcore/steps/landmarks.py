@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,12 +159,13 @@ def frame_landmarks(project, subject, clip, track=None):
     return pts, kind
 
 
-def export_landmarks(project, subject, fmt, out):
+def export_landmarks(project, subject, fmt, out, overwrite=True):
     """Write a subject's annotations and fitted tracks, flagged per frame.
 
     ``coco`` and ``csv`` write one file; ``pts`` and ``ljson`` write a folder
     ``OUT/<clip>/<frame:05d>.<ext>`` plus ``OUT/index.csv`` naming each
-    frame's kind (annotation or tracked).
+    frame's kind (annotation or tracked).  With ``overwrite=False`` (the CLI without
+    ``--overwrite``) an existing file, or a folder that is not empty, is an error.
 
     Returns
     -------
@@ -171,6 +173,16 @@ def export_landmarks(project, subject, fmt, out):
         Counts of ``annotation`` and ``tracked`` frames written.
     """
     project.subject(subject)
+    out = Path(out)
+    if not overwrite:
+        if fmt in ("coco", "csv") and os.path.lexists(out):
+            raise AamError(f"{out}: exists already; pass --overwrite to replace it, or choose another name")
+        if fmt in ("pts", "ljson") and out.is_dir() and any(out.iterdir()):
+            raise AamError(f"{out}: folder is not empty; pass --overwrite to write into it, or choose another")
+    if fmt in ("coco", "csv") and out.is_dir():
+        raise AamError(f"{out}: is a folder; {fmt} exports one file, e.g. {out / ('landmarks.' + fmt)}")
+    if fmt in ("pts", "ljson") and out.exists() and not out.is_dir():
+        raise AamError(f"{out}: is a file; {fmt} exports a folder of files")
     entries = []
     for clip in project.clip_names(subject):
         pts, kind = frame_landmarks(project, subject, clip)
@@ -178,7 +190,6 @@ def export_landmarks(project, subject, fmt, out):
             entries.append(formats.LandmarkEntry(points=pts[i], clip=clip, frame=int(i), kind=str(kind[i])))
     if not entries:
         raise ProjectError(f"{project.root}: subject {subject!r} has no annotated or tracked frame to export")
-    out = Path(out)
     if fmt in ("coco", "csv"):
         (formats.write_coco if fmt == "coco" else formats.write_csv)(out, entries)
     elif fmt in ("pts", "ljson"):
@@ -291,6 +302,9 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
     algorithm = algorithm or project.settings.get("fit_algorithm", "sic")
     motion = motion or project.settings.get("track_motion", "flow")
     clips = clips or project.clip_names(subject)
+    # A changed video's recorded frame count and annotations may not fit it: refused
+    # until the change is accepted (``aamcore invalidate``).
+    project.require_fresh([project.clip_path(subject, c) for c in clips], f"tracking {subject}")
     total = sum(project.clip(subject, c).n_frames for c in clips)
     done = 0
     out = {}

@@ -49,6 +49,9 @@ def build_subject(project, subject, progress=None, features=None):
     -------
     AAM
     """
+    # Annotations were placed on the videos as they were: a changed training clip is refused.
+    project.require_fresh([project.clip_path(subject, c) for c in project.training_clips(subject)],
+                          f"building {subject}")
     ids, images, shapes = annotated_images(project, subject, progress)
     if not ids:
         raise ModelError(f"{project.root}: subject {subject!r} has no annotated frame; annotate some first")

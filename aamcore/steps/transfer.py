@@ -3,6 +3,7 @@ stream, as dynamics, or exported to a video."""
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,50 @@ from aamcore.transfer.render import transfer_video
 
 #: Methods a transfer can use: the trained mappings and the mean predictor.
 TRANSFER_METHODS = MAPPING_METHODS + ("mean",)
+
+#: A transfer is refused when more than this fraction of the source clip's frames, or of
+#: the scene frames it uses, have no usable landmarks (lost and not annotated): the output
+#: would be the scene with a held or mean face for most of its length ("wrote 75 frames"
+#: with 75 of 75 lost, issue 15).  ``allow_lost=True`` (``--allow-lost``) goes on anyway.
+MAX_LOST_FRACTION = 0.5
+
+
+class MostlyLostError(AamError):
+    """The source clip or the target scene of a transfer is mostly lost."""
+
+
+def check_lost(subject, clip, lost, role, allow_lost=False) -> int:
+    """Refuse a clip of which more than :data:`MAX_LOST_FRACTION` of the frames are lost.
+
+    Parameters
+    ----------
+    subject, clip : str
+        Named in the message.
+    lost : (N,) bool array
+        Frames without usable landmarks.
+    role : str
+        ``"source clip"`` or ``"scene"`` (named in the message).
+    allow_lost : bool
+        Only count; never refuse.
+
+    Returns
+    -------
+    int
+        How many frames are lost.
+
+    Raises
+    ------
+    MostlyLostError
+        One line naming the clip and how many of its frames were lost.
+    """
+    lost = np.asarray(lost, dtype=bool)
+    n, k = int(lost.size), int(lost.sum())
+    if n and k > MAX_LOST_FRACTION * n and not allow_lost:
+        raise MostlyLostError(
+            f"{subject}/{clip}: {k} of {n} frames of the {role} are lost (no face tracked; more than "
+            f"{MAX_LOST_FRACTION:.0%}), so the transfer would show a held or mean face; check the clip and "
+            "its track, or pass --allow-lost to transfer anyway")
+    return k
 
 
 def transfer_methods(project) -> list:
@@ -171,8 +216,25 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
             "result_points": result}
 
 
+def _lost(pts) -> np.ndarray:
+    """Frames without usable landmarks (NaN: lost and not annotated, see frame_landmarks)."""
+    return ~np.isfinite(np.asarray(pts).reshape(len(pts), -1)).all(axis=1)
+
+
+def check_scene(project, onto, n_frames, allow_lost=False) -> int:
+    """Refuse a target scene whose frames used by an ``n_frames`` transfer are mostly lost
+    (a still frame: that frame lost); returns how many of them are lost."""
+    clip, index = parse_onto(project, onto)
+    _, pts = _tracked_landmarks(project, project.target, clip)
+    if index is not None:
+        return check_lost(project.target, f"{clip} (frame {index})", _lost(pts[index:index + 1]), "scene",
+                          allow_lost)
+    return check_lost(project.target, clip, _lost(pts[:n_frames]), "scene", allow_lost)
+
+
 def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target", landmarks=False,
-                  progress=None, refit=False, algorithm="fast", transfer=None) -> dict:
+                  progress=None, refit=False, algorithm="fast", transfer=None, *, allow_lost=False,
+                  overwrite=True) -> dict:
     """Transfer a source clip onto the target scene and export an H.264 ``.mp4`` with its audio.
 
     Parameters
@@ -183,16 +245,33 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
 
     transfer : Transfer, optional
         Prepared by :func:`prepare_transfer` for ``method`` (prepared here when not given).
+    allow_lost : bool
+        Transfer even when more than :data:`MAX_LOST_FRACTION` of the source clip's frames
+        or of the scene's are lost (refused by default: :class:`MostlyLostError`).
+    overwrite : bool
+        Replace an existing ``out`` (the CLI passes ``--overwrite``, False by default;
+        the GUI's save dialog asks the user itself).
 
     Returns
     -------
     dict
-        ``path``, ``frames``, ``fps`` (source clip), ``seconds``, ``transfer_fps``.
+        ``path``, ``frames``, ``fps`` (source clip), ``seconds``, ``transfer_fps``,
+        ``lost`` (source frames without landmarks) and ``scene_lost``.
     """
     info = project.clip(project.source, clip)
     out = Path(out)
     if out.suffix.lower() != ".mp4":
         raise AamError(f"{out}: the output must be an .mp4 file")
+    if out.is_dir():
+        raise AamError(f"{out}: is a folder; give the output file's name, e.g. {out / (clip + '.mp4')}")
+    if not overwrite and os.path.lexists(out):
+        raise AamError(f"{out}: exists already; pass --overwrite to replace it, or choose another name")
+    project.check_output_path(out, "transfer output")
+    # Checked before the (slow) preparation: a mostly lost scene or source is refused at once.
+    scene_lost = check_scene(project, onto, info.n_frames, allow_lost)
+    if not refit:
+        _, pts = _tracked_landmarks(project, project.source, clip)
+        lost = check_lost(project.source, clip, _lost(pts), "source clip", allow_lost)
     transfer = transfer or prepare_transfer(project, method)
     scene = _scene(project, onto)
     t0 = time.perf_counter()
@@ -202,12 +281,11 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
         # A lost frame is never transferred as if it were good: NaN makes transfer_frames
         # hold the last good frame's parameters (as the stored-track path does).
         pts = np.where(track.lost[:, None, None], np.nan, track.points)
-    else:
-        _, pts = _tracked_landmarks(project, project.source, clip)
+        lost = check_lost(project.source, clip, _lost(pts), "source clip", allow_lost)
     with VideoReader(project.clip_path(project.source, clip)) as reader:
         n = transfer_video(transfer, reader.iter_frames(), iter(pts), scene, out, info.fps, layout=layout,
                            overlay=landmarks, audio_from=project.clip_path(project.source, clip),
                            progress=progress, total=info.n_frames)
     dt = time.perf_counter() - t0
     return {"path": str(out), "frames": int(n), "fps": info.fps, "seconds": round(dt, 3),
-            "transfer_fps": round(n / dt, 2) if dt > 0 else None}
+            "transfer_fps": round(n / dt, 2) if dt > 0 else None, "lost": lost, "scene_lost": scene_lost}

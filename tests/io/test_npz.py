@@ -91,7 +91,7 @@ def test_track_loader_checks_members_and_frame_count(tmp_path):
     back = Track.load(path, n_frames=len(pts))
     np.testing.assert_array_equal(back.points, track.points)
     assert back.points.strides == track.points.strides
-    with pytest.raises(NpzFormatError, match=r"t.npz: member 'points': has shape \(75, 68, 2\), expected \(74, 68, 2\)"):
+    with pytest.raises(NpzFormatError, match=r"t.npz: member .points.: has shape \(75, 68, 2\), expected \(74, 68"):
         Track.load(path, n_frames=74)
     arrays = track.to_arrays()
     path.write_bytes(npz_bytes(**{**arrays, "lost": np.zeros(70, bool)}))

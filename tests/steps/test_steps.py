@@ -9,6 +9,7 @@ no test sees another's changes (the last test checks that).
 
 import hashlib
 import json
+import shutil
 import subprocess
 import sys
 
@@ -164,6 +165,111 @@ def test_accept_pairs_by_hand_and_candidates(own_run):
     assert r.returncode != 0 and "nowhere" in r.stderr
     hows = [x["how"] for x in json.loads((root / "correspondence" / "pairs.json").read_text())["pairs"]]
     assert hows.count("manual") == accepted["manual"]  # stored in this test's copy
+
+
+def _one_line(r, *needles):
+    assert r.returncode != 0, r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if "error:" in ln]
+    assert len(errors) == 1 and "Traceback" not in r.stderr, r.stderr
+    for n in needles:
+        assert str(n) in errors[0], (n, r.stderr)
+    return errors[0]
+
+
+def test_transfer_refuses_a_mostly_lost_source_or_scene(own_run, tmp_path):
+    """Issue 15: a clip with no trackable face was "transferred" (75 of 75 lost, exit 0)."""
+    root = own_run
+    out = tmp_path / "out.mp4"
+    sideways = repo_data.write_rotated_clip("s1", "bbaf2n", tmp_path / "sideways.mp4")
+    aamcore("add-clip", root, "--subject", "s1", sideways)
+    tracked = json.loads(aamcore("track", root, "--subject", "s1", "--clip", "sideways", "--json").stdout)
+    lost = tracked["subjects"]["s1"]["lost"]
+    assert lost > 75 // 2  # the tracker finds no upright face in it (75 of 75 when measured)
+    _one_line(aamcore("transfer", root, "--clip", "sideways", "--out", out, check=False),
+              f"s1/sideways: {lost} of 75 frames of the source clip are lost", "--allow-lost")
+    assert not out.exists()
+    # Asked to go on, it does, and says how many frames were lost.
+    r = aamcore("transfer", root, "--clip", "sideways", "--out", out, "--allow-lost", "--json")
+    assert json.loads(r.stdout)["lost"] == lost and f"{lost} source and 0 scene frames lost" in r.stderr
+    assert probe(out).n_frames == 75
+    # The scene: a sideways target clip, whole or one frame of it.
+    aamcore("add-clip", root, "--subject", "s23", repo_data.write_rotated_clip("s23", "priazn", tmp_path / "scene.mp4"))
+    aamcore("track", root, "--subject", "s23", "--clip", "scene")
+    out2 = tmp_path / "onto.mp4"
+    _one_line(aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "scene", "--out", out2, check=False),
+              "s23/scene:", "frames of the scene are lost")
+    _one_line(aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "scene:10", "--out", out2, check=False),
+              "s23/scene (frame 10): 1 of 1 frames of the scene are lost")
+    assert not out2.exists()
+
+
+def test_existing_exports_are_replaced_only_with_overwrite(own_run, tmp_path):
+    root = own_run
+    out = tmp_path / "t.mp4"
+    aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "priazn:10", "--out", out)
+    first = out.read_bytes()
+    out.write_bytes(b"keep me")
+    _one_line(aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "priazn:10", "--out", out, check=False),
+              out, "exists already", "--overwrite")
+    assert out.read_bytes() == b"keep me"
+    aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "priazn:10", "--out", out, "--overwrite")
+    assert out.read_bytes() == first  # the same result again, byte for byte
+    _one_line(aamcore("transfer", root, "--clip", "bbaf2n", "--out", tmp_path, check=False), "must be an .mp4")
+    folder = tmp_path / "folder.mp4"
+    folder.mkdir()
+    _one_line(aamcore("transfer", root, "--clip", "bbaf2n", "--out", folder, check=False), folder, "is a folder")
+    # export-landmarks: a file (csv, coco), or a folder that is not empty (pts, ljson)
+    csv = tmp_path / "marks.csv"
+    aamcore("export-landmarks", root, "--subject", "s1", "--format", "csv", csv)
+    csv.write_text("mine\n")
+    _one_line(aamcore("export-landmarks", root, "--subject", "s1", "--format", "csv", csv, check=False),
+              csv, "exists already")
+    assert csv.read_text() == "mine\n"
+    aamcore("export-landmarks", root, "--subject", "s1", "--format", "csv", csv, "--overwrite")
+    assert csv.read_text().startswith("clip,") or len(csv.read_text()) > 1000
+    pts = tmp_path / "pts"
+    aamcore("export-landmarks", root, "--subject", "s1", "--format", "pts", pts)
+    _one_line(aamcore("export-landmarks", root, "--subject", "s1", "--format", "pts", pts, check=False),
+              pts, "not empty")
+    aamcore("export-landmarks", root, "--subject", "s1", "--format", "pts", pts, "--overwrite")
+
+
+def test_a_changed_clip_is_never_used_silently(own_run, tmp_path):
+    """Issue 15: a video replaced after tracking was exported with its old track."""
+    root = own_run
+    for p in (root / "exports").iterdir():  # the copy links the run's videos: make them this copy's own
+        if p.is_symlink():
+            target = p.resolve()
+            p.unlink()
+            shutil.copyfile(target, p)
+    clip = root / "clips" / "s1" / "bbaf2n.mpg"
+    clip.unlink()  # a symlink to the demo's file in this copy: replace the link, never the demo
+    shutil.copyfile(repo_data.clip_path("s1", "lrbr4n"), clip)  # another take, same size and length
+    out = tmp_path / "o.mp4"
+    for args, uses in ((["transfer", root, "--clip", "bbaf2n", "--out", out], "tracks/s1/bbaf2n.npz"),
+                       (["track", root, "--subject", "s1", "--clip", "bbaf2n"], "clips/s1/bbaf2n.mpg"),
+                       (["export-landmarks", root, "--subject", "s1", "--format", "csv", tmp_path / "m.csv"],
+                        "tracks/s1/bbaf2n.npz")):
+        _one_line(aamcore(*args, check=False), clip, "clip s1/bbaf2n changed", f"would use {uses}",
+                  f"aamcore invalidate {root} --subject s1 --clip bbaf2n")
+    assert not out.exists() and not (tmp_path / "m.csv").exists()
+    # Another clip's transfer does not depend on it and goes on.
+    aamcore("transfer", root, "--clip", "lrbr4n", "--onto", "priazn:10", "--out", tmp_path / "other.mp4")
+    # Accepting the change removes what the old video made (its track, its exports), then it works again.
+    r = json.loads(aamcore("invalidate", root, "--subject", "s1", "--clip", "bbaf2n", "--json").stdout)
+    assert r["changed"] and "tracks/s1/bbaf2n.npz" in r["removed"]
+    assert {"exports/bbaf2n_sparse.mp4", "exports/bbaf2n_sparse_side-by-side.mp4"} <= set(r["removed"])
+    assert (root / "exports" / "lrbr4n_sparse.mp4").exists()
+    aamcore("track", root, "--subject", "s1", "--clip", "bbaf2n")
+    aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "priazn:10", "--out", out)
+    assert probe(out).n_frames == 75
+    # A changed training clip makes the model and every track fitted with it stale.
+    train_clip = root / "clips" / "s1" / "pripzn.mpg"
+    train_clip.unlink()
+    shutil.copyfile(repo_data.clip_path("s1", "swwv9a"), train_clip)
+    _one_line(aamcore("build", root, "--subject", "s1", check=False), "clip s1/pripzn changed")
+    _one_line(aamcore("transfer", root, "--clip", "bbaf2n", "--out", tmp_path / "o2.mp4", check=False),
+              "clip s1/pripzn changed", "would use tracks/s1/bbaf2n.npz")  # fitted with the stale model
 
 
 def test_no_test_changed_the_shared_run(ran, ran_digest):
