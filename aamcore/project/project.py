@@ -43,6 +43,7 @@ import copy
 import json
 import math
 import os
+import secrets
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -459,9 +460,13 @@ class Project:
             self._base = merged
 
     def _remove_stale_temps(self) -> list:
-        """Remove temporary files of killed writers (only when no writer is at work)."""
+        """Remove temporary files of killed writers and finish or roll back a killed
+        :meth:`import_annotations` (only when no writer is at work)."""
         found = False
         for _folder, dirs, files in os.walk(self.root, followlinks=False):
+            if any(d.endswith((STAGE_SUFFIX, OLD_SUFFIX)) for d in dirs):
+                found = True
+                break
             dirs[:] = [d for d in dirs if not os.path.islink(os.path.join(_folder, d))]
             if any(is_temp_name(f) for f in files):
                 found = True
@@ -469,7 +474,33 @@ class Project:
         if not found:
             return []
         with _lock.try_writing(self.root, "open") as ok:
-            return remove_stale_temps(self.root) if ok else []
+            return self._recover_imports() + remove_stale_temps(self.root) if ok else []
+
+    def _recover_imports(self) -> list:
+        """Staging folders of killed imports removed, old folders put back or removed."""
+        done: list = []
+        top = self.root / "annotations"
+        if not top.is_dir() or top.is_symlink():
+            return done
+        for sub in top.iterdir():
+            if not sub.is_dir() or sub.is_symlink():
+                continue
+            for entry in sorted(sub.iterdir()):
+                name = entry.name
+                if entry.is_symlink() or not entry.is_dir() or not name.startswith("."):
+                    continue
+                if name.endswith(OLD_SUFFIX):
+                    clip = name[1:-len(OLD_SUFFIX)].rsplit(".", 1)[0]
+                    final = sub / clip
+                    if is_valid_name(clip) and not os.path.lexists(final):
+                        os.rename(entry, final)  # killed between the renames: the import never happened
+                    else:
+                        shutil.rmtree(entry, ignore_errors=True)  # killed after: the new folder stands
+                    done.append(entry)
+                elif name.endswith(STAGE_SUFFIX):
+                    shutil.rmtree(entry, ignore_errors=True)
+                    done.append(entry)
+        return done
 
     # ------------------------------------------------------------------ subjects, clips
     def _check_name(self, name: str, what: str) -> None:
@@ -682,6 +713,59 @@ class Project:
         with self.writing("annotate"):
             write_pts(path, pts)
         return path
+
+    def import_annotations(self, subject: str, clip: str, annotations: dict) -> list:
+        """Store many frames' annotations of one clip all at once, or none of them.
+
+        The clip's annotation folder as it will be (what is there, plus these frames)
+        is written into a staging folder next to it, ``annotations/<subject>/.<clip>.<tag>.aamstage``,
+        which then replaces the folder by renames: the old folder becomes
+        ``.<clip>.<tag>.aamold`` and the staging folder takes its name.  A process killed
+        before that leaves the old annotations and a staging folder, which the next
+        :meth:`open` removes; one killed between the two renames leaves no folder under the
+        clip's name, and :meth:`open` renames the old one back.  Either way, nothing of a
+        killed import counts as training data.
+
+        Returns
+        -------
+        list of int
+            The frame indices stored.
+        """
+        from aamcore.io.landmarks.formats import validate_points, write_pts
+
+        c = self.clip(subject, clip)
+        checked = {}
+        for i, pts in annotations.items():
+            self.check_frame(subject, clip, i)
+            path = self.annotation_path(subject, clip, i)
+            checked[int(i)] = validate_points(np.asarray(pts, dtype=float), path, image_size=(c.width, c.height))
+        with self.writing("import-landmarks"):
+            final = self._annotation_dir(subject, clip)
+            parent = final.parent
+            parent.mkdir(parents=True, exist_ok=True)
+            self._inside(parent, f"annotation folder of {subject}")
+            tag = f"{os.getpid()}-{secrets.token_hex(4)}"
+            stage = parent / f".{clip}.{tag}{STAGE_SUFFIX}"
+            old = parent / f".{clip}.{tag}{OLD_SUFFIX}"
+            try:
+                if final.is_dir():  # the other frames' annotations stay
+                    shutil.copytree(final, stage, symlinks=True, ignore=_ignore_temps)
+                else:
+                    stage.mkdir()
+                for i, pts in checked.items():
+                    write_pts(stage / f"{i:05d}.pts", pts)
+                _fsync_dir(stage)
+                if final.is_dir():
+                    os.rename(final, old)
+                os.rename(stage, final)  # the import counts from here on
+                _fsync_dir(parent)
+            except BaseException:
+                shutil.rmtree(stage, ignore_errors=True)
+                if old.is_dir() and not os.path.lexists(final):
+                    os.rename(old, final)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        return sorted(checked)
 
     def delete_annotation(self, subject: str, clip: str, index: int) -> bool:
         """Remove one frame's annotation; returns whether there was one."""
@@ -939,6 +1023,31 @@ class Project:
                 self.subject(subject).reference_frame = None
             self.save()
         return removed
+
+
+# ----------------------------------------------------------------------------- staged imports
+#: Suffix of the staging folder of :meth:`Project.import_annotations`.
+STAGE_SUFFIX = ".aamstage"
+#: Suffix of the annotation folder a staged import replaces (removed once the new one stands).
+OLD_SUFFIX = ".aamold"
+
+
+def _ignore_temps(folder, names):
+    return [n for n in names if is_temp_name(n)]
+
+
+def _fsync_dir(folder: Path) -> None:
+    # The renames live in the folder's entries: sync them (best effort; not on Windows).
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 # ----------------------------------------------------------------------------- manifest helpers

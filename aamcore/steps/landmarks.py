@@ -14,6 +14,7 @@ from aamcore.fitting.fitter import get_fitter
 from aamcore.fitting.tracking import track_clip
 from aamcore.io.atomic import atomic_write_text
 from aamcore.io.landmarks import formats
+from aamcore.io.landmarks.plausibility import check_face
 from aamcore.io.video.reader import VideoReader
 from aamcore.model.detect import detect_face, place_shape
 from aamcore.model.generic_shape import GENERIC_MEAN_SHAPE
@@ -122,14 +123,16 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
         if len(idx) != len(entries):
             raise AamError(f"{path}: holds {len(entries)} frames but --frames names {len(idx)}")
         pts = np.stack([e.points for e in entries])
-    # Everything is checked: only now write.
+    # Well-formed is not enough: the points must draw a face (x and y swapped once imported,
+    # built and tracked with "0 lost" at NME 0.98).
+    for i, p in zip(idx, pts, strict=True):
+        check_face(p, path, size, frame=int(i))
+    # Everything is checked: only now write, all frames or none.
     if reference:
         project.set_reference_landmarks(subject, clip, idx, pts)
-        report(progress, len(idx), len(idx))
     else:
-        for k, (i, p) in enumerate(zip(idx, pts, strict=True)):
-            project.set_annotation(subject, clip, i, p)
-            report(progress, k + 1, len(idx))
+        project.import_annotations(subject, clip, dict(zip((int(i) for i in idx), pts, strict=True)))
+    report(progress, len(idx), len(idx))
     return [int(i) for i in idx]
 
 

@@ -152,6 +152,22 @@ def test_cli_corrupt_clip_fails_its_own_job(proj, tmp_path):
     assert not (proj.root / bad["output"]).exists() and temps(proj.root) == []
 
 
+def test_mostly_lost_clip_fails_its_own_job_with_the_transfer_line(proj, client, tmp_path):
+    # A sideways recording: no upright face in any frame (issue 15: "wrote 75 frames", 75 lost).
+    import repo_data
+
+    proj.add_clips(proj.source, [repo_data.write_rotated_clip("s1", "bbaf2n", tmp_path / "sideways.mp4")])
+    jobs = batch.plan_jobs(proj, "sideways,bbaf2n", None, "sparse")
+    r = batch.run_batch(proj, jobs, client=client)
+    rows = {row["job"]: row for row in r["jobs"]}
+    bad = rows[jobs[0].id]
+    assert bad["status"] == "failed" and "\n" not in bad["error"], bad
+    assert "s1/sideways:" in bad["error"] and "of 75 frames of the source clip are lost" in bad["error"]
+    assert "--allow-lost" in bad["error"]
+    assert rows[jobs[1].id]["status"] == "done" and r["failed"] == [jobs[0].id]
+    assert not (proj.root / jobs[0].out).exists() and temps(proj.root) == []
+
+
 # ---------------------------------------------------------------------------- resume
 def test_second_run_does_nothing_and_retraining_redoes_only_that_method(proj, client):
     jobs = batch.plan_jobs(proj, ",".join(UNSEEN), None, ",".join(METHODS))
