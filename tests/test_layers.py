@@ -152,6 +152,7 @@ SIBLINGS = {
     "aamcore.io.landmarks": {
         "__init__": set(),
         "validation": set(),
+        "plausibility": set(),  # a face check on points already read (import-landmarks)
         **{fmt: {"validation"} for fmt in ("pts", "ljson", "dlib_xml", "track_json", "csv", "coco")},
         "formats": {"validation", "pts", "ljson", "dlib_xml", "track_json", "csv", "coco"},
     },

@@ -43,6 +43,8 @@ import copy
 import json
 import math
 import os
+import secrets
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,12 +52,19 @@ import numpy as np
 
 from aamcore.errors import AamError, FileFormatError, ProjectError
 from aamcore.io.atomic import atomic_copy, atomic_save_npz, atomic_write_json, is_temp_name, remove_stale_temps
+from aamcore.io.landmarks.pts import read_pts, write_pts
+from aamcore.io.landmarks.validation import validate_points
 from aamcore.project import lock as _lock
 from aamcore.project.confine import NAME_RULE, UnsafePathError, check_name, check_relative_file, inside, is_valid_name
 from aamcore.project.integrity import SHA256_RE, file_sha256
 from aamcore.project.settings import validate_settings
 
-__all__ = ["Clip", "Project", "ProjectError", "Subject", "UnsafePathError", "format_frame_id", "parse_frame_id"]
+__all__ = ["Clip", "Project", "ProjectError", "StaleClipError", "Subject", "UnsafePathError", "format_frame_id",
+           "parse_frame_id"]
+
+
+class StaleClipError(ProjectError):
+    """A clip's video changed since its track, model or exports were made from it."""
 
 #: Version of the manifest layout this code writes.
 SCHEMA_VERSION = 1
@@ -453,9 +462,13 @@ class Project:
             self._base = merged
 
     def _remove_stale_temps(self) -> list:
-        """Remove temporary files of killed writers (only when no writer is at work)."""
+        """Remove temporary files of killed writers and finish or roll back a killed
+        :meth:`import_annotations` (only when no writer is at work)."""
         found = False
         for _folder, dirs, files in os.walk(self.root, followlinks=False):
+            if any(d.endswith((STAGE_SUFFIX, OLD_SUFFIX)) for d in dirs):
+                found = True
+                break
             dirs[:] = [d for d in dirs if not os.path.islink(os.path.join(_folder, d))]
             if any(is_temp_name(f) for f in files):
                 found = True
@@ -463,7 +476,33 @@ class Project:
         if not found:
             return []
         with _lock.try_writing(self.root, "open") as ok:
-            return remove_stale_temps(self.root) if ok else []
+            return self._recover_imports() + remove_stale_temps(self.root) if ok else []
+
+    def _recover_imports(self) -> list:
+        """Staging folders of killed imports removed, old folders put back or removed."""
+        done: list = []
+        top = self.root / "annotations"
+        if not top.is_dir() or top.is_symlink():
+            return done
+        for sub in top.iterdir():
+            if not sub.is_dir() or sub.is_symlink():
+                continue
+            for entry in sorted(sub.iterdir()):
+                name = entry.name
+                if entry.is_symlink() or not entry.is_dir() or not name.startswith("."):
+                    continue
+                if name.endswith(OLD_SUFFIX):
+                    clip = name[1:-len(OLD_SUFFIX)].rsplit(".", 1)[0]
+                    final = sub / clip
+                    if is_valid_name(clip) and not os.path.lexists(final):
+                        os.rename(entry, final)  # killed between the renames: the import never happened
+                    else:
+                        shutil.rmtree(entry, ignore_errors=True)  # killed after: the new folder stands
+                    done.append(entry)
+                elif name.endswith(STAGE_SUFFIX):
+                    shutil.rmtree(entry, ignore_errors=True)
+                    done.append(entry)
+        return done
 
     # ------------------------------------------------------------------ subjects, clips
     def _check_name(self, name: str, what: str) -> None:
@@ -644,9 +683,6 @@ class Project:
 
     def annotation(self, subject: str, clip: str, index: int):
         """The annotation of one frame as (68, 2) points, or None."""
-        from aamcore.io.landmarks.pts import read_pts
-        from aamcore.io.landmarks.validation import validate_points
-
         path = self.annotation_path(subject, clip, index)
         if not path.exists():
             return None
@@ -659,9 +695,6 @@ class Project:
 
     def set_annotation(self, subject: str, clip: str, index: int, points) -> Path:
         """Store (atomically) the annotation of one frame."""
-        from aamcore.io.landmarks.pts import write_pts
-        from aamcore.io.landmarks.validation import validate_points
-
         self.check_frame(subject, clip, index)
         c = self.clip(subject, clip)
         path = self.annotation_path(subject, clip, index)
@@ -669,6 +702,57 @@ class Project:
         with self.writing("annotate"):
             write_pts(path, pts)
         return path
+
+    def import_annotations(self, subject: str, clip: str, annotations: dict) -> list:
+        """Store many frames' annotations of one clip all at once, or none of them.
+
+        The clip's annotation folder as it will be (what is there, plus these frames)
+        is written into a staging folder next to it, ``annotations/<subject>/.<clip>.<tag>.aamstage``,
+        which then replaces the folder by renames: the old folder becomes
+        ``.<clip>.<tag>.aamold`` and the staging folder takes its name.  A process killed
+        before that leaves the old annotations and a staging folder, which the next
+        :meth:`open` removes; one killed between the two renames leaves no folder under the
+        clip's name, and :meth:`open` renames the old one back.  Either way, nothing of a
+        killed import counts as training data.
+
+        Returns
+        -------
+        list of int
+            The frame indices stored.
+        """
+        c = self.clip(subject, clip)
+        checked = {}
+        for i, pts in annotations.items():
+            self.check_frame(subject, clip, i)
+            path = self.annotation_path(subject, clip, i)
+            checked[int(i)] = validate_points(np.asarray(pts, dtype=float), path, image_size=(c.width, c.height))
+        with self.writing("import-landmarks"):
+            final = self._annotation_dir(subject, clip)
+            parent = final.parent
+            parent.mkdir(parents=True, exist_ok=True)
+            self._inside(parent, f"annotation folder of {subject}")
+            tag = f"{os.getpid()}-{secrets.token_hex(4)}"
+            stage = parent / f".{clip}.{tag}{STAGE_SUFFIX}"
+            old = parent / f".{clip}.{tag}{OLD_SUFFIX}"
+            try:
+                if final.is_dir():  # the other frames' annotations stay
+                    shutil.copytree(final, stage, symlinks=True, ignore=_ignore_temps)
+                else:
+                    stage.mkdir()
+                for i, pts in checked.items():
+                    write_pts(stage / f"{i:05d}.pts", pts)
+                _fsync_dir(stage)
+                if final.is_dir():
+                    os.rename(final, old)
+                os.rename(stage, final)  # the import counts from here on
+                _fsync_dir(parent)
+            except BaseException:
+                shutil.rmtree(stage, ignore_errors=True)
+                if old.is_dir() and not os.path.lexists(final):
+                    os.rename(old, final)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        return sorted(checked)
 
     def delete_annotation(self, subject: str, clip: str, index: int) -> bool:
         """Remove one frame's annotation; returns whether there was one."""
@@ -846,6 +930,56 @@ class Project:
         """The derived files made stale by a change of the clip's video ([] if unchanged)."""
         return [] if self.check_clip(subject, clip) else self.outputs_of(subject, clip)
 
+    def stale_inputs(self, paths) -> dict:
+        """Which of ``paths`` a changed clip made stale: ``{(subject, clip): [paths]}``.
+
+        ``paths`` are files a step is about to read (tracks, models, mappings, the SSIM
+        cache, exports, or clip videos).  A changed clip's dependents are
+        :meth:`outputs_of` and its own video (a step reading the video of a changed clip
+        would mix it with annotations, frame counts or a model made from the old one).
+        Only clips with a dependent among ``paths`` are hashed (checksums are cached
+        per file state, so a second check of the same files costs a ``stat`` each).
+        """
+        want = {os.path.realpath(p) for p in paths}
+        out: dict = {}
+        if not want:
+            return out
+        for subject in self.subjects.values():
+            for clip in subject.clips:
+                deps = [self.clip_path(subject.name, clip), *self.outputs_of(subject.name, clip)]
+                hit = [p for p in deps if os.path.realpath(p) in want]
+                if hit and not self.check_clip(subject.name, clip):
+                    out[(subject.name, clip)] = hit
+        return out
+
+    def require_fresh(self, paths, what: str = "this step") -> None:
+        """Refuse to use outputs made from an older version of a clip's video.
+
+        Raises
+        ------
+        StaleClipError
+            Naming the first changed clip, what it made stale, and the way out
+            (``aamcore invalidate``, which removes them, then rebuilding).
+        """
+        stale = self.stale_inputs(paths)
+        if not stale:
+            return
+        (subject, clip), hit = next(iter(stale.items()))
+        rel = []
+        for p in hit:
+            try:
+                rel.append(Path(p).relative_to(self.root).as_posix())
+            except ValueError:
+                rel.append(str(p))
+        more = f" (and {len(stale) - 1} more changed clips)" if len(stale) > 1 else ""
+        raise StaleClipError(
+            f"{self.clip_path(subject, clip)}: the video of clip {subject}/{clip} changed since it was added "
+            f"(sha256 no longer {(self.clip(subject, clip).sha256 or '')[:12]}...){more}; {what} would use "
+            f"{', '.join(rel[:3])}{' ...' if len(rel) > 3 else ''} made from the old video. Run 'aamcore "
+            f"invalidate {self.root} --subject {subject} --clip {clip}' to accept the new video (it removes "
+            "what the old one made), then build/track again"
+        )
+
     def invalidate_clip(self, subject: str, clip: str) -> list:
         """Accept a clip's changed video: remove what depended on the old one.
 
@@ -876,6 +1010,31 @@ class Project:
                 self.subject(subject).reference_frame = None
             self.save()
         return removed
+
+
+# ----------------------------------------------------------------------------- staged imports
+#: Suffix of the staging folder of :meth:`Project.import_annotations`.
+STAGE_SUFFIX = ".aamstage"
+#: Suffix of the annotation folder a staged import replaces (removed once the new one stands).
+OLD_SUFFIX = ".aamold"
+
+
+def _ignore_temps(folder, names):
+    return [n for n in names if is_temp_name(n)]
+
+
+def _fsync_dir(folder: Path) -> None:
+    # The renames live in the folder's entries: sync them (best effort; not on Windows).
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 # ----------------------------------------------------------------------------- manifest helpers

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ from aamcore.io.landmarks.coco import write_coco
 from aamcore.io.landmarks.csv import write_csv
 from aamcore.io.landmarks.formats import detect_format, read_landmarks
 from aamcore.io.landmarks.ljson import write_ljson
+from aamcore.io.landmarks.plausibility import check_face
 from aamcore.io.landmarks.pts import write_pts
 from aamcore.io.landmarks.track_json import LandmarkTrack, read_track_json
 from aamcore.io.landmarks.validation import LandmarkEntry, validate_points
@@ -127,14 +129,16 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
         if len(idx) != len(entries):
             raise AamError(f"{path}: holds {len(entries)} frames but --frames names {len(idx)}")
         pts = np.stack([e.points for e in entries])
-    # Everything is checked: only now write.
+    # Well-formed is not enough: the points must draw a face (x and y swapped once imported,
+    # built and tracked with "0 lost" at NME 0.98).
+    for i, p in zip(idx, pts, strict=True):
+        check_face(p, path, size, frame=int(i))
+    # Everything is checked: only now write, all frames or none.
     if reference:
         project.set_reference_landmarks(subject, clip, idx, pts)
-        report(progress, len(idx), len(idx))
     else:
-        for k, (i, p) in enumerate(zip(idx, pts, strict=True)):
-            project.set_annotation(subject, clip, i, p)
-            report(progress, k + 1, len(idx))
+        project.import_annotations(subject, clip, dict(zip((int(i) for i in idx), pts, strict=True)))
+    report(progress, len(idx), len(idx))
     return [int(i) for i in idx]
 
 
@@ -164,12 +168,13 @@ def frame_landmarks(project, subject, clip, track=None):
     return pts, kind
 
 
-def export_landmarks(project, subject, fmt, out):
+def export_landmarks(project, subject, fmt, out, overwrite=True):
     """Write a subject's annotations and fitted tracks, flagged per frame.
 
     ``coco`` and ``csv`` write one file; ``pts`` and ``ljson`` write a folder
     ``OUT/<clip>/<frame:05d>.<ext>`` plus ``OUT/index.csv`` naming each
-    frame's kind (annotation or tracked).
+    frame's kind (annotation or tracked).  With ``overwrite=False`` (the CLI without
+    ``--overwrite``) an existing file, or a folder that is not empty, is an error.
 
     Returns
     -------
@@ -177,6 +182,16 @@ def export_landmarks(project, subject, fmt, out):
         Counts of ``annotation`` and ``tracked`` frames written.
     """
     project.subject(subject)
+    out = Path(out)
+    if not overwrite:
+        if fmt in ("coco", "csv") and os.path.lexists(out):
+            raise AamError(f"{out}: exists already; pass --overwrite to replace it, or choose another name")
+        if fmt in ("pts", "ljson") and out.is_dir() and any(out.iterdir()):
+            raise AamError(f"{out}: folder is not empty; pass --overwrite to write into it, or choose another")
+    if fmt in ("coco", "csv") and out.is_dir():
+        raise AamError(f"{out}: is a folder; {fmt} exports one file, e.g. {out / ('landmarks.' + fmt)}")
+    if fmt in ("pts", "ljson") and out.exists() and not out.is_dir():
+        raise AamError(f"{out}: is a file; {fmt} exports a folder of files")
     entries = []
     for clip in project.clip_names(subject):
         pts, kind = frame_landmarks(project, subject, clip)
@@ -184,7 +199,6 @@ def export_landmarks(project, subject, fmt, out):
             entries.append(LandmarkEntry(points=pts[i], clip=clip, frame=int(i), kind=str(kind[i])))
     if not entries:
         raise ProjectError(f"{project.root}: subject {subject!r} has no annotated or tracked frame to export")
-    out = Path(out)
     if fmt in ("coco", "csv"):
         (write_coco if fmt == "coco" else write_csv)(out, entries)
     elif fmt in ("pts", "ljson"):
@@ -297,6 +311,9 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
     algorithm = algorithm or project.settings.get("fit_algorithm", "sic")
     motion = motion or project.settings.get("track_motion", "flow")
     clips = clips or project.clip_names(subject)
+    # A changed video's recorded frame count and annotations may not fit it: refused
+    # until the change is accepted (``aamcore invalidate``).
+    project.require_fresh([project.clip_path(subject, c) for c in clips], f"tracking {subject}")
     total = sum(project.clip(subject, c).n_frames for c in clips)
     done = 0
     out = {}
