@@ -1,7 +1,7 @@
 """The layer contract of the source tree, checked by reading the source (AST), not by importing it.
 
 - aamcore never imports Qt (PySide6, shiboken6, pyqtgraph);
-- the algorithm packages (model, fitting, correspondence, mapping, transfer, io) never
+- the algorithm packages (model, fitting, correspondence, mapping, transfer, io, annotation) never
   import aamcore.steps, aamcore.cli or aamcore.project;
 - aamcore.steps and aamcore.project never import aamcore.cli;
 - only aamcore.cli prints (print, sys.stdout, sys.stderr);
@@ -22,7 +22,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 QT = ("PySide6", "shiboken6", "pyqtgraph")
-ALGORITHMS = ("model", "fitting", "correspondence", "mapping", "transfer", "io")
+ALGORITHMS = ("model", "fitting", "correspondence", "mapping", "transfer", "io", "annotation")
 
 
 def modules(package: str):

@@ -25,7 +25,7 @@ from aamcore.steps.correspondence import (
     suggest_reference,
 )
 from aamcore.steps.evaluate import evaluate
-from aamcore.steps.landmarks import export_landmarks, import_landmarks, track_subject
+from aamcore.steps.landmarks import export_landmarks, import_landmarks, suggest_frames, track_subject
 from aamcore.steps.mappings import MAPPING_METHODS, train
 from aamcore.steps.models import _subjects, build_subject
 from aamcore.steps.run import run
@@ -71,12 +71,25 @@ def cli_import_landmarks(args):
 def cli_export_landmarks(args):
     proj = Project.open(args.project)
     proj.check_output_path(args.out, "export")
-    counts = export_landmarks(proj, args.subject, args.format, args.out)
+    counts = export_landmarks(proj, args.subject, args.format, args.out, worst=getattr(args, "worst", None))
     print(
         f"exported {counts['annotation']} annotated and {counts['tracked']} tracked frames to {args.out}",
         file=sys.stderr,
     )
+    for r in counts.get("worst", []):
+        flag = "lost" if r["lost"] else f"score {r['score']:.2f}"
+        print(f"  {r['clip']}:{r['frame']}  {flag}", file=sys.stderr)
     return {"out": str(args.out), **counts}
+
+
+def cli_suggest_frames(args):
+    proj = Project.open(args.project)
+    picks = suggest_frames(proj, args.subject, args.n, method=args.method, seed=args.seed,
+                           progress=ProgressBar("suggest-frames"))
+    if not args.json:
+        for r in picks:
+            print(f"{r['clip']}:{r['frame']}")
+    return {"subject": args.subject, "method": args.method, "seed": args.seed, "frames": picks}
 
 
 def cli_build(args):

@@ -62,6 +62,7 @@ COMMANDS = {
     "add-clip": commands.cli_add_clip,
     "import-landmarks": commands.cli_import_landmarks,
     "export-landmarks": commands.cli_export_landmarks,
+    "suggest-frames": commands.cli_suggest_frames,
     "build": commands.cli_build,
     "track": commands.cli_track,
     "reference": commands.cli_reference,
@@ -79,7 +80,7 @@ COMMANDS = {
 #: for its whole run (``docs/RELIABILITY.md``); for ``batch`` and ``track --workers``
 #: that also keeps the workers' ``Project.open`` from sweeping each other's temporary
 #: files as stale (the sweep runs only when nobody holds the lock).
-READ_ONLY = frozenset({"init", "export-landmarks"})
+READ_ONLY = frozenset({"init", "export-landmarks", "suggest-frames"})
 
 
 # ---------------------------------------------------------------------------- parser
@@ -118,6 +119,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--subject", required=True)
     sp.add_argument("--format", required=True, choices=["pts", "ljson", "coco", "csv"])
     sp.add_argument("out", metavar="OUT", help="output file (coco, csv) or folder (pts, ljson)")
+    sp.add_argument("--worst", type=_positive_int, metavar="N",
+                    help="only the N tracked frames to check first (lost, then by fit score)")
+
+    sp = add("suggest-frames", "diverse frames of a subject to annotate next")
+    sp.add_argument("--subject", required=True)
+    sp.add_argument("-n", type=_positive_int, default=8, help="frames to suggest (>= 1)")
+    sp.add_argument("--method", choices=["kmeans", "fps"], default="kmeans",
+                    help="k-means medoids or farthest-point sampling of face-crop features")
+    sp.add_argument("--seed", type=int, default=0, help="k-means seed (same seed, same frames)")
 
     sp = add("build", "build each subject's AAM from its annotations")
     sp.add_argument("--subject")

@@ -8,14 +8,17 @@ from pathlib import Path
 
 import numpy as np
 
+from aamcore.annotation.complete import completion_model
+from aamcore.annotation.predict import carry_points, place_mean
+from aamcore.annotation.review import worst_first
+from aamcore.annotation.select import crop_feature, detect_box, face_box_track, select_frames
 from aamcore.errors import AamError, LandmarkFileError, ProjectError
-from aamcore.fitting.fitter import get_fitter
+from aamcore.fitting.fitter import GOOD_SCORE, get_fitter
 from aamcore.fitting.tracking import track_clip
 from aamcore.io.atomic import atomic_write_text
 from aamcore.io.landmarks import formats
 from aamcore.io.video.reader import VideoReader
 from aamcore.model.detect import detect_face, place_shape
-from aamcore.model.generic_shape import GENERIC_MEAN_SHAPE
 from aamcore.progress import report
 from aamcore.project.integrity import file_sha256
 from aamcore.project.store import cached_model, load_model, load_track, save_track
@@ -158,24 +161,41 @@ def frame_landmarks(project, subject, clip, track=None):
     return pts, kind
 
 
-def export_landmarks(project, subject, fmt, out):
+def export_landmarks(project, subject, fmt, out, worst=None):
     """Write a subject's annotations and fitted tracks, flagged per frame.
 
     ``coco`` and ``csv`` write one file; ``pts`` and ``ljson`` write a folder
     ``OUT/<clip>/<frame:05d>.<ext>`` plus ``OUT/index.csv`` naming each
     frame's kind (annotation or tracked).
 
+    ``worst=N`` writes only the N tracked frames to check first (:func:`review_frames`:
+    lost, then by fit score), with their best fit, for correction in another tool; the
+    result then lists them in that order (``"worst"``).
+
     Returns
     -------
     dict
-        Counts of ``annotation`` and ``tracked`` frames written.
+        Counts of ``annotation`` and ``tracked`` frames written (and ``worst`` with ``worst``).
     """
     project.subject(subject)
     entries = []
-    for clip in project.clip_names(subject):
-        pts, kind = frame_landmarks(project, subject, clip)
-        for i in np.flatnonzero(kind != ""):
-            entries.append(formats.LandmarkEntry(points=pts[i], clip=clip, frame=int(i), kind=str(kind[i])))
+    rows = None
+    if worst is not None:
+        rows = review_frames(project, subject, worst)
+        if not rows:
+            raise ProjectError(f"{project.root}: subject {subject!r} has no tracked frame to check; "
+                               "run 'aamcore track' first")
+        tracks = {c: load_track(project, subject, c) for c in {r["clip"] for r in rows}}
+        for r in rows:
+            track = tracks[r["clip"]]
+            assert track is not None  # review_frames lists tracked clips only
+            entries.append(formats.LandmarkEntry(points=track.points[r["frame"]], clip=r["clip"],
+                                                 frame=r["frame"], kind="tracked"))
+    else:
+        for clip in project.clip_names(subject):
+            pts, kind = frame_landmarks(project, subject, clip)
+            for i in np.flatnonzero(kind != ""):
+                entries.append(formats.LandmarkEntry(points=pts[i], clip=clip, frame=int(i), kind=str(kind[i])))
     if not entries:
         raise ProjectError(f"{project.root}: subject {subject!r} has no annotated or tracked frame to export")
     out = Path(out)
@@ -191,10 +211,13 @@ def export_landmarks(project, subject, fmt, out):
         atomic_write_text(out / "index.csv", "\n".join(lines) + "\n")
     else:
         raise AamError(f"unknown landmark format {fmt!r} (expected pts, ljson, coco or csv)")
-    return {
+    counts: dict = {
         "annotation": sum(e.kind == "annotation" for e in entries),
         "tracked": sum(e.kind == "tracked" for e in entries),
     }
+    if rows is not None:
+        counts["worst"] = rows
+    return counts
 
 
 def annotated_shapes(project, subject):
@@ -216,9 +239,10 @@ class Suggestion:
         residual of the training frames, falling as it grows beyond; 0.3 for
         a bare detector placement.
     kind : str
-        ``"aam"`` (the subject's model fitted), ``"detector"`` (a mean face
-        placed in the detected face box) or ``"previous"`` (a nearby frame's
-        landmarks, when no face was detected and no model exists).
+        ``"aam"`` (the subject's model fitted), ``"flow"`` (the nearest annotation
+        carried by optical flow), ``"detector"`` (a mean face placed in the detected
+        face box) or ``"previous"`` (a nearby frame's landmarks, when no face was
+        detected and no model exists).
     """
 
     points: np.ndarray
@@ -237,7 +261,10 @@ def _nearest_landmarks(project, subject, clip, index, max_gap=12):
 
 
 def suggest_landmarks(project, subject, clip, index, image=None) -> Suggestion:
-    """Propose landmarks for a frame: the AAM fitted if the subject has one, else a detection.
+    """Propose landmarks for a frame (the editor's Suggest): :func:`predict_landmarks`.
+
+    The subject's AAM fitted if it has one (and the fit is trusted), else the nearest
+    annotation of the clip carried by optical flow, else a mean face on a detection.
 
     Parameters
     ----------
@@ -248,31 +275,7 @@ def suggest_landmarks(project, subject, clip, index, image=None) -> Suggestion:
     image : (H, W, 3) uint8 ndarray, optional
         The decoded frame, if the caller has it (saves a decode).
     """
-    project.check_frame(subject, clip, index)
-    if image is None:
-        with VideoReader(project.clip_path(subject, clip)) as r:
-            image = r[index]
-    near = _nearest_landmarks(project, subject, clip, index)
-    aam = cached_model(project, subject)
-    if aam is not None:
-        init = near
-        if init is None:
-            box = detect_face(image)
-            init = place_shape(aam.full.mean, box, aam.box_calibration) if box is not None else None
-        if init is None:
-            raise AamError(f"{subject}/{clip}: no face found in frame {index}; place the points by hand")
-        res = get_fitter(aam, project.settings.get("fit_algorithm", "sic")).fit(image, init)
-        # Training residuals are in-sample: good fits on unseen frames run at about
-        # twice them, so confidence starts to fall only beyond that.
-        train = 2.0 * float(np.median(aam.levels[-1].residuals))
-        ratio = res.error / train if train > 0 and np.isfinite(res.error) else np.inf
-        return Suggestion(res.points, float(1.0 / (1.0 + max(0.0, ratio - 1.0))), "aam")
-    box = detect_face(image)
-    if box is not None:
-        return Suggestion(place_shape(GENERIC_MEAN_SHAPE, box), 0.3, "detector")
-    if near is not None:
-        return Suggestion(near.copy(), 0.2, "previous")
-    raise AamError(f"{subject}/{clip}: no face found in frame {index}; place the points by hand")
+    return predict_landmarks(project, subject, clip, index, image=image)
 
 
 def track_subject(project, subject, clips=None, algorithm=None, progress=None, motion=None) -> dict:
@@ -310,3 +313,206 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
         out[clip] = track
         done += n
     return out
+
+
+# ------------------------------------------------------------ the annotation loop (issue 16)
+def suggest_frames(project, subject, n=8, *, method="kmeans", seed=0, clips=None, progress=None) -> list:
+    """``n`` diverse frames of a subject's clips to annotate next.
+
+    Every frame of every clip is a candidate (a long clip: every k-th, at most ~300 per
+    clip); its feature is the face crop of a detection (:mod:`aamcore.annotation.select`).
+    Frames already annotated count as chosen, so the suggestions complement them.
+
+    Parameters
+    ----------
+    project : Project
+    subject : str
+    n : int
+        Frames to suggest (>= 1).
+    method : {"kmeans", "fps"}
+        k-means medoids (typical frames of each cluster) or farthest-point sampling.
+    seed : int
+        k-means seed: the same project and seed give the same frames.
+    clips : list of str, optional
+        Only these clips (default: all of the subject's).
+    progress : callable, optional
+
+    Returns
+    -------
+    list of dict
+        ``{"clip", "frame"}`` in the order to annotate them.
+    """
+    project.subject(subject)
+    clips = clips or project.clip_names(subject)
+    sizes = [project.clip(subject, c).n_frames for c in clips]
+    total = sum(sizes)
+    feats, ids = [], []
+    done = 0
+    for clip, n_frames in zip(clips, sizes, strict=True):
+        stride = max(1, n_frames // 300)
+        cand = list(range(0, n_frames, stride))
+        ann = set(project.annotated_indices(subject, clip))
+        cand = sorted(set(cand) | ann)
+        images, boxes = [], []
+        with VideoReader(project.clip_path(subject, clip)) as reader:
+            for k, i in enumerate(cand):
+                img = reader[i]
+                images.append(img)
+                # The head moves little between neighbouring frames: detect on every 3rd
+                # candidate and fill the rest from the nearest detection.
+                boxes.append(detect_box(img) if k % 3 == 0 or i in ann else None)
+                report(progress, done + (i + 1), total)
+        filled = face_box_track(boxes)
+        for i, img, box in zip(cand, images, filled, strict=True):
+            if np.isfinite(box).all():
+                feats.append(crop_feature(img, box))
+                ids.append((clip, i))
+        done += n_frames
+    if not ids:
+        raise AamError(f"subject {subject!r}: no face found in any frame of {', '.join(clips)}")
+    annotated = {(c, i) for c, i in project.annotated_frames(subject)}
+    chosen = [k for k, fid in enumerate(ids) if fid in annotated]
+    picks = select_frames(np.array(feats), n, method=method, seed=seed, chosen=chosen)
+    return [{"clip": ids[k][0], "frame": int(ids[k][1])} for k in picks]
+
+
+#: Frames from the nearest annotation within which its points carried by flow are preferred
+#: to an untrusted model fit.
+FLOW_TRUST_GAP = 5
+
+
+def _nearest_annotation(project, subject, clip, index):
+    ann = project.annotated_indices(subject, clip)
+    ann = [a for a in ann if a != index]
+    if not ann:
+        return None
+    return int(min(ann, key=lambda a: (abs(a - index), a)))
+
+
+#: Annotated frames of other clips tried as the flow's source (nearest frame index first).
+CROSS_CLIP_TRIES = 2
+#: Fraction of points the rigid flow must keep between two clips to be trusted.
+CROSS_CLIP_INLIERS = 0.5
+
+
+def _carry_from_other_clip(project, subject, clip, index, image):
+    info = project.clip(subject, clip)
+    cands = [(abs(i - index), c, i) for c, i in project.annotated_frames(subject)
+             if c != clip and (project.clip(subject, c).width, project.clip(subject, c).height)
+             == (info.width, info.height)]
+    for _, c, i in sorted(cands)[:CROSS_CLIP_TRIES]:
+        with VideoReader(project.clip_path(subject, c)) as r:
+            src = r[i]
+        pts = carry_points(src, image, project.annotation(subject, c, i), min_inliers=CROSS_CLIP_INLIERS)
+        if pts is not None:
+            return pts
+    return None
+
+
+def completion_shape_model(project, subject):
+    """The shape model that completes the untouched points after a drag
+    (:func:`aamcore.annotation.complete.complete_shape`): a PCA of the subject's
+    annotations (99.5 % of the variance; the AAM's own fitting shape model completes no
+    better: GRID s1, 18 annotations, 7.0 moves per frame either way), None with fewer
+    than 3 (the completion is then a similarity)."""
+    _, shapes = annotated_shapes(project, subject)
+    return completion_model(shapes)
+
+
+def predict_landmarks(project, subject, clip, index, image=None, reader=None) -> Suggestion:
+    """The best available prediction of a frame's points, for the user to correct.
+
+    In this order (issue 16): the subject's current AAM fitted to the frame (started from
+    its tracked fit, else from the nearest annotation carried by optical flow, else a
+    detection), when the fit is trusted; the points of the nearest annotated frame of the
+    clip carried by pyramidal Lucas-Kanade flow; the subject's mean annotated shape (the
+    generic face with no annotation) placed on a face detection.
+
+    Parameters
+    ----------
+    project : Project
+    subject, clip : str
+    index : int
+    image : (H, W, 3) uint8 ndarray, optional
+        The decoded frame, if the caller has it.
+    reader : VideoReader, optional
+        An open reader of the clip (the nearest annotated frame is decoded from it).
+
+    Returns
+    -------
+    Suggestion
+        ``kind`` is ``"aam"``, ``"flow"``, ``"detector"`` or ``"previous"``.
+    """
+    project.check_frame(subject, clip, index)
+    own = reader is None
+    if own:
+        reader = VideoReader(project.clip_path(subject, clip))
+    try:
+        if image is None:
+            image = reader[index]
+        carried = None
+        j = _nearest_annotation(project, subject, clip, index)
+        if j is not None:
+            carried = carry_points(reader[j], image, project.annotation(subject, clip, j))
+        else:
+            # No annotation in this clip: another take of the same person (same camera,
+            # same framing in a corpus like GRID) often matches well enough for the flow;
+            # half the points of the face must survive forward and back.
+            carried = _carry_from_other_clip(project, subject, clip, index, image)
+            j = -(10**9) if carried is not None else None  # far: an untrusted fit wins over it
+        aam = cached_model(project, subject)
+        if aam is not None:
+            track = load_track(project, subject, clip)
+            inits = []
+            if track is not None and track.usable(index) and not track.annotated[index]:
+                inits.append(track.points[index])
+            if carried is not None:
+                inits.append(carried)
+            if not inits:
+                box = detect_face(image)
+                if box is not None:
+                    inits.append(place_shape(aam.full.mean, box, aam.box_calibration))
+            fitter = get_fitter(aam, project.settings.get("fit_algorithm", "sic"))
+            fits = [fitter.fit(image, s) for s in inits]
+            if fits:
+                best = min(fits, key=lambda r: r.score)
+                # An untrusted fit still beats flow carried from a distant annotation
+                # (simulated annotator, d3: 50-60 of 68 points off at 20+ frames).
+                if best.score <= GOOD_SCORE or carried is None or abs(j - index) > FLOW_TRUST_GAP:
+                    # score 0.5 or less: sure; 1 (the tracker's limit): 0.5; 1.5 or more: 0
+                    return Suggestion(best.points, float(np.clip(1.5 - best.score, 0.0, 1.0)), "aam")
+        if carried is not None:
+            return Suggestion(carried, 0.5, "flow")
+        box = detect_box(image)
+        if box is not None:
+            _, shapes = annotated_shapes(project, subject)
+            return Suggestion(place_mean(box, shapes if len(shapes) else None), 0.3, "detector")
+        near = _nearest_landmarks(project, subject, clip, index)
+        if near is not None:
+            return Suggestion(near.copy(), 0.2, "previous")
+        raise AamError(f"{subject}/{clip}: no face found in frame {index}; place the points by hand")
+    finally:
+        if own:
+            reader.close()
+
+
+def review_frames(project, subject, n=None, clips=None) -> list:
+    """Tracked frames of a subject to check, worst first (lost, then by fit score).
+
+    Frames annotated since the track was made are left out.
+
+    Returns
+    -------
+    list of dict
+        ``{"clip", "frame", "score", "lost"}``; empty when no clip is tracked.
+    """
+    clips = clips or project.clip_names(subject)
+    tracks = {}
+    skip = set()
+    for c in clips:
+        t = load_track(project, subject, c)
+        if t is not None:
+            tracks[c] = t
+            skip |= {(c, i) for i in project.annotated_indices(subject, c)}
+    rows = worst_first(tracks, n, skip=skip)
+    return [{"clip": c, "frame": i, "score": s, "lost": lost} for c, i, s, lost in rows]

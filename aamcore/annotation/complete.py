@@ -1,0 +1,152 @@
+"""Shape completion: the points the user has not touched follow the ones they dragged.
+
+After each drag the tool re-predicts the untouched points from the dragged ones and a
+shape model of the subject (PCA of its own annotations, :func:`completion_model`): the
+dragged points are held (weight 1), the untouched ones are pulled weakly towards the
+prediction the frame was shown with (``soft``), and the shape parameters carry a
+Gaussian prior (``prior`` times ``p_k^2 / lambda_k``).  Without a model the prediction
+itself is the only shape and the completion is a similarity: two dragged points place
+the whole face.  Moving the jaw's worst point then moves the jaw, not one point of it.
+
+The solve alternates a weighted similarity (model frame -> image) with a linear,
+regularised least-squares solve for the parameters in the model frame (3 rounds).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from aamcore.model.shape import ShapeModel, build_shape_model
+
+#: Weight of an untouched point's prediction against a dragged point's 1.
+SOFT = 0.05
+#: Weight of an untouched point in the pose (similarity) step.
+RIGID_SOFT = 0.01
+#: Strength of the shape prior (1: the Gaussian of the model's own variances).
+PRIOR = 1.0
+
+
+def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray):
+    """Least-squares similarity (complex ``z``, translation ``t``) taking ``src`` to ``dst``."""
+    w = w / w.sum()
+    a = src[:, 0] + 1j * src[:, 1]
+    b = dst[:, 0] + 1j * dst[:, 1]
+    ca, cb = (w * a).sum(), (w * b).sum()
+    a0, b0 = a - ca, b - cb
+    den = (w * np.abs(a0) ** 2).sum()
+    z = (w * np.conj(a0) * b0).sum() / den if den > 0 else 1.0 + 0j
+    return z, cb - z * ca
+
+
+def complete_shape(predicted: np.ndarray, fixed: np.ndarray, model: ShapeModel | None = None,
+                   soft: float = SOFT, prior: float = PRIOR, iters: int = 3, rigid_soft: float | None = None,
+                   original: np.ndarray | None = None) -> np.ndarray:
+    """Re-predict the untouched points of a frame from its dragged ones.
+
+    Parameters
+    ----------
+    predicted : (n, 2) ndarray
+        The points as the user sees them: dragged points at their new place, the others
+        where the prediction put them.
+    fixed : (n,) bool ndarray
+        Which points the user has placed (kept exactly).
+    model : ShapeModel, optional
+        The subject's shape model; None: the prediction's own shape (similarity only).
+    soft : float
+        Weight of an untouched point's current place.
+    prior : float
+        Weight of the shape prior.
+    rigid_soft : float, optional
+        Weight of an untouched point in the pose step (default :data:`RIGID_SOFT`).
+    original : (n, 2) ndarray, optional
+        The prediction before any drag: without a model, its shape is what the
+        similarity places (default ``predicted``).
+
+    Returns
+    -------
+    (n, 2) ndarray
+        Dragged points unchanged, the others completed.
+    """
+    x = np.asarray(predicted, dtype=np.float64)
+    fixed = np.asarray(fixed, bool)
+    if not fixed.any():
+        return x.copy()
+    w = np.where(fixed, 1.0, soft)
+    # The pose (similarity) listens less to the untouched points than the shape does: a
+    # prediction that is off as a whole is put right by two drags.
+    w_rigid = np.where(fixed, 1.0, RIGID_SOFT if rigid_soft is None else rigid_soft)
+    n = len(x)
+    if model is None or model.n_modes == 0:
+        o = x if original is None else np.asarray(original, dtype=np.float64)
+        mean, comps, ev = o - o.mean(0), np.zeros((0, 2 * n)), np.zeros(0)
+    else:
+        mean, comps, ev = model.mean, model.components, model.eigenvalues
+    p = np.zeros(len(ev))
+    w2 = np.repeat(w, 2)
+    reg = prior / np.maximum(ev, 1e-9) if len(ev) else ev
+    shape = mean
+    for _ in range(iters):
+        z, t = _weighted_similarity(shape, x, w_rigid)
+        if len(ev):
+            # the image points in the model frame: inverse similarity
+            c = x[:, 0] + 1j * x[:, 1]
+            y = (c - t) / z
+            yv = np.stack([y.real, y.imag], 1).ravel() - mean.ravel()
+            # the prior is on p in the model frame; the data term there is scaled by |z|^2
+            a = (comps * w2) @ comps.T * abs(z) ** 2 + np.diag(reg)
+            p = np.linalg.solve(a, (comps * w2) @ yv * abs(z) ** 2)
+            shape = mean + (p @ comps).reshape(n, 2)
+    z, t = _weighted_similarity(shape, x, w_rigid)
+    s = shape[:, 0] + 1j * shape[:, 1]
+    out = z * s + t
+    res = np.stack([out.real, out.imag], 1)
+    res[fixed] = x[fixed]
+    return res
+
+
+def completion_model(shapes: np.ndarray) -> ShapeModel | None:
+    """A subject's shape model for completion: PCA of its annotations (99.5 % of the
+    variance, at most one mode fewer than shapes); None with fewer than 3 shapes."""
+    shapes = np.asarray(shapes, dtype=np.float64).reshape(-1, 68, 2)
+    if len(shapes) < 3:
+        return None
+    return build_shape_model(shapes, variance=0.995, max_modes=len(shapes) - 1)
+
+
+def simulate_corrections(predicted: np.ndarray, truth: np.ndarray, model: ShapeModel | None = None,
+                         tol: float = 1.5, complete: bool = True, max_moves: int | None = None,
+                         soft: float = SOFT, rigid_soft: float | None = None):
+    """The simulated annotator of ``benchmarks/annotation_effort.py``, one frame.
+
+    Drags the point farthest from ``truth`` onto it while any point is more than
+    ``tol`` px off, letting the tool complete the rest after every drag (``complete``);
+    without completion every far point is moved once.
+
+    Returns
+    -------
+    points : (n, 2) ndarray
+        The accepted points.
+    moves : int
+    """
+    truth = np.asarray(truth, dtype=np.float64)
+    shown = np.asarray(predicted, dtype=np.float64).copy()
+    if not complete:
+        far = np.linalg.norm(shown - truth, axis=1) > tol
+        shown[far] = truth[far]
+        return shown, int(far.sum())
+    base = shown.copy()
+    original = shown.copy()
+    fixed = np.zeros(len(shown), bool)
+    moves = 0
+    limit = len(shown) if max_moves is None else max_moves
+    while moves < limit:
+        err = np.linalg.norm(shown - truth, axis=1)
+        err[fixed] = 0.0
+        k = int(err.argmax())
+        if err[k] <= tol:
+            break
+        base[k] = truth[k]
+        fixed[k] = True
+        moves += 1
+        shown = complete_shape(base, fixed, model, soft=soft, rigid_soft=rigid_soft, original=original)
+    return shown, moves
