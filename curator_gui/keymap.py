@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class Binding:
@@ -79,6 +81,16 @@ def previous_frame_10(session):
 @bind("N", help="Next frame without an annotation", group="Frames")
 def next_unannotated(session):
     session.next_unannotated()
+
+
+@bind("W", help="Next frame to check: the worst-fitting or lost tracked frame", group="Frames")
+def next_to_check(session):
+    session.next_to_check()
+
+
+@bind("G", help="Next suggested frame to annotate", group="Frames")
+def next_suggested(session):
+    session.next_suggested()
 
 
 @bind("Home", help="First frame of the clip", group="Frames")
@@ -163,6 +175,51 @@ def clear_selection(session):
     session.clear_selection()
 
 
+@bind("]", help="Scale the selection up 5 % about its centre (or drag the handle)", group="Editing")
+def scale_up(session):
+    session.transform_selection(scale=1.05)
+
+
+@bind("[", help="Scale the selection down 5 % about its centre", group="Editing")
+def scale_down(session):
+    session.transform_selection(scale=1 / 1.05)
+
+
+@bind(".", help="Rotate the selection 2 degrees clockwise about its centre", group="Editing")
+def rotate_clockwise(session):
+    session.transform_selection(angle=np.deg2rad(2.0))
+
+
+@bind(",", help="Rotate the selection 2 degrees anticlockwise", group="Editing")
+def rotate_anticlockwise(session):
+    session.transform_selection(angle=-np.deg2rad(2.0))
+
+
+@bind("J", help="Select the jaw (or double-click a point: its part)", group="Selection")
+def select_jaw(session):
+    session.select_part("jaw")
+
+
+@bind("M", help="Select the mouth", group="Selection")
+def select_mouth(session):
+    session.select_part("mouth")
+
+
+@bind("E", help="Select the eyes (again: the right, then the left eye)", group="Selection")
+def select_eyes(session):
+    session.select_part("eyes")
+
+
+@bind("B", help="Select the brows", group="Selection")
+def select_brows(session):
+    session.select_part("brows")
+
+
+@bind("O", help="Select the nose", group="Selection")
+def select_nose(session):
+    session.select_part("nose")
+
+
 # ---------------------------------------------------------------- view
 @bind("F", help="Fit the view to the face", group="View")
 def fit_to_face(session):
@@ -194,6 +251,8 @@ MOUSE_HELP = (
     ("Drag a point", "Move it (with the selection, if selected)"),
     ("Drag on the image", "Box-select (Shift / Ctrl: add)"),
     ("Ctrl+click", "Add / remove one point from the selection"),
+    ("Double-click a point", "Select its face part (jaw, brows, nose, an eye, mouth)"),
+    ("Drag the square handle", "Scale and rotate the selection about its centre"),
     ("Wheel", "Zoom at the cursor"),
     ("Middle / right drag", "Pan"),
     ("Hover a point", "Its index and name"),

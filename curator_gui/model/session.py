@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from aamcore.annotation.complete import complete_shape
 from aamcore.errors import AamError
 from aamcore.markup import IBUG68
+from aamcore.steps.landmarks import completion_shape_model, review_frames
 from curator_gui.model.commands import SetPoints, is_noop, new_gesture
 from curator_gui.model.store import AnnotationStore, FrameKey
 
@@ -21,9 +23,37 @@ ANNOTATION, TRACKED, SUGGESTION, EMPTY = "annotation", "tracked", "suggestion", 
 #: How the info bar names a suggestion's kind (``Suggestion.kind`` of aamcore.steps.run).
 SUGGESTION_KINDS = {
     "aam": "AAM fit",
+    "flow": "Nearest annotation carried by optical flow",
     "detector": "Mean shape on the detected face",
     "previous": "Points of a nearby annotated frame",
 }
+
+#: Face parts one key (or a double-click on one of their points) selects: iBUG 68 indices.
+PARTS = {
+    "jaw": tuple(range(0, 17)),
+    "brows": tuple(range(17, 27)),
+    "nose": tuple(range(27, 36)),
+    "right_eye": tuple(range(36, 42)),
+    "left_eye": tuple(range(42, 48)),
+    "mouth": tuple(range(48, 68)),
+}
+
+
+def part_of(index: int) -> str:
+    """The face part (a key of :data:`PARTS`) point ``index`` belongs to."""
+    for name, idx in PARTS.items():
+        if index in idx:
+            return name
+    raise IndexError(index)
+
+
+def transform_about_centre(points: np.ndarray, scale: float = 1.0, angle: float = 0.0) -> np.ndarray:
+    """``points`` scaled and rotated (radians, counter-clockwise on screen is negative y)
+    about their centroid."""
+    c = points.mean(0)
+    ca, sa = np.cos(angle), np.sin(angle)
+    r = np.array([[ca, -sa], [sa, ca]])
+    return (points - c) @ r.T * scale + c
 
 
 class Event:
@@ -62,11 +92,14 @@ class Events:
         A view request: ``"fit"``, ``"zoom_in"``, ``"zoom_out"``, ``"help"``.
     suggestion_busy(bool)
         A suggestion started / finished.
+    annotated(key)
+        An edit of the user made or changed frame ``key``'s annotation (not undo / redo):
+        what the background rebuild counts.
     """
 
     def __init__(self):
         for name in ("frame_changed", "points_changed", "selection_changed", "message", "error", "request",
-                     "suggestion_busy"):
+                     "suggestion_busy", "annotated"):
             setattr(self, name, Event())
 
 
@@ -126,6 +159,22 @@ class EditorSession:
         self.events = Events()
         self._nudge = None  # (gesture, key, indices) of the running arrow-key nudge
         self.busy_suggesting = False
+        #: Predict-then-correct: moving to a frame with no landmarks asks for a prediction.
+        self.auto_predict = False
+        #: ``confirm(question, on_yes)``: asked before a suggestion replaces an annotation;
+        #: calls ``on_yes()`` if the user agrees (the step shows a non-blocking dialog;
+        #: None: never replace, say so instead).
+        self.confirm = None
+        #: Frames the tool suggested annotating (``aamcore.steps.landmarks.suggest_frames``).
+        self.suggested: list = []
+        self._part_cycle = None  # (part name, next) of the eye key cycling both / right / left
+        self._transform = None  # (gesture, key, indices) of a running scale / rotate
+        self._checked: set = set()  # frames "Next frame to check" showed since the last track
+        #: "The rest follows": correcting a prediction, the untouched points are re-placed
+        #: from the dragged ones and the subject's shape model after every drag.
+        self.complete_rest = False
+        self._pass = None  # (key, points, dragged mask, points as shown) of the prediction being corrected
+        self._shape_models: dict = {}  # subject -> (annotation count, ShapeModel or None)
 
     # ------------------------------------------------------------------ navigation
     @property
@@ -140,10 +189,15 @@ class EditorSession:
         changed = key != self.doc.key
         self.doc.key = key
         self._nudge = None
+        self._transform = None
+        if changed:
+            self._pass = None
         self._load()
         if changed:
             self.events.frame_changed.emit(key)
         self.events.points_changed.emit(False)
+        if changed and self.auto_predict and self.doc.kind == EMPTY and self.can_suggest and not self.busy_suggesting:
+            self.request_suggestion()
 
     def step(self, n: int) -> None:
         """Move ``n`` frames within the clip (clamped at its ends)."""
@@ -243,6 +297,25 @@ class EditorSession:
     def clear_selection(self) -> None:
         self.select(())
 
+    def select_part(self, name: str) -> None:
+        """Select one face part (``PARTS``); ``"eyes"`` cycles both eyes, the right, the left."""
+        if name == "eyes":
+            order = ("eyes", "right_eye", "left_eye")
+            cur = self._part_cycle if self._part_cycle in order else None
+            name = order[(order.index(cur) + 1) % 3] if cur is not None and self.doc.selection == set(
+                self._part_indices(cur)) else "eyes"
+            self._part_cycle = name
+        self.select(self._part_indices(name))
+        self.events.message.emit(f"Selected the {name.replace('_', ' ')} ({len(self.doc.selection)} points)")
+
+    def _part_indices(self, name: str) -> tuple:
+        return PARTS["right_eye"] + PARTS["left_eye"] if name == "eyes" else PARTS[name]
+
+    def select_part_of(self, index: int) -> None:
+        """Select the face part point ``index`` belongs to (double-click on a point)."""
+        self._part_cycle = None
+        self.select_part(part_of(int(index)))
+
     def point_label(self, i: int) -> str:
         """``"37 right_eye 2 (upper)"``: a point's index, name and face part."""
         return f"{i} {self.markup.point_names[i]} ({self.markup.region(i)})"
@@ -281,11 +354,40 @@ class EditorSession:
         indices = [int(i) for i in indices]
         after = self.doc.points.copy()
         after[indices] = self.clamp(positions)
+        after = self._complete(indices, after)
         n = len(indices)
         text = f"Move point {self.point_label(indices[0])}" if n == 1 else f"Move {n} points"
         if self.doc.kind != ANNOTATION:
             text += " (makes an annotation)"
         self._push(after, text, gesture=gesture, indices=indices)
+
+    def _complete(self, indices, after) -> np.ndarray:
+        """With ``complete_rest``, the points not dragged yet on a prediction follow the
+        dragged ones (``aamcore.annotation.complete``); else ``after`` unchanged."""
+        key = self.key
+        in_pass = self._pass is not None and self._pass[0] == key
+        if not self.complete_rest or not (in_pass or self.doc.kind in (TRACKED, SUGGESTION)):
+            return after
+        if not in_pass:
+            shown = self.doc.points.copy()
+            self._pass = (key, shown.copy(), np.zeros(len(after), bool), shown)
+        _, base, fixed, original = self._pass
+        base[indices] = after[indices]
+        fixed[indices] = True
+        return self.clamp(complete_shape(base, fixed, self.shape_model(key.subject), original=original))
+
+    def shape_model(self, subject):
+        """The completion's shape model of ``subject`` (a PCA of its annotations), cached
+        until its number of annotations changes."""
+        n = len(self.project.annotated_frames(subject))
+        got = self._shape_models.get(subject)
+        if got is None or got[0] != n:
+            try:
+                model = completion_shape_model(self.project, subject)
+            except (AamError, ValueError):
+                model = None
+            got = self._shape_models[subject] = (n, model)
+        return got[1]
 
     def nudge(self, dx: float, dy: float) -> None:
         """Move the selection by (dx, dy) pixels; a run of nudges is one undo step."""
@@ -298,6 +400,21 @@ class EditorSession:
             self._nudge = (new_gesture(), *state)
         pos = self.doc.points[sel] + np.array([dx, dy])
         self.move_points(sel, pos, gesture=self._nudge[0])
+
+    def transform_selection(self, scale: float = 1.0, angle: float = 0.0, gesture=None) -> None:
+        """Scale and rotate the selection about its centre (one undoable edit; a run of
+        key presses on the same selection merges into one undo step)."""
+        sel = sorted(self.doc.selection)
+        if self.doc.points is None or len(sel) < 2:
+            self.events.message.emit("Select two or more points to scale or rotate (e.g. M for the mouth)")
+            return
+        if gesture is None:
+            state = (self.key, tuple(sel))
+            if self._transform is None or self._transform[1:] != state:
+                self._transform = (new_gesture(), *state)
+            gesture = self._transform[0]
+        pos = transform_about_centre(self.doc.points[sel], scale, angle)
+        self.move_points(sel, pos, gesture=gesture)
 
     def accept(self) -> None:
         """Make the tracked or suggested points shown the frame's annotation."""
@@ -332,11 +449,11 @@ class EditorSession:
         self._push(None, "Remove annotation")
 
     def undo(self) -> None:
-        self._nudge = None
+        self._nudge = self._pass = None
         self.undo_stack.undo()
 
     def redo(self) -> None:
-        self._nudge = None
+        self._nudge = self._pass = None
         self.undo_stack.redo()
 
     def _push(self, after, text, gesture=None, indices=()) -> None:
@@ -353,6 +470,8 @@ class EditorSession:
         if gesture is None:
             self._nudge = None
         self.undo_stack.push(cmd)
+        if after is not None:
+            self.events.annotated.emit(key)
 
     def _apply(self, key, points, indices=()) -> None:
         """Write a command's state to disk and show it (called by commands only)."""
@@ -416,11 +535,70 @@ class EditorSession:
             self.events.message.emit(msg + " (shown when you return to that frame)")
             return
         if self.store.is_annotated(key):
-            self._push(self.clamp(suggestion.points), f"Apply suggestion ({suggestion.kind})")
+            # A hand annotation is never replaced without asking (issue 14): the
+            # suggestion is kept, not shown, unless the user confirms.
+            ask = f"Replace the annotation of {key.clip}:{key.index} by the suggestion ({suggestion.kind})?"
+            if self.confirm is None:
+                self.events.message.emit("Kept the annotation (the suggestion was not applied)")
+                return
+
+            def replace():
+                if self.key == key:
+                    self._push(self.clamp(suggestion.points), f"Apply suggestion ({suggestion.kind})")
+
+            self.confirm(ask, replace)
         else:
             self._load()
             self.events.points_changed.emit(False)
         self.events.message.emit(msg)
+
+    # ------------------------------------------------------------------ the model in the loop
+    def set_suggested(self, frames) -> None:
+        """Frames to annotate, as ``{"clip", "frame"}`` dicts of ``suggest_frames`` or keys."""
+        subject = self.key.subject if self.key is not None else None
+        out = []
+        for f in frames:
+            if isinstance(f, dict):
+                out.append(FrameKey(subject, f["clip"], int(f["frame"])))
+            else:
+                out.append(FrameKey(*f))
+        self.suggested = out
+
+    def next_suggested(self) -> None:
+        """Show the first suggested frame not annotated yet."""
+        for k in self.suggested:
+            if not self.store.is_annotated(k):
+                self.goto(k)
+                return
+        self.events.message.emit("Every suggested frame is annotated: Suggest frames again, or check the worst")
+
+    def tracks_changed(self) -> None:
+        """A new track replaced the old ones: restart the worst-first pass."""
+        self._checked = set()
+
+    def next_to_check(self) -> None:
+        """Jump to the worst-fitting (lost first, then by score) tracked frame not yet shown
+        in this pass and not annotated (``aamcore.steps.landmarks.review_frames``)."""
+        if self.key is None:
+            return
+        try:
+            rows = review_frames(self.project, self.key.subject)
+        except AamError as e:
+            self.events.error.emit(e)
+            return
+        for r in rows:
+            k = FrameKey(self.key.subject, r["clip"], r["frame"])
+            if k in self._checked:
+                continue
+            self._checked.add(k)
+            self.goto(k)
+            what = "lost (no trusted fit)" if r["lost"] else f"fit score {r['score']:.2f}"
+            self.events.message.emit(f"Worst tracked frame {k.clip}:{k.index}: {what}; correct it or Enter to accept")
+            return
+        if rows:
+            self.events.message.emit("Every tracked frame was shown in this pass")
+        else:
+            self.events.message.emit("No tracked frame to check: annotate a few frames, the model rebuilds itself")
 
     # ------------------------------------------------------------------ view requests
     def request(self, name: str) -> None:

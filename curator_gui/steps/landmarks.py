@@ -1,14 +1,38 @@
-"""Step 1: landmarks. The editor view on the current frame, with a line saying what is shown."""
+"""Step 1: landmarks. The editor view on the current frame, with a line saying what is shown,
+and the model in the loop (issue 16): suggested frames, predict-then-correct, a background
+rebuild and re-track after every few annotations, and "Next frame to check"."""
 
 from __future__ import annotations
 
-from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QHBoxLayout, QLabel, QSizePolicy, QVBoxLayout, QWidget
+import os
+import sys
+from pathlib import Path
 
+from PySide6.QtCore import QObject, QProcess, QProcessEnvironment, Qt, QTimer, Signal
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QMessageBox,
+    QPushButton,
+    QSizePolicy,
+    QVBoxLayout,
+    QWidget,
+)
+
+from aamcore.errors import AamError
+from aamcore.project.store import load_track
+from aamcore.steps.landmarks import review_frames, suggest_frames
+from curator_gui import keymap
+from curator_gui.model.rebuild import parse_line
 from curator_gui.model.session import ANNOTATION, SUGGESTION, TRACKED
+from curator_gui.model.store import FrameKey
 from curator_gui.steps.base import StepWidget
 from curator_gui.widgets.editor_view import LandmarkView
 from curator_gui.widgets.help_overlay import HelpOverlay
+from curator_gui.workers import Worker, start
 
 _PILLS = {
     ANNOTATION: ("ANNOTATED", "#34c759", "#0b2e15"),
@@ -16,6 +40,158 @@ _PILLS = {
     SUGGESTION: ("SUGGESTION", "#ff9f0a", "#2e1a00"),
     "none": ("NO LANDMARKS", "#636366", "#ffffff"),
 }
+
+
+#: The model rebuilds after this many new annotations (and once a subject first has enough).
+REBUILD_EVERY = 3
+#: A model needs at least this many annotated frames (``docs/FITTING.md``).
+MIN_FRAMES = 5
+#: Quiet time after an edit before a rebuild starts (a run of drags is one burst of work).
+REBUILD_DELAY_MS = 600
+#: Frames "Suggest frames" proposes.
+SUGGEST_N = 8
+
+
+def suggest_frames_job(project, subject, n, progress=None) -> list:
+    """:func:`aamcore.steps.landmarks.suggest_frames` (run on a pool thread)."""
+    return suggest_frames(project, subject, n, progress=progress)
+
+
+class ModelLoop(QObject):
+    """Rebuilds and re-tracks a subject in a child process after every few new annotations.
+
+    The next edit cancels a run in progress (its work would be stale) and, once the edits
+    pause for :data:`REBUILD_DELAY_MS`, a new run starts while enough new annotations are
+    pending.
+
+    Signals
+    -------
+    status(str)
+        A line for the panel.
+    rebuilt(dict)
+        A run finished (``curator_gui.model.rebuild.rebuild_and_track``'s result).
+    """
+
+    status = Signal(str)
+    rebuilt = Signal(dict)
+
+    def __init__(self, window, parent=None):
+        super().__init__(parent)
+        self.window = window
+        self.every = REBUILD_EVERY
+        self.pending: dict = {}  # subject -> new annotations since the last finished run
+        self.worker = None
+        self.subject = None
+        self.runs = 0
+        self.cancelled = 0
+        self._task = None
+        self.timer = QTimer(self)
+        self.timer.setSingleShot(True)
+        self.timer.setInterval(REBUILD_DELAY_MS)
+        self.timer.timeout.connect(self.start)
+
+    @property
+    def running(self) -> bool:
+        return self.worker is not None
+
+    def reset(self) -> None:
+        self.cancel()
+        self.timer.stop()
+        self.pending = {}
+        self.subject = None
+
+    def edited(self, key) -> None:
+        """An annotation was made or changed (the session's ``annotated`` event)."""
+        project = self.window.project
+        if project is None:
+            return
+        if self.cancel():
+            self.status.emit("Rebuild cancelled by the edit; it starts again when you pause")
+        self.pending[key.subject] = self.pending.get(key.subject, 0) + 1
+        n = len(project.annotated_frames(key.subject))
+        has_model = project.model_path(key.subject).exists()
+        if n >= MIN_FRAMES and (self.pending[key.subject] >= self.every or not has_model):
+            self.subject = key.subject
+            self.timer.start()
+        elif n < MIN_FRAMES:
+            self.status.emit(f"{n} annotated frames of {key.subject}: the model is built from {MIN_FRAMES}")
+        else:
+            left = self.every - self.pending[key.subject]
+            self.status.emit(f"Model rebuilds after {left} more annotation{'s' if left > 1 else ''}")
+
+    def cancel(self) -> bool:
+        """Cancel a run in progress (kill the child process); True if there was one."""
+        proc = self.worker
+        if proc is None:
+            return False
+        self._finish(proc)
+        proc.kill()
+        proc.waitForFinished(1000)  # a killed process ends at once; reap it
+        self.cancelled += 1
+        return True
+
+    def start(self) -> None:
+        """Start a run for ``self.subject`` now (the timer calls it): a child process
+        (:mod:`curator_gui.model.rebuild`), so that it never holds the editor's
+        interpreter lock."""
+        project = self.window.project
+        if project is None or self.subject is None or self.worker is not None:
+            return
+        proc = QProcess(self)
+        proc.setProcessChannelMode(QProcess.ProcessChannelMode.SeparateChannels)
+        env = QProcessEnvironment.systemEnvironment()
+        root = str(Path(__file__).resolve().parents[2])  # where curator_gui and aamcore are
+        env.insert("PYTHONPATH", os.pathsep.join(p for p in (root, env.value("PYTHONPATH")) if p))
+        proc.setProcessEnvironment(env)
+        proc.readyReadStandardOutput.connect(lambda p=proc: self._read(p))
+        proc.finished.connect(lambda code, status, p=proc: self._ended(p, code))
+        self.worker = proc
+        self._buffer = ""
+        self._result = None
+        self._error = None
+        self._task = self.window.activity.begin(f"Rebuilding {self.subject}'s model and re-tracking")
+        self.status.emit(f"Rebuilding {self.subject}'s model and re-tracking its clips...")
+        proc.start(sys.executable, ["-m", "curator_gui.model.rebuild", str(project.root), self.subject])
+
+    def _read(self, proc) -> None:
+        if proc is not self.worker:
+            return
+        self._buffer += bytes(proc.readAllStandardOutput().data()).decode("utf-8", "replace")
+        *lines, self._buffer = self._buffer.split("\n")
+        for line in lines:
+            got = parse_line(line)
+            if got is None:
+                continue
+            kind, value = got
+            if kind == "progress" and self._task is not None:
+                self.window.activity.progress(self._task, *value)
+            elif kind == "result":
+                self._result = value
+            elif kind == "error":
+                self._error = value
+
+    def _finish(self, proc) -> None:
+        if proc is self.worker:
+            self.worker = None
+            if self._task is not None:
+                self.window.activity.end(self._task)
+                self._task = None
+
+    def _ended(self, proc, code) -> None:
+        if proc is not self.worker:
+            return  # cancelled: its work is stale
+        self._read(proc)
+        self._finish(proc)
+        if self._result is None:
+            err = self._error or bytes(proc.readAllStandardError().data()).decode("utf-8", "replace").strip()
+            self.status.emit(f"Rebuild failed: {(err.splitlines() or ['exit code ' + str(code)])[-1]}")
+            return
+        result = self._result
+        self.runs += 1
+        self.pending[result["subject"]] = 0
+        self.status.emit(f"Model of {result['subject']} rebuilt from {result['annotated']} frames; "
+                         f"{result['lost']} of {result['frames']} frames lost ({result['seconds']:.0f} s)")
+        self.rebuilt.emit(result)
 
 
 class LandmarksStep(StepWidget):
@@ -57,20 +233,197 @@ class LandmarksStep(StepWidget):
         legend.setToolTip("Point colours as in the paper's Fig. 1: upper face, lower face, shared (31, 33, 35)")
         row.addWidget(legend)
         lay.addWidget(bar)
+        body = QHBoxLayout()
+        body.setContentsMargins(0, 0, 0, 0)
+        body.setSpacing(0)
         self.container = QWidget()
         self._container_lay = QVBoxLayout(self.container)
         self._container_lay.setContentsMargins(0, 0, 0, 0)
-        lay.addWidget(self.container, 1)
+        body.addWidget(self.container, 1)
+        body.addWidget(self._build_loop_panel())
+        lay.addLayout(body, 1)
         self.view = None
         self.help = HelpOverlay(self.container)
         self.session = None
+        self.loop = ModelLoop(window, self)
+        self.loop.status.connect(self.loop_label.setText)
+        self.loop.rebuilt.connect(self._on_rebuilt)
+        self._suggest_worker = None
+
+    # ------------------------------------------------------------------ the loop panel
+    def _build_loop_panel(self) -> QWidget:
+        panel = QWidget()
+        panel.setObjectName("loopPanel")
+        panel.setFixedWidth(210)
+        panel.setStyleSheet(
+            "#loopPanel { background: #232326; } QLabel, QCheckBox { color: #e5e5ea; }"
+            "QListWidget { background: #1c1c1e; color: #e5e5ea; border: 1px solid #3a3a3c; }"
+            "QListWidget::item:selected { background: #0a84ff; color: white; }"
+        )
+        v = QVBoxLayout(panel)
+        v.setContentsMargins(8, 8, 8, 8)
+        v.setSpacing(6)
+        head = QLabel("MODEL IN THE LOOP")
+        head.setStyleSheet("color: #8e8e93; font-size: 11px; font-weight: 600;")
+        v.addWidget(head)
+        self.suggest_button = QPushButton("Suggest frames")
+        self.suggest_button.setToolTip(f"{SUGGEST_N} diverse frames of this subject to annotate "
+                                       "(k-means on face crops); G goes to the next one")
+        self.suggest_button.clicked.connect(self.suggest_frames)
+        v.addWidget(self.suggest_button)
+        self.suggested_list = QListWidget()
+        self.suggested_list.setObjectName("suggestedFrames")
+        self.suggested_list.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+        self.suggested_list.itemClicked.connect(self._suggested_clicked)
+        v.addWidget(self.suggested_list, 1)
+        self.predict_box = QCheckBox("Predict points on new frames")
+        self.predict_box.setToolTip("Moving to a frame with no landmarks shows the best prediction: "
+                                    "the model's fit, the nearest annotation carried by optical flow, "
+                                    "or a mean face on the detected face")
+        self.predict_box.setChecked(True)
+        self.predict_box.toggled.connect(self._predict_toggled)
+        v.addWidget(self.predict_box)
+        self.follow_box = QCheckBox("The rest follows a drag")
+        self.follow_box.setToolTip("Correcting a prediction, the points not dragged yet are re-placed from the "
+                                   "dragged ones and the subject's shape model after every drag")
+        self.follow_box.setChecked(True)
+        self.follow_box.toggled.connect(self._follow_toggled)
+        v.addWidget(self.follow_box)
+        self.check_button = QPushButton("Next frame to check (W)")
+        self.check_button.setToolTip("The worst-fitting or lost tracked frame not shown yet in this pass; "
+                                     "correct it (or Enter) to make it an annotation")
+        self.check_button.clicked.connect(lambda: self.session is not None and keymap.next_to_check(self.session))
+        v.addWidget(self.check_button)
+        self.loop_label = QLabel("Annotate a few frames: the model rebuilds itself in the background")
+        self.loop_label.setWordWrap(True)
+        self.loop_label.setStyleSheet("color: #aeaeb2; font-size: 12px;")
+        v.addWidget(self.loop_label)
+        return panel
+
+    def _follow_toggled(self, on: bool) -> None:
+        if self.session is not None:
+            self.session.complete_rest = bool(on)
+
+    def _predict_toggled(self, on: bool) -> None:
+        if self.session is not None:
+            self.session.auto_predict = bool(on)
+
+    def suggest_frames(self):
+        """Run ``aamcore.steps.landmarks.suggest_frames`` for the current subject off the UI thread."""
+        s = self.session
+        if s is None or s.key is None or self._suggest_worker is not None:
+            return None
+        subject = s.key.subject
+        w = Worker(suggest_frames_job, s.project, subject, SUGGEST_N, with_progress=True)
+        self._suggest_worker = w
+        self.suggest_button.setEnabled(False)
+
+        def got(frames, session=s):
+            if session is self.session:
+                session.set_suggested([FrameKey(subject, f["clip"], f["frame"]) for f in frames])
+                self._fill_suggested()
+                self.prefetch(session.suggested)
+
+        def finished():
+            self._suggest_worker = None
+            self.suggest_button.setEnabled(True)
+
+        w.signals.finished.connect(finished)
+        return self.window.run_worker(w, f"Suggesting frames of {subject}", on_result=got)
+
+    def prefetch(self, keys) -> None:
+        """Decode frames the user will jump to (suggested, worst first) into the shared
+        frame cache off the UI thread, so that the jump itself never waits for a decode."""
+        cache = self.window.frames
+        if cache is None:
+            return
+        keys = [FrameKey(*k) for k in keys if FrameKey(*k) not in cache]
+        if not keys:
+            return
+
+        def fetch():
+            for k in keys:
+                cache.get(k)
+
+        w = Worker(fetch)
+        self._prefetching = w  # keep the Python wrapper alive until it runs
+        w.signals.error.connect(lambda e: None)  # a bad frame shows its error when it is displayed
+        start(w, self.window.pool)
+
+    def _fill_suggested(self) -> None:
+        lst = self.suggested_list
+        lst.clear()
+        s = self.session
+        if s is None:
+            return
+        for k in s.suggested:
+            done = s.store.is_annotated(k)
+            mark = "\u2713" if done else "\u2022"  # a tick once annotated
+            item = QListWidgetItem(f"{mark}  {k.clip}:{k.index}")
+            item.setData(Qt.ItemDataRole.UserRole, tuple(k))
+            item.setToolTip("annotated" if done else "not annotated yet: click to show it")
+            lst.addItem(item)
+
+    def _suggested_clicked(self, item) -> None:
+        if self.session is not None:
+            self.session.goto(item.data(Qt.ItemDataRole.UserRole))
+            if self.view is not None:
+                self.view.setFocus(Qt.FocusReason.OtherFocusReason)
+
+    def _confirm(self, question: str, on_yes) -> None:
+        """Ask before a suggestion replaces a hand annotation, without blocking the editor."""
+        box = QMessageBox(QMessageBox.Icon.Question, "Replace the annotation?", question,
+                          QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No, self)
+        box.setDefaultButton(QMessageBox.StandardButton.No)
+        box.setObjectName("confirmReplace")
+        box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose, True)
+        box.accepted.connect(on_yes)  # Yes is the accept role
+        box.open()
+        self.confirm_box = box
+
+    def _on_annotated(self, key) -> None:
+        self.loop.edited(key)
+        if key in (self.session.suggested if self.session else ()):
+            self._fill_suggested()
+
+    def _on_rebuilt(self, result) -> None:
+        s = self.session
+        if s is None:
+            return
+        s.tracks_changed()
+        self.window.refresh_project_state()
+        self.update_quality()
+        try:
+            rows = review_frames(s.project, result["subject"], 8)
+        except AamError:
+            rows = []
+        self.prefetch([(result["subject"], r["clip"], r["frame"]) for r in rows])
+
+    def update_quality(self) -> None:
+        """Colour the frame strip of the current clip by its track's fit quality."""
+        s = self.session
+        strip = getattr(self.window, "strip", None)
+        if s is None or s.key is None or strip is None:
+            return
+        try:
+            t = load_track(s.project, s.key.subject, s.key.clip)
+        except AamError:
+            t = None
+        m = strip.strip_model
+        if t is None or t.score is None:
+            m.set_quality(s.key.subject, s.key.clip, None, None)
+        else:
+            m.set_quality(s.key.subject, s.key.clip, t.score, t.lost)
 
     def project_changed(self, project, session) -> None:
         if self.view is not None:
+            self.view.detach()
             self.view.setParent(None)
             self.view.deleteLater()
             self.view = None
+        self.loop.reset()
         self.session = session
+        self.suggested_list.clear()
         if session is None:
             self.frame_label.setText("No project")
             self.pill.clear()
@@ -82,8 +435,20 @@ class LandmarksStep(StepWidget):
         session.events.points_changed.connect(lambda live: None if live else self.refresh())
         session.events.frame_changed.connect(lambda key: self.refresh())
         session.events.request.connect(self._on_request)
+        session.events.annotated.connect(self._on_annotated)
+        session.events.frame_changed.connect(self._on_frame_for_loop)
+        session.auto_predict = self.predict_box.isChecked()
+        session.complete_rest = self.follow_box.isChecked()
+        session.confirm = self._confirm
         self.help.raise_()
         self.refresh()
+        self.update_quality()
+
+    def _on_frame_for_loop(self, key) -> None:
+        self._last_key = getattr(self, "_last_key", None)
+        if self._last_key is None or (self._last_key[0], self._last_key[1]) != (key[0], key[1]):
+            self.update_quality()  # another clip: its own track's colours
+        self._last_key = key
 
     def _on_request(self, name: str) -> None:
         if name == "help":

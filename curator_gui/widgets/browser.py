@@ -31,6 +31,18 @@ STATE_COLOURS = {
     NONE: QColor(120, 120, 128),
 }
 STATE_LABELS = {ANNOTATED: "annotated", TRACKED: "tracked", NONE: "no landmarks"}
+#: Fit-quality colours of tracked frames (issue 16): trusted fits by score, lost frames red.
+QUALITY_GOOD, QUALITY_FAIR, QUALITY_LOST = QColor(48, 209, 88), QColor(255, 204, 0), QColor(255, 59, 48)
+
+
+def quality_colour(score: float, lost: bool) -> QColor:
+    """Green for a fit score up to 0.5, through yellow at 1 (the tracker's limit), red when lost."""
+    if lost or not score == score:  # NaN: no fit
+        return QUALITY_LOST
+    t = min(max((float(score) - 0.5) / 0.5, 0.0), 1.0)
+    a, b = (QUALITY_GOOD, QUALITY_FAIR) if t < 1.0 else (QUALITY_FAIR, QUALITY_LOST)
+    return QColor(int(a.red() + (b.red() - a.red()) * t), int(a.green() + (b.green() - a.green()) * t),
+                  int(a.blue() + (b.blue() - a.blue()) * t))
 
 
 # ---------------------------------------------------------------------- thumbnails off-thread
@@ -84,12 +96,30 @@ class FrameStripModel(QAbstractListModel):
     """The frames of one clip: index, thumbnail and annotation state."""
 
     StateRole = Qt.ItemDataRole.UserRole + 1
+    #: ``(score, lost)`` of a tracked frame's fit, or None.
+    QualityRole = Qt.ItemDataRole.UserRole + 2
 
     def __init__(self, parent=None):
         super().__init__(parent)
         self.subject = self.clip = None
         self.states: list = []
         self.thumbs: dict = {}  # (subject, clip) -> {index: QPixmap}
+        self.quality: dict = {}  # (subject, clip) -> (score (N,), lost (N,)) of its track
+
+    def set_quality(self, subject: str, clip: str, score, lost) -> None:
+        """Fit quality of a clip's track (``Track.score``, ``Track.lost``); None: forget it."""
+        if score is None:
+            self.quality.pop((subject, clip), None)
+        else:
+            self.quality[(subject, clip)] = ([float(v) for v in score], [bool(v) for v in lost])
+        if (subject, clip) == (self.subject, self.clip) and self.states:
+            self.dataChanged.emit(self.index(0), self.index(len(self.states) - 1), [self.QualityRole])
+
+    def frame_quality(self, index: int):
+        q = self.quality.get((self.subject, self.clip))
+        if q is None or not 0 <= index < len(q[0]):
+            return None
+        return q[0][index], q[1][index]
 
     def set_clip(self, subject: str, clip: str, states: list) -> None:
         self.beginResetModel()
@@ -126,8 +156,12 @@ class FrameStripModel(QAbstractListModel):
             return self.thumbs.get((self.subject, self.clip), {}).get(i)
         if role == self.StateRole:
             return self.states[i]
+        if role == self.QualityRole:
+            return self.frame_quality(i) if self.states[i] != ANNOTATED else None
         if role == Qt.ItemDataRole.ToolTipRole:
-            return f"{self.clip}:{i} - {STATE_LABELS[self.states[i]]}"
+            q = self.frame_quality(i) if self.states[i] != ANNOTATED else None
+            extra = "" if q is None else (" - lost (no trusted fit)" if q[1] else f" - fit score {q[0]:.2f}")
+            return f"{self.clip}:{i} - {STATE_LABELS[self.states[i]]}{extra}"
         return None
 
 
@@ -163,8 +197,12 @@ class FrameDelegate(QStyledItemDelegate):
         state = index.data(FrameStripModel.StateRole)
         colour = STATE_COLOURS.get(state, STATE_COLOURS[NONE])
         bar = QRect(r.x() + 4, img_rect.bottom() + 3, THUMB_W, 5)
+        quality = index.data(FrameStripModel.QualityRole)
         if state == ANNOTATED:
             painter.fillRect(bar, colour)
+        elif quality is not None:
+            # the clip bar coloured by fit quality: where to look first
+            painter.fillRect(bar, quality_colour(*quality))
         elif state == TRACKED:
             painter.setPen(self._tracked_pen)
             painter.drawRect(bar.adjusted(0, 0, -1, -1))

@@ -17,6 +17,7 @@ from PySide6.QtWidgets import (
     QGraphicsItem,
     QGraphicsPathItem,
     QGraphicsPixmapItem,
+    QGraphicsRectItem,
     QGraphicsScene,
     QGraphicsSimpleTextItem,
     QGraphicsView,
@@ -25,7 +26,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.markup import IBUG68
-from curator_gui.model.session import ANNOTATION, SUGGESTION, TRACKED
+from curator_gui.model.session import ANNOTATION, SUGGESTION, TRACKED, transform_about_centre
 
 #: Fig. 1 colours, chosen bright enough to read on skin and on a dark background.
 REGION_COLOURS = {
@@ -191,6 +192,19 @@ class LandmarkView(QGraphicsView):
             self._numbers.append(label)
         self.numbers_visible = False
 
+        # The scale / rotate handle of a selection: a square off the top-right corner of its
+        # bounding box (screen-sized whatever the zoom); dragging it scales and rotates the
+        # selection about its centre.
+        self._handle = QGraphicsRectItem(-5, -5, 10, 10)
+        self._handle.setFlag(QGraphicsItem.GraphicsItemFlag.ItemIgnoresTransformations, True)
+        self._handle.setBrush(QColor(255, 214, 10))
+        self._handle.setPen(QPen(QColor(0, 0, 0), 1))
+        self._handle.setZValue(3)
+        self._handle.setToolTip("Drag to scale and rotate the selection about its centre")
+        self._handle.setVisible(False)
+        self.scene().addItem(self._handle)
+        self._turn = None  # (indices, centre, start vector, original positions) while dragging the handle
+
         self._rubber = QRubberBand(QRubberBand.Shape.Rectangle, self.viewport())
         self._drag = None  # (indices, start scene pos, original positions, moved) while dragging points
         self._drag_key = None  # the frame the drag started on
@@ -210,6 +224,17 @@ class LandmarkView(QGraphicsView):
         if session.key is not None:
             self._on_frame(session.key)
             self._on_points(False)
+
+    def detach(self) -> None:
+        """Stop listening to the session (before the view is deleted: a suggestion that
+        arrives later must not reach deleted items)."""
+        ev = self.session.events
+        for event, f in ((ev.frame_changed, self._on_frame), (ev.points_changed, self._on_points),
+                         (ev.selection_changed, self._on_selection), (ev.request, self._on_request)):
+            try:
+                event.disconnect(f)
+            except ValueError:
+                pass
 
     # ------------------------------------------------------------------ drawing the session
     def _on_frame(self, key) -> None:
@@ -278,6 +303,25 @@ class LandmarkView(QGraphicsView):
             if s != item.selected:
                 item.selected = s
                 item.update()
+        self._place_handle()
+
+    def _place_handle(self) -> None:
+        pts, sel = self.session.doc.points, sorted(self.session.doc.selection)
+        if pts is None or len(sel) < 2:
+            self._handle.setVisible(False)
+            return
+        q = pts[sel]
+        lo, hi = q.min(0), q.max(0)
+        # a little off the corner, so that it never covers a point
+        pad = 6.0 / max(self.scale_factor(), 1e-6)
+        self._handle.setPos(float(hi[0] + pad), float(lo[1] - pad))
+        self._handle.setVisible(True)
+
+    def handle_viewport_pos(self):
+        """Where the scale / rotate handle is, in viewport coordinates (None when hidden)."""
+        if not self._handle.isVisible():
+            return None
+        return self.mapFromScene(self._handle.pos())
 
     def _on_request(self, name: str) -> None:
         if name == "fit":
@@ -351,6 +395,16 @@ class LandmarkView(QGraphicsView):
             return super().mousePressEvent(event)
         self.setFocus()
         s = self.session
+        if self._handle.isVisible() and not (mods & Qt.KeyboardModifier.ControlModifier):
+            hp = self.mapFromScene(self._handle.pos())
+            if abs(hp.x() - pos.x()) <= 7 and abs(hp.y() - pos.y()) <= 7:
+                idx = sorted(s.doc.selection)
+                orig = s.doc.points[idx].copy()
+                c = orig.mean(0)
+                p = self.mapToScene(pos)
+                self._turn = (idx, c, np.array([p.x(), p.y()]) - c, orig, s.key)
+                event.accept()
+                return
         i = self.point_at(pos)
         if i >= 0:
             if mods & Qt.KeyboardModifier.ControlModifier:
@@ -378,6 +432,10 @@ class LandmarkView(QGraphicsView):
             self.verticalScrollBar().setValue(self.verticalScrollBar().value() - d.y())
             event.accept()
             return
+        if self._turn is not None:
+            self.session.preview_move(self._turn[0], self._turned(pos))
+            event.accept()
+            return
         if self._drag is not None:
             idx, start, orig, _ = self._drag
             p = self.mapToScene(pos)
@@ -397,6 +455,14 @@ class LandmarkView(QGraphicsView):
         if self._pan is not None and event.button() in (Qt.MouseButton.MiddleButton, Qt.MouseButton.RightButton):
             self._pan = None
             self.viewport().unsetCursor()
+            event.accept()
+            return
+        if self._turn is not None:
+            idx, key = self._turn[0], self._turn[4]
+            after = self._turned(pos)
+            self._turn = None
+            if self.session.key == key:
+                self.session.move_points(idx, after)  # one command, saved now
             event.accept()
             return
         if self._drag is not None:
@@ -426,6 +492,26 @@ class LandmarkView(QGraphicsView):
             return
         super().mouseReleaseEvent(event)
 
+    def _turned(self, pos) -> np.ndarray:
+        """The selection scaled and rotated so that the handle follows the cursor."""
+        idx, c, v0, orig, _ = self._turn
+        p = self.mapToScene(pos)
+        v = np.array([p.x(), p.y()]) - c
+        n0, n = np.linalg.norm(v0), np.linalg.norm(v)
+        if n0 < 1e-6 or n < 1e-6:
+            return orig
+        angle = np.arctan2(v[1], v[0]) - np.arctan2(v0[1], v0[0])
+        return transform_about_centre(orig, n / n0, angle)
+
+    def mouseDoubleClickEvent(self, event) -> None:
+        i = self.point_at(event.position().toPoint())
+        if event.button() == Qt.MouseButton.LeftButton and i >= 0:
+            self._drag = None
+            self.session.select_part_of(i)  # the whole jaw, mouth, eye... in one gesture
+            event.accept()
+            return
+        super().mouseDoubleClickEvent(event)
+
     def points_in(self, viewport_rect: QRect) -> list:
         """Indices of the points inside a viewport rectangle."""
         pts = self.session.doc.points
@@ -438,8 +524,8 @@ class LandmarkView(QGraphicsView):
 
     def cancel_gesture(self) -> bool:
         """Drop a drag or box-selection in progress (Esc); True if there was one."""
-        if self._drag is not None:
-            self._drag = None
+        if self._drag is not None or self._turn is not None:
+            self._drag = self._turn = None
             self.session.cancel_preview()
             return True
         if self._band is not None:
