@@ -31,6 +31,7 @@ run transfer_measures --json
 run video_access
 run gui_latency
 run long_clip
+run annotation_effort --json
 run demo_evaluate --json
 # The same with one BLAS thread (the streaming transfer does not limit BLAS itself).
 if [ -z "$ONLY" ] || echo " $ONLY " | grep -q " demo_evaluate_blas1 "; then
