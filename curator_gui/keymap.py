@@ -129,7 +129,8 @@ def copy_previous(session):
     session.copy_previous()
 
 
-@bind("S", help="Suggest landmarks (detector or AAM fit)", group="Editing")
+@bind("S", help="Suggest landmarks (model fit, flow or detection; asks before replacing an annotation)",
+      group="Editing")
 def suggest(session):
     session.request_suggestion()
 

@@ -208,3 +208,31 @@ def test_handle_scales_and_rotates_and_double_click_selects_a_part(window, qtbot
     np.testing.assert_allclose(disk(s.project, s.key), before, atol=1e-3)  # one undo step
     qtbot.keyClick(view, Qt.Key.Key_J)
     assert s.doc.selection == set(range(17))
+
+
+def test_suggest_on_an_annotated_frame_asks_in_a_dialog(window, qtbot, monkeypatch, ref):
+    from types import SimpleNamespace
+
+    from PySide6.QtWidgets import QMessageBox
+
+    import curator_gui.main_window as mw
+
+    def fake_suggest(project, subject, clip, index, image=None):
+        return SimpleNamespace(points=ref(subject, clip)[index] + 2.0, confidence=0.9, kind="aam")
+
+    monkeypatch.setattr(mw, "suggest_landmarks", fake_suggest)
+    step, s = window.steps[0], window.session
+    s.goto(("s1", "pripzn", 5))
+    hand = disk(s.project, s.key).copy()
+    for answer in (QMessageBox.StandardButton.No, QMessageBox.StandardButton.Yes):
+        step.confirm_box = None
+        window.actions["suggest"].trigger()  # the S action (after a dialog the key may go to it)
+        qtbot.waitUntil(lambda: getattr(step, "confirm_box", None) is not None and step.confirm_box.isVisible(),
+                        timeout=10000)
+        assert "Replace the annotation of pripzn:5" in step.confirm_box.text()
+        np.testing.assert_allclose(disk(s.project, s.key), hand, atol=1e-3)  # nothing yet: it asks
+        step.confirm_box.button(answer).click()
+        qtbot.waitUntil(lambda: not s.busy_suggesting, timeout=5000)
+        if answer == QMessageBox.StandardButton.No:
+            np.testing.assert_allclose(disk(s.project, s.key), hand, atol=1e-3)
+    np.testing.assert_allclose(disk(s.project, s.key), hand + 2.0, atol=1e-3)
