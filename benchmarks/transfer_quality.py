@@ -13,7 +13,8 @@ What it does:
    clips bbaf2n and lrbr4n); ``wild``, the pair d3 (source) -> d18 (target) of
    ``../shared/data/wild``, made with ``aamcore init`` + ``import-landmarks`` (every 10th
    frame of the reference landmarks as annotations, all of them as reference) + ``run``.
-2. For every clip and method (theobald, ridge, sparse, gp and the mean predictor) the
+2. For every clip and method (theobald, ridge, sparse, gp, the mean predictor, and
+   ``sparse:geometric``: sparse with ``Transfer(mouth_width="geometric")``) the
    transfer is exported (``pipeline.transfer_clip``, the stored track, like
    ``aamcore transfer``), and an independent landmarker, dlib's 68-point predictor
    (``_dlib_side.py``, in its own venv ``benchmarks/.quality-venv``: dlib-bin and
@@ -71,7 +72,7 @@ OUT = HERE / "out" / "quality"
 VENV = HERE / ".quality-venv"
 VENV_PY = VENV / "bin" / "python"
 REQUIREMENTS = ["dlib-bin==20.0.1.post1", "face-recognition-models==0.3.0", "numpy", "av"]
-METHODS = ("theobald", "ridge", "sparse", "gp", "mean")
+METHODS = ("theobald", "ridge", "sparse", "gp", "mean", "sparse:geometric")
 SIGNALS = ("lip", "eye", "width", "chin", "brow")
 MAX_LAG = 5
 TARGETS = {"lip": 0.96, "eye": 0.9, "width": 0.6, "chin": 0.85, "blink_depth": 0.7, "sharpness_ratio": 0.8}
@@ -259,8 +260,11 @@ def measure_clip(project, clip, methods, out_dir, colour=True):
 
     videos, speed = [], {}
     for m in methods:
-        out = out_dir / f"{clip}_{m}.mp4"
-        r = pipeline.transfer_clip(project, clip, out, method=m)
+        out = out_dir / f"{clip}_{m.replace(':', '_')}.mp4"
+        # "sparse:geometric": the method with Transfer(mouth_width="geometric").
+        base, _, width = m.partition(":")
+        tr = pipeline.prepare_transfer(project, base, mouth_width=width or "mapped")
+        r = pipeline.transfer_clip(project, clip, out, method=base, transfer=tr)
         speed[m] = r["transfer_fps"]
         videos.append(out)
     t0 = time.perf_counter()

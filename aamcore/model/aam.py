@@ -227,6 +227,11 @@ class AAM:
         Face-box-to-shape mapping (see :func:`aamcore.model.detect.place_shape`).
     n_train : int
         Number of annotated frames the model was built from.
+    lower_ratio_mean : float or None
+        Mean lower/upper scale ratio ``s_lower / s_upper`` of the training shapes (the
+        ``rbar`` of the transfer's lower-face scale, docs/TRANSFER.md), computed when the
+        model is built; None for model files written before it was kept (the transfer
+        then computes it from the subject's annotations).
     """
 
     full: ShapeModel
@@ -241,6 +246,7 @@ class AAM:
     lower_index: np.ndarray = field(default_factory=lambda: IBUG68.lower.copy())
     #: What the fitting levels' appearance models are built on (:data:`FIT_FEATURES`).
     fit_features: str = "grey"
+    lower_ratio_mean: float | None = None
 
     @property
     def n_modes(self) -> dict:
@@ -297,6 +303,9 @@ class AAM:
              "reference_shape": self.reference.shape, "triangles": self.reference.triangles,
              "level_scales": np.array([lv.scale for lv in self.levels], dtype=np.float64),
              "fit_features": np.array(self.fit_features)}
+        if self.lower_ratio_mean is not None:
+            # An optional member: readers of format 1 that predate it ignore it.
+            a["lower_ratio_mean"] = np.array(float(self.lower_ratio_mean))
         a.update(self.full.to_arrays("full_"))
         a.update(self.upper.to_arrays("upper_"))
         a.update(self.lower.to_arrays("lower_"))
@@ -380,7 +389,8 @@ class AAM:
                    lower=ShapeModel.from_arrays(a, "lower_"), texture=texture, reference=reference,
                    levels=levels, box_calibration=np.asarray(a["box_calibration"], dtype=np.float64),
                    n_train=int(a["n_train"]), upper_index=np.asarray(a["upper_index"], dtype=np.int64),
-                   lower_index=np.asarray(a["lower_index"], dtype=np.int64), fit_features=features)
+                   lower_index=np.asarray(a["lower_index"], dtype=np.int64), fit_features=features,
+                   lower_ratio_mean=float(a["lower_ratio_mean"]) if "lower_ratio_mean" in a else None)
 
 
 # --------------------------------------------------------------------------- build
@@ -505,7 +515,19 @@ def _build_aam(images, shapes, shape_variance, texture_variance, n_scales, refer
     calib = calibrate_box(images, shapes, full.mean)
     report(progress, total, total)
     return AAM(full=full, upper=upper, lower=lower, texture=texture, reference=reference,
-               levels=levels, box_calibration=calib, n_train=M, fit_features=fit_features)
+               levels=levels, box_calibration=calib, n_train=M, fit_features=fit_features,
+               lower_ratio_mean=float(np.mean(lower_upper_ratios(upper, lower, shapes))))
+
+
+def lower_upper_ratios(upper: ShapeModel, lower: ShapeModel, shapes) -> np.ndarray:
+    """``s_lower / s_upper`` of each of ``(N, 68, 2)`` shapes under the two subset models
+    (:func:`aamcore.transfer.pose.lower_ratios` for an AAM; its mean is the model's
+    ``lower_ratio_mean``)."""
+    shapes = np.asarray(shapes, dtype=np.float64).reshape(-1, IBUG68.n_points, 2)
+    out = np.empty(len(shapes))
+    for i, s in enumerate(shapes):  # 2 Procrustes fits per frame, no pixels involved
+        out[i] = lower.project(s[IBUG68.lower])[1][0] / upper.project(s[IBUG68.upper])[1][0]
+    return out
 
 
 def leave_one_out_residuals(textures: np.ndarray, variance: float) -> np.ndarray:

@@ -50,19 +50,29 @@ def _models(project):
 
 
 def lower_face_ratios(project) -> tuple:
-    """Mean lower-face scale ratio of the source's and of the target's annotations (METHOD §6)."""
+    """Mean lower-face scale ratio of the source's and of the target's training shapes (METHOD §6).
+
+    Kept in the model when it is built (``AAM.lower_ratio_mean``); a model file written
+    before that gets it from the subject's annotations (every ``.pts`` file read: 0.36 s
+    on the demo, on every transfer).
+    """
     ratios = []
     for subject, aam in zip((project.source, project.target), _models(project), strict=True):
+        if aam.lower_ratio_mean is not None:
+            ratios.append(float(aam.lower_ratio_mean))
+            continue
         _, shapes = annotated_shapes(project, subject)
         ratios.append(float(np.mean(lower_ratios(aam, shapes))))
     return ratios[0], ratios[1]
 
 
-def prepare_transfer(project, method="sparse", data=None, ratios=None):
+def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_width="mapped"):
     """A :class:`aamcore.transfer.synthesis.Transfer` for the project's subjects and a mapping method.
 
     ``data`` (:func:`~aamcore.steps.mappings.pair_data`) and ``ratios``
-    (:func:`lower_face_ratios`) are computed when not given.
+    (:func:`lower_face_ratios`) are computed when not given.  ``mouth_width``: the
+    Transfer's (``"geometric"``: the source's width deviation carried over, for the learnt
+    maps; measured in docs/TRANSFER.md, not the default because it costs lip and chin r).
     """
     if method not in TRANSFER_METHODS:
         raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
@@ -72,7 +82,8 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None):
     source_ratio, target_ratio = ratios or lower_face_ratios(project)
     # The geometric map carries the source's width itself: its lower-face factor stays isotropic.
     return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio,
-                              lower_scale="isotropic" if method == "theobald" else "vertical")
+                              lower_scale="isotropic" if method == "theobald" else "vertical",
+                              mouth_width=mouth_width)
 
 
 def parse_onto(project, onto):

@@ -33,7 +33,8 @@ def lower_ratio(sim_upper, sim_lower) -> float:
 def lower_ratios(aam: AAM, shapes) -> np.ndarray:
     """:func:`lower_ratio` of each of ``(N, 68, 2)`` landmark sets under ``aam``'s models.
 
-    The mean over a subject's training frames is the ``rbar`` :class:`Transfer` needs.
+    The mean over a subject's training frames is the ``rbar`` :class:`Transfer` needs
+    (kept in the model as ``aam.lower_ratio_mean`` when it is built).
     """
     shapes = np.asarray(shapes, dtype=np.float64).reshape(-1, IBUG68.n_points, 2)
     out = np.empty(len(shapes))

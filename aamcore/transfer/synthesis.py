@@ -36,8 +36,8 @@ from aamcore.transfer.composite import composite
 from aamcore.transfer.pose import FACTOR_RANGE, lower_factor, rigid_align
 
 __all__ = [
-    "MAP_KEYS", "TransferError", "TransferResult", "Transfer", "FrameProjector", "project_frames", "hold_last",
-    "transfer_frames",
+    "MAP_KEYS", "MOUTH_WIDTH", "TransferError", "TransferResult", "Transfer", "FrameProjector", "project_frames",
+    "hold_last", "transfer_frames",
 ]
 
 #: Keys of the regressor dict: upper shape, lower shape, texture.
@@ -110,6 +110,15 @@ class Transfer:
         chin (width r 0.54 / 0.49 vs 0.73 / 0.57 vertical, sparse, bbaf2n / lrbr4n); the
         geometric ``theobald`` map, which carries the source's normalised width faithfully,
         is better isotropic.
+    mouth_width : {"mapped", "geometric"}
+        ``"mapped"`` (default) keeps the mapped lower-face parameters as they are;
+        ``"geometric"`` sets the result's normalised mouth width (48-54 over the outer
+        eye-corner distance) to the target's mean width plus the source frame's deviation
+        from its own (Theobald's geometric map applied to that one measure), by the
+        smallest change of ``l2`` in the target's mode standard deviations that also keeps
+        the mapped inner-lip opening and lower-face height (:class:`_MouthGeometry`).
+        The pairs of an automatic correspondence carry the lip opening but little of the
+        width (docs/TRANSFER.md, "Mouth width").
     blender : "scene", None or callable
         How the synthesised face goes into the scene: ``"scene"`` (default) is
         :class:`aamcore.transfer.blending.SceneBlender` (the scene warped onto the new shape, colour
@@ -121,7 +130,7 @@ class Transfer:
     def __init__(self, source_aam: AAM, target_aam: AAM, maps: dict, source_lower_ratio_mean: float,
                  target_lower_ratio_mean: float, *, blur: float = 0.05, truncate: float = 2.5,
                  clip_std: float | None = 3.0, factor_range=FACTOR_RANGE, blender="scene",
-                 lower_scale: str = "vertical"):
+                 lower_scale: str = "vertical", mouth_width: str = "mapped"):
         missing = [k for k in MAP_KEYS if k not in maps]
         if missing:
             raise TransferError(f"transfer needs mappings for {', '.join(MAP_KEYS)}; missing {', '.join(missing)}")
@@ -138,6 +147,10 @@ class Transfer:
         if lower_scale not in ("vertical", "isotropic"):
             raise TransferError(f"lower_scale must be 'vertical' or 'isotropic', got {lower_scale!r}")
         self.lower_scale = lower_scale
+        if mouth_width not in MOUTH_WIDTH:
+            raise TransferError(f"mouth_width must be one of {', '.join(MOUTH_WIDTH)}, got {mouth_width!r}")
+        self.mouth_width = mouth_width
+        self._width = _MouthGeometry(source_aam, target_aam, self.source_ratio, self.target_ratio)
         if blender == "scene":
             blender = SceneBlender()
         self.blender = blender
@@ -176,13 +189,15 @@ class Transfer:
     # ------------------------------------------------------------------ parameters
     def map(self, params: FrameParams):
         """Target parameters of a source frame: ``(u2, l2, t2, lower factor)``."""
-        u2, l2 = self._map_shape(params.u, params.l)
-        t2 = self._predict("t", params.t)
         f = lower_factor(params, self.source_ratio, self.factor_range)
+        u2, l2 = self._map_shape(params.u, params.l, f)
+        t2 = self._predict("t", params.t)
         return u2, l2, t2, f
 
-    def _map_shape(self, u1, l1):
+    def _map_shape(self, u1, l1, lower_factor: float = 1.0):
         u2, l2 = self._predict("u", u1), self._predict("l", l1)
+        if self.mouth_width == "geometric":
+            l2 = self._width.corrected(u1, l1, lower_factor, u2, l2)
         if self.clip_std is not None:
             u2 = self.target.upper.clipped(u2, self.clip_std)
             l2 = self.target.lower.clipped(l2, self.clip_std)
@@ -211,7 +226,7 @@ class Transfer:
         -------
         (68, 2) ndarray
         """
-        u2, l2 = self._map_shape(u1, l1)
+        u2, l2 = self._map_shape(u1, l1, lower_factor)
         return self.assemble(u2, l2, lower_factor, scene_sim_upper)[0]
 
     def assemble(self, u2, l2, lower_factor: float, scene_sim_upper):
@@ -300,6 +315,108 @@ class Transfer:
             image, alpha = composite(scene_image, synth, cover, self.sigma(pts), self.truncate)
         return TransferResult(image=image, points=pts, mask=alpha, upper=upper, lower=lower,
                               join_residual=resid, lower_factor=f)
+
+
+#: Ways :class:`Transfer` sets the result's mouth width (its ``mouth_width``).
+MOUTH_WIDTH = ("mapped", "geometric")
+
+
+def _mouth_points(lower_index, upper_index):
+    """Positions in the lower / upper subsets of the points the mouth measures use."""
+    lo, up = list(map(int, lower_index)), list(map(int, upper_index))
+    return {"corners": [lo.index(48), lo.index(54)],
+            "inner": [(lo.index(a), lo.index(b)) for a, b in ((61, 67), (62, 66), (63, 65))],
+            "chin": lo.index(8), "shared": [lo.index(i) for i in IBUG68.shared],
+            "eyes": [up.index(36), up.index(45)]}
+
+
+class _MouthGeometry:
+    """The source's mouth-width deviation carried onto the target's lower-face parameters.
+
+    In each model's own frame (the placed lower face is ``rbar * s_upper`` times the
+    lower instance, the eye corners ``s_upper`` times the upper one), the normalised
+    width of a frame is ``w(l) * ratio / e(u)``: ``w`` the 48-54 distance of the lower
+    instance, ``e`` the 36-45 distance of the upper instance, ``ratio`` the lower/upper
+    scale ratio (the source frame's own ``f * rbar_1``; the target's ``rbar_2``, which
+    :meth:`Transfer.assemble` uses).  The wanted target width is the target's width at
+    its mean shapes plus the source's deviation from its width at its mean shapes.  The
+    correction of ``l2`` is the one of least Mahalanobis norm (mode variances) that makes
+    the linearised width the wanted one while the inner-lip opening (61-67, 62-66,
+    63-65) and the height of the chin (8) below the shared points stay as mapped: one
+    Gauss-Newton step of three linear constraints (the measures are distances of points
+    linear in ``l``, so the step is exact to second order).
+    """
+
+    def __init__(self, source: AAM, target: AAM, source_ratio: float, target_ratio: float):
+        self.src, self.tgt = source, target
+        self.src_ratio, self.tgt_ratio = float(source_ratio), float(target_ratio)
+        self._si = _mouth_points(source.lower_index, source.upper_index)
+        self._ti = _mouth_points(target.lower_index, target.upper_index)
+        lam = np.asarray(target.lower.eigenvalues, dtype=np.float64)
+        self._var = lam
+        self.source_mean = self._source_width(np.zeros(source.upper.n_modes), np.zeros(source.lower.n_modes), 1.0)
+        self.target_mean = self._target_width(np.zeros(target.upper.n_modes), np.zeros(target.lower.n_modes))
+
+    @staticmethod
+    def _eyes(model, u, idx):
+        up = model.upper.instance(u)
+        return float(np.linalg.norm(up[idx["eyes"][1]] - up[idx["eyes"][0]]))
+
+    def _source_width(self, u1, l1, f):
+        lo = self.src.lower.instance(l1)
+        c = self._si["corners"]
+        w = float(np.linalg.norm(lo[c[1]] - lo[c[0]]))
+        return w * f * self.src_ratio / self._eyes(self.src, u1, self._si)
+
+    def _target_width(self, u2, l2):
+        lo = self.tgt.lower.instance(l2)
+        c = self._ti["corners"]
+        return float(np.linalg.norm(lo[c[1]] - lo[c[0]])) * self.tgt_ratio / self._eyes(self.tgt, u2, self._ti)
+
+    def wanted(self, u1, l1, f) -> float:
+        """The result's normalised mouth width for a source frame."""
+        return self.target_mean + self._source_width(u1, l1, f) - self.source_mean
+
+    def _measures(self, l2):
+        """``(values (3,), Jacobian (3, k))`` of width, mean inner-lip opening and chin height."""
+        model, idx = self.tgt.lower, self._ti
+        k = len(l2)
+        pts = model.instance(l2)
+        modes = model.components[:k].reshape(k, -1, 2)  # d point / d l
+
+        def dist(a, b):
+            d = pts[a] - pts[b]
+            n = max(float(np.hypot(*d)), 1e-12)
+            return n, (modes[:, a] - modes[:, b]) @ (d / n)
+
+        vals, rows = [], []
+        v, g = dist(*idx["corners"][::-1])
+        vals.append(v)
+        rows.append(g)
+        lips = [dist(a, b) for a, b in idx["inner"]]
+        vals.append(float(np.mean([x[0] for x in lips])))
+        rows.append(np.mean([x[1] for x in lips], axis=0))
+        # Chin height: the chin's distance from the shared points' centroid (the join).
+        sh = idx["shared"]
+        d = pts[idx["chin"]] - pts[sh].mean(0)
+        n = max(float(np.hypot(*d)), 1e-12)
+        vals.append(n)
+        rows.append((modes[:, idx["chin"]] - modes[:, sh].mean(1)) @ (d / n))
+        return np.array(vals), np.array(rows)
+
+    def corrected(self, u1, l1, f, u2, l2) -> np.ndarray:
+        """``l2`` moved so that the result's mouth width is :meth:`wanted`."""
+        l2 = np.asarray(l2, dtype=np.float64)
+        want = self.wanted(u1, l1, f) * self._eyes(self.tgt, u2, self._ti) / self.tgt_ratio
+        vals, J = self._measures(l2)
+        d = np.zeros(len(vals))
+        d[0] = want - vals[0]
+        lam = self._var[: len(l2)]
+        JL = J * lam
+        # Least-norm step in the metric of the mode variances; lstsq: a model whose few
+        # modes cannot move the width apart from the lips gets the best compromise.
+        step = JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
+        return l2 + step
 
 
 # --------------------------------------------------------------------------- streaming

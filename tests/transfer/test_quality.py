@@ -189,3 +189,67 @@ def test_transfer_path_imports_neither_scipy_nor_sklearn():
             "print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'sklearn'}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+# --------------------------------------------------------------------------- mouth width
+def test_geometric_mouth_width_follows_the_source_and_keeps_lips_and_chin(sparse, unseen, scene_clip):
+    import copy
+
+    geo = copy.copy(sparse)
+    geo.mouth_width = "geometric"
+    src = signals(unseen[1], extra=True)
+    mapped = signals(_result_shapes(sparse, unseen, scene_clip[1]), extra=True)
+    ours = signals(_result_shapes(geo, unseen, scene_clip[1]), extra=True)
+
+    def r(a, b):
+        return np.corrcoef(a, b)[0, 1]
+
+    # The width moves with the source's, at the source's amplitude (the mapped width moves
+    # at about half of it: too little for a landmarker on the video to see).
+    assert r(ours["width"], src["width"]) >= r(mapped["width"], src["width"]) - 0.01
+    assert r(ours["width"], src["width"]) > 0.7
+    assert 0.7 < ours["width"].std() / src["width"].std() < 1.3
+    assert ours["width"].std() > 1.3 * mapped["width"].std()
+    # The inner-lip opening and the chin stay what the mapping gave.
+    for k in ("lip", "chin"):
+        assert r(ours[k], mapped[k]) > 0.995
+        assert np.abs(ours[k] - mapped[k]).max() < 0.1 * np.ptp(mapped[k])
+
+
+def test_mouth_width_is_checked(sparse):
+    from aamcore.transfer.synthesis import Transfer, TransferError
+
+    with pytest.raises(TransferError, match="mouth_width"):
+        Transfer(sparse.source, sparse.target, sparse.maps, 1.0, 1.0, mouth_width="wide")
+
+
+# --------------------------------------------------------------------------- lower-face ratio in the model
+def test_model_keeps_its_training_lower_ratio(tmp_path, monkeypatch):
+    from aamcore.model.aam import AAM
+    from aamcore.steps import transfer as steps
+    from aamcore.transfer.pose import lower_ratios
+
+    s, t = td.subject(td.SOURCE), td.subject(td.TARGET)
+    for subj in (s, t):  # built from the annotated frames: their mean ratio, to round-off
+        assert subj.aam.lower_ratio_mean == pytest.approx(float(lower_ratios(subj.aam, subj.points).mean()),
+                                                          abs=1e-12)
+        assert AAM.load(subj.aam.save(tmp_path / "m.aam.npz")).lower_ratio_mean == subj.aam.lower_ratio_mean
+
+    def no_annotations(*a, **k):
+        raise AssertionError("annotations were read")
+
+    monkeypatch.setattr(steps, "_models", lambda project: (s.aam, t.aam))
+    monkeypatch.setattr(steps, "annotated_shapes", no_annotations)
+    assert steps.lower_face_ratios(td.project()) == (s.aam.lower_ratio_mean, t.aam.lower_ratio_mean)
+
+    # A model file written before the ratio was kept loads without it; the transfer then
+    # takes it from the subject's annotations, the same value.
+    a = s.aam.to_arrays()
+    del a["lower_ratio_mean"]
+    np.savez(tmp_path / "old.aam.npz", **a)
+    old_s = AAM.load(tmp_path / "old.aam.npz")
+    assert old_s.lower_ratio_mean is None
+    monkeypatch.undo()
+    monkeypatch.setattr(steps, "_models", lambda project: (old_s, t.aam))
+    got = steps.lower_face_ratios(td.project())
+    assert got[0] == pytest.approx(s.aam.lower_ratio_mean, abs=1e-12)
