@@ -323,8 +323,14 @@ class AAM:
         return a
 
     def save(self, path) -> Path:
-        """Save as a versioned ``.npz`` (atomic write)."""
-        return atomic_save_npz(path, **self.to_arrays())
+        """Save as a versioned ``.npz`` (atomic write), members stored, not deflated.
+
+        Most of a model is the texture basis (float64 noise to zlib: 5.0 MB deflated of
+        5.4 MB on the demo), and inflating it cost ~0.05 s CPU per model on every load,
+        i.e. on every ``aamcore transfer``; stored, the file is ~12 % larger and loads in
+        ~0.007 s.  Deflated files (written before) load the same way.
+        """
+        return atomic_save_npz(path, compress=False, **self.to_arrays())
 
     @classmethod
     def load(cls, path) -> AAM:

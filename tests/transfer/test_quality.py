@@ -253,3 +253,20 @@ def test_model_keeps_its_training_lower_ratio(tmp_path, monkeypatch):
     monkeypatch.setattr(steps, "_models", lambda project: (old_s, t.aam))
     got = steps.lower_face_ratios(td.project())
     assert got[0] == pytest.approx(s.aam.lower_ratio_mean, abs=1e-12)
+
+
+def test_model_members_are_stored_and_deflated_files_still_load(tmp_path):
+    import zipfile
+
+    from aamcore.io.atomic import atomic_save_npz
+    from aamcore.model.aam import AAM
+
+    aam = td.subject(td.TARGET).aam
+    path = aam.save(tmp_path / "m.aam.npz")
+    with zipfile.ZipFile(path) as z:  # inflating the texture basis was most of a load
+        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_STORED}
+    old = atomic_save_npz(tmp_path / "old.aam.npz", compress=True, **aam.to_arrays())
+    a, b = AAM.load(path), AAM.load(old)
+    assert np.array_equal(a.texture.components, b.texture.components)
+    assert np.array_equal(a.reference.barycentric, b.reference.barycentric)
+    assert a.lower_ratio_mean == b.lower_ratio_mean == aam.lower_ratio_mean
