@@ -85,7 +85,8 @@ def delaunay(points) -> np.ndarray:
     return near.reshape(-1, 3)[ok].astype(np.int64)
 
 
-def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35, step: int = 4):
+def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35, step: int = 4,
+               interpolation: int = cv2.INTER_CUBIC):
     """Warp ``image`` so that ``scene_points`` move onto ``new_points`` (piecewise affine).
 
     Parameters
@@ -99,6 +100,12 @@ def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35
         The backward map is computed exactly every ``step`` pixels and bilinearly
         interpolated in between (the map is continuous and piecewise affine: the error is
         sub-pixel, near triangle edges only; 16x fewer pixels to locate).
+    interpolation : int
+        OpenCV's interpolation of the scene's pixels: bicubic by default.  Bilinear
+        resampling at a fractional offset is a low-pass filter: it cost the skin detail
+        the scene blender takes from the warped scene (variance of the Laplacian of a
+        demo scene face shifted by half a pixel, against the frame: 0.44-0.46 bilinear,
+        0.79-0.82 bicubic; docs/TRANSFER.md).
 
     Returns
     -------
@@ -152,7 +159,7 @@ def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35
     FX, FY = np.meshgrid(fx, fy)
     MX = cv2.remap(mx.astype(np.float32), FX, FY, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     MY = cv2.remap(my.astype(np.float32), FX, FY, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    out[y0:y1, x0:x1] = cv2.remap(image, MX, MY, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out[y0:y1, x0:x1] = cv2.remap(image, MX, MY, interpolation, borderMode=cv2.BORDER_REPLICATE)
     return out, (y0, y1, x0, x1)
 
 

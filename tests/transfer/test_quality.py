@@ -270,3 +270,18 @@ def test_model_members_are_stored_and_deflated_files_still_load(tmp_path):
     assert np.array_equal(a.texture.components, b.texture.components)
     assert np.array_equal(a.reference.barycentric, b.reference.barycentric)
     assert a.lower_ratio_mean == b.lower_ratio_mean == aam.lower_ratio_mean
+
+
+def test_scene_warp_keeps_the_scenes_skin_detail():
+    # A sub-pixel move of the landmarks resamples the scene: bilinear weights low-pass it
+    # (the Laplacian's variance fell to ~0.45 of the frame's at half a pixel), bicubic not as much.
+    for i in (0, 30, 60):
+        img, pts = td.scene(i)
+        ref = face_sharpness(img, pts)
+        new = pts + [0.5, 0.5]
+        cubic = face_sharpness(blending.warp_scene(img, pts, new)[0], new) / ref
+        linear = face_sharpness(blending.warp_scene(img, pts, new, interpolation=cv2.INTER_LINEAR)[0], new) / ref
+        assert cubic > 0.75
+        assert cubic > linear + 0.25
+        # No move, no change: the warp is the identity inside the box too.
+        assert np.array_equal(blending.warp_scene(img, pts, pts)[0], img)
