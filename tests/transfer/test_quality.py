@@ -189,3 +189,99 @@ def test_transfer_path_imports_neither_scipy_nor_sklearn():
             "print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'sklearn'}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+# --------------------------------------------------------------------------- mouth width
+def test_geometric_mouth_width_follows_the_source_and_keeps_lips_and_chin(sparse, unseen, scene_clip):
+    import copy
+
+    geo = copy.copy(sparse)
+    geo.mouth_width = "geometric"
+    src = signals(unseen[1], extra=True)
+    mapped = signals(_result_shapes(sparse, unseen, scene_clip[1]), extra=True)
+    ours = signals(_result_shapes(geo, unseen, scene_clip[1]), extra=True)
+
+    def r(a, b):
+        return np.corrcoef(a, b)[0, 1]
+
+    # The width moves with the source's, at the source's amplitude (the mapped width moves
+    # at about half of it: too little for a landmarker on the video to see).
+    assert r(ours["width"], src["width"]) >= r(mapped["width"], src["width"]) - 0.01
+    assert r(ours["width"], src["width"]) > 0.7
+    assert 0.7 < ours["width"].std() / src["width"].std() < 1.3
+    assert ours["width"].std() > 1.3 * mapped["width"].std()
+    # The inner-lip opening and the chin stay what the mapping gave.
+    for k in ("lip", "chin"):
+        assert r(ours[k], mapped[k]) > 0.995
+        assert np.abs(ours[k] - mapped[k]).max() < 0.1 * np.ptp(mapped[k])
+
+
+def test_mouth_width_is_checked(sparse):
+    from aamcore.transfer.synthesis import Transfer, TransferError
+
+    with pytest.raises(TransferError, match="mouth_width"):
+        Transfer(sparse.source, sparse.target, sparse.maps, 1.0, 1.0, mouth_width="wide")
+
+
+# --------------------------------------------------------------------------- lower-face ratio in the model
+def test_model_keeps_its_training_lower_ratio(tmp_path, monkeypatch):
+    from aamcore.model.aam import AAM
+    from aamcore.steps import transfer as steps
+    from aamcore.transfer.pose import lower_ratios
+
+    s, t = td.subject(td.SOURCE), td.subject(td.TARGET)
+    for subj in (s, t):  # built from the annotated frames: their mean ratio, to round-off
+        assert subj.aam.lower_ratio_mean == pytest.approx(float(lower_ratios(subj.aam, subj.points).mean()),
+                                                          abs=1e-12)
+        assert AAM.load(subj.aam.save(tmp_path / "m.aam.npz")).lower_ratio_mean == subj.aam.lower_ratio_mean
+
+    def no_annotations(*a, **k):
+        raise AssertionError("annotations were read")
+
+    monkeypatch.setattr(steps, "_models", lambda project: (s.aam, t.aam))
+    monkeypatch.setattr(steps, "annotated_shapes", no_annotations)
+    assert steps.lower_face_ratios(td.project()) == (s.aam.lower_ratio_mean, t.aam.lower_ratio_mean)
+
+    # A model file written before the ratio was kept loads without it; the transfer then
+    # takes it from the subject's annotations, the same value.
+    a = s.aam.to_arrays()
+    del a["lower_ratio_mean"]
+    np.savez(tmp_path / "old.aam.npz", **a)
+    old_s = AAM.load(tmp_path / "old.aam.npz")
+    assert old_s.lower_ratio_mean is None
+    monkeypatch.undo()
+    monkeypatch.setattr(steps, "_models", lambda project: (old_s, t.aam))
+    got = steps.lower_face_ratios(td.project())
+    assert got[0] == pytest.approx(s.aam.lower_ratio_mean, abs=1e-12)
+
+
+def test_model_members_are_stored_and_deflated_files_still_load(tmp_path):
+    import zipfile
+
+    from aamcore.io.atomic import atomic_save_npz
+    from aamcore.model.aam import AAM
+
+    aam = td.subject(td.TARGET).aam
+    path = aam.save(tmp_path / "m.aam.npz")
+    with zipfile.ZipFile(path) as z:  # inflating the texture basis was most of a load
+        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_STORED}
+    old = atomic_save_npz(tmp_path / "old.aam.npz", compress=True, **aam.to_arrays())
+    a, b = AAM.load(path), AAM.load(old)
+    assert np.array_equal(a.texture.components, b.texture.components)
+    assert np.array_equal(a.reference.barycentric, b.reference.barycentric)
+    assert a.lower_ratio_mean == b.lower_ratio_mean == aam.lower_ratio_mean
+
+
+def test_scene_warp_keeps_the_scenes_skin_detail():
+    # A sub-pixel move of the landmarks resamples the scene: bilinear weights low-pass it
+    # (the Laplacian's variance fell to ~0.45 of the frame's at half a pixel), bicubic not as much.
+    for i in (0, 30, 60):
+        img, pts = td.scene(i)
+        ref = face_sharpness(img, pts)
+        new = pts + [0.5, 0.5]
+        cubic = face_sharpness(blending.warp_scene(img, pts, new)[0], new) / ref
+        linear = face_sharpness(blending.warp_scene(img, pts, new, interpolation=cv2.INTER_LINEAR)[0], new) / ref
+        assert cubic > 0.75
+        assert cubic > linear + 0.25
+        # No move, no change: the warp is the identity inside the box too.
+        assert np.array_equal(blending.warp_scene(img, pts, pts)[0], img)
