@@ -95,9 +95,12 @@ def remove_stale_temps(root, min_age: float = 0.0) -> list:
     return removed
 
 
-def _fsync_dir(folder: Path) -> None:
-    # The rename itself lives in the directory entry: sync it too so that it
-    # survives a power cut.  Not possible on Windows; harmless to skip there.
+def fsync_dir(folder: Path) -> None:
+    """Sync a folder's entries, so that renames in it survive a power cut (best effort).
+
+    A rename lives in the directory entry, not in the file: the file's own fsync does
+    not cover it.  Not possible on Windows; harmless to skip there.
+    """
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:
@@ -144,7 +147,7 @@ def _replacing(path):
         if isinstance(e, OSError):
             raise _naming(e, path) from None
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def atomic_write_bytes(path, data: bytes) -> Path:

@@ -51,7 +51,14 @@ from pathlib import Path
 import numpy as np
 
 from aamcore.errors import AamError, FileFormatError, ProjectError
-from aamcore.io.atomic import atomic_copy, atomic_save_npz, atomic_write_json, is_temp_name, remove_stale_temps
+from aamcore.io.atomic import (
+    atomic_copy,
+    atomic_save_npz,
+    atomic_write_json,
+    fsync_dir,
+    is_temp_name,
+    remove_stale_temps,
+)
 from aamcore.io.landmarks.pts import read_pts, write_pts
 from aamcore.io.landmarks.validation import validate_points
 from aamcore.project import lock as _lock
@@ -741,11 +748,11 @@ class Project:
                     stage.mkdir()
                 for i, pts in checked.items():
                     write_pts(stage / f"{i:05d}.pts", pts)
-                _fsync_dir(stage)
+                fsync_dir(stage)
                 if final.is_dir():
                     os.rename(final, old)
                 os.rename(stage, final)  # the import counts from here on
-                _fsync_dir(parent)
+                fsync_dir(parent)
             except BaseException:
                 shutil.rmtree(stage, ignore_errors=True)
                 if old.is_dir() and not os.path.lexists(final):
@@ -1021,20 +1028,6 @@ OLD_SUFFIX = ".aamold"
 
 def _ignore_temps(folder, names):
     return [n for n in names if is_temp_name(n)]
-
-
-def _fsync_dir(folder: Path) -> None:
-    # The renames live in the folder's entries: sync them (best effort; not on Windows).
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 # ----------------------------------------------------------------------------- manifest helpers
