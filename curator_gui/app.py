@@ -62,9 +62,12 @@ def main(argv=None) -> int:
                          "install the desktop extra: pip install 'aam-curator[gui]'\n")
         return 2
     app = make_app()
+    from curator_gui.crash import install_excepthook
     from curator_gui.main_window import MainWindow
 
     win = MainWindow()
+    # After the window exists: the dialog of an uncaught exception is parented on it.
+    install_excepthook(lambda: win)
     win.show()
     if args.project:
         win.open_project(args.project)

@@ -21,15 +21,40 @@ def error_text(error: BaseException) -> str:
 
 def show_error(parent: QWidget | None, error: BaseException, title: str = "curator-gui") -> None:
     """Show ``error`` in a modal message box (non-blocking under tests: see ``ERRORS_SHOWN``)."""
-    ERRORS_SHOWN.append(error_text(error))
+    show_message(parent, error_text(error), title)
+
+
+def show_message(parent: QWidget | None, text: str, title: str = "curator-gui") -> None:
+    """Show ``text`` in a modal warning box (recorded in ``ERRORS_SHOWN``; no dialog under tests)."""
+    ERRORS_SHOWN.append(text)
     if _SUPPRESS_DIALOGS:
         return
-    box = QMessageBox(QMessageBox.Icon.Warning, title, error_text(error), QMessageBox.StandardButton.Ok, parent)
+    box = QMessageBox(QMessageBox.Icon.Warning, title, text, QMessageBox.StandardButton.Ok, parent)
     box.exec()
+
+
+def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: str = "curator-gui") -> bool:
+    """Ask a yes / no question; True for ``yes``.
+
+    Under tests (dialogs suppressed) the question is recorded in ``QUESTIONS_ASKED``
+    and answered from ``ANSWERS`` (first in, first out; ``yes`` when it is empty).
+    """
+    QUESTIONS_ASKED.append(text)
+    if _SUPPRESS_DIALOGS:
+        return ANSWERS.pop(0) if ANSWERS else True
+    box = QMessageBox(QMessageBox.Icon.Question, title, text, QMessageBox.StandardButton.NoButton, parent)
+    ok = box.addButton(yes, QMessageBox.ButtonRole.AcceptRole)
+    box.addButton(no, QMessageBox.ButtonRole.RejectRole)
+    box.setDefaultButton(ok)
+    box.exec()
+    return box.clickedButton() is ok
 
 
 #: Every message shown (tests and the screenshot script read it).
 ERRORS_SHOWN: list = []
+#: Every question asked through :func:`ask`, and the answers tests give (True = yes).
+QUESTIONS_ASKED: list = []
+ANSWERS: list = []
 _SUPPRESS_DIALOGS = False
 
 

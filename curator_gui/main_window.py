@@ -25,7 +25,7 @@ from aamcore.errors import AamError
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import suggest_landmarks
 from curator_gui import keymap
-from curator_gui.errors import show_error
+from curator_gui.errors import ask, show_error
 from curator_gui.model.frames import FrameCache
 from curator_gui.model.session import EditorSession
 from curator_gui.model.store import FrameKey
@@ -143,6 +143,7 @@ class MainWindow(QMainWindow):
         self.undo_stack = QtUndoStack(self)
         self.pool = QThreadPool.globalInstance()
         self._workers: set = set()  # keep Python wrappers alive until they finish
+        self._long_work: dict = {}  # worker -> label: work started by run_worker (quitting asks)
         self._thumb_worker = None
         self._thumb_done = True
         self._last_clip = None
@@ -259,7 +260,8 @@ class MainWindow(QMainWindow):
         self.act_open.triggered.connect(self.choose_project)
         self.act_close = QAction("Close project", self)
         self.act_close.triggered.connect(self.close_project)
-        self.act_quit = QAction("Quit", self, shortcut=QKeySequence.StandardKey.Quit)
+        # Spelled out: StandardKey.Quit is empty on some platforms (offscreen, plain X11).
+        self.act_quit = QAction("Quit", self, shortcut=QKeySequence("Ctrl+Q"))
         self.act_quit.triggered.connect(self.close)
 
         m = self.menuBar()
@@ -415,10 +417,12 @@ class MainWindow(QMainWindow):
     def run_worker(self, worker: Worker, label: str, on_result=None) -> Worker:
         """Start a :class:`Worker` with progress in the status bar and errors in a dialog."""
         self._workers.add(worker)
+        self._long_work[worker] = label
         task = self.activity.begin(label)
 
         def done():
             self._workers.discard(worker)
+            self._long_work.pop(worker, None)
             self.activity.end(task)
 
         worker.signals.progress.connect(lambda d, t: self.activity.progress(task, d, t))
@@ -625,7 +629,53 @@ class MainWindow(QMainWindow):
         self.settings.setValue("window/step", self.current_step().key)
         self.settings.sync()
 
+    # ------------------------------------------------------------------ quitting
+    def running_work(self) -> list:
+        """Labels of the long work still running (training, building, exporting...)."""
+        labels = list(self._long_work.values())
+        for step in self.steps.built():
+            job = getattr(step, "job", None)
+            if job is not None and job.busy:
+                labels.append(job.label.text() or step.title)
+        return labels
+
+    def cancel_work(self, timeout_s: float = 20.0) -> bool:
+        """Cancel every job and background task, and wait (events flowing) until they stop.
+
+        Cancelling makes the work's next progress call raise ``Cancelled``; the
+        results and errors then arrive while the project is still open, so no slot
+        runs against a closed project.  Returns False if something outlived ``timeout_s``.
+        """
+        import time
+
+        from PySide6.QtWidgets import QApplication
+
+        for step in self.steps.built():
+            job = getattr(step, "job", None)
+            if job is not None and job.busy:
+                job.cancel()
+            bg = getattr(step, "bg", None)
+            if bg is not None:
+                bg.forget()
+        for w in list(self._long_work):
+            w.cancel()
+        self._cancel_thumbnails()
+        deadline = time.monotonic() + timeout_s
+        while self.pool.activeThreadCount() > 0 and time.monotonic() < deadline:
+            QApplication.processEvents()
+            time.sleep(0.01)
+        QApplication.processEvents()  # the last queued results and "finished" signals
+        return self.pool.activeThreadCount() == 0
+
     def closeEvent(self, event) -> None:
+        work = self.running_work()
+        if work:
+            text = (f"{'; '.join(dict.fromkeys(work))}: still running.\n\nStop it and quit? "
+                    "Everything finished so far is saved.")
+            if not ask(self, text, yes="Stop and quit", no="Keep working"):
+                event.ignore()
+                return
+        self.cancel_work()
         self._save_layout()
         self.close_project()
         self.pool.waitForDone(3000)  # let workers finish before the project's files go away

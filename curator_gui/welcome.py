@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from PySide6.QtCore import Signal
+from PySide6.QtCore import QTimer, Signal
 from PySide6.QtWidgets import QHBoxLayout, QLabel, QListWidget, QPushButton, QVBoxLayout, QWidget
 
 
@@ -42,12 +42,20 @@ class WelcomePage(QWidget):
         self.recent = QListWidget()
         self.recent.setMinimumWidth(480)
         self.recent.setMaximumHeight(200)
-        self.recent.itemActivated.connect(lambda item: self.recentChosen.emit(item.text()))
-        self.recent.itemDoubleClicked.connect(lambda item: self.recentChosen.emit(item.text()))
+        # One signal only: a double-click also activates the item, and opening the project
+        # refills this list, so a second handler got a deleted item (issue 14).  The text is
+        # read now and the project opened after the view's own click handling has returned.
+        self.recent.itemActivated.connect(self._chosen)
         col.addWidget(self.recent)
         col.addStretch(2)
         outer.addLayout(col)
         outer.addStretch(1)
+
+    def _chosen(self, item) -> None:
+        if item is None:
+            return
+        text = item.text()
+        QTimer.singleShot(0, self, lambda: self.recentChosen.emit(text))
 
     def set_recent(self, folders) -> None:
         self.recent.clear()

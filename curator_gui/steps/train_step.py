@@ -205,6 +205,9 @@ class TrainStep(StepWidget):
 
     def update_info(self) -> None:
         pr = self.project
+        if pr is None:  # closed while a job ran (Ctrl+Q during training): nothing to show
+            self.info.clear()
+            return
         miss = ""
         n_pairs = None
         lp = load_pairs

@@ -19,7 +19,10 @@ which is what the Reference and Correspondence steps need: landmarks on every fr
 
 from __future__ import annotations
 
+import sys
+import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -65,9 +68,41 @@ def gui_settings(tmp_path, monkeypatch):
     from curator_gui import errors
 
     errors.ERRORS_SHOWN.clear()
+    errors.QUESTIONS_ASKED.clear()
+    errors.ANSWERS.clear()
     errors.suppress_dialogs(True)
     yield path
     errors.suppress_dialogs(False)
+
+
+@pytest.fixture(autouse=True)
+def fail_on_uncaught_exceptions(qapp, tmp_path, monkeypatch):
+    """Any exception no code caught fails the test, including those of slots run after it ended.
+
+    PySide6 hands an exception raised in a slot to ``sys.excepthook`` and carries on, so
+    a broken slot (e.g. one that runs after the project closed) would otherwise only
+    print.  This hook records them; at teardown the pool's last workers are waited for
+    and their queued signals delivered, then the test fails if anything was recorded.
+    The application's own hook (:mod:`curator_gui.crash`) writes to a log in tmp_path.
+    """
+    from PySide6.QtCore import QThreadPool
+
+    monkeypatch.setenv("CURATOR_GUI_LOG", str(tmp_path / "crash.log"))
+    seen: list = []
+
+    def hook(exc_type, exc, tb):
+        seen.append("".join(traceback.format_exception(exc_type, exc, tb)))
+
+    old, old_thread = sys.excepthook, threading.excepthook
+    sys.excepthook = hook
+    threading.excepthook = lambda a: hook(a.exc_type, a.exc_value, a.exc_traceback)
+    yield seen
+    QThreadPool.globalInstance().waitForDone(30_000)
+    for _ in range(3):
+        qapp.processEvents()
+    sys.excepthook, threading.excepthook = old, old_thread
+    if seen:
+        pytest.fail("uncaught exception(s) in the GUI:\n" + "\n".join(seen), pytrace=False)
 
 
 def _show_window(qtbot, folder: Path, size: tuple[int, int]):
