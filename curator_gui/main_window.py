@@ -399,6 +399,8 @@ class MainWindow(QMainWindow):
         self._last_clip = None
         self.tree.set_project(None, None)
         self.strip.strip_model.set_clip(None, None, [])
+        # Thumbnails are keyed by (subject, clip): another project may use the same names.
+        self.strip.strip_model.thumbs.clear()
         self._set_project_ui(False)
         self.setWindowTitle("AAM Curator")
 
@@ -491,7 +493,9 @@ class MainWindow(QMainWindow):
         self._cancel_thumbnails()
         w = ThumbnailWorker(self.project, self.frames, subject, clip)
         self._thumb_worker, self._thumb_done = w, False
-        w.signals.thumbnail.connect(self.strip.strip_model.set_thumbnail)
+        # A cancelled decode (another clip, another project) may still deliver a few frames: drop them.
+        w.signals.thumbnail.connect(
+            lambda *a, w=w: self.strip.strip_model.set_thumbnail(*a) if self._thumb_worker is w else None)
         task = self.activity.begin(f"Decoding {clip}")
 
         def progress(d, t):

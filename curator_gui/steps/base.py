@@ -57,6 +57,20 @@ class StepWidget(QWidget):
         """Another step became the visible page."""
 
 
+def reset_job(job) -> None:
+    """A step's :class:`~curator_gui.widgets.tools.JobBar` back to idle and blank.
+
+    On a project switch the last job's line ("Failed: ...", "Cancelled") belongs to
+    the old project: cancel what runs and clear the line.
+    """
+    if job.busy:
+        job.cancel()
+    job.bar.hide()
+    job.cancel_button.hide()
+    job.label.clear()
+    job.label.hide()
+
+
 class PlaceholderStep(StepWidget):
     """A step still to be built: says what it will do."""
 

@@ -36,7 +36,7 @@ from aamcore.errors import AamError
 from aamcore.project.store import load_pairs, save_pairs
 from aamcore.steps.correspondence import auto_accept, candidates, compute_ssim, expression_data
 from curator_gui.errors import show_error
-from curator_gui.steps.base import StepWidget
+from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
@@ -292,9 +292,12 @@ class CorrespondenceStep(StepWidget):
     # ================================================================ hooks
     def project_changed(self, project, session) -> None:
         self.bg.forget()
-        if self.job.busy:
-            self.job.cancel()
+        reset_job(self.job)
         self.project = project
+        self.missing.clear()
+        self.missing.hide()
+        self.none_label.hide()
+        self.pair_list.clear()
         self.ssim = self.source_data = self.target_data = self.cands = None
         self.thumbs = {}
         self._icons = {}

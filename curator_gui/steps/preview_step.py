@@ -27,7 +27,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.steps.transfer import dynamics, transfer_clip, transfer_frames, transfer_methods
-from curator_gui.steps.base import StepWidget
+from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.export_dialog import ExportDialog
 from curator_gui.widgets.tools import (
     MUTED,
@@ -175,11 +175,20 @@ class PreviewStep(StepWidget):
     def project_changed(self, project, session) -> None:
         self.stop()
         self.bg.forget()
-        if self.job.busy:
-            self.job.cancel()
+        reset_job(self.job)
         self.project = project
         self.cache.clear()
         self.complete.clear()
+        self._stamps.clear()
+        # Everything drawn from the old project goes: titles, frame line, plots, notes.
+        self.index, self.n_frames, self._shown, self._producing, self._dynamics_after = 0, 0, None, None, None
+        self.source_title.setText("Source")
+        self.result_title.setText("Result")
+        self.frame_label.setText("-")
+        self.missing.clear()
+        self.missing.hide()
+        self.result_view.set_placeholder("Choose a clip")
+        self._clear_dynamics()
         self._filling = True
         self.clip_box.clear()
         self.onto_box.clear()

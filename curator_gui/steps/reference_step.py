@@ -37,7 +37,7 @@ from aamcore.steps.correspondence import expression_data, suggest_reference
 from aamcore.steps.landmarks import track_subject
 from aamcore.steps.models import build_subject
 from curator_gui.errors import show_error
-from curator_gui.steps.base import StepWidget
+from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
@@ -341,7 +341,10 @@ class ReferenceStep(StepWidget):
     # ---------------------------------------------------------------- hooks
     def project_changed(self, project, session) -> None:
         self.bg.forget()
+        reset_job(self.job)
         self.project = project
+        self.missing.clear()
+        self.missing.hide()
         self._loaded = False
         names = (project.source, project.target) if project else (None, None)
         for p, name in zip(self.panels, names, strict=True):

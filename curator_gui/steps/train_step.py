@@ -28,7 +28,7 @@ from PySide6.QtWidgets import (
 
 from aamcore.project.store import load_mapping, load_model, load_pairs
 from aamcore.steps.mappings import evaluate_mappings, pair_data, train
-from curator_gui.steps.base import StepWidget
+from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.tools import MUTED, TITLE, Background, JobBar
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
@@ -181,9 +181,9 @@ class TrainStep(StepWidget):
     # ---------------------------------------------------------------- hooks
     def project_changed(self, project, session) -> None:
         self.bg.forget()
-        if self.job.busy:
-            self.job.cancel()
+        reset_job(self.job)
         self.project = project
+        self.info.clear()
         self.mappings, self.results = {}, {}
         self._loaded = False
         self.method_box.clear()
