@@ -6,15 +6,51 @@ file and what was expected), so they are shown as they are, never a traceback.
 
 from __future__ import annotations
 
+import re
+
 from PySide6.QtWidgets import QMessageBox, QWidget
 
 from aamcore.errors import AamError
 
+#: The library's command-line hints and what the GUI says instead (the next action, in GUI terms).
+GUI_HINTS = (
+    (re.compile(r"run 'aamcore build'( first)?"),
+     "use Build models and track clips (Reference step, or Project menu)"),
+    (re.compile(r"run 'aamcore track[^']*'( first)?"),
+     "use Build models and track clips (Reference step, or Project menu)"),
+    (re.compile(r"run 'aamcore train[^']*'( first)?"), "use Train and evaluate in the Train step"),
+    (re.compile(r"run 'aamcore accept --auto'"), "use Choose N automatically in the Correspondences step"),
+    (re.compile(r"run 'aamcore (ssim|candidates)[^']*'( first)?"), "use Compute SSIM in the Correspondences step"),
+    (re.compile(r"run 'aamcore [^']*'"), "use the workflow steps on the left, in order"),
+    (re.compile(r"annotate some first$"),
+     "annotate at least 5 frames in the Landmarks step (S suggests the points)"),
+    (re.compile(r"\(need at least (\d+)\)$"),
+     r"(need at least \1): annotate more frames of that subject in the Landmarks step"),
+    (re.compile(r"annotate frames with different expressions$"),
+     "annotate frames with different expressions in the Landmarks step"),
+)
+#: Library messages that name no next step, and the one the GUI adds.
+GUI_NEXT = (
+    (re.compile(r"landmarks must be a finite"),
+     "The tracker lost the face on this frame, so there are no landmarks to transfer onto or from: "
+     "annotate a few frames of that clip in the Landmarks step, then Build models and track clips again."),
+)
+
+
+def gui_terms(text: str) -> str:
+    """A library message with its command-line hints replaced by the GUI's action names."""
+    for pattern, repl in GUI_HINTS:
+        text = pattern.sub(repl, text)
+    for pattern, extra in GUI_NEXT:
+        if pattern.search(text):
+            text = f"{extra}\n\n({text})"
+    return text
+
 
 def error_text(error: BaseException) -> str:
-    """The message shown for an error."""
+    """The message shown for an error (library messages in GUI terms)."""
     if isinstance(error, AamError):
-        return str(error)
+        return gui_terms(str(error))
     # Not a user error: still no traceback in the dialog, but say it is a bug.
     return f"Unexpected error ({type(error).__name__}): {error}\nPlease report it; your saved work is safe."
 

@@ -13,6 +13,7 @@ from PySide6.QtWidgets import (
     QListWidgetItem,
     QMainWindow,
     QProgressBar,
+    QPushButton,
     QScrollArea,
     QStackedWidget,
     QToolBar,
@@ -21,12 +22,14 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from aamcore.errors import AamError
+from aamcore.errors import AamError, Cancelled
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import suggest_landmarks
 from curator_gui import keymap
 from curator_gui.errors import ask, show_error
+from curator_gui.model import actions
 from curator_gui.model.frames import FrameCache
+from curator_gui.model.readiness import BUILD, build_blocker, project_status
 from curator_gui.model.session import EditorSession
 from curator_gui.model.store import FrameKey
 from curator_gui.new_project_dialog import NewProjectDialog
@@ -35,6 +38,7 @@ from curator_gui.steps import STEP_CLASSES
 from curator_gui.undo import QtUndoStack
 from curator_gui.welcome import WelcomePage
 from curator_gui.widgets.browser import FrameStrip, SubjectTree, ThumbnailWorker
+from curator_gui.widgets.needs import BUILD_HELP, status_html
 from curator_gui.workers import Worker, start
 
 #: Prefetch this many frames either side of the current one (cheap: the clip decode warms the cache anyway).
@@ -144,6 +148,12 @@ class MainWindow(QMainWindow):
         self.pool = QThreadPool.globalInstance()
         self._workers: set = set()  # keep Python wrappers alive until they finish
         self._long_work: dict = {}  # worker -> label: work started by run_worker (quitting asks)
+        self.status = None  # readiness.ProjectStatus of the open project (refresh_status)
+        self.build_worker = None
+        self._status_timer = QTimer(self)
+        self._status_timer.setSingleShot(True)
+        self._status_timer.setInterval(400)  # a burst of edits refreshes the status once
+        self._status_timer.timeout.connect(self.refresh_status)
         self._thumb_worker = None
         self._thumb_done = True
         self._last_clip = None
@@ -191,6 +201,18 @@ class MainWindow(QMainWindow):
         sl.addSpacing(6)
         sl.addWidget(pj)
         sl.addWidget(self.tree, 1)
+        st = QLabel("STATUS")
+        st.setStyleSheet(wf.styleSheet())
+        sl.addSpacing(4)
+        sl.addWidget(st)
+        # What the workflow has and lacks, per subject: the order of work in one place.
+        self.status_panel = QLabel()
+        self.status_panel.setObjectName("statusPanel")
+        self.status_panel.setWordWrap(True)
+        self.status_panel.setTextFormat(Qt.TextFormat.RichText)
+        self.status_panel.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
+        self.status_panel.setStyleSheet("font-size: 12px;")
+        sl.addWidget(self.status_panel)
         self.side_dock = QDockWidget("Project", self)
         self.side_dock.setObjectName("projectDock")
         self.side_dock.setWidget(side)
@@ -221,10 +243,16 @@ class MainWindow(QMainWindow):
         self.progress.hide()
         self.progress_label = QLabel()
         self.activity = Activity(self.progress_label, self.progress)
+        # Cancels the window's long work (building and tracking); shown while it runs.
+        self.cancel_button = QPushButton("Cancel")
+        self.cancel_button.setMaximumHeight(20)
+        self.cancel_button.hide()
+        self.cancel_button.clicked.connect(self.cancel_long_work)
         sb = self.statusBar()
         sb.addPermanentWidget(self.hover_label)
         sb.addPermanentWidget(self.progress_label)
         sb.addPermanentWidget(self.progress)
+        sb.addPermanentWidget(self.cancel_button)
         sb.addPermanentWidget(self.frame_status)
 
         self._build_actions()
@@ -287,6 +315,11 @@ class MainWindow(QMainWindow):
         v.addAction(self.side_dock.toggleViewAction())
         v.addAction(self.strip_dock.toggleViewAction())
         v.addAction(self.history_dock.toggleViewAction())
+        pm = m.addMenu("&Project")
+        self.act_build = QAction(BUILD + "...", self, shortcut=QKeySequence("Ctrl+B"))
+        self.act_build.setIconText(BUILD)
+        self.act_build.triggered.connect(lambda checked=False: self.build_and_track())
+        pm.addAction(self.act_build)
         s = m.addMenu("&Steps")
         self.step_actions = []
         for n, step in enumerate(self.steps.classes, 1):
@@ -358,8 +391,10 @@ class MainWindow(QMainWindow):
         ev.suggestion_busy.connect(self._on_suggest_busy)
         self.session.store.listeners.append(self._on_annotation_changed)
         self.tree.set_project(project, self.session.store)
+        self.status = None
         for step in self.steps.built():
             step.project_changed(project, self.session)
+        self.refresh_status()
         self._set_project_ui(True)
         self.setWindowTitle(f"{project.name} - AAM Curator")
         add_recent_project(self.settings, project.root)
@@ -396,6 +431,8 @@ class MainWindow(QMainWindow):
         if self.frames is not None:
             self.frames.close()
         self.project = self.session = self.frames = None
+        self.status = None
+        self.status_panel.clear()
         self._last_clip = None
         self.tree.set_project(None, None)
         self.strip.strip_model.set_clip(None, None, [])
@@ -426,11 +463,20 @@ class MainWindow(QMainWindow):
             self._workers.discard(worker)
             self._long_work.pop(worker, None)
             self.activity.end(task)
+            self.cancel_button.setVisible(bool(self._long_work))
 
+        def error(e):
+            if isinstance(e, Cancelled):  # the user asked for it: a line, not a dialog
+                self.statusBar().showMessage(f"{label}: cancelled", 5000)
+            else:
+                self.show_error(e)
+
+        self.cancel_button.setEnabled(True)
+        self.cancel_button.setVisible(True)
         worker.signals.progress.connect(lambda d, t: self.activity.progress(task, d, t))
         if on_result is not None:
             worker.signals.result.connect(on_result)
-        worker.signals.error.connect(self.show_error)
+        worker.signals.error.connect(error)
         worker.signals.finished.connect(done)
         start(worker, self.pool)
         return worker
@@ -522,6 +568,61 @@ class MainWindow(QMainWindow):
         if (key.subject, key.clip) == (self.strip.strip_model.subject, self.strip.strip_model.clip):
             self.strip.strip_model.set_state(key.index, self.session.store.state(key))
         self.tree.refresh_counts(self.project, self.session.store, key.subject, key.clip)
+        self._status_timer.start()
+
+    # ------------------------------------------------------------------ what the steps need
+    def refresh_status(self):
+        """Re-read what the project has (annotations, models, tracks, pairs, mappings) and tell the steps.
+
+        Cheap (file listings, cached tracks, a few annotation files): called on
+        opening, after edits (debounced), after building / tracking, and by steps
+        that change pairs or mappings.
+        """
+        self._status_timer.stop()
+        if self.project is None:
+            return None
+        self.status = project_status(self.project, track_of=self.session.store.track)
+        self.status_panel.setText(status_html(self.status))
+        why = build_blocker(self.status)
+        self.act_build.setEnabled(why is None and self.build_worker is None)
+        self.act_build.setToolTip(why or BUILD_HELP)
+        for step in self.steps.built():
+            step.status_changed(self.status)
+        return self.status
+
+    def build_and_track(self, force: bool | None = None) -> Worker | None:
+        """Build the models and track the clips (only what is out of date), progress in the status bar."""
+        if self.project is None or self.build_worker is not None:
+            return None
+        status = self.refresh_status()
+        why = build_blocker(status)
+        if why:
+            self.show_error(AamError(why))
+            return None
+        if force is None:  # everything up to date: the action means "do it again"
+            force = all(s.model and not s.model_stale and s.all_tracked for s in status.subjects)
+        w = Worker(actions.build_and_track, self.project, force=force, with_progress=True)
+        self.build_worker = w
+        self.act_build.setEnabled(False)
+
+        def over():
+            self.build_worker = None
+            self.refresh_project_state()
+            self.refresh_status()
+
+        def result(out):
+            self.statusBar().showMessage(actions.summary(out), 15000)
+
+        w.signals.finished.connect(over)
+        self.run_worker(w, "Building models and tracking clips", on_result=result)
+        for step in self.steps.built():
+            step.status_changed(self.status)
+        return w
+
+    def cancel_long_work(self) -> None:
+        for w in list(self._long_work):
+            w.cancel()
+        self.cancel_button.setEnabled(False)
 
     def refresh_project_state(self) -> None:
         """Re-read annotations and tracks from disk and redraw the browser and the frame.
@@ -540,6 +641,7 @@ class MainWindow(QMainWindow):
         if self.session.key is not None:
             self.session.goto(self.session.key)
             self.strip.show_frame(self.session.key.index)
+        self.refresh_status()
 
     def _goto_clip(self, subject, clip) -> None:
         if self.session is not None:

@@ -15,8 +15,8 @@ import numpy as np
 from aamcore.fitting.tracking import Track
 from aamcore.project.store import load_track
 
-#: Annotation states of a frame, as the browser shows them.
-ANNOTATED, TRACKED, NONE = "annotated", "tracked", "none"
+#: Annotation states of a frame, as the browser shows them (LOST: tracked, but the tracker lost the face).
+ANNOTATED, TRACKED, NONE, LOST = "annotated", "tracked", "none", "lost"
 
 
 class FrameKey(NamedTuple):
@@ -112,6 +112,11 @@ class AnnotationStore:
         self._tracks[(subject, clip)] = (mtime, t)
         return t
 
+    def lost_count(self, subject: str, clip: str) -> int | None:
+        """How many frames of the clip's track are lost (None: not tracked)."""
+        t = self.track(subject, clip)
+        return None if t is None else int(np.count_nonzero(t.lost))
+
     def tracked_points(self, key: FrameKey):
         """The frame's fitted points from the clip's track, or None."""
         t = self.track(key.subject, key.clip)
@@ -120,12 +125,14 @@ class AnnotationStore:
         return t.points[key.index].copy()
 
     def state(self, key: FrameKey) -> str:
-        """``"annotated"``, ``"tracked"`` or ``"none"``."""
+        """``"annotated"``, ``"tracked"``, ``"lost"`` or ``"none"``."""
         if self.is_annotated(key):
             return ANNOTATED
         t = self.track(key.subject, key.clip)
         if t is not None and t.usable(key.index):
             return TRACKED
+        if t is not None and 0 <= key.index < len(t.lost) and t.lost[key.index]:
+            return LOST
         return NONE
 
     def states(self, subject: str, clip: str) -> list:
@@ -139,6 +146,8 @@ class AnnotationStore:
                 out.append(ANNOTATED)
             elif t is not None and t.usable(i):
                 out.append(TRACKED)
+            elif t is not None and i < len(t.lost) and t.lost[i]:
+                out.append(LOST)
             else:
                 out.append(NONE)
         return out

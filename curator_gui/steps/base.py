@@ -56,6 +56,13 @@ class StepWidget(QWidget):
     def deactivated(self) -> None:
         """Another step became the visible page."""
 
+    def status_changed(self, status) -> None:
+        """The project's :class:`~curator_gui.model.readiness.ProjectStatus` changed (or is None).
+
+        Enable the step's actions (a disabled one says why in its tooltip) and show
+        what the step still needs.
+        """
+
 
 def reset_job(job) -> None:
     """A step's :class:`~curator_gui.widgets.tools.JobBar` back to idle and blank.

@@ -36,6 +36,7 @@ from aamcore.errors import AamError
 from aamcore.project.store import load_pairs, save_pairs
 from aamcore.steps.correspondence import auto_accept, candidates, compute_ssim, expression_data
 from curator_gui.errors import show_error
+from curator_gui.model.readiness import pairs_blocker
 from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.tools import (
     MUTED,
@@ -296,6 +297,7 @@ class CorrespondenceStep(StepWidget):
         self.project = project
         self.missing.clear()
         self.missing.hide()
+        self._blocker = None
         self.none_label.hide()
         self.pair_list.clear()
         self.ssim = self.source_data = self.target_data = self.cands = None
@@ -321,15 +323,29 @@ class CorrespondenceStep(StepWidget):
     def activated(self) -> None:
         if self.project is None:
             return
-        miss = ""
-        self.missing.setText(miss)
-        self.missing.setVisible(bool(miss))
+        status = self.window.status
+        why = pairs_blocker(status) if status is not None else None
+        self._blocker = why
+        self.missing.setText(("Needs: " + why) if why else "")
+        self.missing.setVisible(bool(why))
+        self._update_buttons()
         refs = self._references()
-        if not self.job.busy and (not self._loaded or refs != self._refs):
+        if why is None and not self.job.busy and (not self._loaded or refs != self._refs):
             # First visit, or a reference frame changed since (every EI changes with it).
             self._loaded = True
             self.compute()  # fast when cached; the bar shows the work otherwise
         self.setFocus(Qt.FocusReason.OtherFocusReason)
+
+    _blocker = None
+
+    def status_changed(self, status) -> None:
+        why = pairs_blocker(status) if status is not None else None
+        was, self._blocker = self._blocker, why
+        self.missing.setText(("Needs: " + why) if why else "")
+        self.missing.setVisible(bool(why))
+        self._update_buttons()
+        if was and not why and self.window.current_step() is self:
+            self.activated()  # landmarks everywhere now: compute at once
 
     # ================================================================ data
     def _references(self):
@@ -618,6 +634,7 @@ class CorrespondenceStep(StepWidget):
         self.window.statusBar().showMessage(message + " (saved)", 4000)
         self._fill_pairs()
         self._update_buttons()
+        self.window.refresh_status()  # the pair count: Train's needs
 
     def auto_choose(self) -> None:
         fn = auto_accept
@@ -691,9 +708,13 @@ class CorrespondenceStep(StepWidget):
     def _update_buttons(self) -> None:
         have = self.ssim is not None
         busy = self.job.busy
-        self.compute_button.setEnabled(
-            self.project is not None and not busy)
-        self.auto_button.setEnabled(self.project is not None and not busy)
+        ok = self.project is not None and not busy and self._blocker is None
+        self.compute_button.setEnabled(ok)
+        self.auto_button.setEnabled(ok)
+        tip = f"Not yet: {self._blocker}" if self._blocker else ""
+        self.compute_button.setToolTip(tip or "SSIM of every source EI against every target EI (cached)")
+        self.auto_button.setToolTip(tip or "Pairs that cover the range of expressions; replaces earlier "
+                                           "automatic pairs, keeps yours")
         self.undo_button.setEnabled(self.pairs is not None and self.pairs.can_undo)
         self.redo_button.setEnabled(self.pairs is not None and self.pairs.can_redo)
         self.remove_button.setEnabled(self.pairs is not None and len(self.pairs) > 0)

@@ -21,12 +21,14 @@ from PySide6.QtWidgets import (
     QHBoxLayout,
     QLabel,
     QPushButton,
+    QSizePolicy,
     QSlider,
     QSpinBox,
     QVBoxLayout,
 )
 
-from aamcore.steps.transfer import dynamics, transfer_clip, transfer_frames, transfer_methods
+from aamcore.steps.transfer import dynamics, transfer_frames, transfer_methods
+from curator_gui.model.readiness import lost_note, preview_blocker
 from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.export_dialog import ExportDialog
 from curator_gui.widgets.tools import (
@@ -103,6 +105,8 @@ class PreviewStep(StepWidget):
         lay.addLayout(top)
         self.missing = QLabel()
         self.missing.setStyleSheet("color: #ff9f0a;")
+        self.missing.setWordWrap(True)
+        self.missing.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         self.missing.hide()
         lay.addWidget(self.missing)
 
@@ -212,10 +216,7 @@ class PreviewStep(StepWidget):
         if self.project is None:
             return
         self.refresh_methods()
-        miss = ""
-        self.missing.setText(miss)
-        self.missing.setVisible(bool(miss))
-        self.export_button.setEnabled(transfer_clip is not None)
+        self._show_needs()
         self._drop_stale()
         if self._producing is None and self.selection() not in self.cache:
             self.selection_changed()
@@ -223,6 +224,47 @@ class PreviewStep(StepWidget):
 
     def deactivated(self) -> None:
         self.stop()
+
+    # ---------------------------------------------------------------- what the preview needs
+    def blocker(self):
+        """Why the chosen clip and scene cannot be previewed or exported yet (GUI terms), or None."""
+        status = self.window.status
+        if self.project is None or status is None:
+            return None
+        sel = self.selection()
+        clip = sel[0] if sel else self.clip_box.currentData()
+        scene = (sel[1] if sel else (self.onto_box.currentData() or "")).split(":")[0] or None
+        return preview_blocker(status, clip, scene)
+
+    def _show_needs(self) -> None:
+        why = self.blocker()
+        status = self.window.status
+        notes = []
+        if why is None and status is not None:
+            sel = self.selection()
+            if sel is not None:
+                pr = self.project
+                notes = [n for n in (lost_note(status, pr.source, sel[0]),
+                                     lost_note(status, pr.target, sel[1].split(":")[0])) if n]
+        text = ("Needs: " + why) if why else "  ".join(notes)
+        self.missing.setText(text)
+        self.missing.setVisible(bool(text))
+        self.export_button.setEnabled(why is None)
+        self.export_button.setToolTip(f"Not yet: {why}" if why else "Export the transfer as a video with sound")
+
+    def status_changed(self, status) -> None:
+        if self.project is None:
+            return
+        self.refresh_methods()
+        self._show_needs()
+        if self.window.current_step() is self and self._producing is None and self.selection() not in self.cache:
+            self.selection_changed()
+
+    def _lost(self, subject, clip, index) -> bool:
+        """Whether the tracker lost frame ``index`` of a clip (shown under the images)."""
+        s = self.window.session
+        t = s.store.track(subject, clip) if s is not None else None
+        return t is not None and 0 <= index < len(t.lost) and bool(t.lost[index])
 
     def _mapping_stamp(self, method):
         path = self.project.mapping_path(method)
@@ -267,10 +309,12 @@ class PreviewStep(StepWidget):
         if self._filling or self.project is None:
             return
         sel = self.selection()
-        if sel is None:
-            self.result_view.set_placeholder("Train a mapping first (Train step)" if self.method_box.count() == 0
-                                             else "Choose a clip")
+        self._show_needs()
+        why = self.blocker()
+        if sel is None or why:
+            self.result_view.set_placeholder(why or "Choose a clip")
             self.result_view.set_image(None)
+            self.source_view.set_image(None)
             return
         clip = sel[0]
         info = self.project.clip(self.project.source, clip)
@@ -414,6 +458,14 @@ class PreviewStep(StepWidget):
         txt = f"frame {self.index} / {max(self.n_frames - 1, 0)}   {t:5.2f} s   {self.fps:g} fps"
         if sel is not None and sel not in self.complete and have < self.n_frames:
             txt += f"   ({have} ready)"
+        if sel is not None and self.project is not None:
+            pr = self.project
+            scene, _, held = sel[1].partition(":")
+            lost = [who for who, subject, clip, i in (("source", pr.source, sel[0], self.index),
+                                                      ("scene", pr.target, scene, int(held) if held else self.index))
+                    if self._lost(subject, clip, i)]
+            if lost:
+                txt += f"   ⚠ {' and '.join(lost)} frame lost by the tracker"
         self.frame_label.setText(txt)
 
     def toggle_play(self) -> None:

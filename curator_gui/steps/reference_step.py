@@ -24,6 +24,7 @@ from PySide6.QtWidgets import (
     QHeaderView,
     QLabel,
     QPushButton,
+    QSizePolicy,
     QSlider,
     QSpinBox,
     QTableWidget,
@@ -34,10 +35,10 @@ from PySide6.QtWidgets import (
 from aamcore.correspondence.expression import DISTANCE_NAMES
 from aamcore.errors import AamError
 from aamcore.steps.correspondence import expression_data, suggest_reference
-from aamcore.steps.landmarks import track_subject
-from aamcore.steps.models import build_subject
-from curator_gui.errors import show_error
+from curator_gui.errors import error_text, show_error
+from curator_gui.model.readiness import BUILD, build_blocker, landmarks_blocker, lost_note
 from curator_gui.steps.base import StepWidget, reset_job
+from curator_gui.widgets.needs import BUILD_HELP, NeedsLabel
 from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
@@ -311,10 +312,11 @@ class ReferenceStep(StepWidget):
         top.addSpacing(16)
         self.status = QLabel()
         self.status.setStyleSheet(MUTED)
+        self.status.setWordWrap(True)
+        self.status.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         top.addWidget(self.status, 1)
-        self.prepare_button = QPushButton("Build models and track clips")
-        self.prepare_button.setToolTip("pipeline.build_subject and pipeline.track_subject for both subjects: "
-                                       "landmarks on every frame, needed by the next steps")
+        self.prepare_button = QPushButton(BUILD)
+        self.prepare_button.setToolTip(BUILD_HELP)
         self.prepare_button.clicked.connect(self.prepare)
         top.addWidget(self.prepare_button)
         lay.addLayout(top)
@@ -325,8 +327,12 @@ class ReferenceStep(StepWidget):
         lay.addWidget(help_)
         self.job = JobBar()
         lay.addWidget(self.job)
+        self.needs = NeedsLabel()
+        lay.addWidget(self.needs)
         self.missing = QLabel()
         self.missing.setStyleSheet("color: #ff9f0a;")
+        self.missing.setWordWrap(True)
+        self.missing.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         self.missing.hide()
         lay.addWidget(self.missing)
         grid = QGridLayout()
@@ -359,24 +365,37 @@ class ReferenceStep(StepWidget):
 
     # ---------------------------------------------------------------- loading
     def update_status(self) -> None:
+        """The top line and the build button, from the window's project status."""
+        self.status_changed(self.window.status if self.project is not None else None)
+
+    def status_changed(self, status) -> None:
         pr = self.project
-        if pr is None:
+        if pr is None or status is None:
             self.status.clear()
+            self.needs.show_needs(None)
             return
         parts = []
-        for s in (pr.source, pr.target):
-            clips = pr.clip_names(s)
-            tracked = sum(pr.track_path(s, c).exists() for c in clips)
-            model = "model" if pr.model_path(s).exists() else "no model"
-            parts.append(f"{s}: {model}, {tracked}/{len(clips)} clips tracked")
+        for s in status.subjects:
+            model = "model" if s.model else "no model"
+            lost = f", {s.lost} lost frames" if s.lost else ""
+            parts.append(f"{s.name}: {model}, {s.tracked}/{len(s.clips)} clips tracked{lost}")
         self.status.setText("   |   ".join(parts))
-        ready = all(pr.model_path(s).exists() and all(pr.track_path(s, c).exists() for c in pr.clip_names(s))
-                    for s in (pr.source, pr.target))
-        self.prepare_button.setText("Rebuild and retrack" if ready else "Build models and track clips")
-        miss = ""
-        self.prepare_button.setEnabled(not miss and not self.job.busy)
-        if miss:
-            self.prepare_button.setToolTip(miss)
+        ready = all(s.model and not s.model_stale and s.all_tracked for s in status.subjects)
+        self.prepare_button.setText("Rebuild and retrack" if ready else BUILD)
+        why = build_blocker(status)
+        running = self.window.build_worker is not None
+        self.prepare_button.setEnabled(why is None and not running)
+        self.prepare_button.setToolTip(why or ("Building and tracking..." if running else BUILD_HELP))
+        lost = [lost_note(status, s.name, c.clip) for s in status.subjects for c in s.clips]
+        lost = [t for t in lost if t]
+        more = f" (and {len(lost) - 2} more clips)" if len(lost) > 2 else ""
+        self.needs.show_needs(landmarks_blocker(status) or ("; ".join(lost[:2]) + more if lost else None))
+        if ready and not self._loaded_ready and self._loaded:
+            self._loaded_ready = True
+            self.load()  # landmarks on every frame now: distances and EIs of them all
+        self._loaded_ready = ready
+
+    _loaded_ready = False
 
     def load(self) -> None:
         """Distances, EIs and suggestions of both subjects, off the UI thread."""
@@ -406,11 +425,11 @@ class ReferenceStep(StepWidget):
         if panel.shown is None:
             first = (self.project.clip_names(panel.subject)[0], 0)
             panel.show_frame(self.project.reference_frame(panel.subject) or first)
-        self._note(f"{panel.subject}: {error}")
+        self._note(f"{panel.subject}: {error_text(error)}")
 
     def _no_data(self, panel, error) -> None:
         panel.set_data(None)
-        self._note(f"{panel.subject}: {error}")
+        self._note(f"{panel.subject}: {error_text(error)}")
 
     def _note(self, text: str) -> None:
         self.missing.setText(text)
@@ -438,36 +457,5 @@ class ReferenceStep(StepWidget):
 
     # ---------------------------------------------------------------- build and track
     def prepare(self) -> None:
-        build, track = build_subject, track_subject
-        if build is None or track is None:
-            return
-        pr = self.project
-        subjects = [pr.source, pr.target]
-
-        def work(progress):
-            # Four stages, one bar: build s, track s, build t, track t.
-            n = 2 * len(subjects)
-            for k, s in enumerate(subjects):
-                build(pr, s, progress=lambda d, t, k=k: progress(2 * k * 1000 + int(1000 * d / max(t, 1)), n * 1000))
-                track(pr, s, progress=lambda d, t, k=k: progress(
-                    (2 * k + 1) * 1000 + int(1000 * d / max(t, 1)), n * 1000))
-            return True
-
-        self.prepare_button.setEnabled(False)
-        self.job.run(work, label="Building models and tracking clips", on_result=lambda _: self._prepared())
-        self.job.finished.connect(self._after_job)
-
-    def _after_job(self) -> None:
-        try:
-            self.job.finished.disconnect(self._after_job)
-        except (RuntimeError, TypeError):
-            pass
-        self.update_status()
-
-    def _prepared(self) -> None:
-        refresh = getattr(self.window, "refresh_project_state", None)
-        if refresh is not None:
-            refresh()  # new tracks: the browser and the editor show them
-        self.update_status()
-        self.window.statusBar().showMessage("Models built and clips tracked", 5000)
-        self.load()
+        """The window's "Build models and track clips" (progress in the status bar)."""
+        self.window.build_and_track()

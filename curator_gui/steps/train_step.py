@@ -21,6 +21,7 @@ from PySide6.QtWidgets import (
     QHeaderView,
     QLabel,
     QPushButton,
+    QSizePolicy,
     QTableWidget,
     QTableWidgetItem,
     QVBoxLayout,
@@ -28,7 +29,9 @@ from PySide6.QtWidgets import (
 
 from aamcore.project.store import load_mapping, load_model, load_pairs
 from aamcore.steps.mappings import evaluate_mappings, pair_data, train
+from curator_gui.model.readiness import train_blocker
 from curator_gui.steps.base import StepWidget, reset_job
+from curator_gui.widgets.needs import NeedsLabel
 from curator_gui.widgets.tools import MUTED, TITLE, Background, JobBar
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
@@ -39,6 +42,7 @@ METHOD_HELP = {
     "gp": "multi-output Gaussian process (convolution covariance) for shape; texture by sparse",
     "mean": "the trivial predictor: always the training mean",
 }
+TRAIN_HELP = "Fit the chosen methods on the accepted pairs, then their leave-one-out errors (saved with the mappings)"
 PARTS = (("upper", "W_u  (upper face shape)"), ("lower", "W_l  (lower face shape)"), ("texture", "W_t  (texture)"))
 
 
@@ -87,8 +91,7 @@ class TrainStep(StepWidget):
             top.addWidget(c)
         top.addSpacing(12)
         self.train_button = QPushButton("Train and evaluate")
-        self.train_button.setToolTip(
-            "pipeline.train then pipeline.evaluate_mappings (leave-one-out) on the accepted pairs")
+        self.train_button.setToolTip(TRAIN_HELP)
         self.train_button.clicked.connect(self.train)
         self.eval_button = QPushButton("Evaluate only")
         self.eval_button.clicked.connect(self.evaluate)
@@ -99,7 +102,10 @@ class TrainStep(StepWidget):
         self.info = QLabel()
         self.info.setStyleSheet(MUTED)
         self.info.setWordWrap(True)
+        self.info.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         lay.addWidget(self.info)
+        self.needs = NeedsLabel()
+        lay.addWidget(self.needs)
         self.job = JobBar()
         lay.addWidget(self.job)
 
@@ -223,9 +229,17 @@ class TrainStep(StepWidget):
             text += "  ·  " + miss
         self.info.setText(text)
         busy = self.job.busy
-        self.train_button.setEnabled(not busy)
-        self.eval_button.setEnabled(
-            not busy and bool(trained or n_pairs))
+        status = self.window.status
+        why = train_blocker(status) if status is not None else None
+        self.needs.show_needs(why)
+        self.train_button.setEnabled(not busy and why is None)
+        self.train_button.setToolTip(f"Not yet: {why}" if why else TRAIN_HELP)
+        self.eval_button.setEnabled(not busy and why is None)
+        self.eval_button.setToolTip(f"Not yet: {why}" if why else "Leave-one-out errors of the chosen methods")
+
+    def status_changed(self, status) -> None:
+        if self.project is not None:
+            self.update_info()
 
     # ---------------------------------------------------------------- work
     def load_saved(self) -> None:
@@ -282,7 +296,8 @@ class TrainStep(StepWidget):
         except (RuntimeError, TypeError):
             pass
         self._busy(False)
-        self.update_info()
+        if self.project is not None:
+            self.window.refresh_status()  # new mappings: Preview's needs
 
     def _trained(self, out) -> None:
         regs, ev = out

@@ -9,7 +9,7 @@ so that stepping through the clip afterwards never waits for the decoder.
 from __future__ import annotations
 
 from PySide6.QtCore import QAbstractListModel, QObject, QRect, QRunnable, QSize, Qt, Signal
-from PySide6.QtGui import QColor, QFont, QImage, QPainter, QPen, QPixmap
+from PySide6.QtGui import QBrush, QColor, QFont, QImage, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QHeaderView,
@@ -21,7 +21,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import Cancelled
-from curator_gui.model.store import ANNOTATED, NONE, TRACKED
+from curator_gui.model.store import ANNOTATED, LOST, NONE, TRACKED
 from curator_gui.widgets.editor_view import qimage_from_rgb
 
 THUMB_W, THUMB_H = 96, 77  # 360x288 scaled by 0.27: the demo clips' aspect
@@ -29,8 +29,11 @@ STATE_COLOURS = {
     ANNOTATED: QColor(52, 199, 89),
     TRACKED: QColor(10, 132, 255),
     NONE: QColor(120, 120, 128),
+    LOST: QColor(255, 69, 58),
 }
-STATE_LABELS = {ANNOTATED: "annotated", TRACKED: "tracked", NONE: "no landmarks"}
+STATE_LABELS = {ANNOTATED: "annotated", TRACKED: "tracked", NONE: "no landmarks",
+                LOST: "lost by the tracker: annotate it (or a neighbour), then build and track again"}
+LOST_COLOUR = QColor(255, 159, 10)  # the clip tree's lost counts: a warning, not an error
 
 
 # ---------------------------------------------------------------------- thumbnails off-thread
@@ -168,6 +171,11 @@ class FrameDelegate(QStyledItemDelegate):
         elif state == TRACKED:
             painter.setPen(self._tracked_pen)
             painter.drawRect(bar.adjusted(0, 0, -1, -1))
+        elif state == LOST:
+            # Hatched red: tracked, but the fit failed (no landmarks to show or transfer).
+            painter.fillRect(bar, QBrush(colour, Qt.BrushStyle.BDiagPattern))
+            painter.setPen(QPen(colour, 1))
+            painter.drawRect(bar.adjusted(0, 0, -1, -1))
         painter.setPen(QColor(235, 235, 240) if current else QColor(180, 180, 186))
         painter.setFont(self._bold if current else self._font)
         text_rect = QRect(r.x(), bar.bottom() + 1, r.width(), r.bottom() - bar.bottom())
@@ -215,6 +223,7 @@ class SubjectTree(QTreeWidget):
     def __init__(self, parent=None):
         super().__init__(parent)
         self.setHeaderLabels(["Subject / clip", "Annotated"])
+        self.missing: set = set()  # (subject, clip) whose video file is not found
         self.setRootIsDecorated(True)
         self.setUniformRowHeights(True)
         self.setFocusPolicy(Qt.FocusPolicy.NoFocus)
@@ -255,12 +264,28 @@ class SubjectTree(QTreeWidget):
                 continue
             n = project.clip(s, c).n_frames
             k = len(store.annotated_indices(s, c))
-            item.setText(1, f"{k} / {n}")
-            tracked = store.track(s, c) is not None
-            tip = f"{s}/{c}: {k} of {n} frames annotated" + (", tracked" if tracked else "")
+            try:
+                lost = store.lost_count(s, c)
+            except Exception:  # a broken track file: the editor reports it when the clip is shown
+                lost = None
+            text = f"{k} / {n}"
+            tip = f"{s}/{c}: {k} of {n} frames annotated"
+            if lost is not None:
+                tip += f", tracked ({lost} frames lost)" if lost else ", tracked"
+                if lost:
+                    text += f" · {lost} lost"
+            colour = STATE_COLOURS[ANNOTATED] if k else STATE_COLOURS[NONE]
+            if lost:
+                colour = LOST_COLOUR
+                tip += ": annotate a few of the lost frames (red in the frame strip), then build and track again"
+            if (s, c) in self.missing:
+                text = "missing"
+                colour = STATE_COLOURS[LOST]
+                tip = f"{s}/{c}: the video file is missing: right-click, Locate file..."
+            item.setText(1, text)
             item.setToolTip(0, tip)
             item.setToolTip(1, tip)
-            item.setForeground(1, STATE_COLOURS[ANNOTATED] if k else STATE_COLOURS[NONE])
+            item.setForeground(1, colour)
 
     def show_clip(self, subject: str, clip: str) -> None:
         item = self._items.get((subject, clip))

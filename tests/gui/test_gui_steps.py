@@ -13,7 +13,7 @@ from PySide6.QtCore import Qt
 from aamcore.project import store
 from aamcore.project.project import Project
 from aamcore.steps import correspondence
-from curator_gui.steps import correspondence_step, reference_step
+from curator_gui.steps import correspondence_step
 
 LEFT = Qt.MouseButton.LeftButton
 SLOW = 120_000  # ms: library work on shared cores
@@ -224,18 +224,22 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     assert st.method_box.currentText() == "theobald"
 
 
-def test_errors_are_a_dialog_with_the_message(demo_window, qtbot, open_step, demo_dir):
+def test_train_says_what_it_needs_before_it_can_run(demo_window, qtbot, open_step, demo_dir):
+    """No pairs: Train is disabled, and its tooltip and needs line name the next action."""
     from curator_gui import errors
 
     (demo_dir / "correspondence" / "pairs.json").unlink()
     assert demo_window.open_project(demo_dir)
     st = open_step(demo_window, "train")
-    click(qtbot, st.train_button)
-    qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
-    assert len(errors.ERRORS_SHOWN) == 1
-    msg = errors.ERRORS_SHOWN[0]
-    assert "at least 3 are needed" in msg and "Traceback" not in msg and "Unexpected" not in msg
-    assert st.train_button.isEnabled()
+    assert not st.train_button.isEnabled()
+    for text in (st.train_button.toolTip(), st.needs.text()):
+        assert "0 accepted pairs" in text and "Correspondences step" in text and "aamcore" not in text
+    assert st.needs.isVisible() and errors.ERRORS_SHOWN == []
+    # The library's own message, if it is reached anyway, is shown in GUI terms.
+    from aamcore.errors import AamError
+
+    text = errors.error_text(AamError("/p: subject 's1' has no model yet; run 'aamcore build' first"))
+    assert "aamcore" not in text and "Build models and track clips" in text
 
 
 # ------------------------------------------------------------------ preview and export
@@ -330,8 +334,6 @@ def test_build_and_track_button_runs_both_subjects_off_thread(demo_window, qtbot
     """
     import threading
 
-    from aamcore.errors import Cancelled
-
     calls, threads, gate = [], set(), threading.Event()
 
     def build(project, subject, progress=None):
@@ -346,33 +348,42 @@ def test_build_and_track_button_runs_both_subjects_off_thread(demo_window, qtbot
             progress(k + 1, 3)
         if subject == "s23":
             gate.wait(10)
+        return {}
 
-    monkeypatch.setattr(reference_step, "build_subject", build)
-    monkeypatch.setattr(reference_step, "track_subject", track)
-    st = open_step(demo_window, "reference")
+    from curator_gui.model import actions
+
+    monkeypatch.setattr(actions, "build_subject", build)
+    monkeypatch.setattr(actions, "track_subject", track)
+    w = demo_window
+    st = open_step(w, "reference")
     assert st.prepare_button.text() == "Rebuild and retrack"  # the template has models and tracks
     click(qtbot, st.prepare_button)
     qtbot.waitUntil(lambda: ("track", "s23") in calls, timeout=10_000)
-    assert st.job.busy and st.job.bar.isVisible() and not st.prepare_button.isEnabled()
+    # Its own action, with progress in the status bar (not in the step).
+    assert w.build_worker is not None and w.progress.isVisible() and w.cancel_button.isVisible()
+    assert "Building models" in w.progress_label.text()
+    assert not st.prepare_button.isEnabled() and not w.act_build.isEnabled()
     gate.set()
-    qtbot.waitUntil(lambda: not st.job.busy, timeout=10_000)
-    assert calls == [("build", "s1"), ("track", "s1"), ("build", "s23"), ("track", "s23")]
+    qtbot.waitUntil(lambda: w.build_worker is None, timeout=10_000)
+    assert [c[0] for c in calls] == ["build", "track", "build", "track"]
+    assert [c[1] for c in calls] == ["s1", "s1", "s23", "s23"]
     assert threading.get_ident() not in threads  # never on the UI thread
-    assert st.prepare_button.isEnabled() and "Models built" in demo_window.statusBar().currentMessage()
+    assert st.prepare_button.isEnabled() and "Models built" in w.statusBar().currentMessage()
+    assert not w.progress.isVisible() and not w.cancel_button.isVisible()
 
-    # Cancel: the next progress call raises Cancelled; no dialog, the button comes back.
+    # Cancel from the status bar: the next progress call raises Cancelled; no dialog, the action comes back.
     def slow_build(project, subject, progress=None):
         for k in range(10_000):
             progress(k, 10_000)
             threading.Event().wait(0.01)
         raise AssertionError("not cancelled")
 
-    monkeypatch.setattr(reference_step, "build_subject", slow_build)
-    click(qtbot, st.prepare_button)
-    qtbot.waitUntil(lambda: st.job.bar.maximum() > 0, timeout=10_000)
-    click(qtbot, st.job.cancel_button)
-    qtbot.waitUntil(lambda: not st.job.busy, timeout=10_000)
+    monkeypatch.setattr(actions, "build_subject", slow_build)
+    w.act_build.trigger()  # Project > Build models and track clips (Ctrl+B)
+    qtbot.waitUntil(lambda: w.progress.maximum() > 0, timeout=10_000)
+    click(qtbot, w.cancel_button)
+    qtbot.waitUntil(lambda: w.build_worker is None, timeout=10_000)
     from curator_gui import errors
 
-    assert st.job.label.text() == "Cancelled" and errors.ERRORS_SHOWN == []
-    assert isinstance(st.job.last_error, Cancelled) and st.prepare_button.isEnabled()
+    assert "cancelled" in w.statusBar().currentMessage() and errors.ERRORS_SHOWN == []
+    assert st.prepare_button.isEnabled() and w.act_build.isEnabled()

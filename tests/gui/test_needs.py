@@ -1,0 +1,80 @@
+"""Issue 14: every step shows what it needs; lost frames are visible; actions say why they are disabled."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from curator_gui.model.readiness import (
+    build_blocker,
+    landmarks_blocker,
+    preview_blocker,
+    project_status,
+    train_blocker,
+)
+from curator_gui.model.store import LOST
+
+
+def test_status_names_the_rules_of_a_model(project, ref):
+    """The small project: s1 has 3 annotated frames of 5, s23 none; a frame repeated does not count as variety."""
+    st = project_status(project)
+    s1, s23 = st.subjects
+    assert (s1.annotated, s23.annotated) == (3, 0)
+    why = build_blocker(st)
+    assert "s1: 3 of 5 annotated frames needed: annotate 2 more in the Landmarks step" in why
+    assert "s23: 0 of 5" in why and "aamcore" not in why
+    assert train_blocker(st) == why and landmarks_blocker(st) == why
+    assert "Train" in preview_blocker(st) or "annotate" in preview_blocker(st)
+    # s1 swwv9a: tracked with 3 lost frames.
+    c = st.clip("s1", "swwv9a")
+    assert c.tracked and c.lost == 3 and s1.lost == 3
+    # Five copies of one shape: enough frames, but no variety (the library would refuse them).
+    pts = ref("s23", "priazn")
+    for i in range(5):
+        project.set_annotation("s23", "priazn", i, pts[0] + i)  # moved, not changed
+    s23 = project_status(project).target
+    assert s23.enough_frames and not s23.varied
+    assert "do not vary in the upper and lower face" in s23.build_blocker()
+    for i in range(5):
+        project.set_annotation("s23", "priazn", i, pts[10 * i])
+    assert project_status(project).target.build_blocker() is None
+
+
+def test_lost_frames_show_in_the_tree_and_the_strip(window, qtbot):
+    w = window
+    item = w.tree._items[("s1", "swwv9a")]
+    assert item.text(1) == "0 / 75 · 3 lost"
+    assert "3 frames lost" in item.toolTip(1) and "build and track again" in item.toolTip(1)
+    w.session.goto(("s1", "swwv9a", 20))
+    m = w.strip.strip_model
+    assert [m.states[i] for i in (19, 20, 21, 22, 23)] == ["tracked", LOST, LOST, LOST, "tracked"]
+    assert "lost by the tracker" in m.data(m.index(20), role=3)  # ToolTipRole
+    # The side panel: per subject, what the workflow has and lacks.
+    text = w.status_panel.text()
+    assert "3 annotated frames (need 5)" in text and "1/2 clips tracked, 3 lost frames" in text
+    assert "0 accepted pairs" in text
+
+
+def test_steps_disable_their_actions_and_say_why(window, qtbot, open_step):
+    w = window
+    assert not w.act_build.isEnabled() and "annotate 2 more" in w.act_build.toolTip()
+    rs = open_step(w, "reference")
+    assert not rs.prepare_button.isEnabled() and "annotate 2 more" in rs.prepare_button.toolTip()
+    assert rs.needs.isVisible() and rs.needs.text().startswith("Needs: ")
+    cs = open_step(w, "correspondences")
+    assert not cs.compute_button.isEnabled() and not cs.auto_button.isEnabled()
+    assert cs.missing.isVisible() and "Landmarks step" in cs.missing.text()
+    assert cs.job.busy is False  # nothing started that could only fail
+    ts = open_step(w, "train")
+    assert not ts.train_button.isEnabled() and "Landmarks step" in ts.train_button.toolTip()
+    ps = open_step(w, "export")
+    assert not ps.export_button.isEnabled() and ps.missing.text().startswith("Needs: ")
+    # Annotating the missing frames through the editor enables the build (status refreshed after edits).
+    w.show_step(0)
+    pts = np.asarray(w.project.annotation("s1", "pripzn", 0))
+    for k, i in enumerate((20, 30)):
+        w.session.store.set(type(w.session.key)("s1", "pripzn", i), pts + 3 * (k + 1))
+    for i in range(5):
+        w.session.store.set(type(w.session.key)("s23", "priazn", i * 10),
+                            np.asarray(w.project.annotation("s1", "pripzn", (0, 5, 10, 20, 30)[i])))
+    qtbot.waitUntil(lambda: w.act_build.isEnabled(), timeout=5_000)
+    assert "Build models" in w.act_build.toolTip()
