@@ -7,8 +7,8 @@ From the SSIM matrix ``S`` of source EIs (rows) against target EIs (columns):
 - :func:`default_delta`: a threshold set from the data;
 - :func:`auto_pairs`: the automatic mode (the paper's future work): pairs
   spread over the range of the source's expressions;
-- :class:`PairSet`: the accepted pairs, at most one per source frame, with an
-  unlimited undo / redo history of commands.
+- :class:`PairSet`: the accepted pairs, at most one per source frame (plain
+  data: undo lives in the GUI, as commands on its one undo stack).
 
 Frame ids are ``(clip, index)`` tuples; the functions on matrices work on row
 and column numbers, which the caller maps to ids.
@@ -246,21 +246,17 @@ class Pair:
 
 
 class PairSet:
-    """The accepted pairs: at most one per source frame, with undo / redo.
+    """The accepted pairs: at most one per source frame.
 
-    Every change is a command that records, for each source frame it
-    touches, the pair before and after; ``undo`` puts back the "before",
-    ``redo`` the "after".  The history is unlimited; a new change after an
-    undo drops the redo branch (as in every editor).  The history lives in
-    memory only: ``to_json`` stores the pairs.
+    Plain data with checked changes; it keeps no history.  An editor that
+    offers undo records the pairs a change replaced (:meth:`get` before the
+    change) and puts them back with :meth:`restore`.
     """
 
     HOWS = ("manual", "auto")
 
     def __init__(self, pairs=()):
         self._pairs: dict[tuple, Pair] = {}
-        self._undo: list[list] = []
-        self._redo: list[list] = []
         for p in pairs:
             p = self._make(p.source, p.target, p.ssim, p.how) if isinstance(p, Pair) else self._make(*p)
             self._pairs[p.source] = p
@@ -276,17 +272,15 @@ class PairSet:
     def __contains__(self, source) -> bool:
         return _frame_id(source, "source") in self._pairs
 
+    def __eq__(self, other) -> bool:
+        return isinstance(other, PairSet) and self._pairs == other._pairs
+
     def get(self, source):
         """The pair of a source frame, or None."""
         return self._pairs.get(_frame_id(source, "source"))
 
-    @property
-    def can_undo(self) -> bool:
-        return bool(self._undo)
-
-    @property
-    def can_redo(self) -> bool:
-        return bool(self._redo)
+    def copy(self) -> PairSet:
+        return PairSet(self)
 
     # -- changes
     @staticmethod
@@ -302,21 +296,6 @@ class PairSet:
                 raise AamError(f"a pair's ssim must be a finite number or None; got {ssim}")
         return Pair(_frame_id(source, "source"), _frame_id(target, "target"), ssim, how)
 
-    def _apply(self, changes) -> None:
-        # changes: list of (source, before, after); apply the "after" side.
-        for src, _, after in changes:
-            if after is None:
-                self._pairs.pop(src, None)
-            else:
-                self._pairs[src] = after
-
-    def _commit(self, changes) -> None:
-        if not changes:
-            return
-        self._apply(changes)
-        self._undo.append(changes)
-        self._redo.clear()
-
     def accept(self, source, target, ssim=None, how: str = "manual") -> Pair:
         """Accept a pair; it replaces an earlier pair of the same source frame.
 
@@ -326,11 +305,11 @@ class PairSet:
             The new pair.
         """
         p = self._make(source, target, ssim, how)
-        self._commit([(p.source, self._pairs.get(p.source), p)])
+        self._pairs[p.source] = p
         return p
 
     def accept_many(self, pairs, how: str = "auto") -> int:
-        """Accept several ``(source, target, ssim)`` pairs as ONE undoable step.
+        """Accept several ``(source, target, ssim)`` pairs (all checked before any is taken).
 
         A later pair of the same source frame wins.  Returns the number of
         source frames whose pair changed.
@@ -340,9 +319,9 @@ class PairSet:
             src, tgt, *rest = item
             p = self._make(src, tgt, rest[0] if rest else None, how)
             staged[p.source] = p
-        changes = [(s, self._pairs.get(s), p) for s, p in staged.items() if self._pairs.get(s) != p]
-        self._commit(changes)
-        return len(changes)
+        changed = [s for s, p in staged.items() if self._pairs.get(s) != p]
+        self._pairs.update(staged)
+        return len(changed)
 
     def reject(self, source) -> Pair:
         """Remove the pair of a source frame; returns the removed pair.
@@ -355,31 +334,22 @@ class PairSet:
         src = _frame_id(source, "source")
         if src not in self._pairs:
             raise AamError(f"source frame {src[0]}:{src[1]} has no accepted pair to reject")
-        old = self._pairs[src]
-        self._commit([(src, old, None)])
-        return old
+        return self._pairs.pop(src)
 
     def clear(self) -> None:
-        """Remove every pair (one undoable step)."""
-        self._commit([(s, p, None) for s, p in self._pairs.items()])
+        """Remove every pair."""
+        self._pairs.clear()
 
-    def undo(self) -> bool:
-        """Undo the last change; False when there is nothing to undo."""
-        if not self._undo:
-            return False
-        changes = self._undo.pop()
-        self._apply([(s, a, b) for s, b, a in reversed(changes)])
-        self._redo.append(changes)
-        return True
-
-    def redo(self) -> bool:
-        """Redo the last undone change; False when there is nothing to redo."""
-        if not self._redo:
-            return False
-        changes = self._redo.pop()
-        self._apply(changes)
-        self._undo.append(changes)
-        return True
+    def restore(self, source, pair: Pair | None) -> None:
+        """Make ``pair`` the pair of ``source`` again, or leave it unpaired when None (an undo)."""
+        src = _frame_id(source, "source")
+        if pair is None:
+            self._pairs.pop(src, None)
+        else:
+            p = self._make(pair.source, pair.target, pair.ssim, pair.how)
+            if p.source != src:
+                raise AamError(f"pair of {p.source[0]}:{p.source[1]} restored as the pair of {src[0]}:{src[1]}")
+            self._pairs[src] = p
 
     # -- files
     def to_json(self) -> dict:

@@ -86,3 +86,43 @@ def is_noop(cmd: SetPoints) -> bool:
     if cmd.before is None or cmd.after is None:
         return cmd.before is None and cmd.after is None
     return bool(np.array_equal(cmd.before, cmd.after))
+
+
+class ChangePairs:
+    """Change some accepted correspondence pairs (accept, accept many, remove, clear) as one undo step.
+
+    ``aamcore``'s :class:`~aamcore.correspondence.pairs.PairSet` is plain data; the
+    history is these commands on the window's one undo stack.  Each records, per
+    source frame it touches, the pair before and after (None: unpaired).
+
+    Parameters
+    ----------
+    pairs : PairSet
+        The pairs on screen (changed in place).
+    changes : list of (source, before, after)
+        ``before`` / ``after``: :class:`~aamcore.correspondence.pairs.Pair` or None.
+    text : str
+        The History line (and the Undo button's tooltip).
+    applied : callable
+        ``applied(sources, text)`` after every redo / undo: saves the pairs and redraws.
+    """
+
+    def __init__(self, pairs, changes, text: str, applied):
+        self.pairs, self.changes, self.text, self.applied = pairs, list(changes), text, applied
+
+    def _set(self, side: int) -> None:
+        for change in self.changes:
+            self.pairs.restore(change[0], change[side])
+        self.applied([c[0] for c in self.changes], self.text)
+
+    def redo(self) -> None:
+        self._set(2)
+
+    def undo(self) -> None:
+        self._set(1)
+
+    def id(self) -> int:
+        return -1
+
+    def merge_with(self, other) -> bool:
+        return False

@@ -8,7 +8,8 @@ cached in the project); moving the delta slider only re-thresholds it
 matrix in memory), so the counts update live.
 
 Accept with a click on a candidate or Enter (the selected one, first by
-default), skip with S, undo / redo with Ctrl+Z / Ctrl+Shift+Z (``PairSet``);
+default), skip with S, undo / redo with Ctrl+Z / Ctrl+Shift+Z (``ChangePairs`` commands on the
+window's undo stack; ``PairSet`` is plain data);
 every change is saved at once (``pipeline.save_pairs``).  "Choose N
 automatically" runs ``pipeline.auto_accept``.
 """
@@ -32,10 +33,12 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
+from aamcore.correspondence.pairs import Pair
 from aamcore.errors import AamError
 from aamcore.project.store import load_pairs, save_pairs
 from aamcore.steps.correspondence import auto_accept, candidates, compute_ssim, expression_data
 from curator_gui.errors import show_error
+from curator_gui.model.commands import ChangePairs
 from curator_gui.model.readiness import pairs_blocker
 from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.tools import (
@@ -247,9 +250,13 @@ class CorrespondenceStep(StepWidget):
         self.undo_button.clicked.connect(self.undo)
         self.redo_button.clicked.connect(self.redo)
         self.remove_button.clicked.connect(self.remove_selected_pair)
+        self.clear_button = QPushButton("Clear all")
+        self.clear_button.setToolTip("Remove every pair (one undo step)")
+        self.clear_button.clicked.connect(self.clear_pairs)
         prow.addWidget(self.undo_button)
         prow.addWidget(self.redo_button)
         prow.addWidget(self.remove_button)
+        prow.addWidget(self.clear_button)
         prow.addSpacing(10)
         prow.addWidget(QLabel("N"))
         self.n_spin = QSpinBox()
@@ -288,6 +295,7 @@ class CorrespondenceStep(StepWidget):
             sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
             sc.activated.connect(fn)
         self._set_k(5)
+        window.undo_stack.indexChanged.connect(lambda _: _guard(self._update_buttons)())
         self._update_buttons()
 
     # ================================================================ hooks
@@ -563,8 +571,9 @@ class CorrespondenceStep(StepWidget):
         src = self.current_source()
         tgt = tuple(self.cands.target_ids[j])
         score = float(self.cands.scores[self.row][slot])
-        self.pairs.accept(src, tgt, ssim=score, how="manual")
-        self._save(f"Accepted {frame_id_text(src)} → {frame_id_text(tgt)} (SSIM {score:.3f})")
+        new = Pair((str(src[0]), int(src[1])), (str(tgt[0]), int(tgt[1])), score, "manual")
+        self._change([(new.source, self.pairs.get(src), new)],
+                     f"Accept {frame_id_text(src)} → {frame_id_text(tgt)} (SSIM {score:.3f})", jump=False)
         self.skip_to_next_open()
 
     def skip_to_next_open(self) -> None:
@@ -580,9 +589,8 @@ class CorrespondenceStep(StepWidget):
         src = self.current_source()
         if src is None or self.pairs is None or src not in self.pairs:
             return
-        self.pairs.reject(src)
-        self._save(f"Removed the pair of {frame_id_text(src)}")
-        self.refresh()
+        self._change([(self.pairs.get(src).source, self.pairs.get(src), None)],
+                     f"Remove the pair of {frame_id_text(src)}")
 
     def remove_selected_pair(self) -> None:
         item = self.pair_list.currentItem()
@@ -591,37 +599,55 @@ class CorrespondenceStep(StepWidget):
             return
         src = item.data(Qt.ItemDataRole.UserRole)
         if src in self.pairs:
-            self.pairs.reject(src)
-            self._save(f"Removed the pair of {frame_id_text(src)}")
-            self.refresh()
+            p = self.pairs.get(src)
+            self._change([(p.source, p, None)], f"Remove the pair of {frame_id_text(src)}")
+
+    def clear_pairs(self) -> None:
+        """Remove every pair (one undo step)."""
+        if self.pairs is None or not len(self.pairs):
+            return
+        self._change([(p.source, p, None) for p in self.pairs], f"Clear all {len(self.pairs)} pairs")
 
     def _snapshot(self) -> dict:
         return {p.source: p for p in self.pairs} if self.pairs is not None else {}
 
-    def _history(self, forward: bool) -> None:
-        if self.pairs is None:
+    def _change(self, changes, text: str, jump: bool = True) -> None:
+        """One undoable change of the pairs, on the window's undo stack (applied and saved at once)."""
+        changes = [c for c in changes if c[1] != c[2]]
+        if not changes or self.pairs is None:
             return
-        before = self._snapshot()
-        ok = self.pairs.redo() if forward else self.pairs.undo()
-        if not ok:
-            self.window.statusBar().showMessage("Nothing to redo" if forward else "Nothing to undo", 3000)
+        self._jump = False  # the first apply is the user's own action: no jump
+        self.window.undo_stack.push(ChangePairs(self.pairs, changes, text, self._pairs_applied))
+        self._jump = True
+
+    _jump = True
+
+    def _pairs_applied(self, sources, text: str) -> None:
+        """After a change, an undo or a redo: save, and show the frame it changed (if one)."""
+        if self.project is None:
             return
-        after = self._snapshot()
-        changed = sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
-        self._save(("Redid" if forward else "Undid") + f" a change of {len(changed)} pair(s)")
-        if len(changed) == 1 and self.ssim is not None:
+        self._save(text)
+        if self._jump and len(sources) == 1 and self.ssim is not None:
             try:
-                self.goto_row(self.ssim.source_ids.index(changed[0]))
+                self.goto_row(self.ssim.source_ids.index(tuple(sources[0])))
                 return
             except ValueError:
                 pass
         self.refresh()
 
     def undo(self) -> None:
-        self._history(False)
+        stack = self.window.undo_stack
+        if not stack.canUndo():
+            self.window.statusBar().showMessage("Nothing to undo", 3000)
+            return
+        stack.undo()
 
     def redo(self) -> None:
-        self._history(True)
+        stack = self.window.undo_stack
+        if not stack.canRedo():
+            self.window.statusBar().showMessage("Nothing to redo", 3000)
+            return
+        stack.redo()
 
     def _save(self, message: str) -> None:
         fn = save_pairs
@@ -647,15 +673,12 @@ class CorrespondenceStep(StepWidget):
         self.job.finished.connect(self._job_finished)
 
     def _auto_done(self, result) -> None:
-        """Bring the automatic choice into the PairSet on screen as ONE undoable step where possible."""
+        """Bring the automatic choice into the pairs on screen as ONE undoable step."""
         new = {p.source: p for p in result}
         old = self._snapshot()
-        changes = [(p.source, p.target, p.ssim) for s, p in new.items() if old.get(s) != p]
-        if changes:
-            self.pairs.accept_many(changes, how="auto")
-        for s in [s for s in old if s not in new]:  # earlier automatic pairs the new choice replaced
-            self.pairs.reject(s)
-        self._save(f"Chose {sum(p.how == 'auto' for p in new.values())} pairs automatically")
+        changes = [(s, old.get(s), new.get(s)) for s in sorted(set(old) | set(new))]
+        n = sum(p.how == "auto" for p in new.values())
+        self._change(changes, f"Choose {n} pairs automatically")
         self.refresh()
 
     # ================================================================ keys
@@ -715,9 +738,13 @@ class CorrespondenceStep(StepWidget):
         self.compute_button.setToolTip(tip or "SSIM of every source EI against every target EI (cached)")
         self.auto_button.setToolTip(tip or "Pairs that cover the range of expressions; replaces earlier "
                                            "automatic pairs, keeps yours")
-        self.undo_button.setEnabled(self.pairs is not None and self.pairs.can_undo)
-        self.redo_button.setEnabled(self.pairs is not None and self.pairs.can_redo)
+        stack = self.window.undo_stack
+        self.undo_button.setEnabled(self.pairs is not None and stack.canUndo())
+        self.redo_button.setEnabled(self.pairs is not None and stack.canRedo())
+        self.undo_button.setToolTip(f"Undo {stack.undoText()} (Ctrl+Z)".replace("  ", " "))
+        self.redo_button.setToolTip(f"Redo {stack.redoText()} (Ctrl+Shift+Z)".replace("  ", " "))
         self.remove_button.setEnabled(self.pairs is not None and len(self.pairs) > 0)
+        self.clear_button.setEnabled(self.pairs is not None and len(self.pairs) > 0)
         for w in (self.delta_slider, self.row_slider, self.prev_button, self.skip_button, self.k_spin):
             w.setEnabled(have)
 

@@ -114,34 +114,40 @@ def test_auto_pairs_respect_score_floor():
         auto_pairs(S, dbar[:, :5])
 
 
-def test_pairset_accept_replace_reject_undo_redo():
+def test_pairset_accept_replace_reject_restore():
     ps = PairSet()
     ps.accept(("pripzn", 3), ("priazn", 10), ssim=0.91)
     ps.accept(("pripzn", 7), ("priazn", 12))
     assert len(ps) == 2 and ps.get(("pripzn", 3)).target == ("priazn", 10)
+    before = ps.get(("pripzn", 3))
     ps.accept(("pripzn", 3), ("lrwp9a", 4), ssim=0.88)  # replaces: one per source
     assert len(ps) == 2 and ps.get(("pripzn", 3)).target == ("lrwp9a", 4)
-    ps.reject(("pripzn", 7))
-    assert ("pripzn", 7) not in ps and len(ps) == 1
-    assert ps.undo() and ps.get(("pripzn", 7)).target == ("priazn", 12)
-    assert ps.undo() and ps.get(("pripzn", 3)).target == ("priazn", 10)
-    assert ps.undo() and ps.undo() and len(ps) == 0
-    assert not ps.undo()
-    assert ps.redo() and ps.redo() and ps.redo() and ps.get(("pripzn", 3)).ssim == 0.88
-    assert ps.redo() and len(ps) == 1 and not ps.redo()
-    ps.undo()
-    ps.accept(("swwv9a", 0), ("priazn", 1), how="auto")  # a new change drops the redo branch
-    assert not ps.can_redo and len(ps) == 3
+    removed = ps.reject(("pripzn", 7))
+    assert ("pripzn", 7) not in ps and len(ps) == 1 and removed.target == ("priazn", 12)
+    # Plain data: no history; an editor puts back what it recorded.
+    assert not hasattr(ps, "undo") and not hasattr(ps, "redo") and not hasattr(ps, "can_undo")
+    ps.restore(("pripzn", 3), before)
+    ps.restore(("pripzn", 7), removed)
+    assert ps.get(("pripzn", 3)) == before and ps.get(("pripzn", 7)) == removed
+    ps.restore(("pripzn", 7), None)
+    assert ("pripzn", 7) not in ps
+    with pytest.raises(AamError, match="restored as"):
+        ps.restore(("pripzn", 8), before)
     n = ps.accept_many([(("bbaz5s", i), ("priazn", i), 0.9) for i in range(5)])
-    assert n == 5 and len(ps) == 8
-    ps.undo()
-    assert len(ps) == 3  # the automatic batch is one step
+    assert n == 5 and len(ps) == 6
+    assert ps.accept_many([(("bbaz5s", 0), ("priazn", 0), 0.9)]) == 0  # unchanged
+    copy = ps.copy()
+    ps.clear()
+    assert len(ps) == 0 and len(copy) == 6 and copy != ps
     with pytest.raises(AamError, match="no accepted pair"):
         ps.reject(("bbaz5s", 0))
     with pytest.raises(AamError):
         ps.accept(("pripzn", -1), ("priazn", 0))
     with pytest.raises(AamError):
         ps.accept(("pripzn", 1), ("priazn", 0), how="guess")
+    with pytest.raises(AamError):  # a bad pair in a batch: nothing is taken
+        ps.accept_many([(("bbaz5s", 1), ("priazn", 1)), (("bbaz5s", -2), ("priazn", 0))])
+    assert len(ps) == 0
 
 
 def test_pairset_json_round_trip():

@@ -144,6 +144,14 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     click(qtbot, st.undo_button)
     after = store.load_pairs(Project.open(demo_dir))
     assert len(after) == 1 and after.get(src).target == top
+    # The undo history is the window's one QUndoStack (View > History lists the pair commands).
+    stack = demo_window.undo_stack
+    texts = [stack.text(i) for i in range(stack.count())]
+    assert any(t.startswith("Accept ") for t in texts) and any(t.startswith("Choose ") for t in texts)
+    click(qtbot, st.clear_button)
+    assert len(store.load_pairs(Project.open(demo_dir))) == 0 and st.pair_list.count() == 0
+    click(qtbot, st.undo_button)
+    assert len(store.load_pairs(Project.open(demo_dir))) == 1 and st.pair_list.count() == 1
     from curator_gui import errors
 
     assert demo_window.current_step() is st and errors.ERRORS_SHOWN == []
