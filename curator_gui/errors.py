@@ -56,7 +56,14 @@ def error_text(error: BaseException) -> str:
 
 
 def show_error(parent: QWidget | None, error: BaseException, title: str = "curator-gui") -> None:
-    """Show ``error`` in a modal message box (non-blocking under tests: see ``ERRORS_SHOWN``)."""
+    """Show ``error`` in a modal message box (non-blocking under tests: see ``ERRORS_SHOWN``).
+
+    A filter of :data:`ERROR_FILTERS` may take the error instead (e.g. one already
+    reported, shown as a status line rather than a dialog per frame).
+    """
+    for f in list(ERROR_FILTERS):
+        if f(error):
+            return
     show_message(parent, error_text(error), title)
 
 
@@ -88,6 +95,8 @@ def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: 
 
 #: Every message shown (tests and the screenshot script read it).
 ERRORS_SHOWN: list = []
+#: ``filter(error) -> bool``: True when the filter has dealt with the error (no dialog).
+ERROR_FILTERS: list = []
 #: Every question asked through :func:`ask`, and the answers tests give (True = yes).
 QUESTIONS_ASKED: list = []
 ANSWERS: list = []

@@ -26,7 +26,7 @@ from aamcore.errors import AamError, Cancelled
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import suggest_landmarks
 from curator_gui import keymap
-from curator_gui.errors import ask, show_error
+from curator_gui.errors import ERROR_FILTERS, ask, show_error, show_message
 from curator_gui.model import actions
 from curator_gui.model.frames import FrameCache
 from curator_gui.model.readiness import BUILD, build_blocker, project_status
@@ -189,6 +189,7 @@ class MainWindow(QMainWindow):
         self.step_list.currentRowChanged.connect(self.show_step)
         self.tree = SubjectTree()
         self.tree.clipClicked.connect(self._goto_clip)
+        self.tree.locateRequested.connect(self.locate_clip)
         side = QWidget()
         sl = QVBoxLayout(side)
         sl.setContentsMargins(6, 6, 6, 6)
@@ -384,12 +385,16 @@ class MainWindow(QMainWindow):
         self.frames = FrameCache(project)
         self.undo_stack.clear()
         self.session = EditorSession(project, undo_stack=self.undo_stack, suggester=self._suggest)
+        if self._missing_filter not in ERROR_FILTERS:
+            ERROR_FILTERS.append(self._missing_filter)
         ev = self.session.events
         ev.frame_changed.connect(self._on_frame_changed)
         ev.message.connect(lambda text: self.statusBar().showMessage(text, 5000))
-        ev.error.connect(lambda e: QTimer.singleShot(0, lambda: self.show_error(e)))
+        ev.error.connect(lambda e: QTimer.singleShot(0, lambda: self._frame_error(e)))
         ev.suggestion_busy.connect(self._on_suggest_busy)
         self.session.store.listeners.append(self._on_annotation_changed)
+        self.missing_clips = {(s, c): p for s, c, p in actions.missing_clips(project)}
+        self.tree.missing = set(self.missing_clips)
         self.tree.set_project(project, self.session.store)
         self.status = None
         for step in self.steps.built():
@@ -399,9 +404,12 @@ class MainWindow(QMainWindow):
         self.setWindowTitle(f"{project.name} - AAM Curator")
         add_recent_project(self.settings, project.root)
         self._refresh_recent()
+        if self.missing_clips:
+            self._report_missing()
         self.session.goto(self._start_frame(project))
         self._enable_editor_actions()
-        self.statusBar().showMessage(f"Opened {project.root}", 5000)
+        if not self.missing_clips:
+            self.statusBar().showMessage(f"Opened {project.root}", 5000)
 
     def _start_frame(self, project) -> FrameKey:
         """The frame shown on opening: the last one shown, else the source's first annotated frame."""
@@ -431,6 +439,9 @@ class MainWindow(QMainWindow):
         if self.frames is not None:
             self.frames.close()
         self.project = self.session = self.frames = None
+        self.missing_clips = {}
+        if self._missing_filter in ERROR_FILTERS:
+            ERROR_FILTERS.remove(self._missing_filter)
         self.status = None
         self.status_panel.clear()
         self._last_clip = None
@@ -537,6 +548,8 @@ class MainWindow(QMainWindow):
 
     def _start_thumbnails(self, subject, clip) -> None:
         self._cancel_thumbnails()
+        if (subject, clip) in self.missing_clips:
+            return  # nothing to decode: the one message was shown on opening
         w = ThumbnailWorker(self.project, self.frames, subject, clip)
         self._thumb_worker, self._thumb_done = w, False
         # A cancelled decode (another clip, another project) may still deliver a few frames: drop them.
@@ -569,6 +582,64 @@ class MainWindow(QMainWindow):
             self.strip.strip_model.set_state(key.index, self.session.store.state(key))
         self.tree.refresh_counts(self.project, self.session.store, key.subject, key.clip)
         self._status_timer.start()
+
+    # ------------------------------------------------------------------ missing videos
+    missing_clips: dict = {}
+
+    def _missing_filter(self, error) -> bool:
+        """An error about a video already reported missing: a status line, not a dialog (errors.FILTERS)."""
+        text = str(error)
+        for (s, c), p in self.missing_clips.items():
+            if str(p) in text or f"{s}/{c}" in text:
+                self.statusBar().showMessage(
+                    f"{s}/{c}: the video file is missing (right-click the clip: Locate file...)", 8000)
+                return True
+        return False
+
+    def _report_missing(self) -> None:
+        """One message for all missing videos (not one per frame change)."""
+        names = "\n".join(f"  {s}/{c}: {p}" for (s, c), p in self.missing_clips.items())
+        n = len(self.missing_clips)
+        show_message(self, f"{n} video file{'s are' if n > 1 else ' is'} missing:\n{names}\n\n"
+                     "Their clips are marked \"missing\" in Subjects and clips. Right-click one and choose "
+                     "Locate file... to point it at the video again; everything else works meanwhile.")
+
+    def _frame_error(self, error) -> None:
+        key = self.session.key if self.session is not None else None
+        if key is not None and (key.subject, key.clip) in self.missing_clips:
+            # Already reported once: a line, not another dialog on every frame change.
+            self.statusBar().showMessage(
+                f"{key.subject}/{key.clip}: the video file is missing (right-click the clip: Locate file...)", 8000)
+            return
+        self.show_error(error)
+
+    def locate_clip(self, subject: str, clip: str, path=None) -> bool:
+        """Point a clip at its video file again ("Locate file..."); returns success."""
+        if self.project is None:
+            return False
+        if path is None:
+            path, _ = QFileDialog.getOpenFileName(
+                self, f"Locate the video of {subject}/{clip}", str(self.project.root),
+                "Videos (*.mpg *.mp4 *.avi *.mov *.mkv *.webm);;All files (*)")
+            if not path:
+                return False
+        try:
+            out = actions.locate_clip(self.project, subject, clip, path)
+        except AamError as e:
+            self.show_error(e)
+            return False
+        self.missing_clips.pop((subject, clip), None)
+        self.tree.missing = set(self.missing_clips)
+        # The clip's reader was opened on the missing file: start from fresh readers and thumbnails.
+        self._cancel_thumbnails()
+        self.frames.close()
+        self.strip.strip_model.thumbs.pop((subject, clip), None)
+        self._last_clip = None
+        note = ("" if out["same"] else
+                f" (another file: {len(out['removed'])} derived files removed; build and track again)")
+        self.refresh_project_state()
+        self.statusBar().showMessage(f"{subject}/{clip} found at {path}{note}", 8000)
+        return True
 
     # ------------------------------------------------------------------ what the steps need
     def refresh_status(self):

@@ -91,3 +91,60 @@ def summary(result: dict) -> str:
         text += (f"; lost frames: {worst}: annotate a few frames of those clips (Landmarks step), "
                  "then build and track again")
     return text
+
+
+def missing_clips(project) -> list:
+    """``(subject, clip, path)`` of every clip whose video file is not where the project says."""
+    out = []
+    for s in (project.source, project.target):
+        for c in project.clip_names(s):
+            try:
+                path = project.clip_path(s, c)
+            except AamError:
+                out.append((s, c, project.root / project.clip(s, c).file))
+                continue
+            if not path.exists():
+                out.append((s, c, path))
+    return out
+
+
+def locate_clip(project, subject: str, clip: str, new_path) -> dict:
+    """Point a clip at a video file again (its file was moved or deleted).
+
+    A linked clip gets its link re-made to ``new_path``; a copied clip gets a copy of
+    it, both at the place the manifest records (atomically).  If the file is not the
+    one the project was made with (another checksum), what was derived from the old
+    video (tracks, models, mappings, exports) is removed through
+    ``Project.invalidate_clip`` and the clip is probed again; annotations are kept.
+
+    Returns
+    -------
+    dict
+        ``{"same": bool, "removed": [paths]}``.
+    """
+    import os
+    from pathlib import Path
+
+    from aamcore.io.atomic import TEMP_SUFFIX, atomic_write_bytes
+    from aamcore.io.video.reader import probe
+    from aamcore.project.integrity import file_sha256
+
+    new_path = Path(new_path).expanduser().resolve()
+    probe(new_path)  # a VideoError naming the file if it is not a readable video
+    c = project.clip(subject, clip)
+    dest = project.root / c.file
+    with project.writing("locate-clip"):
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        if c.link:
+            # A temp name the project recognises (and clears if this process dies here).
+            tmp = dest.with_name(f".{dest.name}.{os.getpid()}{TEMP_SUFFIX}")
+            if os.path.lexists(tmp):
+                os.unlink(tmp)
+            os.symlink(new_path, tmp)
+            os.replace(tmp, dest)  # atomic: the old (broken) link or the new one, never none
+        else:
+            atomic_write_bytes(dest, new_path.read_bytes())
+        project.clip_path(subject, clip)  # the recorded place is still inside the project
+    same = c.sha256 is None or file_sha256(dest) == c.sha256
+    removed = [] if same else project.invalidate_clip(subject, clip)
+    return {"same": same, "removed": removed}

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import threading
 
+from aamcore.errors import AamError
 from aamcore.io.video.reader import VideoReader
 
 
@@ -49,9 +50,12 @@ class FrameCache:
         return self.reader(subject, clip)[index]
 
     def peek(self, key):
-        """Frame ``key`` if cached, else None (never decodes)."""
+        """Frame ``key`` if cached, else None (never decodes, never raises: a missing video has no frames)."""
         subject, clip, index = key
-        return self.reader(subject, clip).peek(index)
+        try:
+            return self.reader(subject, clip).peek(index)
+        except AamError:
+            return None
 
     def __contains__(self, key) -> bool:
         return self.peek(key) is not None

@@ -219,9 +219,12 @@ class SubjectTree(QTreeWidget):
     """Subjects (with their role) and their clips, with annotated-frame counts."""
 
     clipClicked = Signal(str, str)
+    locateRequested = Signal(str, str)  # subject, clip: "Locate file..." (a moved or deleted video)
 
     def __init__(self, parent=None):
         super().__init__(parent)
+        self.setContextMenuPolicy(Qt.ContextMenuPolicy.CustomContextMenu)
+        self.customContextMenuRequested.connect(self._menu)
         self.setHeaderLabels(["Subject / clip", "Annotated"])
         self.missing: set = set()  # (subject, clip) whose video file is not found
         self.setRootIsDecorated(True)
@@ -275,11 +278,13 @@ class SubjectTree(QTreeWidget):
                 if lost:
                     text += f" · {lost} lost"
             colour = STATE_COLOURS[ANNOTATED] if k else STATE_COLOURS[NONE]
+            item.setForeground(0, self.palette().text().color())
             if lost:
                 colour = LOST_COLOUR
                 tip += ": annotate a few of the lost frames (red in the frame strip), then build and track again"
             if (s, c) in self.missing:
                 text = "missing"
+                item.setForeground(0, STATE_COLOURS[LOST])
                 colour = STATE_COLOURS[LOST]
                 tip = f"{s}/{c}: the video file is missing: right-click, Locate file..."
             item.setText(1, text)
@@ -291,6 +296,24 @@ class SubjectTree(QTreeWidget):
         item = self._items.get((subject, clip))
         if item is not None and self.currentItem() is not item:
             self.setCurrentItem(item)
+
+    def locate_menu(self, subject: str, clip: str):
+        """The clip's context menu (a QMenu with "Locate file...")."""
+        from PySide6.QtWidgets import QMenu
+
+        menu = QMenu(self)
+        act = menu.addAction("Locate file...")
+        act.setToolTip("Point this clip at its video file again (moved or deleted)")
+        act.triggered.connect(lambda: self.locateRequested.emit(subject, clip))
+        return menu
+
+    def _menu(self, pos) -> None:
+        item = self.itemAt(pos)
+        if item is None:
+            return
+        subject, clip = item.data(0, Qt.ItemDataRole.UserRole)
+        if clip is not None:
+            self.locate_menu(subject, clip).exec(self.viewport().mapToGlobal(pos))
 
     def _clicked(self, item, column) -> None:
         subject, clip = item.data(0, Qt.ItemDataRole.UserRole)

@@ -1,0 +1,54 @@
+"""Issue 14: a missing video gives one message, is marked in the tree, and "Locate file..." relinks it."""
+
+from __future__ import annotations
+
+import os
+
+import repo_data
+from curator_gui import errors
+
+
+def test_missing_video_one_message_marked_and_relinked(qtbot, project_dir, monkeypatch):
+    from PySide6.QtWidgets import QFileDialog
+
+    from curator_gui.main_window import MainWindow
+
+    link = project_dir / "clips" / "s1" / "pripzn.mpg"
+    assert link.is_symlink()
+    os.unlink(link)  # the video was moved away
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.resize(1280, 820)
+    w.show()
+    assert w.open_project(project_dir)
+    assert len(errors.ERRORS_SHOWN) == 1
+    msg = errors.ERRORS_SHOWN[0]
+    assert "s1/pripzn" in msg and "Locate file..." in msg and "Traceback" not in msg
+    item = w.tree._items[("s1", "pripzn")]
+    assert item.text(1) == "missing" and "Locate file" in item.toolTip(1)
+    assert "video missing: pripzn" in w.status_panel.text()
+    # Browsing the missing clip (the editor, other steps) adds no dialog, only status lines.
+    for i in (0, 1, 2, 5):
+        w.session.goto(("s1", "pripzn", i))
+    w.show_step(1)
+    qtbot.wait(300)
+    w.show_step(0)
+    assert len(errors.ERRORS_SHOWN) == 1, errors.ERRORS_SHOWN
+    assert "missing" in w.statusBar().currentMessage()
+    assert not w.strip.strip_model.has_thumbnails("s1", "pripzn")
+
+    # Right-click > Locate file...: the same video, found elsewhere.
+    menu = w.tree.locate_menu("s1", "pripzn")
+    act = menu.actions()[0]
+    assert act.text() == "Locate file..."
+    monkeypatch.setattr(QFileDialog, "getOpenFileName",
+                        lambda *a, **k: (str(repo_data.clip_path("s1", "pripzn")), ""))
+    act.trigger()
+    assert link.exists() and ("s1", "pripzn") not in w.missing_clips
+    assert item.text(1) == "3 / 75"
+    w.session.goto(("s1", "pripzn", 0))
+    qtbot.waitUntil(lambda: w.strip.strip_model.has_thumbnails("s1", "pripzn"), timeout=20_000)
+    assert w.steps[0].view._pixmap.pixmap().width() == 360
+    assert len(errors.ERRORS_SHOWN) == 1
+    assert "found at" in w.statusBar().currentMessage()
+    w.close()
