@@ -81,12 +81,12 @@ class SubjectPanel(QFrame):
         head.addStretch(1)
         head.addWidget(self.badge)
         lay.addLayout(head)
-        self.image = ImageView("No frame", QSize(300, 220))
+        self.image = ImageView("No frame", QSize(220, 160))
         lay.addWidget(self.image, 1)
 
         chooser = QHBoxLayout()
         self.clip_box = QComboBox()
-        self.clip_box.setMinimumWidth(110)
+        self.clip_box.setMinimumWidth(80)
         self.slider = QSlider(Qt.Orientation.Horizontal)
         self.spin = QSpinBox()
         self.spin.setMinimumWidth(60)
@@ -103,9 +103,11 @@ class SubjectPanel(QFrame):
 
         buttons = QHBoxLayout()
         self.use_button = QPushButton("Use this frame")
+        self.use_button.setMinimumWidth(10)
         self.use_button.setToolTip("Make the frame shown this subject's reference frame (saved in the project)")
-        self.suggest_button = QPushButton("Show suggestion")
-        self.reference_button = QPushButton("Show reference")
+        self.suggest_button = QPushButton("Suggestion")
+        self.reference_button = QPushButton("Reference")
+        self.reference_button.setToolTip("Show this subject's reference frame")
         self.use_button.clicked.connect(self.use_shown)
         self.suggest_button.clicked.connect(lambda: self.show_frame(self.suggestion))
         self.reference_button.clicked.connect(lambda: self.show_frame(self.reference()))
@@ -264,7 +266,8 @@ class SubjectPanel(QFrame):
         else:
             self.badge.setText(f"reference {frame_id_text(ref)}")
             self.badge.setStyleSheet("color: #34c759; font-weight: 600;")
-        self.suggest_button.setText(f"Show suggestion ({frame_id_text(sug)})" if sug else "Show suggestion")
+        # The frame id goes in the tooltip: a growing label would widen the step (issue 14 layout).
+        self.suggest_button.setToolTip(f"Show the suggested frame {frame_id_text(sug)}" if sug else "No suggestion")
         self.suggest_button.setEnabled(sug is not None and fid != sug)
         self.reference_button.setEnabled(ref is not None and fid != ref)
         k = self.index_of.get(fid) if fid is not None else None

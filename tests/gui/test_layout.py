@@ -1,0 +1,50 @@
+"""Issue 14: every step is usable at 1024x700 and 1280x820: no sideways scrolling, every action button on screen."""
+
+from __future__ import annotations
+
+import pytest
+from PySide6.QtCore import QPoint, QRect
+from PySide6.QtWidgets import QAbstractButton, QComboBox, QSlider, QSpinBox
+
+SLOW = 120_000
+
+
+def _off_screen(window, step) -> list:
+    """The visible controls of ``step`` that are not wholly inside the window, or are clipped."""
+    bad = []
+    win = QRect(QPoint(0, 0), window.size())
+    for w in step.findChildren(QAbstractButton) + step.findChildren(QComboBox) + step.findChildren(QSpinBox) \
+            + step.findChildren(QSlider):
+        if not w.isVisibleTo(window) or w.window() is not window:
+            continue
+        top_left = w.mapTo(window, QPoint(0, 0))
+        rect = QRect(top_left, w.size())
+        visible = w.visibleRegion().boundingRect()
+        if not win.contains(rect) or visible.width() < w.width() - 1 or visible.height() < w.height() - 1:
+            name = w.text() if hasattr(w, "text") and callable(w.text) else type(w).__name__
+            bad.append(f"{name!r} at {rect.getRect()} (visible {visible.getRect()})")
+    return bad
+
+
+@pytest.mark.parametrize("size", [(1024, 700), (1280, 820)])
+def test_every_step_fits_the_window(demo_window, qtbot, open_step, size):
+    w = demo_window
+    w.resize(*size)
+    qtbot.waitUntil(lambda: (w.width(), w.height()) == size, timeout=5_000)
+    ps = open_step(w, "export")  # with its frames and plots (the tallest step)
+    qtbot.waitUntil(lambda: len(ps.cache.get(ps.selection(), {})) >= 1, timeout=SLOW)
+    cs = open_step(w, "correspondences")
+    qtbot.waitUntil(lambda: cs.cands is not None, timeout=SLOW)
+    problems = {}
+    for i, step in enumerate(w.steps):
+        w.show_step(i)
+        qtbot.wait(60)
+        area = w.steps._areas[i]
+        sideways = area.horizontalScrollBar().isVisible()
+        down = area.verticalScrollBar().isVisible()
+        off = _off_screen(w, step)
+        if sideways or down or off:
+            problems[step.key] = {"horizontal scroll": sideways, "vertical scroll": down, "cut": off,
+                                  "min size": step.minimumSizeHint().toTuple(),
+                                  "area": area.viewport().size().toTuple()}
+    assert not problems, problems
