@@ -143,3 +143,53 @@ def save_ssim(project, key: str, matrix, source_ids, target_ids) -> None:
     tc, ti = _ids_to_arrays(target_ids)
     atomic_save_npz(project.ssim_path(), key=np.array(key), matrix=matrix, source_clips=sc, source_index=si,
                     target_clips=tc, target_index=ti)
+
+
+# ---------------------------------------------------------------------------- leave-one-out results
+def evaluation_path(project):
+    """``mappings/leave_one_out.json``: the leave-one-out errors, kept with the mappings."""
+    return project.mapping_path("mean").with_name("leave_one_out.json")
+
+
+def _evaluation_inputs(project) -> dict:
+    """What the leave-one-out errors depend on: the pairs and both models (a fingerprint each)."""
+    from aamcore.project.integrity import file_sha256
+
+    def fp(path):
+        return file_sha256(path) if path.exists() else None
+
+    return {"pairs": fp(project.pairs_path()),
+            "models": {s: fp(project.model_path(s)) for s in (project.source, project.target)}}
+
+
+def save_evaluation(project, results: dict) -> dict:
+    """Store leave-one-out results ``{method: {"shape_rmse", "texture_rmse"}}`` with the mappings.
+
+    Methods evaluated earlier on the same pairs and models are kept; results of other
+    inputs are dropped.  Returns the stored results.
+    """
+    inputs = _evaluation_inputs(project)
+    old = load_evaluation(project)
+    merged = dict(old["results"]) if old is not None and not old["stale"] else {}
+    for method, r in results.items():
+        merged[method] = {k: (None if r.get(k) is None else float(r[k])) for k in ("shape_rmse", "texture_rmse")}
+    atomic_write_json(evaluation_path(project), {"version": 1, "inputs": inputs, "results": merged})
+    return merged
+
+
+def load_evaluation(project) -> dict | None:
+    """The stored leave-one-out results, or None: ``{"results": {...}, "stale": bool}``.
+
+    ``stale``: the pairs or a model changed since the results were computed.
+    """
+    path = evaluation_path(project)
+    if not path.exists():
+        return None
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"))
+        results = {str(m): {k: (None if r.get(k) is None else float(r[k])) for k in ("shape_rmse", "texture_rmse")}
+                   for m, r in obj["results"].items()}
+        inputs = obj.get("inputs")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        raise FileFormatError(path, f"not a leave-one-out results file ({type(e).__name__})") from None
+    return {"results": results, "stale": inputs != _evaluation_inputs(project)}

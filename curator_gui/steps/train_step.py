@@ -27,7 +27,8 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
-from aamcore.project.store import load_mapping, load_model, load_pairs
+from aamcore.errors import AamError
+from aamcore.project.store import load_evaluation, load_mapping, load_model, load_pairs, save_evaluation
 from aamcore.steps.mappings import evaluate_mappings, pair_data, train
 from curator_gui.model.readiness import train_blocker
 from curator_gui.steps.base import StepWidget, reset_job
@@ -80,7 +81,7 @@ class TrainStep(StepWidget):
         t = QLabel("Train the mappings")
         t.setStyleSheet("font-size: 18px; font-weight: 600;")
         top.addWidget(t)
-        top.addSpacing(16)
+        top.addSpacing(8)
         self.checks = {}
         for m in METHODS:
             c = QCheckBox(m)
@@ -89,7 +90,7 @@ class TrainStep(StepWidget):
             c.setToolTip(METHOD_HELP[m] + ("  (slow: minutes)" if m == "gp" else ""))
             self.checks[m] = c
             top.addWidget(c)
-        top.addSpacing(12)
+        top.addSpacing(6)
         self.train_button = QPushButton("Train and evaluate")
         self.train_button.setToolTip(TRAIN_HELP)
         self.train_button.clicked.connect(self.train)
@@ -119,6 +120,11 @@ class TrainStep(StepWidget):
         tt = QLabel("Leave-one-out RMSE")
         tt.setStyleSheet(TITLE)
         ll.addWidget(tt)
+        self.table_note = QLabel()
+        self.table_note.setWordWrap(True)
+        self.table_note.setStyleSheet("color: #ff9f0a; font-size: 11px;")
+        self.table_note.hide()
+        ll.addWidget(self.table_note)
         self.table = QTableWidget(0, 3)
         self.table.setHorizontalHeaderLabels(["method", "shape (px)", "texture (0-255)"])
         self.table.verticalHeader().hide()
@@ -136,7 +142,7 @@ class TrainStep(StepWidget):
         note.setWordWrap(True)
         note.setStyleSheet(MUTED + "font-size: 11px;")
         ll.addWidget(note)
-        left.setMinimumWidth(330)
+        left.setMinimumWidth(250)
         body.addWidget(left, 2)
 
         # -- the heatmaps
@@ -152,7 +158,7 @@ class TrainStep(StepWidget):
         hrow.addStretch(1)
         hrow.addWidget(QLabel("Method"))
         self.method_box = QComboBox()
-        self.method_box.setMinimumWidth(110)
+        self.method_box.setMinimumWidth(90)
         self.method_box.currentTextChanged.connect(self.show_matrices)
         hrow.addWidget(self.method_box)
         rl.addLayout(hrow)
@@ -191,6 +197,7 @@ class TrainStep(StepWidget):
         self.project = project
         self.info.clear()
         self.mappings, self.results = {}, {}
+        self._stale = False
         self._loaded = False
         self.method_box.clear()
         self._fill_table()
@@ -242,10 +249,20 @@ class TrainStep(StepWidget):
             self.update_info()
 
     # ---------------------------------------------------------------- work
+    _stale = False
+
     def load_saved(self) -> None:
-        """Matrices of the methods trained earlier (small files; off the UI thread anyway)."""
+        """Matrices of the methods trained earlier and their saved leave-one-out results (off the UI thread)."""
         fn = load_mapping
         pr = self.project
+        try:
+            saved = load_evaluation(pr)
+        except AamError as e:
+            saved = None
+            self.window.show_error(e)
+        if saved is not None:
+            self.results, self._stale = dict(saved["results"]), saved["stale"]
+            self._fill_table()
         methods = [m for m in METHODS if pr.mapping_path(m).exists()]
         if fn is None or not methods:
             return
@@ -308,6 +325,12 @@ class TrainStep(StepWidget):
 
     def _evaluated(self, ev) -> None:
         self.results.update(ev)
+        self._stale = False
+        try:
+            # Kept with the mappings: the table is there again when the project is reopened.
+            self.results = dict(save_evaluation(self.project, ev))
+        except AamError as e:
+            self.window.show_error(e)
         self._fill_table()
 
     def _mappings_ready(self, regs) -> None:
@@ -325,6 +348,9 @@ class TrainStep(StepWidget):
 
     # ---------------------------------------------------------------- display
     def _fill_table(self) -> None:
+        self.table_note.setText("Saved results from before the pairs or a model changed: Evaluate only to "
+                                "measure again." if self._stale and self.results else "")
+        self.table_note.setVisible(bool(self._stale and self.results))
         rows = [m for m in METHODS if m in self.results or m in self.mappings]
         rows += ["mean"] if "mean" in self.results else []
         self.table.blockSignals(True)

@@ -231,6 +231,28 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     st.table.selectRow(rows["theobald"])
     assert st.method_box.currentText() == "theobald"
 
+    # Saved with the mappings: reopening the project shows the same table.
+    def table():
+        return {st.table.item(r, 0).text().split()[0]: (st.table.item(r, 1).text(), st.table.item(r, 2).text())
+                for r in range(st.table.rowCount())}
+
+    shown = table()
+    assert (demo_dir / "mappings" / "leave_one_out.json").exists()
+    assert demo_window.open_project(demo_dir)
+    st = open_step(demo_window, "train")
+    qtbot.waitUntil(lambda: "mean" in table(), timeout=30_000)
+    assert table()["ridge"] == shown["ridge"] and table()["mean"] == shown["mean"]
+    assert not st.table_note.isVisible()
+    # Other pairs since: the saved numbers are shown as out of date, with what to do.
+    p = Project.open(demo_dir)
+    ps = store.load_pairs(p)
+    ps.reject(next(iter(ps)).source)
+    store.save_pairs(p, ps)
+    assert demo_window.open_project(demo_dir)
+    st = open_step(demo_window, "train")
+    qtbot.waitUntil(lambda: "mean" in table(), timeout=30_000)
+    assert st.table_note.isVisible() and "Evaluate only" in st.table_note.text()
+
 
 def test_train_says_what_it_needs_before_it_can_run(demo_window, qtbot, open_step, demo_dir):
     """No pairs: Train is disabled, and its tooltip and needs line name the next action."""
