@@ -25,11 +25,13 @@ from PySide6.QtWidgets import (
     QSlider,
     QSpinBox,
     QVBoxLayout,
+    QWidget,
 )
 
 from aamcore.steps.transfer import dynamics, transfer_frames, transfer_methods
 from curator_gui.model.readiness import lost_note, preview_blocker
 from curator_gui.steps.base import StepWidget, reset_job
+from curator_gui.widgets.audio import ClipAudio
 from curator_gui.widgets.export_dialog import ExportDialog
 from curator_gui.widgets.tools import (
     MUTED,
@@ -47,6 +49,18 @@ SIGNALS = (("eye", "eye opening"), ("lip", "lip opening"), ("chin", "chin to nos
 #: Transfers kept in memory (each is 2 x n_frames images).
 CACHE_CLIPS = 4
 SCENE_CLIP = -1  # the "frame" spin box value meaning "play the scene clip" (not hold one frame)
+
+
+class _Plots(pg.GraphicsLayoutWidget):
+    """The dynamics plots, asking for little height.
+
+    The step's wrapped notes make its layout height-for-width; the scroll area then
+    sizes the step to its *preferred* height, and pyqtgraph's default preferred size
+    (tall) would make a scroll bar appear at any window size.
+    """
+
+    def sizeHint(self):
+        return QSize(400, 160)
 
 
 class PreviewStep(StepWidget):
@@ -94,15 +108,24 @@ class PreviewStep(StepWidget):
         self.onto_frame.setValue(SCENE_CLIP)
         self.onto_frame.setToolTip("Hold one frame of the target scene (TARGET_CLIP:INDEX) or play the whole clip")
         top.addWidget(self.onto_frame)
-        top.addWidget(QLabel("Method"))
-        self.method_box = QComboBox()
-        self.method_box.setMinimumWidth(80)
-        top.addWidget(self.method_box)
         top.addStretch(1)
         self.export_button = QPushButton("Export...")
         self.export_button.clicked.connect(self.open_export)
         top.addWidget(self.export_button)
         lay.addLayout(top)
+        # The methods on a row of their own: with the comparison, one row would not fit 1024 pixels.
+        mrow = QHBoxLayout()
+        mrow.addWidget(QLabel("Method"))
+        self.method_box = QComboBox()
+        self.method_box.setMinimumWidth(80)
+        mrow.addWidget(self.method_box)
+        mrow.addWidget(QLabel("side by side with"))
+        self.compare_box = QComboBox()
+        self.compare_box.setMinimumWidth(80)
+        self.compare_box.setToolTip("Show a second method side by side with the first")
+        mrow.addWidget(self.compare_box)
+        mrow.addStretch(1)
+        lay.addLayout(mrow)
         self.missing = QLabel()
         self.missing.setStyleSheet("color: #ff9f0a;")
         self.missing.setWordWrap(True)
@@ -122,8 +145,21 @@ class PreviewStep(StepWidget):
         col_s.addWidget(self.source_view, 1)
         col_r.addWidget(self.result_title)
         col_r.addWidget(self.result_view, 1)
+        # A second method next to the first (Compare): the same clip and scene, frame for frame.
+        self.compare_col = QWidget()
+        col_c = QVBoxLayout(self.compare_col)
+        col_c.setContentsMargins(0, 0, 0, 0)
+        self.compare_title = QLabel("Compared")
+        self.compare_title.setStyleSheet(TITLE)
+        self.compare_view = ImageView("Choose a method to compare", QSize(200, 160))
+        col_c.addWidget(self.compare_title)
+        col_c.addWidget(self.compare_view, 1)
+        self.compare_col.hide()
+        for lab in (self.source_title, self.result_title, self.compare_title):
+            lab.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         views.addLayout(col_s, 1)
         views.addLayout(col_r, 1)
+        views.addWidget(self.compare_col, 1)
         lay.addLayout(views, 3)
 
         transport = QHBoxLayout()
@@ -133,6 +169,7 @@ class PreviewStep(StepWidget):
         self.play_button.clicked.connect(self.toggle_play)
         self.slider = QSlider(Qt.Orientation.Horizontal)
         self.slider.valueChanged.connect(self.show_frame)
+        self.slider.sliderMoved.connect(lambda v: self.audio.seek(v / self.fps if self.fps else 0.0))
         self.frame_label = QLabel("-")
         self.frame_label.setMinimumWidth(150)
         self.frame_label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
@@ -141,14 +178,21 @@ class PreviewStep(StepWidget):
         transport.addWidget(self.play_button)
         transport.addWidget(self.slider, 1)
         transport.addWidget(self.frame_label)
-        transport.addWidget(self.overlay_box)
+        mrow.addWidget(self.overlay_box)
         lay.addLayout(transport)
+        self.audio = ClipAudio(self)
+        self.sound_note = QLabel(self.audio.note)
+        self.sound_note.setStyleSheet(MUTED + "font-size: 11px;")
+        self.sound_note.setWordWrap(True)
+        self.sound_note.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.sound_note.setVisible(bool(self.audio.note))
+        lay.addWidget(self.sound_note)
         self.job = JobBar()
         # Its height is kept while idle: the views must not jump when a transfer starts (issue 14).
         self.job.setFixedHeight(max(self.job.cancel_button.sizeHint().height(), 22))
         lay.addWidget(self.job)
 
-        self.plots = pg.GraphicsLayoutWidget()
+        self.plots = _Plots()
         self.plots.setBackground("#1c1c1e")
         self.plots.setMinimumHeight(140)
         self.curves, self.cursors, self.plot_items = {}, {}, {}
@@ -175,6 +219,7 @@ class PreviewStep(StepWidget):
         self.onto_box.currentIndexChanged.connect(lambda _: self.selection_changed())
         self.onto_frame.valueChanged.connect(lambda _: self.selection_changed())
         self.method_box.currentIndexChanged.connect(lambda _: self.selection_changed())
+        self.compare_box.currentIndexChanged.connect(lambda _: self.selection_changed())
         self.overlay_box.currentIndexChanged.connect(lambda _: self.show_frame(self.index))
         self._filling = False
 
@@ -200,6 +245,10 @@ class PreviewStep(StepWidget):
         self.clip_box.clear()
         self.onto_box.clear()
         self.method_box.clear()
+        self.compare_box.clear()
+        self.compare_col.hide()
+        self.compare_view.set_image(None)
+        self.audio.set_clip(None)
         if project is not None:
             unseen = set(project.unseen_clips(project.source))
             # Unseen clips first: they are the honest test of a mapping.
@@ -289,6 +338,13 @@ class PreviewStep(StepWidget):
         if [self.method_box.itemData(i) for i in range(self.method_box.count())] == have:
             return
         self._filling = True
+        compared = self.compare_box.currentData()
+        self.compare_box.clear()
+        self.compare_box.addItem("nothing", None)
+        for m in have:
+            self.compare_box.addItem(m, m)
+        if compared in have:
+            self.compare_box.setCurrentIndex(have.index(compared) + 1)
         self.method_box.clear()
         for m in have:
             self.method_box.addItem(m, m)
@@ -307,6 +363,19 @@ class PreviewStep(StepWidget):
         f = self.onto_frame.value()
         onto = onto_clip if f == SCENE_CLIP else f"{onto_clip}:{f}"
         return clip, onto, method
+
+    def compare_selection(self):
+        """``(clip, onto, method)`` of the compared method, or None (no comparison, or the same method)."""
+        sel, m = self.selection(), self.compare_box.currentData()
+        if sel is None or m is None or m == sel[2]:
+            return None
+        return sel[0], sel[1], m
+
+    def _produce_compared(self) -> None:
+        """Produce the compared method's frames once the first method's are done (one job at a time)."""
+        comp = self.compare_selection()
+        if comp is not None and comp not in self.cache and not self.job.busy and self.blocker() is None:
+            self._produce(comp)
 
     def selection_changed(self) -> None:
         if self._filling or self.project is None:
@@ -330,12 +399,20 @@ class PreviewStep(StepWidget):
         self.slider.blockSignals(False)
         self.source_title.setText(f"Source  {self.project.source}  {clip}")
         self.result_title.setText(f"Result  {self.project.target}  onto {sel[1]}  ({sel[2]})")
+        comp = self.compare_selection()
+        self.compare_col.setVisible(comp is not None)
+        if comp is not None:
+            self.compare_title.setText(f"Compared  ({comp[2]})")
+            self.compare_view.set_image(None)
+        self._set_audio(clip)
         if sel not in self.cache:
             self._produce(sel)
         else:
             self.cache.move_to_end(sel)
-            if sel in self.complete and self.job.busy:
+            if sel in self.complete and self.job.busy and self._producing != comp:
                 self.job.cancel()
+            if sel in self.complete:
+                self._produce_compared()
         pr = self.project
         scene = sel[1].split(":")[0]
         if pr.track_path(pr.source, clip).exists() and pr.track_path(pr.target, scene).exists():
@@ -385,6 +462,8 @@ class PreviewStep(StepWidget):
         if sel == self.selection() and self.index in self.cache.get(sel, {}):
             if self.result_view.image() is None or self._shown != (sel, self.index):
                 self.show_frame(self.index)
+        if sel is not None and sel == self.compare_selection() and self.compare_view.image() is None:
+            self.show_frame(self.index)
         self._update_label()
 
     def _produced(self, sel) -> None:
@@ -399,6 +478,8 @@ class PreviewStep(StepWidget):
         cur = self.selection()
         if cur is not None and cur not in self.cache and self.window.current_step() is self:
             self._produce(cur)
+        elif cur is not None and self.window.current_step() is self:
+            self._produce_compared()
 
     # ---------------------------------------------------------------- dynamics
     def _clear_dynamics(self) -> None:
@@ -450,6 +531,14 @@ class PreviewStep(StepWidget):
             self.source_view.set_image(src)
             self.result_view.set_image(res)
             self._shown = (sel, i)
+            comp = self.compare_selection()
+            g = self.cache.get(comp, {}).get(i) if comp is not None else None
+            if g is not None:
+                cres = g[1] if self.overlay_box.currentIndex() != 1 else with_points(
+                    g[1], g[3], colour=pg.mkColor("#ff9f0a"))
+                self.compare_view.set_image(cres)
+            elif comp is not None:
+                self.compare_view.set_placeholder("Computing...")
         elif sel is not None:
             self.result_view.set_placeholder("Computing...")
         self._update_label()
@@ -478,18 +567,32 @@ class PreviewStep(StepWidget):
             if self.index >= self.n_frames - 1:
                 self.show_frame(0)
             self.timer.start()
+            self.audio.play_from(self.index / self.fps if self.fps else 0.0)
             self.play_button.setText("❚❚ Pause")
 
     def stop(self) -> None:
         self.timer.stop()
+        self.audio.stop()
         self.play_button.setText("▶ Play")
+
+    def _set_audio(self, clip) -> None:
+        """The source clip's sound (what the result lip-syncs to)."""
+        pr = self.project
+        path = pr.clip_path(pr.source, clip) if clip is not None else None
+        if path != self.audio.path:
+            info = pr.clip(pr.source, clip) if clip is not None else None
+            self.audio.set_clip(path, bool(getattr(info, "has_audio", True)))
+        self.sound_note.setText(self.audio.note)
+        self.sound_note.setVisible(bool(self.audio.note))
 
     @property
     def playing(self) -> bool:
         return self.timer.isActive()
 
     def _tick(self) -> None:
-        nxt = self.index + 1
+        # With sound, the sound is the clock (frames follow it); without, one frame per tick.
+        t = self.audio.position()
+        nxt = self.index + 1 if t is None else max(self.index, int(t * self.fps))
         if nxt >= self.n_frames:
             self.stop()
             return

@@ -29,6 +29,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.steps.transfer import transfer_clip, transfer_methods
+from curator_gui.errors import ask
 from curator_gui.widgets.tools import MUTED, JobBar
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
@@ -200,6 +201,12 @@ class ExportDialog(QDialog):
         v = self.values()
         if not self.out_edit.text().strip():
             self.done_label.setText("Choose an output file")
+            self.done_label.show()
+            return
+        out_path = v["out"]
+        if out_path.exists() and not ask(self, f"{out_path.name} already exists in {out_path.parent}.\n\n"
+                                               "Replace it with this export?", yes="Replace", no="Keep it"):
+            self.done_label.setText("Not exported: choose another output file, or export again to replace it")
             self.done_label.show()
             return
         self.result = None

@@ -312,6 +312,20 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
     st.method_box.setCurrentIndex(st.method_box.findData("sparse"))
     assert st._shown == (sel, st.index)  # no waiting: cached
 
+    # Two methods side by side: sparse | ridge (cached already), frame for frame.
+    assert not st.compare_col.isVisible()
+    st.compare_box.setCurrentIndex(st.compare_box.findData("ridge"))
+    assert st.compare_col.isVisible() and st.compare_selection() == ridge
+    qtbot.waitUntil(lambda: st.compare_view.image() is not None, timeout=SLOW)
+    assert "ridge" in st.compare_title.text()
+    st.compare_box.setCurrentIndex(0)
+    assert not st.compare_col.isVisible()
+    # Sound: the source clip's (QtMultimedia), or a visible note saying what is missing.
+    if st.audio.available:
+        assert st.audio.path == demo_window.project.clip_path("s1", "bbaf2n")
+    else:
+        assert st.sound_note.isVisible() and "PySide6-Addons" in st.sound_note.text()
+
     # Export: side by side with landmarks, to a file the test reads back.
     opened = []
     monkeypatch.setattr("curator_gui.widgets.export_dialog.QDesktopServices.openUrl", lambda url: opened.append(url))
@@ -334,6 +348,16 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
     assert out.name in dlg.done_label.text() and dlg.open_folder_button.isVisible()
     click(qtbot, dlg.open_folder_button)
     assert opened and opened[0].toLocalFile() == str(out.parent)
+
+    # The same file again: asked first; "Keep it" leaves the file as it was.
+    from curator_gui import errors
+
+    before = out.stat().st_mtime_ns
+    errors.ANSWERS[:] = [False]
+    click(qtbot, dlg.export_button)
+    assert errors.QUESTIONS_ASKED and out.name in errors.QUESTIONS_ASKED[-1] and "Replace" in errors.QUESTIONS_ASKED[-1]
+    assert not dlg.job.busy and out.stat().st_mtime_ns == before
+    assert "Not exported" in dlg.done_label.text()
     dlg.close()
 
 
