@@ -250,10 +250,7 @@ class PreviewStep(StepWidget):
         self.compare_view.set_image(None)
         self.audio.set_clip(None)
         if project is not None:
-            unseen = set(project.unseen_clips(project.source))
-            # Unseen clips first: they are the honest test of a mapping.
-            for c in sorted(project.clip_names(project.source), key=lambda c: (c not in unseen, c)):
-                self.clip_box.addItem(f"{c}  (unseen)" if c in unseen else c, c)
+            self._fill_clips()
             for c in sorted(project.clip_names(project.target)):
                 self.onto_box.addItem(c, c)
         self._filling = False
@@ -304,9 +301,31 @@ class PreviewStep(StepWidget):
         self.export_button.setEnabled(why is None)
         self.export_button.setToolTip(f"Not yet: {why}" if why else "Export the transfer as a video with sound")
 
+    def _clip_items(self) -> list:
+        pr = self.project
+        unseen = set(pr.unseen_clips(pr.source))
+        # Unseen clips first: they are the honest test of a mapping.
+        return [(f"{c}  (unseen)" if c in unseen else c, c)
+                for c in sorted(pr.clip_names(pr.source), key=lambda c: (c not in unseen, c))]
+
+    def _fill_clips(self) -> None:
+        """The source clips, unseen first; refilled when annotations change which clips are unseen."""
+        items = self._clip_items()
+        if [(self.clip_box.itemText(i), self.clip_box.itemData(i)) for i in range(self.clip_box.count())] == items:
+            return
+        was_filling, self._filling = self._filling, True
+        current = self.clip_box.currentData()
+        self.clip_box.clear()
+        for text, c in items:
+            self.clip_box.addItem(text, c)
+        if current is not None and self.cache:  # a clip on screen stays chosen
+            self.clip_box.setCurrentIndex(max(self.clip_box.findData(current), 0))
+        self._filling = was_filling
+
     def status_changed(self, status) -> None:
         if self.project is None:
             return
+        self._fill_clips()  # annotations change which clips are unseen
         self.refresh_methods()
         self._show_needs()
         if self.window.current_step() is self and self._producing is None and self.selection() not in self.cache:
