@@ -171,8 +171,8 @@ class PreviewStep(StepWidget):
         self.slider.valueChanged.connect(self.show_frame)
         self.slider.sliderMoved.connect(lambda v: self.audio.seek(v / self.fps if self.fps else 0.0))
         self.frame_label = QLabel("-")
-        self.frame_label.setMinimumWidth(150)
-        self.frame_label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        # A fixed width: the line changes every frame, and must neither push the step wider nor vanish.
+        self.frame_label.setFixedWidth(330)
         self.overlay_box = QComboBox()
         self.overlay_box.addItems(["no landmarks", "landmarks"])
         transport.addWidget(self.play_button)
@@ -403,7 +403,8 @@ class PreviewStep(StepWidget):
         self._show_needs()
         why = self.blocker()
         if sel is None or why:
-            self.result_view.set_placeholder(why or "Choose a clip")
+            # The reason is the Needs line above; the view says where to look (a long line would overflow it).
+            self.result_view.set_placeholder("Not ready yet: see the Needs line above" if why else "Choose a clip")
             self.result_view.set_image(None)
             self.source_view.set_image(None)
             return

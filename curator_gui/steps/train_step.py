@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import Qt
+from PySide6.QtCore import QSize, Qt
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QCheckBox,
@@ -44,7 +44,8 @@ METHOD_HELP = {
     "mean": "the trivial predictor: always the training mean",
 }
 TRAIN_HELP = "Fit the chosen methods on the accepted pairs, then their leave-one-out errors (saved with the mappings)"
-PARTS = (("upper", "W_u  (upper face shape)"), ("lower", "W_l  (lower face shape)"), ("texture", "W_t  (texture)"))
+# Short titles: a plot is never narrower than its title, and three must fit a 1024-pixel window.
+PARTS = (("upper", "W_u  upper face"), ("lower", "W_l  lower face"), ("texture", "W_t  texture"))
 
 
 def stages(progress, weights):
@@ -59,6 +60,14 @@ def stages(progress, weights):
         return cb
 
     return stage
+
+
+class _Plots(pg.GraphicsLayoutWidget):
+    """The heat maps, asking for little room (pyqtgraph's default preferred size is large; the
+    step's wrapped notes make the scroll area size the step to its preferred height)."""
+
+    def sizeHint(self):
+        return QSize(420, 260)
 
 
 class TrainStep(StepWidget):
@@ -110,7 +119,9 @@ class TrainStep(StepWidget):
         self.job = JobBar()
         lay.addWidget(self.job)
 
-        body = QHBoxLayout()
+        # The table above the maps, not beside them: three heat maps need the full width of a
+        # 1024-pixel window, and the table has at most six rows.
+        body = QVBoxLayout()
         # -- the table
         left = QFrame()
         left.setObjectName("tablePanel")
@@ -142,8 +153,9 @@ class TrainStep(StepWidget):
         note.setWordWrap(True)
         note.setStyleSheet(MUTED + "font-size: 11px;")
         ll.addWidget(note)
-        left.setMinimumWidth(250)
-        body.addWidget(left, 2)
+        self.table.setMinimumHeight(90)
+        left.setMaximumHeight(200)
+        body.addWidget(left, 0)
 
         # -- the heatmaps
         right = QFrame()
@@ -162,7 +174,7 @@ class TrainStep(StepWidget):
         self.method_box.currentTextChanged.connect(self.show_matrices)
         hrow.addWidget(self.method_box)
         rl.addLayout(hrow)
-        self.plots = pg.GraphicsLayoutWidget()
+        self.plots = _Plots()
         self.plots.setBackground("#1c1c1e")
         self.plot_items = {}
         self.images = {}
@@ -173,11 +185,13 @@ class TrainStep(StepWidget):
             p.invertY(True)
             p.setAspectLocked(False)
             p.setLabel("bottom", "source parameter")
-            p.setLabel("left", "target parameter")
+            # One "target parameter" label for the row, narrow axes: three maps must fit 1024 pixels.
+            if c == 0:
+                p.setLabel("left", "target parameter")
             p.hideButtons()
             img = pg.ImageItem(axisOrder="row-major")
             p.addItem(img)
-            bar = pg.ColorBarItem(values=(-1, 1), colorMap=cmap, interactive=False, width=12)
+            bar = pg.ColorBarItem(values=(-1, 1), colorMap=cmap, interactive=False, width=8)
             bar.setImageItem(img, insert_in=p)
             self.plot_items[part], self.images[part], self.bars[part] = p, img, bar
         rl.addWidget(self.plots, 1)
@@ -185,7 +199,7 @@ class TrainStep(StepWidget):
         self.map_note.setStyleSheet(MUTED + "font-size: 11px;")
         self.map_note.setWordWrap(True)
         rl.addWidget(self.map_note)
-        body.addWidget(right, 5)
+        body.addWidget(right, 1)
         lay.addLayout(body, 1)
         self._loaded = False
         self._fill_table()
