@@ -34,6 +34,7 @@ gui: $(STAMP)
 
 screenshots: $(STAMP)
 	QT_QPA_PLATFORM=offscreen $(BIN)/python scripts/gui_screenshots.py
+	QT_QPA_PLATFORM=offscreen $(BIN)/python scripts/step_screenshots.py
 
 demo-project: $(STAMP)
 	$(BIN)/python scripts/make_demo_project.py

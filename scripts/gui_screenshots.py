@@ -63,7 +63,7 @@ def main(argv=None):
         print(path)
 
     w = mw.MainWindow()
-    w.resize(1280, 800)
+    w.resize(1280, 820)
     w.show()
     settle()
     shot(w, "01_welcome_empty")
@@ -133,7 +133,7 @@ def main(argv=None):
 
     w.close()
     w2 = mw.MainWindow()
-    w2.resize(1280, 800)
+    w2.resize(1280, 820)
     w2.show()
     shot(w2, "12_welcome_recent")
     w2.close()

@@ -97,7 +97,7 @@ def main(argv=None):
         print(f"saved {path}", flush=True)
 
     w = MainWindow()
-    w.resize(1440, 900)
+    w.resize(1280, 820)  # the default window size (docs/GUI.md)
     w.show()
     assert w.open_project(proj)
     keys = [s.key for s in w.steps]
@@ -145,6 +145,13 @@ def main(argv=None):
 
     st.show_frame(int(np.nanargmax(src)))
     save(w, "preview")
+    # Two methods side by side: sparse and ridge on the same frames.
+    st.compare_box.setCurrentIndex(st.compare_box.findData("ridge"))
+    comp = st.compare_selection()
+    wait(lambda: comp in st.complete, timeout=600, what="compared transfer")
+    st.show_frame(int(np.nanargmax(src)))
+    save(w, "preview_compare")
+    st.compare_box.setCurrentIndex(0)
 
     # Export dialog, after an export.
     dlg = st.open_export()
