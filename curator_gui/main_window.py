@@ -219,9 +219,10 @@ class MainWindow(QMainWindow):
         status_area.setFrameShape(QFrame.Shape.NoFrame)
         status_area.setWidget(self.status_panel)
         status_area.setMinimumHeight(60)
+        status_area.setMaximumHeight(190)  # the clip tree keeps the room: it is what you click
         status_area.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         self.tree.setMinimumHeight(90)
-        sl.addWidget(status_area, 1)
+        sl.addWidget(status_area)
         self.side_dock = QDockWidget("Project", self)
         self.side_dock.setObjectName("projectDock")
         self.side_dock.setWidget(side)

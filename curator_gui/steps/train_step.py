@@ -153,6 +153,7 @@ class TrainStep(StepWidget):
         note.setWordWrap(True)
         note.setStyleSheet(MUTED + "font-size: 11px;")
         ll.addWidget(note)
+        self.table.verticalHeader().setDefaultSectionSize(22)  # five rows without a scroll bar
         self.table.setMinimumHeight(90)
         left.setMaximumHeight(200)
         body.addWidget(left, 0)
