@@ -41,6 +41,8 @@ from curator_gui.widgets.browser import FrameStrip, SubjectTree, ThumbnailWorker
 from curator_gui.widgets.needs import BUILD_HELP, status_html
 from curator_gui.workers import Worker, start
 
+#: Most height of the status panel in the side dock (it scrolls beyond).
+STATUS_MAX = 230
 #: Prefetch this many frames either side of the current one (cheap: the clip decode warms the cache anyway).
 PREFETCH = 3
 
@@ -214,15 +216,15 @@ class MainWindow(QMainWindow):
         self.status_panel.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
         self.status_panel.setStyleSheet("font-size: 12px;")
         # In a scroll area: a long status must not make the window taller than a small screen.
-        status_area = QScrollArea()
+        self.status_area = status_area = QScrollArea()
         status_area.setWidgetResizable(True)
         status_area.setFrameShape(QFrame.Shape.NoFrame)
         status_area.setWidget(self.status_panel)
         status_area.setMinimumHeight(60)
-        status_area.setMaximumHeight(190)  # the clip tree keeps the room: it is what you click
+        status_area.setMaximumHeight(STATUS_MAX)
         status_area.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         self.tree.setMinimumHeight(90)
-        sl.addWidget(status_area)
+        sl.addWidget(status_area, 1)  # shares the height with the clip tree, up to STATUS_MAX
         self.side_dock = QDockWidget("Project", self)
         self.side_dock.setObjectName("projectDock")
         self.side_dock.setWidget(side)
