@@ -13,6 +13,7 @@ from PySide6.QtWidgets import (
     QListWidgetItem,
     QMainWindow,
     QProgressBar,
+    QPushButton,
     QScrollArea,
     QStackedWidget,
     QToolBar,
@@ -21,12 +22,14 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from aamcore.errors import AamError
+from aamcore.errors import AamError, Cancelled
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import suggest_landmarks
 from curator_gui import keymap
-from curator_gui.errors import show_error
+from curator_gui.errors import ERROR_FILTERS, ask, show_error, show_message
+from curator_gui.model import actions
 from curator_gui.model.frames import FrameCache
+from curator_gui.model.readiness import BUILD, build_blocker, project_status
 from curator_gui.model.session import EditorSession
 from curator_gui.model.store import FrameKey
 from curator_gui.new_project_dialog import NewProjectDialog
@@ -35,8 +38,11 @@ from curator_gui.steps import STEP_CLASSES
 from curator_gui.undo import QtUndoStack
 from curator_gui.welcome import WelcomePage
 from curator_gui.widgets.browser import FrameStrip, SubjectTree, ThumbnailWorker
+from curator_gui.widgets.needs import BUILD_HELP, status_html
 from curator_gui.workers import Worker, start
 
+#: Most height of the status panel in the side dock (it scrolls beyond).
+STATUS_MAX = 230
 #: Prefetch this many frames either side of the current one (cheap: the clip decode warms the cache anyway).
 PREFETCH = 3
 
@@ -143,6 +149,13 @@ class MainWindow(QMainWindow):
         self.undo_stack = QtUndoStack(self)
         self.pool = QThreadPool.globalInstance()
         self._workers: set = set()  # keep Python wrappers alive until they finish
+        self._long_work: dict = {}  # worker -> label: work started by run_worker (quitting asks)
+        self.status = None  # readiness.ProjectStatus of the open project (refresh_status)
+        self.build_worker = None
+        self._status_timer = QTimer(self)
+        self._status_timer.setSingleShot(True)
+        self._status_timer.setInterval(400)  # a burst of edits refreshes the status once
+        self._status_timer.timeout.connect(self.refresh_status)
         self._thumb_worker = None
         self._thumb_done = True
         self._last_clip = None
@@ -178,6 +191,7 @@ class MainWindow(QMainWindow):
         self.step_list.currentRowChanged.connect(self.show_step)
         self.tree = SubjectTree()
         self.tree.clipClicked.connect(self._goto_clip)
+        self.tree.locateRequested.connect(self.locate_clip)
         side = QWidget()
         sl = QVBoxLayout(side)
         sl.setContentsMargins(6, 6, 6, 6)
@@ -190,10 +204,31 @@ class MainWindow(QMainWindow):
         sl.addSpacing(6)
         sl.addWidget(pj)
         sl.addWidget(self.tree, 1)
+        st = QLabel("STATUS")
+        st.setStyleSheet(wf.styleSheet())
+        sl.addSpacing(4)
+        sl.addWidget(st)
+        # What the workflow has and lacks, per subject: the order of work in one place.
+        self.status_panel = QLabel()
+        self.status_panel.setObjectName("statusPanel")
+        self.status_panel.setWordWrap(True)
+        self.status_panel.setTextFormat(Qt.TextFormat.RichText)
+        self.status_panel.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
+        self.status_panel.setStyleSheet("font-size: 12px;")
+        # In a scroll area: a long status must not make the window taller than a small screen.
+        self.status_area = status_area = QScrollArea()
+        status_area.setWidgetResizable(True)
+        status_area.setFrameShape(QFrame.Shape.NoFrame)
+        status_area.setWidget(self.status_panel)
+        status_area.setMinimumHeight(60)
+        status_area.setMaximumHeight(STATUS_MAX)
+        status_area.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        self.tree.setMinimumHeight(90)
+        sl.addWidget(status_area, 1)  # shares the height with the clip tree, up to STATUS_MAX
         self.side_dock = QDockWidget("Project", self)
         self.side_dock.setObjectName("projectDock")
         self.side_dock.setWidget(side)
-        self.side_dock.setMinimumWidth(230)
+        self.side_dock.setMinimumWidth(210)
         self.addDockWidget(Qt.DockWidgetArea.LeftDockWidgetArea, self.side_dock)
         self.strip = FrameStrip()
         self.strip.frameClicked.connect(self._goto_index)
@@ -220,10 +255,16 @@ class MainWindow(QMainWindow):
         self.progress.hide()
         self.progress_label = QLabel()
         self.activity = Activity(self.progress_label, self.progress)
+        # Cancels the window's long work (building and tracking); shown while it runs.
+        self.cancel_button = QPushButton("Cancel")
+        self.cancel_button.setMaximumHeight(20)
+        self.cancel_button.hide()
+        self.cancel_button.clicked.connect(self.cancel_long_work)
         sb = self.statusBar()
         sb.addPermanentWidget(self.hover_label)
         sb.addPermanentWidget(self.progress_label)
         sb.addPermanentWidget(self.progress)
+        sb.addPermanentWidget(self.cancel_button)
         sb.addPermanentWidget(self.frame_status)
 
         self._build_actions()
@@ -259,7 +300,8 @@ class MainWindow(QMainWindow):
         self.act_open.triggered.connect(self.choose_project)
         self.act_close = QAction("Close project", self)
         self.act_close.triggered.connect(self.close_project)
-        self.act_quit = QAction("Quit", self, shortcut=QKeySequence.StandardKey.Quit)
+        # Spelled out: StandardKey.Quit is empty on some platforms (offscreen, plain X11).
+        self.act_quit = QAction("Quit", self, shortcut=QKeySequence("Ctrl+Q"))
         self.act_quit.triggered.connect(self.close)
 
         m = self.menuBar()
@@ -285,6 +327,11 @@ class MainWindow(QMainWindow):
         v.addAction(self.side_dock.toggleViewAction())
         v.addAction(self.strip_dock.toggleViewAction())
         v.addAction(self.history_dock.toggleViewAction())
+        pm = m.addMenu("&Project")
+        self.act_build = QAction(BUILD + "...", self, shortcut=QKeySequence("Ctrl+B"))
+        self.act_build.setIconText(BUILD)
+        self.act_build.triggered.connect(lambda checked=False: self.build_and_track())
+        pm.addAction(self.act_build)
         s = m.addMenu("&Steps")
         self.step_actions = []
         for n, step in enumerate(self.steps.classes, 1):
@@ -349,22 +396,31 @@ class MainWindow(QMainWindow):
         self.frames = FrameCache(project)
         self.undo_stack.clear()
         self.session = EditorSession(project, undo_stack=self.undo_stack, suggester=self._suggest)
+        if self._missing_filter not in ERROR_FILTERS:
+            ERROR_FILTERS.append(self._missing_filter)
         ev = self.session.events
         ev.frame_changed.connect(self._on_frame_changed)
         ev.message.connect(lambda text: self.statusBar().showMessage(text, 5000))
-        ev.error.connect(lambda e: QTimer.singleShot(0, lambda: self.show_error(e)))
+        ev.error.connect(lambda e: QTimer.singleShot(0, lambda: self._frame_error(e)))
         ev.suggestion_busy.connect(self._on_suggest_busy)
         self.session.store.listeners.append(self._on_annotation_changed)
+        self.missing_clips = {(s, c): p for s, c, p in actions.missing_clips(project)}
+        self.tree.missing = set(self.missing_clips)
         self.tree.set_project(project, self.session.store)
+        self.status = None
         for step in self.steps.built():
             step.project_changed(project, self.session)
+        self.refresh_status()
         self._set_project_ui(True)
         self.setWindowTitle(f"{project.name} - AAM Curator")
         add_recent_project(self.settings, project.root)
         self._refresh_recent()
+        if self.missing_clips:
+            self._report_missing()
         self.session.goto(self._start_frame(project))
         self._enable_editor_actions()
-        self.statusBar().showMessage(f"Opened {project.root}", 5000)
+        if not self.missing_clips:
+            self.statusBar().showMessage(f"Opened {project.root}", 5000)
 
     def _start_frame(self, project) -> FrameKey:
         """The frame shown on opening: the last one shown, else the source's first annotated frame."""
@@ -394,9 +450,16 @@ class MainWindow(QMainWindow):
         if self.frames is not None:
             self.frames.close()
         self.project = self.session = self.frames = None
+        self.missing_clips = {}
+        if self._missing_filter in ERROR_FILTERS:
+            ERROR_FILTERS.remove(self._missing_filter)
+        self.status = None
+        self.status_panel.clear()
         self._last_clip = None
         self.tree.set_project(None, None)
         self.strip.strip_model.set_clip(None, None, [])
+        # Thumbnails are keyed by (subject, clip): another project may use the same names.
+        self.strip.strip_model.thumbs.clear()
         self._set_project_ui(False)
         self.setWindowTitle("AAM Curator")
 
@@ -415,16 +478,27 @@ class MainWindow(QMainWindow):
     def run_worker(self, worker: Worker, label: str, on_result=None) -> Worker:
         """Start a :class:`Worker` with progress in the status bar and errors in a dialog."""
         self._workers.add(worker)
+        self._long_work[worker] = label
         task = self.activity.begin(label)
 
         def done():
             self._workers.discard(worker)
+            self._long_work.pop(worker, None)
             self.activity.end(task)
+            self.cancel_button.setVisible(bool(self._long_work))
 
+        def error(e):
+            if isinstance(e, Cancelled):  # the user asked for it: a line, not a dialog
+                self.statusBar().showMessage(f"{label}: cancelled", 5000)
+            else:
+                self.show_error(e)
+
+        self.cancel_button.setEnabled(True)
+        self.cancel_button.setVisible(True)
         worker.signals.progress.connect(lambda d, t: self.activity.progress(task, d, t))
         if on_result is not None:
             worker.signals.result.connect(on_result)
-        worker.signals.error.connect(self.show_error)
+        worker.signals.error.connect(error)
         worker.signals.finished.connect(done)
         start(worker, self.pool)
         return worker
@@ -485,9 +559,13 @@ class MainWindow(QMainWindow):
 
     def _start_thumbnails(self, subject, clip) -> None:
         self._cancel_thumbnails()
+        if (subject, clip) in self.missing_clips:
+            return  # nothing to decode: the one message was shown on opening
         w = ThumbnailWorker(self.project, self.frames, subject, clip)
         self._thumb_worker, self._thumb_done = w, False
-        w.signals.thumbnail.connect(self.strip.strip_model.set_thumbnail)
+        # A cancelled decode (another clip, another project) may still deliver a few frames: drop them.
+        w.signals.thumbnail.connect(
+            lambda *a, w=w: self.strip.strip_model.set_thumbnail(*a) if self._thumb_worker is w else None)
         task = self.activity.begin(f"Decoding {clip}")
 
         def progress(d, t):
@@ -514,6 +592,119 @@ class MainWindow(QMainWindow):
         if (key.subject, key.clip) == (self.strip.strip_model.subject, self.strip.strip_model.clip):
             self.strip.strip_model.set_state(key.index, self.session.store.state(key))
         self.tree.refresh_counts(self.project, self.session.store, key.subject, key.clip)
+        self._status_timer.start()
+
+    # ------------------------------------------------------------------ missing videos
+    missing_clips: dict = {}
+
+    def _missing_filter(self, error) -> bool:
+        """An error about a video already reported missing: a status line, not a dialog (errors.FILTERS)."""
+        text = str(error)
+        for (s, c), p in self.missing_clips.items():
+            if str(p) in text or f"{s}/{c}" in text:
+                self.statusBar().showMessage(
+                    f"{s}/{c}: the video file is missing (right-click the clip: Locate file...)", 8000)
+                return True
+        return False
+
+    def _report_missing(self) -> None:
+        """One message for all missing videos (not one per frame change)."""
+        names = "\n".join(f"  {s}/{c}: {p}" for (s, c), p in self.missing_clips.items())
+        n = len(self.missing_clips)
+        show_message(self, f"{n} video file{'s are' if n > 1 else ' is'} missing:\n{names}\n\n"
+                     "Their clips are marked \"missing\" in Subjects and clips. Right-click one and choose "
+                     "Locate file... to point it at the video again; everything else works meanwhile.")
+
+    def _frame_error(self, error) -> None:
+        key = self.session.key if self.session is not None else None
+        if key is not None and (key.subject, key.clip) in self.missing_clips:
+            # Already reported once: a line, not another dialog on every frame change.
+            self.statusBar().showMessage(
+                f"{key.subject}/{key.clip}: the video file is missing (right-click the clip: Locate file...)", 8000)
+            return
+        self.show_error(error)
+
+    def locate_clip(self, subject: str, clip: str, path=None) -> bool:
+        """Point a clip at its video file again ("Locate file..."); returns success."""
+        if self.project is None:
+            return False
+        if path is None:
+            path, _ = QFileDialog.getOpenFileName(
+                self, f"Locate the video of {subject}/{clip}", str(self.project.root),
+                "Videos (*.mpg *.mp4 *.avi *.mov *.mkv *.webm);;All files (*)")
+            if not path:
+                return False
+        try:
+            out = actions.locate_clip(self.project, subject, clip, path)
+        except AamError as e:
+            self.show_error(e)
+            return False
+        self.missing_clips.pop((subject, clip), None)
+        self.tree.missing = set(self.missing_clips)
+        # The clip's reader was opened on the missing file: start from fresh readers and thumbnails.
+        self._cancel_thumbnails()
+        self.frames.close()
+        self.strip.strip_model.thumbs.pop((subject, clip), None)
+        self._last_clip = None
+        note = ("" if out["same"] else
+                f" (another file: {len(out['removed'])} derived files removed; build and track again)")
+        self.refresh_project_state()
+        self.statusBar().showMessage(f"{subject}/{clip} found at {path}{note}", 8000)
+        return True
+
+    # ------------------------------------------------------------------ what the steps need
+    def refresh_status(self):
+        """Re-read what the project has (annotations, models, tracks, pairs, mappings) and tell the steps.
+
+        Cheap (file listings, cached tracks, a few annotation files): called on
+        opening, after edits (debounced), after building / tracking, and by steps
+        that change pairs or mappings.
+        """
+        self._status_timer.stop()
+        if self.project is None:
+            return None
+        self.status = project_status(self.project, track_of=self.session.store.track)
+        self.status_panel.setText(status_html(self.status))
+        why = build_blocker(self.status)
+        self.act_build.setEnabled(why is None and self.build_worker is None)
+        self.act_build.setToolTip(why or BUILD_HELP)
+        for step in self.steps.built():
+            step.status_changed(self.status)
+        return self.status
+
+    def build_and_track(self, force: bool | None = None) -> Worker | None:
+        """Build the models and track the clips (only what is out of date), progress in the status bar."""
+        if self.project is None or self.build_worker is not None:
+            return None
+        status = self.refresh_status()
+        why = build_blocker(status)
+        if why:
+            self.show_error(AamError(why))
+            return None
+        if force is None:  # everything up to date: the action means "do it again"
+            force = all(s.model and not s.model_stale and s.all_tracked for s in status.subjects)
+        w = Worker(actions.build_and_track, self.project, force=force, with_progress=True)
+        self.build_worker = w
+        self.act_build.setEnabled(False)
+
+        def over():
+            self.build_worker = None
+            self.refresh_project_state()
+            self.refresh_status()
+
+        def result(out):
+            self.statusBar().showMessage(actions.summary(out), 15000)
+
+        w.signals.finished.connect(over)
+        self.run_worker(w, "Building models and tracking clips", on_result=result)
+        for step in self.steps.built():
+            step.status_changed(self.status)
+        return w
+
+    def cancel_long_work(self) -> None:
+        for w in list(self._long_work):
+            w.cancel()
+        self.cancel_button.setEnabled(False)
 
     def refresh_project_state(self) -> None:
         """Re-read annotations and tracks from disk and redraw the browser and the frame.
@@ -532,6 +723,7 @@ class MainWindow(QMainWindow):
         if self.session.key is not None:
             self.session.goto(self.session.key)
             self.strip.show_frame(self.session.key.index)
+        self.refresh_status()
 
     def _goto_clip(self, subject, clip) -> None:
         if self.session is not None:
@@ -625,7 +817,53 @@ class MainWindow(QMainWindow):
         self.settings.setValue("window/step", self.current_step().key)
         self.settings.sync()
 
+    # ------------------------------------------------------------------ quitting
+    def running_work(self) -> list:
+        """Labels of the long work still running (training, building, exporting...)."""
+        labels = list(self._long_work.values())
+        for step in self.steps.built():
+            job = getattr(step, "job", None)
+            if job is not None and job.busy:
+                labels.append(job.label.text() or step.title)
+        return labels
+
+    def cancel_work(self, timeout_s: float = 20.0) -> bool:
+        """Cancel every job and background task, and wait (events flowing) until they stop.
+
+        Cancelling makes the work's next progress call raise ``Cancelled``; the
+        results and errors then arrive while the project is still open, so no slot
+        runs against a closed project.  Returns False if something outlived ``timeout_s``.
+        """
+        import time
+
+        from PySide6.QtWidgets import QApplication
+
+        for step in self.steps.built():
+            job = getattr(step, "job", None)
+            if job is not None and job.busy:
+                job.cancel()
+            bg = getattr(step, "bg", None)
+            if bg is not None:
+                bg.forget()
+        for w in list(self._long_work):
+            w.cancel()
+        self._cancel_thumbnails()
+        deadline = time.monotonic() + timeout_s
+        while self.pool.activeThreadCount() > 0 and time.monotonic() < deadline:
+            QApplication.processEvents()
+            time.sleep(0.01)
+        QApplication.processEvents()  # the last queued results and "finished" signals
+        return self.pool.activeThreadCount() == 0
+
     def closeEvent(self, event) -> None:
+        work = self.running_work()
+        if work:
+            text = (f"{'; '.join(dict.fromkeys(work))}: still running.\n\nStop it and quit? "
+                    "Everything finished so far is saved.")
+            if not ask(self, text, yes="Stop and quit", no="Keep working"):
+                event.ignore()
+                return
+        self.cancel_work()
         self._save_layout()
         self.close_project()
         self.pool.waitForDone(3000)  # let workers finish before the project's files go away

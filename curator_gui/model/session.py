@@ -159,6 +159,7 @@ class EditorSession:
         self.events = Events()
         self._nudge = None  # (gesture, key, indices) of the running arrow-key nudge
         self.busy_suggesting = False
+        self._suggest_next = False  # S (or a new frame) while a suggestion was being computed
         #: Predict-then-correct: moving to a frame with no landmarks asks for a prediction.
         self.auto_predict = False
         #: ``confirm(question, on_yes)``: asked before a suggestion replaces an annotation;
@@ -505,7 +506,11 @@ class EditorSession:
             self.events.message.emit("Suggestions are not available (aamcore.steps.run.suggest_landmarks is missing)")
             return
         if self.busy_suggesting:
-            self.events.message.emit("A suggestion is already being computed")
+            # One suggestion at a time; this frame's follows the one in progress (which may
+            # be for a frame the user has already left: moving quickly must not leave the
+            # current frame without its prediction).
+            self._suggest_next = True
+            self.events.message.emit("A suggestion is being computed; this frame's follows")
             return
         self.busy_suggesting = True
         self.events.suggestion_busy.emit(True)
@@ -516,10 +521,18 @@ class EditorSession:
         self.busy_suggesting = False
         self.events.suggestion_busy.emit(False)
         if isinstance(result, BaseException):
+            self._suggest_next = False
             err = result if isinstance(result, AamError) else AamError(f"suggestion for {key} failed: {result}")
             self.events.error.emit(err)
             return
         self.apply_suggestion(key, result)
+        # The frame now shown still needs its own: asked for with S while busy, or reached
+        # (with predictions on) while another frame's suggestion was being computed.
+        wanted, self._suggest_next = self._suggest_next, False
+        here = self.key
+        if here is not None and here != FrameKey(*key) and (
+                wanted or (self.auto_predict and self.doc.kind == EMPTY and self.can_suggest)):
+            self.request_suggestion()
 
     def apply_suggestion(self, key, suggestion) -> None:
         """Show a suggestion for frame ``key``.

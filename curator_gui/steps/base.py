@@ -56,6 +56,27 @@ class StepWidget(QWidget):
     def deactivated(self) -> None:
         """Another step became the visible page."""
 
+    def status_changed(self, status) -> None:
+        """The project's :class:`~curator_gui.model.readiness.ProjectStatus` changed (or is None).
+
+        Enable the step's actions (a disabled one says why in its tooltip) and show
+        what the step still needs.
+        """
+
+
+def reset_job(job) -> None:
+    """A step's :class:`~curator_gui.widgets.tools.JobBar` back to idle and blank.
+
+    On a project switch the last job's line ("Failed: ...", "Cancelled") belongs to
+    the old project: cancel what runs and clear the line.
+    """
+    if job.busy:
+        job.cancel()
+    job.bar.hide()
+    job.cancel_button.hide()
+    job.label.clear()
+    job.label.hide()
+
 
 class PlaceholderStep(StepWidget):
     """A step still to be built: says what it will do."""

@@ -8,7 +8,8 @@ cached in the project); moving the delta slider only re-thresholds it
 matrix in memory), so the counts update live.
 
 Accept with a click on a candidate or Enter (the selected one, first by
-default), skip with S, undo / redo with Ctrl+Z / Ctrl+Shift+Z (``PairSet``);
+default), skip with S, undo / redo with Ctrl+Z / Ctrl+Shift+Z (``ChangePairs`` commands on the
+window's undo stack; ``PairSet`` is plain data);
 every change is saved at once (``pipeline.save_pairs``).  "Choose N
 automatically" runs ``pipeline.auto_accept``.
 """
@@ -32,11 +33,14 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
+from aamcore.correspondence.pairs import Pair
 from aamcore.errors import AamError
 from aamcore.project.store import load_pairs, save_pairs
 from aamcore.steps.correspondence import auto_accept, candidates, compute_ssim, expression_data
 from curator_gui.errors import show_error
-from curator_gui.steps.base import StepWidget
+from curator_gui.model.commands import ChangePairs
+from curator_gui.model.readiness import pairs_blocker
+from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
@@ -71,17 +75,21 @@ class CandidateCard(QFrame):
         lay.setSpacing(4)
         self.head = QLabel()
         self.head.setStyleSheet("font-weight: 600;")
-        self.image = ImageView("", QSize(100, 100))
+        self.head.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.head.setMinimumWidth(60)
+        self.image = ImageView("", QSize(72, 72))
         self.image.setMaximumHeight(260)
         self.image.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
-        row = QHBoxLayout()
-        self.ei = ei_view(64)
+        # EI above the score, not beside it: five cards must fit a 1024-pixel window.
+        row = QVBoxLayout()
+        row.setSpacing(2)
+        self.ei = ei_view(56)
         self.ei.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
         self.score = QLabel()
-        self.score.setStyleSheet("font-size: 18px; font-weight: 600;")
+        self.score.setStyleSheet("font-size: 15px; font-weight: 600;")
         self.score.setAlignment(Qt.AlignmentFlag.AlignCenter)
-        row.addWidget(self.ei)
-        row.addWidget(self.score, 1)
+        row.addWidget(self.ei, 0, Qt.AlignmentFlag.AlignHCenter)
+        row.addWidget(self.score)
         lay.addWidget(self.head)
         lay.addWidget(self.image, 1)
         lay.addLayout(row)
@@ -181,10 +189,10 @@ class CorrespondenceStep(StepWidget):
         self.source_title = QLabel("Source frame")
         self.source_title.setStyleSheet(TITLE)
         ll.addWidget(self.source_title)
-        self.source_image = ImageView("Compute SSIM to start", QSize(240, 240))
+        self.source_image = ImageView("Compute SSIM to start", QSize(150, 140))
         ll.addWidget(self.source_image, 1)
         srow = QHBoxLayout()
-        self.source_ei = ei_view(96)
+        self.source_ei = ei_view(72)
         srow.addWidget(self.source_ei)
         self.source_info = QLabel()
         self.source_info.setWordWrap(True)
@@ -246,9 +254,13 @@ class CorrespondenceStep(StepWidget):
         self.undo_button.clicked.connect(self.undo)
         self.redo_button.clicked.connect(self.redo)
         self.remove_button.clicked.connect(self.remove_selected_pair)
+        self.clear_button = QPushButton("Clear all")
+        self.clear_button.setToolTip("Remove every pair (one undo step)")
+        self.clear_button.clicked.connect(self.clear_pairs)
         prow.addWidget(self.undo_button)
         prow.addWidget(self.redo_button)
         prow.addWidget(self.remove_button)
+        prow.addWidget(self.clear_button)
         prow.addSpacing(10)
         prow.addWidget(QLabel("N"))
         self.n_spin = QSpinBox()
@@ -261,8 +273,8 @@ class CorrespondenceStep(StepWidget):
                                     "replaces earlier automatic pairs, keeps yours")
         self.auto_button.clicked.connect(self.auto_choose)
         prow.addWidget(self.auto_button)
-        rl.addSpacing(6)
-        rl.addLayout(prow)
+        # Under both panels, full width: the row of pair actions never pushes the step sideways.
+        lay.addLayout(prow)
         self.pair_list = QListWidget()
         self.pair_list.setViewMode(QListView.ViewMode.IconMode)
         self.pair_list.setFlow(QListView.Flow.LeftToRight)
@@ -273,10 +285,10 @@ class CorrespondenceStep(StepWidget):
         self.pair_list.setWordWrap(True)
         self.pair_list.setSpacing(2)
         self.pair_list.setMovement(QListView.Movement.Static)
-        self.pair_list.setMinimumHeight(120)
         self.pair_list.setFocusPolicy(Qt.FocusPolicy.NoFocus)
         self.pair_list.itemClicked.connect(self._pair_clicked)
-        rl.addWidget(self.pair_list, 1)
+        self.pair_list.setFixedHeight(118)  # one row of pairs; more scroll
+        lay.addWidget(self.pair_list)
 
         for seq, fn in (
             (QKeySequence.StandardKey.Undo, self.undo),
@@ -287,14 +299,19 @@ class CorrespondenceStep(StepWidget):
             sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
             sc.activated.connect(fn)
         self._set_k(5)
+        window.undo_stack.indexChanged.connect(lambda _: _guard(self._update_buttons)())
         self._update_buttons()
 
     # ================================================================ hooks
     def project_changed(self, project, session) -> None:
         self.bg.forget()
-        if self.job.busy:
-            self.job.cancel()
+        reset_job(self.job)
         self.project = project
+        self.missing.clear()
+        self.missing.hide()
+        self._blocker = None
+        self.none_label.hide()
+        self.pair_list.clear()
         self.ssim = self.source_data = self.target_data = self.cands = None
         self.thumbs = {}
         self._icons = {}
@@ -318,15 +335,29 @@ class CorrespondenceStep(StepWidget):
     def activated(self) -> None:
         if self.project is None:
             return
-        miss = ""
-        self.missing.setText(miss)
-        self.missing.setVisible(bool(miss))
+        status = self.window.status
+        why = pairs_blocker(status) if status is not None else None
+        self._blocker = why
+        self.missing.setText(("Needs: " + why) if why else "")
+        self.missing.setVisible(bool(why))
+        self._update_buttons()
         refs = self._references()
-        if not self.job.busy and (not self._loaded or refs != self._refs):
+        if why is None and not self.job.busy and (not self._loaded or refs != self._refs):
             # First visit, or a reference frame changed since (every EI changes with it).
             self._loaded = True
             self.compute()  # fast when cached; the bar shows the work otherwise
         self.setFocus(Qt.FocusReason.OtherFocusReason)
+
+    _blocker = None
+
+    def status_changed(self, status) -> None:
+        why = pairs_blocker(status) if status is not None else None
+        was, self._blocker = self._blocker, why
+        self.missing.setText(("Needs: " + why) if why else "")
+        self.missing.setVisible(bool(why))
+        self._update_buttons()
+        if was and not why and self.window.current_step() is self:
+            self.activated()  # landmarks everywhere now: compute at once
 
     # ================================================================ data
     def _references(self):
@@ -544,8 +575,9 @@ class CorrespondenceStep(StepWidget):
         src = self.current_source()
         tgt = tuple(self.cands.target_ids[j])
         score = float(self.cands.scores[self.row][slot])
-        self.pairs.accept(src, tgt, ssim=score, how="manual")
-        self._save(f"Accepted {frame_id_text(src)} → {frame_id_text(tgt)} (SSIM {score:.3f})")
+        new = Pair((str(src[0]), int(src[1])), (str(tgt[0]), int(tgt[1])), score, "manual")
+        self._change([(new.source, self.pairs.get(src), new)],
+                     f"Accept {frame_id_text(src)} → {frame_id_text(tgt)} (SSIM {score:.3f})", jump=False)
         self.skip_to_next_open()
 
     def skip_to_next_open(self) -> None:
@@ -561,9 +593,8 @@ class CorrespondenceStep(StepWidget):
         src = self.current_source()
         if src is None or self.pairs is None or src not in self.pairs:
             return
-        self.pairs.reject(src)
-        self._save(f"Removed the pair of {frame_id_text(src)}")
-        self.refresh()
+        self._change([(self.pairs.get(src).source, self.pairs.get(src), None)],
+                     f"Remove the pair of {frame_id_text(src)}")
 
     def remove_selected_pair(self) -> None:
         item = self.pair_list.currentItem()
@@ -572,37 +603,55 @@ class CorrespondenceStep(StepWidget):
             return
         src = item.data(Qt.ItemDataRole.UserRole)
         if src in self.pairs:
-            self.pairs.reject(src)
-            self._save(f"Removed the pair of {frame_id_text(src)}")
-            self.refresh()
+            p = self.pairs.get(src)
+            self._change([(p.source, p, None)], f"Remove the pair of {frame_id_text(src)}")
+
+    def clear_pairs(self) -> None:
+        """Remove every pair (one undo step)."""
+        if self.pairs is None or not len(self.pairs):
+            return
+        self._change([(p.source, p, None) for p in self.pairs], f"Clear all {len(self.pairs)} pairs")
 
     def _snapshot(self) -> dict:
         return {p.source: p for p in self.pairs} if self.pairs is not None else {}
 
-    def _history(self, forward: bool) -> None:
-        if self.pairs is None:
+    def _change(self, changes, text: str, jump: bool = True) -> None:
+        """One undoable change of the pairs, on the window's undo stack (applied and saved at once)."""
+        changes = [c for c in changes if c[1] != c[2]]
+        if not changes or self.pairs is None:
             return
-        before = self._snapshot()
-        ok = self.pairs.redo() if forward else self.pairs.undo()
-        if not ok:
-            self.window.statusBar().showMessage("Nothing to redo" if forward else "Nothing to undo", 3000)
+        self._jump = False  # the first apply is the user's own action: no jump
+        self.window.undo_stack.push(ChangePairs(self.pairs, changes, text, self._pairs_applied))
+        self._jump = True
+
+    _jump = True
+
+    def _pairs_applied(self, sources, text: str) -> None:
+        """After a change, an undo or a redo: save, and show the frame it changed (if one)."""
+        if self.project is None:
             return
-        after = self._snapshot()
-        changed = sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
-        self._save(("Redid" if forward else "Undid") + f" a change of {len(changed)} pair(s)")
-        if len(changed) == 1 and self.ssim is not None:
+        self._save(text)
+        if self._jump and len(sources) == 1 and self.ssim is not None:
             try:
-                self.goto_row(self.ssim.source_ids.index(changed[0]))
+                self.goto_row(self.ssim.source_ids.index(tuple(sources[0])))
                 return
             except ValueError:
                 pass
         self.refresh()
 
     def undo(self) -> None:
-        self._history(False)
+        stack = self.window.undo_stack
+        if not stack.canUndo():
+            self.window.statusBar().showMessage("Nothing to undo", 3000)
+            return
+        stack.undo()
 
     def redo(self) -> None:
-        self._history(True)
+        stack = self.window.undo_stack
+        if not stack.canRedo():
+            self.window.statusBar().showMessage("Nothing to redo", 3000)
+            return
+        stack.redo()
 
     def _save(self, message: str) -> None:
         fn = save_pairs
@@ -615,6 +664,7 @@ class CorrespondenceStep(StepWidget):
         self.window.statusBar().showMessage(message + " (saved)", 4000)
         self._fill_pairs()
         self._update_buttons()
+        self.window.refresh_status()  # the pair count: Train's needs
 
     def auto_choose(self) -> None:
         fn = auto_accept
@@ -627,15 +677,12 @@ class CorrespondenceStep(StepWidget):
         self.job.finished.connect(self._job_finished)
 
     def _auto_done(self, result) -> None:
-        """Bring the automatic choice into the PairSet on screen as ONE undoable step where possible."""
+        """Bring the automatic choice into the pairs on screen as ONE undoable step."""
         new = {p.source: p for p in result}
         old = self._snapshot()
-        changes = [(p.source, p.target, p.ssim) for s, p in new.items() if old.get(s) != p]
-        if changes:
-            self.pairs.accept_many(changes, how="auto")
-        for s in [s for s in old if s not in new]:  # earlier automatic pairs the new choice replaced
-            self.pairs.reject(s)
-        self._save(f"Chose {sum(p.how == 'auto' for p in new.values())} pairs automatically")
+        changes = [(s, old.get(s), new.get(s)) for s in sorted(set(old) | set(new))]
+        n = sum(p.how == "auto" for p in new.values())
+        self._change(changes, f"Choose {n} pairs automatically")
         self.refresh()
 
     # ================================================================ keys
@@ -688,12 +735,20 @@ class CorrespondenceStep(StepWidget):
     def _update_buttons(self) -> None:
         have = self.ssim is not None
         busy = self.job.busy
-        self.compute_button.setEnabled(
-            self.project is not None and not busy)
-        self.auto_button.setEnabled(self.project is not None and not busy)
-        self.undo_button.setEnabled(self.pairs is not None and self.pairs.can_undo)
-        self.redo_button.setEnabled(self.pairs is not None and self.pairs.can_redo)
+        ok = self.project is not None and not busy and self._blocker is None
+        self.compute_button.setEnabled(ok)
+        self.auto_button.setEnabled(ok)
+        tip = f"Not yet: {self._blocker}" if self._blocker else ""
+        self.compute_button.setToolTip(tip or "SSIM of every source EI against every target EI (cached)")
+        self.auto_button.setToolTip(tip or "Pairs that cover the range of expressions; replaces earlier "
+                                           "automatic pairs, keeps yours")
+        stack = self.window.undo_stack
+        self.undo_button.setEnabled(self.pairs is not None and stack.canUndo())
+        self.redo_button.setEnabled(self.pairs is not None and stack.canRedo())
+        self.undo_button.setToolTip(f"Undo {stack.undoText()} (Ctrl+Z)".replace("  ", " "))
+        self.redo_button.setToolTip(f"Redo {stack.redoText()} (Ctrl+Shift+Z)".replace("  ", " "))
         self.remove_button.setEnabled(self.pairs is not None and len(self.pairs) > 0)
+        self.clear_button.setEnabled(self.pairs is not None and len(self.pairs) > 0)
         for w in (self.delta_slider, self.row_slider, self.prev_button, self.skip_button, self.k_spin):
             w.setEnabled(have)
 

@@ -21,13 +21,17 @@ from PySide6.QtWidgets import (
     QHBoxLayout,
     QLabel,
     QPushButton,
+    QSizePolicy,
     QSlider,
     QSpinBox,
     QVBoxLayout,
+    QWidget,
 )
 
-from aamcore.steps.transfer import dynamics, transfer_clip, transfer_frames, transfer_methods
-from curator_gui.steps.base import StepWidget
+from aamcore.steps.transfer import dynamics, transfer_frames, transfer_methods
+from curator_gui.model.readiness import lost_note, preview_blocker
+from curator_gui.steps.base import StepWidget, reset_job
+from curator_gui.widgets.audio import ClipAudio
 from curator_gui.widgets.export_dialog import ExportDialog
 from curator_gui.widgets.tools import (
     MUTED,
@@ -45,6 +49,18 @@ SIGNALS = (("eye", "eye opening"), ("lip", "lip opening"), ("chin", "chin to nos
 #: Transfers kept in memory (each is 2 x n_frames images).
 CACHE_CLIPS = 4
 SCENE_CLIP = -1  # the "frame" spin box value meaning "play the scene clip" (not hold one frame)
+
+
+class _Plots(pg.GraphicsLayoutWidget):
+    """The dynamics plots, asking for little height.
+
+    The step's wrapped notes make its layout height-for-width; the scroll area then
+    sizes the step to its *preferred* height, and pyqtgraph's default preferred size
+    (tall) would make a scroll bar appear at any window size.
+    """
+
+    def sizeHint(self):
+        return QSize(400, 160)
 
 
 class PreviewStep(StepWidget):
@@ -77,14 +93,14 @@ class PreviewStep(StepWidget):
         t = QLabel("Preview")
         t.setStyleSheet("font-size: 18px; font-weight: 600;")
         top.addWidget(t)
-        top.addSpacing(16)
-        top.addWidget(QLabel("Source clip"))
+        top.addSpacing(8)
+        top.addWidget(QLabel("Clip"))
         self.clip_box = QComboBox()
-        self.clip_box.setMinimumWidth(150)
+        self.clip_box.setMinimumWidth(110)
         top.addWidget(self.clip_box)
         top.addWidget(QLabel("onto"))
         self.onto_box = QComboBox()
-        self.onto_box.setMinimumWidth(110)
+        self.onto_box.setMinimumWidth(80)
         top.addWidget(self.onto_box)
         self.onto_frame = QSpinBox()
         self.onto_frame.setRange(SCENE_CLIP, 100000)
@@ -92,17 +108,28 @@ class PreviewStep(StepWidget):
         self.onto_frame.setValue(SCENE_CLIP)
         self.onto_frame.setToolTip("Hold one frame of the target scene (TARGET_CLIP:INDEX) or play the whole clip")
         top.addWidget(self.onto_frame)
-        top.addWidget(QLabel("Method"))
-        self.method_box = QComboBox()
-        self.method_box.setMinimumWidth(100)
-        top.addWidget(self.method_box)
         top.addStretch(1)
         self.export_button = QPushButton("Export...")
         self.export_button.clicked.connect(self.open_export)
         top.addWidget(self.export_button)
         lay.addLayout(top)
+        # The methods on a row of their own: with the comparison, one row would not fit 1024 pixels.
+        mrow = QHBoxLayout()
+        mrow.addWidget(QLabel("Method"))
+        self.method_box = QComboBox()
+        self.method_box.setMinimumWidth(80)
+        mrow.addWidget(self.method_box)
+        mrow.addWidget(QLabel("side by side with"))
+        self.compare_box = QComboBox()
+        self.compare_box.setMinimumWidth(80)
+        self.compare_box.setToolTip("Show a second method side by side with the first")
+        mrow.addWidget(self.compare_box)
+        mrow.addStretch(1)
+        lay.addLayout(mrow)
         self.missing = QLabel()
         self.missing.setStyleSheet("color: #ff9f0a;")
+        self.missing.setWordWrap(True)
+        self.missing.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         self.missing.hide()
         lay.addWidget(self.missing)
 
@@ -112,14 +139,27 @@ class PreviewStep(StepWidget):
         self.result_title = QLabel("Result")
         for lab in (self.source_title, self.result_title):
             lab.setStyleSheet(TITLE)
-        self.source_view = ImageView("", QSize(320, 250))
-        self.result_view = ImageView("Choose a clip", QSize(320, 250))
+        self.source_view = ImageView("", QSize(200, 160))
+        self.result_view = ImageView("Choose a clip", QSize(200, 160))
         col_s.addWidget(self.source_title)
         col_s.addWidget(self.source_view, 1)
         col_r.addWidget(self.result_title)
         col_r.addWidget(self.result_view, 1)
+        # A second method next to the first (Compare): the same clip and scene, frame for frame.
+        self.compare_col = QWidget()
+        col_c = QVBoxLayout(self.compare_col)
+        col_c.setContentsMargins(0, 0, 0, 0)
+        self.compare_title = QLabel("Compared")
+        self.compare_title.setStyleSheet(TITLE)
+        self.compare_view = ImageView("Choose a method to compare", QSize(200, 160))
+        col_c.addWidget(self.compare_title)
+        col_c.addWidget(self.compare_view, 1)
+        self.compare_col.hide()
+        for lab in (self.source_title, self.result_title, self.compare_title):
+            lab.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         views.addLayout(col_s, 1)
         views.addLayout(col_r, 1)
+        views.addWidget(self.compare_col, 1)
         lay.addLayout(views, 3)
 
         transport = QHBoxLayout()
@@ -129,21 +169,32 @@ class PreviewStep(StepWidget):
         self.play_button.clicked.connect(self.toggle_play)
         self.slider = QSlider(Qt.Orientation.Horizontal)
         self.slider.valueChanged.connect(self.show_frame)
+        self.slider.sliderMoved.connect(lambda v: self.audio.seek(v / self.fps if self.fps else 0.0))
         self.frame_label = QLabel("-")
-        self.frame_label.setMinimumWidth(240)
+        # A fixed width: the line changes every frame, and must neither push the step wider nor vanish.
+        self.frame_label.setFixedWidth(330)
         self.overlay_box = QComboBox()
         self.overlay_box.addItems(["no landmarks", "landmarks"])
         transport.addWidget(self.play_button)
         transport.addWidget(self.slider, 1)
         transport.addWidget(self.frame_label)
-        transport.addWidget(self.overlay_box)
+        mrow.addWidget(self.overlay_box)
         lay.addLayout(transport)
+        self.audio = ClipAudio(self)
+        self.sound_note = QLabel(self.audio.note)
+        self.sound_note.setStyleSheet(MUTED + "font-size: 11px;")
+        self.sound_note.setWordWrap(True)
+        self.sound_note.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.sound_note.setVisible(bool(self.audio.note))
+        lay.addWidget(self.sound_note)
         self.job = JobBar()
+        # Its height is kept while idle: the views must not jump when a transfer starts (issue 14).
+        self.job.setFixedHeight(max(self.job.cancel_button.sizeHint().height(), 22))
         lay.addWidget(self.job)
 
-        self.plots = pg.GraphicsLayoutWidget()
+        self.plots = _Plots()
         self.plots.setBackground("#1c1c1e")
-        self.plots.setMinimumHeight(200)
+        self.plots.setMinimumHeight(140)
         self.curves, self.cursors, self.plot_items = {}, {}, {}
         for c, (sig, label) in enumerate(SIGNALS):
             p = self.plots.addPlot(row=0, col=c, title=label)
@@ -168,6 +219,7 @@ class PreviewStep(StepWidget):
         self.onto_box.currentIndexChanged.connect(lambda _: self.selection_changed())
         self.onto_frame.valueChanged.connect(lambda _: self.selection_changed())
         self.method_box.currentIndexChanged.connect(lambda _: self.selection_changed())
+        self.compare_box.currentIndexChanged.connect(lambda _: self.selection_changed())
         self.overlay_box.currentIndexChanged.connect(lambda _: self.show_frame(self.index))
         self._filling = False
 
@@ -175,20 +227,30 @@ class PreviewStep(StepWidget):
     def project_changed(self, project, session) -> None:
         self.stop()
         self.bg.forget()
-        if self.job.busy:
-            self.job.cancel()
+        reset_job(self.job)
         self.project = project
         self.cache.clear()
         self.complete.clear()
+        self._stamps.clear()
+        # Everything drawn from the old project goes: titles, frame line, plots, notes.
+        self.index, self.n_frames, self._shown, self._producing, self._dynamics_after = 0, 0, None, None, None
+        self.source_title.setText("Source")
+        self.result_title.setText("Result")
+        self.frame_label.setText("-")
+        self.missing.clear()
+        self.missing.hide()
+        self.result_view.set_placeholder("Choose a clip")
+        self._clear_dynamics()
         self._filling = True
         self.clip_box.clear()
         self.onto_box.clear()
         self.method_box.clear()
+        self.compare_box.clear()
+        self.compare_col.hide()
+        self.compare_view.set_image(None)
+        self.audio.set_clip(None)
         if project is not None:
-            unseen = set(project.unseen_clips(project.source))
-            # Unseen clips first: they are the honest test of a mapping.
-            for c in sorted(project.clip_names(project.source), key=lambda c: (c not in unseen, c)):
-                self.clip_box.addItem(f"{c}  (unseen)" if c in unseen else c, c)
+            self._fill_clips()
             for c in sorted(project.clip_names(project.target)):
                 self.onto_box.addItem(c, c)
         self._filling = False
@@ -203,10 +265,7 @@ class PreviewStep(StepWidget):
         if self.project is None:
             return
         self.refresh_methods()
-        miss = ""
-        self.missing.setText(miss)
-        self.missing.setVisible(bool(miss))
-        self.export_button.setEnabled(transfer_clip is not None)
+        self._show_needs()
         self._drop_stale()
         if self._producing is None and self.selection() not in self.cache:
             self.selection_changed()
@@ -214,6 +273,69 @@ class PreviewStep(StepWidget):
 
     def deactivated(self) -> None:
         self.stop()
+
+    # ---------------------------------------------------------------- what the preview needs
+    def blocker(self):
+        """Why the chosen clip and scene cannot be previewed or exported yet (GUI terms), or None."""
+        status = self.window.status
+        if self.project is None or status is None:
+            return None
+        sel = self.selection()
+        clip = sel[0] if sel else self.clip_box.currentData()
+        scene = (sel[1] if sel else (self.onto_box.currentData() or "")).split(":")[0] or None
+        return preview_blocker(status, clip, scene)
+
+    def _show_needs(self) -> None:
+        why = self.blocker()
+        status = self.window.status
+        notes = []
+        if why is None and status is not None:
+            sel = self.selection()
+            if sel is not None:
+                pr = self.project
+                notes = [n for n in (lost_note(status, pr.source, sel[0]),
+                                     lost_note(status, pr.target, sel[1].split(":")[0])) if n]
+        text = ("Needs: " + why) if why else "  ".join(notes)
+        self.missing.setText(text)
+        self.missing.setVisible(bool(text))
+        self.export_button.setEnabled(why is None)
+        self.export_button.setToolTip(f"Not yet: {why}" if why else "Export the transfer as a video with sound")
+
+    def _clip_items(self) -> list:
+        pr = self.project
+        unseen = set(pr.unseen_clips(pr.source))
+        # Unseen clips first: they are the honest test of a mapping.
+        return [(f"{c}  (unseen)" if c in unseen else c, c)
+                for c in sorted(pr.clip_names(pr.source), key=lambda c: (c not in unseen, c))]
+
+    def _fill_clips(self) -> None:
+        """The source clips, unseen first; refilled when annotations change which clips are unseen."""
+        items = self._clip_items()
+        if [(self.clip_box.itemText(i), self.clip_box.itemData(i)) for i in range(self.clip_box.count())] == items:
+            return
+        was_filling, self._filling = self._filling, True
+        current = self.clip_box.currentData()
+        self.clip_box.clear()
+        for text, c in items:
+            self.clip_box.addItem(text, c)
+        if current is not None and self.cache:  # a clip on screen stays chosen
+            self.clip_box.setCurrentIndex(max(self.clip_box.findData(current), 0))
+        self._filling = was_filling
+
+    def status_changed(self, status) -> None:
+        if self.project is None:
+            return
+        self._fill_clips()  # annotations change which clips are unseen
+        self.refresh_methods()
+        self._show_needs()
+        if self.window.current_step() is self and self._producing is None and self.selection() not in self.cache:
+            self.selection_changed()
+
+    def _lost(self, subject, clip, index) -> bool:
+        """Whether the tracker lost frame ``index`` of a clip (shown under the images)."""
+        s = self.window.session
+        t = s.store.track(subject, clip) if s is not None else None
+        return t is not None and 0 <= index < len(t.lost) and bool(t.lost[index])
 
     def _mapping_stamp(self, method):
         path = self.project.mapping_path(method)
@@ -235,6 +357,13 @@ class PreviewStep(StepWidget):
         if [self.method_box.itemData(i) for i in range(self.method_box.count())] == have:
             return
         self._filling = True
+        compared = self.compare_box.currentData()
+        self.compare_box.clear()
+        self.compare_box.addItem("nothing", None)
+        for m in have:
+            self.compare_box.addItem(m, m)
+        if compared in have:
+            self.compare_box.setCurrentIndex(have.index(compared) + 1)
         self.method_box.clear()
         for m in have:
             self.method_box.addItem(m, m)
@@ -254,14 +383,30 @@ class PreviewStep(StepWidget):
         onto = onto_clip if f == SCENE_CLIP else f"{onto_clip}:{f}"
         return clip, onto, method
 
+    def compare_selection(self):
+        """``(clip, onto, method)`` of the compared method, or None (no comparison, or the same method)."""
+        sel, m = self.selection(), self.compare_box.currentData()
+        if sel is None or m is None or m == sel[2]:
+            return None
+        return sel[0], sel[1], m
+
+    def _produce_compared(self) -> None:
+        """Produce the compared method's frames once the first method's are done (one job at a time)."""
+        comp = self.compare_selection()
+        if comp is not None and comp not in self.cache and not self.job.busy and self.blocker() is None:
+            self._produce(comp)
+
     def selection_changed(self) -> None:
         if self._filling or self.project is None:
             return
         sel = self.selection()
-        if sel is None:
-            self.result_view.set_placeholder("Train a mapping first (Train step)" if self.method_box.count() == 0
-                                             else "Choose a clip")
+        self._show_needs()
+        why = self.blocker()
+        if sel is None or why:
+            # The reason is the Needs line above; the view says where to look (a long line would overflow it).
+            self.result_view.set_placeholder("Not ready yet: see the Needs line above" if why else "Choose a clip")
             self.result_view.set_image(None)
+            self.source_view.set_image(None)
             return
         clip = sel[0]
         info = self.project.clip(self.project.source, clip)
@@ -274,12 +419,20 @@ class PreviewStep(StepWidget):
         self.slider.blockSignals(False)
         self.source_title.setText(f"Source  {self.project.source}  {clip}")
         self.result_title.setText(f"Result  {self.project.target}  onto {sel[1]}  ({sel[2]})")
+        comp = self.compare_selection()
+        self.compare_col.setVisible(comp is not None)
+        if comp is not None:
+            self.compare_title.setText(f"Compared  ({comp[2]})")
+            self.compare_view.set_image(None)
+        self._set_audio(clip)
         if sel not in self.cache:
             self._produce(sel)
         else:
             self.cache.move_to_end(sel)
-            if sel in self.complete and self.job.busy:
+            if sel in self.complete and self.job.busy and self._producing != comp:
                 self.job.cancel()
+            if sel in self.complete:
+                self._produce_compared()
         pr = self.project
         scene = sel[1].split(":")[0]
         if pr.track_path(pr.source, clip).exists() and pr.track_path(pr.target, scene).exists():
@@ -329,6 +482,8 @@ class PreviewStep(StepWidget):
         if sel == self.selection() and self.index in self.cache.get(sel, {}):
             if self.result_view.image() is None or self._shown != (sel, self.index):
                 self.show_frame(self.index)
+        if sel is not None and sel == self.compare_selection() and self.compare_view.image() is None:
+            self.show_frame(self.index)
         self._update_label()
 
     def _produced(self, sel) -> None:
@@ -343,6 +498,8 @@ class PreviewStep(StepWidget):
         cur = self.selection()
         if cur is not None and cur not in self.cache and self.window.current_step() is self:
             self._produce(cur)
+        elif cur is not None and self.window.current_step() is self:
+            self._produce_compared()
 
     # ---------------------------------------------------------------- dynamics
     def _clear_dynamics(self) -> None:
@@ -394,6 +551,14 @@ class PreviewStep(StepWidget):
             self.source_view.set_image(src)
             self.result_view.set_image(res)
             self._shown = (sel, i)
+            comp = self.compare_selection()
+            g = self.cache.get(comp, {}).get(i) if comp is not None else None
+            if g is not None:
+                cres = g[1] if self.overlay_box.currentIndex() != 1 else with_points(
+                    g[1], g[3], colour=pg.mkColor("#ff9f0a"))
+                self.compare_view.set_image(cres)
+            elif comp is not None:
+                self.compare_view.set_placeholder("Computing...")
         elif sel is not None:
             self.result_view.set_placeholder("Computing...")
         self._update_label()
@@ -405,6 +570,14 @@ class PreviewStep(StepWidget):
         txt = f"frame {self.index} / {max(self.n_frames - 1, 0)}   {t:5.2f} s   {self.fps:g} fps"
         if sel is not None and sel not in self.complete and have < self.n_frames:
             txt += f"   ({have} ready)"
+        if sel is not None and self.project is not None:
+            pr = self.project
+            scene, _, held = sel[1].partition(":")
+            lost = [who for who, subject, clip, i in (("source", pr.source, sel[0], self.index),
+                                                      ("scene", pr.target, scene, int(held) if held else self.index))
+                    if self._lost(subject, clip, i)]
+            if lost:
+                txt += f"   ⚠ {' and '.join(lost)} frame lost by the tracker"
         self.frame_label.setText(txt)
 
     def toggle_play(self) -> None:
@@ -414,18 +587,32 @@ class PreviewStep(StepWidget):
             if self.index >= self.n_frames - 1:
                 self.show_frame(0)
             self.timer.start()
+            self.audio.play_from(self.index / self.fps if self.fps else 0.0)
             self.play_button.setText("❚❚ Pause")
 
     def stop(self) -> None:
         self.timer.stop()
+        self.audio.stop()
         self.play_button.setText("▶ Play")
+
+    def _set_audio(self, clip) -> None:
+        """The source clip's sound (what the result lip-syncs to)."""
+        pr = self.project
+        path = pr.clip_path(pr.source, clip) if clip is not None else None
+        if path != self.audio.path:
+            info = pr.clip(pr.source, clip) if clip is not None else None
+            self.audio.set_clip(path, bool(getattr(info, "has_audio", True)))
+        self.sound_note.setText(self.audio.note)
+        self.sound_note.setVisible(bool(self.audio.note))
 
     @property
     def playing(self) -> bool:
         return self.timer.isActive()
 
     def _tick(self) -> None:
-        nxt = self.index + 1
+        # With sound, the sound is the clock (frames follow it); without, one frame per tick.
+        t = self.audio.position()
+        nxt = self.index + 1 if t is None else max(self.index, int(t * self.fps))
         if nxt >= self.n_frames:
             self.stop()
             return

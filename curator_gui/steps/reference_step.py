@@ -24,6 +24,7 @@ from PySide6.QtWidgets import (
     QHeaderView,
     QLabel,
     QPushButton,
+    QSizePolicy,
     QSlider,
     QSpinBox,
     QTableWidget,
@@ -34,10 +35,10 @@ from PySide6.QtWidgets import (
 from aamcore.correspondence.expression import DISTANCE_NAMES
 from aamcore.errors import AamError
 from aamcore.steps.correspondence import expression_data, suggest_reference
-from aamcore.steps.landmarks import track_subject
-from aamcore.steps.models import build_subject
-from curator_gui.errors import show_error
-from curator_gui.steps.base import StepWidget
+from curator_gui.errors import error_text, show_error
+from curator_gui.model.readiness import BUILD, build_blocker, landmarks_blocker, lost_note
+from curator_gui.steps.base import StepWidget, reset_job
+from curator_gui.widgets.needs import BUILD_HELP, NeedsLabel
 from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
@@ -80,12 +81,12 @@ class SubjectPanel(QFrame):
         head.addStretch(1)
         head.addWidget(self.badge)
         lay.addLayout(head)
-        self.image = ImageView("No frame", QSize(300, 220))
+        self.image = ImageView("No frame", QSize(220, 160))
         lay.addWidget(self.image, 1)
 
         chooser = QHBoxLayout()
         self.clip_box = QComboBox()
-        self.clip_box.setMinimumWidth(110)
+        self.clip_box.setMinimumWidth(80)
         self.slider = QSlider(Qt.Orientation.Horizontal)
         self.spin = QSpinBox()
         self.spin.setMinimumWidth(60)
@@ -102,9 +103,11 @@ class SubjectPanel(QFrame):
 
         buttons = QHBoxLayout()
         self.use_button = QPushButton("Use this frame")
+        self.use_button.setMinimumWidth(10)
         self.use_button.setToolTip("Make the frame shown this subject's reference frame (saved in the project)")
-        self.suggest_button = QPushButton("Show suggestion")
-        self.reference_button = QPushButton("Show reference")
+        self.suggest_button = QPushButton("Suggestion")
+        self.reference_button = QPushButton("Reference")
+        self.reference_button.setToolTip("Show this subject's reference frame")
         self.use_button.clicked.connect(self.use_shown)
         self.suggest_button.clicked.connect(lambda: self.show_frame(self.suggestion))
         self.reference_button.clicked.connect(lambda: self.show_frame(self.reference()))
@@ -263,7 +266,8 @@ class SubjectPanel(QFrame):
         else:
             self.badge.setText(f"reference {frame_id_text(ref)}")
             self.badge.setStyleSheet("color: #34c759; font-weight: 600;")
-        self.suggest_button.setText(f"Show suggestion ({frame_id_text(sug)})" if sug else "Show suggestion")
+        # The frame id goes in the tooltip: a growing label would widen the step (issue 14 layout).
+        self.suggest_button.setToolTip(f"Show the suggested frame {frame_id_text(sug)}" if sug else "No suggestion")
         self.suggest_button.setEnabled(sug is not None and fid != sug)
         self.reference_button.setEnabled(ref is not None and fid != ref)
         k = self.index_of.get(fid) if fid is not None else None
@@ -311,10 +315,11 @@ class ReferenceStep(StepWidget):
         top.addSpacing(16)
         self.status = QLabel()
         self.status.setStyleSheet(MUTED)
+        self.status.setWordWrap(True)
+        self.status.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         top.addWidget(self.status, 1)
-        self.prepare_button = QPushButton("Build models and track clips")
-        self.prepare_button.setToolTip("pipeline.build_subject and pipeline.track_subject for both subjects: "
-                                       "landmarks on every frame, needed by the next steps")
+        self.prepare_button = QPushButton(BUILD)
+        self.prepare_button.setToolTip(BUILD_HELP)
         self.prepare_button.clicked.connect(self.prepare)
         top.addWidget(self.prepare_button)
         lay.addLayout(top)
@@ -325,8 +330,12 @@ class ReferenceStep(StepWidget):
         lay.addWidget(help_)
         self.job = JobBar()
         lay.addWidget(self.job)
+        self.needs = NeedsLabel()
+        lay.addWidget(self.needs)
         self.missing = QLabel()
         self.missing.setStyleSheet("color: #ff9f0a;")
+        self.missing.setWordWrap(True)
+        self.missing.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         self.missing.hide()
         lay.addWidget(self.missing)
         grid = QGridLayout()
@@ -341,7 +350,10 @@ class ReferenceStep(StepWidget):
     # ---------------------------------------------------------------- hooks
     def project_changed(self, project, session) -> None:
         self.bg.forget()
+        reset_job(self.job)
         self.project = project
+        self.missing.clear()
+        self.missing.hide()
         self._loaded = False
         names = (project.source, project.target) if project else (None, None)
         for p, name in zip(self.panels, names, strict=True):
@@ -356,24 +368,37 @@ class ReferenceStep(StepWidget):
 
     # ---------------------------------------------------------------- loading
     def update_status(self) -> None:
+        """The top line and the build button, from the window's project status."""
+        self.status_changed(self.window.status if self.project is not None else None)
+
+    def status_changed(self, status) -> None:
         pr = self.project
-        if pr is None:
+        if pr is None or status is None:
             self.status.clear()
+            self.needs.show_needs(None)
             return
         parts = []
-        for s in (pr.source, pr.target):
-            clips = pr.clip_names(s)
-            tracked = sum(pr.track_path(s, c).exists() for c in clips)
-            model = "model" if pr.model_path(s).exists() else "no model"
-            parts.append(f"{s}: {model}, {tracked}/{len(clips)} clips tracked")
+        for s in status.subjects:
+            model = "model" if s.model else "no model"
+            lost = f", {s.lost} lost frames" if s.lost else ""
+            parts.append(f"{s.name}: {model}, {s.tracked}/{len(s.clips)} clips tracked{lost}")
         self.status.setText("   |   ".join(parts))
-        ready = all(pr.model_path(s).exists() and all(pr.track_path(s, c).exists() for c in pr.clip_names(s))
-                    for s in (pr.source, pr.target))
-        self.prepare_button.setText("Rebuild and retrack" if ready else "Build models and track clips")
-        miss = ""
-        self.prepare_button.setEnabled(not miss and not self.job.busy)
-        if miss:
-            self.prepare_button.setToolTip(miss)
+        ready = all(s.model and not s.model_stale and s.all_tracked for s in status.subjects)
+        self.prepare_button.setText("Rebuild and retrack" if ready else BUILD)
+        why = build_blocker(status)
+        running = self.window.build_worker is not None
+        self.prepare_button.setEnabled(why is None and not running)
+        self.prepare_button.setToolTip(why or ("Building and tracking..." if running else BUILD_HELP))
+        lost = [lost_note(status, s.name, c.clip) for s in status.subjects for c in s.clips]
+        lost = [t for t in lost if t]
+        more = f" (and {len(lost) - 2} more clips)" if len(lost) > 2 else ""
+        self.needs.show_needs(landmarks_blocker(status) or ("; ".join(lost[:2]) + more if lost else None))
+        if ready and not self._loaded_ready and self._loaded:
+            self._loaded_ready = True
+            self.load()  # landmarks on every frame now: distances and EIs of them all
+        self._loaded_ready = ready
+
+    _loaded_ready = False
 
     def load(self) -> None:
         """Distances, EIs and suggestions of both subjects, off the UI thread."""
@@ -403,11 +428,11 @@ class ReferenceStep(StepWidget):
         if panel.shown is None:
             first = (self.project.clip_names(panel.subject)[0], 0)
             panel.show_frame(self.project.reference_frame(panel.subject) or first)
-        self._note(f"{panel.subject}: {error}")
+        self._note(f"{panel.subject}: {error_text(error)}")
 
     def _no_data(self, panel, error) -> None:
         panel.set_data(None)
-        self._note(f"{panel.subject}: {error}")
+        self._note(f"{panel.subject}: {error_text(error)}")
 
     def _note(self, text: str) -> None:
         self.missing.setText(text)
@@ -435,36 +460,5 @@ class ReferenceStep(StepWidget):
 
     # ---------------------------------------------------------------- build and track
     def prepare(self) -> None:
-        build, track = build_subject, track_subject
-        if build is None or track is None:
-            return
-        pr = self.project
-        subjects = [pr.source, pr.target]
-
-        def work(progress):
-            # Four stages, one bar: build s, track s, build t, track t.
-            n = 2 * len(subjects)
-            for k, s in enumerate(subjects):
-                build(pr, s, progress=lambda d, t, k=k: progress(2 * k * 1000 + int(1000 * d / max(t, 1)), n * 1000))
-                track(pr, s, progress=lambda d, t, k=k: progress(
-                    (2 * k + 1) * 1000 + int(1000 * d / max(t, 1)), n * 1000))
-            return True
-
-        self.prepare_button.setEnabled(False)
-        self.job.run(work, label="Building models and tracking clips", on_result=lambda _: self._prepared())
-        self.job.finished.connect(self._after_job)
-
-    def _after_job(self) -> None:
-        try:
-            self.job.finished.disconnect(self._after_job)
-        except (RuntimeError, TypeError):
-            pass
-        self.update_status()
-
-    def _prepared(self) -> None:
-        refresh = getattr(self.window, "refresh_project_state", None)
-        if refresh is not None:
-            refresh()  # new tracks: the browser and the editor show them
-        self.update_status()
-        self.window.statusBar().showMessage("Models built and clips tracked", 5000)
-        self.load()
+        """The window's "Build models and track clips" (progress in the status bar)."""
+        self.window.build_and_track()

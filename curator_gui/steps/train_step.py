@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import Qt
+from PySide6.QtCore import QSize, Qt
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QCheckBox,
@@ -21,14 +21,18 @@ from PySide6.QtWidgets import (
     QHeaderView,
     QLabel,
     QPushButton,
+    QSizePolicy,
     QTableWidget,
     QTableWidgetItem,
     QVBoxLayout,
 )
 
-from aamcore.project.store import load_mapping, load_model, load_pairs
+from aamcore.errors import AamError
+from aamcore.project.store import load_evaluation, load_mapping, load_model, load_pairs, save_evaluation
 from aamcore.steps.mappings import evaluate_mappings, pair_data, train
-from curator_gui.steps.base import StepWidget
+from curator_gui.model.readiness import train_blocker
+from curator_gui.steps.base import StepWidget, reset_job
+from curator_gui.widgets.needs import NeedsLabel
 from curator_gui.widgets.tools import MUTED, TITLE, Background, JobBar
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
@@ -39,7 +43,9 @@ METHOD_HELP = {
     "gp": "multi-output Gaussian process (convolution covariance) for shape; texture by sparse",
     "mean": "the trivial predictor: always the training mean",
 }
-PARTS = (("upper", "W_u  (upper face shape)"), ("lower", "W_l  (lower face shape)"), ("texture", "W_t  (texture)"))
+TRAIN_HELP = "Fit the chosen methods on the accepted pairs, then their leave-one-out errors (saved with the mappings)"
+# Short titles: a plot is never narrower than its title, and three must fit a 1024-pixel window.
+PARTS = (("upper", "W_u  upper face"), ("lower", "W_l  lower face"), ("texture", "W_t  texture"))
 
 
 def stages(progress, weights):
@@ -54,6 +60,14 @@ def stages(progress, weights):
         return cb
 
     return stage
+
+
+class _Plots(pg.GraphicsLayoutWidget):
+    """The heat maps, asking for little room (pyqtgraph's default preferred size is large; the
+    step's wrapped notes make the scroll area size the step to its preferred height)."""
+
+    def sizeHint(self):
+        return QSize(420, 260)
 
 
 class TrainStep(StepWidget):
@@ -76,7 +90,7 @@ class TrainStep(StepWidget):
         t = QLabel("Train the mappings")
         t.setStyleSheet("font-size: 18px; font-weight: 600;")
         top.addWidget(t)
-        top.addSpacing(16)
+        top.addSpacing(8)
         self.checks = {}
         for m in METHODS:
             c = QCheckBox(m)
@@ -85,10 +99,9 @@ class TrainStep(StepWidget):
             c.setToolTip(METHOD_HELP[m] + ("  (slow: minutes)" if m == "gp" else ""))
             self.checks[m] = c
             top.addWidget(c)
-        top.addSpacing(12)
+        top.addSpacing(6)
         self.train_button = QPushButton("Train and evaluate")
-        self.train_button.setToolTip(
-            "pipeline.train then pipeline.evaluate_mappings (leave-one-out) on the accepted pairs")
+        self.train_button.setToolTip(TRAIN_HELP)
         self.train_button.clicked.connect(self.train)
         self.eval_button = QPushButton("Evaluate only")
         self.eval_button.clicked.connect(self.evaluate)
@@ -99,11 +112,16 @@ class TrainStep(StepWidget):
         self.info = QLabel()
         self.info.setStyleSheet(MUTED)
         self.info.setWordWrap(True)
+        self.info.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         lay.addWidget(self.info)
+        self.needs = NeedsLabel()
+        lay.addWidget(self.needs)
         self.job = JobBar()
         lay.addWidget(self.job)
 
-        body = QHBoxLayout()
+        # The table above the maps, not beside them: three heat maps need the full width of a
+        # 1024-pixel window, and the table has at most six rows.
+        body = QVBoxLayout()
         # -- the table
         left = QFrame()
         left.setObjectName("tablePanel")
@@ -113,6 +131,11 @@ class TrainStep(StepWidget):
         tt = QLabel("Leave-one-out RMSE")
         tt.setStyleSheet(TITLE)
         ll.addWidget(tt)
+        self.table_note = QLabel()
+        self.table_note.setWordWrap(True)
+        self.table_note.setStyleSheet("color: #ff9f0a; font-size: 11px;")
+        self.table_note.hide()
+        ll.addWidget(self.table_note)
         self.table = QTableWidget(0, 3)
         self.table.setHorizontalHeaderLabels(["method", "shape (px)", "texture (0-255)"])
         self.table.verticalHeader().hide()
@@ -130,8 +153,10 @@ class TrainStep(StepWidget):
         note.setWordWrap(True)
         note.setStyleSheet(MUTED + "font-size: 11px;")
         ll.addWidget(note)
-        left.setMinimumWidth(330)
-        body.addWidget(left, 2)
+        self.table.verticalHeader().setDefaultSectionSize(22)  # five rows without a scroll bar
+        self.table.setMinimumHeight(90)
+        left.setMaximumHeight(200)
+        body.addWidget(left, 0)
 
         # -- the heatmaps
         right = QFrame()
@@ -146,11 +171,11 @@ class TrainStep(StepWidget):
         hrow.addStretch(1)
         hrow.addWidget(QLabel("Method"))
         self.method_box = QComboBox()
-        self.method_box.setMinimumWidth(110)
+        self.method_box.setMinimumWidth(90)
         self.method_box.currentTextChanged.connect(self.show_matrices)
         hrow.addWidget(self.method_box)
         rl.addLayout(hrow)
-        self.plots = pg.GraphicsLayoutWidget()
+        self.plots = _Plots()
         self.plots.setBackground("#1c1c1e")
         self.plot_items = {}
         self.images = {}
@@ -161,11 +186,13 @@ class TrainStep(StepWidget):
             p.invertY(True)
             p.setAspectLocked(False)
             p.setLabel("bottom", "source parameter")
-            p.setLabel("left", "target parameter")
+            # One "target parameter" label for the row, narrow axes: three maps must fit 1024 pixels.
+            if c == 0:
+                p.setLabel("left", "target parameter")
             p.hideButtons()
             img = pg.ImageItem(axisOrder="row-major")
             p.addItem(img)
-            bar = pg.ColorBarItem(values=(-1, 1), colorMap=cmap, interactive=False, width=12)
+            bar = pg.ColorBarItem(values=(-1, 1), colorMap=cmap, interactive=False, width=8)
             bar.setImageItem(img, insert_in=p)
             self.plot_items[part], self.images[part], self.bars[part] = p, img, bar
         rl.addWidget(self.plots, 1)
@@ -173,7 +200,7 @@ class TrainStep(StepWidget):
         self.map_note.setStyleSheet(MUTED + "font-size: 11px;")
         self.map_note.setWordWrap(True)
         rl.addWidget(self.map_note)
-        body.addWidget(right, 5)
+        body.addWidget(right, 1)
         lay.addLayout(body, 1)
         self._loaded = False
         self._fill_table()
@@ -181,10 +208,11 @@ class TrainStep(StepWidget):
     # ---------------------------------------------------------------- hooks
     def project_changed(self, project, session) -> None:
         self.bg.forget()
-        if self.job.busy:
-            self.job.cancel()
+        reset_job(self.job)
         self.project = project
+        self.info.clear()
         self.mappings, self.results = {}, {}
+        self._stale = False
         self._loaded = False
         self.method_box.clear()
         self._fill_table()
@@ -205,6 +233,9 @@ class TrainStep(StepWidget):
 
     def update_info(self) -> None:
         pr = self.project
+        if pr is None:  # closed while a job ran (Ctrl+Q during training): nothing to show
+            self.info.clear()
+            return
         miss = ""
         n_pairs = None
         lp = load_pairs
@@ -220,15 +251,33 @@ class TrainStep(StepWidget):
             text += "  ·  " + miss
         self.info.setText(text)
         busy = self.job.busy
-        self.train_button.setEnabled(not busy)
-        self.eval_button.setEnabled(
-            not busy and bool(trained or n_pairs))
+        status = self.window.status
+        why = train_blocker(status) if status is not None else None
+        self.needs.show_needs(why)
+        self.train_button.setEnabled(not busy and why is None)
+        self.train_button.setToolTip(f"Not yet: {why}" if why else TRAIN_HELP)
+        self.eval_button.setEnabled(not busy and why is None)
+        self.eval_button.setToolTip(f"Not yet: {why}" if why else "Leave-one-out errors of the chosen methods")
+
+    def status_changed(self, status) -> None:
+        if self.project is not None:
+            self.update_info()
 
     # ---------------------------------------------------------------- work
+    _stale = False
+
     def load_saved(self) -> None:
-        """Matrices of the methods trained earlier (small files; off the UI thread anyway)."""
+        """Matrices of the methods trained earlier and their saved leave-one-out results (off the UI thread)."""
         fn = load_mapping
         pr = self.project
+        try:
+            saved = load_evaluation(pr)
+        except AamError as e:
+            saved = None
+            self.window.show_error(e)
+        if saved is not None:
+            self.results, self._stale = dict(saved["results"]), saved["stale"]
+            self._fill_table()
         methods = [m for m in METHODS if pr.mapping_path(m).exists()]
         if fn is None or not methods:
             return
@@ -279,7 +328,8 @@ class TrainStep(StepWidget):
         except (RuntimeError, TypeError):
             pass
         self._busy(False)
-        self.update_info()
+        if self.project is not None:
+            self.window.refresh_status()  # new mappings: Preview's needs
 
     def _trained(self, out) -> None:
         regs, ev = out
@@ -290,6 +340,12 @@ class TrainStep(StepWidget):
 
     def _evaluated(self, ev) -> None:
         self.results.update(ev)
+        self._stale = False
+        try:
+            # Kept with the mappings: the table is there again when the project is reopened.
+            self.results = dict(save_evaluation(self.project, ev))
+        except AamError as e:
+            self.window.show_error(e)
         self._fill_table()
 
     def _mappings_ready(self, regs) -> None:
@@ -307,6 +363,9 @@ class TrainStep(StepWidget):
 
     # ---------------------------------------------------------------- display
     def _fill_table(self) -> None:
+        self.table_note.setText("Saved results from before the pairs or a model changed: Evaluate only to "
+                                "measure again." if self._stale and self.results else "")
+        self.table_note.setVisible(bool(self._stale and self.results))
         rows = [m for m in METHODS if m in self.results or m in self.mappings]
         rows += ["mean"] if "mean" in self.results else []
         self.table.blockSignals(True)

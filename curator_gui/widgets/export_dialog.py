@@ -28,7 +28,8 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
-from aamcore.steps.transfer import transfer_clip, transfer_methods
+from aamcore.steps.transfer import MostlyLostError, transfer_clip, transfer_methods
+from curator_gui.errors import ask, gui_terms
 from curator_gui.widgets.tools import MUTED, JobBar
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
@@ -154,9 +155,6 @@ class ExportDialog(QDialog):
         self.onto_frame.valueChanged.connect(lambda _: self._default_name())
         self.layout_side.toggled.connect(lambda _: self._default_name())
         self._default_name()
-        if transfer_clip is None:
-            self.export_button.setEnabled(False)
-            self.export_button.setToolTip("pipeline.transfer_clip is not available in this aamcore yet")
 
     # ---------------------------------------------------------------- values
     def onto(self) -> str:
@@ -193,13 +191,18 @@ class ExportDialog(QDialog):
             self.out_edit.setText(path if path.lower().endswith(".mp4") else path + ".mp4")
 
     # ---------------------------------------------------------------- export
-    def export(self) -> None:
-        fn = transfer_clip
-        if fn is None or self.job.busy:
+    def export(self, allow_lost: bool = False) -> None:
+        if self.job.busy:
             return
         v = self.values()
         if not self.out_edit.text().strip():
             self.done_label.setText("Choose an output file")
+            self.done_label.show()
+            return
+        out_path = v["out"]
+        replace = f"{out_path.name} already exists in {out_path.parent}.\n\nReplace it with this export?"
+        if not allow_lost and out_path.exists() and not ask(self, replace, yes="Replace", no="Keep it"):
+            self.done_label.setText("Not exported: choose another output file, or export again to replace it")
             self.done_label.show()
             return
         self.result = None
@@ -208,7 +211,8 @@ class ExportDialog(QDialog):
         self._enable(False)
         clip = v.pop("clip")
         out = v.pop("out")
-        self.job.run(fn, self.project, clip, out, label=f"Exporting {clip}", on_result=self._done, **v)
+        self.job.run(_export, self.project, clip, out, label=f"Exporting {clip}", on_result=self._done,
+                     allow_lost=allow_lost, **v)
         self.job.finished.connect(self._finished)
 
     def _enable(self, on: bool) -> None:
@@ -224,6 +228,17 @@ class ExportDialog(QDialog):
         self._enable(True)
 
     def _done(self, result) -> None:
+        if isinstance(result, MostlyLostError):
+            # The user decides: fix the track first (the message says how), or export with
+            # the lost frames holding the last well-tracked face.
+            text = gui_terms(str(result))
+            if ask(self, f"{text}\n\nExport anyway? Each lost frame shows the last well-tracked face.",
+                   yes="Export anyway", no="Not now"):
+                self.job.finished.connect(lambda: self.export(allow_lost=True), Qt.ConnectionType.SingleShotConnection)
+            else:
+                self.done_label.setText(f"Not exported: {text}")
+                self.done_label.show()
+            return
         self.result = result
         path = Path(result.get("path", self.out_edit.text()))
         frames, fps = result.get("frames"), result.get("fps")
@@ -242,3 +257,11 @@ class ExportDialog(QDialog):
         if self.job.busy:
             self.job.cancel()  # closing the dialog stops the export; nothing half-written remains (atomic)
         super().reject()
+
+
+def _export(project, clip, out, progress=None, allow_lost=False, **options):
+    """``transfer_clip`` for the dialog: a mostly lost clip comes back as its error, to ask about."""
+    try:
+        return transfer_clip(project, clip, out, progress=progress, allow_lost=allow_lost, **options)
+    except MostlyLostError as e:
+        return e

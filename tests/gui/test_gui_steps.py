@@ -13,7 +13,7 @@ from PySide6.QtCore import Qt
 from aamcore.project import store
 from aamcore.project.project import Project
 from aamcore.steps import correspondence
-from curator_gui.steps import correspondence_step, reference_step
+from curator_gui.steps import correspondence_step
 
 LEFT = Qt.MouseButton.LeftButton
 SLOW = 120_000  # ms: library work on shared cores
@@ -144,6 +144,14 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     click(qtbot, st.undo_button)
     after = store.load_pairs(Project.open(demo_dir))
     assert len(after) == 1 and after.get(src).target == top
+    # The undo history is the window's one QUndoStack (View > History lists the pair commands).
+    stack = demo_window.undo_stack
+    texts = [stack.text(i) for i in range(stack.count())]
+    assert any(t.startswith("Accept ") for t in texts) and any(t.startswith("Choose ") for t in texts)
+    click(qtbot, st.clear_button)
+    assert len(store.load_pairs(Project.open(demo_dir))) == 0 and st.pair_list.count() == 0
+    click(qtbot, st.undo_button)
+    assert len(store.load_pairs(Project.open(demo_dir))) == 1 and st.pair_list.count() == 1
     from curator_gui import errors
 
     assert demo_window.current_step() is st and errors.ERRORS_SHOWN == []
@@ -223,19 +231,45 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     st.table.selectRow(rows["theobald"])
     assert st.method_box.currentText() == "theobald"
 
+    # Saved with the mappings: reopening the project shows the same table.
+    def table():
+        return {st.table.item(r, 0).text().split()[0]: (st.table.item(r, 1).text(), st.table.item(r, 2).text())
+                for r in range(st.table.rowCount())}
 
-def test_errors_are_a_dialog_with_the_message(demo_window, qtbot, open_step, demo_dir):
+    shown = table()
+    assert (demo_dir / "mappings" / "leave_one_out.json").exists()
+    assert demo_window.open_project(demo_dir)
+    st = open_step(demo_window, "train")
+    qtbot.waitUntil(lambda: "mean" in table(), timeout=30_000)
+    assert table()["ridge"] == shown["ridge"] and table()["mean"] == shown["mean"]
+    assert not st.table_note.isVisible()
+    # Other pairs since: the saved numbers are shown as out of date, with what to do.
+    p = Project.open(demo_dir)
+    ps = store.load_pairs(p)
+    ps.reject(next(iter(ps)).source)
+    store.save_pairs(p, ps)
+    assert demo_window.open_project(demo_dir)
+    st = open_step(demo_window, "train")
+    qtbot.waitUntil(lambda: "mean" in table(), timeout=30_000)
+    assert st.table_note.isVisible() and "Evaluate only" in st.table_note.text()
+
+
+def test_train_says_what_it_needs_before_it_can_run(demo_window, qtbot, open_step, demo_dir):
+    """No pairs: Train is disabled, and its tooltip and needs line name the next action."""
     from curator_gui import errors
 
     (demo_dir / "correspondence" / "pairs.json").unlink()
     assert demo_window.open_project(demo_dir)
     st = open_step(demo_window, "train")
-    click(qtbot, st.train_button)
-    qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
-    assert len(errors.ERRORS_SHOWN) == 1
-    msg = errors.ERRORS_SHOWN[0]
-    assert "at least 3 are needed" in msg and "Traceback" not in msg and "Unexpected" not in msg
-    assert st.train_button.isEnabled()
+    assert not st.train_button.isEnabled()
+    for text in (st.train_button.toolTip(), st.needs.text()):
+        assert "0 accepted pairs" in text and "Correspondences step" in text and "aamcore" not in text
+    assert st.needs.isVisible() and errors.ERRORS_SHOWN == []
+    # The library's own message, if it is reached anyway, is shown in GUI terms.
+    from aamcore.errors import AamError
+
+    text = errors.error_text(AamError("/p: subject 's1' has no model yet; run 'aamcore build' first"))
+    assert "aamcore" not in text and "Build models and track clips" in text
 
 
 # ------------------------------------------------------------------ preview and export
@@ -278,6 +312,20 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
     st.method_box.setCurrentIndex(st.method_box.findData("sparse"))
     assert st._shown == (sel, st.index)  # no waiting: cached
 
+    # Two methods side by side: sparse | ridge (cached already), frame for frame.
+    assert not st.compare_col.isVisible()
+    st.compare_box.setCurrentIndex(st.compare_box.findData("ridge"))
+    assert st.compare_col.isVisible() and st.compare_selection() == ridge
+    qtbot.waitUntil(lambda: st.compare_view.image() is not None, timeout=SLOW)
+    assert "ridge" in st.compare_title.text()
+    st.compare_box.setCurrentIndex(0)
+    assert not st.compare_col.isVisible()
+    # Sound: the source clip's (QtMultimedia), or a visible note saying what is missing.
+    if st.audio.available:
+        assert st.audio.path == demo_window.project.clip_path("s1", "bbaf2n")
+    else:
+        assert st.sound_note.isVisible() and "PySide6-Addons" in st.sound_note.text()
+
     # Export: side by side with landmarks, to a file the test reads back.
     opened = []
     monkeypatch.setattr("curator_gui.widgets.export_dialog.QDesktopServices.openUrl", lambda url: opened.append(url))
@@ -300,6 +348,16 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
     assert out.name in dlg.done_label.text() and dlg.open_folder_button.isVisible()
     click(qtbot, dlg.open_folder_button)
     assert opened and opened[0].toLocalFile() == str(out.parent)
+
+    # The same file again: asked first; "Keep it" leaves the file as it was.
+    from curator_gui import errors
+
+    before = out.stat().st_mtime_ns
+    errors.ANSWERS[:] = [False]
+    click(qtbot, dlg.export_button)
+    assert errors.QUESTIONS_ASKED and out.name in errors.QUESTIONS_ASKED[-1] and "Replace" in errors.QUESTIONS_ASKED[-1]
+    assert not dlg.job.busy and out.stat().st_mtime_ns == before
+    assert "Not exported" in dlg.done_label.text()
     dlg.close()
 
 
@@ -330,8 +388,6 @@ def test_build_and_track_button_runs_both_subjects_off_thread(demo_window, qtbot
     """
     import threading
 
-    from aamcore.errors import Cancelled
-
     calls, threads, gate = [], set(), threading.Event()
 
     def build(project, subject, progress=None):
@@ -346,33 +402,42 @@ def test_build_and_track_button_runs_both_subjects_off_thread(demo_window, qtbot
             progress(k + 1, 3)
         if subject == "s23":
             gate.wait(10)
+        return {}
 
-    monkeypatch.setattr(reference_step, "build_subject", build)
-    monkeypatch.setattr(reference_step, "track_subject", track)
-    st = open_step(demo_window, "reference")
+    from curator_gui.model import actions
+
+    monkeypatch.setattr(actions, "build_subject", build)
+    monkeypatch.setattr(actions, "track_subject", track)
+    w = demo_window
+    st = open_step(w, "reference")
     assert st.prepare_button.text() == "Rebuild and retrack"  # the template has models and tracks
     click(qtbot, st.prepare_button)
     qtbot.waitUntil(lambda: ("track", "s23") in calls, timeout=10_000)
-    assert st.job.busy and st.job.bar.isVisible() and not st.prepare_button.isEnabled()
+    # Its own action, with progress in the status bar (not in the step).
+    assert w.build_worker is not None and w.progress.isVisible() and w.cancel_button.isVisible()
+    assert "Building models" in w.progress_label.text()
+    assert not st.prepare_button.isEnabled() and not w.act_build.isEnabled()
     gate.set()
-    qtbot.waitUntil(lambda: not st.job.busy, timeout=10_000)
-    assert calls == [("build", "s1"), ("track", "s1"), ("build", "s23"), ("track", "s23")]
+    qtbot.waitUntil(lambda: w.build_worker is None, timeout=10_000)
+    assert [c[0] for c in calls] == ["build", "track", "build", "track"]
+    assert [c[1] for c in calls] == ["s1", "s1", "s23", "s23"]
     assert threading.get_ident() not in threads  # never on the UI thread
-    assert st.prepare_button.isEnabled() and "Models built" in demo_window.statusBar().currentMessage()
+    assert st.prepare_button.isEnabled() and "Models built" in w.statusBar().currentMessage()
+    assert not w.progress.isVisible() and not w.cancel_button.isVisible()
 
-    # Cancel: the next progress call raises Cancelled; no dialog, the button comes back.
+    # Cancel from the status bar: the next progress call raises Cancelled; no dialog, the action comes back.
     def slow_build(project, subject, progress=None):
         for k in range(10_000):
             progress(k, 10_000)
             threading.Event().wait(0.01)
         raise AssertionError("not cancelled")
 
-    monkeypatch.setattr(reference_step, "build_subject", slow_build)
-    click(qtbot, st.prepare_button)
-    qtbot.waitUntil(lambda: st.job.bar.maximum() > 0, timeout=10_000)
-    click(qtbot, st.job.cancel_button)
-    qtbot.waitUntil(lambda: not st.job.busy, timeout=10_000)
+    monkeypatch.setattr(actions, "build_subject", slow_build)
+    w.act_build.trigger()  # Project > Build models and track clips (Ctrl+B)
+    qtbot.waitUntil(lambda: w.progress.maximum() > 0, timeout=10_000)
+    click(qtbot, w.cancel_button)
+    qtbot.waitUntil(lambda: w.build_worker is None, timeout=10_000)
     from curator_gui import errors
 
-    assert st.job.label.text() == "Cancelled" and errors.ERRORS_SHOWN == []
-    assert isinstance(st.job.last_error, Cancelled) and st.prepare_button.isEnabled()
+    assert "cancelled" in w.statusBar().currentMessage() and errors.ERRORS_SHOWN == []
+    assert st.prepare_button.isEnabled() and w.act_build.isEnabled()
