@@ -11,8 +11,7 @@ open), inside a scroll area.
 
 from __future__ import annotations
 
-from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QLabel, QSizePolicy, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QLabel, QSizePolicy, QWidget
 
 
 class StepWidget(QWidget):
@@ -78,29 +77,12 @@ def reset_job(job) -> None:
     job.label.hide()
 
 
-class PlaceholderStep(StepWidget):
-    """A step still to be built: says what it will do."""
-
-    uses_frame_strip = False
-
-    def __init__(self, window, parent=None):
-        super().__init__(window, parent)
-        lay = QVBoxLayout(self)
-        lay.addStretch(1)
-        title = QLabel(self.title)
-        title.setAlignment(Qt.AlignmentFlag.AlignCenter)
-        title.setStyleSheet("font-size: 20px; font-weight: 600;")
-        text = QLabel(f"{self.summary}\n\nThis step is coming next; the command line can do it already:\n{self.cli}")
-        text.setAlignment(Qt.AlignmentFlag.AlignCenter)
-        text.setWordWrap(True)
-        text.setStyleSheet("color: #8e8e93; font-size: 13px;")
-        # A wrapped label asks for its one-line width as a minimum: let the window be narrow.
-        for label in (title, text):
-            label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
-            label.setMinimumWidth(200)
-        lay.addWidget(title)
-        lay.addSpacing(8)
-        lay.addWidget(text)
-        lay.addStretch(2)
-
-    cli = ""
+def warning_label() -> QLabel:
+    """The orange, wrapping, hidden-until-needed line a step uses for what it still needs."""
+    label = QLabel()
+    label.setStyleSheet("color: #ff9f0a;")
+    label.setWordWrap(True)
+    # A wrapped label asks for its one-line width as a minimum: let the window be narrow.
+    label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+    label.hide()
+    return label

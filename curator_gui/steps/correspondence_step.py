@@ -40,7 +40,7 @@ from aamcore.steps.correspondence import auto_accept, candidates, compute_ssim, 
 from curator_gui.errors import show_error
 from curator_gui.model.commands import ChangePairs
 from curator_gui.model.readiness import pairs_blocker
-from curator_gui.steps.base import StepWidget, reset_job
+from curator_gui.steps.base import StepWidget, reset_job, warning_label
 from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
@@ -173,10 +173,7 @@ class CorrespondenceStep(StepWidget):
         self.k_spin.valueChanged.connect(self._k_changed)
         drow.addWidget(self.k_spin)
         lay.addLayout(drow)
-        self.missing = QLabel()
-        self.missing.setStyleSheet("color: #ff9f0a;")
-        self.missing.setWordWrap(True)
-        self.missing.hide()
+        self.missing = warning_label()
         lay.addWidget(self.missing)
 
         mid = QHBoxLayout()
@@ -640,18 +637,18 @@ class CorrespondenceStep(StepWidget):
         self.refresh()
 
     def undo(self) -> None:
-        stack = self.window.undo_stack
-        if not stack.canUndo():
-            self.window.statusBar().showMessage("Nothing to undo", 3000)
-            return
-        stack.undo()
+        self._history("undo")
 
     def redo(self) -> None:
+        self._history("redo")
+
+    def _history(self, which: str) -> None:
+        """Undo or redo on the window's stack (one for the whole window), or say there is nothing."""
         stack = self.window.undo_stack
-        if not stack.canRedo():
-            self.window.statusBar().showMessage("Nothing to redo", 3000)
+        if not (stack.canUndo() if which == "undo" else stack.canRedo()):
+            self.window.statusBar().showMessage(f"Nothing to {which}", 3000)
             return
-        stack.redo()
+        stack.undo() if which == "undo" else stack.redo()
 
     def _save(self, message: str) -> None:
         fn = save_pairs

@@ -30,7 +30,7 @@ from PySide6.QtWidgets import (
 
 from aamcore.steps.transfer import dynamics, transfer_frames, transfer_methods
 from curator_gui.model.readiness import lost_note, preview_blocker
-from curator_gui.steps.base import StepWidget, reset_job
+from curator_gui.steps.base import StepWidget, reset_job, warning_label
 from curator_gui.widgets.audio import ClipAudio
 from curator_gui.widgets.export_dialog import ExportDialog
 from curator_gui.widgets.tools import (
@@ -126,11 +126,7 @@ class PreviewStep(StepWidget):
         mrow.addWidget(self.compare_box)
         mrow.addStretch(1)
         lay.addLayout(mrow)
-        self.missing = QLabel()
-        self.missing.setStyleSheet("color: #ff9f0a;")
-        self.missing.setWordWrap(True)
-        self.missing.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
-        self.missing.hide()
+        self.missing = warning_label()
         lay.addWidget(self.missing)
 
         views = QHBoxLayout()

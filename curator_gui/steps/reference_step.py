@@ -37,7 +37,7 @@ from aamcore.errors import AamError
 from aamcore.steps.correspondence import expression_data, suggest_reference
 from curator_gui.errors import error_text, show_error
 from curator_gui.model.readiness import BUILD, build_blocker, landmarks_blocker, lost_note
-from curator_gui.steps.base import StepWidget, reset_job
+from curator_gui.steps.base import StepWidget, reset_job, warning_label
 from curator_gui.widgets.needs import BUILD_HELP, NeedsLabel
 from curator_gui.widgets.tools import (
     MUTED,
@@ -332,11 +332,7 @@ class ReferenceStep(StepWidget):
         lay.addWidget(self.job)
         self.needs = NeedsLabel()
         lay.addWidget(self.needs)
-        self.missing = QLabel()
-        self.missing.setStyleSheet("color: #ff9f0a;")
-        self.missing.setWordWrap(True)
-        self.missing.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
-        self.missing.hide()
+        self.missing = warning_label()
         lay.addWidget(self.missing)
         grid = QGridLayout()
         grid.setHorizontalSpacing(12)
