@@ -26,6 +26,12 @@ on.  An unexpected exception is retried (``retries``); a worker that dies is
 replaced (by its nanny) and the scheduler runs its task again elsewhere (up to
 ``distributed.scheduler.allowed-failures`` times).
 
+A caller can follow each job (``on_job``: queued, running with its frames done,
+then done / skipped / failed) and cancel the batch (``cancel``): the workers report
+their frames as Dask events (``Worker.log_event`` -> ``Client.subscribe_topic``) and
+stop at the next frame once the batch's ``distributed.Event`` is set; the writer
+deletes its temporary file, so a cancelled job leaves nothing behind.
+
 Dask is an optional dependency (``pip install 'aam-curator[distributed]'``):
 this module imports it only when a batch runs.
 """
@@ -37,12 +43,13 @@ import hashlib
 import io
 import json
 import os
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from aamcore import __version__
-from aamcore.errors import AamError
+from aamcore.errors import AamError, Cancelled
 from aamcore.io import atomic
 from aamcore.io.atomic import atomic_write_json, atomic_write_text
 from aamcore.progress import report
@@ -362,9 +369,39 @@ def track_task(root: str, subject: str, clip: str, algorithm=None) -> dict:
             "lost": int(t.lost.sum()), "seconds": round(time.perf_counter() - t0, 3), "pid": os.getpid()}
 
 
-def transfer_task(root: str, spec: dict, *after) -> dict:
+class JobChannel:
+    """A job's line to the client that follows the batch (made on the worker).
+
+    Called as ``progress(done, total)`` by the transfer: at most every ``every``
+    seconds (and on the last frame) it publishes ``{"job", "done", "total"}`` on the
+    batch's topic and checks the batch's cancel event, raising
+    :class:`aamcore.errors.Cancelled` once it is set.  Both cost a message to the
+    scheduler, hence the throttle.
+    """
+
+    def __init__(self, topic: str, job_id: str, every: float = 0.25):
+        from distributed import Event, get_worker
+
+        self.topic, self.job_id, self.every = topic, job_id, every
+        self.worker = get_worker()
+        self.stop = Event(f"{topic}-cancel")
+        self.last = -1.0
+
+    def __call__(self, done, total) -> None:
+        now = time.monotonic()
+        if self.last >= 0 and now - self.last < self.every and done != total:
+            return
+        self.last = now
+        self.worker.log_event(self.topic, {"job": self.job_id, "done": int(done),
+                                           "total": None if total is None else int(total)})
+        if self.stop.is_set():
+            raise Cancelled()
+
+
+def transfer_task(root: str, spec: dict, *after, channel=None) -> dict:
     """One transfer job (a task: runs on a worker).  ``after``: results of the track
-    tasks it waited for; a failed one fails this job with its message."""
+    tasks it waited for; a failed one fails this job with its message.  ``channel``:
+    the topic of :class:`JobChannel` (progress out, cancel in), or None."""
     job = Job(**spec)
     for dep in after:
         if dep and dep.get("status") == "failed":
@@ -373,12 +410,16 @@ def transfer_task(root: str, spec: dict, *after) -> dict:
     remove_stale_temps(out)  # an earlier attempt on a worker that died
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-
+        progress = JobChannel(channel, job.id) if channel else None
+        report(progress, 0, None)  # running (and not cancelled before it started)
         project = Project.open(root)
         inputs = job_inputs(project, job, Hasher(project.root))  # tracks made just before are in
-        r = transfer_clip(project, job.clip, out, job.onto, job.method, job.layout, job.landmarks)
+        r = transfer_clip(project, job.clip, out, job.onto, job.method, job.layout, job.landmarks,
+                          progress=progress)
         atomic.atomic_write_json(record_path(out), {"job": job.id, "inputs": inputs,
                                                     "frames": r["frames"], "fps": r["fps"]})
+    except Cancelled:
+        return _row(job, status="cancelled", worker=os.getpid())
     except AamError as e:
         return _row(job, status="failed", error=str(e), seconds=round(time.perf_counter() - t0, 3),
                     worker=os.getpid())
@@ -491,16 +532,21 @@ class Executor:
             return None
         return self.client.dashboard_link if "dashboard" in services else None
 
-    def submit(self, fn, *args, key=None, retries=RETRIES):
-        return self.client.submit(fn, *args, key=key, pure=False, retries=retries)
+    def submit(self, fn, *args, key=None, retries=RETRIES, **kwargs):
+        return self.client.submit(fn, *args, key=key, pure=False, retries=retries, **kwargs)
 
-    def gather(self, futures, on_result=None):
-        """Wait for ``{name: future}``; ``{name: result or exception}`` as they complete."""
+    def gather(self, futures, on_result=None, cancel=None):
+        """Wait for ``{name: future}``; ``{name: result or exception}`` as they complete.
+
+        With ``cancel`` (anything with ``is_set()``) it polls instead of blocking and
+        returns early, with what has finished, once ``cancel`` is set.
+        """
         from distributed import as_completed
 
         back = {f.key: name for name, f in futures.items()}
         out = {}
-        for f in as_completed(list(futures.values())):
+
+        def take(f):
             name = back[f.key]
             try:
                 out[name] = f.result()
@@ -508,6 +554,18 @@ class Executor:
                 out[name] = e
             if on_result is not None:
                 on_result(name, out[name])
+
+        ac = as_completed(list(futures.values()))
+        if cancel is None:
+            for f in ac:
+                take(f)
+            return out
+        while not ac.is_empty() and not cancel.is_set():
+            if ac.has_ready():
+                for f in ac.next_batch(block=False):
+                    take(f)
+            else:
+                time.sleep(0.05)
         return out
 
 
@@ -528,7 +586,7 @@ def _error_text(e: BaseException) -> str:
 
 # ---------------------------------------------------------------------------- the batch
 def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progress=None, log=None,
-              force=False, dashboard=True) -> dict:
+              force=False, dashboard=True, on_job=None, cancel=None) -> dict:
     """Run transfer jobs on Dask; skip the current ones; write ``exports/batch.json`` and ``.csv``.
 
     Parameters
@@ -543,6 +601,18 @@ def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progr
         ``log(message)``: the dashboard address, each failure.
     force : bool
         Run every job even when its output is current.
+    on_job : callable, optional
+        ``on_job(job_id, status, info)`` for each change of a job: ``"queued"`` and
+        ``"skipped"`` (info: its row) before anything runs, ``"running"`` (info:
+        ``{"done": frames, "total": frames or None}``, a few times a second) while a
+        worker transfers it, then its final status, ``"done"``, ``"failed"`` or
+        ``"cancelled"``, with its row of the table.  ``"running"`` comes from Dask's
+        client thread, the rest from the caller's; nothing comes after a final status.
+    cancel : threading.Event, optional
+        Set it (from any thread) to stop the batch: jobs not started never run,
+        running ones stop at their next frame and delete their temporary file.
+        The table is written (the unfinished jobs ``"cancelled"``), then
+        :class:`aamcore.errors.Cancelled` is raised.
 
     Returns
     -------
@@ -552,6 +622,7 @@ def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progr
     """
 
     say = log or (lambda m: None)
+    tell = on_job or (lambda job_id, status, info: None)
     t0 = time.perf_counter()
     root = Path(project.root)
     hasher = Hasher(root)
@@ -564,29 +635,43 @@ def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progr
         else:
             todo.append(job)
     hasher.save()
+    for job in jobs:
+        tell(job.id, rows[job.id]["status"] if job.id in rows else "queued", rows.get(job.id) or _row(job))
     total = len(jobs)
-    report(progress, len(rows), total)
     dash, n_workers = None, 0
     # The project's write lock for the whole run: a worker's Project.open sweeps stale
     # temporary files only when nobody holds it, so it never deletes a video another
     # worker is writing (re-entrant: the CLI already holds it in this thread).
     with project.writing("batch"):
         try:
+            report(progress, len(rows), total)
             dash, n_workers = _run_todo(project, todo, rows, total, workers, scheduler, client, dashboard,
-                                        progress, say)
+                                        progress, say, on_job, cancel)
+        except Cancelled:
+            cancelled = True
+        else:
+            cancelled = False
         finally:  # nothing half-written stays behind, whatever happened to the workers (or to us)
             for job in jobs:
                 remove_stale_temps(_out_path(root, job))
+    for job in jobs:
+        if job.id not in rows:  # cancelled before it finished
+            rows[job.id] = _row(job, status="cancelled")
+            tell(job.id, "cancelled", rows[job.id])
     table = [rows[j.id] for j in jobs]
     failed = [r["job"] for r in table if r["status"] == "failed"]
     result = {"jobs": table, "done": sum(r["status"] == "done" for r in table),
               "skipped": sum(r["status"] == "skipped" for r in table), "failed": failed,
               "seconds": round(time.perf_counter() - t0, 3), "dashboard": dash, "workers": n_workers}
     write_table(project, table)
+    if cancelled:
+        n = sum(r["status"] == "cancelled" for r in table)
+        raise Cancelled(f"batch cancelled: {n} of {total} jobs not done")
     return result
 
 
-def _run_todo(project, todo, rows, total, workers, scheduler, client, dashboard, progress, say):
+def _run_todo(project, todo, rows, total, workers, scheduler, client, dashboard, progress, say, on_job=None,
+              cancel=None):
 
     root = Path(project.root).resolve()  # workers elsewhere have another working directory
     dash, n_workers = None, 0
@@ -603,24 +688,86 @@ def _run_todo(project, todo, rows, total, workers, scheduler, client, dashboard,
                     if (subject, clip) not in tracks and not project.track_path(subject, clip).exists():
                         tracks[(subject, clip)] = ex.submit(track_task, str(root), subject, clip,
                                                             key=_key("track", f"{subject}.{clip}"))
+            # Followed or cancellable: the jobs talk to us on a topic of their own.
+            topic = _key("batch", "events") if (on_job or cancel) else None
+            lock = threading.Lock()  # events arrive on Dask's thread, results on ours
+            started: set = set()
+
+            def event(ev):
+                msg = ev[1]
+                with lock:
+                    if msg.get("job") in rows:
+                        return  # a late event of a finished job
+                    started.add(msg.get("job"))
+                    if on_job is not None:
+                        on_job(msg["job"], "running", {"done": msg["done"], "total": msg["total"]})
+
+            if topic:
+                ex.client.subscribe_topic(topic, event)
             futures = {}
             for job in todo:
                 deps = [tracks[k] for k in ((project.source, job.clip),
                                             (project.target, parse_onto(project, job.onto)[0])) if k in tracks]
                 futures[job.id] = ex.submit(transfer_task, str(root), asdict(job), *deps,
-                                            key=_key("transfer", job.id))
+                                            key=_key("transfer", job.id), channel=topic)
             by_id = {j.id: j for j in todo}
 
             def finished(name, res):
                 if isinstance(res, BaseException):
                     res = _row(by_id[name], status="failed", error=_error_text(res))
-                rows[name] = res
+                with lock:
+                    rows[name] = res
                 if res["status"] == "failed":
                     say(f"job {name} failed: {res['error']}")
+                if on_job is not None:
+                    on_job(name, res["status"], res)
                 report(progress, len(rows), total)
 
-            ex.gather(futures, finished)
+            try:
+                ex.gather(futures, finished, cancel)
+                if cancel is not None and cancel.is_set():
+                    raise Cancelled()
+            except Cancelled:  # from ``cancel`` or from ``progress``
+                _stop(ex, topic, futures, tracks, started, rows, lock, finished)
+                raise
+            finally:
+                if topic:
+                    ex.client.unsubscribe_topic(topic)
     return dash, n_workers
+
+
+#: Longest wait for the running jobs of a cancelled batch to stop (they stop at their next frame).
+STOP_TIMEOUT = 60.0
+
+
+def _stop(ex, topic, futures, tracks, started, rows, lock, finished) -> None:
+    """Cancel a batch: no new job starts, running ones stop at their next frame."""
+    from distributed import Event, wait
+
+    if topic:
+        Event(f"{topic}-cancel", client=ex.client).set()  # before any future is let go
+    with lock:
+        running = {n: f for n, f in futures.items() if n in started and n not in rows}
+        idle = [f for n, f in futures.items() if n not in started and n not in rows]
+    # Not a finished track: cancelling a future cancels the tasks that depend on it,
+    # and a running job depends on its (finished) tracks.
+    ex.client.cancel(idle + [t for t in tracks.values() if not t.done()])
+    # A running job's thread cannot be stopped from outside: wait for it to see the
+    # event and return (its writer deletes the temporary file on the way out).
+    try:
+        wait(list(running.values()), timeout=STOP_TIMEOUT)
+    except Exception:  # TimeoutError, or one was cancelled after all: marked cancelled below
+        pass
+    for name, f in running.items():
+        if f.done() and name not in rows:
+            try:
+                res = f.result()
+            except Exception as e:
+                res = e
+            try:
+                finished(name, res)
+            except Cancelled:  # a ``progress`` that cancelled says so again: it is
+                pass
 
 
 CSV_FIELDS = ("job", "clip", "onto", "method", "layout", "output", "frames", "fps", "seconds", "cpu_seconds",

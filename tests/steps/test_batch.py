@@ -235,3 +235,43 @@ def test_cli_track_with_workers(proj):
                                                                 "lost": 0}}}
     assert all(proj.track_path(proj.target, c).is_file() for c in clips)
     assert not proj.track_path(proj.source, "bbaf2n").exists()
+
+
+# ---------------------------------------------------------------------------- following and cancelling (GUI)
+def test_on_job_reports_each_job_and_cancel_leaves_nothing(proj, client):
+    jobs = batch.plan_jobs(proj, ",".join(UNSEEN), None, "sparse")
+    events, lock = [], threading.Lock()
+
+    def on_job(job_id, status, info):
+        with lock:
+            events.append((job_id, status, info))
+
+    r = batch.run_batch(proj, jobs[:1], client=client, on_job=on_job)
+    assert r["done"] == 1
+    mine = [(s, i) for j, s, i in events if j == jobs[0].id]
+    assert mine[0][0] == "queued" and mine[-1][0] == "done" and mine[-1][1]["frames"] == 75
+    running = [i for s, i in mine if s == "running"]
+    assert running and running[-1] == {"done": 75, "total": 75}  # the last frame always reports
+    assert all(s == "running" for s, _ in mine[1:-1])
+
+    # Both again: the first is current (skipped), the second is cancelled mid-run.
+    events.clear()
+    cancel = threading.Event()
+
+    def on_job_cancel(job_id, status, info):
+        on_job(job_id, status, info)
+        if status == "running" and (info["done"] or 0) >= 10:
+            cancel.set()  # from Dask's thread, as a GUI's button would from its own
+
+    with pytest.raises(batch.Cancelled, match="batch cancelled: 1 of 2 jobs not done"):
+        batch.run_batch(proj, jobs, client=client, on_job=on_job_cancel, cancel=cancel)
+    final = {j: s for j, s, _ in events if s not in ("queued", "running")}
+    assert final == {jobs[0].id: "skipped", jobs[1].id: "cancelled"}
+    assert [s for j, s, _ in events if j == jobs[1].id][-1] == "cancelled"  # nothing after the final status
+    assert not (proj.root / jobs[1].out).exists() and temps(proj.root) == []
+    table = {t["job"]: t["status"] for t in json.loads((proj.root / "exports" / "batch.json").read_text())["jobs"]}
+    assert table == final
+    # A re-run does the cancelled job only.
+    r = batch.run_batch(proj, jobs, client=client)
+    assert (r["done"], r["skipped"]) == (1, 1)
+    check_video(proj.root / jobs[1].out)
