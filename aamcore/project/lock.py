@@ -29,6 +29,9 @@ from pathlib import Path
 from aamcore.errors import ProjectError
 
 LOCK_FILE = ".aamcore.lock"
+#: Held by long background work that writes through temporary files while other
+#: writers go on (a batch): no one sweeps temporary files while it is held.
+WORK_FILE = ".aamcore.work.lock"
 OWNER_FILE = ".aamcore.lock.owner"
 #: Seconds a second writer waits before giving up (``AAMCORE_LOCK_TIMEOUT`` overrides).
 DEFAULT_TIMEOUT = 5.0
@@ -166,6 +169,50 @@ def try_writing(root, command: str = "aamcore"):
             ctx.__exit__(None, None, None)
 
     return cm()
+
+
+@contextlib.contextmanager
+def working(root, command: str = "aamcore", timeout: float | None = None):
+    """Long background work that leaves the project's write lock to others.
+
+    A batch writes its videos through temporary files for minutes; holding the
+    write lock all that time would make the editor's every save wait and fail.
+    Instead it holds this lock, which only keeps :func:`sweep_allowed` False: no
+    ``Project.open`` deletes a temporary file a running job is writing.  It is taken
+    while holding the write lock (so no sweep is half-way through), which is then
+    let go.  A second piece of such work waits ``timeout`` seconds like a writer.
+    """
+    import filelock
+
+    with writing(root, command, timeout):
+        lock = filelock.FileLock(str(Path(root) / WORK_FILE))
+        try:
+            lock.acquire(timeout=default_timeout() if timeout is None else float(timeout), poll_interval=0.05)
+        except filelock.Timeout:
+            raise ProjectBusyError(f"{root}: another batch is running in this project; "
+                                   "try again when it has finished") from None
+        except OSError as e:
+            raise ProjectError(f"{root}: cannot take the project's work lock ({e.strerror or e})") from None
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def sweep_allowed(root) -> bool:
+    """Whether no :func:`working` holder is at work (call it holding the write lock)."""
+    import filelock
+
+    path = Path(root) / WORK_FILE
+    if not path.exists():
+        return True
+    lock = filelock.FileLock(str(path))
+    try:
+        lock.acquire(timeout=0)
+    except (filelock.Timeout, OSError):
+        return False
+    lock.release()
+    return True
 
 
 def _write_owner(root, command: str) -> None:

@@ -410,6 +410,14 @@ class Project:
         """
         return _lock.writing(self.root, command, timeout)
 
+    def working(self, command: str = "aamcore", timeout: float | None = None):
+        """Context manager for long background work (a batch) that others may write beside.
+
+        Temporary files are not swept while it is held, but the write lock stays free
+        for the editor and the other commands (see :func:`aamcore.project.lock.working`).
+        """
+        return _lock.working(self.root, command, timeout)
+
     def _disk_state(self) -> dict | None:
         """The manifest on disk now, in :meth:`to_json` form (None when unreadable)."""
         path = self.root / MANIFEST
@@ -476,7 +484,9 @@ class Project:
         if not found:
             return []
         with _lock.try_writing(self.root, "open") as ok:
-            return self._recover_imports() + remove_stale_temps(self.root) if ok else []
+            if not ok or not _lock.sweep_allowed(self.root):  # a writer or a batch at work
+                return []
+            return self._recover_imports() + remove_stale_temps(self.root)
 
     def _recover_imports(self) -> list:
         """Staging folders of killed imports removed, old folders put back or removed."""

@@ -411,7 +411,8 @@ def transfer_task(root: str, spec: dict, *after, channel=None) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         progress = JobChannel(channel, job.id) if channel else None
-        report(progress, 0, None)  # running (and not cancelled before it started)
+        if progress is not None:
+            progress(0, None)  # running (and not cancelled before it started)
         project = Project.open(root)
         inputs = job_inputs(project, job, Hasher(project.root))  # tracks made just before are in
         r = transfer_clip(project, job.clip, out, job.onto, job.method, job.layout, job.landmarks,
@@ -639,10 +640,10 @@ def run_batch(project, jobs, *, workers=None, scheduler=None, client=None, progr
         tell(job.id, rows[job.id]["status"] if job.id in rows else "queued", rows.get(job.id) or _row(job))
     total = len(jobs)
     dash, n_workers = None, 0
-    # The project's write lock for the whole run: a worker's Project.open sweeps stale
+    # The project's work lock for the whole run: a worker's Project.open sweeps stale
     # temporary files only when nobody holds it, so it never deletes a video another
-    # worker is writing (re-entrant: the CLI already holds it in this thread).
-    with project.writing("batch"):
+    # worker is writing; the write lock stays free for the editor's saves meanwhile.
+    with project.working("batch"):
         try:
             report(progress, len(rows), total)
             dash, n_workers = _run_todo(project, todo, rows, total, workers, scheduler, client, dashboard,

@@ -356,6 +356,34 @@ def test_lock_is_reentrant_in_a_thread_exclusive_across_threads(demo_copy):
         pass
 
 
+def test_background_work_leaves_the_write_lock_free_and_stops_the_sweep(demo_copy):
+    """A batch (``Project.working``) runs for minutes beside the editor: the editor's saves
+    do not wait for it, and no ``Project.open`` deletes a video a job is writing."""
+    import threading
+
+    p = Project.open(demo_copy)
+    (demo_copy / "exports").mkdir(exist_ok=True)
+    writing = demo_copy / "exports" / ".a.mp4.k2j3h4.aamtmp"
+    writing.write_text("a job's video, half-way")
+    busy = []
+    with p.working("batch"):
+        def editor():  # another thread: as another process would
+            with Project.open(demo_copy).writing("annotate", timeout=0):
+                busy.append(writing.exists())
+            try:
+                with Project.open(demo_copy).working("batch", timeout=0.2):
+                    pass
+            except ProjectBusyError as e:
+                busy.append(str(e))
+
+        t = threading.Thread(target=editor)
+        t.start()
+        t.join()
+    assert busy[0] is True and "another batch is running" in busy[1]
+    Project.open(demo_copy)  # nobody at work any more: a killed job's file goes
+    assert not writing.exists()
+
+
 _ADDER = r"""
 import sys
 from pathlib import Path
