@@ -29,6 +29,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.steps.transfer import transfer_clip, transfer_methods
+from curator_gui.widgets.batch_panel import show_batch_dialog
 from curator_gui.widgets.tools import MUTED, JobBar
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
@@ -126,6 +127,11 @@ class ExportDialog(QDialog):
         self.open_folder_button.hide()
 
         buttons = QHBoxLayout()
+        # Many clips x scenes x methods: the batch queue (its own window, widgets/batch_panel.py).
+        self.batch_button = QPushButton("Queue batch...")
+        self.batch_button.setToolTip("Export many clips onto many scenes with many methods (aamcore batch)")
+        self.batch_button.clicked.connect(self.open_batch)
+        buttons.addWidget(self.batch_button)
         buttons.addStretch(1)
         self.export_button = QPushButton("Export")
         self.export_button.setDefault(True)
@@ -237,6 +243,15 @@ class ExportDialog(QDialog):
             return
         folder = Path(self.result.get("path", self.out_edit.text())).parent
         QDesktopServices.openUrl(QUrl.fromLocalFile(str(folder)))
+
+    def open_batch(self):
+        """Open the batch queue with this dialog's scene, method and layout, and close this one."""
+        if self.job.busy:
+            return None
+        self.batch_dialog = show_batch_dialog(self.project, self.parentWidget() or self, onto=self.onto(),
+                                              method=self.method_box.currentData(), layout=self.layout_value())
+        self.reject()
+        return self.batch_dialog
 
     def reject(self) -> None:
         if self.job.busy:
