@@ -27,7 +27,7 @@ replaced (by its nanny) and the scheduler runs its task again elsewhere (up to
 ``distributed.scheduler.allowed-failures`` times).
 
 A caller can follow each job (``on_job``: queued, running with its frames done,
-then done / skipped / failed) and cancel the batch (``cancel``): the workers report
+then done / skipped / failed / cancelled) and cancel the batch (``cancel``): the workers report
 their frames as Dask events (``Worker.log_event`` -> ``Client.subscribe_topic``) and
 stop at the next frame once the batch's ``distributed.Event`` is set; the writer
 deletes its temporary file, so a cancelled job leaves nothing behind.
