@@ -10,6 +10,14 @@ the whole face.  Moving the jaw's worst point then moves the jaw, not one point 
 
 The solve alternates a weighted similarity (model frame -> image) with a linear,
 regularised least-squares solve for the parameters in the model frame (3 rounds).
+
+What the model cannot reach is spread locally (``spread``): the dragged points' offsets
+from the model's completion are interpolated to their untouched neighbours of the same
+part (jaw, a brow, the nose, an eye, the lips) by a Gaussian kernel over the distance in
+the face (in RMS face radii), so dragging one point of a contour the model gets wrong
+also moves the points beside it.  Measured with the simulated annotator on demo frames
+(GRID s1, an AAM of 9 frames; 15 frames): AAM predictions 111 -> 103 drags (0.1 radii),
+a mean face on a box without a model 948 -> 571 (0.2 radii).
 """
 
 from __future__ import annotations
@@ -24,6 +32,40 @@ SOFT = 0.05
 RIGID_SOFT = 0.01
 #: Strength of the shape prior (1: the Gaussian of the model's own variances).
 PRIOR = 1.0
+#: Width (RMS face radii) of the local spread of a drag beyond the model's completion,
+#: with a shape model and without one (a similarity only: the spread does more of the work).
+SPREAD = 0.1
+SPREAD_NO_MODEL = 0.2
+
+
+def _part_index() -> np.ndarray:
+    """Per point, its part for the spread: the lips are one part, and so is the nose."""
+    from aamcore.markup import IBUG68
+
+    names = list(IBUG68.groups)
+    merged = {"inner_lips": "outer_lips", "nose_base": "nose_bridge"}
+    part = np.zeros(IBUG68.n_points, int)
+    for name, idx in IBUG68.groups.items():
+        part[list(idx)] = names.index(merged.get(name, name))
+    return part
+
+
+def _spread(shape: np.ndarray, targets: np.ndarray, fixed: np.ndarray, width: float) -> np.ndarray:
+    """``shape`` with the offsets ``targets - shape`` of the fixed points interpolated to
+    the points of their parts (Gaussian kernel of ``width`` RMS radii); fixed points land
+    on their targets."""
+    r = targets[fixed] - shape[fixed]
+    radius = float(np.sqrt(((shape - shape.mean(0)) ** 2).sum(1).mean()))
+    if radius <= 0 or width <= 0:
+        return shape
+    d = np.linalg.norm(shape[:, None] - shape[None, fixed], axis=2) / radius
+    k = np.exp(-0.5 * (d / width) ** 2)
+    if len(shape) == 68:
+        part = _part_index()
+        k = k * (part[:, None] == part[None, fixed])
+    # a little ridge: two dragged points close together must not make the solve explode
+    alpha = np.linalg.solve(k[fixed] + 1e-3 * np.eye(int(fixed.sum())), r)
+    return shape + k @ alpha
 
 
 def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray):
@@ -40,7 +82,7 @@ def _weighted_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray):
 
 def complete_shape(predicted: np.ndarray, fixed: np.ndarray, model: ShapeModel | None = None,
                    soft: float = SOFT, prior: float = PRIOR, iters: int = 3, rigid_soft: float | None = None,
-                   original: np.ndarray | None = None) -> np.ndarray:
+                   original: np.ndarray | None = None, spread: float | None = None) -> np.ndarray:
     """Re-predict the untouched points of a frame from its dragged ones.
 
     Parameters
@@ -61,6 +103,9 @@ def complete_shape(predicted: np.ndarray, fixed: np.ndarray, model: ShapeModel |
     original : (n, 2) ndarray, optional
         The prediction before any drag: without a model, its shape is what the
         similarity places (default ``predicted``).
+    spread : float, optional
+        Width of the local spread of the dragged points' offsets (RMS face radii; 0: none;
+        default :data:`SPREAD` with a model, :data:`SPREAD_NO_MODEL` without).
 
     Returns
     -------
@@ -76,7 +121,10 @@ def complete_shape(predicted: np.ndarray, fixed: np.ndarray, model: ShapeModel |
     # prediction that is off as a whole is put right by two drags.
     w_rigid = np.where(fixed, 1.0, RIGID_SOFT if rigid_soft is None else rigid_soft)
     n = len(x)
-    if model is None or model.n_modes == 0:
+    no_model = model is None or model.n_modes == 0
+    if spread is None:
+        spread = SPREAD_NO_MODEL if no_model else SPREAD
+    if model is None or no_model:
         o = x if original is None else np.asarray(original, dtype=np.float64)
         mean, comps, ev = o - o.mean(0), np.zeros((0, 2 * n)), np.zeros(0)
     else:
@@ -99,7 +147,7 @@ def complete_shape(predicted: np.ndarray, fixed: np.ndarray, model: ShapeModel |
     z, t = _weighted_similarity(shape, x, w_rigid)
     s = shape[:, 0] + 1j * shape[:, 1]
     out = z * s + t
-    res = np.stack([out.real, out.imag], 1)
+    res = _spread(np.stack([out.real, out.imag], 1), x, fixed, spread)
     res[fixed] = x[fixed]
     return res
 
@@ -115,7 +163,7 @@ def completion_model(shapes: np.ndarray) -> ShapeModel | None:
 
 def simulate_corrections(predicted: np.ndarray, truth: np.ndarray, model: ShapeModel | None = None,
                          tol: float = 1.5, complete: bool = True, max_moves: int | None = None,
-                         soft: float = SOFT, rigid_soft: float | None = None):
+                         soft: float = SOFT, rigid_soft: float | None = None, spread: float | None = None):
     """The simulated annotator of ``benchmarks/annotation_effort.py``, one frame.
 
     Drags the point farthest from ``truth`` onto it while any point is more than
@@ -148,5 +196,6 @@ def simulate_corrections(predicted: np.ndarray, truth: np.ndarray, model: ShapeM
         base[k] = truth[k]
         fixed[k] = True
         moves += 1
-        shown = complete_shape(base, fixed, model, soft=soft, rigid_soft=rigid_soft, original=original)
+        shown = complete_shape(base, fixed, model, soft=soft, rigid_soft=rigid_soft, original=original,
+                               spread=spread)
     return shown, moves

@@ -128,3 +128,38 @@ def test_completion_follows_dragged_points():
     pts, moves = simulate_corrections(shown, truth, model)
     _, plain = simulate_corrections(shown, truth, complete=False)
     assert np.linalg.norm(pts - truth, axis=1).max() <= 1.5 and moves < plain == 68
+
+
+def test_a_drag_spreads_to_its_part_beyond_the_model():
+    """The dragged point's offset from the model's completion moves its neighbours of
+    the same part (the jaw), not the other parts; on demo frames the spread saves drags:
+    a mean face on the face's box (no model yet) and a model's completion."""
+    from aamcore.annotation.complete import complete_shape, completion_model, simulate_corrections
+
+    ref = repo_data.reference("s1", "pripzn")
+    shown = ref[40].copy()
+    base = shown.copy()
+    fixed = np.zeros(68, bool)
+    fixed[8] = True  # the chin, 4 px down
+    base[8] += [0.0, 4.0]
+    plain = complete_shape(base, fixed, original=shown, spread=0.0)
+    got = complete_shape(base, fixed, original=shown)
+    moved = np.linalg.norm(got - plain, axis=1)
+    assert moved[[7, 9]].min() > 0.1  # the chin's neighbours follow the rest of its offset
+    assert moved[17:].max() < 1e-9  # brows, nose, eyes and lips do not
+    np.testing.assert_allclose(got[8], base[8])
+
+    model = completion_model(ref[::6])
+    drags = {}
+    for spread in (0.0, None):
+        total_box = total_model = 0
+        for i in (3, 17, 33, 52, 71):
+            truth = ref[i]
+            box = (*truth.min(0), *truth.max(0))
+            total_box += simulate_corrections(place_mean(box), truth, spread=spread)[1]
+            start = truth + np.random.default_rng(i).normal(0, 1.5, truth.shape)
+            total_model += simulate_corrections(start, truth, model, spread=spread)[1]
+        drags[spread] = (total_box, total_model)
+    assert drags[None][0] < 0.8 * drags[0.0][0]
+    assert drags[None][1] <= drags[0.0][1]
+    print(drags)
