@@ -130,11 +130,24 @@ def farthest_points(x: np.ndarray, k: int, start=None, chosen=()) -> list:
     return picks[:k]
 
 
-def kmeans_medoids(x: np.ndarray, k: int, seed: int = 0, iters: int = 30, chosen=()) -> list:
+def _apart(positions, gap: int, i: int, taken) -> bool:
+    """Row ``i`` is more than ``gap`` frames from every row in ``taken`` (``positions``:
+    a frame's place in its clip, clips far apart)."""
+    if positions is None or gap <= 0 or not taken:
+        return True
+    return bool(np.min(np.abs(positions[list(taken)] - positions[i])) > gap)
+
+
+def kmeans_medoids(x: np.ndarray, k: int, seed: int = 0, iters: int = 30, chosen=(),
+                   positions=None, gap: int = 0) -> list:
     """Medoids of k-means clusters (k-means++ start, Lloyd iterations, fixed seed).
 
     Clusters that already hold a ``chosen`` point get no new pick, so that re-suggesting
-    after some annotations adds frames of what is still missing.
+    after some annotations adds frames of what is still missing.  With ``positions``
+    ((N,) frame numbers, clips apart by more than ``gap``) a cluster's pick is its member
+    nearest the centre that lies more than ``gap`` frames from the chosen points and the
+    earlier picks (if it has one): two neighbouring frames teach the model about as much
+    as one, and tracking carries one to the other.
 
     Returns
     -------
@@ -159,16 +172,21 @@ def kmeans_medoids(x: np.ndarray, k: int, seed: int = 0, iters: int = 30, chosen
         c = new
     lab = ((x[:, None, :] - c[None]) ** 2).sum(-1).argmin(1)
     taken = set(lab[chosen].tolist()) if chosen else set()
-    out = []
+    if positions is not None:
+        positions = np.asarray(positions, dtype=np.float64)
+    out: list = []
     for j in np.argsort(-np.bincount(lab, minlength=len(c)), kind="stable"):
         if j in taken or not (lab == j).any():
             continue
         members = np.flatnonzero(lab == j)
-        out.append(int(members[((x[members] - c[j]) ** 2).sum(1).argmin()]))
+        order = members[np.argsort(((x[members] - c[j]) ** 2).sum(1), kind="stable")]
+        near = [int(m) for m in order if _apart(positions, gap, int(m), chosen + out)]
+        out.append(near[0] if near else int(order[0]))
     return out[:k]
 
 
-def select_frames(features: np.ndarray, k: int, method: str = "kmeans", seed: int = 0, chosen=()) -> list:
+def select_frames(features: np.ndarray, k: int, method: str = "kmeans", seed: int = 0, chosen=(),
+                  positions=None, gap: int = 0) -> list:
     """``k`` diverse rows of ``features`` (one row per candidate frame).
 
     Parameters
@@ -181,6 +199,11 @@ def select_frames(features: np.ndarray, k: int, method: str = "kmeans", seed: in
         k-means' seed (``fps`` is deterministic without one).
     chosen : sequence of int
         Rows already annotated: the picks complement them.
+    positions : (N,) array, optional
+        Each row's frame number (clips kept more than ``gap`` apart): k-means picks keep
+        more than ``gap`` frames from the chosen rows and from each other where their
+        cluster allows (:func:`kmeans_medoids`).
+    gap : int
 
     Returns
     -------
@@ -197,4 +220,4 @@ def select_frames(features: np.ndarray, k: int, method: str = "kmeans", seed: in
     x = _reduce(features)
     if method == "fps":
         return farthest_points(x, k, chosen=chosen)
-    return kmeans_medoids(x, k, seed=seed, chosen=chosen)
+    return kmeans_medoids(x, k, seed=seed, chosen=list(chosen), positions=positions, gap=gap)

@@ -339,12 +339,19 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
 
 
 # ------------------------------------------------------------ the annotation loop (issue 16)
+#: k-means suggestions keep more than this many frames from each other and from the
+#: annotated frames of the same clip, where their cluster has such a member
+#: (neighbouring frames were suggested together: d19 156 and 158, d0 40 and 41).
+SUGGEST_GAP = 5
+
+
 def suggest_frames(project, subject, n=8, *, method="kmeans", seed=0, clips=None, progress=None) -> list:
     """``n`` diverse frames of a subject's clips to annotate next.
 
     Every frame of every clip is a candidate (a long clip: every k-th, at most ~300 per
     clip); its feature is the face crop of a detection (:mod:`aamcore.annotation.select`).
-    Frames already annotated count as chosen, so the suggestions complement them.
+    Frames already annotated count as chosen, so the suggestions complement them; k-means
+    suggestions keep more than :data:`SUGGEST_GAP` frames from them and from each other.
 
     Parameters
     ----------
@@ -395,7 +402,11 @@ def suggest_frames(project, subject, n=8, *, method="kmeans", seed=0, clips=None
         raise AamError(f"subject {subject!r}: no face found in any frame of {', '.join(clips)}")
     annotated = {(c, i) for c, i in project.annotated_frames(subject)}
     chosen = [k for k, fid in enumerate(ids) if fid in annotated]
-    picks = select_frames(np.array(feats), n, method=method, seed=seed, chosen=chosen)
+    # clips far apart: a gap never spans two clips
+    offset = {c: k * (max(sizes) + 10 * SUGGEST_GAP) for k, c in enumerate(clips)}
+    positions = np.array([offset[c] + i for c, i in ids], dtype=np.float64)
+    picks = select_frames(np.array(feats), n, method=method, seed=seed, chosen=chosen,
+                          positions=positions, gap=SUGGEST_GAP)
     return [{"clip": ids[k][0], "frame": int(ids[k][1])} for k in picks]
 
 

@@ -163,3 +163,17 @@ def test_a_drag_spreads_to_its_part_beyond_the_model():
     assert drags[None][0] < 0.8 * drags[0.0][0]
     assert drags[None][1] <= drags[0.0][1]
     print(drags)
+
+
+def test_kmeans_picks_keep_apart_in_time_where_their_cluster_allows():
+    x, label = _blobs(np.random.default_rng(1))
+    plain = kmeans_medoids(x, 4, seed=0)
+    # put the four plain medoids on neighbouring frames, the other frames far apart
+    pos = 100.0 + 10.0 * np.arange(len(x))
+    pos[plain] = np.arange(4)
+    picks = kmeans_medoids(x, 4, seed=0, positions=pos, gap=5)
+    assert picks[0] == plain[0] and sorted(label[picks]) == [0, 1, 2, 3]  # one per cluster still
+    assert np.diff(np.sort(pos[picks])).min() > 5
+    # deterministic; gap 0: the plain medoids
+    assert select_frames(x, 4, positions=pos, gap=5) == select_frames(x, 4, positions=pos, gap=5)
+    assert kmeans_medoids(x, 4, seed=0, positions=pos, gap=0) == plain

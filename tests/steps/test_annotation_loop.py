@@ -11,7 +11,7 @@ import pytest
 import repo_data
 from aamcore.fitting.measures import nme
 from aamcore.project.project import Project
-from aamcore.steps.landmarks import predict_landmarks, review_frames, suggest_frames, track_subject
+from aamcore.steps.landmarks import SUGGEST_GAP, predict_landmarks, review_frames, suggest_frames, track_subject
 from aamcore.steps.models import build_subject
 
 
@@ -41,6 +41,10 @@ def test_suggest_frames_spread_over_clips_deterministic_and_complementing(fresh)
         fresh.set_annotation("s1", c, i, repo_data.reference("s1", c)[i])
     again = [(r["clip"], r["frame"]) for r in suggest_frames(fresh, "s1", 4, seed=0)]
     assert not set(again) & set(ids[:2])
+    # no two suggestions (nor a suggestion and an annotation) are neighbouring frames of a clip
+    for got in (ids, ids[:2] + again):
+        for a, (c, i) in enumerate(got):
+            assert all(c != d or abs(i - j) > SUGGEST_GAP for d, j in got[a + 1:]), got
 
 
 def test_predictions_in_order_detection_then_flow_then_model(fresh):
