@@ -35,7 +35,7 @@ PRIOR = 1.0
 #: Width (RMS face radii) of the local spread of a drag beyond the model's completion,
 #: with a shape model and without one (a similarity only: the spread does more of the work).
 SPREAD = 0.1
-SPREAD_NO_MODEL = 0.2
+SPREAD_NO_MODEL = 0.3
 
 
 def _part_index() -> np.ndarray:
