@@ -17,7 +17,9 @@ part (jaw, a brow, the nose, an eye, the lips) by a Gaussian kernel over the dis
 the face (in RMS face radii), so dragging one point of a contour the model gets wrong
 also moves the points beside it.  Measured with the simulated annotator on demo frames
 (GRID s1, an AAM of 9 frames; 15 frames): AAM predictions 111 -> 103 drags (0.1 radii),
-a mean face on a box without a model 948 -> 571 (0.2 radii).
+a mean face on a box without a model 948 -> 528 (0.3 radii).  Wider with a model does
+worse on GRID (0.15: 111, 0.2: 145); a completion by an AAM fit constrained to the dragged
+points did worse than this one (benchmarks/README.md, annotation_effort).
 """
 
 from __future__ import annotations
