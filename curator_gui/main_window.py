@@ -36,6 +36,7 @@ from curator_gui.new_project_dialog import NewProjectDialog
 from curator_gui.settings import add_recent_project, last_frame, make_settings, recent_projects, set_last_frame
 from curator_gui.steps import STEP_CLASSES
 from curator_gui.undo import QtUndoStack
+from curator_gui.watcher import ProjectWatcher
 from curator_gui.welcome import WelcomePage
 from curator_gui.widgets.browser import FrameStrip, SubjectTree, ThumbnailWorker
 from curator_gui.widgets.needs import BUILD_HELP, status_html
@@ -156,6 +157,10 @@ class MainWindow(QMainWindow):
         self._status_timer.setSingleShot(True)
         self._status_timer.setInterval(400)  # a burst of edits refreshes the status once
         self._status_timer.timeout.connect(self.refresh_status)
+        # What other processes (the CLI, a batch) change in the open project is shown here too.
+        self.watcher = ProjectWatcher(self)
+        self.watcher.manifest_changed.connect(self._external_manifest)
+        self.watcher.files_changed.connect(self._external_files)
         self._thumb_worker = None
         self._thumb_done = True
         self._last_clip = None
@@ -419,6 +424,7 @@ class MainWindow(QMainWindow):
             self._report_missing()
         self.session.goto(self._start_frame(project))
         self._enable_editor_actions()
+        self.watcher.watch(project)
         if not self.missing_clips:
             self.statusBar().showMessage(f"Opened {project.root}", 5000)
 
@@ -442,6 +448,7 @@ class MainWindow(QMainWindow):
         """Close the open project (everything is saved already)."""
         if self.project is None:
             return
+        self.watcher.watch(None)
         self._cancel_thumbnails()
         self._save_layout()
         for step in self.steps.built():
@@ -593,6 +600,7 @@ class MainWindow(QMainWindow):
             self.strip.strip_model.set_state(key.index, self.session.store.state(key))
         self.tree.refresh_counts(self.project, self.session.store, key.subject, key.clip)
         self._status_timer.start()
+        self.watcher.mark_own()  # the editor's own save: not a change from outside
 
     # ------------------------------------------------------------------ missing videos
     missing_clips: dict = {}
@@ -724,6 +732,20 @@ class MainWindow(QMainWindow):
             self.session.goto(self.session.key)
             self.strip.show_frame(self.session.key.index)
         self.refresh_status()
+        self.watcher.mark_own()
+
+    def _external_files(self) -> None:
+        """Annotations, tracks, models or mappings changed on disk by another process."""
+        self.refresh_project_state()
+        self.statusBar().showMessage("Reloaded what another program changed in the project", 5000)
+
+    def _external_manifest(self) -> None:
+        """Another process changed project.json (a clip added, a reference set): show it."""
+        if self.session is None:
+            return
+        self.tree.set_project(self.project, self.session.store)
+        self.refresh_project_state()
+        self.statusBar().showMessage("project.json changed in another program: reloaded", 5000)
 
     def _goto_clip(self, subject, clip) -> None:
         if self.session is not None:
