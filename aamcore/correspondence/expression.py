@@ -46,6 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 from aamcore.errors import AamError
+from aamcore.markup import IBUG68
 
 __all__ = [
     "DISTANCE_NAMES",
@@ -54,6 +55,8 @@ __all__ = [
     "normalised_distances",
     "expression_image",
     "suggest_reference",
+    "AGREEMENT_NAMES",
+    "agreement_features",
 ]
 
 #: Names of the six distances, in order (METHOD.md §4).
@@ -335,6 +338,50 @@ def suggest_reference(points) -> int:
     pool = eyes if eyes.any() else ok
     d6 = np.where(pool, d[:, 5], -np.inf)
     return int(np.argmax(d6))
+
+
+#: What :func:`agreement_features` measures, in order.
+AGREEMENT_NAMES = ("eye_opening", "lip_opening", "mouth_width", "chin_to_nose", "mouth_width_lower")
+
+
+def agreement_features(points) -> np.ndarray:
+    """Five expression measures on which automatic pairs can be asked to agree.
+
+    On the similarity-normalised shape (:func:`normalise_shape`): eye opening (mean of the
+    four lid distances 37-41, 38-40, 43-47, 44-46), inner-lip opening (mean of 61-67,
+    62-66, 63-65), mouth width (48-54) and chin to nose tip (8-30), the signals by which
+    a transfer is judged (``aamcore.transfer.dynamics``); and the mouth width in the
+    lower-face model's own frame (48-54 over the centroid size of the lower-face points,
+    ``IBUG68.lower``), which is what the lower-face map sees: its shapes are Procrustes-
+    normalised on their own, so a jaw drop shrinks the same mouth in that frame.  The chin is not in the
+    distance vector (and so not in the EI); it is here because a pair that agrees on the
+    width but not on the jaw teaches the lower-face map the wrong jaw.
+
+    Parameters
+    ----------
+    points : array_like, shape (..., 68, 2)
+
+    Returns
+    -------
+    ndarray, shape (..., 5)
+        In outer-eye-corner units (:data:`AGREEMENT_NAMES`); NaN for missing frames.
+    """
+    q = normalise_shape(points)
+    lower = q[..., IBUG68.lower, :]
+
+    def dist(i, j):
+        return np.linalg.norm(q[..., i, :] - q[..., j, :], axis=-1)
+
+    return np.stack(
+        [
+            (dist(37, 41) + dist(38, 40) + dist(43, 47) + dist(44, 46)) / 4.0,
+            (dist(61, 67) + dist(62, 66) + dist(63, 65)) / 3.0,
+            dist(48, 54),
+            dist(8, 30),
+            dist(48, 54) / np.sqrt(((lower - lower.mean(axis=-2, keepdims=True)) ** 2).sum(axis=(-2, -1))),
+        ],
+        axis=-1,
+    )
 
 
 def _as_points(points) -> np.ndarray:

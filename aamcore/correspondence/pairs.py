@@ -23,7 +23,18 @@ import numpy as np
 
 from aamcore.errors import AamError
 
-__all__ = ["candidates", "default_delta", "auto_pairs", "Pair", "PairSet"]
+__all__ = ["candidates", "default_delta", "auto_pairs", "z_scores", "NO_AGREEMENT", "WIDTH_AGREEMENT",
+           "Pair", "PairSet"]
+
+#: Weights of the z-score agreement terms of :func:`auto_pairs`, one per measure of
+#: ``aamcore.correspondence.expression.agreement_features`` (eye opening, lip opening,
+#: mouth width, chin to nose, mouth width in the lower-face frame; SSIM units per standard
+#: deviation of each subject's measure).
+#: Default: none (SSIM alone, the paper's choice); measured options and why none is the
+#: default: docs/MAPPING.md ("Pairs that agree on the mouth width").
+NO_AGREEMENT = (0.0, 0.0, 0.0, 0.0, 0.0)
+#: Mouth width in the lower-face frame 0.1, eye opening 0.05 (see docs/MAPPING.md).
+WIDTH_AGREEMENT = (0.05, 0.0, 0.0, 0.0, 0.1)
 
 
 def _as_matrix(S) -> np.ndarray:
@@ -113,14 +124,59 @@ def default_delta(S, top_k: int = 5) -> float:
     return float(np.nanmedian(kth))
 
 
+def z_scores(features) -> np.ndarray:
+    """Each frame's measures as z-scores over its subject's frames.
+
+    Parameters
+    ----------
+    features : array_like, shape (N, F)
+        One subject's per-frame measures (NaN rows for missing frames).
+
+    Returns
+    -------
+    ndarray, shape (N, F)
+        ``(x - mean) / std`` per column over the finite rows; 0 for a column that does not
+        vary, NaN for missing frames.
+    """
+    x = np.asarray(features, dtype=np.float64)
+    if x.ndim != 2:
+        raise AamError(f"per-frame measures must have shape (N, F); got {x.shape}")
+    ok = np.isfinite(x).all(axis=1)
+    if not ok.any():
+        return np.full(x.shape, np.nan)
+    mean, sd = x[ok].mean(axis=0), x[ok].std(axis=0)
+    z = (x - mean) / np.where(sd > 0, sd, 1.0)
+    z[:, sd <= 0] = 0.0
+    z[~ok] = np.nan
+    return z
+
+
 def auto_pairs(S, dbar_source, max_pairs: int = 100, *, min_score: float | None = None,
                source_ids=None, min_gap: int = 1, min_separation: float = 0.05,
-               top_k: int = 5) -> list:
+               top_k: int = 5, features=None, agreement=NO_AGREEMENT) -> list:
     """Choose correspondence pairs without a person (the automatic mode).
 
-    1. Each source frame's best target is its highest SSIM; source frames
-       whose best score is below ``min_score`` (default: :func:`default_delta`,
-       i.e. the typical K-th best score) are not considered.
+    1. Source frames whose best SSIM is below ``min_score`` (default:
+       :func:`default_delta`, i.e. the typical K-th best score) are not
+       considered.  Each source frame's best target is its highest SSIM, or,
+       given ``features`` (per-frame measures of both subjects, e.g.
+       ``expression.agreement_features``), its highest
+       ``SSIM - sum_k a_k |z_k - z'_k|``, where ``z_k`` is the frame's measure k
+       as a z-score over its own subject's frames (:func:`z_scores`) and
+       ``a = agreement`` (e.g. :data:`WIDTH_AGREEMENT`).  Why: the EI draws the
+       mouth width (d̄5), but a subject's width varies by a few per cent while
+       the opening varies by 100 %, so SSIM ranks targets by the opening and
+       leaves the width to chance (demo s1 -> s23: the pairs' widths agree at
+       r 0.58; wild d3 -> d18 at -0.51, lip opening 0.99 on both).  A width
+       term alone buys the width with the eyes and the jaw (the next best EIs
+       differ in the lids; the chin is not in the EI at all), hence the eye
+       and chin terms.  Z-scores compare each subject's measures within its
+       own range; at 0.1 a target one standard deviation off must be 0.1
+       better in SSIM to win.  With ``features=None`` or all weights 0 (the
+       default, :data:`NO_AGREEMENT`) this is the plain SSIM choice (the
+       paper's), kept as the default because the agreeing pairs did not carry
+       the width into the exported video without a cost elsewhere
+       (docs/MAPPING.md).
     2. Among the rest, farthest-point sampling in d̄ space (each of the six
        distances divided by its spread over the source frames, so that the
        small brow changes count as much as the large mouth changes): start
@@ -152,6 +208,11 @@ def auto_pairs(S, dbar_source, max_pairs: int = 100, *, min_score: float | None 
         Scaled d̄ distance under which two frames are near-duplicates.
     top_k : int
         K used by the default ``min_score``.
+    features : (array_like (N, F), array_like (M, F)), optional
+        Per-frame measures of the source rows and the target columns, for the agreement
+        terms (F = 4 with the default weights' length).
+    agreement : sequence of F floats
+        Weights of the measures' z-score gaps (default :data:`NO_AGREEMENT`: SSIM alone).
 
     Returns
     -------
@@ -179,6 +240,25 @@ def auto_pairs(S, dbar_source, max_pairs: int = 100, *, min_score: float | None 
     key = np.where(np.isnan(S), -np.inf, S)
     best_j = np.argmax(key, axis=1)
     best_s = key[np.arange(n), best_j]
+    weights = np.asarray(agreement, dtype=np.float64)
+    if weights.ndim != 1 or not (np.isfinite(weights).all() and (weights >= 0).all()):
+        raise AamError(f"agreement must be finite weights >= 0, one per measure; got {agreement!r}")
+    if features is not None:
+        try:
+            fs, ft = (np.asarray(f, dtype=np.float64) for f in features)
+        except (TypeError, ValueError):
+            raise AamError("features must be (source measures (N, F), target measures (M, F))") from None
+        want = ((n, len(weights)), (S.shape[1], len(weights)))
+        if (fs.shape, ft.shape) != want:
+            raise AamError(f"features must have shapes {want[0]} (source) and {want[1]} (target), one "
+                           f"measure per agreement weight; got {fs.shape} and {ft.shape}")
+        if weights.any():
+            zs, zt = z_scores(fs), z_scores(ft)
+            score = key.copy()
+            for k in np.flatnonzero(weights):  # one (N, M) term per weighted measure
+                # A missing frame (NaN) adds nothing: it is then judged by SSIM alone.
+                score -= weights[k] * np.nan_to_num(np.abs(zs[:, k, None] - zt[None, :, k]), nan=0.0)
+            best_j = np.argmax(score, axis=1)
     if min_score is None:
         min_score = default_delta(S, top_k)
     eligible = np.isfinite(best_s) & (best_s >= min_score) & np.isfinite(x).all(axis=1)

@@ -137,8 +137,14 @@ def candidates(project, delta=None, top_k: int = 5, progress=None, ssim: SsimMat
     return Candidates(float(delta), int(top_k), ssim.source_ids, ssim.target_ids, idx, sc, counts)
 
 
-def auto_accept(project, max_pairs: int = 100, progress=None, replace: bool = True):
+def auto_accept(project, max_pairs: int = 100, progress=None, replace: bool = True,
+                agreement=pairs.NO_AGREEMENT):
     """The automatic mode: accept up to ``max_pairs`` pairs covering the source's expressions.
+
+    Each chosen source frame gets the target whose EI is most alike (SSIM), or, with
+    ``agreement`` weights (e.g. ``pairs.WIDTH_AGREEMENT``), whose eye and lip openings,
+    mouth width and chin (``expression.agreement_features``) also agree as z-scores (see
+    :func:`aamcore.correspondence.pairs.auto_pairs`; default: SSIM alone).
 
     With ``replace`` (default) earlier automatic pairs are dropped first;
     pairs a person accepted are kept and their source frames are not re-paired.
@@ -155,6 +161,9 @@ def auto_accept(project, max_pairs: int = 100, progress=None, replace: bool = Tr
     chosen = pairs.auto_pairs(
         ssim.matrix[rows], source.dbar[rows], max_pairs=max_pairs,
         source_ids=[ssim.source_ids[k] for k in rows],
+        features=(expression.agreement_features(source.points[rows]),
+                  expression.agreement_features(target.points)),
+        agreement=agreement,
     )
     for r, j in chosen:
         i = rows[r]

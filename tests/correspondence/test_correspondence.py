@@ -5,8 +5,14 @@ import json
 import numpy as np
 import pytest
 
-from aamcore.correspondence.expression import distance_vector, expression_image, normalised_distances, suggest_reference
-from aamcore.correspondence.pairs import PairSet, auto_pairs, candidates, default_delta
+from aamcore.correspondence.expression import (
+    agreement_features,
+    distance_vector,
+    expression_image,
+    normalised_distances,
+    suggest_reference,
+)
+from aamcore.correspondence.pairs import WIDTH_AGREEMENT, PairSet, auto_pairs, candidates, default_delta, z_scores
 from aamcore.correspondence.ssim import ssim_matrix
 from aamcore.errors import AamError
 from repo_data import reference
@@ -25,17 +31,17 @@ def subject(speaker, clips, step):
     pts = np.concatenate(pts)
     d = distance_vector(pts)
     dbar = normalised_distances(d, d[suggest_reference(pts)])
-    return ids, d, dbar, expression_image(dbar)
+    return ids, d, dbar, expression_image(dbar), agreement_features(pts)
 
 
 @pytest.fixture(scope="module")
 def demo():
     # Every 3rd source frame (150) against every 2nd target frame (75): the demo's
     # structure at a sixth of the cost.
-    sid, sd, sdbar, sei = subject(*SOURCE, step=3)
-    tid, td, tdbar, tei = subject(*TARGET, step=2)
+    sid, sd, sdbar, sei, sf = subject(*SOURCE, step=3)
+    tid, td, tdbar, tei, tf = subject(*TARGET, step=2)
     S = ssim_matrix(sei, tei, data_range=1.0)
-    return dict(sid=sid, sd=sd, sdbar=sdbar, tid=tid, td=td, S=S)
+    return dict(sid=sid, sd=sd, sdbar=sdbar, sf=sf, tid=tid, td=td, tf=tf, S=S)
 
 
 def test_candidates_sorted_thresholded_and_counted(demo):
@@ -82,7 +88,7 @@ def test_auto_pairs_cover_expressions_one_per_source(demo):
     assert 20 <= len(pairs) <= 30
     src = [i for i, _ in pairs]
     assert len(set(src)) == len(src)  # at most one target per source frame
-    # Each pair uses that source frame's best target.
+    # Each pair uses that source frame's best target (SSIM alone without the target's d̄).
     for i, j in pairs:
         assert S[i, j] == S[i].max()
     # Coverage: the chosen frames' inner-mouth openings span most of the source's range.
@@ -102,6 +108,43 @@ def test_auto_pairs_cover_expressions_one_per_source(demo):
     z = sdbar[[i for i, _ in pairs3]] / sdbar.std(0)
     dist = np.linalg.norm(z[:, None] - z[None], axis=-1)[np.triu_indices(len(z), 1)]
     assert dist.min() > 0.05
+
+
+def test_auto_pairs_agree_on_mouth_width(demo):
+    # SSIM alone pairs by the opening and leaves the width to chance; the agreement terms
+    # (WIDTH_AGREEMENT: the lower-face frame's width and the eyes) make the pairs' widths
+    # covary (s1 -> s23, reference landmarks) and keep the opening and the eyes.
+    S, sdbar, sid, sf, tf = (demo[k] for k in ("S", "sdbar", "sid", "sf", "tf"))
+    plain = auto_pairs(S, sdbar, max_pairs=60, source_ids=sid)
+    plain_too = auto_pairs(S, sdbar, max_pairs=60, source_ids=sid, features=(sf, tf))  # default: SSIM alone
+    agreed = auto_pairs(S, sdbar, max_pairs=60, source_ids=sid, features=(sf, tf), agreement=WIDTH_AGREEMENT)
+    assert plain == plain_too
+
+    def r(pairs, k):  # k: eye, lip, width, chin, width in the lower-face frame
+        i, j = np.array(pairs).T
+        return np.corrcoef(sf[i, k], tf[j, k])[0, 1]
+
+    # The same source frames (the choice of targets does not move the sampling).
+    assert [i for i, _ in agreed] == [i for i, _ in plain]
+    assert r(plain, 4) < 0.6 and r(agreed, 4) > 0.8
+    assert r(plain, 2) < 0.6 and r(agreed, 2) > r(plain, 2) + 0.1
+    assert r(agreed, 3) > r(plain, 3)  # the jaw follows the lower-face width
+    # (A sixth of the demo's frames: fewer targets to choose from than a run has.)
+    assert r(agreed, 1) > 0.96 and r(agreed, 0) > r(plain, 0)
+    # Each target is the best of SSIM minus the weighted z-score gaps: it gives up SSIM
+    # only for agreement, at most what its best-SSIM rival's gaps cost.
+    zs, zt = z_scores(sf), z_scores(tf)
+    w = np.asarray(WIDTH_AGREEMENT)
+    for i, j in agreed:
+        score = S[i] - (w * np.abs(zs[i] - zt)).sum(1)
+        assert score[j] == pytest.approx(score.max(), abs=1e-12)
+        k = int(np.argmax(S[i]))
+        assert S[i, k] - S[i, j] <= (w * np.abs(zs[i] - zt[k])).sum() + 1e-12
+    assert np.allclose(zs.mean(0), 0) and np.allclose(zs.std(0), 1)
+    with pytest.raises(AamError, match="features"):
+        auto_pairs(S, sdbar, features=(sf, tf[:-1]))
+    with pytest.raises(AamError, match="agreement"):
+        auto_pairs(S, sdbar, features=(sf, tf), agreement=(0, 0, -1, 0, 0))
 
 
 def test_auto_pairs_respect_score_floor():

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from aamcore.correspondence.expression import (
+    AGREEMENT_NAMES,
+    agreement_features,
     distance_vector,
     expression_image,
     normalise_shape,
@@ -51,6 +53,27 @@ def test_normalisation_removes_similarity():
     np.testing.assert_allclose(q[:, 45], np.tile([0.5, 0.0], (20, 1)), atol=1e-12)
     # y still points down: the nose tip lies below the eye line.
     assert (q[:, 30, 1] > 0).all()
+
+
+def test_agreement_features_are_the_transfer_signals_and_pose_free():
+    from aamcore.markup import IBUG68
+    from aamcore.transfer.dynamics import signals
+
+    pts = load("s1", "bbaz5s")[:30].copy()
+    f = agreement_features(pts)
+    assert f.shape == (30, len(AGREEMENT_NAMES)) == (30, 5)
+    sig = signals(pts, extra=True)
+    for k, name in enumerate(("eye", "lip", "width", "chin")):
+        np.testing.assert_allclose(f[:, k], sig[name], rtol=1e-12)
+    # The last: the width over the lower-face points' centroid size (pose-free, like the others).
+    low = pts[:, IBUG68.lower]
+    size = np.sqrt(((low - low.mean(1, keepdims=True)) ** 2).sum((1, 2)))
+    np.testing.assert_allclose(f[:, 4], np.hypot(*(pts[:, 48] - pts[:, 54]).T) / size, rtol=1e-10)
+    th = -0.3
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    np.testing.assert_allclose(agreement_features(0.6 * pts @ R.T + 7.0), f, rtol=1e-10)
+    pts[3] = np.nan
+    assert np.isnan(agreement_features(pts)[3]).all()
 
 
 def test_missing_frames_stay_nan_and_bad_shapes_raise():

@@ -167,6 +167,31 @@ def test_accept_pairs_by_hand_and_candidates(own_run):
     assert hows.count("manual") == accepted["manual"]  # stored in this test's copy
 
 
+def test_auto_accept_with_width_agreement(own_run):
+    # docs/MAPPING.md ("Pairs that agree on the mouth width"): on the run's own tracks the
+    # default automatic pairs (SSIM alone) agree on the lip opening, not on the mouth width;
+    # with WIDTH_AGREEMENT the same source frames get targets whose widths covary.
+    from aamcore.correspondence.pairs import WIDTH_AGREEMENT
+    from aamcore.steps.correspondence import auto_accept, expression_data
+    from aamcore.transfer.dynamics import signals
+
+    project = Project.open(own_run)
+    src, tgt = expression_data(project, project.source), expression_data(project, project.target)
+
+    def agreement(accepted):
+        i = [src.row(p.source) for p in accepted]
+        j = [tgt.row(p.target) for p in accepted]
+        a, b = signals(src.points[i], extra=True), signals(tgt.points[j], extra=True)
+        return {k: np.corrcoef(a[k], b[k])[0, 1] for k in ("lip", "width", "eye", "chin")}, {p.source for p in accepted}
+
+    plain, plain_src = agreement(auto_accept(project, 100))
+    agreed, agreed_src = agreement(auto_accept(project, 100, agreement=WIDTH_AGREEMENT))
+    assert agreed_src == plain_src
+    assert plain["width"] < 0.65 and agreed["width"] > plain["width"] + 0.1
+    assert plain["lip"] > 0.98 and agreed["lip"] > 0.97
+    assert agreed["chin"] > plain["chin"] and agreed["eye"] > plain["eye"]
+
+
 def _one_line(r, *needles):
     assert r.returncode != 0, r.stderr
     errors = [ln for ln in r.stderr.splitlines() if "error:" in ln]
