@@ -70,7 +70,8 @@ def run_variant(name, weights, which):
            "target_frames_used": len(set(j))}
     sm.train(proj, ["sparse"])
     row["loo_sparse"] = sm.evaluate_mappings(proj, ["sparse"]).get("sparse")
-    clips = proj.unseen_clips(proj.source)
+    # The demo's unseen clips; the wild pair's source clip, as transfer_quality.py measures it.
+    clips = proj.unseen_clips(proj.source) or ["d3"]
     for clip in clips:
         try:
             dyn = st.dynamics(proj, clip, "sparse")
