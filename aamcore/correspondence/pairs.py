@@ -167,10 +167,11 @@ def auto_pairs(S, dbar_source, max_pairs: int = 100, *, min_score: float | None 
        mouth width (d̄5), but a subject's width varies by a few per cent while
        the opening varies by 100 %, so SSIM ranks targets by the opening and
        leaves the width to chance (demo s1 -> s23: the pairs' widths agree at
-       r 0.58; wild d3 -> d18 at -0.51, lip opening 0.99 on both).  A width
-       term alone buys the width with the eyes and the jaw (the next best EIs
-       differ in the lids; the chin is not in the EI at all), hence the eye
-       and chin terms.  Z-scores compare each subject's measures within its
+       r 0.58; wild d3 -> d18 at -0.51, lip opening 0.99 on both).
+       :data:`WIDTH_AGREEMENT` weighs the width in the lower-face model's frame
+       (what the lower-face map sees) and, at half that, the eye opening: a
+       width term alone buys the width with the eyes (the next best EIs differ
+       in the lids).  Z-scores compare each subject's measures within its
        own range; at 0.1 a target one standard deviation off must be 0.1
        better in SSIM to win.  With ``features=None`` or all weights 0 (the
        default, :data:`NO_AGREEMENT`) this is the plain SSIM choice (the
@@ -210,7 +211,7 @@ def auto_pairs(S, dbar_source, max_pairs: int = 100, *, min_score: float | None 
         K used by the default ``min_score``.
     features : (array_like (N, F), array_like (M, F)), optional
         Per-frame measures of the source rows and the target columns, for the agreement
-        terms (F = 4 with the default weights' length).
+        terms (F = 5 for ``expression.agreement_features`` and the weights here).
     agreement : sequence of F floats
         Weights of the measures' z-score gaps (default :data:`NO_AGREEMENT`: SSIM alone).
 
