@@ -7,7 +7,10 @@ back to the UI thread as queued signals.
 
 from __future__ import annotations
 
-from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
+import os
+from pathlib import Path
+
+from PySide6.QtCore import QObject, QProcess, QProcessEnvironment, QRunnable, QThreadPool, Signal
 
 from aamcore.errors import Cancelled
 
@@ -70,3 +73,32 @@ def start(worker: Worker, pool: QThreadPool | None = None) -> Worker:
     """Start ``worker`` on ``pool`` (the global pool by default) and return it."""
     (pool or QThreadPool.globalInstance()).start(worker)
     return worker
+
+
+def read_lines(process, pending: str) -> tuple[list, str]:
+    """Complete lines a ``QProcess`` has written to stdout so far, and the unfinished rest.
+
+    The child processes (background rebuild, batch) report one event per line; a read may
+    end mid-line, so the rest waits for the next read.
+    """
+    pending += bytes(process.readAllStandardOutput().data()).decode("utf-8", "replace")
+    *lines, rest = pending.split("\n")
+    return lines, rest
+
+
+def python_child(parent, on_read, on_finished) -> QProcess:
+    """A ``QProcess`` for a ``python -m`` child of this checkout (not started).
+
+    Long background work (the model rebuild, a batch) runs in a child process so that it
+    never holds the editor's interpreter lock.  ``on_read(process)`` is called when it
+    writes to stdout, ``on_finished(process, exit_code)`` when it ends.
+    """
+    proc = QProcess(parent)
+    proc.setProcessChannelMode(QProcess.ProcessChannelMode.SeparateChannels)
+    env = QProcessEnvironment.systemEnvironment()
+    root = str(Path(__file__).resolve().parents[1])  # where curator_gui and aamcore are
+    env.insert("PYTHONPATH", os.pathsep.join(p for p in (root, env.value("PYTHONPATH")) if p))
+    proc.setProcessEnvironment(env)
+    proc.readyReadStandardOutput.connect(lambda p=proc: on_read(p))
+    proc.finished.connect(lambda code, status, p=proc: on_finished(p, code))
+    return proc

@@ -51,6 +51,7 @@ from curator_gui.widgets.tools import (
     ei_view,
     face_crop,
     frame_id_text,
+    panel,
     side_by_side,
 )
 
@@ -178,11 +179,7 @@ class CorrespondenceStep(StepWidget):
 
         mid = QHBoxLayout()
         # -- the source frame
-        left = QFrame()
-        left.setObjectName("srcPanel")
-        left.setStyleSheet("#srcPanel { border: 1px solid #3a3a3e; border-radius: 6px; }")
-        ll = QVBoxLayout(left)
-        ll.setContentsMargins(8, 8, 8, 8)
+        left, ll = panel("srcPanel")
         self.source_title = QLabel("Source frame")
         self.source_title.setStyleSheet(TITLE)
         ll.addWidget(self.source_title)
@@ -211,11 +208,7 @@ class CorrespondenceStep(StepWidget):
         mid.addWidget(left, 2)
 
         # -- the candidates
-        right = QFrame()
-        right.setObjectName("candPanel")
-        right.setStyleSheet("#candPanel { border: 1px solid #3a3a3e; border-radius: 6px; }")
-        rl = QVBoxLayout(right)
-        rl.setContentsMargins(8, 8, 8, 8)
+        right, rl = panel("candPanel")
         self.cand_title = QLabel("Target candidates")
         self.cand_title.setStyleSheet(TITLE)
         rl.addWidget(self.cand_title)

@@ -4,11 +4,9 @@ rebuild and re-track after every few annotations, and "Next frame to check"."""
 
 from __future__ import annotations
 
-import os
 import sys
-from pathlib import Path
 
-from PySide6.QtCore import QObject, QProcess, QProcessEnvironment, Qt, QTimer, Signal
+from PySide6.QtCore import QObject, Qt, QTimer, Signal
 from PySide6.QtWidgets import (
     QCheckBox,
     QHBoxLayout,
@@ -32,7 +30,7 @@ from curator_gui.model.store import FrameKey
 from curator_gui.steps.base import StepWidget
 from curator_gui.widgets.editor_view import LandmarkView
 from curator_gui.widgets.help_overlay import HelpOverlay
-from curator_gui.workers import Worker, start
+from curator_gui.workers import Worker, python_child, read_lines, start
 
 _PILLS = {
     ANNOTATION: ("ANNOTATED", "#34c759", "#0b2e15"),
@@ -137,14 +135,7 @@ class ModelLoop(QObject):
         project = self.window.project
         if project is None or self.subject is None or self.worker is not None:
             return
-        proc = QProcess(self)
-        proc.setProcessChannelMode(QProcess.ProcessChannelMode.SeparateChannels)
-        env = QProcessEnvironment.systemEnvironment()
-        root = str(Path(__file__).resolve().parents[2])  # where curator_gui and aamcore are
-        env.insert("PYTHONPATH", os.pathsep.join(p for p in (root, env.value("PYTHONPATH")) if p))
-        proc.setProcessEnvironment(env)
-        proc.readyReadStandardOutput.connect(lambda p=proc: self._read(p))
-        proc.finished.connect(lambda code, status, p=proc: self._ended(p, code))
+        proc = python_child(self, self._read, self._ended)
         self.worker = proc
         self._buffer = ""
         self._result = None
@@ -156,8 +147,7 @@ class ModelLoop(QObject):
     def _read(self, proc) -> None:
         if proc is not self.worker:
             return
-        self._buffer += bytes(proc.readAllStandardOutput().data()).decode("utf-8", "replace")
-        *lines, self._buffer = self._buffer.split("\n")
+        lines, self._buffer = read_lines(proc, self._buffer)
         for line in lines:
             got = parse_line(line)
             if got is None:

@@ -16,7 +16,6 @@ from PySide6.QtWidgets import (
     QAbstractItemView,
     QCheckBox,
     QComboBox,
-    QFrame,
     QHBoxLayout,
     QHeaderView,
     QLabel,
@@ -33,7 +32,7 @@ from aamcore.steps.mappings import evaluate_mappings, pair_data, train
 from curator_gui.model.readiness import train_blocker
 from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.needs import NeedsLabel
-from curator_gui.widgets.tools import MUTED, TITLE, Background, JobBar
+from curator_gui.widgets.tools import MUTED, TITLE, Background, JobBar, panel
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
 METHOD_HELP = {
@@ -123,11 +122,7 @@ class TrainStep(StepWidget):
         # 1024-pixel window, and the table has at most six rows.
         body = QVBoxLayout()
         # -- the table
-        left = QFrame()
-        left.setObjectName("tablePanel")
-        left.setStyleSheet("#tablePanel { border: 1px solid #3a3a3e; border-radius: 6px; }")
-        ll = QVBoxLayout(left)
-        ll.setContentsMargins(8, 8, 8, 8)
+        left, ll = panel("tablePanel")
         tt = QLabel("Leave-one-out RMSE")
         tt.setStyleSheet(TITLE)
         ll.addWidget(tt)
@@ -159,11 +154,7 @@ class TrainStep(StepWidget):
         body.addWidget(left, 0)
 
         # -- the heatmaps
-        right = QFrame()
-        right.setObjectName("mapPanel")
-        right.setStyleSheet("#mapPanel { border: 1px solid #3a3a3e; border-radius: 6px; }")
-        rl = QVBoxLayout(right)
-        rl.setContentsMargins(8, 8, 8, 8)
+        right, rl = panel("mapPanel")
         hrow = QHBoxLayout()
         ht = QLabel("Mapping matrices")
         ht.setStyleSheet(TITLE)

@@ -21,7 +21,7 @@ import os
 import sys
 from pathlib import Path
 
-from PySide6.QtCore import QProcess, QProcessEnvironment, Qt, Signal
+from PySide6.QtCore import QProcess, Qt, Signal
 from PySide6.QtGui import QColor
 from PySide6.QtWidgets import (
     QAbstractItemView,
@@ -46,6 +46,7 @@ from PySide6.QtWidgets import (
 
 from aamcore.steps.transfer import transfer_methods
 from curator_gui.model.batch_run import BatchTable, batch_options, command, parse_line
+from curator_gui.workers import python_child, read_lines
 
 COLUMNS = ("Job", "Clip", "Onto", "Method", "Layout", "Status", "Frames", "Seconds")
 STATUS_COLOURS = {"queued": "#8e8e93", "running": "#0a84ff", "done": "#34c759", "skipped": "#30b0c7",
@@ -252,14 +253,7 @@ class BatchPanel(QWidget):
         self.outcome, self.dashboard, self._buffer = None, None, ""
         self.table.setRowCount(0)
         self.bar.setValue(0)
-        proc = QProcess(self)
-        proc.setProcessChannelMode(QProcess.ProcessChannelMode.SeparateChannels)
-        env = QProcessEnvironment.systemEnvironment()
-        root = str(Path(__file__).resolve().parents[2])  # where curator_gui and aamcore are
-        env.insert("PYTHONPATH", os.pathsep.join(p for p in (root, env.value("PYTHONPATH")) if p))
-        proc.setProcessEnvironment(env)
-        proc.readyReadStandardOutput.connect(lambda p=proc: self._read(p))
-        proc.finished.connect(lambda code, status, p=proc: self._ended(p, code))
+        proc = python_child(self, self._read, self._ended)
         self.process = proc
         self._enable(False)
         self.summary.setText("Planning the jobs and starting a local Dask cluster...")
@@ -294,8 +288,7 @@ class BatchPanel(QWidget):
     def _read(self, proc) -> None:
         if proc is not self.process:
             return
-        self._buffer += bytes(proc.readAllStandardOutput().data()).decode("utf-8", "replace")
-        *lines, self._buffer = self._buffer.split("\n")
+        lines, self._buffer = read_lines(proc, self._buffer)
         for line in lines:
             got = parse_line(line)
             if got is None:

@@ -14,11 +14,13 @@ import numpy as np
 from PySide6.QtCore import QObject, QRectF, QSize, Qt, Signal
 from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (
+    QFrame,
     QHBoxLayout,
     QLabel,
     QProgressBar,
     QPushButton,
     QSizePolicy,
+    QVBoxLayout,
     QWidget,
 )
 
@@ -352,3 +354,14 @@ class Background(QObject):
         for w in self._latest.values():
             w.cancel()
         self._latest.clear()
+
+
+def panel(name: str, margins: int = 8):
+    """A bordered panel of a step (``QFrame`` named ``name``) and its vertical layout."""
+    frame = QFrame()
+    frame.setObjectName(name)
+    # Scoped to the name: a plain "QFrame { ... }" would also frame every child QFrame.
+    frame.setStyleSheet(f"#{name} {{ border: 1px solid #3a3a3e; border-radius: 6px; }}")
+    lay = QVBoxLayout(frame)
+    lay.setContentsMargins(margins, margins, margins, margins)
+    return frame, lay
