@@ -1,8 +1,6 @@
 """The command line as CLI.md has it: commands, JSON, one-line errors that change nothing."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -10,13 +8,7 @@ import pytest
 import repo_data
 from aamcore.io.landmarks.pts import read_pts
 from aamcore.project.project import Project
-
-
-def aamcore(*args, check=True):
-    r = subprocess.run([sys.executable, "-m", "aamcore", *map(str, args)], capture_output=True, text=True)
-    if check and r.returncode != 0:
-        raise AssertionError(f"aamcore {' '.join(map(str, args))} failed: {r.stderr}")
-    return r
+from cli_tool import aamcore
 
 
 @pytest.fixture()

@@ -2,19 +2,9 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import repo_data
 from aamcore.io.landmarks.pts import write_pts
-
-
-def _cli(*args):
-    env = dict(os.environ, PYTHONHASHSEED="0")
-    r = subprocess.run([sys.executable, "-m", "aamcore", *map(str, args)], env=env, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    return r
+from cli_tool import aamcore
 
 
 def test_annotations_and_clips_added_by_another_process_appear(qtbot, window, project_dir, tmp_path):
@@ -28,14 +18,14 @@ def test_annotations_and_clips_added_by_another_process_appear(qtbot, window, pr
     pts = repo_data.reference("s1", "pripzn")[33]
     f = tmp_path / "frame33.pts"
     write_pts(f, pts)
-    _cli("import-landmarks", project_dir, "--subject", "s1", "--clip", "pripzn", f, "--frames", "33")
+    aamcore("import-landmarks", project_dir, "--subject", "s1", "--clip", "pripzn", f, "--frames", "33")
     qtbot.waitUntil(lambda: store.is_annotated(w.session.key._replace(subject=key[0], clip=key[1], index=key[2])),
                     timeout=10_000)
     qtbot.waitUntil(lambda: w.tree._items[("s1", "pripzn")].text(1) != before, timeout=5_000)
     assert "another program" in w.statusBar().currentMessage()
 
     # ... and aamcore add-clip adds a clip: the tree lists it without reopening the project.
-    _cli("add-clip", project_dir, "--subject", "s1", repo_data.clip_path("s1", "lrbr4n"))
+    aamcore("add-clip", project_dir, "--subject", "s1", repo_data.clip_path("s1", "lrbr4n"))
     qtbot.waitUntil(lambda: ("s1", "lrbr4n") in w.tree._items, timeout=10_000)
     assert "lrbr4n" in w.project.clip_names("s1")
 

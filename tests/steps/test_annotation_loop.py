@@ -3,8 +3,6 @@ order (model, flow, detection), worst-first review and ``export-landmarks --wors
 
 import csv
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -13,13 +11,7 @@ from aamcore.fitting.measures import nme
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import SUGGEST_GAP, predict_landmarks, review_frames, suggest_frames, track_subject
 from aamcore.steps.models import build_subject
-
-
-def aamcore(*args, check=True):
-    r = subprocess.run([sys.executable, "-m", "aamcore", *map(str, args)], capture_output=True, text=True)
-    if check and r.returncode != 0:
-        raise AssertionError(f"aamcore {' '.join(map(str, args))} failed: {r.stderr}")
-    return r
+from cli_tool import aamcore
 
 
 @pytest.fixture()
