@@ -503,7 +503,8 @@ class EditorSession:
         if self.key is None:
             return
         if self.suggester is None:
-            self.events.message.emit("Suggestions are not available (aamcore.steps.run.suggest_landmarks is missing)")
+            # A session made without one (a script, a test of the editing model alone).
+            self.events.message.emit("This editor has no suggester: open the project in the main window to use S")
             return
         if self.busy_suggesting:
             # One suggestion at a time; this frame's follows the one in progress (which may

@@ -442,9 +442,6 @@ class PreviewStep(StepWidget):
 
     def _produce(self, sel) -> None:
         fn = transfer_frames
-        if fn is None:
-            self.result_view.set_placeholder("pipeline.transfer_frames is not available yet")
-            return
         frames: dict = {}
         self.cache[sel] = frames
         self._stamps[sel] = self._mapping_stamp(sel[2])
