@@ -193,7 +193,7 @@ def test_without_suggester_suggest_is_a_message(session):
     msgs = []
     session.events.message.connect(msgs.append)
     keymap.suggest(session)
-    assert "not available" in msgs[-1]
+    assert "no suggester" in msgs[-1] and "main window" in msgs[-1]
 
 
 def test_view_bindings_are_requests(session):
