@@ -17,7 +17,6 @@ import shlex
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -162,12 +161,14 @@ def test_numeric_options_out_of_range_are_one_line(demo_project, args, needle):
     assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
-def test_os_error_line_names_the_path_and_the_cause():
+def test_os_error_line_names_the_path_and_the_cause(tmp_path):
     import errno
 
     from aamcore.cli.main import os_error_line
 
-    e = OSError(errno.EROFS, "Read-only file system", "/p/models/s1.aam.npz")
-    assert os_error_line(e, "/p") == ("/p/models/s1.aam.npz: Read-only file system (the project is on a read-only "
-                                      "file system; copy it somewhere writable)")
-    assert os_error_line(OSError(errno.ENOSPC, "No space left on device"), Path("/p")).startswith("/p: No space")
+    proj = tmp_path / "p"
+    model = proj / "models" / "s1.aam.npz"
+    e = OSError(errno.EROFS, "Read-only file system", str(model))
+    assert os_error_line(e, str(proj)) == (f"{model}: Read-only file system (the project is on a read-only "
+                                           "file system; copy it somewhere writable)")
+    assert os_error_line(OSError(errno.ENOSPC, "No space left on device"), proj).startswith(f"{proj}: No space")
