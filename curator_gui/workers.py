@@ -75,15 +75,16 @@ def start(worker: Worker, pool: QThreadPool | None = None) -> Worker:
     return worker
 
 
-def read_lines(process, pending: str) -> tuple[list, str]:
-    """Complete lines a ``QProcess`` has written to stdout so far, and the unfinished rest.
+def read_events(process, pending: str, parse) -> tuple[list, str]:
+    """The events a ``QProcess`` child has written to stdout so far, and the unfinished rest.
 
-    The child processes (background rebuild, batch) report one event per line; a read may
-    end mid-line, so the rest waits for the next read.
+    The child processes (background rebuild, batch) report one event per line; ``parse``
+    turns a line into ``(kind, value)`` or None (not an event).  A read may end mid-line,
+    so the rest waits for the next read.
     """
     pending += bytes(process.readAllStandardOutput().data()).decode("utf-8", "replace")
     *lines, rest = pending.split("\n")
-    return lines, rest
+    return [e for e in map(parse, lines) if e is not None], rest
 
 
 def python_child(parent, on_read, on_finished) -> QProcess:

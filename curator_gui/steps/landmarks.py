@@ -30,7 +30,7 @@ from curator_gui.model.store import FrameKey
 from curator_gui.steps.base import StepWidget
 from curator_gui.widgets.editor_view import LandmarkView
 from curator_gui.widgets.help_overlay import HelpOverlay
-from curator_gui.workers import Worker, python_child, read_lines, start
+from curator_gui.workers import Worker, python_child, read_events, start
 
 _PILLS = {
     ANNOTATION: ("ANNOTATED", "#34c759", "#0b2e15"),
@@ -147,12 +147,8 @@ class ModelLoop(QObject):
     def _read(self, proc) -> None:
         if proc is not self.worker:
             return
-        lines, self._buffer = read_lines(proc, self._buffer)
-        for line in lines:
-            got = parse_line(line)
-            if got is None:
-                continue
-            kind, value = got
+        events, self._buffer = read_events(proc, self._buffer, parse_line)
+        for kind, value in events:
             if kind == "progress" and self._task is not None:
                 self.window.activity.progress(self._task, *value)
             elif kind == "result":

@@ -46,7 +46,7 @@ from PySide6.QtWidgets import (
 
 from aamcore.steps.transfer import transfer_methods
 from curator_gui.model.batch_run import BatchTable, batch_options, command, parse_line
-from curator_gui.workers import python_child, read_lines
+from curator_gui.workers import python_child, read_events
 
 COLUMNS = ("Job", "Clip", "Onto", "Method", "Layout", "Status", "Frames", "Seconds")
 STATUS_COLOURS = {"queued": "#8e8e93", "running": "#0a84ff", "done": "#34c759", "skipped": "#30b0c7",
@@ -288,12 +288,8 @@ class BatchPanel(QWidget):
     def _read(self, proc) -> None:
         if proc is not self.process:
             return
-        lines, self._buffer = read_lines(proc, self._buffer)
-        for line in lines:
-            got = parse_line(line)
-            if got is None:
-                continue
-            kind, value = got
+        events, self._buffer = read_events(proc, self._buffer, parse_line)
+        for kind, value in events:
             if kind == "job":
                 self._show_row(self.table_state.update(value))
                 self._show_summary()
