@@ -168,10 +168,16 @@ def _open_clip(project, subject, clip):
     return VideoReader(project.clip_path(subject, clip), check_tail=False)
 
 
-def _scene(project, onto):
-    """Iterator of (image, points) of the target scene, or one (image, points) still."""
+def _scene_landmarks(project, onto):
+    """``(clip, index or None, landmarks of every frame)`` of the target scene ``onto``."""
     clip, index = parse_onto(project, onto)
     _, pts = _tracked_landmarks(project, project.target, clip)
+    return clip, index, pts
+
+
+def _scene(project, scene):
+    """Iterator of (image, points) of the scene (:func:`_scene_landmarks`), or one (image, points) still."""
+    clip, index, pts = scene
     if index is not None:
         with _open_clip(project, project.target, clip) as still:
             return (still[index], pts[index])
@@ -208,7 +214,8 @@ def transfer_frames(project, clip, onto=None, method="sparse", transfer=None):
     params = (track.frame_params(i) for i in range(len(pts)))
     with _open_clip(project, project.source, clip) as reader:
         frames = reader.iter_frames()
-        for i, res in enumerate(synthesis.transfer_frames(transfer, params, _scene(project, onto))):
+        scene = _scene(project, _scene_landmarks(project, onto))
+        for i, res in enumerate(synthesis.transfer_frames(transfer, params, scene)):
             yield TransferFrame(i, next(frames), res.image, pts[i], res.points)
 
 
@@ -244,11 +251,10 @@ def _lost(pts) -> np.ndarray:
     return ~np.isfinite(np.asarray(pts).reshape(len(pts), -1)).all(axis=1)
 
 
-def check_scene(project, onto, n_frames, allow_lost=False) -> int:
-    """Refuse a target scene whose frames used by an ``n_frames`` transfer are mostly lost
-    (a still frame: that frame lost); returns how many of them are lost."""
-    clip, index = parse_onto(project, onto)
-    _, pts = _tracked_landmarks(project, project.target, clip)
+def check_scene(project, scene, n_frames, allow_lost=False) -> int:
+    """Refuse a target scene (:func:`_scene_landmarks`) whose frames used by an ``n_frames``
+    transfer are mostly lost (a still frame: that frame lost); returns how many of them are lost."""
+    clip, index, pts = scene
     if index is not None:
         return check_lost(project.target, f"{clip} (frame {index})", _lost(pts[index:index + 1]), "scene",
                           allow_lost)
@@ -291,12 +297,14 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
         raise AamError(f"{out}: exists already; pass --overwrite to replace it, or choose another name")
     project.check_output_path(out, "transfer output")
     # Checked before the (slow) preparation: a mostly lost scene or source is refused at once.
-    scene_lost = check_scene(project, onto, info.n_frames, allow_lost)
+    # The scene's landmarks are read once: for this check and for the transfer itself.
+    scene_marks = _scene_landmarks(project, onto)
+    scene_lost = check_scene(project, scene_marks, info.n_frames, allow_lost)
     if not refit:
         _, pts = _tracked_landmarks(project, project.source, clip)
         lost = check_lost(project.source, clip, _lost(pts), "source clip", allow_lost)
     transfer = transfer or prepare_transfer(project, method)
-    scene = _scene(project, onto)
+    scene = _scene(project, scene_marks)
     t0 = time.perf_counter()
     if refit:
         with _open_clip(project, project.source, clip) as reader:
