@@ -645,15 +645,6 @@ class VideoReader:
 # ----------------------------------------------------------------------------
 
 
-def _has_audio(path) -> bool:
-    """Whether the video file ``path`` has an audio stream (VideoError if unreadable)."""
-    container, _ = _open_input(Path(path))
-    try:
-        return bool(container.streams.audio)
-    finally:
-        container.close()
-
-
 class _AudioCopier:
     """Re-encode a source clip's audio into an output stream, in step with video.
 
@@ -662,9 +653,10 @@ class _AudioCopier:
     is trimmed or padded with silence to the output video's length.
     """
 
-    def __init__(self, source: Path, output):
+    def __init__(self, source: Path, output, opened):
+        """``opened``: ``(container, video stream)`` of ``source`` (:func:`_open_input`), now owned here."""
         self.source = source
-        container, vstream = _open_input(source)
+        container, vstream = opened
         self._container = container
         astream = container.streams.audio[0]
         cc = astream.codec_context
@@ -823,16 +815,21 @@ class VideoWriter:
         self._audio = None
         self._closed = False
 
-        # A bad audio source fails before any file appears.  Opening it is enough to
-        # know: a full probe would also decode the source's last group of pictures
-        # (0.7 s for an HD clip, on every export).
-        has_audio = self.audio_from is not None and _has_audio(self.audio_from)
-
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
         os.close(fd)
         self._tmp = Path(tmp)
+        source = None
         try:
+            # A bad audio source fails here, and only the temporary file (removed) ever
+            # existed.  Opening it is enough to know (a full probe would also decode the
+            # source's last group of pictures: 0.7 s for an HD clip, on every export),
+            # and the copier reads from that opening.
+            if self.audio_from is not None:
+                source = _open_input(self.audio_from)
+                if not source[0].streams.audio:
+                    source[0].close()
+                    source = None
             self._out = av.open(str(self._tmp), mode="w", format="mp4", options={"movflags": "+faststart"})
             vs = self._out.add_stream("libx264", rate=self.fps)
             vs.width, vs.height = self.encoded_size
@@ -850,9 +847,11 @@ class VideoWriter:
             vs.codec_context.colorspace = av.video.reformatter.Colorspace.ITU601
             vs.codec_context.color_range = av.video.reformatter.ColorRange.MPEG
             self._vstream = vs
-            if has_audio and self.audio_from is not None:
-                self._audio = _AudioCopier(self.audio_from, self._out)
+            if source is not None and self.audio_from is not None:
+                self._audio = _AudioCopier(self.audio_from, self._out, source)
         except BaseException:
+            if source is not None and self._audio is None:
+                source[0].close()
             self._abort()
             raise
 
