@@ -20,6 +20,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, fields
 
 import cv2
@@ -386,7 +387,8 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
                 break
             prev_b, prev_img_b = r.points, img_j
 
-    recent: list = []  # the last ``backward`` fitted frames (index, image), for refine_backwards
+    # The last ``backward`` fitted frames (index, image) since an annotation, for refine_backwards.
+    recent: deque = deque(maxlen=max(backward, 1))
     with single_threaded_blas():
         for i in range(n):
             img = np.asarray(frames[i])
@@ -394,7 +396,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
             if i in ann:
                 if backward > 0 and recent:
                     refine_backwards(i, img, recent)
-                recent = []
+                recent.clear()
                 pts = ann[i]
                 err = _residual(fitter, img, pts)
                 score = 0.0
@@ -421,7 +423,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
                 pts, err, score = best.points, best.error, best.score
             record(i, img, pts, err, score, lost)
             if i not in ann and backward > 0:
-                recent = (recent + [(i, img)])[-backward:]
+                recent.append((i, img))
             # A lost frame does not seed the next one: it is re-initialised instead.
             prev_img = img
             if lost:
