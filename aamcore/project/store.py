@@ -34,9 +34,17 @@ def load_track(project, subject, clip) -> Track | None:
     return Track.load(path, project.clip(subject, clip).n_frames)
 
 
-def save_track(project, subject, clip, track: Track) -> None:
-    """Store a clip's track (atomically)."""
-    track.save(project.track_path(subject, clip))
+def save_track(project, subject, clip, track: Track, inputs: dict | None = None) -> None:
+    """Store a clip's track (atomically), with what it was made from (:func:`track_inputs`).
+
+    Without ``inputs`` an older record is removed: a record never describes another track.
+    """
+    path = project.track_path(subject, clip)
+    track.save(path)
+    if inputs is not None:
+        record_inputs(path, inputs)
+    else:
+        inputs_path(path).unlink(missing_ok=True)
 
 
 # ---------------------------------------------------------------------------- models
@@ -68,6 +76,62 @@ def cached_model(project, subject) -> AAM | None:
             del _MODEL_CACHE[next(iter(_MODEL_CACHE))]
         aam = _MODEL_CACHE[key] = load_model(project, subject)
     return aam
+
+
+# ---------------------------------------------------------------------------- inputs records
+# What a model and a track were made from, by content: ``<model>.inputs.json`` beside
+# ``models/<subject>.aam.npz`` holds the sha256 of the annotations it was built from, and
+# ``<track>.inputs.json`` beside ``tracks/<subject>/<clip>.npz`` the sha256 of the model
+# and of the clip's annotations it was tracked with.  The GUI's "out of date" notes
+# compare these, not modification times: a project copied with ``cp -r``, unzipped or
+# checked out of git gets new times in any order, and its models looked older than
+# their annotations.
+def annotations_digest(project, subject, clips) -> str:
+    """sha256 over the annotation files (names and bytes) of ``clips`` of ``subject``."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for clip in sorted(clips):
+        for i in project.annotated_indices(subject, clip):
+            path = project.annotation_path(subject, clip, i)
+            h.update(f"{clip}\0{i}\0".encode())
+            h.update(path.read_bytes())
+            h.update(b"\0")
+    return h.hexdigest()
+
+
+def inputs_path(path):
+    """The inputs record beside a model or track file (``x.aam.npz`` -> ``x.aam.inputs.json``)."""
+    return path.with_name(path.name.removesuffix(".npz") + ".inputs.json")
+
+
+def model_inputs(project, subject) -> dict:
+    """What a model of ``subject`` built now is built from."""
+    return {"annotations": annotations_digest(project, subject, project.training_clips(subject))}
+
+
+def track_inputs(project, subject, clip) -> dict:
+    """What a track of ``subject``/``clip`` made now is made from (the model must exist)."""
+    from aamcore.project.integrity import file_sha256
+
+    return {"model": file_sha256(project.model_path(subject)),
+            "annotations": annotations_digest(project, subject, [clip])}
+
+
+def record_inputs(path, inputs: dict) -> None:
+    """Write the inputs record of the model or track file at ``path`` (atomically)."""
+    atomic_write_json(inputs_path(path), {"version": 1, **inputs})
+
+
+def recorded_inputs(path) -> dict | None:
+    """The inputs record of a model or track file, or None (none written, or unreadable)."""
+    try:
+        obj = json.loads(inputs_path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(obj, dict) or obj.get("version") != 1:
+        return None
+    return {k: v for k, v in obj.items() if k != "version"}
 
 
 # ---------------------------------------------------------------------------- mappings

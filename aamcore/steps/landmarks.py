@@ -29,7 +29,13 @@ from aamcore.io.video.reader import VideoReader
 from aamcore.model.detect import detect_face, place_shape
 from aamcore.progress import report
 from aamcore.project.integrity import file_sha256
-from aamcore.project.store import cached_model, load_model, load_track, save_track
+from aamcore.project.store import (
+    annotations_digest,
+    cached_model,
+    load_model,
+    load_track,
+    save_track,
+)
 
 
 def parse_frames(spec: str | None, n_frames: int, *, path=None) -> list:
@@ -310,6 +316,9 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
     dict
         ``{clip: Track}``.
     """
+    # What the tracks are made from, read before the model and the annotations are (so a
+    # change made meanwhile shows them as out of date, never the reverse).
+    model_digest = file_sha256(project.model_path(subject)) if project.model_path(subject).exists() else None
     aam = load_model(project, subject)
     algorithm = algorithm or project.settings.get("fit_algorithm", "sic")
     motion = motion or project.settings.get("track_motion", "flow")
@@ -326,13 +335,14 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
         def step(k, _n, base=done):
             report(progress, base + k, total)
 
+        inputs = {"model": model_digest, "annotations": annotations_digest(project, subject, [clip])}
         with VideoReader(project.clip_path(subject, clip)) as reader:
             t0 = time.perf_counter()
             track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step,
                                motion=motion)
             dt = time.perf_counter() - t0
         track.fps = n / dt if dt > 0 else 0.0
-        save_track(project, subject, clip, track)
+        save_track(project, subject, clip, track, inputs)
         out[clip] = track
         done += n
     return out

@@ -8,6 +8,7 @@ from aamcore.errors import ModelError
 from aamcore.io.video.reader import VideoReader
 from aamcore.model.aam import build_aam
 from aamcore.progress import report
+from aamcore.project.store import model_inputs, record_inputs
 
 
 def _subjects(project, name=None) -> list:
@@ -52,6 +53,8 @@ def build_subject(project, subject, progress=None, features=None):
     # Annotations were placed on the videos as they were: a changed training clip is refused.
     project.require_fresh([project.clip_path(subject, c) for c in project.training_clips(subject)],
                           f"building {subject}")
+    # Read before the frames, so an edit made while building shows the model as out of date.
+    inputs = model_inputs(project, subject)
     ids, images, shapes = annotated_images(project, subject, progress)
     if not ids:
         raise ModelError(f"{project.root}: subject {subject!r} has no annotated frame; annotate some first")
@@ -66,4 +69,5 @@ def build_subject(project, subject, progress=None, features=None):
     except ModelError as e:
         raise ModelError(f"subject {subject!r}: {e}") from None
     aam.save(project.model_path(subject))
+    record_inputs(project.model_path(subject), inputs)
     return aam

@@ -166,6 +166,41 @@ def _mtime(path) -> float | None:
         return None
 
 
+def _model_stale(project, subject: str, model_t: float, newest_ann: dict) -> bool:
+    """The model was built from other annotations than the subject's current ones.
+
+    By content when the model has its inputs record (:func:`aamcore.project.store.model_inputs`),
+    so a copied project is judged right; by modification times for a model built before
+    the records existed.
+    """
+    from aamcore.project.store import model_inputs, recorded_inputs
+
+    recorded = recorded_inputs(project.model_path(subject))
+    if recorded is not None:
+        return recorded != model_inputs(project, subject)
+    newest = max([t for t in newest_ann.values() if t is not None], default=None)
+    return newest is not None and newest > model_t
+
+
+def _track_stale(project, subject: str, clip: str, model_t, ann_t) -> bool:
+    """The track was made with another model or other annotations of its clip than today's."""
+    from aamcore.project.store import recorded_inputs, track_inputs
+
+    path = project.track_path(subject, clip)
+    recorded = recorded_inputs(path)
+    if recorded is not None:
+        if model_t is None:
+            return False  # no model to compare with: nothing to rebuild the track from
+        try:
+            return recorded != track_inputs(project, subject, clip)
+        except OSError:
+            return True
+    tt = _mtime(path)
+    if tt is None:
+        return False
+    return (model_t is not None and model_t > tt) or (ann_t is not None and ann_t > tt)
+
+
 def subject_status(project, subject: str, track_of=None) -> SubjectStatus:
     """Read one subject's state from the project's files.
 
@@ -204,14 +239,12 @@ def subject_status(project, subject: str, track_of=None) -> SubjectStatus:
     shapes = [project.annotation(subject, c, i) for c, i in pick]
     arr = np.asarray(shapes, dtype=float).reshape(-1, 68, 2)
     up, lo = _varied(arr)
-    model_t = _mtime(project.model_path(subject))
-    newest = max([t for t in newest_ann.values() if t is not None], default=None)
-    model_stale = model_t is not None and newest is not None and newest > model_t
+    model_path = project.model_path(subject)
+    model_t = _mtime(model_path)
+    model_stale = model_t is not None and _model_stale(project, subject, model_t, newest_ann)
     for cs in clips:
-        tt = _mtime(project.track_path(subject, cs.clip)) if cs.tracked else None
-        if tt is not None:
-            ann_t = newest_ann.get(cs.clip)
-            cs.stale = (model_t is not None and model_t > tt) or (ann_t is not None and ann_t > tt)
+        if cs.tracked:
+            cs.stale = _track_stale(project, subject, cs.clip, model_t, newest_ann.get(cs.clip))
     return SubjectStatus(subject, project.subject(subject).role, len(ids), up, lo,
                          model_t is not None, model_stale, clips)
 

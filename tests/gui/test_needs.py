@@ -78,3 +78,43 @@ def test_steps_disable_their_actions_and_say_why(window, qtbot, open_step):
                             np.asarray(w.project.annotation("s1", "pripzn", (0, 5, 10, 20, 30)[i])))
     qtbot.waitUntil(lambda: w.act_build.isEnabled(), timeout=5_000)
     assert "Build models" in w.act_build.toolTip()
+
+
+def test_out_of_date_is_judged_by_content_not_file_times(demo_dir):
+    """A copied project (new file times in any order) is not out of date; a changed annotation is.
+
+    The prepared demo's models and tracks were made by ``build_subject`` / ``track_subject``,
+    which record what they were made from (``store.record_inputs``).
+    """
+    import os
+
+    from aamcore.project.project import Project
+    from aamcore.project.store import inputs_path
+
+    p = Project.open(demo_dir)
+    assert inputs_path(p.model_path("s23")).name == "s23.aam.inputs.json"
+    st = project_status(p)
+    assert not st.target.model_stale and not st.clip("s23", "lrwp9a").stale
+    assert not st.clip("s1", "bbaf2n").stale
+    # What cp -r, unzip or a git checkout do: every annotation newer than the model and tracks.
+    later = p.model_path("s23").stat().st_mtime + 3600
+    for clip in p.clip_names("s23"):
+        for i in p.annotated_indices("s23", clip):
+            os.utime(p.annotation_path("s23", clip, i), (later, later))
+    st = project_status(p)
+    assert not st.target.model_stale and not st.clip("s23", "lrwp9a").stale
+    # A real change of one annotation of lrwp9a: the model and that clip's track are out of date.
+    i = p.annotated_indices("s23", "lrwp9a")[0]
+    pts = p.annotation("s23", "lrwp9a", i)
+    p.set_annotation("s23", "lrwp9a", i, pts + [1.0, 0.0])
+    st = project_status(p)
+    assert st.target.model_stale and st.clip("s23", "lrwp9a").stale
+    assert not st.source.model_stale and not st.clip("s1", "bbaf2n").stale
+    # Put back as it was: up to date again (the content is what the model was built from).
+    p.set_annotation("s23", "lrwp9a", i, pts)
+    st = project_status(p)
+    assert not st.target.model_stale and not st.clip("s23", "lrwp9a").stale
+    # A rebuilt source model makes its tracks out of date, not the target's.
+    p.model_path("s1").write_bytes(p.model_path("s1").read_bytes() + b"\0")
+    st = project_status(p)
+    assert st.clip("s1", "bbaf2n").stale and not st.clip("s23", "lrwp9a").stale
