@@ -35,6 +35,8 @@ def add_batch_arguments(sp) -> None:
     sp.add_argument("--methods", default=None, metavar="all|LIST", help="mapping methods (default: the project's)")
     sp.add_argument("--layout", choices=list(LAYOUTS), default="target")
     sp.add_argument("--landmarks", action="store_true", help="overlay the transferred landmarks")
+    sp.add_argument("--allow-lost", action="store_true",
+                    help="transfer a source clip or scene whose track is mostly lost anyway (as transfer)")
     sp.add_argument("--plan", metavar="FILE", help="TOML or JSON plan, one entry per job (instead of the flags)")
     add_executor_arguments(sp)
     sp.add_argument("--force", action="store_true", help="redo jobs whose output is current")
@@ -58,7 +60,8 @@ def cli_batch(project, args) -> dict:
     if args.plan:
         jobs = load_plan(project, args.plan)
     else:
-        jobs = plan_jobs(project, args.clips, args.onto, args.methods, args.layout, args.landmarks)
+        jobs = plan_jobs(project, args.clips, args.onto, args.methods, args.layout, args.landmarks,
+                         args.allow_lost)
     if args.workers is not None and args.workers < 1:
         raise AamError(f"--workers must be at least 1, got {args.workers}")
     if args.dry_run:

@@ -62,11 +62,14 @@ COMMANDS = {
 }
 
 #: Commands that run without the project's write lock: ``init`` (a new project locks
-#: itself) and ``export-landmarks`` (reads only).  Every other command holds the lock
-#: for its whole run (``docs/RELIABILITY.md``); for ``batch`` and ``track --workers``
-#: that also keeps the workers' ``Project.open`` from sweeping each other's temporary
-#: files as stale (the sweep runs only when nobody holds the lock).
-READ_ONLY = frozenset({"init", "export-landmarks", "suggest-frames"})
+#: itself), ``export-landmarks`` and ``suggest-frames`` (read only), and ``batch``, which
+#: holds the project's work lock instead (``Project.working``, taken by ``run_batch``):
+#: minutes of background transfers must not make the editor's saves and the other
+#: commands wait, and the work lock still keeps the workers' ``Project.open`` from
+#: sweeping the temporary files they are writing.  Every other command holds the write
+#: lock for its whole run (``docs/RELIABILITY.md``); for ``track --workers`` that also
+#: stops the sweep.
+NO_WRITE_LOCK = frozenset({"init", "export-landmarks", "suggest-frames", "batch"})
 
 
 # ---------------------------------------------------------------------------- parser
@@ -175,7 +178,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if args.command in READ_ONLY or not (Path(args.project) / MANIFEST).is_file():
+        if args.command in NO_WRITE_LOCK or not (Path(args.project) / MANIFEST).is_file():
             result = args.func(args)  # not a project: the command says so
         else:
             with lock.writing(args.project, args.command):

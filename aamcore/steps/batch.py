@@ -87,6 +87,9 @@ class Job:
     out: str = ""
     landmarks: bool = False
     id: str = ""
+    #: Transfer a mostly lost source clip or scene anyway (``--allow-lost``; otherwise the
+    #: job fails with the transfer's line naming the lost frames).
+    allow_lost: bool = False
 
     def __post_init__(self):
         if not self.out:
@@ -96,8 +99,11 @@ class Job:
             self.id = Path(self.out).stem
 
     def params(self) -> dict:
-        return {"clip": self.clip, "onto": self.onto, "method": self.method, "layout": self.layout,
-                "landmarks": bool(self.landmarks)}
+        p = {"clip": self.clip, "onto": self.onto, "method": self.method, "layout": self.layout,
+             "landmarks": bool(self.landmarks)}
+        if self.allow_lost:  # only when set: outputs recorded before the option stay current
+            p["allow_lost"] = True
+        return p
 
 
 def split_list(text) -> list:
@@ -126,7 +132,8 @@ def _check_job(project, job: Job, where: str = "") -> Job:
     return job
 
 
-def plan_jobs(project, clips="unseen", onto=None, methods=None, layout="target", landmarks=False) -> list:
+def plan_jobs(project, clips="unseen", onto=None, methods=None, layout="target", landmarks=False,
+              allow_lost=False) -> list:
     """The jobs of ``aamcore batch``'s flags: every clip x scene x method.
 
     Parameters
@@ -136,6 +143,8 @@ def plan_jobs(project, clips="unseen", onto=None, methods=None, layout="target",
         ``TARGET_CLIP[:INDEX]``
     methods : None (the project's default method), "all" (every trained one), or a list
     layout : "target" or "side-by-side"
+    allow_lost : bool
+        Transfer mostly lost clips anyway (:attr:`Job.allow_lost`).
     """
 
     if clips in (None, "unseen"):
@@ -160,7 +169,8 @@ def plan_jobs(project, clips="unseen", onto=None, methods=None, layout="target",
         ms = split_list(methods)
     if not names:
         raise AamError(f"{project.root}: no source clip to transfer (--clips {clips})")
-    jobs = [_check_job(project, Job(c, s, m, layout, landmarks=landmarks)) for c in names for s in scenes for m in ms]
+    jobs = [_check_job(project, Job(c, s, m, layout, landmarks=landmarks, allow_lost=allow_lost))
+            for c in names for s in scenes for m in ms]
     return _unique(jobs)
 
 
@@ -194,6 +204,7 @@ def load_plan(project, path) -> list:
         onto = "lrwp9a"       # optional: the target's first clip
         method = "ridge"      # optional: defaults, then the project's default method
         out = "exports/bbaf2n_ridge.mp4"   # optional, relative to the project
+        allow_lost = true     # optional: transfer a mostly lost clip anyway
 
     JSON: ``{"defaults": {...}, "jobs": [{...}, ...]}`` or just the list of jobs.
     """
@@ -220,7 +231,7 @@ def load_plan(project, path) -> list:
     entries = data.get("job", data.get("jobs"))
     if not isinstance(defaults, dict) or not isinstance(entries, list) or not entries:
         raise AamError(f"{path}: expected [defaults] and at least one [[job]] entry (JSON: \"jobs\": [...])")
-    keys = {"clip", "onto", "method", "layout", "out", "landmarks", "id"}
+    keys = {"clip", "onto", "method", "layout", "out", "landmarks", "id", "allow_lost"}
     default_onto = project.clip_names(project.target)[0]
     jobs = []
     for k, entry in enumerate(entries, 1):
@@ -236,7 +247,8 @@ def load_plan(project, path) -> list:
         job = Job(clip=str(spec["clip"]), onto=str(spec.get("onto") or default_onto),
                   method=str(spec.get("method") or project.settings.get("default_method", "sparse")),
                   layout=str(spec.get("layout", "target")), out=str(spec.get("out", "")),
-                  landmarks=bool(spec.get("landmarks", False)), id=str(spec.get("id", "")))
+                  landmarks=bool(spec.get("landmarks", False)), id=str(spec.get("id", "")),
+                  allow_lost=bool(spec.get("allow_lost", False)))
         jobs.append(_check_job(project, job, where))
     return _unique(jobs)
 
@@ -416,7 +428,7 @@ def transfer_task(root: str, spec: dict, *after, channel=None) -> dict:
         project = Project.open(root)
         inputs = job_inputs(project, job, Hasher(project.root))  # tracks made just before are in
         r = transfer_clip(project, job.clip, out, job.onto, job.method, job.layout, job.landmarks,
-                          progress=progress)
+                          progress=progress, allow_lost=job.allow_lost)
         atomic.atomic_write_json(record_path(out), {"job": job.id, "inputs": inputs,
                                                     "frames": r["frames"], "fps": r["fps"]})
     except Cancelled:

@@ -114,8 +114,22 @@ def test_plan_files_toml_and_json(proj, tmp_path):
 
 # ---------------------------------------------------------------------------- the command
 def test_cli_two_clips_two_methods_make_four_videos(proj):
-    r = aamcore("batch", proj.root, "--clips", ",".join(UNSEEN), "--methods", ",".join(METHODS),
-                "--workers", "2", "--json")
+    from aamcore.project import lock
+
+    cmd = [sys.executable, "-m", "aamcore", "batch", str(proj.root), "--clips", ",".join(UNSEEN),
+           "--methods", ",".join(METHODS), "--workers", "2", "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # While its jobs run (it holds the work lock), the editor can still save: the batch
+    # leaves the write lock free.
+    saved, deadline = False, time.monotonic() + 300
+    while not saved and proc.poll() is None and time.monotonic() < deadline:
+        if not lock.sweep_allowed(proj.root):
+            with Project.open(proj.root).writing("annotate", timeout=10):
+                saved = proc.poll() is None
+        time.sleep(0.05)
+    stdout, stderr = proc.communicate(timeout=600)
+    r = subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
+    assert saved, "no save got the write lock while the batch ran"
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["done"] == 4 and out["failed"] == [] and out["workers"] == 2
@@ -166,6 +180,12 @@ def test_mostly_lost_clip_fails_its_own_job_with_the_transfer_line(proj, client,
     assert "--allow-lost" in bad["error"]
     assert rows[jobs[1].id]["status"] == "done" and r["failed"] == [jobs[0].id]
     assert not (proj.root / jobs[0].out).exists() and temps(proj.root) == []
+    # Asked to, the batch transfers it anyway (as ``aamcore transfer --allow-lost``).
+    again = batch.plan_jobs(proj, "sideways", None, "sparse", allow_lost=True)
+    assert again[0].params()["allow_lost"] is True and "allow_lost" not in jobs[1].params()
+    row = batch.run_batch(proj, again, client=client)["jobs"][0]
+    assert row["status"] == "done" and row["frames"] == 75, row
+    assert probe(proj.root / again[0].out).n_frames == 75
 
 
 # ---------------------------------------------------------------------------- resume
