@@ -62,14 +62,16 @@ COMMANDS = {
 }
 
 #: Commands that run without the project's write lock: ``init`` (a new project locks
-#: itself), ``export-landmarks`` and ``suggest-frames`` (read only), and ``batch``, which
+#: itself), ``export-landmarks``, ``suggest-frames`` and ``evaluate`` (they only read, so
+#: they also work on a read-only project; every write is an atomic rename, so what they
+#: read is never half-written), and ``batch``, which
 #: holds the project's work lock instead (``Project.working``, taken by ``run_batch``):
 #: minutes of background transfers must not make the editor's saves and the other
 #: commands wait, and the work lock still keeps the workers' ``Project.open`` from
 #: sweeping the temporary files they are writing.  Every other command holds the write
 #: lock for its whole run (``docs/RELIABILITY.md``); for ``track --workers`` that also
 #: stops the sweep.
-NO_WRITE_LOCK = frozenset({"init", "export-landmarks", "suggest-frames", "batch"})
+NO_WRITE_LOCK = frozenset({"init", "export-landmarks", "suggest-frames", "evaluate", "batch"})
 
 
 # ---------------------------------------------------------------------------- parser

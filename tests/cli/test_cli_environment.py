@@ -78,6 +78,9 @@ def test_read_only_project_is_one_line_and_export_still_works(demo_copy, tmp_pat
     r = in_namespace(ro, "export-landmarks", demo_copy, "--subject", "s1", "--format", "csv", out)
     assert r.returncode == 0, r.stderr
     assert out.stat().st_size > 1000
+    r = in_namespace(ro, "evaluate", demo_copy, "--json")  # reads only: no write lock either
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["subjects"]["s1"]["annotated_frames"] == 90
 
 
 @needs_namespaces
