@@ -29,8 +29,11 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest
 
+# The GUI works on its own copy of the demo (made once, then kept: your edits stay there
+# and the bundled project stays as shipped).
 gui: $(STAMP)
-	$(BIN)/curator-gui projects/demo
+	test -d out/demo-gui || $(BIN)/python -c "import shutil; shutil.copytree('projects/demo', 'out/demo-gui')"
+	$(BIN)/curator-gui out/demo-gui
 
 screenshots: $(STAMP)
 	QT_QPA_PLATFORM=offscreen $(BIN)/python scripts/gui_screenshots.py
