@@ -164,6 +164,7 @@ class CorrespondenceStep(StepWidget):
         self.counts_label = QLabel()
         self.counts_label.setStyleSheet(MUTED)
         self.counts_label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.counts_label.setWordWrap(True)  # two lines in a narrow window rather than cut off
         drow.addWidget(self.delta_slider, 2)
         drow.addWidget(self.delta_label)
         drow.addWidget(self.counts_label, 3)
@@ -453,10 +454,10 @@ class CorrespondenceStep(StepWidget):
         counts = np.asarray(c.counts)
         self.delta_label.setText(f"δ = {c.delta:.3f}")
         none = int((counts == 0).sum())
-        self.counts_label.setText(
-            f"candidates per source frame: median {int(np.median(counts))}, max {int(counts.max())}  ·  "
-            f"{none} of {len(counts)} frames have none"
-        )
+        text = (f"candidates per source frame: median {int(np.median(counts))}, max {int(counts.max())}  ·  "
+                f"{none} of {len(counts)} frames have none")
+        self.counts_label.setText(text)
+        self.counts_label.setToolTip(text)
 
     # ================================================================ thumbnails
     def _start_thumbnails(self) -> None:

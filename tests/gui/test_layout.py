@@ -48,3 +48,13 @@ def test_every_step_fits_the_window(demo_window, qtbot, open_step, size):
                                   "min size": step.minimumSizeHint().toTuple(),
                                   "area": area.viewport().size().toTuple()}
     assert not problems, problems
+    # The counts line beside the threshold wraps rather than being cut off.
+    w.show_step([s.key for s in w.steps].index("correspondences"))
+    qtbot.wait(60)
+    label = cs.counts_label
+    assert "frames have none" in label.text()
+    if label.wordWrap():
+        fits = label.heightForWidth(label.width()) <= label.height()
+    else:
+        fits = label.fontMetrics().horizontalAdvance(label.text()) <= label.contentsRect().width()
+    assert fits, (label.text(), label.size().toTuple())
