@@ -16,6 +16,9 @@
   range, is re-initialised from a face detection and from the nearest annotated frame; the best
   of those fits is kept, and the frame is flagged ``lost`` if none passes the test.
   A lost frame still holds its best fit (never NaN), so a caller may show it.
+- Backward pass: frames before an annotation are also tracked backwards from it; each
+  keeps the better-scoring of its two fits, and a frame whose two fits (one from each
+  neighbouring annotation) disagree by more than :data:`DISAGREE_NME` is flagged ``lost``.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import numpy as np
 
 from aamcore.errors import FileFormatError, ModelError
 from aamcore.fitting.fitter import ALGORITHMS, GOOD_SCORE, Fitter, get_fitter
+from aamcore.fitting.measures import OUTER_EYE_CORNERS
 from aamcore.io.atomic import atomic_save_npz
 from aamcore.io.npz import TRACK_SPEC, read_npz
 from aamcore.model.aam import AAM, FrameParams
@@ -163,6 +167,12 @@ BACKWARD_FRAMES = 30
 
 #: A backward fit within this many pixels (every point) of the forward fit agrees with it.
 AGREE_PX = 0.5
+#: A frame whose forward and backward fits (each seeded by a user annotation) lie more than
+#: this far apart (mean point distance over the outer-eye-corner distance, the NME's unit)
+#: is flagged ``lost``: at least one of the two is half that far off, and the score cannot
+#: tell which (d12 frame 91: the two fits score 0.71 and 0.73, one 0.11 off, the other
+#: 0.03).  Half of it is the wild benchmark's p95 target.
+DISAGREE_NME = 0.05
 #: Optical flow: the face is tracked on a crop scaled so that its RMS radius is at most
 #: this many pixels (LK's accuracy does not need more; an HD face costs the same).
 #: Measured on d12 (flow of the reference landmarks to the next frame): radius 60, 21 px
@@ -301,7 +311,10 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
     backward : int
         Up to this many frames before each annotated frame are also tracked backwards
         from that annotation, and each keeps whichever of its two fits scores better
-        (0: forward only).  The pass stops where it agrees with the forward fit.
+        (0: forward only); a frame whose two fits disagree by more than
+        :data:`DISAGREE_NME` is flagged ``lost``.  The pass stops where it agrees with a
+        forward fit whose chain is unbroken since the previous annotation (no retry or
+        re-initialisation on the way).
 
     Returns
     -------
@@ -381,12 +394,24 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
             if bad(r):
                 break
             fwd = out["points"][j]
+            # Two fits from two annotations that disagree: keep the better-scoring one, and
+            # flag the frame when they are too far apart for either to be trusted.
+            split = _disagreement(r.points, fwd) > DISAGREE_NME
             if r.score < out["score"][j]:
-                record(j, img_j, r.points, r.error, r.score, False, replace=True)
-            if np.abs(r.points - fwd).max() < AGREE_PX:
+                record(j, img_j, r.points, r.error, r.score, split, replace=True)
+            elif split:
+                out["lost"][j] = True
+            # Agreement ends the pass only where the forward chain is unbroken since the last
+            # annotation: after a retried or re-initialised forward fit, agreement says
+            # nothing about the frames before it (d12: the forward fit recovers at frame
+            # 93, the backward one agrees from 99 on, 91-92 stay 0.11 off).
+            if np.abs(r.points - fwd).max() < AGREE_PX and chained[j]:
                 break
             prev_b, prev_img_b = r.points, img_j
 
+    # Per frame: every fit since the last annotation (this one included) was the first try
+    # from the previous frame's (no retry, no re-initialisation).
+    chained: list[bool] = []
     # The last ``backward`` fitted frames (index, image) since an annotation, for refine_backwards.
     recent: deque = deque(maxlen=max(backward, 1))
     with single_threaded_blas():
@@ -400,6 +425,7 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
                 pts = ann[i]
                 err = _residual(fitter, img, pts)
                 score = 0.0
+                seeded = True
             else:
                 if prev is not None:
                     # Prediction of the start: optical flow of the previous frame's shape
@@ -419,9 +445,12 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
                 else:
                     tried = [fitter.fit(img, s) for s in fallback_inits(img, i)]
                 best = min(tried, key=lambda r: r.score)
+                # Retried or re-initialised: this frame's fit does not vouch for its predecessors.
+                seeded = best is tried[0] and prev is not None
                 lost = bad(best)
                 pts, err, score = best.points, best.error, best.score
             record(i, img, pts, err, score, lost)
+            chained.append(i in ann or (seeded and i > 0 and chained[i - 1]))
             if i not in ann and backward > 0:
                 recent.append((i, img))
             # A lost frame does not seed the next one: it is re-initialised instead.
@@ -439,6 +468,13 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
     arr["lost"] = arr["lost"].astype(bool)
     arr["annotated"] = arr["annotated"].astype(bool)
     return Track(algorithm=fitter.algorithm, **arr)  # type: ignore[arg-type]
+
+
+def _disagreement(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean point distance between two shapes over their outer-eye-corner distance (NME units)."""
+    i, k = OUTER_EYE_CORNERS
+    iod = 0.5 * (np.linalg.norm(a[i] - a[k]) + np.linalg.norm(b[i] - b[k]))
+    return float(np.linalg.norm(a - b, axis=1).mean() / max(iod, 1e-9))
 
 
 def _residual(fitter: Fitter, image: np.ndarray, points: np.ndarray) -> float:

@@ -146,3 +146,25 @@ def test_backward_pass_keeps_the_better_fit_of_each_frame():
         np.testing.assert_allclose(both.l[i], aam.project_frame(F[i], both.points[i]).l)
     free = np.array([i not in ann for i in range(len(F))])
     assert nme(both.points[free], L[free]).mean() <= nme(fwd.points[free], L[free]).mean() + 1e-4
+
+
+def test_frames_between_annotations_that_disagree_are_flagged_lost():
+    """Two copies of the face side by side: frame 0 annotated on the left one, frame 10 on
+    the right one, and in frame 5 only the right one is left.  The forward chain follows
+    the left face until frame 5 re-initialises it onto the right one; from frame 10 the
+    backward chain follows the right face.  Frames 1-4 get two good-scoring fits on
+    different faces, so neither can be trusted: they are flagged lost (before: the
+    backward pass stopped where it first agreed, at frame 9, and nothing was flagged);
+    frames 5-9, where both chains agree, are not."""
+    aam = D.model("s23")
+    fr, lm = D.frames("s23", "lrwp9a")[:11], D.landmarks("s23", "lrwp9a")[:11]
+    w = fr[0].shape[1]
+    two = [np.concatenate([f, f], 1) for f in fr]
+    two[5][:, :w] = 128
+    right = lm + [w, 0]
+    tr = track_clip(aam, two, {0: lm[0], 10: right[10]}, "sic")
+    np.testing.assert_array_equal(tr.lost, [False] + [True] * 4 + [False] * 6)
+    assert (tr.score[1:5] < 1).all()  # each fit alone looks fine: the score cannot tell
+    on_a_face = np.minimum(nme(tr.points, lm), nme(tr.points, right))
+    assert (on_a_face < 0.02).all(), on_a_face  # a lost frame still holds a real fit
+    assert (nme(tr.points[5:], right[5:]) < 0.02).all()
