@@ -8,44 +8,93 @@ benchmark-only dependency: nothing in ``aamcore`` imports it.
     python _dlib_side.py OUT.npz VIDEO [VIDEO ...]
 
 Writes one ``(n_frames, 68, 2)`` float64 array per video (key = its index, ``"0"``,
-``"1"``, ...), 0-based (x, y) pixels, NaN for a frame without a face. The face box: dlib's
-HOG frontal detector (upsampled once when the plain pass finds nothing); the largest
-detection; a frame without one takes the nearest frame's box. The reference landmarks
-of ``../shared/data`` were made the same way, so a perfect transfer scores like the source.
+``"1"``, ...), 0-based (x, y) pixels, NaN for a frame without a face. The face box is
+found as the reference landmarks of ``../shared/data`` were made (their ``source``
+field): dlib's HOG frontal detector upsampled once, on a copy scaled to at most 640 px;
+the largest detection; a frame without one takes the previous frame's box (the first
+found before any). So a source clip run through this script gives its reference
+landmarks exactly (every signal at r = 1); written through the export's codec first, it
+does not (``transfer_quality.py``'s ``copy`` ceiling).
+
+Why it matters (issue 17, docs/TRANSFER.md "Where the mouth width is lost"): an earlier
+version ran the detector without upsampling first. Its boxes differ from the
+reference's by a few pixels, the predictor's points by 0.3-0.4 px on average, and on the
+source clips themselves (no transfer, no codec) the mouth width, whose standard
+deviation is about one pixel, followed the reference at r 0.85 (bbaf2n) and 0.66
+(lrbr4n) only. And PyAV's frames are copied to contiguous arrays: on a strided view (a
+480 px wide frame's padded rows) dlib 20's detector found a face on the first call only.
 """
 
 from __future__ import annotations
 
 import sys
 
-import av
-import dlib
-import face_recognition_models
 import numpy as np
+
+# dlib, face_recognition_models and av are imported where they are used, so that the
+# box rules below can be tested from the project's own venv (tests/transfer/test_quality.py).
+
+
+def detection_scale(height: int, width: int, max_side: int = 640) -> float:
+    """Scale of the copy the detector runs on: at most ``max_side`` pixels, never enlarged."""
+    return min(1.0, max_side / max(height, width))
+
+
+def held_boxes(boxes: list) -> list:
+    """Each frame's box: its own detection, else the previous frame's (the first found before any).
+
+    The rule of the reference landmarks (their ``source`` field: "where no face was
+    detected the previous frame's box is used"). All None when no frame has a face.
+    """
+    found = [b for b in boxes if b is not None]
+    last = found[0] if found else None
+    out = []
+    for b in boxes:
+        last = b if b is not None else last
+        out.append(last)
+    return out
+
+
+def detect(img, detector, max_side: int = 640):
+    """The largest face box (upsample 1, on a copy scaled to at most ``max_side``), or None."""
+    import dlib
+
+    h, w = img.shape[:2]
+    scale = detection_scale(h, w, max_side)
+    small = img
+    if scale < 1.0:  # (HD clips only; every export the benchmark measures is at most 640 px)
+        small = dlib.resize_image(np.ascontiguousarray(img), round(h * scale), round(w * scale))
+    dets = detector(small, 1)
+    if len(dets) == 0:
+        return None
+    b = max(dets, key=lambda r: r.width() * r.height())
+    if scale == 1.0:
+        return b
+    return dlib.rectangle(*(round(v / scale) for v in (b.left(), b.top(), b.right(), b.bottom())))
 
 
 def landmark_video(path, detector, predictor) -> np.ndarray:
+    import av
+
     with av.open(str(path)) as container:
-        images = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
-    boxes = []
-    for img in images:
-        dets = detector(img, 0)
-        if len(dets) == 0:
-            dets = detector(img, 1)
-        boxes.append(max(dets, key=lambda r: r.width() * r.height()) if len(dets) else None)
-    found = [i for i, b in enumerate(boxes) if b is not None]
+        # Contiguous copies: PyAV's frames of a width whose rows are padded (480 px) are
+        # strided views, and dlib 20's detector found a face in such a view on the first
+        # call only (0 faces in all 250 frames of a wild export).
+        images = [np.ascontiguousarray(f.to_ndarray(format="rgb24")) for f in container.decode(video=0)]
+    boxes = held_boxes([detect(img, detector) for img in images])
     out = np.full((len(images), 68, 2), np.nan)
-    for i, img in enumerate(images):
-        if not found:
+    for i, (img, box) in enumerate(zip(images, boxes, strict=True)):
+        if box is None:
             break
-        # A frame without a detection takes the nearest frame's box.
-        box = boxes[min(found, key=lambda j: abs(j - i))]
         shape = predictor(img, box)
         out[i] = [[p.x, p.y] for p in shape.parts()]
     return out
 
 
 def main(argv):
+    import dlib
+    import face_recognition_models
+
     out, videos = argv[0], argv[1:]
     detector = dlib.get_frontal_face_detector()
     predictor = dlib.shape_predictor(face_recognition_models.pose_predictor_model_location())

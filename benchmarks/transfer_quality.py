@@ -13,8 +13,9 @@ What it does:
    clips bbaf2n and lrbr4n); ``wild``, the pair d3 (source) -> d18 (target) of
    ``../shared/data/wild``, made with ``aamcore init`` + ``import-landmarks`` (every 10th
    frame of the reference landmarks as annotations, all of them as reference) + ``run``.
-2. For every clip and method (theobald, ridge, sparse, gp, the mean predictor, and
-   ``sparse:geometric``: sparse with ``Transfer(mouth_width="geometric")``) the
+2. For every clip and method (theobald, ridge, sparse, gp, the mean predictor, each with
+   its default mouth width, and ``sparse:mapped``: sparse with
+   ``Transfer(mouth_width="mapped")``, the mapped lower face as it is) the
    transfer is exported (``pipeline.transfer_clip``, the stored track, like
    ``aamcore transfer``), and an independent landmarker, dlib's 68-point predictor
    (``_dlib_side.py``, in its own venv ``benchmarks/.quality-venv``: dlib-bin and
@@ -37,7 +38,11 @@ What it does:
    scene on the ring just inside the mask edge (alpha = 1, within 3 blur sigmas of alpha < 1);
    ``edge_step``: |mean Lab inside - outside| across the edge for the result, minus the same
    for the scene itself (0 = no step beyond the scene's own shading).
-8. Speed: ``transfer_fps`` of the export (in-process, stored track: what ``aamcore transfer``
+8. Ceilings (``ceiling``): ``copy``, the source clip written through the export's
+   writer and landmarked (a perfect transfer's score: the predictor's own noise under
+   the codec), and ``sparse@reference`` / ``sparse:mapped@reference``, the transfer
+   driven by the source's reference landmarks instead of its track.
+9. Speed: ``transfer_fps`` of the export (in-process, stored track: what ``aamcore transfer``
    does after start-up), and the wall clock of the ``aamcore transfer`` command itself
    (start-up, model loading, everything) on each demo clip.
 
@@ -72,7 +77,7 @@ OUT = HERE / "out" / "quality"
 VENV = HERE / ".quality-venv"
 VENV_PY = VENV / "bin" / "python"
 REQUIREMENTS = ["dlib-bin==20.0.1.post1", "face-recognition-models==0.3.0", "numpy", "av"]
-METHODS = ("theobald", "ridge", "sparse", "gp", "mean", "sparse:geometric")
+METHODS = ("theobald", "ridge", "sparse", "gp", "mean", "sparse:mapped")
 SIGNALS = ("lip", "eye", "width", "chin", "brow")
 MAX_LAG = 5
 TARGETS = {"lip": 0.96, "eye": 0.9, "width": 0.6, "chin": 0.85, "blink_depth": 0.7, "sharpness_ratio": 0.8}
@@ -170,7 +175,7 @@ def edge_colour(project, clip, method, n_max=None):
     track, _ = steps._tracked_landmarks(project, project.source, clip)
     n = track.n_frames
     params = (track.frame_params(i) for i in range(n))
-    scene = steps._scene(project, None)
+    scene = steps._scene(project, steps._scene_landmarks(project, None))
     scene_frames = []
 
     def keep(it):
@@ -261,15 +266,20 @@ def measure_clip(project, clip, methods, out_dir, colour=True):
     videos, speed = [], {}
     for m in methods:
         out = out_dir / f"{clip}_{m.replace(':', '_')}.mp4"
-        # "sparse:geometric": the method with Transfer(mouth_width="geometric").
+        # "sparse:mapped": the method with Transfer(mouth_width="mapped") (the mapped
+        # lower face as it is; the default for the learnt maps is "geometric").
         base, _, width = m.partition(":")
-        tr = pipeline.prepare_transfer(project, base, mouth_width=width or "mapped")
+        tr = pipeline.prepare_transfer(project, base, mouth_width=width or None)
         r = pipeline.transfer_clip(project, clip, out, method=base, transfer=tr)
         speed[m] = r["transfer_fps"]
         videos.append(out)
+    # Ceilings (docs/TRANSFER.md "Where the mouth width is lost"): what a perfect result
+    # would score, and what the transfer scores without the tracker.
+    ceilings = ceiling_videos(project, clip, methods, out_dir)
     t0 = time.perf_counter()
-    marks = landmark_videos(videos)
-    log(f"  dlib on {len(videos)} videos: {time.perf_counter() - t0:.1f} s")
+    marks = landmark_videos(videos + [v for _, v in ceilings])
+    log(f"  dlib on {len(marks)} videos: {time.perf_counter() - t0:.1f} s")
+    marks, ceiling_marks = marks[:len(videos)], marks[len(videos):]
 
     res = {"source": {"lag": None, "blink_closure": blink_closure(src_sig["eye"])}, "methods": {}}
     if env_src is not None:
@@ -289,9 +299,49 @@ def measure_clip(project, clip, methods, out_dir, colour=True):
         row["sharpness_ratio"] = float(np.nanmedian(sharp)) / sharp_real
         row["transfer_fps"] = speed[m]
         res["methods"][m] = row
+    res["ceiling"] = {}
+    for (name, _), pts in zip(ceilings, ceiling_marks, strict=True):
+        sig = signals(pts, extra=True)
+        row = {k: pearson(sig[k], src_sig[k]) for k in SIGNALS}
+        row["width_std_ratio"] = float(np.nanstd(sig["width"]) / np.std(src_sig["width"]))
+        res["ceiling"][name] = row
     if colour and "sparse" in methods:
         res["colour"] = edge_colour(project, clip, "sparse")
     return res
+
+
+def ceiling_videos(project, clip, methods, out_dir):
+    """``[(name, video)]``: the ceilings of what dlib can see on this clip.
+
+    ``copy``: the source clip itself written through the export's writer (H.264, crf 18,
+    yuv420p): a perfect transfer, so its r is the most any method can score (the
+    predictor's own noise under the codec's few grey levels). ``<method>@reference``
+    (for sparse and sparse:mapped when measured): the transfer driven by the source's
+    reference landmarks instead of its track, so the tracker's share of a loss shows.
+    """
+    from aamcore.io.video.reader import VideoWriter
+    from aamcore.steps import transfer as pipeline
+    from aamcore.transfer.render import transfer_video
+
+    info = project.clip(project.source, clip)
+    frames = read_frames(project.clip_path(project.source, clip))
+    out = []
+    copy = out_dir / f"{clip}_copy.mp4"
+    with VideoWriter(copy, info.fps, (frames[0].shape[1], frames[0].shape[0])) as w:
+        for f in frames:
+            w.write(f)
+    out.append(("copy", copy))
+    ref = project.reference_landmarks(project.source, clip)
+    for m in ("sparse", "sparse:mapped"):
+        if m not in methods:
+            continue
+        base, _, width = m.partition(":")
+        tr = pipeline.prepare_transfer(project, base, mouth_width=width or None)
+        v = out_dir / f"{clip}_{m.replace(':', '_')}_reference.mp4"
+        scene = pipeline._scene(project, pipeline._scene_landmarks(project, None))
+        transfer_video(tr, iter(frames), iter(ref), scene, v, info.fps)
+        out.append((f"{m}@reference", v))
+    return out
 
 
 def cli_speed(project, clips, repeats=3):
@@ -352,6 +402,8 @@ def print_table(report):
         for m, row in c["methods"].items():
             vals = [row.get(k) for k in cols]
             print(f"{m:10s}" + "".join(f"{'-':>9s}" if v is None else f"{v:9.3f}" for v in vals))
+        for m, row in c.get("ceiling", {}).items():
+            print(f"  ceiling {m:24s}" + "".join(f"{k} {row[k]:.3f}  " for k in SIGNALS if row[k] is not None))
     if "cli_transfer" in report:
         print("\naamcore transfer (wall, start-up included):", report["cli_transfer"])
     print("load average:", report["load_average_start"], "->", report["load_average_end"])

@@ -111,13 +111,26 @@ def lower_face_ratios(project) -> tuple:
     return ratios[0], ratios[1]
 
 
-def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_width="mapped"):
+def default_mouth_width(method: str) -> str:
+    """The Transfer's ``mouth_width`` for a method when none is asked for.
+
+    ``"geometric"`` for the learnt maps (ridge, sparse, gp): the automatic pairs carry
+    the lip opening but little of the mouth width, so the source's width deviation is
+    carried over geometrically (docs/TRANSFER.md, "Where the mouth width is lost").
+    ``"mapped"`` for ``theobald`` (already a geometric map of the whole shape) and for
+    the ``mean`` predictor (a baseline that must not move with the source but by its
+    lower-face scale).
+    """
+    return "mapped" if method in ("theobald", "mean") else "geometric"
+
+
+def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_width=None):
     """A :class:`aamcore.transfer.synthesis.Transfer` for the project's subjects and a mapping method.
 
     ``data`` (:func:`~aamcore.steps.mappings.pair_data`) and ``ratios``
     (:func:`lower_face_ratios`) are computed when not given.  ``mouth_width``: the
-    Transfer's (``"geometric"``: the source's width deviation carried over, for the learnt
-    maps; measured in docs/TRANSFER.md, not the default because it costs lip and chin r).
+    Transfer's; None is :func:`default_mouth_width` (``"geometric"`` for the learnt
+    maps; ``"mapped"`` keeps the mapped lower face as it is).
     """
     if method not in TRANSFER_METHODS:
         raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
@@ -125,6 +138,7 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_wid
     regs = mean_mapping(project, data) if method == "mean" else load_mapping(project, method)
     maps = {PARTS[part]: reg for part, reg in regs.items()}
     source_ratio, target_ratio = ratios or lower_face_ratios(project)
+    mouth_width = default_mouth_width(method) if mouth_width is None else mouth_width
     # The geometric map carries the source's width itself: its lower-face factor stays isotropic.
     return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio,
                               lower_scale="isotropic" if method == "theobald" else "vertical",

@@ -23,6 +23,7 @@ and the choices made.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -321,13 +322,45 @@ class Transfer:
 MOUTH_WIDTH = ("mapped", "geometric")
 
 
-def _mouth_points(lower_index, upper_index):
-    """Positions in the lower / upper subsets of the points the mouth measures use."""
-    lo, up = list(map(int, lower_index)), list(map(int, upper_index))
-    return {"corners": [lo.index(48), lo.index(54)],
-            "inner": [(lo.index(a), lo.index(b)) for a, b in ((61, 67), (62, 66), (63, 65))],
-            "chin": lo.index(8), "shared": [lo.index(i) for i in IBUG68.shared],
-            "eyes": [up.index(36), up.index(45)]}
+def _differences(index, rows) -> np.ndarray:
+    """``(len(rows), len(index))`` weights: each row a difference of points of a subset.
+
+    ``rows``: ``(plus, minus)`` pairs of iBUG point lists; a row is the mean of ``plus``
+    minus the mean of ``minus``, in the subset whose points are ``index``.
+    """
+    pos = {int(i): j for j, i in enumerate(index)}
+    C = np.zeros((len(rows), len(index)))
+    for r, (plus, minus) in enumerate(rows):
+        C[r, [pos[i] for i in plus]] += 1.0 / len(plus)
+        C[r, [pos[i] for i in minus]] -= 1.0 / len(minus)
+    return C
+
+
+class _Differences:
+    """Difference vectors of a shape model's points, linear in its parameters: ``(r, 2)``.
+
+    ``mean + l @ modes`` for a few points only: the geometric width's step costs 0.08 ms
+    a frame this way, 0.25 ms with whole instances (of a ~12 ms frame).
+    """
+
+    def __init__(self, model, index, rows):
+        C = _differences(index, rows)
+        self.n = len(rows)
+        self.mean = (C @ np.asarray(model.mean, dtype=np.float64)).reshape(-1)        # (2r,)
+        comp = np.asarray(model.components, dtype=np.float64).reshape(model.n_modes, -1, 2)
+        self.modes = np.einsum("rn,knd->krd", C, comp).reshape(model.n_modes, -1)     # (k, 2r)
+
+    def __call__(self, params):
+        """``(r, 2)`` difference vectors of the shape of ``params`` (its leading modes)."""
+        return (self.mean + params @ self.modes[: len(params)]).reshape(self.n, 2)
+
+
+#: The measures of the mouth in the lower-face model's frame: the width (48-54), the three
+#: inner-lip openings, the chin's offset from the shared points' centroid (the join), and
+#: the jaw's width at the mouth's level (4-12).
+_LOWER_ROWS = (((54,), (48,)), ((61,), (67,)), ((62,), (66,)), ((63,), (65,)),
+               ((8,), tuple(IBUG68.shared)), ((12,), (4,)))
+_EYE_ROWS = (((45,), (36,)),)
 
 
 class _MouthGeometry:
@@ -342,72 +375,55 @@ class _MouthGeometry:
     its mean shapes plus the source's deviation from its width at its mean shapes.  The
     correction of ``l2`` is the one of least Mahalanobis norm (mode variances) that makes
     the linearised width the wanted one while the inner-lip opening (61-67, 62-66,
-    63-65) and the height of the chin (8) below the shared points stay as mapped: one
-    Gauss-Newton step of three linear constraints (the measures are distances of points
-    linear in ``l``, so the step is exact to second order).
+    63-65), the height of the chin (8) below the shared points and the jaw's width at
+    the mouth's level (4-12) stay as mapped: one Gauss-Newton step of four linear
+    constraints (the measures are distances of points linear in ``l``, so the step is
+    exact to second order).  The jaw: the modes that widen the mouth also widen the
+    face outline, which the pairs carry well; kept, the correction moves the mouth
+    corners and not the cheeks (an independent landmarker's chin follows the outline:
+    docs/TRANSFER.md).
     """
 
     def __init__(self, source: AAM, target: AAM, source_ratio: float, target_ratio: float):
-        self.src, self.tgt = source, target
         self.src_ratio, self.tgt_ratio = float(source_ratio), float(target_ratio)
-        self._si = _mouth_points(source.lower_index, source.upper_index)
-        self._ti = _mouth_points(target.lower_index, target.upper_index)
-        lam = np.asarray(target.lower.eigenvalues, dtype=np.float64)
-        self._var = lam
+        self._src_lower = _Differences(source.lower, source.lower_index, _LOWER_ROWS[:1])
+        self._src_eyes = _Differences(source.upper, source.upper_index, _EYE_ROWS)
+        self._tgt_lower = _Differences(target.lower, target.lower_index, _LOWER_ROWS)
+        self._tgt_eyes = _Differences(target.upper, target.upper_index, _EYE_ROWS)
+        self._var = np.asarray(target.lower.eigenvalues, dtype=np.float64)
         self.source_mean = self._source_width(np.zeros(source.upper.n_modes), np.zeros(source.lower.n_modes), 1.0)
         self.target_mean = self._target_width(np.zeros(target.upper.n_modes), np.zeros(target.lower.n_modes))
 
     @staticmethod
-    def _eyes(model, u, idx):
-        up = model.upper.instance(u)
-        return float(np.linalg.norm(up[idx["eyes"][1]] - up[idx["eyes"][0]]))
+    def _norm(d) -> float:
+        return math.hypot(d[0, 0], d[0, 1])
 
     def _source_width(self, u1, l1, f):
-        lo = self.src.lower.instance(l1)
-        c = self._si["corners"]
-        w = float(np.linalg.norm(lo[c[1]] - lo[c[0]]))
-        return w * f * self.src_ratio / self._eyes(self.src, u1, self._si)
+        return self._norm(self._src_lower(l1)) * f * self.src_ratio / self._norm(self._src_eyes(u1))
 
     def _target_width(self, u2, l2):
-        lo = self.tgt.lower.instance(l2)
-        c = self._ti["corners"]
-        return float(np.linalg.norm(lo[c[1]] - lo[c[0]])) * self.tgt_ratio / self._eyes(self.tgt, u2, self._ti)
+        return self._norm(self._tgt_lower(l2)) * self.tgt_ratio / self._norm(self._tgt_eyes(u2))
 
     def wanted(self, u1, l1, f) -> float:
         """The result's normalised mouth width for a source frame."""
         return self.target_mean + self._source_width(u1, l1, f) - self.source_mean
 
     def _measures(self, l2):
-        """``(values (3,), Jacobian (3, k))`` of width, mean inner-lip opening and chin height."""
-        model, idx = self.tgt.lower, self._ti
-        k = len(l2)
-        pts = model.instance(l2)
-        modes = model.components[:k].reshape(k, -1, 2)  # d point / d l
+        """``(values (4,), Jacobian (4, k))`` of width, mean inner-lip opening, chin height and jaw width."""
+        D = self._tgt_lower(l2)                                     # (6, 2)
+        n = np.maximum(np.hypot(D[:, 0], D[:, 1]), 1e-12)
+        # d|D_r| / d l = modes_r . D_r / |D_r|; then the three lip openings are averaged.
+        G = (self._tgt_lower.modes[: len(l2)] * (D / n[:, None]).reshape(-1)).reshape(len(l2), -1, 2).sum(-1)
+        return n @ self._combine, self._combine.T @ G.T
 
-        def dist(a, b):
-            d = pts[a] - pts[b]
-            n = max(float(np.hypot(*d)), 1e-12)
-            return n, (modes[:, a] - modes[:, b]) @ (d / n)
-
-        vals, rows = [], []
-        v, g = dist(*idx["corners"][::-1])
-        vals.append(v)
-        rows.append(g)
-        lips = [dist(a, b) for a, b in idx["inner"]]
-        vals.append(float(np.mean([x[0] for x in lips])))
-        rows.append(np.mean([x[1] for x in lips], axis=0))
-        # Chin height: the chin's distance from the shared points' centroid (the join).
-        sh = idx["shared"]
-        d = pts[idx["chin"]] - pts[sh].mean(0)
-        n = max(float(np.hypot(*d)), 1e-12)
-        vals.append(n)
-        rows.append((modes[:, idx["chin"]] - modes[:, sh].mean(1)) @ (d / n))
-        return np.array(vals), np.array(rows)
+    #: Measures from the six distances: width, mean of the three lip openings, chin, jaw.
+    _combine = np.array([[1, 0, 0, 0], [0, 1 / 3, 0, 0], [0, 1 / 3, 0, 0], [0, 1 / 3, 0, 0],
+                         [0, 0, 1, 0], [0, 0, 0, 1]], dtype=np.float64)
 
     def corrected(self, u1, l1, f, u2, l2) -> np.ndarray:
         """``l2`` moved so that the result's mouth width is :meth:`wanted`."""
         l2 = np.asarray(l2, dtype=np.float64)
-        want = self.wanted(u1, l1, f) * self._eyes(self.tgt, u2, self._ti) / self.tgt_ratio
+        want = self.wanted(u1, l1, f) * self._norm(self._tgt_eyes(u2)) / self.tgt_ratio
         vals, J = self._measures(l2)
         d = np.zeros(len(vals))
         d[0] = want - vals[0]

@@ -210,10 +210,18 @@ def test_geometric_mouth_width_follows_the_source_and_keeps_lips_and_chin(sparse
     assert r(ours["width"], src["width"]) > 0.7
     assert 0.7 < ours["width"].std() / src["width"].std() < 1.3
     assert ours["width"].std() > 1.3 * mapped["width"].std()
-    # The inner-lip opening and the chin stay what the mapping gave.
-    for k in ("lip", "chin"):
+    # The inner-lip opening, the chin and the jaw's width at the mouth's level (4-12: the
+    # face outline an independent landmarker's chin follows) stay what the mapping gave.
+    ours["jaw"], mapped["jaw"] = (_jaw_width(_result_shapes(t, unseen, scene_clip[1])) for t in (geo, sparse))
+    for k in ("lip", "chin", "jaw"):
         assert r(ours[k], mapped[k]) > 0.995
         assert np.abs(ours[k] - mapped[k]).max() < 0.1 * np.ptp(mapped[k])
+
+
+def _jaw_width(points):
+    """Jaw width 4-12 over the outer eye-corner distance, per frame."""
+    p = np.asarray(points)
+    return np.linalg.norm(p[:, 4] - p[:, 12], axis=1) / np.linalg.norm(p[:, 36] - p[:, 45], axis=1)
 
 
 def test_mouth_width_is_checked(sparse):
@@ -285,3 +293,28 @@ def test_scene_warp_keeps_the_scenes_skin_detail():
         assert cubic > linear + 0.25
         # No move, no change: the warp is the identity inside the box too.
         assert np.array_equal(blending.warp_scene(img, pts, pts)[0], img)
+
+
+# --------------------------------------------------------------------------- the benchmark's landmarker
+def _dlib_side():
+    """``benchmarks/_dlib_side.py`` (its dlib imports are lazy: the box rules need numpy only)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "_dlib_side.py"
+    spec = importlib.util.spec_from_file_location("_dlib_side", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_landmarker_boxes_follow_the_reference_rule():
+    # The reference landmarks' rule: a frame without a detection takes the previous
+    # frame's box (the first found before any); with no detection at all, none.
+    side = _dlib_side()
+    assert side.held_boxes([None, "a", None, None, "b", None]) == ["a", "a", "a", "a", "b", "b"]
+    assert side.held_boxes([None, None]) == [None, None]
+    # The detector runs on a copy of at most 640 px, never an enlarged one.
+    assert side.detection_scale(720, 1280) == 0.5
+    assert side.detection_scale(288, 360) == 1.0
+    assert side.detection_scale(480, 480) == 1.0
