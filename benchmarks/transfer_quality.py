@@ -351,7 +351,7 @@ def cli_speed(project, clips, repeats=3):
         walls = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            aamcore("transfer", project.root, "--clip", clip, "--out", OUT / f"cli_{clip}.mp4")
+            aamcore("transfer", project.root, "--clip", clip, "--out", OUT / f"cli_{clip}.mp4", "--overwrite")
             walls.append(time.perf_counter() - t0)
         n = project.clip(project.source, clip).n_frames
         out[clip] = {"wall_s": [round(w, 3) for w in walls], "fps_median": round(n / float(np.median(walls)), 2)}
