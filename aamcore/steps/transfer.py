@@ -19,7 +19,7 @@ from aamcore.project.store import cached_model, load_mapping, load_model, load_t
 from aamcore.steps.landmarks import annotated_shapes, frame_landmarks
 from aamcore.steps.mappings import MAPPING_METHODS, fit_mapping, pair_data, trained_methods
 from aamcore.transfer import synthesis
-from aamcore.transfer.dynamics import correlations, signals
+from aamcore.transfer.dynamics import correlations, pearson, signals
 from aamcore.transfer.pose import lower_factor, lower_ratios
 from aamcore.transfer.render import transfer_video
 
@@ -239,8 +239,10 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
     Returns
     -------
     dict
-        ``source`` and ``result``: ``{"eye", "lip", "chin"}`` -> (N,) arrays;
-        ``r``: ``{"eye_r", "lip_r", "chin_r"}``.
+        ``source`` and ``result``: ``{"eye", "lip", "chin", "width"}`` -> (N,) arrays
+        (``width``: mouth width 48-54, where rounding shows);
+        ``r``: ``{"eye_r", "lip_r", "chin_r"}`` (what ``evaluate`` reports);
+        ``width_r``: the mouth width's.
     """
     transfer = transfer or prepare_transfer(project, method)
     track, pts = _tracked_landmarks(project, project.source, clip)
@@ -256,8 +258,15 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
         prm = track.frame_params(i)
         f = lower_factor(prm, transfer.source_ratio, transfer.factor_range)
         result[i] = transfer.shape(prm.u, prm.l, f, transfer.scene_similarity(scene_pts[i]))
-    return {"source": signals(pts), "result": signals(result), "r": correlations(pts, result),
-            "result_points": result}
+    src, res = (_plotted_signals(x) for x in (pts, result))
+    return {"source": src, "result": res, "r": correlations(pts, result),
+            "width_r": pearson(src["width"], res["width"]), "result_points": result}
+
+
+def _plotted_signals(points) -> dict:
+    """The three signals of METHOD §7 and the mouth width (issue 17: rounding is lost first)."""
+    s = signals(points, extra=True)
+    return {k: s[k] for k in ("eye", "lip", "chin", "width")}
 
 
 def _lost(pts) -> np.ndarray:

@@ -5,7 +5,7 @@ come from ``pipeline.transfer_frames``, produced on a worker thread and cached
 per (clip, scene, method), so scrubbing back is instant and switching back to a
 method already seen costs nothing.  Play / pause (Space) runs at the clip's fps;
 the slider (or ←/→) scrubs.  Below, ``pipeline.dynamics`` draws eye opening,
-lip opening and chin-to-nose of source and result with a cursor on the frame
+lip opening, chin-to-nose and mouth width of source and result with a cursor on the frame
 shown.  "Export..." opens the export dialog.
 """
 
@@ -45,7 +45,7 @@ from curator_gui.widgets.tools import (
 )
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
-SIGNALS = (("eye", "eye opening"), ("lip", "lip opening"), ("chin", "chin to nose"))
+SIGNALS = (("eye", "eye opening"), ("lip", "lip opening"), ("chin", "chin to nose"), ("width", "mouth width"))
 #: Transfers kept in memory (each is 2 x n_frames images).
 CACHE_CLIPS = 4
 SCENE_CLIP = -1  # the "frame" spin box value meaning "play the scene clip" (not hold one frame)
@@ -510,7 +510,7 @@ class PreviewStep(StepWidget):
         self.bg.call("dynamics", fn, self.project, clip, method=method, onto=onto, on_result=self._show_dynamics)
 
     def _show_dynamics(self, dyn) -> None:
-        r = dyn.get("r", {}) or {}
+        r = {**(dyn.get("r", {}) or {}), "width_r": dyn.get("width_r")}
         for s, label in SIGNALS:
             src = np.asarray(dyn.get("source", {}).get(s, []), dtype=float)
             res = np.asarray(dyn.get("result", {}).get(s, []), dtype=float)

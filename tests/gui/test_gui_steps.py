@@ -296,6 +296,9 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
     qtbot.waitUntil(lambda: st.curves["lip"][1].getData()[0] is not None
                     and len(st.curves["lip"][1].getData()[0]) == 75, timeout=SLOW)
     assert "r = " in st.plot_items["lip"].titleLabel.text
+    # The mouth width too (where rounding shows), with its own r.
+    assert len(st.curves["width"][1].getData()[0]) == 75
+    assert "mouth width" in st.plot_items["width"].titleLabel.text and "r = " in st.plot_items["width"].titleLabel.text
     # Play at the clip's fps, then pause.
     assert st.timer.interval() == 40
     click(qtbot, st.play_button)

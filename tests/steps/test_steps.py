@@ -99,6 +99,20 @@ def test_dynamics_carry_the_speech(ran):
     assert ev["transfer_fps"] > 0
 
 
+def test_dynamics_show_the_mouth_width(ran):
+    from aamcore.project.project import Project
+    from aamcore.steps.transfer import dynamics
+
+    root, _, _ = ran
+    d = dynamics(Project.open(root), "bbaf2n", "sparse")
+    assert set(d["source"]) == set(d["result"]) == {"eye", "lip", "chin", "width"}
+    assert len(d["result"]["width"]) == 75
+    # the result's mouth width follows the source's (the mean predictor's does not)
+    assert d["width_r"] > 0.6, d["width_r"]
+    # what evaluate reports is unchanged
+    assert set(d["r"]) == {"lip_r", "eye_r", "chin_r"}
+
+
 def test_plots_are_written(ran):
     root, _, _ = ran
     names = {p.name for p in (root / "plots").glob("*.png")}
