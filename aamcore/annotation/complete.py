@@ -34,59 +34,37 @@ SOFT = 0.05
 RIGID_SOFT = 0.01
 #: Strength of the shape prior (1: the Gaussian of the model's own variances).
 PRIOR = 1.0
-#: Width of the local spread of a drag beyond the model's completion, in units of the
-#: spacing of its part's points (:func:`_contour_spacing`: jaw 0.34 RMS radii, lips 0.2,
-#: eyes 0.15), with a shape model and without one (a similarity only: the spread does
-#: more of the work).  The same relative reach on every contour: a fixed width in radii
-#: (0.1 before) barely reached the next jaw point and spread across most of an eye.
-SPREAD = 0.5
-SPREAD_NO_MODEL = 1.5
+#: Width (RMS face radii) of the local spread of a drag beyond the model's completion,
+#: with a shape model and without one (a similarity only: the spread does more of the work).
+SPREAD = 0.1
+SPREAD_NO_MODEL = 0.3
 
 
 def _part_index() -> np.ndarray:
-    """Per point, its part for the spread: the nose is one part; the outer and the inner
-    lip are two (opening the mouth moves them apart: an offset of one says nothing of the
-    other)."""
+    """Per point, its part for the spread: the lips are one part, and so is the nose."""
     from aamcore.markup import IBUG68
 
     names = list(IBUG68.groups)
-    merged = {"nose_base": "nose_bridge"}
+    merged = {"inner_lips": "outer_lips", "nose_base": "nose_bridge"}
     part = np.zeros(IBUG68.n_points, int)
     for name, idx in IBUG68.groups.items():
         part[list(idx)] = names.index(merged.get(name, name))
     return part
 
 
-def _contour_spacing() -> np.ndarray:
-    """Per point, the mean distance between neighbouring points of its iBUG group along
-    the contour, on the generic mean face (RMS radius 1): jaw 0.34, lips 0.20-0.23,
-    eyes 0.15."""
-    from aamcore.markup import IBUG68
-    from aamcore.model.generic_shape import GENERIC_MEAN_SHAPE
-
-    out = np.zeros(IBUG68.n_points)
-    for idx in IBUG68.groups.values():
-        idx = list(idx)
-        out[idx] = np.linalg.norm(np.diff(GENERIC_MEAN_SHAPE[idx], axis=0), axis=1).mean()
-    return out
-
-
 def _spread(shape: np.ndarray, targets: np.ndarray, fixed: np.ndarray, width: float) -> np.ndarray:
     """``shape`` with the offsets ``targets - shape`` of the fixed points interpolated to
-    the points of their parts (a Gaussian kernel over the distance in the face, ``width``
-    times the part's point spacing, :func:`_contour_spacing`); fixed points land on their
-    targets."""
+    the points of their parts (Gaussian kernel of ``width`` RMS radii); fixed points land
+    on their targets."""
     r = targets[fixed] - shape[fixed]
     radius = float(np.sqrt(((shape - shape.mean(0)) ** 2).sum(1).mean()))
     if radius <= 0 or width <= 0:
         return shape
     d = np.linalg.norm(shape[:, None] - shape[None, fixed], axis=2) / radius
+    k = np.exp(-0.5 * (d / width) ** 2)
     if len(shape) == 68:
-        k = np.exp(-0.5 * (d / (width * _contour_spacing()[:, None])) ** 2)
         part = _part_index()
         k = k * (part[:, None] == part[None, fixed])
-    else:
-        k = np.exp(-0.5 * (d / width) ** 2)
     # a little ridge: two dragged points close together must not make the solve explode
     alpha = np.linalg.solve(k[fixed] + 1e-3 * np.eye(int(fixed.sum())), r)
     return shape + k @ alpha
@@ -128,9 +106,8 @@ def complete_shape(predicted: np.ndarray, fixed: np.ndarray, model: ShapeModel |
         The prediction before any drag: without a model, its shape is what the
         similarity places (default ``predicted``).
     spread : float, optional
-        Width of the local spread of the dragged points' offsets (times the part's point
-        spacing; 0: none; default :data:`SPREAD` with a model, :data:`SPREAD_NO_MODEL`
-        without).
+        Width of the local spread of the dragged points' offsets (RMS face radii; 0: none;
+        default :data:`SPREAD` with a model, :data:`SPREAD_NO_MODEL` without).
 
     Returns
     -------

@@ -165,28 +165,6 @@ def test_a_drag_spreads_to_its_part_beyond_the_model():
     print(drags)
 
 
-def test_the_spread_reaches_along_each_contour_by_its_own_spacing():
-    """The spread's width is in units of its part's point spacing: a dragged jaw point
-    takes its jaw neighbours a good share of the way (a fixed tenth of the face radius
-    barely reached them: jaw points are a third of a radius apart), and the outer and the
-    inner lip are separate parts (an offset of one says nothing of the other)."""
-    from aamcore.annotation.complete import _contour_spacing, complete_shape
-
-    spacing = _contour_spacing()
-    assert spacing[:17].min() > 1.5 * spacing[36:48].max()  # jaw points lie far apart, eye points close
-    shown = repo_data.reference("s1", "pripzn")[40].copy()
-    for point, near, other in ((4, [3, 5], list(range(17, 68))), (51, [50, 52], list(range(60, 68)))):
-        fixed = np.zeros(68, bool)
-        fixed[point] = True
-        base = shown.copy()
-        base[point] += [3.0, 0.0]
-        plain = complete_shape(base, fixed, original=shown, spread=0.0)
-        moved = np.linalg.norm(complete_shape(base, fixed, original=shown) - plain, axis=1)
-        offset = np.linalg.norm(base[point] - plain[point])
-        assert moved[near].min() > 0.3 * offset  # the neighbours on the contour follow
-        assert moved[other].max() < 1e-9  # other parts (for the outer lip: the inner lip) do not
-
-
 def test_kmeans_picks_keep_apart_in_time_where_their_cluster_allows():
     x, label = _blobs(np.random.default_rng(1))
     plain = kmeans_medoids(x, 4, seed=0)
