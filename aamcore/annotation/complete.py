@@ -26,7 +26,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from aamcore.model.shape import ShapeModel, build_shape_model
+from aamcore.annotation.predict import subject_mean
+from aamcore.model.generic_modes import GENERIC_DEVIATIONS, GENERIC_FACES
+from aamcore.model.generic_shape import GENERIC_MEAN_SHAPE
+from aamcore.model.shape import (
+    ShapeModel,
+    align_similarity,
+    apply_similarity,
+    build_shape_model,
+    n_components_for,
+    similarity_basis,
+)
 
 #: Weight of an untouched point's prediction against a dragged point's 1.
 SOFT = 0.05
@@ -38,6 +48,10 @@ PRIOR = 1.0
 #: with a shape model and without one (a similarity only: the spread does more of the work).
 SPREAD = 0.1
 SPREAD_NO_MODEL = 0.3
+#: Below this many annotations the completion model also varies as faces in general do
+#: (:func:`completion_model`), by this fraction of the generic faces' deviations.
+GENERIC_UNTIL = 12
+GENERIC_SHRINK = 0.2
 
 
 def _part_index() -> np.ndarray:
@@ -154,13 +168,43 @@ def complete_shape(predicted: np.ndarray, fixed: np.ndarray, model: ShapeModel |
     return res
 
 
-def completion_model(shapes: np.ndarray) -> ShapeModel | None:
-    """A subject's shape model for completion: PCA of its annotations (99.5 % of the
-    variance, at most one mode fewer than shapes); None with fewer than 3 shapes."""
+def completion_model(shapes: np.ndarray, generic: float | None = None) -> ShapeModel | None:
+    """A subject's shape model for completion (None: the completion is a similarity).
+
+    With :data:`GENERIC_UNTIL` annotations or more: a PCA of them (99.5 % of the
+    variance, at most one mode fewer than shapes).  With 1 to ``GENERIC_UNTIL - 1``, the
+    few shapes say little of how this face moves (a turn of the head, a mouth opening):
+    the model is then their mean varying as they do plus as faces in general do (the
+    deviations of dlib's 43 faces, :mod:`aamcore.model.generic_modes`, shrunk by
+    ``generic``, default :data:`GENERIC_SHRINK`: one person's pose and expression vary
+    less than 43 people's faces).  None with no annotation (the similarity and the spread
+    do better on a mean face in a detection: d19 49 moves against 57), and with
+    ``generic=0`` and fewer than 3.
+    """
     shapes = np.asarray(shapes, dtype=np.float64).reshape(-1, 68, 2)
-    if len(shapes) < 3:
-        return None
-    return build_shape_model(shapes, variance=0.995, max_modes=len(shapes) - 1)
+    shrink = GENERIC_SHRINK if generic is None else generic
+    if len(shapes) >= GENERIC_UNTIL or shrink <= 0 or not len(shapes):
+        if len(shapes) < 3:
+            return None
+        return build_shape_model(shapes, variance=0.995, max_modes=len(shapes) - 1)
+    mean = subject_mean(shapes)
+    # the generic deviations turned into the subject mean's frame (both: unit radius, centred)
+    z, _ = _weighted_similarity(GENERIC_MEAN_SHAPE, mean, np.ones(68))
+    z = z / abs(z)
+    g = GENERIC_DEVIATIONS.reshape(len(GENERIC_DEVIATIONS), 68, 2)
+    gc = z * (g[..., 0] + 1j * g[..., 1])
+    rows = [shrink * np.stack([gc.real, gc.imag], 2).reshape(len(g), -1)]
+    own = np.array([apply_similarity(s, align_similarity(s, mean)) for s in shapes])
+    rows.append((own - mean).reshape(len(own), -1))
+    d = np.concatenate(rows)
+    sb = similarity_basis(mean)
+    d = d - (d @ sb.T) @ sb
+    _, sv, vt = np.linalg.svd(d, full_matrices=False)
+    ev = sv**2 / (GENERIC_FACES + len(shapes) - 1)
+    k = max(n_components_for(ev, 0.999), 1)
+    comps = vt[:k] - (vt[:k] @ sb.T) @ sb
+    comps = np.linalg.qr(comps.T)[0].T
+    return ShapeModel(mean=mean, components=comps, eigenvalues=ev[:k])
 
 
 def simulate_corrections(predicted: np.ndarray, truth: np.ndarray, model: ShapeModel | None = None,

@@ -121,7 +121,8 @@ def test_completion_follows_dragged_points():
     assert np.linalg.norm(got - truth, axis=1).mean() < 0.5 * np.hypot(5, 3)
     # with a shape model of the subject the same; nothing fixed: nothing moves
     model = completion_model(ref[::6])
-    assert model is not None and completion_model(ref[:2]) is None
+    assert model is not None and completion_model(ref[:0]) is None
+    assert completion_model(ref[:2], generic=0) is None and completion_model(ref[:2]) is not None
     assert np.linalg.norm(complete_shape(base, fixed, model, original=shown) - truth, axis=1).mean() < 3.0
     np.testing.assert_array_equal(complete_shape(shown, np.zeros(68, bool), model), shown)
     # the simulated annotator: fewer drags with completion than one per far point
@@ -163,6 +164,35 @@ def test_a_drag_spreads_to_its_part_beyond_the_model():
     assert drags[None][0] < 0.8 * drags[0.0][0]
     assert drags[None][1] <= drags[0.0][1]
     print(drags)
+
+
+def test_a_few_annotations_complete_better_with_how_faces_vary_in_general():
+    """With 1-3 annotations their own PCA (or a similarity) knows little of how the face
+    moves; mixing in the generic faces' deviations (dlib's 43, shrunk) saves drags on
+    the demo's reference frames predicted by the nearest annotation placed by the best
+    similarity (what flow gives at best).  From GENERIC_UNTIL annotations on, the
+    subject's own PCA as before."""
+    from aamcore.annotation.complete import GENERIC_UNTIL, completion_model, simulate_corrections
+    from aamcore.model.shape import align_similarity, apply_similarity
+
+    for speaker, clip in (("s1", "bbaz5s"), ("s23", "priazn")):
+        ref = repo_data.reference(speaker, clip)
+        for ann in ([10], [10, 60], [10, 35, 60]):
+            drags = {}
+            for generic in (0.0, None):
+                model = completion_model(ref[ann], generic=generic)
+                total = 0
+                for i in range(0, 75, 4):
+                    j = min(ann, key=lambda a: abs(a - i))
+                    if i != j:
+                        pred = apply_similarity(ref[j], align_similarity(ref[j], ref[i]))
+                        total += simulate_corrections(pred, ref[i], model)[1]
+                drags[generic] = total
+            assert drags[None] < (0.7 if len(ann) < 3 else 0.95) * drags[0.0], (speaker, clip, ann, drags)
+    many = ref[:: 75 // GENERIC_UNTIL][:GENERIC_UNTIL]
+    a, b = completion_model(many), completion_model(many, generic=0)
+    assert a is not None and b is not None
+    np.testing.assert_allclose(a.components, b.components)
 
 
 def test_kmeans_picks_keep_apart_in_time_where_their_cluster_allows():
