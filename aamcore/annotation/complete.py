@@ -20,6 +20,13 @@ also moves the points beside it.  Measured with the simulated annotator on demo 
 a mean face on a box without a model 948 -> 528 (0.3 radii).  Wider with a model does
 worse on GRID (0.15: 111, 0.2: 145); a completion by an AAM fit constrained to the dragged
 points did worse than this one (benchmarks/README.md, annotation_effort).
+
+While the subject has few annotations (1 to ``GENERIC_UNTIL - 1``) their PCA knows
+nothing of a turn of the head or a mouth opening: the model then also varies as faces do
+in general (dlib's 43 faces, :mod:`aamcore.model.generic_modes`, shrunk by
+``GENERIC_SHRINK``; :func:`completion_model`).  The simulated annotator
+(``benchmarks/annotation_effort.py``): d19 381 -> 331 moves (0.112 -> 0.097 of placing
+every 5th frame), s18 263 -> 199, GRID s1 566 -> 449.
 """
 
 from __future__ import annotations
