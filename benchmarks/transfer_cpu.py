@@ -41,8 +41,8 @@ def one(root, project, clip, out):
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "aamcore", "transfer", str(project), "--clip", clip, "--out", str(out), "--overwrite"],
-                   env=env, cwd=tempfile.gettempdir(), check=True, capture_output=True)
+    subprocess.run([sys.executable, "-m", "aamcore", "transfer", str(project), "--clip", clip, "--out", str(out),
+                    "--overwrite"], env=env, cwd=tempfile.gettempdir(), check=True, capture_output=True)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime, wall

@@ -11,6 +11,10 @@
 
 from __future__ import annotations
 
+import itertools
+import queue
+import threading
+
 import cv2
 import numpy as np
 
@@ -269,11 +273,52 @@ def export_video(frames, out_path, fps, size=None, audio_from=None, progress=Non
         report(progress, done, total if total is not None else (done if final else done + 1))
 
     with VideoWriter(out_path, fps, size, audio_from=audio_from, **writer_options) as w:
-        w.write(first)
-        tick(1)
-        for frame in it:
-            w.write(frame)
-            tick(w.n_written)
-        n = w.n_written
+        n = _write_behind(w, itertools.chain([first], it), tick)
     tick(n, final=True)
     return n
+
+
+#: Frames made but not yet encoded, at most (a few: memory stays constant on long clips).
+ENCODE_QUEUE = 4
+
+
+def _write_behind(writer, frames, tick) -> int:
+    """Encode ``frames`` with ``writer`` on a second thread while the caller's thread
+    makes the next ones; returns how many were written.
+
+    Why: colour conversion and x264 run in C with the GIL released (PyAV), so on two
+    cores encoding overlaps synthesis instead of following it (demo clip: the whole
+    ``aamcore transfer`` command ~15 % less wall time). The frames go to the encoder in
+    order, one stream, so the file is the same as written inline. A frame must not be
+    changed after it is yielded (every producer here yields a new array per frame).
+    An error in either thread stops both; the writer's context then removes the
+    partial file.
+    """
+    q: queue.Queue = queue.Queue(maxsize=ENCODE_QUEUE)
+    failed: list = []
+
+    def encode():
+        try:
+            while (frame := q.get()) is not None:
+                writer.write(frame)
+        except BaseException as e:  # handed to the caller's thread, raised there
+            failed.append(e)
+            while q.get() is not None:  # keep taking frames so the producer never blocks
+                pass
+
+    t = threading.Thread(target=encode, name="aamcore-encode", daemon=True)
+    t.start()
+    made = 0
+    try:
+        for frame in frames:
+            if failed:
+                break
+            q.put(frame)
+            made += 1
+            tick(made)
+    finally:
+        q.put(None)
+        t.join()
+    if failed:
+        raise failed[0]
+    return writer.n_written

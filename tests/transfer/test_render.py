@@ -146,6 +146,27 @@ def test_export_unknown_length_cancel_and_empty(tmp_path):
         export_video(iter([]), tmp_path / "c.mp4", 25)
 
 
+def test_export_encodes_behind_and_a_bad_frame_stops_it(tmp_path):
+    # Frames are encoded on a second thread: every one arrives, in order.
+    frames = [np.full((32, 32, 3), 8 * i, np.uint8) for i in range(20)]
+    assert export_video(iter(frames), tmp_path / "a.mp4", 25) == 20
+    with VideoReader(tmp_path / "a.mp4") as r:
+        assert [abs(int(r[i].mean()) - 8 * i) <= 2 for i in range(20)] == [True] * 20
+    # A frame the encoder refuses (wrong size) is an error in the caller's thread, with
+    # no partial file left, and the producer is not left waiting on a full queue.
+    made = []
+
+    def bad():
+        for i in range(50):
+            made.append(i)
+            yield np.zeros((16, 16, 3) if i != 2 else (8, 8, 3), np.uint8)
+
+    with pytest.raises(ValueError, match="frame must be"):
+        export_video(bad(), tmp_path / "b.mp4", 25)
+    assert not (tmp_path / "b.mp4").exists() and not list(tmp_path.glob(".b.mp4*"))
+    assert len(made) < 10
+
+
 def test_transfer_video_side_by_side_streams_one_frame_per_source_frame(tmp_path):
     from aamcore.transfer.render import transfer_video
 
