@@ -48,6 +48,24 @@ STATUS_MAX = 230
 PREFETCH = 3
 
 
+
+#: The window's size on first start (no saved layout), on a screen that has room.
+DEFAULT_WINDOW_SIZE = (1280, 820)
+#: Room left around the window for the window manager's frame and title bar.
+FRAME_MARGIN = (16, 48)
+
+
+def initial_window_size(available=None) -> tuple:
+    """The first-start window size: :data:`DEFAULT_WINDOW_SIZE`, made smaller on a screen
+    whose available area (``(width, height)``, None: unknown) cannot hold it with its frame,
+    so that a laptop at 1024 x 700 gets a window it can see whole (saved layouts are
+    restored by Qt, which keeps them on screen)."""
+    w, h = DEFAULT_WINDOW_SIZE
+    if available is None:
+        return w, h
+    aw, ah = available
+    return max(min(w, aw - FRAME_MARGIN[0]), 640), max(min(h, ah - FRAME_MARGIN[1]), 480)
+
 class StepStack:
     """The workflow steps: one page each in a ``QStackedWidget``, each built on first use.
 
@@ -165,7 +183,9 @@ class MainWindow(QMainWindow):
         self._thumb_done = True
         self._last_clip = None
         self.setWindowTitle("AAM Curator")
-        self.resize(1280, 820)
+        screen = self.screen()
+        avail = screen.availableGeometry() if screen is not None else None
+        self.resize(*initial_window_size(None if avail is None else (avail.width(), avail.height())))
 
         # -- central: welcome page or the step stack
         self.pages = QStackedWidget()
