@@ -45,6 +45,8 @@ from curator_gui.widgets.tools import (
 )
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
+#: Plot titles are small: four plots with their r must fit side by side at 1024 px.
+TITLE_SIZE = "9pt"
 SIGNALS = (("eye", "eye opening"), ("lip", "lip opening"), ("chin", "chin to nose"), ("width", "mouth width"))
 #: Transfers kept in memory (each is 2 x n_frames images).
 CACHE_CLIPS = 4
@@ -193,7 +195,8 @@ class PreviewStep(StepWidget):
         self.plots.setMinimumHeight(140)
         self.curves, self.cursors, self.plot_items = {}, {}, {}
         for c, (sig, label) in enumerate(SIGNALS):
-            p = self.plots.addPlot(row=0, col=c, title=label)
+            p = self.plots.addPlot(row=0, col=c)
+            p.setTitle(label, size=TITLE_SIZE)
             p.showGrid(x=True, y=True, alpha=0.2)
             p.setLabel("bottom", "frame")
             p.hideButtons()
@@ -499,7 +502,7 @@ class PreviewStep(StepWidget):
         for s, _ in SIGNALS:
             for curve in self.curves[s]:
                 curve.setData([], [])
-            self.plot_items[s].setTitle(dict(SIGNALS)[s])
+            self.plot_items[s].setTitle(dict(SIGNALS)[s], size=TITLE_SIZE)
 
     def _load_dynamics(self, sel) -> None:
         fn = dynamics
@@ -519,7 +522,7 @@ class PreviewStep(StepWidget):
             b.setData(np.arange(len(res)), res, connect="finite")
             rv = r.get(s, r.get(f"{s}_r"))
             has_r = isinstance(rv, (int, float)) and np.isfinite(rv)
-            self.plot_items[s].setTitle(f"{label}   r = {rv:.2f}" if has_r else label)
+            self.plot_items[s].setTitle(f"{label}   r = {rv:.2f}" if has_r else label, size=TITLE_SIZE)
 
     # ---------------------------------------------------------------- playback
     _shown = None

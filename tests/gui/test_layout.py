@@ -48,6 +48,13 @@ def test_every_step_fits_the_window(demo_window, qtbot, open_step, size):
                                   "min size": step.minimumSizeHint().toTuple(),
                                   "area": area.viewport().size().toTuple()}
     assert not problems, problems
+    # The four dynamics plots, titles with their r, all inside the plot view.
+    w.show_step([s.key for s in w.steps].index("export"))
+    qtbot.waitUntil(lambda: "r = " in ps.plot_items["width"].titleLabel.text, timeout=SLOW)
+    qtbot.wait(60)
+    view = ps.plots.viewport().width()
+    right = {k: p.sceneBoundingRect().right() for k, p in ps.plot_items.items()}
+    assert all(r <= view + 1 for r in right.values()), (view, right)
     # The counts line beside the threshold wraps rather than being cut off.
     w.show_step([s.key for s in w.steps].index("correspondences"))
     qtbot.wait(60)
