@@ -253,11 +253,20 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
         scene_pts = np.repeat(scene_pts[index][None], n, axis=0)
     elif len(scene_pts) < n:  # held on its last frame
         scene_pts = np.concatenate([scene_pts, np.repeat(scene_pts[-1:], n - len(scene_pts), axis=0)])
-    result = np.empty((n, 68, 2))
+    result = np.full((n, 68, 2), np.nan)
+    # As the exported video does (transfer_frames): a lost source frame repeats the last
+    # good one's parameters and a lost scene frame keeps the last good head pose; before
+    # the first good one there is no result (NaN, a gap in the plots).
+    prm = sim = None
     for i in range(n):  # per frame: two small regressions and a 3-point fit
-        prm = track.frame_params(i)
+        if np.isfinite(pts[i]).all():
+            prm = track.frame_params(i)
+        if np.isfinite(scene_pts[i]).all():
+            sim = transfer.scene_similarity(scene_pts[i])
+        if prm is None or sim is None:
+            continue
         f = lower_factor(prm, transfer.source_ratio, transfer.factor_range)
-        result[i] = transfer.shape(prm.u, prm.l, f, transfer.scene_similarity(scene_pts[i]))
+        result[i] = transfer.shape(prm.u, prm.l, f, sim)
     src, res = (_plotted_signals(x) for x in (pts, result))
     return {"source": src, "result": res, "r": correlations(pts, result),
             "width_r": pearson(src["width"], res["width"]), "result_points": result}

@@ -113,6 +113,31 @@ def test_dynamics_show_the_mouth_width(ran):
     assert set(d["r"]) == {"lip_r", "eye_r", "chin_r"}
 
 
+def test_dynamics_hold_lost_frames_as_the_video_does(own_run):
+    # A lost scene frame kept the last good head pose in the video but made the dynamics
+    # (the Preview's plots) raise; a lost source frame repeats the last good one's face.
+    import numpy as np
+
+    from aamcore.project.project import Project
+    from aamcore.project.store import load_track, save_track
+    from aamcore.steps.transfer import dynamics
+
+    project = Project.open(own_run)
+    scene = load_track(project, "s23", "lrwp9a")
+    scene.lost[[11, 13]] = True  # odd frames are not annotated
+    save_track(project, "s23", "lrwp9a", scene)
+    source = load_track(project, "s1", "bbaf2n")
+    source.lost[20:22] = True
+    save_track(project, "s1", "bbaf2n", source)
+    d = dynamics(project, "bbaf2n", "sparse", onto="lrwp9a")
+    assert np.isfinite(d["result_points"]).all()
+    # the signals are similarity-normalised: a held face gives the same values
+    for k in ("eye", "lip", "chin", "width"):
+        assert d["result"][k][20] == pytest.approx(d["result"][k][19])
+        assert d["result"][k][21] == pytest.approx(d["result"][k][19])
+        assert d["result"][k][22] != pytest.approx(d["result"][k][19])
+
+
 def test_plots_are_written(ran):
     root, _, _ = ran
     names = {p.name for p in (root / "plots").glob("*.png")}
