@@ -15,7 +15,8 @@ What it does:
    frame of the reference landmarks as annotations, all of them as reference) + ``run``.
 2. For every clip and method (theobald, ridge, sparse, gp, the mean predictor, each with
    its default mouth width, and ``sparse:mapped``: sparse with
-   ``Transfer(mouth_width="mapped")``, the mapped lower face as it is) the
+   ``Transfer(mouth_width="mapped")``, the mapped lower face as it is; ``--methods``
+   also takes ``sparse:eyes``, sparse with ``eye_opening="geometric"``) the
    transfer is exported (``pipeline.transfer_clip``, the stored track, like
    ``aamcore transfer``), and an independent landmarker, dlib's 68-point predictor
    (``_dlib_side.py``, in its own venv ``benchmarks/.quality-venv``: dlib-bin and
@@ -266,10 +267,7 @@ def measure_clip(project, clip, methods, out_dir, colour=True):
     videos, speed = [], {}
     for m in methods:
         out = out_dir / f"{clip}_{m.replace(':', '_')}.mp4"
-        # "sparse:mapped": the method with Transfer(mouth_width="mapped") (the mapped
-        # lower face as it is; the default for the learnt maps is "geometric").
-        base, _, width = m.partition(":")
-        tr = pipeline.prepare_transfer(project, base, mouth_width=width or None)
+        base, tr = prepare_variant(project, m)
         r = pipeline.transfer_clip(project, clip, out, method=base, transfer=tr)
         speed[m] = r["transfer_fps"]
         videos.append(out)
@@ -310,6 +308,20 @@ def measure_clip(project, clip, methods, out_dir, colour=True):
     return res
 
 
+def prepare_variant(project, m):
+    """``(method, Transfer)`` of a method name with an optional variant after a colon:
+    ``sparse:mapped`` (``mouth_width="mapped"``: the mapped lower face as it is),
+    ``sparse:eyes`` / ``sparse:eyes-mapped`` (``eye_opening`` geometric / mapped)."""
+    from aamcore.steps import transfer as pipeline
+
+    base, _, variant = m.partition(":")
+    options = {"mapped": {"mouth_width": "mapped"}, "eyes": {"eye_opening": "geometric"},
+               "eyes-mapped": {"eye_opening": "mapped"}, "": {}}
+    if variant not in options:
+        raise SystemExit(f"unknown variant {variant!r} in {m!r}; choose one of {', '.join(o for o in options if o)}")
+    return base, pipeline.prepare_transfer(project, base, **options[variant])
+
+
 def ceiling_videos(project, clip, methods, out_dir):
     """``[(name, video)]``: the ceilings of what dlib can see on this clip.
 
@@ -335,8 +347,7 @@ def ceiling_videos(project, clip, methods, out_dir):
     for m in ("sparse", "sparse:mapped"):
         if m not in methods:
             continue
-        base, _, width = m.partition(":")
-        tr = pipeline.prepare_transfer(project, base, mouth_width=width or None)
+        base, tr = prepare_variant(project, m)
         v = out_dir / f"{clip}_{m.replace(':', '_')}_reference.mp4"
         scene = pipeline._scene(project, pipeline._scene_landmarks(project, None))
         transfer_video(tr, iter(frames), iter(ref), scene, v, info.fps)

@@ -124,7 +124,7 @@ def default_mouth_width(method: str) -> str:
     return "mapped" if method in ("theobald", "mean") else "geometric"
 
 
-def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_width=None):
+def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_width=None, eye_opening="mapped"):
     """A :class:`aamcore.transfer.synthesis.Transfer` for the project's subjects and a mapping method.
 
     ``data`` (:func:`~aamcore.steps.mappings.pair_data`) and ``ratios``
@@ -142,7 +142,7 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_wid
     # The geometric map carries the source's width itself: its lower-face factor stays isotropic.
     return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio,
                               lower_scale="isotropic" if method == "theobald" else "vertical",
-                              mouth_width=mouth_width)
+                              mouth_width=mouth_width, eye_opening=eye_opening)
 
 
 def parse_onto(project, onto):

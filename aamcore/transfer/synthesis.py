@@ -120,6 +120,15 @@ class Transfer:
         the mapped inner-lip opening and lower-face height (:class:`_MouthGeometry`).
         The pairs of an automatic correspondence carry the lip opening but little of the
         width (docs/TRANSFER.md, "Mouth width").
+    eye_opening : {"mapped", "geometric"}
+        ``"mapped"`` (default) keeps the mapped upper-face parameters as they are;
+        ``"geometric"`` sets the result's normalised eye opening (the four lid distances
+        over the outer eye-corner distance) to the target's mean opening times the source
+        frame's opening relative to its own mean, so that a blink closes the target's
+        eyes by the same fraction, by the smallest change of ``u2`` in the target's mode
+        standard deviations that keeps the mapped brows and eye corners
+        (:class:`_EyeGeometry`).  The pairs carry blinks at a fraction of their depth
+        when few target frames blink (wild d3 -> d18: a third; docs/TRANSFER.md).
     blender : "scene", None or callable
         How the synthesised face goes into the scene: ``"scene"`` (default) is
         :class:`aamcore.transfer.blending.SceneBlender` (the scene warped onto the new shape, colour
@@ -131,7 +140,7 @@ class Transfer:
     def __init__(self, source_aam: AAM, target_aam: AAM, maps: dict, source_lower_ratio_mean: float,
                  target_lower_ratio_mean: float, *, blur: float = 0.05, truncate: float = 2.5,
                  clip_std: float | None = 3.0, factor_range=FACTOR_RANGE, blender="scene",
-                 lower_scale: str = "vertical", mouth_width: str = "mapped"):
+                 lower_scale: str = "vertical", mouth_width: str = "mapped", eye_opening: str = "mapped"):
         missing = [k for k in MAP_KEYS if k not in maps]
         if missing:
             raise TransferError(f"transfer needs mappings for {', '.join(MAP_KEYS)}; missing {', '.join(missing)}")
@@ -152,6 +161,10 @@ class Transfer:
             raise TransferError(f"mouth_width must be one of {', '.join(MOUTH_WIDTH)}, got {mouth_width!r}")
         self.mouth_width = mouth_width
         self._width = _MouthGeometry(source_aam, target_aam, self.source_ratio, self.target_ratio)
+        if eye_opening not in EYE_OPENING:
+            raise TransferError(f"eye_opening must be one of {', '.join(EYE_OPENING)}, got {eye_opening!r}")
+        self.eye_opening = eye_opening
+        self._eyes = _EyeGeometry(source_aam, target_aam)
         if blender == "scene":
             blender = SceneBlender()
         self.blender = blender
@@ -199,6 +212,8 @@ class Transfer:
         u2, l2 = self._predict("u", u1), self._predict("l", l1)
         if self.mouth_width == "geometric":
             l2 = self._width.corrected(u1, l1, lower_factor, u2, l2)
+        if self.eye_opening == "geometric":
+            u2 = self._eyes.corrected(u1, u2)
         if self.clip_std is not None:
             u2 = self.target.upper.clipped(u2, self.clip_std)
             l2 = self.target.lower.clipped(l2, self.clip_std)
@@ -320,6 +335,8 @@ class Transfer:
 
 #: Ways :class:`Transfer` sets the result's mouth width (its ``mouth_width``).
 MOUTH_WIDTH = ("mapped", "geometric")
+#: Ways :class:`Transfer` sets the result's eye opening (its ``eye_opening``).
+EYE_OPENING = ("mapped", "geometric")
 
 
 def _differences(index, rows) -> np.ndarray:
@@ -433,6 +450,69 @@ class _MouthGeometry:
         # modes cannot move the width apart from the lips gets the best compromise.
         step = JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
         return l2 + step
+
+
+#: The measures of the eyes in the upper-face model's frame: the four lid distances, the
+#: outer eye corners (36-45), and each brow middle's offset from its eye's centre.
+_UPPER_ROWS = (((37,), (41,)), ((38,), (40,)), ((43,), (47,)), ((44,), (46,)), ((45,), (36,)),
+               ((19,), tuple(range(36, 42))), ((24,), tuple(range(42, 48))))
+
+
+class _EyeGeometry:
+    """The source's relative eye opening carried onto the target's upper-face parameters.
+
+    The normalised opening of a frame is the mean of its four lid distances over its
+    outer eye-corner distance, both of the upper instance (one model frame: no scale
+    ratio is needed).  The wanted result is the target's opening at its mean shape times
+    the source frame's over the source's at its mean shape (a blink that halves the
+    source's opening halves the target's: relative closure is what a viewer compares
+    between two faces whose eyes differ in size).  The correction of ``u2`` is the one of
+    least Mahalanobis norm (mode variances) that sets the linearised opening while both
+    brow heights and the eye corners stay as mapped: one Gauss-Newton step of four linear
+    constraints, as :class:`_MouthGeometry`.
+    """
+
+    #: The source's relative opening is clipped to this range (a fit that tears the
+    #: eyes open must not open the target's wider than this).
+    RELATIVE = (0.0, 1.6)
+    #: Measures from the seven distances: opening (mean of four), corners, two brows.
+    _combine = np.array([[0.25, 0, 0, 0], [0.25, 0, 0, 0], [0.25, 0, 0, 0], [0.25, 0, 0, 0],
+                         [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=np.float64)
+
+    def __init__(self, source: AAM, target: AAM):
+        self._src = _Differences(source.upper, source.upper_index, _UPPER_ROWS[:5])
+        self._tgt = _Differences(target.upper, target.upper_index, _UPPER_ROWS)
+        self._var = np.asarray(target.upper.eigenvalues, dtype=np.float64)
+        self.source_mean = self._source_opening(np.zeros(source.upper.n_modes))
+        vals, _ = self._measures(np.zeros(target.upper.n_modes))
+        self.target_mean = vals[0] / vals[1]
+
+    def _source_opening(self, u1) -> float:
+        d = self._src(u1)
+        n = np.hypot(d[:, 0], d[:, 1])
+        return float(n[:4].mean() / max(n[4], 1e-12))
+
+    def wanted(self, u1) -> float:
+        """The result's normalised eye opening for a source frame."""
+        rel = self._source_opening(u1) / max(self.source_mean, 1e-12)
+        return self.target_mean * float(np.clip(rel, *self.RELATIVE))
+
+    def _measures(self, u2):
+        """``(values (4,), Jacobian (4, k))`` of opening, corner distance and the two brows."""
+        D = self._tgt(u2)                                            # (7, 2)
+        n = np.maximum(np.hypot(D[:, 0], D[:, 1]), 1e-12)
+        G = (self._tgt.modes[: len(u2)] * (D / n[:, None]).reshape(-1)).reshape(len(u2), -1, 2).sum(-1)
+        return n @ self._combine, self._combine.T @ G.T
+
+    def corrected(self, u1, u2) -> np.ndarray:
+        """``u2`` moved so that the result's eye opening is :meth:`wanted`."""
+        u2 = np.asarray(u2, dtype=np.float64)
+        vals, J = self._measures(u2)
+        d = np.zeros(len(vals))
+        d[0] = self.wanted(u1) * vals[1] - vals[0]
+        JL = J * self._var[: len(u2)]
+        step = JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
+        return u2 + step
 
 
 # --------------------------------------------------------------------------- streaming

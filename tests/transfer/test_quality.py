@@ -218,6 +218,34 @@ def test_geometric_mouth_width_follows_the_source_and_keeps_lips_and_chin(sparse
         assert np.abs(ours[k] - mapped[k]).max() < 0.1 * np.ptp(mapped[k])
 
 
+def test_geometric_eye_opening_carries_the_blink_and_keeps_the_brows(sparse, unseen, scene_clip):
+    import copy
+
+    from aamcore.transfer.synthesis import Transfer, TransferError
+
+    geo = copy.copy(sparse)
+    geo.eye_opening = "geometric"
+    src = signals(unseen[1], extra=True)
+    mapped = signals(_result_shapes(sparse, unseen, scene_clip[1]), extra=True)
+    ours = signals(_result_shapes(geo, unseen, scene_clip[1]), extra=True)
+    # The eye opening follows the source's closely (mapped: r 0.973) and moves by the
+    # source's relative amount (mapped: 0.167 of its mean against the source's 0.227).
+    def relative(e):
+        return e.std() / e.mean()
+
+    assert np.corrcoef(ours["eye"], src["eye"])[0, 1] > 0.985
+    assert abs(relative(ours["eye"]) / relative(src["eye"]) - 1) < 0.1
+    assert abs(blink_closure(ours["eye"]) - blink_closure(src["eye"])) < 0.1
+    # The brows stay what the mapping gave (the step moves the lids, not the brows).
+    assert np.corrcoef(ours["brow"], mapped["brow"])[0, 1] > 0.99
+    assert np.abs(ours["brow"] - mapped["brow"]).max() < 0.15 * np.ptp(mapped["brow"])
+    # A mapped transfer is left as it is, and an unknown choice is refused.
+    assert sparse.eye_opening == "mapped"
+    with pytest.raises(TransferError, match="eye_opening"):
+        Transfer(sparse.source, sparse.target, sparse.maps, sparse.source_ratio, sparse.target_ratio,
+                 eye_opening="open")
+
+
 def _jaw_width(points):
     """Jaw width 4-12 over the outer eye-corner distance, per frame."""
     p = np.asarray(points)
