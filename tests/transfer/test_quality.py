@@ -192,14 +192,20 @@ def test_transfer_path_imports_neither_scipy_nor_sklearn():
 
 
 # --------------------------------------------------------------------------- mouth width
-def test_geometric_mouth_width_follows_the_source_and_keeps_lips_and_chin(sparse, unseen, scene_clip):
+def _with_option(sparse, unseen, scene_clip, **option):
+    """``(variant Transfer, source signals, mapped result's, variant result's)``."""
     import copy
 
-    geo = copy.copy(sparse)
-    geo.mouth_width = "geometric"
+    variant = copy.copy(sparse)
+    for k, v in option.items():
+        setattr(variant, k, v)
     src = signals(unseen[1], extra=True)
-    mapped = signals(_result_shapes(sparse, unseen, scene_clip[1]), extra=True)
-    ours = signals(_result_shapes(geo, unseen, scene_clip[1]), extra=True)
+    mapped, ours = (signals(_result_shapes(t, unseen, scene_clip[1]), extra=True) for t in (sparse, variant))
+    return variant, src, mapped, ours
+
+
+def test_geometric_mouth_width_follows_the_source_and_keeps_lips_and_chin(sparse, unseen, scene_clip):
+    geo, src, mapped, ours = _with_option(sparse, unseen, scene_clip, mouth_width="geometric")
 
     def r(a, b):
         return np.corrcoef(a, b)[0, 1]
@@ -219,15 +225,9 @@ def test_geometric_mouth_width_follows_the_source_and_keeps_lips_and_chin(sparse
 
 
 def test_geometric_eye_opening_carries_the_blink_and_keeps_the_brows(sparse, unseen, scene_clip):
-    import copy
-
     from aamcore.transfer.synthesis import Transfer, TransferError
 
-    geo = copy.copy(sparse)
-    geo.eye_opening = "geometric"
-    src = signals(unseen[1], extra=True)
-    mapped = signals(_result_shapes(sparse, unseen, scene_clip[1]), extra=True)
-    ours = signals(_result_shapes(geo, unseen, scene_clip[1]), extra=True)
+    _, src, mapped, ours = _with_option(sparse, unseen, scene_clip, eye_opening="geometric")
     # The eye opening follows the source's closely (mapped: r 0.973) and moves by the
     # source's relative amount (mapped: 0.167 of its mean against the source's 0.227).
     def relative(e):
