@@ -371,6 +371,23 @@ class _Differences:
         """``(r, 2)`` difference vectors of the shape of ``params`` (its leading modes)."""
         return (self.mean + params @ self.modes[: len(params)]).reshape(self.n, 2)
 
+    def measures(self, params, combine):
+        """``(values (m,), Jacobian (m, k))`` of the measures ``lengths @ combine``, the
+        lengths of the difference vectors at ``params`` (``combine``: (r, m) weights)."""
+        D = self(params)
+        n = np.maximum(np.hypot(D[:, 0], D[:, 1]), 1e-12)
+        # d|D_r| / d p = modes_r . D_r / |D_r|
+        G = (self.modes[: len(params)] * (D / n[:, None]).reshape(-1)).reshape(len(params), -1, 2).sum(-1)
+        return n @ combine, combine.T @ G.T
+
+
+def _least_norm_step(J, variances, d) -> np.ndarray:
+    """The parameter step of least Mahalanobis norm (mode ``variances``) that moves the
+    linearised measures by ``d``; lstsq: a model whose few modes cannot move one measure
+    apart from the others gets the best compromise."""
+    JL = J * variances[: J.shape[1]]
+    return JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
+
 
 #: The measures of the mouth in the lower-face model's frame: the width (48-54), the three
 #: inner-lip openings, the chin's offset from the shared points' centroid (the join), and
@@ -425,14 +442,6 @@ class _MouthGeometry:
         """The result's normalised mouth width for a source frame."""
         return self.target_mean + self._source_width(u1, l1, f) - self.source_mean
 
-    def _measures(self, l2):
-        """``(values (4,), Jacobian (4, k))`` of width, mean inner-lip opening, chin height and jaw width."""
-        D = self._tgt_lower(l2)                                     # (6, 2)
-        n = np.maximum(np.hypot(D[:, 0], D[:, 1]), 1e-12)
-        # d|D_r| / d l = modes_r . D_r / |D_r|; then the three lip openings are averaged.
-        G = (self._tgt_lower.modes[: len(l2)] * (D / n[:, None]).reshape(-1)).reshape(len(l2), -1, 2).sum(-1)
-        return n @ self._combine, self._combine.T @ G.T
-
     #: Measures from the six distances: width, mean of the three lip openings, chin, jaw.
     _combine = np.array([[1, 0, 0, 0], [0, 1 / 3, 0, 0], [0, 1 / 3, 0, 0], [0, 1 / 3, 0, 0],
                          [0, 0, 1, 0], [0, 0, 0, 1]], dtype=np.float64)
@@ -441,15 +450,10 @@ class _MouthGeometry:
         """``l2`` moved so that the result's mouth width is :meth:`wanted`."""
         l2 = np.asarray(l2, dtype=np.float64)
         want = self.wanted(u1, l1, f) * self._norm(self._tgt_eyes(u2)) / self.tgt_ratio
-        vals, J = self._measures(l2)
+        vals, J = self._tgt_lower.measures(l2, self._combine)
         d = np.zeros(len(vals))
         d[0] = want - vals[0]
-        lam = self._var[: len(l2)]
-        JL = J * lam
-        # Least-norm step in the metric of the mode variances; lstsq: a model whose few
-        # modes cannot move the width apart from the lips gets the best compromise.
-        step = JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
-        return l2 + step
+        return l2 + _least_norm_step(J, self._var, d)
 
 
 #: The measures of the eyes in the upper-face model's frame: the four lid distances, the
@@ -484,7 +488,7 @@ class _EyeGeometry:
         self._tgt = _Differences(target.upper, target.upper_index, _UPPER_ROWS)
         self._var = np.asarray(target.upper.eigenvalues, dtype=np.float64)
         self.source_mean = self._source_opening(np.zeros(source.upper.n_modes))
-        vals, _ = self._measures(np.zeros(target.upper.n_modes))
+        vals, _ = self._tgt.measures(np.zeros(target.upper.n_modes), self._combine)
         self.target_mean = vals[0] / vals[1]
 
     def _source_opening(self, u1) -> float:
@@ -497,22 +501,13 @@ class _EyeGeometry:
         rel = self._source_opening(u1) / max(self.source_mean, 1e-12)
         return self.target_mean * float(np.clip(rel, *self.RELATIVE))
 
-    def _measures(self, u2):
-        """``(values (4,), Jacobian (4, k))`` of opening, corner distance and the two brows."""
-        D = self._tgt(u2)                                            # (7, 2)
-        n = np.maximum(np.hypot(D[:, 0], D[:, 1]), 1e-12)
-        G = (self._tgt.modes[: len(u2)] * (D / n[:, None]).reshape(-1)).reshape(len(u2), -1, 2).sum(-1)
-        return n @ self._combine, self._combine.T @ G.T
-
     def corrected(self, u1, u2) -> np.ndarray:
         """``u2`` moved so that the result's eye opening is :meth:`wanted`."""
         u2 = np.asarray(u2, dtype=np.float64)
-        vals, J = self._measures(u2)
+        vals, J = self._tgt.measures(u2, self._combine)
         d = np.zeros(len(vals))
         d[0] = self.wanted(u1) * vals[1] - vals[0]
-        JL = J * self._var[: len(u2)]
-        step = JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
-        return u2 + step
+        return u2 + _least_norm_step(J, self._var, d)
 
 
 # --------------------------------------------------------------------------- streaming
