@@ -47,8 +47,6 @@ STATUS_MAX = 230
 #: Prefetch this many frames either side of the current one (cheap: the clip decode warms the cache anyway).
 PREFETCH = 3
 
-
-
 #: The window's size on first start (no saved layout), on a screen that has room.
 DEFAULT_WINDOW_SIZE = (1280, 820)
 #: Room left around the window for the window manager's frame and title bar.
@@ -65,6 +63,7 @@ def initial_window_size(available=None) -> tuple:
         return w, h
     aw, ah = available
     return max(min(w, aw - FRAME_MARGIN[0]), 640), max(min(h, ah - FRAME_MARGIN[1]), 480)
+
 
 class StepStack:
     """The workflow steps: one page each in a ``QStackedWidget``, each built on first use.

@@ -110,12 +110,22 @@ def model_inputs(project, subject) -> dict:
     return {"annotations": annotations_digest(project, subject, project.training_clips(subject))}
 
 
-def track_inputs(project, subject, clip) -> dict:
-    """What a track of ``subject``/``clip`` made now is made from (the model must exist)."""
+#: ``track_inputs``'s default: read the model file's digest now.
+_NOW = "now"
+
+
+def track_inputs(project, subject, clip, model_digest: str | None = _NOW) -> dict:
+    """What a track of ``subject``/``clip`` made now is made from (the model must exist).
+
+    ``model_digest``: the model file's sha256 as the caller read it already (tracking
+    reads it before loading the model, so an edit made meanwhile shows as out of date;
+    None: there was no model file then).
+    """
     from aamcore.project.integrity import file_sha256
 
-    return {"model": file_sha256(project.model_path(subject)),
-            "annotations": annotations_digest(project, subject, [clip])}
+    if model_digest == _NOW:
+        model_digest = file_sha256(project.model_path(subject))
+    return {"model": model_digest, "annotations": annotations_digest(project, subject, [clip])}
 
 
 def record_inputs(path, inputs: dict) -> None:

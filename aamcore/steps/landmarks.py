@@ -29,13 +29,7 @@ from aamcore.io.video.reader import VideoReader
 from aamcore.model.detect import detect_face, place_shape
 from aamcore.progress import report
 from aamcore.project.integrity import file_sha256
-from aamcore.project.store import (
-    annotations_digest,
-    cached_model,
-    load_model,
-    load_track,
-    save_track,
-)
+from aamcore.project.store import cached_model, load_model, load_track, save_track, track_inputs
 
 
 def parse_frames(spec: str | None, n_frames: int, *, path=None) -> list:
@@ -335,7 +329,7 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
         def step(k, _n, base=done):
             report(progress, base + k, total)
 
-        inputs = {"model": model_digest, "annotations": annotations_digest(project, subject, [clip])}
+        inputs = track_inputs(project, subject, clip, model_digest)
         with VideoReader(project.clip_path(subject, clip)) as reader:
             t0 = time.perf_counter()
             track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step,
