@@ -5,7 +5,7 @@ dlib (PyPI ``dlib-bin``) and the ``face-recognition-models`` package's
 ``shape_predictor_68_face_landmarks.dat``, whose licence is non-commercial. It is a
 benchmark-only dependency: nothing in ``aamcore`` imports it.
 
-    python _dlib_side.py OUT.npz VIDEO [VIDEO ...]
+    python _dlib_side.py OUT.npz VIDEO[@SEED] [VIDEO[@SEED] ...]
 
 Writes one ``(n_frames, 68, 2)`` float64 array per video (key = its index, ``"0"``,
 ``"1"``, ...), 0-based (x, y) pixels, NaN for a frame without a face. The face box is
@@ -14,7 +14,9 @@ field): dlib's HOG frontal detector upsampled once, on a copy scaled to at most 
 the largest detection; a frame without one takes the previous frame's box (the first
 found before any). So a source clip run through this script gives its reference
 landmarks exactly (every signal at r = 1); written through the export's codec first, it
-does not (``transfer_quality.py``'s ``copy`` ceiling).
+does not (``transfer_quality.py``'s ``copy`` ceiling). ``VIDEO@SEED`` landmarks the video
+with Gaussian noise of one grey level added to every frame (numpy's generator seeded with
+SEED, rounded back to 8 bits): the measure's own spread, see ``dithered``.
 
 Why it matters (issue 17, docs/TRANSFER.md "Where the mouth width is lost"): an earlier
 version ran the detector without upsampling first. Its boxes differ from the
@@ -73,7 +75,20 @@ def detect(img, detector, max_side: int = 640):
     return dlib.rectangle(*(round(v / scale) for v in (b.left(), b.top(), b.right(), b.bottom())))
 
 
-def landmark_video(path, detector, predictor) -> np.ndarray:
+def dithered(img: np.ndarray, seed: int) -> np.ndarray:
+    """``img`` plus Gaussian noise of one grey level (seeded), rounded and clipped to uint8.
+
+    Why: the predictor's regression trees compare pixel pairs, so a change of one grey level
+    moves its points by a few tenths of a pixel. The same pipeline on two CPUs (OpenBLAS's
+    Haswell and SkylakeX kernels) gave exports that differ by less than that and scores that
+    differ by up to 0.12 (mouth width, bbaf2n). Scoring a few dithered copies shows how much
+    of a score is the measure's own noise.
+    """
+    noise = np.random.default_rng(seed).normal(0.0, 1.0, img.shape)
+    return np.ascontiguousarray(np.clip(np.rint(img + noise), 0, 255).astype(np.uint8))
+
+
+def landmark_video(path, detector, predictor, seed: int | None = None) -> np.ndarray:
     import av
 
     with av.open(str(path)) as container:
@@ -81,6 +96,8 @@ def landmark_video(path, detector, predictor) -> np.ndarray:
         # strided views, and dlib 20's detector found a face in such a view on the first
         # call only (0 faces in all 250 frames of a wild export).
         images = [np.ascontiguousarray(f.to_ndarray(format="rgb24")) for f in container.decode(video=0)]
+    if seed is not None:
+        images = [dithered(img, seed * 100003 + i) for i, img in enumerate(images)]
     boxes = held_boxes([detect(img, detector) for img in images])
     out = np.full((len(images), 68, 2), np.nan)
     for i, (img, box) in enumerate(zip(images, boxes, strict=True)):
@@ -98,7 +115,10 @@ def main(argv):
     out, videos = argv[0], argv[1:]
     detector = dlib.get_frontal_face_detector()
     predictor = dlib.shape_predictor(face_recognition_models.pose_predictor_model_location())
-    arrays = {str(i): landmark_video(v, detector, predictor) for i, v in enumerate(videos)}
+    arrays = {}
+    for i, v in enumerate(videos):
+        path, _, seed = v.partition("@")
+        arrays[str(i)] = landmark_video(path, detector, predictor, int(seed) if seed else None)
     np.savez(out, **arrays)
 
 

@@ -43,7 +43,11 @@ What it does:
    writer and landmarked (a perfect transfer's score: the predictor's own noise under
    the codec), and ``sparse@reference`` / ``sparse:mapped@reference``, the transfer
    driven by the source's reference landmarks instead of its track.
-9. Speed: ``transfer_fps`` of the export (in-process, stored track: what ``aamcore transfer``
+9. The measure's own spread (``spread``, method ``sparse``): the sparse export landmarked
+   again with one grey level of seeded noise added to its frames (``--dither`` copies,
+   ``_dlib_side.dithered``); per signal the min, median and max r over the undithered
+   score and the copies. A score whose spread straddles its target is not decided by it.
+10. Speed: ``transfer_fps`` of the export (in-process, stored track: what ``aamcore transfer``
    does after start-up), and the wall clock of the ``aamcore transfer`` command itself
    (start-up, model loading, everything) on each demo clip.
 
@@ -251,7 +255,7 @@ def make_wild(fresh):
 
 
 # ----------------------------------------------------------------------------- measuring
-def measure_clip(project, clip, methods, out_dir, colour=True):
+def measure_clip(project, clip, methods, out_dir, colour=True, dither=0):
     from aamcore.steps import transfer as pipeline
 
     src_pts = project.reference_landmarks(project.source, clip)
@@ -275,9 +279,11 @@ def measure_clip(project, clip, methods, out_dir, colour=True):
     # would score, and what the transfer scores without the tracker.
     ceilings = ceiling_videos(project, clip, methods, out_dir)
     t0 = time.perf_counter()
-    marks = landmark_videos(videos + [v for _, v in ceilings])
+    noisy = [f"{videos[methods.index('sparse')]}@{seed}" for seed in range(dither)] if "sparse" in methods else []
+    marks = landmark_videos(videos + [v for _, v in ceilings] + noisy)
     log(f"  dlib on {len(marks)} videos: {time.perf_counter() - t0:.1f} s")
-    marks, ceiling_marks = marks[:len(videos)], marks[len(videos):]
+    n, c = len(videos), len(ceilings)
+    marks, ceiling_marks, noisy_marks = marks[:n], marks[n:n + c], marks[n + c:]
 
     res = {"source": {"lag": None, "blink_closure": blink_closure(src_sig["eye"])}, "methods": {}}
     if env_src is not None:
@@ -297,6 +303,11 @@ def measure_clip(project, clip, methods, out_dir, colour=True):
         row["sharpness_ratio"] = float(np.nanmedian(sharp)) / sharp_real
         row["transfer_fps"] = speed[m]
         res["methods"][m] = row
+    if noisy_marks:
+        scores = [res["methods"]["sparse"]]
+        scores += [{k: pearson(signals(pts, extra=True)[k], src_sig[k]) for k in SIGNALS} for pts in noisy_marks]
+        res["spread"] = {k: [float(np.min(v)), float(np.median(v)), float(np.max(v))]
+                         for k in SIGNALS for v in [[s[k] for s in scores]]}
     res["ceiling"] = {}
     for (name, _), pts in zip(ceilings, ceiling_marks, strict=True):
         sig = signals(pts, extra=True)
@@ -376,6 +387,8 @@ def main(argv=None):
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--no-wild", action="store_true")
     ap.add_argument("--no-cli", action="store_true", help="skip the aamcore transfer wall-clock runs")
+    ap.add_argument("--dither", type=int, default=4, metavar="K",
+                    help="dithered copies of the sparse export landmarked for the measure's spread (0: none)")
     args = ap.parse_args(argv)
     run = _results.Run("transfer_quality", argv)
     methods = [m for m in args.methods.split(",") if m]
@@ -393,7 +406,7 @@ def main(argv=None):
         log(f"{name} {clip} ...")
         d = OUT / "exports"
         d.mkdir(exist_ok=True)
-        report["clips"][f"{name}:{clip}"] = measure_clip(proj, clip, methods, d)
+        report["clips"][f"{name}:{clip}"] = measure_clip(proj, clip, methods, d, dither=args.dither)
     if not args.no_cli:
         report["cli_transfer"] = cli_speed(demo, ("bbaf2n", "lrbr4n"))
     report["load_average_end"] = os.getloadavg()
@@ -413,6 +426,8 @@ def print_table(report):
         for m, row in c["methods"].items():
             vals = [row.get(k) for k in cols]
             print(f"{m:10s}" + "".join(f"{'-':>9s}" if v is None else f"{v:9.3f}" for v in vals))
+        for k, (lo, mid, hi) in c.get("spread", {}).items():
+            print(f"  spread sparse {k:6s} {lo:.3f} .. {mid:.3f} .. {hi:.3f}")
         for m, row in c.get("ceiling", {}).items():
             print(f"  ceiling {m:24s}" + "".join(f"{k} {row[k]:.3f}  " for k in SIGNALS if row[k] is not None))
     if "cli_transfer" in report:

@@ -346,3 +346,18 @@ def test_landmarker_boxes_follow_the_reference_rule():
     assert side.detection_scale(720, 1280) == 0.5
     assert side.detection_scale(288, 360) == 1.0
     assert side.detection_scale(480, 480) == 1.0
+
+
+def test_landmarker_dither_is_one_grey_level_and_seeded():
+    # The measure's spread (transfer_quality.py "spread") scores copies with one grey
+    # level of noise: the same seed gives the same copy, another seed another one, the
+    # frame stays 8-bit and contiguous, and no pixel moves by more than a few levels.
+    side = _dlib_side()
+    img = np.full((40, 50, 3), 128, np.uint8)
+    img[0, 0] = 255  # a saturated pixel stays in range
+    a, b, c = side.dithered(img, 3), side.dithered(img, 3), side.dithered(img, 4)
+    assert a.dtype == np.uint8 and a.flags.c_contiguous and a.shape == img.shape
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    d = a.astype(int) - img
+    assert 0.6 < d.std() < 1.4 and np.abs(d).max() <= 6 and abs(d.mean()) < 0.1
+    assert a[0, 0, 0] >= 250
