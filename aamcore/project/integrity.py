@@ -42,3 +42,17 @@ def file_sha256(path, chunk: int = 1 << 20) -> str:
     with _guard:
         _cache[key] = digest
     return digest
+
+
+def cached_sha256(path) -> str | None:
+    """The digest :func:`file_sha256` already computed for the file's current state, or None.
+
+    Never reads the file (one ``stat``): callers use it to skip work for a file known to
+    be unchanged (``Project.stale_inputs``).
+    """
+    try:
+        key = _key(path)
+    except OSError:
+        return None
+    with _guard:
+        return _cache.get(key)

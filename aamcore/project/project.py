@@ -63,7 +63,7 @@ from aamcore.io.landmarks.pts import read_pts, write_pts
 from aamcore.io.landmarks.validation import validate_points
 from aamcore.project import lock as _lock
 from aamcore.project.confine import NAME_RULE, UnsafePathError, check_name, check_relative_file, inside, is_valid_name
-from aamcore.project.integrity import SHA256_RE, file_sha256
+from aamcore.project.integrity import SHA256_RE, cached_sha256, file_sha256
 from aamcore.project.settings import validate_settings
 
 __all__ = ["Clip", "Project", "ProjectError", "StaleClipError", "Subject", "UnsafePathError", "format_frame_id",
@@ -956,13 +956,18 @@ class Project:
         would mix it with annotations, frame counts or a model made from the old one).
         Only clips with a dependent among ``paths`` are hashed (checksums are cached
         per file state, so a second check of the same files costs a ``stat`` each).
+        A clip already hashed in this process and unchanged is skipped before its
+        dependents are listed: a transfer checks five files, and listing every clip's
+        dependents each time cost ~14 ms a check on the demo.
         """
         want = {os.path.realpath(p) for p in paths}
         out: dict = {}
         if not want:
             return out
         for subject in self.subjects.values():
-            for clip in subject.clips:
+            for clip, c in subject.clips.items():
+                if c.sha256 is not None and cached_sha256(self.clip_path(subject.name, clip)) == c.sha256:
+                    continue
                 deps = [self.clip_path(subject.name, clip), *self.outputs_of(subject.name, clip)]
                 hit = [p for p in deps if os.path.realpath(p) in want]
                 if hit and not self.check_clip(subject.name, clip):

@@ -487,6 +487,25 @@ def test_clip_checksum_recorded_and_changes_invalidate_outputs(small_project):
     assert (p.root / "tracks/s23/priazn.npz").exists()
 
 
+def test_a_clip_changed_after_a_check_in_the_same_process_is_still_stale(small_project):
+    # stale_inputs skips a clip whose checksum this process already computed for the
+    # file's current state; a change after that check must still be caught.
+    from aamcore.project.project import StaleClipError
+
+    p = small_project
+    p.set_annotation("s1", "pripzn", 5, repo_data.reference("s1", "pripzn")[5])
+    track = p.track_path("s1", "bbaf2n")
+    atomic_write_text(track, "x")
+    p.require_fresh([track])  # hashes the clips the track depends on
+    p.require_fresh([track])  # the same files: skipped as known
+    video = p.clip_path("s1", "pripzn")  # the training clip of the model the track was fitted with
+    with open(video, "ab") as f:
+        f.write(b"\0" * 16)
+    with pytest.raises(StaleClipError, match="s1/pripzn"):
+        p.require_fresh([track])
+    assert list(p.stale_inputs([track])) == [("s1", "pripzn")]
+
+
 def test_old_manifest_gets_checksums_lazily(demo_copy):
     data = _manifest(demo_copy)
     for s in data["subjects"].values():
