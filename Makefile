@@ -11,10 +11,15 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: setup demo lint test gui screenshots demo-project
 
+# An editable install leaves our modules uncompiled (a wheel install compiles them), and
+# with PYTHONDONTWRITEBYTECODE set nothing ever writes their .pyc: every command would
+# compile ~80 modules at start-up (0.17 s of a 1.7 s demo transfer). A changed file is
+# still compiled afresh (Python checks each .pyc against its source).
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --upgrade pip
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[gui,plots,distributed,test]'
+	$(BIN)/python -m compileall -q aamcore curator_gui
 	touch $(STAMP)
 
 setup: $(STAMP)
