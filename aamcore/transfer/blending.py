@@ -76,13 +76,20 @@ def delaunay(points) -> np.ndarray:
     sub = cv2.Subdiv2D((int(np.floor(lo[0])), int(np.floor(lo[1])),
                         int(np.ceil(hi[0] - lo[0])) + 2, int(np.ceil(hi[1] - lo[1])) + 2))
     sub.insert([(float(x), float(y)) for x, y in p.astype(np.float32)])
-    corners = np.asarray(sub.getTriangleList()).reshape(-1, 2)
-    # Map each corner back to its point (Subdiv2D returns coordinates; the triangles that
-    # touch its virtual outer vertices match no point and are dropped).
-    d = ((corners[:, None, :] - p[None, :, :].astype(np.float32)) ** 2).sum(-1)
-    near = d.argmin(1)
-    ok = (d[np.arange(len(near)), near] < 1e-6).reshape(-1, 3).all(1)
-    return near.reshape(-1, 3)[ok].astype(np.int64)
+    corners = np.ascontiguousarray(np.asarray(sub.getTriangleList(), dtype=np.float32).reshape(-1, 2))
+    # Map each corner back to its point: Subdiv2D returns the float32 coordinates it was
+    # given, bit for bit, so each (x, y) pair read as one int64 is a key to look up
+    # (sorted keys and a binary search; the stable sort makes a twin resolve to its first
+    # point, the one Subdiv2D kept). The triangles that touch its virtual outer vertices
+    # match no point and are dropped. Why not a distance matrix of corners to points: it
+    # cost 1 ms of a 1.05 ms triangulation (450 x 84 on a demo frame), 3 % of a transfer.
+    keys = np.ascontiguousarray(p, dtype=np.float32).view(np.int64).ravel()
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    wanted = corners.view(np.int64).ravel()
+    pos = np.minimum(np.searchsorted(sorted_keys, wanted), len(keys) - 1)
+    ok = (sorted_keys[pos] == wanted).reshape(-1, 3).all(1)
+    return order[pos].reshape(-1, 3)[ok].astype(np.int64)
 
 
 def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35, step: int = 4,

@@ -59,6 +59,19 @@ def test_delaunay_matches_scipy():
     assert ours == ref
 
 
+def test_delaunay_twins_resolve_to_their_first_point():
+    # Closed inner lips put two landmarks on one spot: the later twin is in no triangle,
+    # the triangles use the first (as the nearest-point match did before the key lookup).
+    rng = np.random.default_rng(2)
+    p = rng.uniform(0, 300, (40, 2))
+    base = {tuple(sorted(t)) for t in blending.delaunay(p)}
+    twins_after = blending.delaunay(np.concatenate([p, p[[5, 17]]]))
+    assert {tuple(sorted(t)) for t in twins_after} == base
+    twin_first = blending.delaunay(np.concatenate([p[[5]], p]))  # point 0 and point 6 coincide
+    assert 6 not in twin_first and 0 in twin_first
+    assert {tuple(sorted(5 if v == 0 else v - 1 for v in t)) for t in twin_first} == base
+
+
 def test_scene_warp_is_identity_for_unmoved_points_and_moves_a_landmark(scene_clip):
     frames, pts = scene_clip
     img, p = frames[0], pts[0]
