@@ -179,7 +179,8 @@ class Transfer:
         self._lo_shared = np.array([int(np.flatnonzero(lo == i)[0]) for i in shared])
         only = ~np.isin(lo, shared)
         self._lo_only, self._lo_only_index = np.flatnonzero(only), lo[only]
-        if len(np.union1d(up, lo)) != IBUG68.n_points:
+        # A set, not np.union1d: np.unique imports numpy.ma (~27 ms of every transfer's start-up).
+        if len(set(up.tolist()) | set(lo.tolist())) != IBUG68.n_points:
             raise ModelError("the target model's upper and lower faces do not cover all 68 points")
         self._check_dims()
         # float32 copies of the texture model: the instance is one (k, D) product per frame,

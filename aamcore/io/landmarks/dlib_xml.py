@@ -11,7 +11,6 @@ from __future__ import annotations
 import re
 from pathlib import Path
 from xml.parsers import expat
-from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -168,6 +167,10 @@ def write_dlib_xml(path, entries, name="aamcore landmarks") -> Path:
         f"<name>{_xml_text(name)}</name>",
         "<images>",
     ]
+    # Imported here: xml.sax.saxutils imports urllib.request (http, ssl, email), ~30 ms of
+    # every command's start-up for the one function that writes this format.
+    from xml.sax.saxutils import quoteattr
+
     for image, items in by_image.items():
         size = next((e.image_size for _, e in items if e.image_size), None)
         dims = f" width='{int(size[0])}' height='{int(size[1])}'" if size else ""
