@@ -233,10 +233,15 @@ class ReferenceFrame:
         H, W = int(image_size[0]), int(image_size[1])
         shape = np.asarray(shape, dtype=np.float64)
         texture = np.asarray(texture)
-        ref = texture if texture.shape[:2] == self.mask.shape else self.texture_to_image(texture)
-        ref = np.asarray(ref, dtype=np.float32)
-        if fill_outside:
-            ref = self.extend(ref)
+        if fill_outside and texture.shape[:2] != self.mask.shape:
+            # texture_to_image then extend, in one gather (each reference pixel takes its
+            # nearest mask pixel's value): the same image, one full-size pass fewer.
+            ref = np.asarray(texture, dtype=np.float32)[self._extended_order()]
+        else:
+            ref = texture if texture.shape[:2] == self.mask.shape else self.texture_to_image(texture)
+            ref = np.asarray(ref, dtype=np.float32)
+            if fill_outside:
+                ref = self.extend(ref)
         x0 = max(int(np.floor(shape[:, 0].min())), 0)
         y0 = max(int(np.floor(shape[:, 1].min())), 0)
         x1 = min(int(np.ceil(shape[:, 0].max())) + 1, W)
@@ -270,6 +275,17 @@ class ReferenceFrame:
         if ref_image.ndim == 2:
             return ref_image[idx[0], idx[1]]
         return ref_image[idx[0], idx[1], :]
+
+    def _extended_order(self):
+        """``(h, w)`` mask-order index of each reference pixel's nearest mask pixel."""
+        order = getattr(self, "_extended_cache", None)
+        if order is None:
+            flat = np.full(self.mask.shape, -1, dtype=np.intp)
+            flat[self.mask] = np.arange(int(self.mask.sum()))
+            iy, ix = self._nearest_index()
+            order = flat[iy, ix]
+            object.__setattr__(self, "_extended_cache", order)
+        return order
 
     def _nearest_index(self):
         cache = getattr(self, "_nearest_cache", None)

@@ -54,6 +54,18 @@ def test_texture_to_frame_and_back(ref):
     assert np.median(d2) < 3, np.median(d2)
 
 
+def test_mask_order_texture_warps_as_its_extended_reference_image(ref):
+    # warp_to_image gathers a mask-order texture straight into the extended reference
+    # image; the same texture given as an image takes texture_to_image then extend.
+    fr, lm = D.frames("s1", "bbaf2n"), D.landmarks("s1", "bbaf2n")
+    tex = ref.warp_to_reference(fr[10], lm[10])
+    img = ref.texture_to_image(tex)
+    np.testing.assert_array_equal(ref.extend(img)[ref.mask], tex)
+    a, ca = ref.warp_to_image(tex, lm[30], fr.shape[1:3])
+    b, cb = ref.warp_to_image(img, lm[30], fr.shape[1:3])
+    assert np.array_equal(a, b) and np.array_equal(ca, cb)
+
+
 def test_warp_to_image_of_a_face_beyond_remap_limits():
     """A face covering more than 32767 pixels (480x480 webcam, HD) synthesises: OpenCV's
     remap refuses maps that wide, so the points are folded into rows (issue 13)."""
