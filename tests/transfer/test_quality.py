@@ -54,6 +54,7 @@ def test_delaunay_matches_scipy():
 
     rng = np.random.default_rng(1)
     p = rng.uniform(0, 300, (80, 2))
+    p[0], p[1] = (-0.0, 5.0), (0.0, 100.0)  # on the image's edge (anchors are clipped to 0)
     ours = {tuple(sorted(t)) for t in blending.delaunay(p)}
     ref = {tuple(sorted(t)) for t in Delaunay(p).simplices}
     assert ours == ref
