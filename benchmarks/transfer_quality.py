@@ -255,6 +255,11 @@ def make_wild(fresh):
 
 
 # ----------------------------------------------------------------------------- measuring
+def signal_r(sig, src_sig) -> dict:
+    """Pearson r of each of :data:`SIGNALS` against the source's."""
+    return {k: pearson(sig[k], src_sig[k]) for k in SIGNALS}
+
+
 def measure_clip(project, clip, methods, out_dir, colour=True, dither=0):
     from aamcore.steps import transfer as pipeline
 
@@ -291,7 +296,7 @@ def measure_clip(project, clip, methods, out_dir, colour=True, dither=0):
     res["source"]["sharpness_real"] = sharp_real
     for m, v, pts in zip(methods, videos, marks, strict=False):
         sig = signals(pts, extra=True)
-        row = {k: pearson(sig[k], src_sig[k]) for k in SIGNALS}
+        row = signal_r(sig, src_sig)
         row["faces_found"] = int(np.isfinite(pts).all((1, 2)).sum())
         env = audio_envelope(v, len(pts), info.fps)
         if env is not None:
@@ -304,14 +309,15 @@ def measure_clip(project, clip, methods, out_dir, colour=True, dither=0):
         row["transfer_fps"] = speed[m]
         res["methods"][m] = row
     if noisy_marks:
-        scores = [res["methods"]["sparse"]]
-        scores += [{k: pearson(signals(pts, extra=True)[k], src_sig[k]) for k in SIGNALS} for pts in noisy_marks]
-        res["spread"] = {k: [float(np.min(v)), float(np.median(v)), float(np.max(v))]
-                         for k in SIGNALS for v in [[s[k] for s in scores]]}
+        scores = [res["methods"]["sparse"]] + [signal_r(signals(pts, extra=True), src_sig) for pts in noisy_marks]
+        res["spread"] = {}
+        for k in SIGNALS:
+            v = [s[k] for s in scores]
+            res["spread"][k] = [float(np.min(v)), float(np.median(v)), float(np.max(v))]
     res["ceiling"] = {}
     for (name, _), pts in zip(ceilings, ceiling_marks, strict=True):
         sig = signals(pts, extra=True)
-        row = {k: pearson(sig[k], src_sig[k]) for k in SIGNALS}
+        row = signal_r(sig, src_sig)
         row["width_std_ratio"] = float(np.nanstd(sig["width"]) / np.std(src_sig["width"]))
         res["ceiling"][name] = row
     if colour and "sparse" in methods:

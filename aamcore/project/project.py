@@ -966,9 +966,10 @@ class Project:
             return out
         for subject in self.subjects.values():
             for clip, c in subject.clips.items():
-                if c.sha256 is not None and cached_sha256(self.clip_path(subject.name, clip)) == c.sha256:
+                video = self.clip_path(subject.name, clip)
+                if c.sha256 is not None and cached_sha256(video) == c.sha256:
                     continue
-                deps = [self.clip_path(subject.name, clip), *self.outputs_of(subject.name, clip)]
+                deps = [video, *self.outputs_of(subject.name, clip)]
                 hit = [p for p in deps if os.path.realpath(p) in want]
                 if hit and not self.check_clip(subject.name, clip):
                     out[(subject.name, clip)] = hit

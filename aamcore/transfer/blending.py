@@ -75,7 +75,8 @@ def delaunay(points) -> np.ndarray:
     lo, hi = p.min(0) - 1, p.max(0) + 1
     sub = cv2.Subdiv2D((int(np.floor(lo[0])), int(np.floor(lo[1])),
                         int(np.ceil(hi[0] - lo[0])) + 2, int(np.ceil(hi[1] - lo[1])) + 2))
-    sub.insert([(float(x), float(y)) for x, y in p.astype(np.float32)])
+    p32 = np.ascontiguousarray(p, dtype=np.float32)  # what Subdiv2D holds, and the lookup keys
+    sub.insert([(float(x), float(y)) for x, y in p32])
     corners = np.ascontiguousarray(np.asarray(sub.getTriangleList(), dtype=np.float32).reshape(-1, 2))
     # Map each corner back to its point: Subdiv2D returns the float32 coordinates it was
     # given, bit for bit, so each (x, y) pair read as one int64 is a key to look up
@@ -83,7 +84,7 @@ def delaunay(points) -> np.ndarray:
     # point, the one Subdiv2D kept). The triangles that touch its virtual outer vertices
     # match no point and are dropped. Why not a distance matrix of corners to points: it
     # cost 1 ms of a 1.05 ms triangulation (450 x 84 on a demo frame), 3 % of a transfer.
-    keys = np.ascontiguousarray(p, dtype=np.float32).view(np.int64).ravel()
+    keys = p32.view(np.int64).ravel()
     order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
     wanted = corners.view(np.int64).ravel()
