@@ -187,9 +187,23 @@ class ReferenceFrame:
             ``(N,)`` or ``(N, C)`` texture in mask order, float32.
         """
         p = self.sampling_points(np.asarray(shape, dtype=np.float64)).astype(np.float32)
-        img = image if image.dtype == np.float32 else image.astype(np.float32)
+        # Only the face's box is converted to float: converting a whole HD frame cost
+        # 8 ms (1080x1920) against ~0.3 ms for the box.  Bilinear sampling reads pixels
+        # floor(p) and floor(p) + 1 and the box is clipped to the image, so a coordinate
+        # outside the box is outside the image too and the border rule sees the same edge;
+        # subtracting the integer corner from float32 coordinates is exact: the same
+        # samples, bit for bit.
+        H, W = image.shape[:2]
+        x0 = y0 = 0
+        x1, y1 = W, H
+        if len(p) and np.isfinite(p).all():
+            lo, hi = np.floor(p.min(0)), np.ceil(p.max(0))
+            x0, y0 = int(min(max(lo[0] - 1, 0), W - 1)), int(min(max(lo[1] - 1, 0), H - 1))
+            x1, y1 = int(min(max(hi[0] + 2, x0 + 1), W)), int(min(max(hi[1] + 2, y0 + 1), H))
+        crop = image[y0:y1, x0:x1]
+        img = crop if crop.dtype == np.float32 else crop.astype(np.float32)
         # A (1, N) map makes cv2.remap sample only the mask pixels.
-        return remap_points(img, p[:, 0], p[:, 1], border)
+        return remap_points(img, p[:, 0] - np.float32(x0), p[:, 1] - np.float32(y0), border)
 
     def texture_to_image(self, texture: np.ndarray) -> np.ndarray:
         """Texture (mask order) -> reference image ``(h, w[, C])``, zero outside the mask."""

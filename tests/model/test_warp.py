@@ -86,3 +86,22 @@ def test_warp_to_image_of_a_face_beyond_remap_limits():
     tex = np.full((ref.n_pixels, 3), 200, np.float32)
     out, cover = ref.warp_to_image(tex, square * 3 + 10, (330, 330))
     assert cover.sum() > 32767 and np.allclose(out[cover], 200)
+
+
+@pytest.mark.parametrize("offset", [(0, 0), (-330, 0), (0, -250), (300, 40), (-900, -900), (2000, 0)],
+                         ids=["inside", "left edge", "top edge", "right edge", "far outside", "far right"])
+def test_warp_to_reference_samples_only_the_face_box_and_matches_the_whole_frame(ref, offset):
+    """Only the face's box is converted to float (an HD frame is not): the samples are the
+    ones bilinear sampling of the whole frame gives, bit for bit, also where the face
+    leaves the frame (the border rule then sees the same edge)."""
+    import cv2
+
+    from aamcore.model.warp import remap_points
+
+    fr, lm = D.frames("s1", "bbaf2n"), D.landmarks("s1", "bbaf2n")
+    big = cv2.resize(fr[10], None, fx=3, fy=3, interpolation=cv2.INTER_CUBIC)  # an HD-sized frame
+    shape = lm[10] * 3 + offset
+    p = ref.sampling_points(shape).astype(np.float32)
+    for image in (big, big[..., 1].astype(np.float32)):
+        whole = remap_points(image.astype(np.float32), p[:, 0], p[:, 1])
+        assert np.array_equal(ref.warp_to_reference(image, shape), whole)
