@@ -1,0 +1,349 @@
+"""Any footage (issue 13, item 5): the wild clips as a user's camera would have written them.
+
+Each variant is made from a real clip of ``../shared/data/wild`` by resizing, cropping or
+padding its frames, changing its frame rate or its container and codecs (PyAV, the
+audio carried along), with the reference landmarks moved by the same geometric
+transform.  Then the wild benchmark's user path through the CLI runs on it (``init``,
+every 10th frame imported as annotations, the whole track as ``--reference``,
+``build``, ``track`` with SIC, ``evaluate``), next to the same path on the original
+clip in the same run, and two transfers with export go onto the HD variants.
+
+    python benchmarks/footage.py --json                 # all variants, the two transfers
+    python benchmarks/footage.py --variants s18_portrait --transfers ''
+
+Per variant: the size, fps and frame count ``aamcore init`` probed (against what was
+written), NME mean / p95 / max over the non-annotated frames, lost fraction, frames over
+0.06 not flagged lost, SIC frames/s; for the original clip the same.  Per transfer: the
+whole ``aamcore transfer`` rate and what the written MP4 holds (size, fps, frames, audio
+duration).  The variants are written with x264 ``veryfast`` (crf 16) or the container's
+own codec: their making is not timed.
+
+Needs ``../shared/data`` (or ``AAM_SHARED_DATA``); the wild clips are never copied into
+the repository.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _results
+from wild import STEP, WILD, cli, per_frame
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Variant:
+    """How a variant is made from a wild clip.
+
+    ``scale`` resizes every frame (``INTER_AREA`` down, ``INTER_CUBIC`` up); then the
+    frame is cropped or padded (edge reflection, as a wider scene would continue) to
+    ``size`` around the face's median centre; ``repeat`` writes every frame that many
+    times at ``fps`` (a 60 fps camera on a 30 fps clip); the audio is re-encoded with
+    ``acodec`` (``None``: the variant has none).
+    """
+
+    clip: str
+    what: str
+    suffix: str
+    container: str
+    vcodec: str
+    acodec: str | None
+    scale: float = 1.0
+    size: tuple[int, int] | None = None  # (width, height) after scaling
+    fps: Fraction | None = None  # None: the clip's own
+    repeat: int = 1
+    options: dict = field(default_factory=dict)
+
+
+VARIANTS = {
+    "s18_1080p": Variant("s18", "1920x1080 (s18 x1.5), face ~340 px", ".mp4", "mp4", "libx264", "aac", scale=1.5),
+    "s18_portrait": Variant("s18", "1080x1920 phone portrait (s18 x2.2, cropped and padded), face ~500 px",
+                            ".mp4", "mp4", "libx264", "aac", scale=2.2, size=(1080, 1920)),
+    "d19_small": Variant("d19", "640x360, face ~80 px (d19 x0.32, padded)", ".mp4", "mp4", "libx264", "aac",
+                         scale=0.32, size=(640, 360)),
+    "d18_60fps": Variant("d18", "60 fps (each frame twice)", ".mp4", "mp4", "libx264", "aac",
+                         fps=Fraction(60), repeat=2),
+    "d3_mov": Variant("d3", "QuickTime .mov, 29.97 fps (30000/1001)", ".mov", "mov", "libx264", "aac",
+                      fps=Fraction(30000, 1001)),
+    "d0_flv": Variant("d0", "Flash video .flv (Sorenson H.263), 480x360, no audio", ".flv", "flv", "flv", None,
+                      scale=360 / 512, size=(480, 360), options={"qscale": "3"}),
+    "d9_avi": Variant("d9", "AVI, MPEG-4 part 2 + MP3", ".avi", "avi", "mpeg4", "libmp3lame",
+                      options={"qscale": "3"}),
+    "d12_mpg": Variant("d12", "MPEG-2 program stream .mpg + MP2, 25 fps", ".mpg", "mpeg", "mpeg2video", "mp2",
+                       options={"qscale": "3"}),
+}
+
+#: Transfers with export (source variant or clip, target variant): onto the HD ones.
+TRANSFERS = "d3:s18_portrait,d18_60fps:s18_1080p"
+
+#: Audio sample rates each audio encoder here accepts (the first is used if the clip's is not).
+AUDIO_RATES = {"aac": (48000, 44100), "libmp3lame": (44100, 48000), "mp2": (48000, 44100)}
+
+
+def _geometry(v: Variant, width: int, height: int, centre: np.ndarray):
+    """(scaled size, crop/pad offset (ox, oy), output size): frame pixel x maps to
+    ``(x + 0.5) * scale - 0.5 - ox``."""
+    sw, sh = int(round(width * v.scale)), int(round(height * v.scale))
+    sw, sh = sw + sw % 2, sh + sh % 2  # yuv420p needs even sizes
+    out = v.size or (sw, sh)
+    c = (centre + 0.5) * v.scale - 0.5
+    ox = int(round(c[0] - out[0] / 2)) if out[0] < sw else -((out[0] - sw) // 2)
+    oy = int(round(c[1] - out[1] / 2)) if out[1] < sh else -((out[1] - sh) // 2)
+    ox = min(max(ox, 0), sw - out[0]) if out[0] < sw else ox
+    oy = min(max(oy, 0), sh - out[1]) if out[1] < sh else oy
+    return (sw, sh), (ox, oy), out
+
+
+def _frame(img: np.ndarray, v: Variant, scaled, offset, out) -> np.ndarray:
+    if v.scale != 1:
+        img = cv2.resize(img, scaled, interpolation=cv2.INTER_AREA if v.scale < 1 else cv2.INTER_CUBIC)
+    ox, oy = offset
+    # Pad (reflecting the scene) where the output reaches beyond the scaled frame, then crop.
+    pl, pt = max(-ox, 0), max(-oy, 0)
+    pr, pb = max(ox + out[0] - scaled[0], 0), max(oy + out[1] - scaled[1], 0)
+    if pl or pt or pr or pb:
+        img = cv2.copyMakeBorder(img, pt, pb, pl, pr, cv2.BORDER_REFLECT_101)
+    x0, y0 = ox + pl, oy + pt
+    return np.ascontiguousarray(img[y0:y0 + out[1], x0:x0 + out[0]])
+
+
+def make_variant(name: str, v: Variant, work: Path) -> tuple[Path, Path, np.ndarray]:
+    """Write the variant's video and its reference track JSON; return them and the points."""
+    doc = json.loads((WILD / f"{v.clip}.landmarks.json").read_text())
+    pts = np.array([p if p is not None else np.full((68, 2), np.nan) for p in doc["points"]], dtype=np.float64)
+    centre = np.nanmedian(pts.reshape(-1, 2), axis=0)
+    video = work / f"{name}{v.suffix}"
+    with av.open(str(WILD / f"{v.clip}.mp4")) as inp:
+        vs_in = inp.streams.video[0]
+        fps = v.fps or Fraction(vs_in.average_rate)
+        scaled, offset, out = _geometry(v, vs_in.codec_context.width, vs_in.codec_context.height, centre)
+        with av.open(str(video), "w", format=v.container) as dst:
+            # Every stream is added before the first packet is muxed (the header is
+            # written then; a stream added after it crashes FFmpeg).
+            vs = dst.add_stream(v.vcodec, rate=fps)
+            vs.width, vs.height, vs.pix_fmt = out[0], out[1], "yuv420p"
+            vs.options = {"crf": "16", "preset": "veryfast"} if v.vcodec == "libx264" else dict(v.options)
+            audio = _AudioCopy(WILD / f"{v.clip}.mp4", dst, v.acodec) if v.acodec and _has_audio(v.clip) else None
+            n = 0
+            for f in inp.decode(video=0):
+                img = _frame(f.to_ndarray(format="rgb24"), v, scaled, offset, out)
+                for _ in range(v.repeat):
+                    frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+                    frame.pts = n
+                    frame.time_base = 1 / fps
+                    n += 1
+                    for p in vs.encode(frame):
+                        dst.mux(p)
+            for p in vs.encode(None):
+                dst.mux(p)
+            if audio:
+                audio.run()
+    moved = (pts + 0.5) * v.scale - 0.5 - np.array(offset, dtype=np.float64)
+    moved = np.repeat(moved, v.repeat, axis=0)
+    doc.update({"clip": name, "width": out[0], "height": out[1], "fps": float(fps), "n_frames": len(moved),
+                "sha256": hashlib.sha256(video.read_bytes()).hexdigest(),
+                "points": [None if not np.isfinite(p).all() else p.round(3).tolist() for p in moved]})
+    doc.pop("boxes", None)
+    lm = work / f"{name}.landmarks.json"
+    lm.write_text(json.dumps(doc))
+    return video, lm, moved
+
+
+def _has_audio(clip: str) -> bool:
+    with av.open(str(WILD / f"{clip}.mp4")) as f:
+        return bool(f.streams.audio)
+
+
+class _AudioCopy:
+    """The audio of ``src`` re-encoded with ``codec`` into the open container ``dst``."""
+
+    def __init__(self, src: Path, dst, codec: str):
+        self.src, self.dst = src, dst
+        with av.open(str(src)) as inp:
+            cc = inp.streams.audio[0].codec_context
+            rate, channels = cc.sample_rate, cc.channels
+        rates = AUDIO_RATES[codec]
+        self.rate = rate if rate in rates else rates[0]
+        self.layout = "mono" if channels == 1 else "stereo"
+        self.stream = dst.add_stream(codec, rate=self.rate, layout=self.layout)
+
+    def run(self) -> None:
+        st = self.stream
+        fmt = st.codec_context.codec.audio_formats[0].name
+        res = av.AudioResampler(format=fmt, layout=self.layout, rate=self.rate,
+                                frame_size=st.codec_context.frame_size or None)
+        with av.open(str(self.src)) as inp:
+            for f in inp.decode(audio=0):
+                f.pts = None
+                for r in res.resample(f):
+                    for p in st.encode(r):
+                        self.dst.mux(p)
+        for r in res.resample(None):
+            for p in st.encode(r):
+                self.dst.mux(p)
+        for p in st.encode(None):
+            self.dst.mux(p)
+
+
+def track_clip(name: str, video: Path, lm: Path, ref: np.ndarray, work: Path) -> dict:
+    """The wild benchmark's user path (SIC) on one clip; what ``init`` probed."""
+    proj = work / f"project_{name}"
+    shutil.rmtree(proj, ignore_errors=True)
+    cli("init", proj, "--source", "src", video, "--target", "tgt", video, "--link")
+    cli("import-landmarks", proj, "--subject", "src", "--clip", video.stem, lm, "--frames", f"every:{STEP}")
+    cli("import-landmarks", proj, "--subject", "src", "--clip", video.stem, lm, "--reference")
+    t0 = time.perf_counter()
+    cli("build", proj, "--subject", "src")
+    cli("track", proj, "--subject", "src", "--algorithm", "sic")
+    out = {"build_track_s": round(time.perf_counter() - t0, 1)}
+    r = per_frame(proj, "src", video.stem, ref)
+    r.pop("errors")
+    out.update(r)
+    manifest = json.loads((proj / "project.json").read_text())
+    info = manifest["subjects"]["src"]["clips"][video.stem]
+    out["probed"] = {k: info.get(k) for k in ("width", "height", "fps", "n_frames", "has_audio")}
+    return out
+
+
+def probe_export(path: Path) -> dict:
+    with av.open(str(path)) as f:
+        v = f.streams.video[0]
+        n = sum(1 for _ in f.decode(video=0))
+        out = {"width": v.codec_context.width, "height": v.codec_context.height, "fps": float(v.average_rate),
+               "frames": n, "audio_s": None}
+    with av.open(str(path)) as f:
+        if f.streams.audio:
+            a = f.streams.audio[0]
+            out["audio_s"] = round(sum(fr.samples for fr in f.decode(audio=0)) / a.codec_context.sample_rate, 3)
+    out["video_s"] = round(out["frames"] / out["fps"], 3)
+    return out
+
+
+def run_transfer(src: str, tgt: str, made: dict, work: Path) -> dict:
+    """Source ``src`` onto target ``tgt`` (variants or wild clips), the wild benchmark's path."""
+    def clip(name):
+        return made[name][:2] if name in made else (WILD / f"{name}.mp4", WILD / f"{name}.landmarks.json")
+    (sv, sl), (tv, tl) = clip(src), clip(tgt)
+    proj = work / f"transfer_{src}_{tgt}"
+    shutil.rmtree(proj, ignore_errors=True)
+    cli("init", proj, "--source", "src", sv, "--target", "tgt", tv, "--link")
+    for subject, v, lm in (("src", sv, sl), ("tgt", tv, tl)):
+        cli("import-landmarks", proj, "--subject", subject, "--clip", v.stem, lm, "--frames", f"every:{STEP}")
+    cli("build", proj)
+    cli("track", proj, "--algorithm", "sic")
+    for subject in ("src", "tgt"):
+        cli("reference", proj, "--subject", subject)
+    cli("candidates", proj)
+    cli("accept", proj, "--auto")
+    cli("train", proj, "--method", "sparse")
+    out_path = proj / "exports" / f"{src}_on_{tgt}.mp4"
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    r = cli("transfer", proj, "--clip", sv.stem, "--method", "sparse", "--out", out_path, json_out=True)
+    wall = time.perf_counter() - t0
+    with av.open(str(sv)) as f:
+        s = f.streams.video[0]
+        src_fps = float(s.average_rate)
+    with av.open(str(tv)) as f:
+        s = f.streams.video[0]
+        tgt_size = [s.codec_context.width, s.codec_context.height]
+    return {"source": src, "target": tgt, "frames": r.get("frames"), "transfer_fps": r.get("transfer_fps"),
+            "transfer_wall_s": round(wall, 2), "export": probe_export(out_path),
+            "expected": {"size": tgt_size, "fps": src_fps}, "load_average": os.getloadavg()}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    _results.add_arguments(ap)
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated, of: " + ", ".join(VARIANTS))
+    ap.add_argument("--no-originals", action="store_true", help="do not track the original clips for comparison")
+    ap.add_argument("--transfers", default=TRANSFERS, help="SOURCE:TARGET pairs ('' for none)")
+    ap.add_argument("--keep", metavar="DIR", help="keep the variants and projects in DIR")
+    args = ap.parse_args(argv)
+    run = _results.Run("footage", argv)
+    names = [n for n in args.variants.split(",") if n]
+    unknown = sorted(set(names) - set(VARIANTS))
+    if unknown:
+        ap.error(f"unknown variant(s) {', '.join(unknown)}; known: {', '.join(VARIANTS)}")
+    pairs = [p.split(":") for p in args.transfers.split(",") if p]
+    for p in pairs:
+        names += [n for n in p if n in VARIANTS and n not in names]
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="footage_"))
+    work.mkdir(parents=True, exist_ok=True)
+    res: dict = {"load_average_start": os.getloadavg(), "variants": {}, "originals": {}, "transfers": {}}
+    t0 = time.perf_counter()
+    made = {}
+    try:
+        for n in names:
+            v = VARIANTS[n]
+            print(f"[footage] {n}: {v.what} ...", file=sys.stderr, flush=True)
+            made[n] = make_variant(n, v, work)
+            video, lm, ref = made[n]
+            row = {"clip": v.clip, "what": v.what, "file": video.name,
+                   "written": {"width": json.loads(lm.read_text())["width"],
+                               "height": json.loads(lm.read_text())["height"],
+                               "fps": float(v.fps) if v.fps else None, "n_frames": len(ref),
+                               "has_audio": bool(v.acodec) and _has_audio(v.clip)},
+                   "face_width_px": float(np.nanmedian(np.ptp(ref[:, :17, 0], axis=1)))}
+            row.update(track_clip(n, video, lm, ref, work))
+            res["variants"][n] = row
+            if not args.no_originals and v.clip not in res["originals"]:
+                orig = np.array([p if p is not None else np.full((68, 2), np.nan)
+                                 for p in json.loads((WILD / f"{v.clip}.landmarks.json").read_text())["points"]])
+                o = track_clip(v.clip, WILD / f"{v.clip}.mp4", WILD / f"{v.clip}.landmarks.json", orig, work)
+                res["originals"][v.clip] = o
+        for a, b in pairs:
+            print(f"[footage] transfer {a} -> {b} ...", file=sys.stderr, flush=True)
+            try:
+                res["transfers"][f"{a}:{b}"] = run_transfer(a, b, made, work)
+            except RuntimeError as e:  # record it, keep the tracking results
+                res["transfers"][f"{a}:{b}"] = {"error": str(e)[-1500:]}
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+    res["load_average_end"] = os.getloadavg()
+    res["seconds"] = round(time.perf_counter() - t0, 1)
+    run.finish(res, save=args.save, print_json=args.json)
+    if not args.json:
+        print_table(res)
+
+
+def print_table(res: dict) -> None:
+    print(f"{'variant':13s} {'probed':>22s} {'face':>5s} {'mean':>7s} {'p95':>7s} {'max':>7s} {'lost':>5s} "
+          f"{'>.06':>4s} {'fps':>6s} | original mean / p95")
+    for n, r in res["variants"].items():
+        p = r["probed"]
+        o = res["originals"].get(r["clip"], {})
+        probed = f"{p['width']}x{p['height']}@{p['fps']:.3f}x{p['n_frames']}"
+        print(f"{n:13s} {probed:>22s} {r['face_width_px']:5.0f} {r['nme_mean']:7.4f} {r['nme_p95']:7.4f} "
+              f"{r['nme_max']:7.4f} {r['lost_fraction']:5.2f} {r['over_006_not_lost']:4d} {r['fps']:6.1f} | "
+              f"{o.get('nme_mean', float('nan')):.4f} / {o.get('nme_p95', float('nan')):.4f}")
+    for pair, t in res["transfers"].items():
+        if "error" in t:
+            print(f"transfer {pair}: FAILED {t['error'][-400:]}")
+            continue
+        e = t["export"]
+        print(f"transfer {pair}: {t['frames']} frames at {t['transfer_fps']} frames/s; export {e['width']}x"
+              f"{e['height']} @ {e['fps']:.3f} fps, {e['frames']} frames, video {e['video_s']} s, audio "
+              f"{e['audio_s']} s (expected {t['expected']})")
+    print(f"{res['seconds']} s")
+
+
+if __name__ == "__main__":
+    main()
