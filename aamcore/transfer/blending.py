@@ -244,38 +244,126 @@ class SceneBlender:
 
         ``scene_points`` may be None (no warp). ``sigma`` is the mask blur in pixels.
         """
-        if self.warp and scene_points is not None and np.isfinite(scene_points).all():
-            base, _ = warp_scene(scene, scene_points, points, self.margin)
-        else:
-            base = scene
+        base = self._warped(scene, scene_points, points)
         alpha, (y0, y1, x0, x1) = mask_alpha(coverage, sigma, truncate)
         if y1 <= y0:
             return base.copy(), alpha
         # Work on the face's box only (plus the blur's reach).
-        a = alpha[y0:y1, x0:x1]
-        sy = synth[y0:y1, x0:x1].astype(np.float32)
         bs = base[y0:y1, x0:x1].astype(np.float32)
+        points = np.asarray(points)
+        blend, _ = self._blend_box(bs, synth[y0:y1, x0:x1], alpha[y0:y1, x0:x1], points - [x0, y0],
+                                   float(np.linalg.norm(points[36] - points[45])), sigma)
+        out = base.copy()
+        out[y0:y1, x0:x1] = np.clip(np.rint(blend), 0, 255).astype(np.uint8)
+        return out, alpha
+
+    def _warped(self, scene, scene_points, points):
+        if self.warp and scene_points is not None and np.isfinite(scene_points).all():
+            return warp_scene(scene, scene_points, points, self.margin)[0]
+        return scene
+
+    def _blend_box(self, bs, synth, a, points, iod, sigma):
+        """Steps 2-4 on the face's box: ``(blend float32 (h, w, 3), keep (h, w))``.
+
+        ``bs``: the (warped) scene's box, float32; ``synth``: the synthesis there;
+        ``a``: the alpha there; ``points``: the landmarks in box coordinates.  ``keep`` is
+        the weight with which the result holds the synthesis *without* the scene's fine
+        detail (alpha times the feature weight): where it is 0 the scene's high
+        frequencies pass through unchanged (:meth:`blend_reduced` relies on it).  ``iod``:
+        the outer eye corners' distance, which scales the detail layer's Gaussian.
+        """
+        sy = synth.astype(np.float32)
+        keep = np.zeros(a.shape, np.float32)
         if self.colour:
             ring = ring_mask(a, max(int(round(2 * sigma)), 2))
             gain, offset = colour_transfer(sy, bs, ring, self.gain_range)
             sy = sy * gain + offset
         if self.detail_sigma > 0:
-            iod = float(np.linalg.norm(points[36] - points[45]))
             ds = max(self.detail_sigma * iod, 0.8)
             k = 2 * int(np.ceil(3 * ds)) + 1
             hi_scene = bs - cv2.GaussianBlur(bs, (k, k), ds, borderType=cv2.BORDER_REPLICATE)
             hi_synth = sy - cv2.GaussianBlur(sy, (k, k), ds, borderType=cv2.BORDER_REPLICATE)
             if self.features:
-                feat = _feature_mask(np.asarray(points) - [x0, y0], a.shape, grow=0.6 * ds + 1,
-                                     mouth=self.mouth)
+                feat = _feature_mask(points, a.shape, grow=0.6 * ds + 1, mouth=self.mouth)
                 feat = cv2.GaussianBlur(feat, (k, k), ds)
                 w = (1 - np.clip(feat * 2, 0, 1))[..., None]
             else:
                 w = np.ones(a.shape + (1,), np.float32)
             sy = sy + w * (hi_scene - hi_synth) + (1 - w) * (self.feature_gain - 1) * hi_synth
+            keep = a * (1 - w[..., 0])
+        else:
+            keep = a
+        return bs + a[..., None] * (np.clip(sy, 0, 255) - bs), keep
+
+    def blend_reduced(self, scene, scene_points, points, synthesise, sigma_of, scale, truncate=2.5):
+        """The blend of a large face computed on a copy scaled by ``scale`` (< 1).
+
+        What a viewer sees of a face at, say, 1080x1920 is the scene's own skin detail
+        (the detail layer puts it there) over the model's synthesis, whose texture holds
+        no detail beyond its reference frame (a face of ~100 px).  So the scene is warped
+        at full resolution, the synthesis, colour transfer, detail layer and mask are
+        computed on the face's box scaled by ``scale`` (a quarter of the pixels at 0.5),
+        and the change they make is scaled back up and added to the full-resolution warped
+        scene.  The band of the scene's detail finer than the reduced copy resolves is
+        kept wherever the scene's detail is kept (skin) and removed where the synthesis is
+        (eyes, inner mouth: ``keep`` of :meth:`_blend_box`), so a target's own teeth or
+        lids do not show through the transferred ones.  Outside the mask's reach the
+        result is the warped scene, bit for bit, as in :meth:`__call__`.
+
+        Parameters
+        ----------
+        scene : (H, W, 3) uint8 ndarray
+        scene_points : (68, 2) ndarray or None
+        points : (68, 2) ndarray
+            The result's landmarks in the frame.
+        synthesise : callable
+            ``synthesise(points, (h, w)) -> (synth float (h, w, 3), coverage (h, w))``.
+        sigma_of : callable
+            ``sigma_of(points) -> float``: the mask blur for landmarks ``points``.
+        scale : float
+            In (0, 1).
+
+        Returns
+        -------
+        image : (H, W, 3) uint8 ndarray
+        alpha : (H, W) float32 ndarray
+            The mask at full resolution (the reduced one scaled up).
+        """
+        base = self._warped(scene, scene_points, points)
+        H, W = base.shape[:2]
+        pts = np.asarray(points, dtype=np.float64)
+        alpha = np.zeros((H, W), np.float32)
+        # The face's box, with a margin for the resampling kernels.
+        pad = int(np.ceil(4 / scale)) + 2
+        x0, y0 = (int(max(np.floor(v) - pad, 0)) for v in pts.min(0))
+        x1 = int(min(np.ceil(pts[:, 0].max()) + pad + 1, W))
+        y1 = int(min(np.ceil(pts[:, 1].max()) + pad + 1, H))
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return base.copy(), alpha
+        box = base[y0:y1, x0:x1].astype(np.float32)
+        sw, sh = max(int(round((x1 - x0) * scale)), 1), max(int(round((y1 - y0) * scale)), 1)
+        small = cv2.resize(box, (sw, sh), interpolation=cv2.INTER_AREA)
+        f = np.array([sw / (x1 - x0), sh / (y1 - y0)])
+        p = (pts - [x0, y0] + 0.5) * f - 0.5
+        synth, cover = synthesise(p, (sh, sw))
+        a, (b0, b1, c0, c1) = mask_alpha(cover, sigma_of(p), truncate)
+        if b1 <= b0:
+            return base.copy(), alpha
+        delta = np.zeros_like(small)
+        keep = np.zeros((sh, sw), np.float32)
+        blend, keep[b0:b1, c0:c1] = self._blend_box(small[b0:b1, c0:c1], synth[b0:b1, c0:c1], a[b0:b1, c0:c1],
+                                                    p - [c0, b0], float(np.linalg.norm(p[36] - p[45])),
+                                                    sigma_of(p))
+        delta[b0:b1, c0:c1] = blend - small[b0:b1, c0:c1]
+
+        def up(x, interpolation=cv2.INTER_LINEAR):
+            return cv2.resize(x, (x1 - x0, y1 - y0), interpolation=interpolation)
+
+        band = box - up(small, cv2.INTER_CUBIC)
         out = base.copy()
-        blend = bs + a[..., None] * (np.clip(sy, 0, 255) - bs)
-        out[y0:y1, x0:x1] = np.clip(np.rint(blend), 0, 255).astype(np.uint8)
+        out[y0:y1, x0:x1] = np.clip(np.rint(box + up(delta, cv2.INTER_CUBIC) - up(keep)[..., None] * band),
+                                    0, 255).astype(np.uint8)
+        alpha[y0:y1, x0:x1] = up(a)
         return out, alpha
 
 

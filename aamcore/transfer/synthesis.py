@@ -43,6 +43,12 @@ __all__ = [
 
 #: Keys of the regressor dict: upper shape, lower shape, texture.
 MAP_KEYS = ("u", "l", "t")
+#: Target faces with outer eye corners farther apart than this (pixels) are synthesised
+#: and blended at this size (``Transfer(work_iod=)``): 1080p and larger footage (s18 at
+#: 1280x720: 142 px, at 1920x1080: 214, as a 1080x1920 portrait: 313).  The texture
+#: model's reference face (9,000 px) is ~65 px between the eye corners, so beyond ~2.5
+#: times that a full-resolution synthesis only interpolates it more finely.
+WORK_IOD = 160.0
 
 
 class TransferError(AamError):
@@ -135,12 +141,20 @@ class Transfer:
         matched on the ring inside the mask, the scene's skin detail kept); None is the
         plain :func:`aamcore.transfer.composite.composite` of the texture into the untouched
         scene; a callable is used as a ``SceneBlender``.
+    work_iod : float or None
+        A target face whose outer eye corners lie more than this many pixels apart
+        (1080p and larger footage) is synthesised and blended on a copy of its box scaled
+        down to this size, the scene warped and its skin detail kept at full resolution
+        (:meth:`aamcore.transfer.blending.SceneBlender.blend_reduced`): the model's
+        texture has no detail beyond its ~100 px reference face.  None: always at full
+        resolution.  Only with a blender that has ``blend_reduced``.
     """
 
     def __init__(self, source_aam: AAM, target_aam: AAM, maps: dict, source_lower_ratio_mean: float,
                  target_lower_ratio_mean: float, *, blur: float = 0.05, truncate: float = 2.5,
                  clip_std: float | None = 3.0, factor_range=FACTOR_RANGE, blender="scene",
-                 lower_scale: str = "vertical", mouth_width: str = "mapped", eye_opening: str = "mapped"):
+                 lower_scale: str = "vertical", mouth_width: str = "mapped", eye_opening: str = "mapped",
+                 work_iod: float | None = WORK_IOD):
         missing = [k for k in MAP_KEYS if k not in maps]
         if missing:
             raise TransferError(f"transfer needs mappings for {', '.join(MAP_KEYS)}; missing {', '.join(missing)}")
@@ -168,6 +182,9 @@ class Transfer:
         if blender == "scene":
             blender = SceneBlender()
         self.blender = blender
+        if work_iod is not None and not (np.isfinite(work_iod) and work_iod >= 16):
+            raise TransferError(f"work_iod must be None or at least 16 pixels, got {work_iod!r}")
+        self.work_iod = work_iod
 
         # Where the shared points sit in each subset, and which lower points fill the
         # 68-point shape (the shared ones come from the upper face, step 3).
@@ -324,6 +341,13 @@ class Transfer:
         sim = self.scene_similarity(scene_points) if scene_sim_upper is None else np.asarray(scene_sim_upper, float)
         u2, l2, t2, f = self.map(params)
         pts, upper, lower, resid = self.assemble(u2, l2, f, sim)
+        iod = float(np.linalg.norm(pts[36] - pts[45]))
+        if (self.work_iod is not None and iod > self.work_iod and hasattr(self.blender, "blend_reduced")):
+            image, alpha = self.blender.blend_reduced(
+                scene_image, scene_points, pts, lambda p, size: self.synthesise(t2, p, size), self.sigma,
+                self.work_iod / iod, self.truncate)
+            return TransferResult(image=image, points=pts, mask=alpha, upper=upper, lower=lower,
+                                  join_residual=resid, lower_factor=f)
         synth, cover = self.synthesise(t2, pts, scene_image.shape[:2])
         if self.blender is not None:
             image, alpha = self.blender(scene_image, scene_points, synth, cover, pts, self.sigma(pts),

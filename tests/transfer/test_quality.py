@@ -375,3 +375,73 @@ def test_landmarker_dither_is_one_grey_level_and_seeded():
     d = a.astype(int) - img
     assert 0.6 < d.std() < 1.4 and np.abs(d).max() <= 6 and abs(d.mean()) < 0.1
     assert a[0, 0, 0] >= 250
+
+
+# --------------------------------------------------------------------------- large faces
+@pytest.fixture(scope="module")
+def hd_results(sparse, unseen, scene_clip):
+    """The demo's scene scaled x4 (a 1440x1152 frame, eye corners ~300 px apart): every
+    10th frame transferred at full resolution and on the reduced copy."""
+    import copy
+
+    frames, pts = scene_clip
+    full, reduced = copy.copy(sparse), copy.copy(sparse)
+    full.work_iod = None
+    out = []
+    for i in range(0, len(unseen[2]), 10):
+        big = cv2.resize(frames[i], None, fx=4, fy=4, interpolation=cv2.INTER_CUBIC)
+        p = (pts[i] + 0.5) * 4 - 0.5
+        out.append((big, p, full.frame(unseen[2][i], big, p), reduced.frame(unseen[2][i], big, p)))
+    return out
+
+
+def test_a_large_face_is_blended_on_a_reduced_copy_that_looks_the_same(hd_results, sparse):
+    assert sparse.work_iod is not None
+    for big, p, full, red in hd_results:
+        assert np.linalg.norm(full.points[36] - full.points[45]) > 1.8 * sparse.work_iod  # reduced by > 1.8
+        assert np.array_equal(full.points, red.points)
+        d = np.abs(full.image.astype(np.int16) - red.image.astype(np.int16))
+        # The same picture: under half a grey level on average over the face's box, a few
+        # levels at most at the eyes' and mouth's edges.
+        y0, x0 = np.floor(full.points.min(0)).astype(int)[::-1]
+        y1, x1 = np.ceil(full.points.max(0)).astype(int)[::-1]
+        assert d[y0:y1, x0:x1].mean() < 0.5, d[y0:y1, x0:x1].mean()
+        assert np.percentile(d[y0:y1, x0:x1], 99.9) <= 8
+        # Beyond the mask's reach both are the warped scene, bit for bit.
+        base, _ = blending.warp_scene(big, p, full.points, sparse.blender.margin)
+        far = (full.mask == 0) & (red.mask == 0)
+        far = cv2.erode(far.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+        assert np.array_equal(red.image[far], base[far]) and np.array_equal(full.image[far], base[far])
+        # The result's mask is the full-resolution one, scaled.
+        assert np.abs(full.mask - red.mask).mean() < 0.01
+
+
+def test_a_large_face_keeps_the_scenes_skin_detail_on_the_reduced_copy(hd_results):
+    s_full = np.median([face_sharpness(f.image, f.points) for _, _, f, _ in hd_results])
+    s_red = np.median([face_sharpness(r.image, r.points) for _, _, _, r in hd_results])
+    s_scene = np.median([face_sharpness(b, p) for b, p, _, _ in hd_results])
+    # The scene's fine detail (finer than the reduced copy) is put back on the skin.
+    assert 0.9 < s_red / s_full < 1.1, (s_red, s_full)
+    assert s_red / s_scene >= 0.8, (s_red, s_scene)
+
+
+def test_faces_below_the_working_size_are_blended_at_full_resolution(rendered, sparse, unseen, scene_clip):
+    import copy
+
+    full = copy.copy(sparse)
+    full.work_iod = None
+    frames, pts = scene_clip
+    for r in rendered[0][:3]:
+        assert np.linalg.norm(r.points[36] - r.points[45]) < sparse.work_iod
+    a = sparse.frame(unseen[2][0], frames[0], pts[0])
+    b = full.frame(unseen[2][0], frames[0], pts[0])
+    assert np.array_equal(a.image, b.image) and np.array_equal(a.mask, b.mask)
+
+
+def test_work_iod_is_checked(sparse):
+    from aamcore.transfer.synthesis import Transfer, TransferError
+
+    for bad in (0, 3.0, float("nan")):
+        with pytest.raises(TransferError, match="work_iod"):
+            Transfer(sparse.source, sparse.target, sparse.maps, sparse.source_ratio, sparse.target_ratio,
+                     work_iod=bad)
