@@ -295,11 +295,10 @@ def main(argv=None):
             print(f"[footage] {n}: {v.what} ...", file=sys.stderr, flush=True)
             made[n] = make_variant(n, v, work)
             video, lm, ref = made[n]
+            doc = json.loads(lm.read_text())
             row = {"clip": v.clip, "what": v.what, "file": video.name,
-                   "written": {"width": json.loads(lm.read_text())["width"],
-                               "height": json.loads(lm.read_text())["height"],
-                               "fps": float(v.fps) if v.fps else None, "n_frames": len(ref),
-                               "has_audio": bool(v.acodec) and _has_audio(v.clip)},
+                   "written": {"width": doc["width"], "height": doc["height"], "fps": doc["fps"],
+                               "n_frames": len(ref), "has_audio": bool(v.acodec) and _has_audio(v.clip)},
                    "face_width_px": float(np.nanmedian(np.ptp(ref[:, :17, 0], axis=1)))}
             row.update(track_clip(n, video, lm, ref, work))
             res["variants"][n] = row
