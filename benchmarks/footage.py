@@ -42,7 +42,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _results
-from wild import STEP, WILD, cli, per_frame
+from wild import STEP, WILD, cli, per_frame, transfer_project
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -241,17 +241,7 @@ def run_transfer(src: str, tgt: str, made: dict, work: Path) -> dict:
         return made[name][:2] if name in made else (WILD / f"{name}.mp4", WILD / f"{name}.landmarks.json")
     (sv, sl), (tv, tl) = clip(src), clip(tgt)
     proj = work / f"transfer_{src}_{tgt}"
-    shutil.rmtree(proj, ignore_errors=True)
-    cli("init", proj, "--source", "src", sv, "--target", "tgt", tv, "--link")
-    for subject, v, lm in (("src", sv, sl), ("tgt", tv, tl)):
-        cli("import-landmarks", proj, "--subject", subject, "--clip", v.stem, lm, "--frames", f"every:{STEP}")
-    cli("build", proj)
-    cli("track", proj, "--algorithm", "sic")
-    for subject in ("src", "tgt"):
-        cli("reference", proj, "--subject", subject)
-    cli("candidates", proj)
-    cli("accept", proj, "--auto")
-    cli("train", proj, "--method", "sparse")
+    transfer_project(proj, (sv, sl), (tv, tl))
     out_path = proj / "exports" / f"{src}_on_{tgt}.mp4"
     out_path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -149,16 +149,15 @@ def run_grid(work: Path, algorithms, motions=("flow",), features=("grey",)) -> d
     return out
 
 
-def run_transfer(src: str, tgt: str, work: Path, algorithm="sic") -> dict:
-    """Transfer with export, source clip ``src`` onto target clip ``tgt`` (the CLI path:
-    annotate every 10th frame of both, build, track, references, candidates, automatic
-    pairs, train the sparse mapping, ``transfer`` to an MP4); its frames/s as measured by
-    ``transfer`` (decode, fit the source, map, synthesise, composite, encode)."""
-    proj = work / f"transfer_{src}_{tgt}"
+def transfer_project(proj: Path, source: tuple, target: tuple, algorithm="sic") -> float:
+    """A new project at ``proj`` taken through the CLI up to a trained sparse mapping:
+    ``source`` and ``target`` are ``(video, reference landmark JSON)``; every 10th frame of
+    each is annotated from its JSON, then build, track, references, candidates, automatic
+    pairs, train.  Returns the seconds from build to train."""
     shutil.rmtree(proj, ignore_errors=True)
-    cli("init", proj, "--source", "src", WILD / f"{src}.mp4", "--target", "tgt", WILD / f"{tgt}.mp4", "--link")
-    for subject, clip in (("src", src), ("tgt", tgt)):
-        cli("import-landmarks", proj, "--subject", subject, "--clip", clip, WILD / f"{clip}.landmarks.json",
+    cli("init", proj, "--source", "src", source[0], "--target", "tgt", target[0], "--link")
+    for subject, (video, lm) in (("src", source), ("tgt", target)):
+        cli("import-landmarks", proj, "--subject", subject, "--clip", Path(video).stem, lm,
             "--frames", f"every:{STEP}")
     t0 = time.perf_counter()
     cli("build", proj)
@@ -168,7 +167,16 @@ def run_transfer(src: str, tgt: str, work: Path, algorithm="sic") -> dict:
     cli("candidates", proj)
     cli("accept", proj, "--auto")
     cli("train", proj, "--method", "sparse")
-    prep = time.perf_counter() - t0
+    return time.perf_counter() - t0
+
+
+def run_transfer(src: str, tgt: str, work: Path, algorithm="sic") -> dict:
+    """Transfer with export, source clip ``src`` onto target clip ``tgt`` (the CLI path of
+    :func:`transfer_project`, then ``transfer`` to an MP4); its frames/s as measured by
+    ``transfer`` (decode, fit the source, map, synthesise, composite, encode)."""
+    proj = work / f"transfer_{src}_{tgt}"
+    prep = transfer_project(proj, (WILD / f"{src}.mp4", WILD / f"{src}.landmarks.json"),
+                            (WILD / f"{tgt}.mp4", WILD / f"{tgt}.landmarks.json"), algorithm)
     out = proj / "exports" / f"{src}_on_{tgt}.mp4"
     out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
