@@ -29,7 +29,7 @@ from aamcore.steps.landmarks import export_landmarks, import_landmarks, suggest_
 from aamcore.steps.mappings import MAPPING_METHODS, train
 from aamcore.steps.models import _subjects, build_subject
 from aamcore.steps.run import run
-from aamcore.steps.transfer import transfer_clip
+from aamcore.steps.transfer import expression_coverage, transfer_clip
 
 
 def cli_init(args):
@@ -219,12 +219,17 @@ def cli_transfer(args):
     method = args.method or project.settings.get("default_method", "sparse")
     project.clip(project.source, args.clip)
     project.check_output_path(args.out, "transfer output")
+    # Said before the (long) transfer, so the user can stop it and add footage first.
+    warnings = expression_coverage(project, args.clip)["warnings"]
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
     r = transfer_clip(project, args.clip, args.out, args.onto, method, args.layout, args.landmarks,
                       ProgressBar(f"transferring {args.clip}"), allow_lost=args.allow_lost,
                       overwrite=args.overwrite)
     lost = f"; {r['lost']} source and {r['scene_lost']} scene frames lost" if r["lost"] or r["scene_lost"] else ""
     print(f"wrote {r['path']} ({r['frames']} frames at {r['fps']:g} fps, {r['transfer_fps']} frames/s{lost})",
           file=sys.stderr)
+    r["warnings"] = warnings
     return r
 
 

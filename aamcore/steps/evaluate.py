@@ -13,7 +13,7 @@ from aamcore.fitting.measures import nme
 from aamcore.project.store import cached_model, load_mapping, load_pairs, load_track
 from aamcore.steps.mappings import evaluate_mappings, pair_data, trained_methods
 from aamcore.steps.models import _subjects
-from aamcore.steps.transfer import dynamics, lower_face_ratios, prepare_transfer, transfer_clip
+from aamcore.steps.transfer import dynamics, expression_coverage, lower_face_ratios, prepare_transfer, transfer_clip
 
 
 def fit_measures(project, subject):
@@ -70,6 +70,8 @@ def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
     pairs = load_pairs(project)
     out["pairs"] = len(pairs)
     out["distinct_target_frames"] = len({p.target for p in pairs})
+    if project.annotated_frames(project.source) and project.annotated_frames(project.target):
+        out["coverage"] = expression_coverage(project)
     methods = trained_methods(project)
     if not methods or len(pairs) < 3:
         return out

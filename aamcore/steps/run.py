@@ -8,7 +8,7 @@ from aamcore.steps.correspondence import auto_accept, candidates, suggest_refere
 from aamcore.steps.landmarks import track_subject
 from aamcore.steps.mappings import MAPPING_METHODS, train
 from aamcore.steps.models import _subjects, build_subject
-from aamcore.steps.transfer import transfer_clip
+from aamcore.steps.transfer import expression_coverage, transfer_clip
 
 
 def run(project, progress_factory=None, log=None) -> dict:
@@ -46,6 +46,9 @@ def run(project, progress_factory=None, log=None) -> dict:
     pairs = step("accept --auto", lambda: auto_accept(project, project.settings.get("auto_pairs", 100)))
     step("train", lambda: train(project, MAPPING_METHODS, bar("training mappings")))
     method = project.settings.get("default_method", "sparse")
+    warnings = expression_coverage(project)["warnings"]
+    for w in warnings:
+        say(f"warning: {w}")
     videos = []
     for clip in project.unseen_clips(project.source):
         # The dubbed target video, and source | result beside it for judging the transfer.
@@ -54,4 +57,5 @@ def run(project, progress_factory=None, log=None) -> dict:
             r = step(f"transfer {clip} ({layout})", lambda c=clip, o=out, lay=layout: transfer_clip(
                 project, c, o, method=method, layout=lay, progress=bar(f"transferring {c}")))
             videos.append(r["path"])
-    return {"pairs": len(pairs), "videos": videos, "seconds": round(time.perf_counter() - t_all, 1), "steps": steps}
+    return {"pairs": len(pairs), "videos": videos, "seconds": round(time.perf_counter() - t_all, 1), "steps": steps,
+            "warnings": warnings}

@@ -19,7 +19,7 @@ from aamcore.project.store import cached_model, load_mapping, load_model, load_t
 from aamcore.steps.landmarks import annotated_shapes, frame_landmarks
 from aamcore.steps.mappings import MAPPING_METHODS, fit_mapping, pair_data, trained_methods
 from aamcore.transfer import synthesis
-from aamcore.transfer.dynamics import correlations, pearson, signals
+from aamcore.transfer.dynamics import correlations, pearson, signal_ranges, signals
 from aamcore.transfer.pose import lower_factor, lower_ratios
 from aamcore.transfer.render import transfer_video
 
@@ -31,6 +31,59 @@ TRANSFER_METHODS = MAPPING_METHODS + ("mean",)
 #: would be the scene with a held or mean face for most of its length ("wrote 75 frames"
 #: with 75 of 75 lost, issue 15).  ``allow_lost=True`` (``--allow-lost``) goes on anyway.
 MAX_LOST_FRACTION = 0.5
+
+
+#: The target's annotated frames must span at least this fraction of the source's range of
+#: a :data:`COVERAGE_SIGNALS` signal, or :func:`expression_coverage` warns: a
+#: person-specific model shows only what its training frames show.
+COVERAGE_WARN = 0.25
+#: Signal -> (what the target must do, what the result then lacks, the footage to add).
+COVERAGE_SIGNALS = {
+    "lip": ("opens the mouth", "the result's mouth will barely open", "where the mouth opens (speech)"),
+    "eye": ("closes the eyes", "its blinks will be shallow", "with blinks"),
+}
+
+
+def expression_coverage(project, clip: str | None = None) -> dict:
+    """How much of the source's expression range the target's model can show.
+
+    The target's range is that of its annotated frames (what its model is built from:
+    a person-specific AAM cannot open a mouth it never saw open); the source's, that of
+    every frame of source clip ``clip`` (the one about to be transferred), or of all its
+    clips when None (annotations over tracks; its annotations alone where no clip is
+    tracked).  Measured with :func:`aamcore.transfer.dynamics.signal_ranges` (5th
+    to 95th percentile, outer-eye-corner units).
+
+    Returns
+    -------
+    dict
+        ``source`` and ``target``: signal -> ``[low, high]``; ``ratio``: signal -> the
+        target's range over the source's (NaN when the source's is 0 or unknown);
+        ``warnings``: one sentence per :data:`COVERAGE_SIGNALS` signal whose ratio is
+        below :data:`COVERAGE_WARN`, naming what to add.
+    """
+    src, tgt = project.source, project.target
+    tracks = {c: load_track(project, src, c) for c in ([clip] if clip else sorted(project.clip_names(src)))}
+    tracked = [frame_landmarks(project, src, c, t)[0] for c, t in tracks.items() if t is not None]
+    src_pts = np.concatenate(tracked) if tracked else annotated_shapes(project, src)[1]
+    tgt_pts = annotated_shapes(project, tgt)[1]
+    out: dict = {"source": {}, "target": {}, "ratio": {}, "warnings": []}
+    if not len(src_pts) or not len(tgt_pts):
+        return out
+    a, b = signal_ranges(src_pts), signal_ranges(tgt_pts)
+    for k in a:
+        out["source"][k], out["target"][k] = [round(v, 4) for v in a[k]], [round(v, 4) for v in b[k]]
+        span = a[k][1] - a[k][0]
+        out["ratio"][k] = round((b[k][1] - b[k][0]) / span, 3) if span > 1e-9 else float("nan")
+    for k, (does, lacks, add) in COVERAGE_SIGNALS.items():
+        r = out["ratio"][k]
+        if np.isfinite(r) and r < COVERAGE_WARN:
+            (s0, s1), (t0, t1) = a[k], b[k]
+            out["warnings"].append(
+                f"{tgt} {does} over {r:.0%} of the range {src} does ({k} {t0:.3f}-{t1:.3f} against "
+                f"{s0:.3f}-{s1:.3f}): its model shows only what its annotated frames show, so {lacks}. "
+                f"Add {tgt} footage {add}, annotate a few of those frames and rebuild.")
+    return out
 
 
 class MostlyLostError(AamError):

@@ -23,7 +23,7 @@ import numpy as np
 from aamcore.correspondence.expression import normalise_shape
 from aamcore.errors import AamError
 
-__all__ = ["SIGNALS", "EXTRA_SIGNALS", "signals", "blink_closure", "pearson", "correlations"]
+__all__ = ["SIGNALS", "EXTRA_SIGNALS", "signals", "blink_closure", "pearson", "correlations", "signal_ranges"]
 
 #: Signal names and the point pairs whose mean distance each one is.
 SIGNALS = {
@@ -65,6 +65,29 @@ def signals(points, extra: bool = False) -> dict:
         out["width"] = np.linalg.norm(q[:, 48] - q[:, 54], axis=-1)
         eye_r, eye_l = q[:, 36:42].mean(1), q[:, 42:48].mean(1)
         out["brow"] = (np.linalg.norm(q[:, 19] - eye_r, axis=-1) + np.linalg.norm(q[:, 24] - eye_l, axis=-1)) / 2
+    return out
+
+
+def signal_ranges(points, percentiles=(5, 95)) -> dict:
+    """How far each signal of :func:`signals` moves over a set of frames.
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 68, 2)
+        Landmarks; frames that are not finite are left out.
+    percentiles : (float, float)
+        The range's ends (the 5th and 95th by default: one stray fit does not widen it).
+
+    Returns
+    -------
+    dict
+        ``{"eye", "lip", "chin", "width", "brow"}`` -> ``(low, high)`` floats in
+        outer-eye-corner units; ``(nan, nan)`` without a finite frame.
+    """
+    out = {}
+    for k, v in signals(points, extra=True).items():
+        v = v[np.isfinite(v)]
+        out[k] = tuple(float(x) for x in np.percentile(v, percentiles)) if len(v) else (float("nan"),) * 2
     return out
 
 

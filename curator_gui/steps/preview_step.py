@@ -28,7 +28,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from aamcore.steps.transfer import dynamics, transfer_frames, transfer_methods
+from aamcore.steps.transfer import dynamics, expression_coverage, transfer_frames, transfer_methods
 from curator_gui.model.readiness import lost_note, preview_blocker
 from curator_gui.steps.base import StepWidget, reset_job, warning_label
 from curator_gui.widgets.audio import ClipAudio
@@ -221,6 +221,7 @@ class PreviewStep(StepWidget):
         self.compare_box.currentIndexChanged.connect(lambda _: self.selection_changed())
         self.overlay_box.currentIndexChanged.connect(lambda _: self.show_frame(self.index))
         self._filling = False
+        self._coverage = None  # (clip, status, warnings) of expression_coverage
 
     # ---------------------------------------------------------------- hooks
     def project_changed(self, project, session) -> None:
@@ -238,6 +239,7 @@ class PreviewStep(StepWidget):
         self.frame_label.setText("-")
         self.missing.clear()
         self.missing.hide()
+        self._coverage = None
         self.result_view.set_placeholder("Choose a clip")
         self._clear_dynamics()
         self._filling = True
@@ -295,10 +297,26 @@ class PreviewStep(StepWidget):
                 notes = [n for n in (lost_note(status, pr.source, sel[0]),
                                      lost_note(status, pr.target, sel[1].split(":")[0])) if n]
         text = ("Needs: " + why) if why else "  ".join(notes)
+        text = "  ".join(t for t in (text, *self._coverage_notes()) if t)
         self.missing.setText(text)
         self.missing.setVisible(bool(text))
         self.export_button.setEnabled(why is None)
         self.export_button.setToolTip(f"Not yet: {why}" if why else "Export the transfer as a video with sound")
+
+    def _coverage_notes(self) -> list:
+        """The library's warnings when the target's annotated frames show little of what the
+        chosen source clip does (a mouth that never opens): recomputed when the step is on
+        screen and the clip or the project's status (a new object after every change)
+        changed, else the last ones."""
+        pr, clip, status = self.project, self.clip_box.currentData(), self.window.status
+        last = self._coverage
+        if pr is None or clip is None:
+            return []
+        if self.window.current_step() is not self or (last and last[0] == clip and last[1] is status):
+            return last[2] if last and last[0] == clip else []
+        # The status object itself is kept (not its id, which a new one could reuse).
+        self._coverage = (clip, status, expression_coverage(pr, clip)["warnings"])
+        return self._coverage[2]
 
     def _clip_items(self) -> list:
         pr = self.project

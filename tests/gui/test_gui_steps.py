@@ -364,6 +364,28 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
     dlg.close()
 
 
+def test_preview_warns_when_the_target_never_opens_its_mouth(demo_window, qtbot, open_step):
+    """The library's coverage warning appears in the Preview's note line once the target's
+    annotated frames all have closed lips, and goes when they are restored."""
+    w = demo_window
+    st = open_step(w, "export")
+    assert "opens the mouth" not in st.missing.text()
+    pr = w.project
+    before = {(c, i): pr.annotation("s23", c, i) for c, i in pr.annotated_frames("s23")}
+    for (c, i), pts in before.items():
+        closed = pts.copy()
+        closed[[67, 66, 65]] = closed[[61, 62, 63]]
+        pr.set_annotation("s23", c, i, closed)
+    w.refresh_status()
+    assert st.missing.isVisible()
+    assert "s23 opens the mouth over 0% of the range s1 does" in st.missing.text()
+    assert "annotate a few of those frames and rebuild" in st.missing.text()
+    for (c, i), pts in before.items():
+        pr.set_annotation("s23", c, i, pts)
+    w.refresh_status()
+    assert "opens the mouth" not in st.missing.text()
+
+
 def test_export_cancel_leaves_no_file(demo_window, qtbot, open_step, demo_dir, tmp_path):
     from curator_gui.widgets.export_dialog import ExportDialog
 

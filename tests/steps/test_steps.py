@@ -336,6 +336,37 @@ def test_a_changed_clip_is_never_used_silently(own_run, tmp_path):
               "clip s1/pripzn changed", "would use tracks/s1/bbaf2n.npz")  # fitted with the stale model
 
 
+def test_a_target_that_never_opens_its_mouth_is_warned_about(ran, own_run, tmp_path):
+    """The demo's target covers the source's lip and eye ranges: no warning, in ``run``,
+    ``evaluate`` or ``transfer``.  With every target annotation's inner lips closed (the
+    footage of someone who never speaks), ``transfer`` says before it starts that the
+    result's mouth will barely open, names the subject and the numbers, and goes on."""
+    from aamcore.steps.transfer import COVERAGE_WARN, expression_coverage
+
+    _, run, ev = ran
+    assert run["warnings"] == []
+    cov = ev["coverage"]
+    assert cov["warnings"] == [] and min(cov["ratio"]["lip"], cov["ratio"]["eye"]) >= COVERAGE_WARN
+    lo, hi = cov["source"]["lip"]
+    assert 0 <= lo < 0.03 < hi  # the source speaks: its inner lips open by a tenth of the eye distance
+    p = Project.open(own_run)
+    assert expression_coverage(p, "bbaf2n")["warnings"] == []
+    for clip, i in p.annotated_frames("s23"):
+        pts = p.annotation("s23", clip, i).copy()
+        pts[[67, 66, 65]] = pts[[61, 62, 63]]  # the inner lower lip onto the upper one
+        p.set_annotation("s23", clip, i, pts)
+    cov = expression_coverage(p, "bbaf2n")
+    assert cov["ratio"]["lip"] == 0 and cov["ratio"]["eye"] >= COVERAGE_WARN
+    assert len(cov["warnings"]) == 1 and cov["warnings"][0].startswith("s23 opens the mouth over 0% of the range s1")
+    assert "Add s23 footage where the mouth opens" in cov["warnings"][0]
+    r = aamcore("transfer", own_run, "--clip", "bbaf2n", "--out", tmp_path / "x.mp4", "--json", "--allow-lost")
+    assert json.loads(r.stdout)["warnings"] == cov["warnings"]
+    lines = r.stderr.splitlines()
+    warn = [k for k, line in enumerate(lines) if line.startswith("warning: s23 opens the mouth")]
+    wrote = [k for k, line in enumerate(lines) if line.startswith("wrote ")]
+    assert warn and wrote and warn[0] < wrote[0]  # said before the transfer runs
+
+
 def test_no_test_changed_the_shared_run(ran, ran_digest):
     # Last in the file: the hand-accepted pair and the transfers above went to copies,
     # so the run every test reads still holds exactly what ``aamcore run`` wrote.
