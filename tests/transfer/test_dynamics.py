@@ -6,7 +6,15 @@ import pytest
 import transfer_data as td
 from aamcore.errors import AamError
 from aamcore.model.shape import apply_similarity
-from aamcore.transfer.dynamics import EXTRA_SIGNALS, SIGNALS, blink_closure, correlations, pearson, signals
+from aamcore.transfer.dynamics import (
+    EXTRA_SIGNALS,
+    SIGNALS,
+    blink_closure,
+    correlations,
+    pearson,
+    signal_ranges,
+    signals,
+)
 
 
 @pytest.fixture(scope="module")
@@ -84,3 +92,18 @@ def test_bad_shapes_raise(track):
         correlations(track[:5], track[:6])
     single = signals(track[0])  # one frame is accepted as (68, 2)
     assert single["lip"].shape == (1,)
+
+
+def test_signal_ranges_are_percentiles_of_the_finite_frames(track):
+    r = signal_ranges(track)
+    s = signals(track, extra=True)
+    assert set(r) == set(SIGNALS) | set(EXTRA_SIGNALS)
+    for k, (lo, hi) in r.items():
+        assert (lo, hi) == pytest.approx(tuple(np.percentile(s[k], (5, 95))))
+        assert lo < hi
+    lost = track.copy()
+    lost[::3] = np.nan  # lost frames are left out, not counted as zero
+    lo, hi = signal_ranges(lost)["lip"]
+    assert (lo, hi) == pytest.approx(tuple(np.percentile(s["lip"][np.isfinite(lost[:, 0, 0])], (5, 95))))
+    assert signal_ranges(track, (0, 100))["lip"] == pytest.approx((s["lip"].min(), s["lip"].max()))
+    assert all(np.isnan(v).all() for v in signal_ranges(np.full((3, 68, 2), np.nan)).values())
