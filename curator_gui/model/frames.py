@@ -25,11 +25,15 @@ class FrameCache:
         Where the clips are.
     max_frames : int
         Most frames each clip's reader keeps (a 360x288 RGB frame is 0.3 MB).
+    max_bytes : int
+        Most bytes of frames each clip's reader keeps: a 1080p frame is 6.2 MB, so 400
+        of them would be 2.5 GB; 512 MiB holds a whole GRID clip and ~80 frames of 1080p.
     """
 
-    def __init__(self, project, max_frames: int = 400):
+    def __init__(self, project, max_frames: int = 400, max_bytes: int = 512 * 2**20):
         self.project = project
         self.max_frames = int(max_frames)
+        self.max_bytes = int(max_bytes)
         self._readers: dict = {}
         self._lock = threading.Lock()
 
@@ -39,7 +43,8 @@ class FrameCache:
         with self._lock:
             r = self._readers.get(k)
         if r is None:
-            r = VideoReader(self.project.clip_path(subject, clip), cache_size=self.max_frames)
+            r = VideoReader(self.project.clip_path(subject, clip), cache_size=self.max_frames,
+                            cache_bytes=self.max_bytes)
             with self._lock:
                 r = self._readers.setdefault(k, r)
         return r

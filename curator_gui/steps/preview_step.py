@@ -40,7 +40,7 @@ from curator_gui.widgets.tools import (
     ImageView,
     JobBar,
     _guard,
-    to_qimage,
+    display_copy,
     with_points,
 )
 
@@ -50,6 +50,10 @@ TITLE_SIZE = "9pt"
 SIGNALS = (("eye", "eye opening"), ("lip", "lip opening"), ("chin", "chin to nose"), ("width", "mouth width"))
 #: Transfers kept in memory (each is 2 x n_frames images).
 CACHE_CLIPS = 4
+#: Frames are kept for display at most this many pixels on their long side: a 1080x1920
+#: clip's 250 source and result frames would take 3.1 GB at full size, 0.8 GB at 960 px
+#: (the views are about 500 px wide at the default window size; the export is full size).
+DISPLAY_SIDE = 960
 SCENE_CLIP = -1  # the "frame" spin box value meaning "play the scene clip" (not hold one frame)
 
 
@@ -476,8 +480,9 @@ class PreviewStep(StepWidget):
             k = 0
             for tf in fn(pr, clip, onto=onto, method=method):
                 # QImages are made here, off the UI thread: showing one is then just a pixmap.
-                frames[int(tf.index)] = (to_qimage(tf.source), to_qimage(tf.result),
-                                         np.asarray(tf.source_points), np.asarray(tf.result_points))
+                src, sp = display_copy(tf.source, tf.source_points, DISPLAY_SIDE)
+                res, rp = display_copy(tf.result, tf.result_points, DISPLAY_SIDE)
+                frames[int(tf.index)] = (src, res, sp, rp)
                 k += 1
                 progress(k, n)
             return sel

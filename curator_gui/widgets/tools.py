@@ -74,6 +74,20 @@ def to_qimage(img) -> QImage:
     return QImage(a.data, w, h, 3 * w, QImage.Format.Format_RGB888).copy()
 
 
+def display_copy(img, points, max_side: int):
+    """``(QImage, points)`` of an RGB frame shrunk to at most ``max_side`` pixels on its long
+    side (smooth; never enlarged), its landmarks scaled with it (safe on a worker thread)."""
+    q = to_qimage(img)
+    pts = np.asarray(points, dtype=np.float64)
+    side = max(q.width(), q.height())
+    if side <= max_side:
+        return q, pts
+    small = q.scaled(max(1, round(q.width() * max_side / side)), max(1, round(q.height() * max_side / side)),
+                     Qt.AspectRatioMode.IgnoreAspectRatio, Qt.TransformationMode.SmoothTransformation)
+    f = np.array([small.width() / q.width(), small.height() / q.height()])
+    return small, (pts + 0.5) * f - 0.5
+
+
 def thumbnail(img, width: int) -> QImage:
     """A smooth thumbnail ``width`` pixels wide (safe on a worker thread: QImage, not QPixmap)."""
     q = img if isinstance(img, QImage) else to_qimage(img)

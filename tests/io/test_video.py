@@ -161,6 +161,30 @@ def test_cache_stays_bounded(clip_frames):
         assert len(r.cached_indices) == 64
 
 
+def test_cache_is_bounded_in_bytes_for_large_frames(clip_frames):
+    """A 4K frame is 25 MB: the cache keeps as many frames as ``cache_bytes`` holds (at
+    least one), and random access still equals the sequential decode."""
+    nbytes = clip_frames[0].nbytes
+    with VideoReader(CLIP, cache_size=64, cache_bytes=3 * nbytes + 10) as r:
+        for i in random.Random(2).sample(range(75), 75):
+            assert np.array_equal(r[i], clip_frames[i]), f"frame {i}"
+            assert 1 <= len(r.cached_indices) <= 3
+        r[40], r[41], r[42]
+        assert r.cached_indices == [40, 41, 42]
+        before = r.seeks
+        r[41]
+        assert r.seeks == before  # stepping back within the cache costs no seek
+    with VideoReader(CLIP, cache_bytes=nbytes // 2) as r:  # under one frame: still one
+        r[5], r[6]
+        assert r.cached_indices == [6]
+    with VideoReader(CLIP) as r:  # the default budget holds 64 GRID frames (0.3 MB each)
+        for i in range(75):
+            r[i]
+        assert len(r.cached_indices) == 64 and 64 * nbytes < r.cache_bytes
+    with pytest.raises(ValueError, match="cache_bytes"):
+        VideoReader(CLIP, cache_bytes=-1)
+
+
 def test_iter_frames_streams_without_caching(clip_frames):
     with VideoReader(CLIP, cache_size=16) as r:
         assert all(np.array_equal(a, b) for a, b in zip(r.iter_frames(), clip_frames, strict=True))

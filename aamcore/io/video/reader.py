@@ -45,6 +45,10 @@ __all__ = ["ClipInfo", "probe", "VideoReader", "VideoWriter"]
 # every problem they describe reaches the user as a VideoError instead.
 av.logging.set_libav_level(av.logging.FATAL)
 
+#: Most bytes of decoded frames a :class:`VideoReader` keeps by default.  A GRID frame is
+#: 0.3 MB, a 1080p one 6.2 MB and a 4K one 25 MB: 64 frames of 4K would be 1.6 GB.
+CACHE_BYTES = 256 * 2**20
+
 # Sample rates the FFmpeg AAC encoder accepts; anything else is resampled.
 _AAC_RATES = (96000, 88200, 64000, 48000, 44100, 32000, 24000, 22050, 16000, 12000, 11025, 8000)
 
@@ -193,6 +197,9 @@ class VideoReader:
         The video file.
     cache_size : int
         Most decoded frames to keep (0 disables the cache).
+    cache_bytes : int
+        Most bytes of decoded frames to keep (:data:`CACHE_BYTES` by default): large
+        frames are kept fewer, but always at least one.
     check_tail : bool
         Decode the last group of pictures on opening, to fail at once on a truncated
         file (default).  False for a file already probed (a project's clip, whose
@@ -213,11 +220,14 @@ class VideoReader:
     ...         pass
     """
 
-    def __init__(self, path, cache_size: int = 64, check_tail: bool = True):
+    def __init__(self, path, cache_size: int = 64, check_tail: bool = True, cache_bytes: int = CACHE_BYTES):
         if int(cache_size) < 0:
             raise ValueError(f"cache_size must be >= 0, got {cache_size}")
+        if int(cache_bytes) < 0:
+            raise ValueError(f"cache_bytes must be >= 0, got {cache_bytes}")
         self.path = Path(path)
         self.cache_size = int(cache_size)
+        self.cache_bytes = int(cache_bytes)
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._lock = threading.RLock()
         # PyAV objects and the decoder's state; the frame table (_pts, _index_of) is
@@ -445,12 +455,19 @@ class VideoReader:
             raise IndexError(f"frame {index} out of range for {self.path.name} ({n} frames)")
         return i
 
+    def _limit(self, frame_bytes: int) -> int:
+        """Frames the cache holds: ``cache_size``, fewer when ``cache_bytes`` says so (>= 1)."""
+        if self.cache_size == 0:
+            return 0
+        return max(1, min(self.cache_size, self.cache_bytes // max(int(frame_bytes), 1)))
+
     def _remember(self, i: int, frame: np.ndarray) -> None:
         if self.cache_size == 0:
             return
         self._cache[i] = frame
         self._cache.move_to_end(i)
-        while len(self._cache) > self.cache_size:
+        limit = self._limit(frame.nbytes)
+        while len(self._cache) > limit:
             self._cache.popitem(last=False)
 
     def _get(self, i: int, keep: bool) -> np.ndarray:
@@ -552,7 +569,7 @@ class VideoReader:
             if keep:
                 self._remember(i, rgb)
             return rgb
-        if keep and i - idx <= self.cache_size // 2 and idx not in self._cache:
+        if keep and i - idx <= self._limit(3 * frame.width * frame.height) // 2 and idx not in self._cache:
             # Keep the frames just before the target: stepping back one
             # frame then costs no new seek.
             self._remember(idx, frame.to_ndarray(format="rgb24"))
