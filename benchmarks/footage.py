@@ -75,6 +75,7 @@ VARIANTS = {
     "s18_1080p": Variant("s18", "1920x1080 (s18 x1.5), face ~340 px", ".mp4", "mp4", "libx264", "aac", scale=1.5),
     "s18_portrait": Variant("s18", "1080x1920 phone portrait (s18 x2.2, cropped and padded), face ~500 px",
                             ".mp4", "mp4", "libx264", "aac", scale=2.2, size=(1080, 1920)),
+    "s18_4k": Variant("s18", "3840x2160 (s18 x3), face ~680 px", ".mp4", "mp4", "libx264", "aac", scale=3.0),
     "d19_small": Variant("d19", "640x360, face ~80 px (d19 x0.32, padded)", ".mp4", "mp4", "libx264", "aac",
                          scale=0.32, size=(640, 360)),
     "d18_60fps": Variant("d18", "60 fps (each frame twice)", ".mp4", "mp4", "libx264", "aac",

@@ -164,6 +164,9 @@ MOTIONS = ("flow", "velocity")
 #: half the gap of the every-10th-frame protocol, with room; their images are held in
 #: memory (30 HD frames: 83 MB).
 BACKWARD_FRAMES = 30
+#: ... and at most this many bytes of them: 30 frames of 1080p are 187 MB, of 4K 746 MB
+#: (a 4K clip then holds 10).
+BACKWARD_BYTES = 256 * 2**20
 
 #: A backward fit within this many pixels (every point) of the forward fit agrees with it.
 AGREE_PX = 0.5
@@ -314,7 +317,8 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
         (0: forward only); a frame whose two fits disagree by more than
         :data:`DISAGREE_NME` is flagged ``lost``.  The pass stops where it agrees with a
         forward fit whose chain is unbroken since the previous annotation (no retry or
-        re-initialisation on the way).
+        re-initialisation on the way).  Fewer for large frames: the frames are held in
+        memory, at most :data:`BACKWARD_BYTES` of them.
 
     Returns
     -------
@@ -413,10 +417,12 @@ def track_clip(aam: AAM, frames, annotations=None, algorithm: str = "sic", progr
     # from the previous frame's (no retry, no re-initialisation).
     chained: list[bool] = []
     # The last ``backward`` fitted frames (index, image) since an annotation, for refine_backwards.
-    recent: deque = deque(maxlen=max(backward, 1))
+    recent: deque | None = None
     with single_threaded_blas():
         for i in range(n):
             img = np.asarray(frames[i])
+            if recent is None:
+                recent = deque(maxlen=max(1, min(backward, BACKWARD_BYTES // max(img.nbytes, 1))))
             lost = False
             if i in ann:
                 if backward > 0 and recent:

@@ -148,6 +148,26 @@ def test_backward_pass_keeps_the_better_fit_of_each_frame():
     assert nme(both.points[free], L[free]).mean() <= nme(fwd.points[free], L[free]).mean() + 1e-4
 
 
+def test_the_backward_pass_holds_at_most_backward_bytes_of_frames(monkeypatch):
+    """The backward pass holds its frames in memory: large frames (4K: 25 MB) are held
+    fewer, so that memory stays bounded.  A black frame breaks the forward chain, so the
+    pass from the next annotation reaches far back; with room for 5 frames the track is
+    the one of ``backward=5``, not the unbounded one."""
+    import aamcore.fitting.tracking as tracking
+
+    aam = D.model("s1")
+    F, L = list(D.frames("s1", "lrbr4n")[:20]), D.landmarks("s1", "lrbr4n")[:20]
+    F[4] = np.zeros_like(F[4])
+    ann = {0: L[0], 19: L[19]}
+    five = track_clip(aam, F, ann, "sic", backward=5)
+    unbounded = track_clip(aam, F, ann, "sic")  # backward=BACKWARD_FRAMES (30)
+    assert not np.array_equal(five.points, unbounded.points)  # the pass does reach beyond 5 frames
+    monkeypatch.setattr(tracking, "BACKWARD_BYTES", 5 * F[0].nbytes + 1)
+    budget = track_clip(aam, F, ann, "sic")
+    np.testing.assert_array_equal(budget.points, five.points)
+    np.testing.assert_array_equal(budget.lost, five.lost)
+
+
 def test_frames_between_annotations_that_disagree_are_flagged_lost():
     """Two copies of the face side by side: frame 0 annotated on the left one, frame 10 on
     the right one, and in frame 5 only the right one is left.  The forward chain follows

@@ -185,6 +185,32 @@ def test_cache_is_bounded_in_bytes_for_large_frames(clip_frames):
         VideoReader(CLIP, cache_bytes=-1)
 
 
+def test_large_frames_are_memory_mapped(tmp_path):
+    """Opening a clip of 4K frames (25 MB each) has glibc serve blocks that large with
+    their own maps (freed ones go back to the system: a 4K track peaked at 3.9-5.1 GB of
+    resident memory without it, 0.78 GB with it); the frames decode as written."""
+    import sys
+
+    from aamcore.io.video import reader as video
+
+    path = tmp_path / "uhd.mp4"
+    frames = [np.full((2160, 3840, 3), v, np.uint8) for v in (40, 200)]
+    with av.open(str(path), "w") as out:
+        s = out.add_stream("libx264", rate=25)
+        s.width, s.height, s.pix_fmt, s.options = 3840, 2160, "yuv420p", {"preset": "ultrafast", "crf": "0"}
+        for f in frames:
+            for p in s.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+                out.mux(p)
+        for p in s.encode(None):
+            out.mux(p)
+    with VideoReader(path) as r:
+        got = [r[1], r[0]]
+    assert np.allclose([np.median(g) for g in got], [200, 40], atol=2) and got[0].shape == (2160, 3840, 3)
+    assert 3 * 3840 * 2160 >= video.LARGE_FRAME_BYTES
+    if sys.platform.startswith("linux"):  # glibc here and in CI
+        assert video._MAPPED is True
+
+
 def test_iter_frames_streams_without_caching(clip_frames):
     with VideoReader(CLIP, cache_size=16) as r:
         assert all(np.array_equal(a, b) for a, b in zip(r.iter_frames(), clip_frames, strict=True))

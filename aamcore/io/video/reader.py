@@ -49,6 +49,37 @@ av.logging.set_libav_level(av.logging.FATAL)
 #: 0.3 MB, a 1080p one 6.2 MB and a 4K one 25 MB: 64 frames of 4K would be 1.6 GB.
 CACHE_BYTES = 256 * 2**20
 
+#: Frames of at least this many bytes (RGB; beyond 2560x1440, e.g. 4K: 25 MB) are allocated
+#: with their own memory maps, returned to the system when freed (:func:`_large_frames_mapped`).
+LARGE_FRAME_BYTES = 16 * 2**20
+
+
+def _large_frames_mapped() -> bool:
+    """Have glibc serve allocations of :data:`LARGE_FRAME_BYTES` or more with ``mmap``.
+
+    Why: glibc raises its mmap threshold to the size of the last large block freed (up to
+    32 MB), after which 4K frames (25 MB) come from the heap, which fragments and is not
+    given back: tracking a 250-frame 4K clip peaked at 3.9-5.1 GB of resident memory,
+    with the threshold fixed at 16 MB at 0.78 GB (and 25-35 % more time, the page
+    faults of fresh maps; docs/FITTING.md "Any footage").  A fixed threshold also keeps
+    smaller blocks on the heap as before.  Once per process; a no-op off glibc.
+    """
+    global _MAPPED
+    if _MAPPED is None:
+        _MAPPED = False
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None)
+            M_MMAP_THRESHOLD = -3  # glibc's malloc.h
+            _MAPPED = bool(libc.mallopt(M_MMAP_THRESHOLD, LARGE_FRAME_BYTES))
+        except (OSError, AttributeError):  # not glibc: its allocator decides
+            pass
+    return _MAPPED
+
+
+_MAPPED: bool | None = None
+
 # Sample rates the FFmpeg AAC encoder accepts; anything else is resampled.
 _AAC_RATES = (96000, 88200, 64000, 48000, 44100, 32000, 24000, 22050, 16000, 12000, 11025, 8000)
 
@@ -386,6 +417,8 @@ class VideoReader:
         self._audio = None if audio is None else (
             audio.codec_context.name, int(audio.codec_context.sample_rate), int(audio.codec_context.channels))
         self._set_info(len(stamps))
+        if 3 * self._width * self._height >= LARGE_FRAME_BYTES:
+            _large_frames_mapped()
 
     def _set_info(self, n_frames: int) -> None:
         a = self._audio
