@@ -13,10 +13,11 @@ clip in the same run, and two transfers with export go onto the HD variants.
 
 Per variant: the size, fps and frame count ``aamcore init`` probed (against what was
 written), NME mean / p95 / max over the non-annotated frames, lost fraction, frames over
-0.06 not flagged lost, SIC frames/s; for the original clip the same.  Per transfer: the
-whole ``aamcore transfer`` rate and what the written MP4 holds (size, fps, frames, audio
-duration).  The variants are written with x264 ``veryfast`` (crf 16) or the container's
-own codec: their making is not timed.
+0.06 not flagged lost, SIC frames/s, peak resident memory of ``build`` and ``track``; for
+the original clip the same.  Per transfer: the whole ``aamcore transfer`` rate, its peak
+memory and what the written MP4 holds (size, fps, frames, audio duration).  The variants
+are written with x264 ``veryfast`` (crf 16) or the container's own codec: their making is
+not timed.
 
 Needs ``../shared/data`` (or ``AAM_SHARED_DATA``); the wild clips are never copied into
 the repository.
@@ -29,6 +30,7 @@ import hashlib
 import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -202,6 +204,24 @@ class _AudioCopy:
             self.dst.mux(p)
 
 
+#: Runs ``python -m aamcore ...`` and reports the process's peak resident memory on stderr.
+_PEAK = ("import resource, runpy, sys\n"
+         "sys.argv = ['aamcore', *sys.argv[1:]]\n"
+         "try:\n    runpy.run_module('aamcore', run_name='__main__', alter_sys=True)\n"
+         "finally:\n    print('peak_rss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n")
+
+
+def cli_peak(*args, json_out=False):
+    """:func:`wild.cli` that also returns the command's peak resident memory in MB."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    cmd = [sys.executable, "-c", _PEAK, *map(str, args)] + (["--json"] if json_out else [])
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if r.returncode:
+        raise RuntimeError(f"aamcore {' '.join(map(str, args))} failed:\n{r.stderr[-3000:]}")
+    kb = [int(line.split()[1]) for line in r.stderr.splitlines() if line.startswith("peak_rss_kb ")]
+    return (json.loads(r.stdout) if json_out else None), round(kb[-1] / 1024, 1)
+
+
 def track_clip(name: str, video: Path, lm: Path, ref: np.ndarray, work: Path) -> dict:
     """The wild benchmark's user path (SIC) on one clip; what ``init`` probed."""
     proj = work / f"project_{name}"
@@ -210,9 +230,10 @@ def track_clip(name: str, video: Path, lm: Path, ref: np.ndarray, work: Path) ->
     cli("import-landmarks", proj, "--subject", "src", "--clip", video.stem, lm, "--frames", f"every:{STEP}")
     cli("import-landmarks", proj, "--subject", "src", "--clip", video.stem, lm, "--reference")
     t0 = time.perf_counter()
-    cli("build", proj, "--subject", "src")
-    cli("track", proj, "--subject", "src", "--algorithm", "sic")
-    out = {"build_track_s": round(time.perf_counter() - t0, 1)}
+    _, build_mb = cli_peak("build", proj, "--subject", "src")
+    _, track_mb = cli_peak("track", proj, "--subject", "src", "--algorithm", "sic")
+    out = {"build_track_s": round(time.perf_counter() - t0, 1), "build_peak_mb": build_mb,
+           "track_peak_mb": track_mb}
     r = per_frame(proj, "src", video.stem, ref)
     r.pop("errors")
     out.update(r)
@@ -246,7 +267,7 @@ def run_transfer(src: str, tgt: str, made: dict, work: Path) -> dict:
     out_path = proj / "exports" / f"{src}_on_{tgt}.mp4"
     out_path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    r = cli("transfer", proj, "--clip", sv.stem, "--method", "sparse", "--out", out_path, json_out=True)
+    r, peak = cli_peak("transfer", proj, "--clip", sv.stem, "--method", "sparse", "--out", out_path, json_out=True)
     wall = time.perf_counter() - t0
     with av.open(str(sv)) as f:
         s = f.streams.video[0]
@@ -255,7 +276,7 @@ def run_transfer(src: str, tgt: str, made: dict, work: Path) -> dict:
         s = f.streams.video[0]
         tgt_size = [s.codec_context.width, s.codec_context.height]
     return {"source": src, "target": tgt, "frames": r.get("frames"), "transfer_fps": r.get("transfer_fps"),
-            "transfer_wall_s": round(wall, 2), "export": probe_export(out_path),
+            "transfer_wall_s": round(wall, 2), "transfer_peak_mb": peak, "export": probe_export(out_path),
             "expected": {"size": tgt_size, "fps": src_fps}, "load_average": os.getloadavg()}
 
 
@@ -316,20 +337,22 @@ def main(argv=None):
 
 def print_table(res: dict) -> None:
     print(f"{'variant':13s} {'probed':>22s} {'face':>5s} {'mean':>7s} {'p95':>7s} {'max':>7s} {'lost':>5s} "
-          f"{'>.06':>4s} {'fps':>6s} | original mean / p95")
+          f"{'>.06':>4s} {'fps':>6s} {'MB':>6s} | original mean / p95")
     for n, r in res["variants"].items():
         p = r["probed"]
         o = res["originals"].get(r["clip"], {})
         probed = f"{p['width']}x{p['height']}@{p['fps']:.3f}x{p['n_frames']}"
         print(f"{n:13s} {probed:>22s} {r['face_width_px']:5.0f} {r['nme_mean']:7.4f} {r['nme_p95']:7.4f} "
-              f"{r['nme_max']:7.4f} {r['lost_fraction']:5.2f} {r['over_006_not_lost']:4d} {r['fps']:6.1f} | "
+              f"{r['nme_max']:7.4f} {r['lost_fraction']:5.2f} {r['over_006_not_lost']:4d} {r['fps']:6.1f} "
+              f"{r.get('track_peak_mb', float('nan')):6.0f} | "
               f"{o.get('nme_mean', float('nan')):.4f} / {o.get('nme_p95', float('nan')):.4f}")
     for pair, t in res["transfers"].items():
         if "error" in t:
             print(f"transfer {pair}: FAILED {t['error'][-400:]}")
             continue
         e = t["export"]
-        print(f"transfer {pair}: {t['frames']} frames at {t['transfer_fps']} frames/s; export {e['width']}x"
+        print(f"transfer {pair}: {t['frames']} frames at {t['transfer_fps']} frames/s, "
+              f"peak {t.get('transfer_peak_mb')} MB; export {e['width']}x"
               f"{e['height']} @ {e['fps']:.3f} fps, {e['frames']} frames, video {e['video_s']} s, audio "
               f"{e['audio_s']} s (expected {t['expected']})")
     print(f"{res['seconds']} s")
