@@ -204,11 +204,16 @@ class _AudioCopy:
             self.dst.mux(p)
 
 
-#: Runs ``python -m aamcore ...`` and reports the process's peak resident memory on stderr.
-_PEAK = ("import resource, runpy, sys\n"
+#: Runs ``python -m aamcore ...`` and reports the process's peak resident memory on stderr:
+#: ``VmHWM`` of /proc/self/status, the high-water mark of this program's own memory
+#: (``getrusage``'s ``ru_maxrss`` would not do: Linux carries the parent's peak over fork
+#: and exec, so every child reported at least this benchmark's own 928 MB).
+_PEAK = ("import runpy, sys\n"
          "sys.argv = ['aamcore', *sys.argv[1:]]\n"
          "try:\n    runpy.run_module('aamcore', run_name='__main__', alter_sys=True)\n"
-         "finally:\n    print('peak_rss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n")
+         "finally:\n"
+         "    hwm = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM:')]\n"
+         "    print('peak_rss_kb', hwm[0] if hwm else -1, file=sys.stderr)\n")
 
 
 def cli_peak(*args, json_out=False):
