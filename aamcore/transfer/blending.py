@@ -273,7 +273,6 @@ class SceneBlender:
         the outer eye corners' distance, which scales the detail layer's Gaussian.
         """
         sy = synth.astype(np.float32)
-        keep = np.zeros(a.shape, np.float32)
         if self.colour:
             ring = ring_mask(a, max(int(round(2 * sigma)), 2))
             gain, offset = colour_transfer(sy, bs, ring, self.gain_range)
