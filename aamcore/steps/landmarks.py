@@ -330,7 +330,9 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
             report(progress, base + k, total)
 
         inputs = track_inputs(project, subject, clip, model_digest)
-        with VideoReader(project.clip_path(subject, clip)) as reader:
+        # Read once, in order: no cache (the backward pass holds the frames it needs;
+        # 41 cached 1080p frames were 256 MB for nothing).
+        with VideoReader(project.clip_path(subject, clip), cache_size=0) as reader:
             t0 = time.perf_counter()
             track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step,
                                motion=motion)

@@ -144,6 +144,15 @@ def test_returned_frames_are_copies(clip_frames):
         a = r[10]
         a[:] = 0
         assert np.array_equal(r[10], clip_frames[10])
+        b = next(r.iter_frames(10, 11))  # streamed, but from the cache: a copy too
+        b[:] = 0
+        assert np.array_equal(r[10], clip_frames[10])
+    # Without a cache each frame is decoded afresh: the caller's own array, not copied again.
+    with VideoReader(CLIP, cache_size=0) as r:
+        a = r[10]
+        a[:] = 0
+        b = r[10]
+        assert b is not a and np.array_equal(b, clip_frames[10]) and b.flags.writeable
 
 
 def test_cache_stays_bounded(clip_frames):

@@ -301,7 +301,9 @@ class VideoReader:
         """
         i = self._normalise(index)
         with self._lock:
-            return self._get(i, keep=True).copy()
+            frame = self._get(i, keep=True)
+            # A copy only of a frame the cache shares (an HD frame is 6-25 MB to copy).
+            return frame.copy() if self._cache.get(i) is frame else frame
 
     def iter_frames(self, start: int = 0, stop: int | None = None):
         """Yield frames ``start`` .. ``stop - 1`` in order, decoding sequentially.
@@ -324,7 +326,9 @@ class VideoReader:
         start, stop, _ = slice(start, stop).indices(len(self))
         for i in range(start, stop):
             with self._lock:
-                frame = self._get(i, keep=False).copy()
+                frame = self._get(i, keep=False)
+                if self._cache.get(i) is frame:  # the cache's own: the caller gets a copy
+                    frame = frame.copy()
             yield frame
 
     def __iter__(self):
