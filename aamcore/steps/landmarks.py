@@ -331,8 +331,10 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
 
         inputs = track_inputs(project, subject, clip, model_digest)
         # Read once, in order: no cache (the backward pass holds the frames it needs;
-        # 41 cached 1080p frames were 256 MB for nothing).
-        with VideoReader(project.clip_path(subject, clip), cache_size=0) as reader:
+        # 41 cached 1080p frames were 256 MB for nothing), and no tail check: the clip was
+        # probed whole when it was added and require_fresh above checked its checksum (a
+        # damaged frame still raises when it is reached).
+        with VideoReader(project.clip_path(subject, clip), cache_size=0, check_tail=False) as reader:
             t0 = time.perf_counter()
             track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step,
                                motion=motion)

@@ -448,13 +448,12 @@ class VideoReader:
         """
         n = len(self)
         if self._pts is not None:
-            start = self._keyframes[-1]
-            self._strict_from = start
+            self._strict_from = self._keyframes[-1]
             try:
-                for i in range(start, n):
-                    self._get(i, keep=False)
-                    if self._pts is None:
-                        break  # timestamps proved unusable: count instead
+                # One request for the last frame decodes the whole group in order, each
+                # frame checked on the way (_take); only the last is converted to RGB
+                # (converting each cost 6 s on opening a 250-frame 4K clip in one group).
+                self._get(n - 1, keep=False)
             finally:
                 self._strict_from = None
             if self._pts is not None:
