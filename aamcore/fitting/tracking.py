@@ -189,8 +189,8 @@ _LK_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
 
 
 def _grey_crop(image: np.ndarray, x0: int, y0: int, x1: int, y1: int, f: float) -> np.ndarray:
-    crop = np.ascontiguousarray(image[y0:y1, x0:x1])
-    g = crop if crop.ndim == 2 else cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY)
+    crop = image[y0:y1, x0:x1]  # a view: OpenCV reads the frame's rows in place
+    g = np.ascontiguousarray(crop) if crop.ndim == 2 else cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY)
     if f < 1.0:
         g = cv2.resize(g, (max(int(round(g.shape[1] * f)), 8), max(int(round(g.shape[0] * f)), 8)),
                        interpolation=cv2.INTER_AREA)
