@@ -253,11 +253,12 @@ class SceneBlender:
         points = np.asarray(points)
         blend, _ = self._blend_box(bs, synth[y0:y1, x0:x1], alpha[y0:y1, x0:x1], points - [x0, y0],
                                    float(np.linalg.norm(points[36] - points[45])), sigma)
-        out = base.copy()
+        out = base if base is not scene else base.copy()  # the warped scene is ours already
         out[y0:y1, x0:x1] = np.clip(np.rint(blend), 0, 255).astype(np.uint8)
         return out, alpha
 
     def _warped(self, scene, scene_points, points):
+        """The scene warped onto ``points`` (a new array), or ``scene`` itself (no warp)."""
         if self.warp and scene_points is not None and np.isfinite(scene_points).all():
             return warp_scene(scene, scene_points, points, self.margin)[0]
         return scene
@@ -359,7 +360,9 @@ class SceneBlender:
             return cv2.resize(x, (x1 - x0, y1 - y0), interpolation=interpolation)
 
         band = box - up(small, cv2.INTER_CUBIC)
-        out = base.copy()
+        # The warped scene is a copy already (warp_scene): a second full-frame copy cost
+        # 8 ms a 4K frame.
+        out = base if base is not scene else base.copy()
         out[y0:y1, x0:x1] = np.clip(np.rint(box + up(delta, cv2.INTER_CUBIC) - up(keep)[..., None] * band),
                                     0, 255).astype(np.uint8)
         alpha[y0:y1, x0:x1] = up(a)
