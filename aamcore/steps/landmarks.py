@@ -298,6 +298,16 @@ def suggest_landmarks(project, subject, clip, index, image=None) -> Suggestion:
     return predict_landmarks(project, subject, clip, index, image=image)
 
 
+def open_clip(project, subject, clip, cache_size: int = 64) -> VideoReader:
+    """A reader of a project clip that is about to be read through.
+
+    The clip was probed in full when it was added; skipping the tail check saves
+    decoding its last group of pictures again on every read-through (0.7 s for an HD
+    clip), and a damaged frame there still raises when it is reached.
+    """
+    return VideoReader(project.clip_path(subject, clip), cache_size=cache_size, check_tail=False)
+
+
 def track_subject(project, subject, clips=None, algorithm=None, progress=None, motion=None) -> dict:
     """Fit every frame of a subject's clips (all by default) and store the tracks.
 
@@ -331,10 +341,9 @@ def track_subject(project, subject, clips=None, algorithm=None, progress=None, m
 
         inputs = track_inputs(project, subject, clip, model_digest)
         # Read once, in order: no cache (the backward pass holds the frames it needs;
-        # 41 cached 1080p frames were 256 MB for nothing), and no tail check: the clip was
-        # probed whole when it was added and require_fresh above checked its checksum (a
-        # damaged frame still raises when it is reached).
-        with VideoReader(project.clip_path(subject, clip), cache_size=0, check_tail=False) as reader:
+        # 41 cached 1080p frames were 256 MB for nothing); require_fresh above checked the
+        # clip's checksum.
+        with open_clip(project, subject, clip, cache_size=0) as reader:
             t0 = time.perf_counter()
             track = track_clip(aam, reader, project.annotations(subject, clip), algorithm, step,
                                motion=motion)

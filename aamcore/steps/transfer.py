@@ -12,11 +12,10 @@ import numpy as np
 
 from aamcore.errors import AamError, ModelError
 from aamcore.fitting.tracking import track_clip
-from aamcore.io.video.reader import VideoReader
 from aamcore.mapping.base import PARTS
 from aamcore.project.project import parse_frame_id
 from aamcore.project.store import cached_model, load_mapping, load_model, load_track
-from aamcore.steps.landmarks import annotated_shapes, frame_landmarks
+from aamcore.steps.landmarks import annotated_shapes, frame_landmarks, open_clip
 from aamcore.steps.mappings import MAPPING_METHODS, fit_mapping, pair_data, trained_methods
 from aamcore.transfer import synthesis
 from aamcore.transfer.dynamics import correlations, pearson, signal_ranges, signals
@@ -225,16 +224,6 @@ def _tracked_landmarks(project, subject, clip):
     return track, pts
 
 
-def _open_clip(project, subject, clip):
-    """A reader of a project clip that is about to be read through.
-
-    The clip was probed in full when it was added; skipping the tail check saves
-    decoding its last group of pictures again on every transfer (0.7 s for an HD
-    clip), and a damaged frame there still raises when it is reached.
-    """
-    return VideoReader(project.clip_path(subject, clip), check_tail=False)
-
-
 def _scene_landmarks(project, onto):
     """``(clip, index or None, landmarks of every frame)`` of the target scene ``onto``."""
     clip, index = parse_onto(project, onto)
@@ -246,9 +235,9 @@ def _scene(project, scene):
     """Iterator of (image, points) of the scene (:func:`_scene_landmarks`), or one (image, points) still."""
     clip, index, pts = scene
     if index is not None:
-        with _open_clip(project, project.target, clip) as still:
+        with open_clip(project, project.target, clip) as still:
             return (still[index], pts[index])
-    reader = _open_clip(project, project.target, clip)
+    reader = open_clip(project, project.target, clip)
 
     def frames():
         with reader:
@@ -279,7 +268,7 @@ def transfer_frames(project, clip, onto=None, method="sparse", transfer=None):
     transfer = transfer or prepare_transfer(project, method)
     track, pts = _tracked_landmarks(project, project.source, clip)
     params = (track.frame_params(i) for i in range(len(pts)))
-    with _open_clip(project, project.source, clip) as reader:
+    with open_clip(project, project.source, clip) as reader:
         frames = reader.iter_frames()
         scene = _scene(project, _scene_landmarks(project, onto))
         for i, res in enumerate(synthesis.transfer_frames(transfer, params, scene)):
@@ -392,13 +381,13 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
     scene = _scene(project, scene_marks)
     t0 = time.perf_counter()
     if refit:
-        with _open_clip(project, project.source, clip) as reader:
+        with open_clip(project, project.source, clip) as reader:
             track = track_clip(transfer.source, reader, project.annotations(project.source, clip), algorithm)
         # A lost frame is never transferred as if it were good: NaN makes transfer_frames
         # hold the last good frame's parameters (as the stored-track path does).
         pts = np.where(track.lost[:, None, None], np.nan, track.points)
         lost = check_lost(project.source, clip, _lost(pts), "source clip", allow_lost)
-    with _open_clip(project, project.source, clip) as reader:
+    with open_clip(project, project.source, clip) as reader:
         n = transfer_video(transfer, reader.iter_frames(), iter(pts), scene, out, info.fps, layout=layout,
                            overlay=landmarks, audio_from=project.clip_path(project.source, clip),
                            progress=progress, total=info.n_frames)

@@ -346,14 +346,14 @@ class SceneBlender:
         f = np.array([sw / (x1 - x0), sh / (y1 - y0)])
         p = (pts - [x0, y0] + 0.5) * f - 0.5
         synth, cover = synthesise(p, (sh, sw))
-        a, (b0, b1, c0, c1) = mask_alpha(cover, sigma_of(p), truncate)
+        sigma = sigma_of(p)
+        a, (b0, b1, c0, c1) = mask_alpha(cover, sigma, truncate)
         if b1 <= b0:
             return base.copy(), alpha
         delta = np.zeros_like(small)
         keep = np.zeros((sh, sw), np.float32)
         blend, keep[b0:b1, c0:c1] = self._blend_box(small[b0:b1, c0:c1], synth[b0:b1, c0:c1], a[b0:b1, c0:c1],
-                                                    p - [c0, b0], float(np.linalg.norm(p[36] - p[45])),
-                                                    sigma_of(p))
+                                                    p - [c0, b0], float(np.linalg.norm(p[36] - p[45])), sigma)
         delta[b0:b1, c0:c1] = blend - small[b0:b1, c0:c1]
 
         def up(x, interpolation=cv2.INTER_LINEAR):

@@ -342,18 +342,17 @@ class Transfer:
         u2, l2, t2, f = self.map(params)
         pts, upper, lower, resid = self.assemble(u2, l2, f, sim)
         iod = float(np.linalg.norm(pts[36] - pts[45]))
-        if (self.work_iod is not None and iod > self.work_iod and hasattr(self.blender, "blend_reduced")):
+        if self.work_iod is not None and iod > self.work_iod and hasattr(self.blender, "blend_reduced"):
             image, alpha = self.blender.blend_reduced(
                 scene_image, scene_points, pts, lambda p, size: self.synthesise(t2, p, size), self.sigma,
                 self.work_iod / iod, self.truncate)
-            return TransferResult(image=image, points=pts, mask=alpha, upper=upper, lower=lower,
-                                  join_residual=resid, lower_factor=f)
-        synth, cover = self.synthesise(t2, pts, scene_image.shape[:2])
-        if self.blender is not None:
-            image, alpha = self.blender(scene_image, scene_points, synth, cover, pts, self.sigma(pts),
-                                        self.truncate)
         else:
-            image, alpha = composite(scene_image, synth, cover, self.sigma(pts), self.truncate)
+            synth, cover = self.synthesise(t2, pts, scene_image.shape[:2])
+            if self.blender is not None:
+                image, alpha = self.blender(scene_image, scene_points, synth, cover, pts, self.sigma(pts),
+                                            self.truncate)
+            else:
+                image, alpha = composite(scene_image, synth, cover, self.sigma(pts), self.truncate)
         return TransferResult(image=image, points=pts, mask=alpha, upper=upper, lower=lower,
                               join_residual=resid, lower_factor=f)
 
