@@ -44,7 +44,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _results
-from wild import STEP, WILD, cli, per_frame, transfer_project
+from wild import WILD, annotated_project, per_frame, points_array, reference_points, transfer_project
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -129,7 +129,7 @@ def _frame(img: np.ndarray, v: Variant, scaled, offset, out) -> np.ndarray:
 def make_variant(name: str, v: Variant, work: Path) -> tuple[Path, Path, np.ndarray]:
     """Write the variant's video and its reference track JSON; return them and the points."""
     doc = json.loads((WILD / f"{v.clip}.landmarks.json").read_text())
-    pts = np.array([p if p is not None else np.full((68, 2), np.nan) for p in doc["points"]], dtype=np.float64)
+    pts = points_array(doc["points"])
     centre = np.nanmedian(pts.reshape(-1, 2), axis=0)
     video = work / f"{name}{v.suffix}"
     with av.open(str(WILD / f"{v.clip}.mp4")) as inp:
@@ -227,13 +227,10 @@ def cli_peak(*args, json_out=False):
     return (json.loads(r.stdout) if json_out else None), round(kb[-1] / 1024, 1)
 
 
-def track_clip(name: str, video: Path, lm: Path, ref: np.ndarray, work: Path) -> dict:
+def run_clip(name: str, video: Path, lm: Path, ref: np.ndarray, work: Path) -> dict:
     """The wild benchmark's user path (SIC) on one clip; what ``init`` probed."""
     proj = work / f"project_{name}"
-    shutil.rmtree(proj, ignore_errors=True)
-    cli("init", proj, "--source", "src", video, "--target", "tgt", video, "--link")
-    cli("import-landmarks", proj, "--subject", "src", "--clip", video.stem, lm, "--frames", f"every:{STEP}")
-    cli("import-landmarks", proj, "--subject", "src", "--clip", video.stem, lm, "--reference")
+    annotated_project(proj, video, lm)
     t0 = time.perf_counter()
     _, build_mb = cli_peak("build", proj, "--subject", "src")
     _, track_mb = cli_peak("track", proj, "--subject", "src", "--algorithm", "sic")
@@ -317,12 +314,11 @@ def main(argv=None):
                    "written": {"width": doc["width"], "height": doc["height"], "fps": doc["fps"],
                                "n_frames": len(ref), "has_audio": bool(v.acodec) and _has_audio(v.clip)},
                    "face_width_px": float(np.nanmedian(np.ptp(ref[:, :17, 0], axis=1)))}
-            row.update(track_clip(n, video, lm, ref, work))
+            row.update(run_clip(n, video, lm, ref, work))
             res["variants"][n] = row
             if not args.no_originals and v.clip not in res["originals"]:
-                orig = np.array([p if p is not None else np.full((68, 2), np.nan)
-                                 for p in json.loads((WILD / f"{v.clip}.landmarks.json").read_text())["points"]])
-                o = track_clip(v.clip, WILD / f"{v.clip}.mp4", WILD / f"{v.clip}.landmarks.json", orig, work)
+                lm = WILD / f"{v.clip}.landmarks.json"
+                o = run_clip(v.clip, WILD / f"{v.clip}.mp4", lm, reference_points(lm), work)
                 res["originals"][v.clip] = o
         for a, b in pairs:
             print(f"[footage] transfer {a} -> {b} ...", file=sys.stderr, flush=True)

@@ -87,15 +87,32 @@ def variants(algorithms, motions, features=("grey",)):
     return out
 
 
-def run_wild(clip: str, work: Path, algorithms, motions=("flow",), features=("grey",)) -> dict:
-    video = WILD / f"{clip}.mp4"
-    lm = WILD / f"{clip}.landmarks.json"
-    ref = np.asarray(json.load(open(lm))["points"], dtype=np.float64)
-    proj = work / clip
+def points_array(points: list) -> np.ndarray:
+    """A landmark-track JSON's ``points`` list as ``(N, 68, 2)``; NaN for a frame without a face."""
+    return np.array([p if p is not None else np.full((68, 2), np.nan) for p in points], dtype=np.float64)
+
+
+def reference_points(landmarks: Path) -> np.ndarray:
+    """:func:`points_array` of a landmark-track JSON file."""
+    return points_array(json.loads(Path(landmarks).read_text())["points"])
+
+
+def annotated_project(proj: Path, video: Path, landmarks: Path) -> None:
+    """A new project at ``proj`` on one clip (source ``src``; the target is the same file,
+    never built): every 10th frame of ``landmarks`` imported as annotations, all of it as
+    the reference."""
+    clip = Path(video).stem
     shutil.rmtree(proj, ignore_errors=True)
     cli("init", proj, "--source", "src", video, "--target", "tgt", video, "--link")
-    cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--frames", f"every:{STEP}")
-    cli("import-landmarks", proj, "--subject", "src", "--clip", clip, lm, "--reference")
+    cli("import-landmarks", proj, "--subject", "src", "--clip", clip, landmarks, "--frames", f"every:{STEP}")
+    cli("import-landmarks", proj, "--subject", "src", "--clip", clip, landmarks, "--reference")
+
+
+def run_wild(clip: str, work: Path, algorithms, motions=("flow",), features=("grey",)) -> dict:
+    lm = WILD / f"{clip}.landmarks.json"
+    ref = reference_points(lm)
+    proj = work / clip
+    annotated_project(proj, WILD / f"{clip}.mp4", lm)
     out = {"annotated": int(len(range(0, len(ref), STEP)))}
     built = None
     for key, algo, motion, ft in variants(algorithms, motions, features):
