@@ -359,7 +359,7 @@ def test_a_target_that_never_opens_its_mouth_is_warned_about(ran, own_run, tmp_p
     assert cov["ratio"]["lip"] == 0 and cov["ratio"]["eye"] >= COVERAGE_WARN
     assert len(cov["warnings"]) == 1 and cov["warnings"][0].startswith("s23 opens the mouth over 0% of the range s1")
     assert "Add s23 footage where the mouth opens" in cov["warnings"][0]
-    r = aamcore("transfer", own_run, "--clip", "bbaf2n", "--out", tmp_path / "x.mp4", "--json", "--allow-lost")
+    r = aamcore("transfer", own_run, "--clip", "bbaf2n", "--out", tmp_path / "x.mp4", "--json")
     assert json.loads(r.stdout)["warnings"] == cov["warnings"]
     lines = r.stderr.splitlines()
     warn = [k for k, line in enumerate(lines) if line.startswith("warning: s23 opens the mouth")]
