@@ -454,10 +454,12 @@ class CoregionalGP(Regressor):
         self._Q = Q = 0 if self.independent else (b if self.rank is None else max(1, min(int(self.rank), b)))
         # Start: 80 % of the output covariance shared (its leading Q eigenvectors), the rest
         # each output's own, a fifth as noise; unit length scale (inputs have unit RMS norm).
-        ev, E = np.linalg.eigh(np.atleast_2d(np.cov(self._Yn.T, bias=True)))
+        # atleast_2d: a part with one output (a subject with few annotations) has a 0-d cov.
+        cov = np.atleast_2d(np.cov(self._Yn.T, bias=True))
+        ev, E = np.linalg.eigh(cov)
         ev, E = ev[::-1], E[:, ::-1]
         W0 = E[:, :Q] * np.sqrt(np.maximum(self.shared_start * ev[:Q], 1e-4))
-        kappa0 = np.maximum(0.8 * np.diag(np.cov(self._Yn.T, bias=True)) - (W0 ** 2).sum(1), 0.05)
+        kappa0 = np.maximum(0.8 * np.diag(cov) - (W0 ** 2).sum(1), 0.05)
         theta0 = np.concatenate([[0.0], W0.ravel(), np.log(kappa0), np.log(np.full(b, 0.2))])
         bounds = ([(np.log(0.05), np.log(20.0))] + [(-10.0, 10.0)] * (b * Q)
                   + [(np.log(1e-4), np.log(10.0))] * b + [(np.log(1e-4), np.log(10.0))] * b)

@@ -133,3 +133,18 @@ def test_gp_keeps_the_coupling_only_where_held_out_frames_say_so():
     errs = g.logo_rmse_
     assert g.coupled_ == (errs["coupled"] <= errs["independent"])
     assert np.isfinite(g.predict(X[:3])).all()
+
+
+@pytest.mark.parametrize("method", ["gp", "ridge", "sparse"])
+def test_a_part_with_one_output_is_learnt(method):
+    # A target with 8 annotations (wild d0) has a lower-face model of one mode: the GP's
+    # start took the diagonal of a 0-d covariance and `train` failed.
+    s, t = td.subject(td.SOURCE), td.subject(td.TARGET)
+    si, ti = td.pairs()
+    X = np.stack([s.params[i].l for i in si])
+    Y = np.stack([t.params[j].l for j in ti])[:, :1]
+    g = make_regressor(method).fit(X, Y, groups=ti)
+    pred = g.predict(X)
+    assert pred.shape == (len(X), 1) and np.isfinite(pred).all()
+    # It learnt something: better than predicting the mean on its own pairs.
+    assert rmse(pred, Y) < 0.9 * float(Y.std())
