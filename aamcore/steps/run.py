@@ -50,7 +50,17 @@ def run(project, progress_factory=None, log=None) -> dict:
     for w in warnings:
         say(f"warning: {w}")
     videos = []
-    for clip in project.unseen_clips(project.source):
+    unseen = project.unseen_clips(project.source)
+    if not unseen:
+        # Every source clip trained the models: a transfer of one is no test of the maps, so
+        # run makes none, and says how to get one rather than finishing silently.
+        first = project.clip_names(project.source)[0]
+        w = (f"no unseen source clip, so nothing was transferred: every clip of {project.source!r} is "
+             f"annotated. Add one (aamcore add-clip {project.root} --subject {project.source} CLIP) or "
+             f"transfer a training clip (aamcore transfer {project.root} --clip {first} --out FILE.mp4)")
+        warnings.append(w)
+        say(f"warning: {w}")
+    for clip in unseen:
         # The dubbed target video, and source | result beside it for judging the transfer.
         for layout, suffix in (("target", ""), ("side-by-side", "_side-by-side")):
             out = project.exports_dir / f"{clip}_{method}{suffix}.mp4"

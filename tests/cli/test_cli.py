@@ -7,6 +7,7 @@ import pytest
 
 import repo_data
 from aamcore.io.landmarks.pts import read_pts
+from aamcore.io.video.reader import probe
 from aamcore.project.project import Project
 from cli_tool import aamcore
 
@@ -130,3 +131,23 @@ def test_export_landmarks_flags_annotations(project, marks, tmp_path, fmt):
     elif fmt == "coco":
         data = json.loads(out.read_text())
         assert len(data["annotations"]) == 2
+
+
+def test_run_on_one_clip_each_says_how_to_get_a_video(project, marks, tmp_path):
+    # A user with one clip per person annotates both and runs everything: no clip is
+    # unseen, so run transfers nothing, and it says so and what to do instead.
+    target_marks = repo_data.write_track_json("s23", "priazn", tmp_path / "tracks" / "s23_priazn.landmarks.json")
+    for subject, clip, file in (("s1", "pripzn", marks), ("s23", "priazn", target_marks)):
+        aamcore("import-landmarks", project, "--subject", subject, "--clip", clip, file, "--frames", "every:5")
+    r = aamcore("run", project, "--json")
+    out = json.loads(r.stdout)
+    assert out["videos"] == [] and out["pairs"] > 0
+    assert not (project / "exports").exists() or not any((project / "exports").iterdir())
+    [w] = [w for w in out["warnings"] if "no unseen source clip" in w]
+    assert "aamcore transfer" in w and "--clip pripzn" in w
+    assert "warning: no unseen source clip" in r.stderr
+    # and what it says works: the training clip transfers, with its audio
+    video = tmp_path / "pripzn.mp4"
+    aamcore("transfer", project, "--clip", "pripzn", "--out", video)
+    info = probe(video)
+    assert (info.n_frames, info.has_audio) == (75, True)
