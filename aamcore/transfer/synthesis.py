@@ -405,12 +405,35 @@ class _Differences:
         return n @ combine, combine.T @ G.T
 
 
-def _least_norm_step(J, variances, d) -> np.ndarray:
+#: A geometric correction never moves a shape parameter beyond this many standard
+#: deviations of its mode (or further out than the mapped value already is).
+GEOMETRIC_STD = 3.0
+
+
+def _least_norm_step(J, variances, d, start) -> np.ndarray:
     """The parameter step of least Mahalanobis norm (mode ``variances``) that moves the
-    linearised measures by ``d``; lstsq: a model whose few modes cannot move one measure
-    apart from the others gets the best compromise."""
-    JL = J * variances[: J.shape[1]]
-    return JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
+    linearised measures by ``d`` from ``start``, shortened to stay plausible.
+
+    lstsq: a model whose few modes cannot move one measure apart from the others gets
+    the best compromise. That compromise can be far outside the model: a lower face of
+    four modes held by four measures (wild d12, 19 annotations) needed 10-40 standard
+    deviations for a small change of width, and clipping each mode back to 3 made a
+    torn, implausible face. So the whole step is scaled by the largest factor <= 1 that
+    keeps every mode within ``GEOMETRIC_STD`` (or where ``start`` already is): its
+    direction, and with it the measures held fixed, is kept; only less of the width
+    change is made.
+    """
+    var = variances[: J.shape[1]]
+    JL = J * var
+    step = JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
+    lim = np.maximum(GEOMETRIC_STD * np.sqrt(var), np.abs(start))
+    end = np.abs(start + step)
+    if np.all(end <= lim):
+        return step
+    # Largest alpha with |start + alpha step| <= lim in every mode (start is inside).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(step > 0, (lim - start) / step, np.where(step < 0, (-lim - start) / step, np.inf))
+    return step * float(np.clip(np.min(room), 0.0, 1.0))
 
 
 #: The measures of the mouth in the lower-face model's frame: the width (48-54), the three
@@ -477,7 +500,7 @@ class _MouthGeometry:
         vals, J = self._tgt_lower.measures(l2, self._combine)
         d = np.zeros(len(vals))
         d[0] = want - vals[0]
-        return l2 + _least_norm_step(J, self._var, d)
+        return l2 + _least_norm_step(J, self._var, d, l2)
 
 
 #: The measures of the eyes in the upper-face model's frame: the four lid distances, the
@@ -531,7 +554,7 @@ class _EyeGeometry:
         vals, J = self._tgt.measures(u2, self._combine)
         d = np.zeros(len(vals))
         d[0] = self.wanted(u1) * vals[1] - vals[0]
-        return u2 + _least_norm_step(J, self._var, d)
+        return u2 + _least_norm_step(J, self._var, d, u2)
 
 
 # --------------------------------------------------------------------------- streaming

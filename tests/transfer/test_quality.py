@@ -260,6 +260,48 @@ def test_geometric_eye_opening_carries_the_blink_and_keeps_the_brows(sparse, uns
                  eye_opening="open")
 
 
+def test_geometric_width_never_leaves_the_model(sparse, unseen):
+    # A target of few annotations (wild d12: 19) has a lower face of four modes, held by
+    # four measures: the least-norm step for a small change of width was 10-40 standard
+    # deviations, clipped per mode to a torn face. Here the demo target's lower model cut
+    # to four modes: the step is shortened along its own direction instead.
+    import copy
+    import dataclasses
+
+    from aamcore.transfer import synthesis as syn
+
+    target = copy.copy(sparse.target)
+    k = 4
+    target.lower = dataclasses.replace(target.lower, components=target.lower.components[:k],
+                                       eigenvalues=target.lower.eigenvalues[:k])
+    geo = syn._MouthGeometry(sparse.source, target, sparse.source_ratio, sparse.target_ratio)
+    sd = np.sqrt(target.lower.eigenvalues)
+    raw_out, changed = 0, 0
+    for prm in unseen[2]:
+        f = lower_factor(prm, sparse.source_ratio, sparse.factor_range)
+        u2 = sparse._predict("u", prm.u)
+        l2 = np.clip(sparse._predict("l", prm.l)[:k], -3 * sd, 3 * sd)
+        vals, J = geo._tgt_lower.measures(l2, geo._combine)
+        want = geo.wanted(prm.u, prm.l, f) * geo._norm(geo._tgt_eyes(u2)) / geo.tgt_ratio
+        d = np.zeros(len(vals))
+        d[0] = want - vals[0]
+        JL = J * target.lower.eigenvalues
+        raw = l2 + JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
+        raw_out += int(np.any(np.abs(raw) > 3 * sd + 1e-9))
+        ours = geo.corrected(prm.u, prm.l, f, u2, l2)
+        assert np.all(np.abs(ours) <= 3 * sd + 1e-9)
+        # The same direction: a part of the raw step, so the held measures stay as mapped
+        # to first order, and the width moves towards the wanted one, never away.
+        step, full = ours - l2, raw - l2
+        alpha = float(step @ full / max(full @ full, 1e-300))
+        assert -1e-9 <= alpha <= 1 + 1e-9 and np.allclose(step, alpha * full, atol=1e-9 * (1 + np.abs(full).max()))
+        new = geo._tgt_lower.measures(ours, geo._combine)[0]
+        assert abs(new[0] - want) <= abs(vals[0] - want) + 1e-9
+        changed += int(alpha < 1 - 1e-9)
+    # The case is there: unbounded, the step leaves the model on many frames.
+    assert raw_out >= 10 and changed == raw_out, (raw_out, changed)
+
+
 def _jaw_width(points):
     """Jaw width 4-12 over the outer eye-corner distance, per frame."""
     p = np.asarray(points)
