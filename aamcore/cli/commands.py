@@ -29,7 +29,7 @@ from aamcore.steps.landmarks import export_landmarks, import_landmarks, suggest_
 from aamcore.steps.mappings import MAPPING_METHODS, train
 from aamcore.steps.models import _subjects, build_subject
 from aamcore.steps.run import run
-from aamcore.steps.transfer import expression_coverage, transfer_clip
+from aamcore.steps.transfer import dynamics, expression_coverage, outline_warnings, prepare_transfer, transfer_clip
 
 
 def cli_init(args):
@@ -221,10 +221,13 @@ def cli_transfer(args):
     project.check_output_path(args.out, "transfer output")
     # Said before the (long) transfer, so the user can stop it and add footage first.
     warnings = expression_coverage(project, args.clip)["warnings"]
+    # The outline check needs the prepared maps; the transfer reuses them (shapes only: ~20 ms).
+    transfer = prepare_transfer(project, method)
+    warnings += outline_warnings(project, dynamics(project, args.clip, method, args.onto, transfer), args.onto)
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
     r = transfer_clip(project, args.clip, args.out, args.onto, method, args.layout, args.landmarks,
-                      ProgressBar(f"transferring {args.clip}"), allow_lost=args.allow_lost,
+                      ProgressBar(f"transferring {args.clip}"), transfer=transfer, allow_lost=args.allow_lost,
                       overwrite=args.overwrite)
     lost = f"; {r['lost']} source and {r['scene_lost']} scene frames lost" if r["lost"] or r["scene_lost"] else ""
     print(f"wrote {r['path']} ({r['frames']} frames at {r['fps']:g} fps, {r['transfer_fps']} frames/s{lost})",

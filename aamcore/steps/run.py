@@ -8,7 +8,7 @@ from aamcore.steps.correspondence import auto_accept, candidates, suggest_refere
 from aamcore.steps.landmarks import track_subject
 from aamcore.steps.mappings import MAPPING_METHODS, train
 from aamcore.steps.models import _subjects, build_subject
-from aamcore.steps.transfer import expression_coverage, transfer_clip
+from aamcore.steps.transfer import dynamics, expression_coverage, outline_warnings, prepare_transfer, transfer_clip
 
 
 def run(project, progress_factory=None, log=None) -> dict:
@@ -60,12 +60,16 @@ def run(project, progress_factory=None, log=None) -> dict:
              f"transfer a training clip (aamcore transfer {project.root} --clip {first} --out FILE.mp4)")
         warnings.append(w)
         say(f"warning: {w}")
+    transfer = prepare_transfer(project, method) if unseen else None
     for clip in unseen:
+        for w in outline_warnings(project, dynamics(project, clip, method, transfer=transfer)):
+            warnings.append(w)
+            say(f"warning: {w}")
         # The dubbed target video, and source | result beside it for judging the transfer.
         for layout, suffix in (("target", ""), ("side-by-side", "_side-by-side")):
             out = project.exports_dir / f"{clip}_{method}{suffix}.mp4"
-            r = step(f"transfer {clip} ({layout})", lambda c=clip, o=out, lay=layout: transfer_clip(
-                project, c, o, method=method, layout=lay, progress=bar(f"transferring {c}")))
+            r = step(f"transfer {clip} ({layout})", lambda c=clip, o=out, lay=layout, t=transfer: transfer_clip(
+                project, c, o, method=method, layout=lay, progress=bar(f"transferring {c}"), transfer=t))
             videos.append(r["path"])
     return {"pairs": len(pairs), "videos": videos, "seconds": round(time.perf_counter() - t_all, 1), "steps": steps,
             "warnings": warnings}

@@ -311,7 +311,48 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
         result[i] = transfer.shape(prm.u, prm.l, f, sim)
     src, res = (_plotted_signals(x) for x in (pts, result))
     return {"source": src, "result": res, "r": correlations(pts, result),
-            "width_r": pearson(src["width"], res["width"]), "result_points": result}
+            "width_r": pearson(src["width"], res["width"]), "result_points": result,
+            "outline": outline_mismatch(result, scene_pts[:n]), "scene_clip": scene_clip}
+
+
+#: :func:`outline_warnings` warns when the synthesised face outline is more than this many
+#: outer-eye-corner distances from the scene's own (demo and steady wild targets: median
+#: 0.05, p95 0.07; onto the hand-held, head-shaking wild d12: median 0.32-0.34) ...
+OUTLINE_WARN = 0.2
+#: ... on more than this fraction of the frames.
+OUTLINE_WARN_FRACTION = 0.1
+
+
+def outline_mismatch(result_points, scene_points) -> np.ndarray:
+    """Per frame, the largest distance between the result's face outline (iBUG 0-16) and
+    the scene frame's own, in the scene's outer-eye-corner distances (NaN without both).
+
+    A person-specific model places the mapped shape with the scene's similarity only; a
+    head that turns or tilts out of the image plane in the scene keeps an outline the
+    mapped shape does not have, and the scene warp then stretches the background and hair
+    into the cheek to meet it. This measures that, from shapes alone.
+    """
+    res, sc = np.asarray(result_points, dtype=np.float64), np.asarray(scene_points, dtype=np.float64)
+    iod = np.linalg.norm(sc[:, 45] - sc[:, 36], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.linalg.norm(res[:, :17] - sc[:, :17], axis=2).max(axis=1) / iod
+
+
+def outline_warnings(project, d, onto=None) -> list:
+    """A sentence when :func:`dynamics` ``d`` shows the result's outline away from the
+    scene's (:data:`OUTLINE_WARN`) on more than :data:`OUTLINE_WARN_FRACTION` of the frames."""
+    m = np.asarray(d["outline"], dtype=np.float64)
+    m = m[np.isfinite(m)]
+    if not len(m) or np.mean(m > OUTLINE_WARN) <= OUTLINE_WARN_FRACTION:
+        return []
+    ref = project.reference_frame(project.target)
+    still = f"{ref[0]}:{ref[1]}" if ref is not None else f"{d['scene_clip']}:INDEX"
+    where = "that still frame" if onto and ":" in str(onto) else f"{project.target}/{d['scene_clip']}"
+    return [f"the synthesised face's outline is more than {OUTLINE_WARN:g} eye-corner distances from "
+            f"the scene's own on {np.mean(m > OUTLINE_WARN):.0%} of the frames (median {np.median(m):.2f}): "
+            f"the head in {where} turns or tilts in ways the mapped face does not, and the scene is "
+            f"stretched around the jaw to fit. Transfer onto a steadier clip or a still frame "
+            f"(--onto {still}), or annotate {project.target} frames in those poses and rebuild."]
 
 
 def _plotted_signals(points) -> dict:

@@ -28,7 +28,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from aamcore.steps.transfer import dynamics, expression_coverage, transfer_frames, transfer_methods
+from aamcore.steps.transfer import dynamics, expression_coverage, outline_warnings, transfer_frames, transfer_methods
 from curator_gui.model.readiness import lost_note, preview_blocker
 from curator_gui.steps.base import StepWidget, reset_job, warning_label
 from curator_gui.widgets.audio import ClipAudio
@@ -226,6 +226,8 @@ class PreviewStep(StepWidget):
         self.overlay_box.currentIndexChanged.connect(lambda _: self.show_frame(self.index))
         self._filling = False
         self._coverage = None  # (clip, status, warnings) of expression_coverage
+        self._outline: list = []  # outline_warnings of the dynamics shown
+        self._dyn_onto = None
 
     # ---------------------------------------------------------------- hooks
     def project_changed(self, project, session) -> None:
@@ -301,7 +303,7 @@ class PreviewStep(StepWidget):
                 notes = [n for n in (lost_note(status, pr.source, sel[0]),
                                      lost_note(status, pr.target, sel[1].split(":")[0])) if n]
         text = ("Needs: " + why) if why else "  ".join(notes)
-        text = "  ".join(t for t in (text, *self._coverage_notes()) if t)
+        text = "  ".join(t for t in (text, *self._coverage_notes(), *self._outline) if t)
         self.missing.setText(text)
         self.missing.setVisible(bool(text))
         self.export_button.setEnabled(why is None)
@@ -522,6 +524,7 @@ class PreviewStep(StepWidget):
 
     # ---------------------------------------------------------------- dynamics
     def _clear_dynamics(self) -> None:
+        self._outline = []
         for s, _ in SIGNALS:
             for curve in self.curves[s]:
                 curve.setData([], [])
@@ -533,6 +536,7 @@ class PreviewStep(StepWidget):
         if fn is None:
             return
         clip, onto, method = sel
+        self._dyn_onto = onto
         self.bg.call("dynamics", fn, self.project, clip, method=method, onto=onto, on_result=self._show_dynamics)
 
     def _show_dynamics(self, dyn) -> None:
@@ -546,6 +550,10 @@ class PreviewStep(StepWidget):
             rv = r.get(s, r.get(f"{s}_r"))
             has_r = isinstance(rv, (int, float)) and np.isfinite(rv)
             self.plot_items[s].setTitle(f"{label}   r = {rv:.2f}" if has_r else label, size=TITLE_SIZE)
+        # A scene whose head turns away from the mapped face's pose: said under the step.
+        if "outline" in dyn and self.project is not None:
+            self._outline = outline_warnings(self.project, dyn, self._dyn_onto)
+            self._show_needs()
 
     # ---------------------------------------------------------------- playback
     _shown = None

@@ -113,6 +113,38 @@ def test_dynamics_show_the_mouth_width(ran):
     assert set(d["r"]) == {"lip_r", "eye_r", "chin_r"}
 
 
+def test_a_scene_whose_outline_the_mapped_face_misses_is_warned_about(ran):
+    # Onto a head-shaking target (wild d12) the mapped face's jaw outline was a third of
+    # an eye distance from the scene's on most frames, and the scene warp tore the cheek.
+    import numpy as np
+
+    from aamcore.project.project import Project
+    from aamcore.steps.transfer import OUTLINE_WARN, dynamics, outline_mismatch, outline_warnings
+
+    root, _, _ = ran
+    pr = Project.open(root)
+    d = dynamics(pr, "bbaf2n", "sparse")
+    m = d["outline"]
+    assert m.shape == (75,) and np.isfinite(m).all()
+    assert np.median(m) < 0.1 and outline_warnings(pr, d) == []  # the demo: 0.047
+    # The same result against a scene whose head is turned on a third of the frames: the
+    # jaw outline of those frames moved by 0.3 eye distances.
+    res = d["result_points"]
+    scene = res.copy()
+    iod = np.linalg.norm(res[:, 45] - res[:, 36], axis=1)
+    turned = np.arange(75) % 3 == 0
+    scene[turned, :17, 0] += 0.3 * iod[turned, None]
+    m2 = outline_mismatch(res, scene)
+    np.testing.assert_allclose(m2[turned], 0.3, rtol=1e-6)
+    assert np.all(m2[~turned] == 0)
+    [w] = outline_warnings(pr, {**d, "outline": m2})
+    assert f"more than {OUTLINE_WARN:g} eye-corner distances" in w and "on 33% of the frames" in w
+    ref = pr.reference_frame(pr.target)
+    assert f"--onto {ref[0]}:{ref[1]}" in w
+    # a still frame is named as such
+    assert "that still frame" in outline_warnings(pr, {**d, "outline": m2}, onto=f"{ref[0]}:{ref[1]}")[0]
+
+
 def test_dynamics_hold_lost_frames_as_the_video_does(own_run):
     # A lost scene frame kept the last good head pose in the video but made the dynamics
     # (the Preview's plots) raise; a lost source frame repeats the last good one's face.
