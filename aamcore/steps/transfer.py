@@ -340,19 +340,22 @@ def outline_mismatch(result_points, scene_points) -> np.ndarray:
 
 def outline_warnings(project, d, onto=None) -> list:
     """A sentence when :func:`dynamics` ``d`` shows the result's outline away from the
-    scene's (:data:`OUTLINE_WARN`) on more than :data:`OUTLINE_WARN_FRACTION` of the frames."""
+    scene's (:data:`OUTLINE_WARN`) on more than :data:`OUTLINE_WARN_FRACTION` of the frames.
+
+    No still frame is suggested: onto wild d12's reference frame the outline was as far
+    off (median 0.38) as onto its moving clip, so the cause is not only the scene's pose.
+    """
     m = np.asarray(d["outline"], dtype=np.float64)
     m = m[np.isfinite(m)]
     if not len(m) or np.mean(m > OUTLINE_WARN) <= OUTLINE_WARN_FRACTION:
         return []
-    ref = project.reference_frame(project.target)
-    still = f"{ref[0]}:{ref[1]}" if ref is not None else f"{d['scene_clip']}:INDEX"
-    where = "that still frame" if onto and ":" in str(onto) else f"{project.target}/{d['scene_clip']}"
+    where = f"{project.target}/{onto}" if onto and ":" in str(onto) else f"{project.target}/{d['scene_clip']}"
     return [f"the synthesised face's outline is more than {OUTLINE_WARN:g} eye-corner distances from "
-            f"the scene's own on {np.mean(m > OUTLINE_WARN):.0%} of the frames (median {np.median(m):.2f}): "
-            f"the head in {where} turns or tilts in ways the mapped face does not, and the scene is "
-            f"stretched around the jaw to fit. Transfer onto a steadier clip or a still frame "
-            f"(--onto {still}), or annotate {project.target} frames in those poses and rebuild."]
+            f"the scene's own on {np.mean(m > OUTLINE_WARN):.0%} of the frames of {where} (median "
+            f"{np.median(m):.2f}), and the scene is stretched around the jaw to meet it (torn cheeks): "
+            f"the target's head turns or tilts there, or its model and pairs come from few frames. "
+            f"Check the preview with landmarks; annotate more {project.target} frames in those poses "
+            f"and rebuild, or transfer onto a steadier clip."]
 
 
 def _plotted_signals(points) -> dict:

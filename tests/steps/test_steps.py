@@ -139,10 +139,9 @@ def test_a_scene_whose_outline_the_mapped_face_misses_is_warned_about(ran):
     assert np.all(m2[~turned] == 0)
     [w] = outline_warnings(pr, {**d, "outline": m2})
     assert f"more than {OUTLINE_WARN:g} eye-corner distances" in w and "on 33% of the frames" in w
-    ref = pr.reference_frame(pr.target)
-    assert f"--onto {ref[0]}:{ref[1]}" in w
+    assert f"of s23/{d['scene_clip']}" in w and "annotate more s23 frames" in w
     # a still frame is named as such
-    assert "that still frame" in outline_warnings(pr, {**d, "outline": m2}, onto=f"{ref[0]}:{ref[1]}")[0]
+    assert "of s23/priazn:4" in outline_warnings(pr, {**d, "outline": m2}, onto="priazn:4")[0]
 
 
 def test_dynamics_hold_lost_frames_as_the_video_does(own_run):
