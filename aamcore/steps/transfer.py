@@ -163,7 +163,7 @@ def lower_face_ratios(project) -> tuple:
     return ratios[0], ratios[1]
 
 
-def default_mouth_width(method: str) -> str:
+def default_mouth_width(method: str, target=None) -> str:
     """The Transfer's ``mouth_width`` for a method when none is asked for.
 
     ``"geometric"`` for the learnt maps (ridge, sparse, gp): the automatic pairs carry
@@ -171,9 +171,21 @@ def default_mouth_width(method: str) -> str:
     carried over geometrically (docs/TRANSFER.md, "Where the mouth width is lost").
     ``"mapped"`` for ``theobald`` (already a geometric map of the whole shape) and for
     the ``mean`` predictor (a baseline that must not move with the source but by its
-    lower-face scale).
+    lower-face scale).  ``"mapped"`` too when the ``target`` AAM widens its mouth only by
+    moving its whole lower face (:func:`~aamcore.transfer.synthesis.width_holding_cost`
+    above :data:`GEOMETRIC_MAX_COST`): onto wild d12 (cost 20) the geometric width put
+    the face outline a median 0.34 eye distances from the scene's, the mapped one 0.11.
     """
-    return "mapped" if method in ("theobald", "mean") else "geometric"
+    if method in ("theobald", "mean"):
+        return "mapped"
+    if target is not None and synthesis.width_holding_cost(target) > GEOMETRIC_MAX_COST:
+        return "mapped"
+    return "geometric"
+
+
+#: :func:`default_mouth_width` leaves the width as mapped above this holding cost (the
+#: demo's s23: 1.9, wild d18: 1.2, d0: 1.0; wild d12 with 19 annotations: 20).
+GEOMETRIC_MAX_COST = 5.0
 
 
 def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_width=None, eye_opening="mapped"):
@@ -182,7 +194,8 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_wid
     ``data`` (:func:`~aamcore.steps.mappings.pair_data`) and ``ratios``
     (:func:`lower_face_ratios`) are computed when not given.  ``mouth_width``: the
     Transfer's; None is :func:`default_mouth_width` (``"geometric"`` for the learnt
-    maps; ``"mapped"`` keeps the mapped lower face as it is).
+    maps, where the target can widen its mouth alone; ``"mapped"`` keeps the mapped lower
+    face as it is).
     """
     if method not in TRANSFER_METHODS:
         raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
@@ -190,7 +203,7 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_wid
     regs = mean_mapping(project, data) if method == "mean" else load_mapping(project, method)
     maps = {PARTS[part]: reg for part, reg in regs.items()}
     source_ratio, target_ratio = ratios or lower_face_ratios(project)
-    mouth_width = default_mouth_width(method) if mouth_width is None else mouth_width
+    mouth_width = default_mouth_width(method, tgt) if mouth_width is None else mouth_width
     # The geometric map carries the source's width itself: its lower-face factor stays isotropic.
     return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio,
                               lower_scale="isotropic" if method == "theobald" else "vertical",

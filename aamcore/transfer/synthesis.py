@@ -444,6 +444,31 @@ _LOWER_ROWS = (((54,), (48,)), ((61,), (67,)), ((62,), (66,)), ((63,), (65,)),
 _EYE_ROWS = (((45,), (36,)),)
 
 
+def width_holding_cost(target: AAM) -> float:
+    """How much dearer the geometric width step is than a free change of the width.
+
+    At the target's mean lower face: the Mahalanobis norm (mode standard deviations) of
+    the least-norm step that changes the mouth width by one unit while holding the lip
+    opening, the chin and the jaw width (:class:`_MouthGeometry`), over that of the step
+    that changes the width alone. 1: the model widens the mouth without moving the rest;
+    large: it can do so only by moving every mode far (a lower face of four modes held by
+    four measures, wild d12: 20; the demo's s23: 1.9; wild d18, two modes: 1.2).
+    """
+    k = target.lower.n_modes
+    d = _Differences(target.lower, target.lower_index, _LOWER_ROWS)
+    _, J = d.measures(np.zeros(k), _MouthGeometry._combine)
+    var = np.asarray(target.lower.eigenvalues, dtype=np.float64)
+    JL = J * var
+    e1 = np.zeros(J.shape[0])
+    e1[0] = 1.0
+    step = JL.T @ np.linalg.lstsq(JL @ J.T, e1, rcond=1e-10)[0]
+    moved = float((J @ step)[0])
+    free = 1.0 / math.sqrt(max(float(J[0] @ (var * J[0])), 1e-300))
+    if moved <= 1e-12:
+        return float("inf")
+    return float(np.linalg.norm(step / np.sqrt(var)) / moved / free)
+
+
 class _MouthGeometry:
     """The source's mouth-width deviation carried onto the target's lower-face parameters.
 

@@ -302,6 +302,47 @@ def test_geometric_width_never_leaves_the_model(sparse, unseen):
     assert raw_out >= 10 and changed == raw_out, (raw_out, changed)
 
 
+def test_the_width_is_left_as_mapped_where_the_target_can_only_widen_its_whole_face(sparse, unseen):
+    # Onto wild d12 (four lower modes, 19 annotations) the geometric width moved the face
+    # outline a median 0.34 eye distances from the scene's (mapped: 0.11): the model could
+    # widen the mouth only by moving every mode. width_holding_cost tells such a model.
+    import copy
+    import dataclasses
+
+    from aamcore.steps.transfer import GEOMETRIC_MAX_COST, default_mouth_width
+    from aamcore.transfer import synthesis as syn
+
+    def cut(k):
+        t = copy.copy(sparse.target)
+        t.lower = dataclasses.replace(t.lower, components=t.lower.components[:k], eigenvalues=t.lower.eigenvalues[:k])
+        return t
+
+    def outline_move(target):
+        """Median over the unseen clip of the largest move of the lower face's outline (3-13)
+        the geometric step makes, over that outline's width, in the lower model's frame."""
+        k = target.lower.n_modes
+        geo = syn._MouthGeometry(sparse.source, target, sparse.source_ratio, sparse.target_ratio)
+        sd = np.sqrt(target.lower.eigenvalues)
+        jaw = [int(np.flatnonzero(np.asarray(target.lower_index) == i)[0]) for i in range(3, 14)]
+        moves = []
+        for prm in unseen[2]:
+            f = lower_factor(prm, sparse.source_ratio, sparse.factor_range)
+            u2 = sparse._predict("u", prm.u)
+            l2 = np.clip(sparse._predict("l", prm.l)[:k], -3 * sd, 3 * sd)
+            a, b = target.lower.instance(l2)[jaw], target.lower.instance(geo.corrected(prm.u, prm.l, f, u2, l2))[jaw]
+            moves.append(np.linalg.norm(b - a, axis=1).max() / np.linalg.norm(a[-1] - a[0]))
+        return float(np.median(moves))
+
+    full, four = sparse.target, cut(4)
+    assert syn.width_holding_cost(full) < 3 and default_mouth_width("sparse", full) == "geometric"
+    assert syn.width_holding_cost(four) > 2 * GEOMETRIC_MAX_COST
+    assert default_mouth_width("sparse", four) == "mapped"
+    # What the cost stands for: the same width correction moves the outline far more.
+    assert outline_move(four) > 3 * outline_move(full), (outline_move(four), outline_move(full))
+    # Theobald and the mean predictor stay mapped whatever the model.
+    assert default_mouth_width("theobald", full) == default_mouth_width("mean", full) == "mapped"
+
+
 def _jaw_width(points):
     """Jaw width 4-12 over the outer eye-corner distance, per frame."""
     p = np.asarray(points)
