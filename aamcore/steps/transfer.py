@@ -363,7 +363,7 @@ def outline_warnings(project, d, onto=None) -> list:
     if not len(m) or np.mean(m > OUTLINE_WARN) <= OUTLINE_WARN_FRACTION:
         return []
     where = f"{project.target}/{onto}" if onto and ":" in str(onto) else f"{project.target}/{d['scene_clip']}"
-    return [f"the synthesised face's outline is more than {OUTLINE_WARN:g} eye-corner distances from "
+    return [f"The synthesised face's outline is more than {OUTLINE_WARN:g} eye-corner distances from "
             f"the scene's own on {np.mean(m > OUTLINE_WARN):.0%} of the frames of {where} (median "
             f"{np.median(m):.2f}), and the scene is stretched around the jaw to meet it (torn cheeks): "
             f"the target's head turns or tilts there, or its model and pairs come from few frames. "

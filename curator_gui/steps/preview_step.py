@@ -303,7 +303,7 @@ class PreviewStep(StepWidget):
                 notes = [n for n in (lost_note(status, pr.source, sel[0]),
                                      lost_note(status, pr.target, sel[1].split(":")[0])) if n]
         text = ("Needs: " + why) if why else "  ".join(notes)
-        text = "  ".join(t for t in (text, *self._coverage_notes(), *self._outline) if t)
+        text = "\n".join(t for t in (text, *self._coverage_notes(), *self._outline) if t)  # a note a line
         self.missing.setText(text)
         self.missing.setVisible(bool(text))
         self.export_button.setEnabled(why is None)
