@@ -366,7 +366,8 @@ def outline_warnings(project, d, onto=None) -> list:
     return [f"The synthesised face's outline is more than {OUTLINE_WARN:g} eye-corner distances from "
             f"the scene's own on {np.mean(m > OUTLINE_WARN):.0%} of the frames of {where} (median "
             f"{np.median(m):.2f}), and the scene is stretched around the jaw to meet it (torn cheeks): "
-            f"the target's head turns or tilts there, or its model and pairs come from few frames. "
+            f"the target's head turns or tilts there, its jaw drops further than the result's, or its "
+            f"model and pairs come from few frames. "
             f"Check the preview with landmarks; annotate more {project.target} frames in those poses "
             f"and rebuild, or transfer onto a steadier clip."]
 
