@@ -63,3 +63,22 @@ def one_blas_thread(fn):
             return fn(*args, **kwargs)
 
     return wrapper
+
+
+@contextlib.contextmanager
+def single_threaded_opencv():
+    """Context manager running OpenCV's own parallel loops on the calling thread only.
+
+    OpenCV splits a remap or a blur over all cores; on the transfer's ~300x300 face
+    boxes the split costs more than it saves, and the second core is wanted by the
+    encoder thread (``render._write_behind``).  The setting is process-wide, so it is
+    restored on leaving.
+    """
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)

@@ -35,3 +35,20 @@ def test_limit_reaches_libraries_loaded_after_import():
     # ...and put back afterwards; disabled, the limit leaves the threads alone.
     assert got["outside"] == [2] * len(got["outside"])
     assert got["off"] == [2] * len(got["off"])
+
+
+def test_opencv_limit_is_one_thread_inside_and_restored_after_an_error():
+    import cv2
+    import pytest
+
+    import aamcore.threads as T
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        with pytest.raises(RuntimeError), T.single_threaded_opencv():
+            assert cv2.getNumThreads() == 1
+            raise RuntimeError("inside")
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)

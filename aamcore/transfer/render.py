@@ -21,7 +21,7 @@ import numpy as np
 from aamcore.errors import AamError
 from aamcore.markup import IBUG68
 from aamcore.progress import report
-from aamcore.threads import single_threaded_blas
+from aamcore.threads import single_threaded_blas, single_threaded_opencv
 
 __all__ = ["LAYOUTS", "REGION_COLOURS", "layout_frame", "layout_size", "draw_landmarks",
            "render_frames", "transfer_video", "export_video"]
@@ -223,7 +223,7 @@ def transfer_video(transfer, source_frames, source_points, scene, out_path, fps,
     frames = render_frames(results, sources(), layout, overlay) if keep else (r.image for r in results)
     # The frames are produced lazily inside export_video: one limit around it covers the
     # projection of every source frame (small products, slower with BLAS threads).
-    with single_threaded_blas():
+    with single_threaded_blas(), single_threaded_opencv():
         return export_video(frames, out_path, fps, audio_from=audio_from, progress=progress,
                             total=total, **writer_options)
 
