@@ -71,6 +71,7 @@ class Variant:
     fps: Fraction | None = None  # None: the clip's own
     repeat: int = 1
     options: dict = field(default_factory=dict)
+    turn: int = 0  # display-matrix turn (counter-clockwise degrees): frames stored turned back by it
 
 
 VARIANTS = {
@@ -88,6 +89,8 @@ VARIANTS = {
                       scale=360 / 512, size=(480, 360), options={"qscale": "3"}),
     "d9_avi": Variant("d9", "AVI, MPEG-4 part 2 + MP3", ".avi", "avi", "mpeg4", "libmp3lame",
                       options={"qscale": "3"}),
+    "d9_phone": Variant("d9", "stored turned with a display matrix (a phone's -90 degrees), plays 512x480", ".mp4",
+                        "mp4", "libx264", "aac", turn=-90),
     "d12_mpg": Variant("d12", "MPEG-2 program stream .mpg + MP2, 25 fps", ".mpg", "mpeg", "mpeg2video", "mp2",
                        options={"qscale": "3"}),
 }
@@ -140,12 +143,19 @@ def make_variant(name: str, v: Variant, work: Path) -> tuple[Path, Path, np.ndar
             # Every stream is added before the first packet is muxed (the header is
             # written then; a stream added after it crashes FFmpeg).
             vs = dst.add_stream(v.vcodec, rate=fps)
-            vs.width, vs.height, vs.pix_fmt = out[0], out[1], "yuv420p"
+            # A turned variant stores its frames the other way round (a phone's portrait
+            # clip as landscape frames) and says how to show them in the display matrix.
+            stored = (out[1], out[0]) if v.turn % 180 else out
+            vs.width, vs.height, vs.pix_fmt = stored[0], stored[1], "yuv420p"
+            if v.turn:
+                vs.set_display_rotation(v.turn)
             vs.options = {"crf": "16", "preset": "veryfast"} if v.vcodec == "libx264" else dict(v.options)
             audio = _AudioCopy(WILD / f"{v.clip}.mp4", dst, v.acodec) if v.acodec and _has_audio(v.clip) else None
             n = 0
             for f in inp.decode(video=0):
                 img = _frame(f.to_ndarray(format="rgb24"), v, scaled, offset, out)
+                if v.turn:
+                    img = np.ascontiguousarray(np.rot90(img, -v.turn // 90))
                 for _ in range(v.repeat):
                     frame = av.VideoFrame.from_ndarray(img, format="rgb24")
                     frame.pts = n

@@ -264,6 +264,50 @@ def test_transcoded_formats(transcoded, clip_frames, name):
 # -- writing -------------------------------------------------------------------
 
 
+def write_turned(path: Path, frames, degrees: int) -> None:
+    """A phone-style clip: each upright frame stored turned, the turn in the display matrix.
+
+    ``degrees`` is the counter-clockwise turn a player applies (``VideoFrame.rotation``),
+    so the frames are stored turned the other way.
+    """
+    with av.open(str(path), "w", format="mp4") as out:
+        s = out.add_stream("libx264", rate=25)
+        stored = [np.ascontiguousarray(np.rot90(f, -degrees // 90)) for f in frames]
+        s.height, s.width = stored[0].shape[:2]
+        s.pix_fmt, s.options = "yuv420p", {"crf": "12", "g": "5"}
+        s.set_display_rotation(degrees)
+        for f in stored:
+            for p in s.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+                out.mux(p)
+        for p in s.encode(None):
+            out.mux(p)
+
+
+@pytest.mark.parametrize("degrees", [-90, 90, 180])
+def test_a_clip_stored_turned_is_read_upright_as_players_show_it(tmp_path, clip_frames, degrees):
+    # Phones record portrait clips as landscape frames plus a display matrix; a reader that
+    # ignored it gave sideways faces (no detection, other tools' landmarks a quarter turn off).
+    path = tmp_path / f"turned{degrees}.mp4"
+    upright = clip_frames[:12]
+    write_turned(path, upright, degrees)
+    with av.open(str(path)) as c:
+        first = next(c.decode(video=0))
+        assert first.rotation % 360 == degrees % 360  # the file really carries the turn
+        stored_shape = first.to_ndarray(format="rgb24").shape
+    info = probe(path)
+    assert (info.height, info.width) == upright[0].shape[:2] == (288, 360)
+    with VideoReader(path) as r:
+        # Random access and a stream agree, every frame upright (within x264's loss at crf 12).
+        for i in (0, 7, 3, 11):
+            got = r[i]
+            assert got.shape == upright[i].shape and got.flags.c_contiguous
+            assert np.abs(got.astype(int) - upright[i]).mean() < 2.5
+        for got, want in zip(r.iter_frames(), upright, strict=True):
+            assert np.abs(got.astype(int) - want).mean() < 2.5
+    if degrees % 180:
+        assert stored_shape[:2] == (360, 288)  # the raw frames are the other way round
+
+
 def test_writer_round_trip_with_audio(tmp_path, clip_frames):
     out = tmp_path / "sub" / "out.mp4"
     with VideoWriter(out, 25, (360, 288), audio_from=CLIP) as w:

@@ -277,6 +277,7 @@ class VideoReader:
         self._seek_by = "pts"  # how seeks land on key frames (learnt per file)
         self._closed = False
         self.seeks = 0  # seeks made so far (for tests and benchmarks)
+        self._turns = 0  # quarter turns from the display matrix (_display_turns)
         try:
             self._index()
             if check_tail:
@@ -420,9 +421,35 @@ class VideoReader:
         self._codec = stream.codec_context.name
         self._audio = None if audio is None else (
             audio.codec_context.name, int(audio.codec_context.sample_rate), int(audio.codec_context.channels))
+        self._turns = self._display_turns()  # last: it reopens the container
+        if self._turns % 2:
+            self._width, self._height = self._height, self._width
         self._set_info(len(stamps))
         if 3 * self._width * self._height >= LARGE_FRAME_BYTES:
             _large_frames_mapped()
+
+    def _display_turns(self) -> int:
+        """Quarter turns (counter-clockwise, ``np.rot90``'s ``k``) that show the frames as a
+        player does.
+
+        Phones store a portrait clip as landscape frames and record the turn in the
+        container's display matrix; FFmpeg's and OpenCV's readers apply it (so do the tools
+        that write landmark files), PyAV hands over the frames as stored.  Without this a
+        phone's portrait clip came out sideways: no face found, and landmarks from other
+        tools a quarter turn off.  PyAV shows the matrix on decoded frames only
+        (``VideoFrame.rotation``, counter-clockwise degrees), so frame 0 is decoded here and
+        kept as the decode's next frame.  Odd angles are rounded to a quarter turn.
+        """
+        self._reopen()
+        frame = self._next_frame(0)
+        self._lookahead = frame  # the decode goes on from frame 0: nothing is decoded twice
+        rotation = float(getattr(frame, "rotation", 0) or 0) if frame is not None else 0.0
+        return int(round(rotation / 90.0)) % 4
+
+    def _upright(self, frame) -> np.ndarray:
+        """A decoded frame as (H, W, 3) uint8 RGB, turned as the display matrix says."""
+        rgb = frame.to_ndarray(format="rgb24")
+        return np.ascontiguousarray(np.rot90(rgb, self._turns)) if self._turns else rgb
 
     def _set_info(self, n_frames: int) -> None:
         a = self._audio
@@ -601,14 +628,14 @@ class VideoReader:
     def _keep(self, idx: int, frame, i: int, keep: bool):
         """Pixels of decoded frame idx if it is the target i (else None), caching as we go."""
         if idx == i:
-            rgb = frame.to_ndarray(format="rgb24")
+            rgb = self._upright(frame)
             if keep:
                 self._remember(i, rgb)
             return rgb
         if keep and i - idx <= self._limit(3 * frame.width * frame.height) // 2 and idx not in self._cache:
             # Keep the frames just before the target: stepping back one
             # frame then costs no new seek.
-            self._remember(idx, frame.to_ndarray(format="rgb24"))
+            self._remember(idx, self._upright(frame))
         return None
 
     def _get_counting(self, i: int, keep: bool) -> np.ndarray:
