@@ -41,6 +41,7 @@ from curator_gui.errors import show_error
 from curator_gui.model.commands import ChangePairs
 from curator_gui.model.readiness import pairs_blocker
 from curator_gui.steps.base import StepWidget, reset_job, warning_label
+from curator_gui.widgets.elided_label import ElidedLabel
 from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
@@ -234,9 +235,8 @@ class CorrespondenceStep(StepWidget):
         prow = QHBoxLayout()
         self.pairs_title = QLabel("Accepted pairs")
         self.pairs_title.setStyleSheet(TITLE)
-        self.pairs_count = QLabel()
+        self.pairs_count = ElidedLabel()
         self.pairs_count.setStyleSheet(MUTED)
-        self.pairs_count.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         prow.addWidget(self.pairs_title)
         prow.addWidget(self.pairs_count, 1)
         self.undo_button = QPushButton("Undo")
