@@ -248,6 +248,10 @@ class CorrespondenceStep(StepWidget):
         self.clear_button = QPushButton("Clear all")
         self.clear_button.setToolTip("Remove every pair (one undo step)")
         self.clear_button.clicked.connect(self.clear_pairs)
+        # The style makes every text button at least 80 px; these short ones may shrink to
+        # their text where the row is narrow (it was 705 px, the widest row of the step).
+        for b in (self.undo_button, self.redo_button, self.clear_button):
+            b.setMinimumWidth(b.fontMetrics().horizontalAdvance(b.text()) + 16)
         prow.addWidget(self.undo_button)
         prow.addWidget(self.redo_button)
         prow.addWidget(self.remove_button)

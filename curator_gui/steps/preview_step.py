@@ -215,6 +215,9 @@ class PreviewStep(StepWidget):
                      "<span style='color:#d1d1d6'>━ source</span>   <span style='color:#ff9f0a'>━ result</span>   "
                      "<span style='color:#0a84ff'>│ frame shown</span>   r: Pearson correlation")
         key.setStyleSheet(MUTED + "font-size: 11px;")
+        # Wraps where the window is narrow: on one line it alone was 705 px, the step's
+        # widest row (a maximised 1024 px window leaves 734).
+        key.setWordWrap(True)
         lay.addWidget(key)
         lay.addWidget(self.plots, 2)
 

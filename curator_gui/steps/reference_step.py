@@ -99,6 +99,9 @@ class SubjectPanel(QFrame):
 
         self.frame_label = QLabel()
         self.frame_label.setStyleSheet("font-size: 13px;")
+        # Wraps: on one line "lgbs8p:34 - reference, suggested (widest mouth opening, eyes
+        # open)" made each panel 481 px wide, and the step scrolled sideways at 1024 px.
+        self.frame_label.setWordWrap(True)
         lay.addWidget(self.frame_label)
 
         buttons = QHBoxLayout()
@@ -128,7 +131,11 @@ class SubjectPanel(QFrame):
         eib.addStretch(1)
         bottom.addLayout(eib)
         self.table = QTableWidget(6, 3)
-        self.table.setHorizontalHeaderLabels(["distance", "this frame", "÷ reference"])
+        # Short numeric headers: in two panels side by side at 1024 px the long ones left the
+        # distance names a few letters ("right...", "mou..."); the full names are tooltips.
+        self.table.setHorizontalHeaderLabels(["distance", "frame", "÷ ref."])
+        self.table.horizontalHeaderItem(1).setToolTip("this frame's distance (eye-corner units)")
+        self.table.horizontalHeaderItem(2).setToolTip("this frame's distance divided by the reference frame's (Eq. 8)")
         self.table.verticalHeader().hide()
         self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         self.table.setSelectionMode(QAbstractItemView.SelectionMode.NoSelection)
@@ -140,7 +147,9 @@ class SubjectPanel(QFrame):
         self.table.verticalHeader().setDefaultSectionSize(22)
         self.table.setFixedHeight(22 * 6 + self.table.horizontalHeader().sizeHint().height() + 4)
         for r, name in enumerate(distance_labels()):
-            self.table.setItem(r, 0, QTableWidgetItem(name))
+            item = QTableWidgetItem(name)
+            item.setToolTip(name)
+            self.table.setItem(r, 0, item)
         bottom.addWidget(self.table, 1)
         lay.addLayout(bottom)
 

@@ -26,8 +26,14 @@ def _off_screen(window, step) -> list:
     return bad
 
 
-@pytest.mark.parametrize("size", [(1024, 700), (1280, 820)])
+# (1000, 650): the window maximised on a 1024x700 screen, less a window manager's frame and
+# title bar (openbox under Xvfb gave 1008x652): at exactly 1024 the Train step (728 px) and
+# the loaded Reference step (998 px: its frame caption on one line) had fitted or not by a few
+# pixels, and scrolled sideways in the real window. There a step may scroll down (650 px
+# tall) but never sideways, and no control may be cut.
+@pytest.mark.parametrize("size", [(1000, 650), (1024, 700), (1280, 820)])
 def test_every_step_fits_the_window(demo_window, qtbot, open_step, size):
+    may_scroll_down = size[1] < 700
     w = demo_window
     w.resize(*size)
     qtbot.waitUntil(lambda: (w.width(), w.height()) == size, timeout=5_000)
@@ -35,13 +41,17 @@ def test_every_step_fits_the_window(demo_window, qtbot, open_step, size):
     qtbot.waitUntil(lambda: len(ps.cache.get(ps.selection(), {})) >= 1, timeout=SLOW)
     cs = open_step(w, "correspondences")
     qtbot.waitUntil(lambda: cs.cands is not None, timeout=SLOW)
+    # The Reference step with its frames and captions loaded (they set its width).
+    rs = open_step(w, "reference")
+    qtbot.waitUntil(lambda: all("suggested" in p.frame_label.text() or "reference" in p.frame_label.text()
+                                for p in rs.panels), timeout=SLOW)
     problems = {}
     for i, step in enumerate(w.steps):
         w.show_step(i)
         qtbot.wait(60)
         area = w.steps._areas[i]
         sideways = area.horizontalScrollBar().isVisible()
-        down = area.verticalScrollBar().isVisible()
+        down = area.verticalScrollBar().isVisible() and not may_scroll_down
         off = _off_screen(w, step)
         if sideways or down or off:
             problems[step.key] = {"horizontal scroll": sideways, "vertical scroll": down, "cut": off,
