@@ -231,6 +231,9 @@ class JobBar(QWidget):
         row.setContentsMargins(0, 0, 0, 0)
         self.label = QLabel()
         self.label.setStyleSheet(MUTED)
+        # Wraps where a row is narrow: on one line "Computing the SSIM matrix" beside the bar
+        # made the Correspondences step scroll sideways in a maximised 1024 px window.
+        self.label.setWordWrap(True)
         self.bar = QProgressBar()
         self.bar.setMinimumWidth(160)
         self.bar.setMaximumHeight(16)
