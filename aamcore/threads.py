@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import sys
+import threading
 
 #: Set to False to leave BLAS threads alone (benchmarks measure the limit's effect).
 ENABLED = True
@@ -65,20 +66,33 @@ def one_blas_thread(fn):
     return wrapper
 
 
+_opencv_lock = threading.Lock()
+_opencv_users = 0
+_opencv_before = 1
+
+
 @contextlib.contextmanager
 def single_threaded_opencv():
     """Context manager running OpenCV's own parallel loops on the calling thread only.
 
     OpenCV splits a remap or a blur over all cores; on the transfer's ~300x300 face
     boxes the split costs more than it saves, and the second core is wanted by the
-    encoder thread (``render._write_behind``).  The setting is process-wide, so it is
-    restored on leaving.
+    encoder thread (``render._write_behind``).  The setting is process-wide: the first
+    of overlapping users (two exports on two threads) sets it and the last one out puts
+    the earlier value back, whatever order they leave in.
     """
     import cv2
 
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(1)
+    global _opencv_users, _opencv_before
+    with _opencv_lock:
+        if _opencv_users == 0:
+            _opencv_before = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+        _opencv_users += 1
     try:
         yield
     finally:
-        cv2.setNumThreads(before)
+        with _opencv_lock:
+            _opencv_users -= 1
+            if _opencv_users == 0:
+                cv2.setNumThreads(_opencv_before)

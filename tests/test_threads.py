@@ -52,3 +52,22 @@ def test_opencv_limit_is_one_thread_inside_and_restored_after_an_error():
         assert cv2.getNumThreads() == 2
     finally:
         cv2.setNumThreads(before)
+
+
+def test_overlapping_opencv_limits_restore_the_setting_in_any_order():
+    import cv2
+
+    import aamcore.threads as T
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        a, b = T.single_threaded_opencv(), T.single_threaded_opencv()
+        a.__enter__()
+        b.__enter__()  # a second export on another thread
+        a.__exit__(None, None, None)  # the first one ends first
+        assert cv2.getNumThreads() == 1  # the second still runs
+        b.__exit__(None, None, None)
+        assert cv2.getNumThreads() == 2  # not left at 1 for good
+    finally:
+        cv2.setNumThreads(before)
