@@ -99,8 +99,9 @@ class SubjectPanel(QFrame):
 
         self.frame_label = QLabel()
         self.frame_label.setStyleSheet("font-size: 13px;")
-        # Wraps: on one line "lgbs8p:34 - reference, suggested (widest mouth opening, eyes
-        # open)" made each panel 481 px wide, and the step scrolled sideways at 1024 px.
+        # Wraps if need be: on one line, "lgbs8p:34 - reference, suggested (widest mouth
+        # opening, eyes open)" made each panel 481 px wide and the step scrolled sideways at
+        # 1024 px; the caption is short now and the reason is in its tooltip.
         self.frame_label.setWordWrap(True)
         lay.addWidget(self.frame_label)
 
@@ -267,8 +268,11 @@ class SubjectPanel(QFrame):
         if fid is not None and fid == ref:
             tags.append("reference")
         if fid is not None and fid == sug:
-            tags.append("suggested (widest mouth opening, eyes open)")
+            tags.append("suggested")
         self.frame_label.setText(f"{frame_id_text(fid)}" + (f"  -  {', '.join(tags)}" if tags else ""))
+        # Why it is suggested goes in the tooltip: a second line made the step scroll at 1024x700.
+        self.frame_label.setToolTip("Suggested: the widest inner-mouth opening among the frames with the eyes "
+                                    "open at least as wide as usual" if fid is not None and fid == sug else "")
         if ref is None:
             self.badge.setText("no reference yet")
             self.badge.setStyleSheet("color: #ff9f0a; font-weight: 600;")
