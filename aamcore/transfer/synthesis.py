@@ -410,12 +410,18 @@ class _Differences:
 GEOMETRIC_STD = 3.0
 
 
-def _least_norm_step(J, variances, d, start) -> np.ndarray:
+def _min_norm_step(J, variances, d) -> np.ndarray:
     """The parameter step of least Mahalanobis norm (mode ``variances``) that moves the
-    linearised measures by ``d`` from ``start``, shortened to stay plausible.
+    linearised measures (Jacobian ``J``) by ``d``; lstsq: a model whose few modes cannot
+    move one measure apart from the others gets the best compromise."""
+    JL = J * variances
+    return JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
 
-    lstsq: a model whose few modes cannot move one measure apart from the others gets
-    the best compromise. That compromise can be far outside the model: a lower face of
+
+def _least_norm_step(J, variances, d, start) -> np.ndarray:
+    """:func:`_min_norm_step` from ``start``, shortened to stay plausible.
+
+    The least-norm compromise can be far outside the model: a lower face of
     four modes held by four measures (wild d12, 19 annotations) needed 10-40 standard
     deviations for a small change of width, and clipping each mode back to 3 made a
     torn, implausible face. So the whole step is scaled by the largest factor <= 1 that
@@ -424,8 +430,7 @@ def _least_norm_step(J, variances, d, start) -> np.ndarray:
     change is made.
     """
     var = variances[: J.shape[1]]
-    JL = J * var
-    step = JL.T @ np.linalg.lstsq(JL @ J.T, d, rcond=1e-10)[0]
+    step = _min_norm_step(J, var, d)
     lim = np.maximum(GEOMETRIC_STD * np.sqrt(var), np.abs(start))
     end = np.abs(start + step)
     if np.all(end <= lim):
@@ -458,10 +463,9 @@ def width_holding_cost(target: AAM) -> float:
     d = _Differences(target.lower, target.lower_index, _LOWER_ROWS)
     _, J = d.measures(np.zeros(k), _MouthGeometry._combine)
     var = np.asarray(target.lower.eigenvalues, dtype=np.float64)
-    JL = J * var
     e1 = np.zeros(J.shape[0])
     e1[0] = 1.0
-    step = JL.T @ np.linalg.lstsq(JL @ J.T, e1, rcond=1e-10)[0]
+    step = _min_norm_step(J, var, e1)
     moved = float((J @ step)[0])
     free = 1.0 / math.sqrt(max(float(J[0] @ (var * J[0])), 1e-300))
     if moved <= 1e-12:
