@@ -177,10 +177,10 @@ def edge_colour(project, clip, method, n_max=None):
     from aamcore.transfer.synthesis import transfer_frames
 
     transfer = steps.prepare_transfer(project, method)
-    track, _ = steps._tracked_landmarks(project, project.source, clip)
+    track, _ = steps.tracked_landmarks(project, project.source, clip)
     n = track.n_frames
     params = (track.frame_params(i) for i in range(n))
-    scene = steps._scene(project, steps._scene_landmarks(project, None))
+    scene = steps._scene(project, steps.scene_landmarks(project, None))
     scene_frames = []
 
     def keep(it):
@@ -366,7 +366,7 @@ def ceiling_videos(project, clip, methods, out_dir):
             continue
         base, tr = prepare_variant(project, m)
         v = out_dir / f"{clip}_{m.replace(':', '_')}_reference.mp4"
-        scene = pipeline._scene(project, pipeline._scene_landmarks(project, None))
+        scene = pipeline._scene(project, pipeline.scene_landmarks(project, None))
         transfer_video(tr, iter(frames), iter(ref), scene, v, info.fps)
         out.append((f"{m}@reference", v))
     return out

@@ -29,7 +29,15 @@ from aamcore.steps.landmarks import export_landmarks, import_landmarks, suggest_
 from aamcore.steps.mappings import MAPPING_METHODS, train
 from aamcore.steps.models import _subjects, build_subject
 from aamcore.steps.run import run
-from aamcore.steps.transfer import dynamics, expression_coverage, outline_warnings, prepare_transfer, transfer_clip
+from aamcore.steps.transfer import (
+    dynamics,
+    expression_coverage,
+    outline_warnings,
+    prepare_transfer,
+    scene_landmarks,
+    tracked_landmarks,
+    transfer_clip,
+)
 
 
 def cli_init(args):
@@ -219,16 +227,21 @@ def cli_transfer(args):
     method = args.method or project.settings.get("default_method", "sparse")
     project.clip(project.source, args.clip)
     project.check_output_path(args.out, "transfer output")
+    # The clip's and the scene's landmarks are read once, for the checks and the transfer
+    # (read three and two times before: ~50 ms of a 1.7 s command).
+    source = tracked_landmarks(project, project.source, args.clip)
+    scene = scene_landmarks(project, args.onto)
     # Said before the (long) transfer, so the user can stop it and add footage first.
-    warnings = expression_coverage(project, args.clip)["warnings"]
+    warnings = expression_coverage(project, args.clip, source_points=source[1])["warnings"]
     # The outline check needs the prepared maps; the transfer reuses them (shapes only: ~20 ms).
     transfer = prepare_transfer(project, method)
-    warnings += outline_warnings(project, dynamics(project, args.clip, method, args.onto, transfer), args.onto)
+    d = dynamics(project, args.clip, method, args.onto, transfer, source=source, scene=scene)
+    warnings += outline_warnings(project, d, args.onto)
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
     r = transfer_clip(project, args.clip, args.out, args.onto, method, args.layout, args.landmarks,
                       ProgressBar(f"transferring {args.clip}"), transfer=transfer, allow_lost=args.allow_lost,
-                      overwrite=args.overwrite)
+                      overwrite=args.overwrite, source=source, scene=scene)
     lost = f"; {r['lost']} source and {r['scene_lost']} scene frames lost" if r["lost"] or r["scene_lost"] else ""
     print(f"wrote {r['path']} ({r['frames']} frames at {r['fps']:g} fps, {r['transfer_fps']} frames/s{lost})",
           file=sys.stderr)

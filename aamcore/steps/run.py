@@ -8,7 +8,15 @@ from aamcore.steps.correspondence import auto_accept, candidates, suggest_refere
 from aamcore.steps.landmarks import track_subject
 from aamcore.steps.mappings import MAPPING_METHODS, train
 from aamcore.steps.models import _subjects, build_subject
-from aamcore.steps.transfer import dynamics, expression_coverage, outline_warnings, prepare_transfer, transfer_clip
+from aamcore.steps.transfer import (
+    dynamics,
+    expression_coverage,
+    outline_warnings,
+    prepare_transfer,
+    scene_landmarks,
+    tracked_landmarks,
+    transfer_clip,
+)
 
 
 def run(project, progress_factory=None, log=None) -> dict:
@@ -46,9 +54,14 @@ def run(project, progress_factory=None, log=None) -> dict:
     pairs = step("accept --auto", lambda: auto_accept(project, project.settings.get("auto_pairs", 100)))
     step("train", lambda: train(project, MAPPING_METHODS, bar("training mappings")))
     method = project.settings.get("default_method", "sparse")
-    warnings = expression_coverage(project)["warnings"]
-    for w in warnings:
+    warnings: list = []
+
+    def warn(w):
+        warnings.append(w)
         say(f"warning: {w}")
+
+    for w in expression_coverage(project)["warnings"]:
+        warn(w)
     videos = []
     unseen = project.unseen_clips(project.source)
     if not unseen:
@@ -58,18 +71,20 @@ def run(project, progress_factory=None, log=None) -> dict:
         w = (f"no unseen source clip, so nothing was transferred: every clip of {project.source!r} is "
              f"annotated. Add one (aamcore add-clip {project.root} --subject {project.source} CLIP) or "
              f"transfer a training clip (aamcore transfer {project.root} --clip {first} --out FILE.mp4)")
-        warnings.append(w)
-        say(f"warning: {w}")
+        warn(w)
     transfer = prepare_transfer(project, method) if unseen else None
+    scene = scene_landmarks(project, None) if unseen else None  # one scene for every clip: read once
     for clip in unseen:
-        for w in outline_warnings(project, dynamics(project, clip, method, transfer=transfer)):
-            warnings.append(w)
-            say(f"warning: {w}")
+        source = tracked_landmarks(project, project.source, clip)
+        for w in outline_warnings(project, dynamics(project, clip, method, transfer=transfer, source=source,
+                                                    scene=scene)):
+            warn(w)
         # The dubbed target video, and source | result beside it for judging the transfer.
         for layout, suffix in (("target", ""), ("side-by-side", "_side-by-side")):
             out = project.exports_dir / f"{clip}_{method}{suffix}.mp4"
-            r = step(f"transfer {clip} ({layout})", lambda c=clip, o=out, lay=layout, t=transfer: transfer_clip(
-                project, c, o, method=method, layout=lay, progress=bar(f"transferring {c}"), transfer=t))
+            r = step(f"transfer {clip} ({layout})", lambda c=clip, o=out, lay=layout, t=transfer, s=source:
+                     transfer_clip(project, c, o, method=method, layout=lay, progress=bar(f"transferring {c}"),
+                                   transfer=t, source=s, scene=scene))
             videos.append(r["path"])
     return {"pairs": len(pairs), "videos": videos, "seconds": round(time.perf_counter() - t_all, 1), "steps": steps,
             "warnings": warnings}

@@ -43,7 +43,7 @@ COVERAGE_SIGNALS = {
 }
 
 
-def expression_coverage(project, clip: str | None = None) -> dict:
+def expression_coverage(project, clip: str | None = None, *, source_points=None) -> dict:
     """How much of the source's expression range the target's model can show.
 
     The target's range is that of its annotated frames (what its model is built from:
@@ -51,7 +51,8 @@ def expression_coverage(project, clip: str | None = None) -> dict:
     every frame of source clip ``clip`` (the one about to be transferred), or of all its
     clips when None (annotations over tracks; its annotations alone where no clip is
     tracked).  Measured with :func:`aamcore.transfer.dynamics.signal_ranges` (5th
-    to 95th percentile, outer-eye-corner units).
+    to 95th percentile, outer-eye-corner units).  ``source_points``: clip ``clip``'s
+    landmarks when the caller has read them already (:func:`tracked_landmarks`).
 
     Returns
     -------
@@ -62,8 +63,11 @@ def expression_coverage(project, clip: str | None = None) -> dict:
         below :data:`COVERAGE_WARN`, naming what to add.
     """
     src, tgt = project.source, project.target
-    tracks = {c: load_track(project, src, c) for c in ([clip] if clip else sorted(project.clip_names(src)))}
-    tracked = [frame_landmarks(project, src, c, t)[0] for c, t in tracks.items() if t is not None]
+    if source_points is not None:
+        tracked = [np.asarray(source_points)]
+    else:
+        tracks = {c: load_track(project, src, c) for c in ([clip] if clip else sorted(project.clip_names(src)))}
+        tracked = [frame_landmarks(project, src, c, t)[0] for c, t in tracks.items() if t is not None]
     src_pts = np.concatenate(tracked) if tracked else annotated_shapes(project, src)[1]
     tgt_pts = annotated_shapes(project, tgt)[1]
     out: dict = {"source": {}, "target": {}, "ratio": {}, "warnings": []}
@@ -223,7 +227,7 @@ def parse_onto(project, onto):
     return str(onto), None
 
 
-def _tracked_landmarks(project, subject, clip):
+def tracked_landmarks(project, subject, clip):
     """A clip's track and every frame's landmarks (annotations over the track).
 
     A clip without a track is an error naming it (tracking is a step of its own:
@@ -237,15 +241,15 @@ def _tracked_landmarks(project, subject, clip):
     return track, pts
 
 
-def _scene_landmarks(project, onto):
+def scene_landmarks(project, onto):
     """``(clip, index or None, landmarks of every frame)`` of the target scene ``onto``."""
     clip, index = parse_onto(project, onto)
-    _, pts = _tracked_landmarks(project, project.target, clip)
+    _, pts = tracked_landmarks(project, project.target, clip)
     return clip, index, pts
 
 
 def _scene(project, scene):
-    """Iterator of (image, points) of the scene (:func:`_scene_landmarks`), or one (image, points) still."""
+    """Iterator of (image, points) of the scene (:func:`scene_landmarks`), or one (image, points) still."""
     clip, index, pts = scene
     if index is not None:
         with open_clip(project, project.target, clip) as still:
@@ -279,17 +283,21 @@ def transfer_frames(project, clip, onto=None, method="sparse", transfer=None):
     TransferFrame
     """
     transfer = transfer or prepare_transfer(project, method)
-    track, pts = _tracked_landmarks(project, project.source, clip)
+    track, pts = tracked_landmarks(project, project.source, clip)
     params = (track.frame_params(i) for i in range(len(pts)))
     with open_clip(project, project.source, clip) as reader:
         frames = reader.iter_frames()
-        scene = _scene(project, _scene_landmarks(project, onto))
+        scene = _scene(project, scene_landmarks(project, onto))
         for i, res in enumerate(synthesis.transfer_frames(transfer, params, scene)):
             yield TransferFrame(i, next(frames), res.image, pts[i], res.points)
 
 
-def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
+def dynamics(project, clip, method="sparse", onto=None, transfer=None, *, source=None, scene=None) -> dict:
     """Temporal dynamics of source and result for a clip (shapes only: no pixels).
+
+    ``source`` (``(track, landmarks)``, :func:`tracked_landmarks`) and ``scene``
+    (:func:`scene_landmarks` of ``onto``) are read when not given: a caller that goes
+    on to :func:`transfer_clip` reads them once for both.
 
     Returns
     -------
@@ -300,9 +308,8 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None) -> dict:
         ``width_r``: the mouth width's.
     """
     transfer = transfer or prepare_transfer(project, method)
-    track, pts = _tracked_landmarks(project, project.source, clip)
-    scene_clip, index = parse_onto(project, onto)
-    _, scene_pts = _tracked_landmarks(project, project.target, scene_clip)
+    track, pts = source or tracked_landmarks(project, project.source, clip)
+    scene_clip, index, scene_pts = scene or scene_landmarks(project, onto)
     n = len(pts)
     if index is not None:
         scene_pts = np.repeat(scene_pts[index][None], n, axis=0)
@@ -384,7 +391,7 @@ def _lost(pts) -> np.ndarray:
 
 
 def check_scene(project, scene, n_frames, allow_lost=False) -> int:
-    """Refuse a target scene (:func:`_scene_landmarks`) whose frames used by an ``n_frames``
+    """Refuse a target scene (:func:`scene_landmarks`) whose frames used by an ``n_frames``
     transfer are mostly lost (a still frame: that frame lost); returns how many of them are lost."""
     clip, index, pts = scene
     if index is not None:
@@ -395,7 +402,7 @@ def check_scene(project, scene, n_frames, allow_lost=False) -> int:
 
 def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target", landmarks=False,
                   progress=None, refit=False, algorithm="fast", transfer=None, *, allow_lost=False,
-                  overwrite=True) -> dict:
+                  overwrite=True, source=None, scene=None) -> dict:
     """Transfer a source clip onto the target scene and export an H.264 ``.mp4`` with its audio.
 
     Parameters
@@ -412,6 +419,10 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
     overwrite : bool
         Replace an existing ``out`` (the CLI passes ``--overwrite``, False by default;
         the GUI's save dialog asks the user itself).
+    source, scene : optional
+        The source clip's ``(track, landmarks)`` (:func:`tracked_landmarks`; not used
+        with ``refit``) and the scene's landmarks (:func:`scene_landmarks` of ``onto``),
+        when the caller has read them already; read here when None.
 
     Returns
     -------
@@ -430,10 +441,10 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
     project.check_output_path(out, "transfer output")
     # Checked before the (slow) preparation: a mostly lost scene or source is refused at once.
     # The scene's landmarks are read once: for this check and for the transfer itself.
-    scene_marks = _scene_landmarks(project, onto)
+    scene_marks = scene or scene_landmarks(project, onto)
     scene_lost = check_scene(project, scene_marks, info.n_frames, allow_lost)
     if not refit:
-        _, pts = _tracked_landmarks(project, project.source, clip)
+        _, pts = source or tracked_landmarks(project, project.source, clip)
         lost = check_lost(project.source, clip, _lost(pts), "source clip", allow_lost)
     transfer = transfer or prepare_transfer(project, method)
     scene = _scene(project, scene_marks)

@@ -169,6 +169,30 @@ def test_dynamics_hold_lost_frames_as_the_video_does(own_run):
         assert d["result"][k][22] != pytest.approx(d["result"][k][19])
 
 
+def test_landmarks_read_once_serve_the_checks_and_the_transfer(ran, tmp_path):
+    # aamcore transfer reads the clip's and the scene's landmarks once and hands them to
+    # dynamics (the outline check) and transfer_clip: what they are given is what they use.
+    from aamcore.steps.transfer import MostlyLostError, dynamics, scene_landmarks, tracked_landmarks, transfer_clip
+
+    root, _, _ = ran
+    pr = Project.open(root)
+    source = tracked_landmarks(pr, "s1", "bbaf2n")
+    scene = scene_landmarks(pr, None)
+    read = dynamics(pr, "bbaf2n", "sparse")
+    given = dynamics(pr, "bbaf2n", "sparse", source=source, scene=scene)
+    np.testing.assert_array_equal(given["result_points"], read["result_points"])
+    assert given["scene_clip"] == read["scene_clip"] == scene[0]
+    # a scene moved 5 px to the right puts the result 5 px to the right
+    moved = dynamics(pr, "bbaf2n", "sparse", source=source, scene=(scene[0], None, scene[2] + [5.0, 0.0]))
+    np.testing.assert_allclose(moved["result_points"] - read["result_points"], np.broadcast_to([5.0, 0.0], (75, 68, 2)),
+                               atol=1e-6)
+    # a source whose frames are all lost is refused, though its stored track is good
+    lost = (source[0], np.full_like(source[1], np.nan))
+    with pytest.raises(MostlyLostError, match="bbaf2n"):
+        transfer_clip(pr, "bbaf2n", tmp_path / "x.mp4", source=lost, scene=scene)
+    assert not (tmp_path / "x.mp4").exists()
+
+
 def test_plots_are_written(ran):
     root, _, _ = ran
     names = {p.name for p in (root / "plots").glob("*.png")}
