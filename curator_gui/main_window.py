@@ -32,7 +32,7 @@ from curator_gui.model.frames import FrameCache
 from curator_gui.model.readiness import BUILD, build_blocker, project_status
 from curator_gui.model.session import EditorSession
 from curator_gui.model.store import FrameKey
-from curator_gui.new_project_dialog import NewProjectDialog
+from curator_gui.new_project_dialog import VIDEO_FILTER, NewProjectDialog
 from curator_gui.settings import add_recent_project, last_frame, make_settings, recent_projects, set_last_frame
 from curator_gui.steps import STEP_CLASSES
 from curator_gui.undo import QtUndoStack
@@ -658,7 +658,7 @@ class MainWindow(QMainWindow):
         if path is None:
             path, _ = QFileDialog.getOpenFileName(
                 self, f"Locate the video of {subject}/{clip}", str(self.project.root),
-                "Videos (*.mpg *.mp4 *.avi *.mov *.mkv *.webm);;All files (*)")
+                VIDEO_FILTER)
             if not path:
                 return False
         try:

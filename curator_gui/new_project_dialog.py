@@ -21,7 +21,11 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-VIDEO_FILTER = "Videos (*.mpg *.mpeg *.mp4 *.avi *.mov *.mkv *.webm);;All files (*)"
+from aamcore.io.video import VIDEO_SUFFIXES
+
+#: The file dialogs' filter for video files (Qt matches it case-insensitively: a phone's
+#: ``IMG_0001.MOV`` is listed).
+VIDEO_FILTER = f"Videos ({' '.join('*' + s for s in VIDEO_SUFFIXES)});;All files (*)"
 
 
 class SubjectBox(QGroupBox):

@@ -285,6 +285,28 @@ def test_new_project_dialog_checks_the_form(qtbot, tmp_path):
     assert v["source"] == ("source", [tmp_path / "a.mpg"]) and v["target"][0] == "t"
 
 
+def test_the_video_dialogs_list_phone_and_flash_files(qtbot, tmp_path):
+    # The filter had no .flv and no .m4v: a studio's Flash clips were hidden in the dialog.
+    from PySide6.QtWidgets import QFileDialog, QListView
+
+    from curator_gui.new_project_dialog import VIDEO_FILTER
+
+    for name in ("IMG_0001.MOV", "take1.flv", "clip.m4v", "cam.MTS", "notes.txt", "face.png"):
+        (tmp_path / name).write_bytes(b"")
+    d = QFileDialog(None, "Videos", str(tmp_path), VIDEO_FILTER)
+    d.setOption(QFileDialog.Option.DontUseNativeDialog)
+    qtbot.addWidget(d)
+    d.show()
+    view = d.findChild(QListView, "listView")
+
+    def listed():
+        root = view.rootIndex()
+        return sorted(view.model().index(i, 0, root).data() for i in range(view.model().rowCount(root)))
+
+    qtbot.waitUntil(lambda: len(listed()) > 0, timeout=5000)
+    assert listed() == ["IMG_0001.MOV", "cam.MTS", "clip.m4v", "take1.flv"]
+
+
 def test_main_opens_the_project_argument(project_dir, tmp_path):
     # In a child process: app.exec() and quit() would leave this process's event loop unusable.
     import os
