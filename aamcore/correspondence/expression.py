@@ -311,6 +311,14 @@ def suggest_reference(points) -> int:
     open as usual keeps the reference a neutral-eyed open mouth, as the
     paper's reference images (§4.1) are.
 
+    Why each subject's own widest opening, even when one subject opens the mouth
+    far less than the other (wild d3: 0.12 eye-corner distances at most, d18: 0.45):
+    choosing instead, for both, the frame nearest the smaller of the two widest
+    openings (the same absolute opening) pairs the source's whole range with the
+    target's first quarter, and the transfer's lip opening, measured by dlib on the
+    export, follows the source less (wild d3 onto d18, sparse: r 0.88 -> 0.68, chin
+    0.72 -> 0.60; tried 2026-12-25, ``benchmarks/transfer_quality.py``'s measure).
+
     Parameters
     ----------
     points : array_like, shape (N, 68, 2)

@@ -15,7 +15,6 @@ from PySide6.QtWidgets import (
     QListWidgetItem,
     QMessageBox,
     QPushButton,
-    QSizePolicy,
     QVBoxLayout,
     QWidget,
 )
@@ -29,6 +28,7 @@ from curator_gui.model.session import ANNOTATION, SUGGESTION, TRACKED
 from curator_gui.model.store import FrameKey
 from curator_gui.steps.base import StepWidget
 from curator_gui.widgets.editor_view import LandmarkView
+from curator_gui.widgets.elided_label import ElidedLabel
 from curator_gui.widgets.help_overlay import HelpOverlay
 from curator_gui.workers import Worker, python_child, read_events, start
 
@@ -202,10 +202,10 @@ class LandmarksStep(StepWidget):
         self.frame_label = QLabel("No project")
         self.frame_label.setStyleSheet("font-weight: 600; font-size: 14px;")
         self.pill = QLabel()
-        self.state_label = QLabel()
+        # Long hints must not set the window's minimum width: on a small window the hint
+        # ends in "..." (its tooltip holds it whole) rather than being cut mid-word.
+        self.state_label = ElidedLabel()
         self.state_label.setStyleSheet("color: #aeaeb2;")
-        # Long hints must not set the window's minimum width: let them be cut on small windows.
-        self.state_label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         row.addWidget(self.frame_label)
         row.addWidget(self.pill)
         row.addWidget(self.state_label, 1)
@@ -413,7 +413,7 @@ class LandmarksStep(StepWidget):
         if session is None:
             self.frame_label.setText("No project")
             self.pill.clear()
-            self.state_label.clear()
+            self.state_label.setText("")
             return
         self.view = LandmarkView(session, self.window.frame_for)
         self._container_lay.addWidget(self.view)
