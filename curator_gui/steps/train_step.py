@@ -47,6 +47,18 @@ TRAIN_HELP = "Fit the chosen methods on the accepted pairs, then their leave-one
 PARTS = (("upper", "W_u  upper face"), ("lower", "W_l  lower face"), ("texture", "W_t  texture"))
 
 
+def mode_ticks(n: int, max_labels: int = 8) -> list:
+    """Axis ticks of a mapping matrix's ``n`` rows or columns: ``[(position, label)]``.
+
+    Each cell ``i`` spans ``[i, i + 1)`` of the plot, so its tick sits at ``i + 0.5`` and
+    is labelled with its mode's number, counted from 1 (pyqtgraph's own ticks fell on
+    the cells' edges and halves: "0.5, 1, 1.5" under a 2x4 matrix).  Large matrices get
+    every 2nd, 5th, 10th ... mode, keeping the first.
+    """
+    step = next(s for s in (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, n) if -(-n // s) <= max_labels)
+    return [(i + 0.5, str(i + 1)) for i in range(0, n, step)]
+
+
 def stages(progress, weights):
     """Split one progress bar (0..1000) over consecutive stages of relative ``weights``."""
     total = float(sum(weights))
@@ -400,6 +412,9 @@ class TrainStep(StepWidget):
         if not regs:
             for part, _ in PARTS:
                 self.images[part].clear()
+                # No matrix: no numbers on the axes either (pyqtgraph's defaults read -400..400).
+                for side in ("bottom", "left"):
+                    self.plot_items[part].getAxis(side).setTicks([[]])
             self.map_note.setText("Train a method to see its matrices." if self.project is not None else "")
             return
         notes = []
@@ -414,12 +429,16 @@ class TrainStep(StepWidget):
             img, bar, p = self.images[part], self.bars[part], self.plot_items[part]
             if W is None or W.ndim != 2 or W.size == 0:
                 img.clear()
+                for side in ("bottom", "left"):
+                    p.getAxis(side).setTicks([[]])
                 notes.append(f"{part}: no matrix")
                 continue
             m = float(np.nanmax(np.abs(W))) or 1.0
             img.setImage(W, autoLevels=False)
             bar.setLevels((-m, m))
             p.setRange(xRange=(0, W.shape[1]), yRange=(0, W.shape[0]), padding=0)
+            p.getAxis("bottom").setTicks([mode_ticks(W.shape[1])])
+            p.getAxis("left").setTicks([mode_ticks(W.shape[0])])
             sub = getattr(reg, "method", "") or method
             notes.append(f"{part}: {W.shape[0]}×{W.shape[1]}" + (f" ({sub})" if sub != method else ""))
         self.map_note.setText(f"{method}:  " + "  ·  ".join(notes)

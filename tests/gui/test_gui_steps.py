@@ -227,6 +227,11 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
         assert st.images[part].image.shape == W.shape
         lo, hi = st.bars[part].levels()
         assert lo == pytest.approx(-np.abs(W).max()) and hi == pytest.approx(np.abs(W).max())
+        # the axes number the modes at the cells' centres, from 1
+        for side, n in (("bottom", W.shape[1]), ("left", W.shape[0])):
+            shown = st.plot_items[part].getAxis(side)._tickLevels[0]  # what setTicks set
+            assert shown[0] == (0.5, "1") and all(str(int(v + 0.5)) == t for v, t in shown), shown
+            assert 1 <= len(shown) <= min(n, 8)
     # A click in the table shows that method's matrices.
     st.table.selectRow(rows["theobald"])
     assert st.method_box.currentText() == "theobald"
@@ -252,6 +257,16 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     st = open_step(demo_window, "train")
     qtbot.waitUntil(lambda: "mean" in table(), timeout=30_000)
     assert st.table_note.isVisible() and "Evaluate only" in st.table_note.text()
+
+
+def test_mode_ticks_number_the_cells_from_one():
+    from curator_gui.steps.train_step import mode_ticks
+
+    assert mode_ticks(2) == [(0.5, "1"), (1.5, "2")]
+    assert mode_ticks(8) == [(i + 0.5, str(i + 1)) for i in range(8)]
+    assert mode_ticks(14) == [(0.5, "1"), (2.5, "3"), (4.5, "5"), (6.5, "7"), (8.5, "9"), (10.5, "11"), (12.5, "13")]
+    assert [t for _, t in mode_ticks(55)] == ["1", "11", "21", "31", "41", "51"]
+    assert mode_ticks(1) == [(0.5, "1")]
 
 
 def test_train_says_what_it_needs_before_it_can_run(demo_window, qtbot, open_step, demo_dir):
