@@ -234,7 +234,7 @@ def cli_transfer(args):
     # Said before the (long) transfer, so the user can stop it and add footage first.
     warnings = expression_coverage(project, args.clip, source_points=source[1])["warnings"]
     # The outline check needs the prepared maps; the transfer reuses them (shapes only: ~20 ms).
-    transfer = prepare_transfer(project, method)
+    transfer = prepare_transfer(project, method, eye_opening=args.eye_opening)
     d = dynamics(project, args.clip, method, args.onto, transfer, source=source, scene=scene)
     warnings += outline_warnings(project, d, args.onto)
     for w in warnings:
@@ -245,6 +245,7 @@ def cli_transfer(args):
     lost = f"; {r['lost']} source and {r['scene_lost']} scene frames lost" if r["lost"] or r["scene_lost"] else ""
     print(f"wrote {r['path']} ({r['frames']} frames at {r['fps']:g} fps, {r['transfer_fps']} frames/s{lost})",
           file=sys.stderr)
+    r["eye_opening"] = transfer.eye_opening
     r["warnings"] = warnings
     return r
 

@@ -159,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--method", default=None)
     sp.add_argument("--layout", choices=["target", "side-by-side"], default="target")
     sp.add_argument("--landmarks", action="store_true", help="overlay the transferred landmarks")
+    sp.add_argument("--eye-opening", choices=["mapped", "geometric"], default=None,
+                    help="the result's eyes as the maps give them, or opening and closing as the source's "
+                         "('geometric': blinks the pairs do not carry); default: the project's eye_opening setting")
     sp.add_argument("--out", required=True, metavar="FILE.mp4")
     sp.add_argument("--overwrite", action="store_true", help="replace FILE.mp4 if it exists")
     sp.add_argument("--allow-lost", action="store_true",

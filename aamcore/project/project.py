@@ -64,6 +64,7 @@ from aamcore.io.landmarks.validation import validate_points
 from aamcore.project import lock as _lock
 from aamcore.project.confine import NAME_RULE, UnsafePathError, check_name, check_relative_file, inside, is_valid_name
 from aamcore.project.integrity import SHA256_RE, cached_sha256, file_sha256
+from aamcore.project.settings import SCHEMA as SETTINGS_SCHEMA
 from aamcore.project.settings import validate_settings
 
 __all__ = ["Clip", "Project", "ProjectError", "StaleClipError", "Subject", "UnsafePathError", "format_frame_id",
@@ -90,6 +91,9 @@ DEFAULT_SETTINGS = {
     "delta": None,  # None: chosen from the data (see correspondence.default_delta)
     "auto_pairs": 100,
     "default_method": "sparse",
+    # "geometric": the result's eyes open and close as the source's do, relative to each
+    # one's mean (where the pairs hold few target blinks); "mapped": as the maps say.
+    "eye_opening": "mapped",
 }
 
 
@@ -819,6 +823,18 @@ class Project:
             self.refresh()
             self.check_frame(subject, clip, index)
             self.subject(subject).reference_frame = (clip, int(index))
+            self.save()
+
+    def set_setting(self, key: str, value) -> None:
+        """Change one of the project's settings (:mod:`aamcore.project.settings`) and save
+        the manifest; a value the schema refuses raises FileFormatError naming it and
+        leaves the project as it was."""
+        if key not in SETTINGS_SCHEMA:
+            raise AamError(f"unknown setting {key!r}; the settings are {', '.join(SETTINGS_SCHEMA)}")
+        checked = validate_settings({key: value}, self.root / MANIFEST)[key]
+        with self.writing("settings"):
+            self.refresh()
+            self.settings[key] = checked
             self.save()
 
     # ------------------------------------------------------------------ derived data

@@ -72,6 +72,8 @@ SCHEMA: dict[str, _Num | _Choice] = {
     "delta": _Num(False, -1.0, 1.0, allow_none=True),  # an SSIM threshold
     "auto_pairs": _Num(True, 1, 1_000_000),
     "default_method": _Choice(("theobald", "ridge", "sparse", "gp")),
+    # How the result's eyes open (aamcore.transfer.synthesis.EYE_OPENING; docs/TRANSFER.md).
+    "eye_opening": _Choice(("mapped", "geometric")),
 }
 
 

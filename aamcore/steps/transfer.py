@@ -192,14 +192,15 @@ def default_mouth_width(method: str, target=None) -> str:
 GEOMETRIC_MAX_COST = 5.0
 
 
-def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_width=None, eye_opening="mapped"):
+def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_width=None, eye_opening=None):
     """A :class:`aamcore.transfer.synthesis.Transfer` for the project's subjects and a mapping method.
 
     ``data`` (:func:`~aamcore.steps.mappings.pair_data`) and ``ratios``
     (:func:`lower_face_ratios`) are computed when not given.  ``mouth_width``: the
     Transfer's; None is :func:`default_mouth_width` (``"geometric"`` for the learnt
     maps, where the target can widen its mouth alone; ``"mapped"`` keeps the mapped lower
-    face as it is).
+    face as it is).  ``eye_opening``: the Transfer's; None is the project's
+    ``eye_opening`` setting (``"mapped"`` unless changed).
     """
     if method not in TRANSFER_METHODS:
         raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
@@ -208,6 +209,7 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_wid
     maps = {PARTS[part]: reg for part, reg in regs.items()}
     source_ratio, target_ratio = ratios or lower_face_ratios(project)
     mouth_width = default_mouth_width(method, tgt) if mouth_width is None else mouth_width
+    eye_opening = project.settings.get("eye_opening", "mapped") if eye_opening is None else eye_opening
     # The geometric map carries the source's width itself: its lower-face factor stays isotropic.
     return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio,
                               lower_scale="isotropic" if method == "theobald" else "vertical",

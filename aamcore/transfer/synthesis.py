@@ -539,50 +539,54 @@ _UPPER_ROWS = (((37,), (41,)), ((38,), (40,)), ((43,), (47,)), ((44,), (46,)), (
 
 
 class _EyeGeometry:
-    """The source's relative eye opening carried onto the target's upper-face parameters.
+    """The source's relative eye openings carried onto the target's upper-face parameters.
 
-    The normalised opening of a frame is the mean of its four lid distances over its
+    The normalised opening of an eye is the mean of its two lid distances over the
     outer eye-corner distance, both of the upper instance (one model frame: no scale
-    ratio is needed).  The wanted result is the target's opening at its mean shape times
-    the source frame's over the source's at its mean shape (a blink that halves the
+    ratio is needed).  Each eye's wanted result is the target's opening at its mean shape
+    times the source frame's over the source's at its mean shape (a blink that halves the
     source's opening halves the target's: relative closure is what a viewer compares
-    between two faces whose eyes differ in size).  The correction of ``u2`` is the one of
-    least Mahalanobis norm (mode variances) that sets the linearised opening while both
-    brow heights and the eye corners stay as mapped: one Gauss-Newton step of four linear
-    constraints, as :class:`_MouthGeometry`.
+    between two faces whose eyes differ in size).  The eyes are measured apart, so a wink
+    stays a wink where the target's model can close one eye alone (one measure of both
+    eyes made a wink a squint of both, wild d3 onto d18).  The correction of ``u2`` is the
+    one of least Mahalanobis norm (mode variances) that sets the two linearised openings
+    while both brow heights and the eye corners stay as mapped: one Gauss-Newton step of
+    five linear constraints, as :class:`_MouthGeometry` (a model whose modes move the eyes
+    together gets the best compromise, :func:`_min_norm_step`).
     """
 
     #: The source's relative opening is clipped to this range (a fit that tears the
     #: eyes open must not open the target's wider than this).
     RELATIVE = (0.0, 1.6)
-    #: Measures from the seven distances: opening (mean of four), corners, two brows.
-    _combine = np.array([[0.25, 0, 0, 0], [0.25, 0, 0, 0], [0.25, 0, 0, 0], [0.25, 0, 0, 0],
-                         [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=np.float64)
+    #: Measures from the seven distances: the two eyes' openings (the mean of two lid
+    #: distances each), the corners, the two brows.
+    _combine = np.array([[0.5, 0, 0, 0, 0], [0.5, 0, 0, 0, 0], [0, 0.5, 0, 0, 0], [0, 0.5, 0, 0, 0],
+                         [0, 0, 1, 0, 0], [0, 0, 0, 1, 0], [0, 0, 0, 0, 1]], dtype=np.float64)
 
     def __init__(self, source: AAM, target: AAM):
         self._src = _Differences(source.upper, source.upper_index, _UPPER_ROWS[:5])
         self._tgt = _Differences(target.upper, target.upper_index, _UPPER_ROWS)
         self._var = np.asarray(target.upper.eigenvalues, dtype=np.float64)
-        self.source_mean = self._source_opening(np.zeros(source.upper.n_modes))
+        self.source_mean = self._source_openings(np.zeros(source.upper.n_modes))
         vals, _ = self._tgt.measures(np.zeros(target.upper.n_modes), self._combine)
-        self.target_mean = vals[0] / vals[1]
+        self.target_mean = vals[:2] / vals[2]
 
-    def _source_opening(self, u1) -> float:
+    def _source_openings(self, u1) -> np.ndarray:
         d = self._src(u1)
         n = np.hypot(d[:, 0], d[:, 1])
-        return float(n[:4].mean() / max(n[4], 1e-12))
+        return np.array([n[0:2].mean(), n[2:4].mean()]) / max(n[4], 1e-12)
 
-    def wanted(self, u1) -> float:
-        """The result's normalised eye opening for a source frame."""
-        rel = self._source_opening(u1) / max(self.source_mean, 1e-12)
-        return self.target_mean * float(np.clip(rel, *self.RELATIVE))
+    def wanted(self, u1) -> np.ndarray:
+        """The result's two normalised eye openings (iBUG 36-41, 42-47) for a source frame."""
+        rel = self._source_openings(u1) / np.maximum(self.source_mean, 1e-12)
+        return self.target_mean * np.clip(rel, *self.RELATIVE)
 
     def corrected(self, u1, u2) -> np.ndarray:
-        """``u2`` moved so that the result's eye opening is :meth:`wanted`."""
+        """``u2`` moved so that the result's eye openings are :meth:`wanted`."""
         u2 = np.asarray(u2, dtype=np.float64)
         vals, J = self._tgt.measures(u2, self._combine)
         d = np.zeros(len(vals))
-        d[0] = self.wanted(u1) * vals[1] - vals[0]
+        d[:2] = self.wanted(u1) * vals[2] - vals[:2]
         return u2 + _least_norm_step(J, self._var, d, u2)
 
 

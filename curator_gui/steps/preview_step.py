@@ -28,7 +28,9 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from aamcore.errors import AamError
 from aamcore.steps.transfer import dynamics, expression_coverage, outline_warnings, transfer_frames, transfer_methods
+from curator_gui.errors import show_error
 from curator_gui.model.readiness import lost_note, preview_blocker
 from curator_gui.steps.base import StepWidget, reset_job, warning_label
 from curator_gui.widgets.audio import ClipAudio
@@ -130,6 +132,16 @@ class PreviewStep(StepWidget):
         self.compare_box.setMinimumWidth(80)
         self.compare_box.setToolTip("Show a second method side by side with the first")
         mrow.addWidget(self.compare_box)
+        mrow.addWidget(QLabel("eyes"))
+        # The project's eye_opening setting: the preview, the export, batch and the CLI use it.
+        self.eyes_box = QComboBox()
+        self.eyes_box.addItem("as mapped", "mapped")
+        self.eyes_box.addItem("follow the source", "geometric")
+        self.eyes_box.setToolTip(
+            "as mapped: the eyes the learnt maps give. follow the source: the result's eyes open and close\n"
+            "as the source's do (each relative to its own mean), for blinks the pairs do not carry.\n"
+            "A project setting (eye_opening): the export, batch jobs and 'aamcore transfer' use it too.")
+        mrow.addWidget(self.eyes_box)
         mrow.addStretch(1)
         lay.addLayout(mrow)
         self.missing = warning_label()
@@ -227,6 +239,7 @@ class PreviewStep(StepWidget):
         self.method_box.currentIndexChanged.connect(lambda _: self.selection_changed())
         self.compare_box.currentIndexChanged.connect(lambda _: self.selection_changed())
         self.overlay_box.currentIndexChanged.connect(lambda _: self.show_frame(self.index))
+        self.eyes_box.currentIndexChanged.connect(lambda _: self.set_eye_opening(self.eyes_box.currentData()))
         self._filling = False
         self._coverage = None  # (clip, status, warnings) of expression_coverage
         self._outline: list = []  # outline_warnings of the dynamics shown
@@ -263,6 +276,7 @@ class PreviewStep(StepWidget):
             self._fill_clips()
             for c in sorted(project.clip_names(project.target)):
                 self.onto_box.addItem(c, c)
+        self._sync_eyes()
         self._filling = False
         self.refresh_methods()
         self.source_view.set_image(None)
@@ -274,6 +288,7 @@ class PreviewStep(StepWidget):
     def activated(self) -> None:
         if self.project is None:
             return
+        self._sync_eyes()  # another program may have changed the setting
         self.refresh_methods()
         self._show_needs()
         self._drop_stale()
@@ -364,8 +379,33 @@ class PreviewStep(StepWidget):
         return t is not None and 0 <= index < len(t.lost) and bool(t.lost[index])
 
     def _mapping_stamp(self, method):
+        """What a produced transfer depends on beyond its selection: the mapping file's
+        time and the project's eye_opening setting."""
         path = self.project.mapping_path(method)
-        return path.stat().st_mtime_ns if path.exists() else None
+        return path.stat().st_mtime_ns if path.exists() else None, self.project.settings.get("eye_opening")
+
+    def _sync_eyes(self) -> None:
+        """Show the project's eye_opening setting (without acting on it)."""
+        value = self.project.settings.get("eye_opening", "mapped") if self.project is not None else "mapped"
+        self.eyes_box.blockSignals(True)
+        self.eyes_box.setCurrentIndex(max(self.eyes_box.findData(value), 0))
+        self.eyes_box.setEnabled(self.project is not None)
+        self.eyes_box.blockSignals(False)
+
+    def set_eye_opening(self, value) -> None:
+        """Save the project's eye_opening setting and preview with it."""
+        if self.project is None or value == self.project.settings.get("eye_opening", "mapped"):
+            return
+        try:
+            self.project.set_setting("eye_opening", value)
+        except AamError as e:
+            show_error(self.window, e)
+            self._sync_eyes()
+            return
+        if self.job.busy:
+            self.job.cancel()
+        self._drop_stale()
+        self.selection_changed()
 
     def _drop_stale(self) -> None:
         """Forget transfers made with a mapping that was retrained since (Train step)."""

@@ -379,6 +379,34 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
     dlg.close()
 
 
+def test_preview_eyes_follow_the_source_as_a_project_setting(demo_window, qtbot, open_step, demo_dir):
+    st = open_step(demo_window, "export")
+    sel = st.selection()
+    assert st.eyes_box.currentData() == "mapped"
+    qtbot.waitUntil(lambda: sel in st.complete, timeout=SLOW)
+    mapped = np.array(st.cache[sel][40][3])  # frame 40's result landmarks, as shown
+    qtbot.waitUntil(lambda: st.curves["eye"][1].getData()[0] is not None, timeout=SLOW)
+    eye_mapped = st.curves["eye"][1].getData()[1].copy()
+    # The user picks "follow the source" from the list: saved in the project, and the
+    # preview is made again with it (frames and dynamics).
+    st.eyes_box.showPopup()
+    view = st.eyes_box.view()
+    qtbot.waitUntil(view.isVisible)
+    index = view.model().index(st.eyes_box.findData("geometric"), 0)
+    qtbot.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, pos=view.visualRect(index).center())
+    assert st.eyes_box.currentData() == "geometric"
+    assert Project.open(demo_dir).settings["eye_opening"] == "geometric"
+    qtbot.waitUntil(lambda: sel in st.complete and 40 in st.cache.get(sel, {}), timeout=SLOW)
+    assert not np.allclose(st.cache[sel][40][3], mapped)
+    qtbot.waitUntil(lambda: st.curves["eye"][1].getData()[1] is not None
+                    and not np.allclose(st.curves["eye"][1].getData()[1], eye_mapped), timeout=SLOW)
+    # Another program changes it back: the step shows the project's value when reopened.
+    Project.open(demo_dir).set_setting("eye_opening", "mapped")
+    demo_window.project.refresh()
+    st.activated()
+    assert st.eyes_box.currentData() == "mapped"
+
+
 def test_preview_warns_when_the_target_never_opens_its_mouth(demo_window, qtbot, open_step):
     """The library's coverage warning appears in the Preview's note line once the target's
     annotated frames all have closed lips, and goes when they are restored."""

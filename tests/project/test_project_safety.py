@@ -132,6 +132,20 @@ def test_settings_unknown_keys_are_kept_and_values_normalised(demo_copy):
     assert p.settings["extra_tool_key"] == {"a": 1}
 
 
+def test_a_setting_is_changed_checked_and_saved(demo_copy):
+    p = Project.open(demo_copy)
+    assert p.settings["eye_opening"] == "mapped"  # the default
+    p.set_setting("eye_opening", "geometric")
+    assert Project.open(demo_copy).settings["eye_opening"] == "geometric"
+    before = (demo_copy / "project.json").read_bytes()
+    refused = r"settings\.eye_opening = \"wide\": expected one of 'mapped', 'geometric'"
+    with pytest.raises(FileFormatError, match=refused):
+        p.set_setting("eye_opening", "wide")
+    with pytest.raises(AamError, match="unknown setting 'eyes'.*eye_opening"):
+        p.set_setting("eyes", "geometric")
+    assert (demo_copy / "project.json").read_bytes() == before and p.settings["eye_opening"] == "geometric"
+
+
 def test_version_0_manifest_without_names_is_a_clear_error(demo_copy):
     _write_manifest(demo_copy, {"version": 0, "subjects": [{"role": "source", "clips": []}]})
     with pytest.raises(FileFormatError, match="version-0 manifest.*lacks 'name'"):

@@ -210,6 +210,13 @@ def test_second_run_does_nothing_and_retraining_redoes_only_that_method(proj, cl
     for j in jobs:
         changed = (proj.root / j.out).stat().st_mtime_ns != stamps[j.id]
         assert changed == (j.method == "ridge")
+    # The project's eye_opening setting changes every video: every job is redone.
+    proj.set_setting("eye_opening", "geometric")
+    try:
+        r = batch.run_batch(proj, jobs, client=client)
+        assert (r["done"], r["skipped"]) == (4, 0), r
+    finally:
+        proj.set_setting("eye_opening", "mapped")
 
 
 # ---------------------------------------------------------------------------- a worker dies

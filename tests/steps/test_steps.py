@@ -235,6 +235,25 @@ def test_still_scene_is_kept_outside_the_face(own_run, tmp_path):
     assert max(np.abs(region[0] - region[k]).mean() for k in (1, 2)) > 2.0
 
 
+def test_the_eye_opening_is_a_project_setting_the_transfer_follows(own_run, tmp_path):
+    # Where the pairs hold few target blinks (wild d3 onto d18) the user turns on eyes
+    # that follow the source: a project setting (the GUI's Preview writes it), which
+    # `aamcore transfer` uses unless --eye-opening says otherwise.
+    def transfer(name, *extra):
+        r = aamcore("transfer", own_run, "--clip", "bbaf2n", "--out", tmp_path / name, "--json", *extra)
+        return json.loads(r.stdout)["eye_opening"], (tmp_path / name).read_bytes()
+
+    assert transfer("a.mp4")[0] == "mapped"
+    Project.open(own_run).set_setting("eye_opening", "geometric")
+    setting, geometric = transfer("b.mp4")
+    flag, mapped = transfer("c.mp4", "--eye-opening", "mapped")
+    assert (setting, flag) == ("geometric", "mapped")
+    assert mapped == (tmp_path / "a.mp4").read_bytes() and geometric != mapped
+    bad = aamcore("transfer", own_run, "--clip", "bbaf2n", "--out", tmp_path / "d.mp4", "--eye-opening", "open",
+                  check=False)
+    assert bad.returncode == 2 and "--eye-opening" in bad.stderr and "'geometric'" in bad.stderr
+
+
 def test_transfer_errors_are_one_line(own_run):
     root = own_run
     r = aamcore("transfer", root, "--clip", "nope", "--out", "x.mp4", check=False)

@@ -241,7 +241,7 @@ def test_geometric_mouth_width_follows_the_source_and_keeps_lips_and_chin(sparse
 def test_geometric_eye_opening_carries_the_blink_and_keeps_the_brows(sparse, unseen, scene_clip):
     from aamcore.transfer.synthesis import Transfer, TransferError
 
-    _, src, mapped, ours = _with_option(sparse, unseen, scene_clip, eye_opening="geometric")
+    geo, src, mapped, ours = _with_option(sparse, unseen, scene_clip, eye_opening="geometric")
     # The eye opening follows the source's closely (mapped: r 0.973) and moves by the
     # source's relative amount (mapped: 0.167 of its mean against the source's 0.227).
     def relative(e):
@@ -250,6 +250,16 @@ def test_geometric_eye_opening_carries_the_blink_and_keeps_the_brows(sparse, uns
     assert np.corrcoef(ours["eye"], src["eye"])[0, 1] > 0.985
     assert abs(relative(ours["eye"]) / relative(src["eye"]) - 1) < 0.1
     assert abs(blink_closure(ours["eye"]) - blink_closure(src["eye"])) < 0.1
+    # Each eye follows its own: the difference between the two eyes' openings follows the
+    # source's (a wink stays a wink; mapped: r 0.007, one measure of both eyes: 0.13).
+    def eyes(p):
+        iod = np.linalg.norm(p[:, 45] - p[:, 36], axis=1)
+        lids = [np.linalg.norm(p[:, a] - p[:, b], axis=1) for a, b in ((37, 41), (38, 40), (43, 47), (44, 46))]
+        return (lids[0] + lids[1]) / 2 / iod, (lids[2] + lids[3]) / 2 / iod
+
+    (sr, sl), (rr, rl) = eyes(unseen[1]), eyes(_result_shapes(geo, unseen, scene_clip[1]))
+    assert np.corrcoef(rr, sr)[0, 1] > 0.97 and np.corrcoef(rl, sl)[0, 1] > 0.97
+    assert np.corrcoef(rr - rl, sr - sl)[0, 1] > 0.3
     # The brows stay what the mapping gave (the step moves the lids, not the brows).
     assert np.corrcoef(ours["brow"], mapped["brow"])[0, 1] > 0.99
     assert np.abs(ours["brow"] - mapped["brow"]).max() < 0.15 * np.ptp(mapped["brow"])
