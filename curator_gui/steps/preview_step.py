@@ -34,7 +34,7 @@ from curator_gui.errors import show_error
 from curator_gui.model.readiness import lost_note, preview_blocker
 from curator_gui.steps.base import StepWidget, reset_job, warning_label
 from curator_gui.widgets.audio import ClipAudio
-from curator_gui.widgets.export_dialog import ExportDialog
+from curator_gui.widgets.export_dialog import EYE_OPENING_LABELS, ExportDialog
 from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
@@ -135,8 +135,8 @@ class PreviewStep(StepWidget):
         mrow.addWidget(QLabel("eyes"))
         # The project's eye_opening setting: the preview, the export, batch and the CLI use it.
         self.eyes_box = QComboBox()
-        self.eyes_box.addItem("as mapped", "mapped")
-        self.eyes_box.addItem("follow the source", "geometric")
+        for value, label in EYE_OPENING_LABELS.items():
+            self.eyes_box.addItem(label, value)
         self.eyes_box.setToolTip(
             "as mapped: the eyes the learnt maps give. follow the source: the result's eyes open and close\n"
             "as the source's do (each relative to its own mean), for blinks the pairs do not carry.\n"

@@ -37,6 +37,10 @@ METHODS = ("theobald", "ridge", "sparse", "gp")
 SCENE_CLIP = -1
 
 
+#: How the GUI names the project's ``eye_opening`` setting (the Preview's "eyes" list).
+EYE_OPENING_LABELS = {"mapped": "as mapped", "geometric": "follow the source"}
+
+
 class ExportDialog(QDialog):
     """Export a transfer as H.264 with the source clip's audio.
 
@@ -98,6 +102,14 @@ class ExportDialog(QDialog):
 
         self.landmarks = QCheckBox("draw the landmarks")
         form.addRow("Overlay", self.landmarks)
+
+        # The project's eye_opening setting, said here because the export uses it; it is
+        # chosen in the Preview, where its effect can be seen before exporting.
+        eyes = project.settings.get("eye_opening", "mapped")
+        self.eyes_note = QLabel(f"{EYE_OPENING_LABELS.get(eyes, eyes)}  "
+                                "(the project's setting: change it in the Preview)")
+        self.eyes_note.setStyleSheet(MUTED)
+        form.addRow("Eyes", self.eyes_note)
 
         orow = QHBoxLayout()
         self.out_edit = QLineEdit()
