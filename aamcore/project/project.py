@@ -834,8 +834,13 @@ class Project:
         checked = validate_settings({key: value}, self.root / MANIFEST)[key]
         with self.writing("settings"):
             self.refresh()
+            before = self.settings.get(key)
             self.settings[key] = checked
-            self.save()
+            try:
+                self.save()
+            except BaseException:  # a full disk: memory must not keep what the file does not
+                self.settings[key] = before
+                raise
 
     # ------------------------------------------------------------------ derived data
     def training_clips(self, subject: str) -> list:

@@ -319,9 +319,13 @@ def job_inputs(project, job: Job, hasher: Hasher) -> dict:
     digests = {rel(p): hasher(rel(p)) for p in files}
     for subject in (src, tgt):  # the annotated shapes set the lower-face ratios
         digests[f"annotations/{subject}/"] = hasher.tree(f"annotations/{subject}")
-    # The project's transfer settings change the video as much as the files do.
-    settings = {"eye_opening": project.settings.get("eye_opening", "mapped")}
-    return {"files": digests, "params": job.params(), "settings": settings, "version": __version__}
+    inputs = {"files": digests, "params": job.params(), "version": __version__}
+    # The project's eye setting changes the video as much as the files do; recorded only
+    # when not the default, so the records of videos made before it existed stay current.
+    eyes = project.settings.get("eye_opening", "mapped")
+    if eyes != "mapped" and job.method != "mean":
+        inputs["settings"] = {"eye_opening": eyes}
+    return inputs
 
 
 def _out_path(root: Path, job: Job) -> Path:

@@ -97,7 +97,8 @@ def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
             by[m] = d["r"]
             if plot_dir is not None and m in (default, "mean"):
                 aamcore.steps.plots.dynamics(d, f"{clip}: source and {m} result", plot_dir / f"dynamics_{m}.png")
-        out["dynamics"] = {"clip": clip, "method": default, **by[default], "by_method": by}
+        out["dynamics"] = {"clip": clip, "method": default, **by[default], "by_method": by,
+                           "eye_opening": transfers[default].eye_opening}  # the setting they were made with
         if transfer_speed:
             with tempfile.TemporaryDirectory() as tmp:
                 r = transfer_clip(project, clip, Path(tmp) / "speed.mp4", method=default, refit=True, algorithm="fast",

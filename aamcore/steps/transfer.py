@@ -200,7 +200,8 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_wid
     Transfer's; None is :func:`default_mouth_width` (``"geometric"`` for the learnt
     maps, where the target can widen its mouth alone; ``"mapped"`` keeps the mapped lower
     face as it is).  ``eye_opening``: the Transfer's; None is the project's
-    ``eye_opening`` setting (``"mapped"`` unless changed).
+    ``eye_opening`` setting (``"mapped"`` unless changed; always ``"mapped"`` for the
+    ``mean`` baseline).
     """
     if method not in TRANSFER_METHODS:
         raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
@@ -209,7 +210,9 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_wid
     maps = {PARTS[part]: reg for part, reg in regs.items()}
     source_ratio, target_ratio = ratios or lower_face_ratios(project)
     mouth_width = default_mouth_width(method, tgt) if mouth_width is None else mouth_width
-    eye_opening = project.settings.get("eye_opening", "mapped") if eye_opening is None else eye_opening
+    if eye_opening is None:
+        # The mean predictor is the baseline that must not move with the source (as its width).
+        eye_opening = "mapped" if method == "mean" else project.settings.get("eye_opening", "mapped")
     # The geometric map carries the source's width itself: its lower-face factor stays isotropic.
     return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio,
                               lower_scale="isotropic" if method == "theobald" else "vertical",
@@ -241,6 +244,19 @@ def tracked_landmarks(project, subject, clip):
                        f"--clip {clip}' (or Track in the GUI) first")
     pts, _ = frame_landmarks(project, subject, clip, track)
     return track, pts
+
+
+def _check_given(project, clip, onto, source, scene) -> None:
+    """Refuse landmarks handed in (``source=``, ``scene=``) that are not those of ``clip``
+    and ``onto``: a caller's slip would otherwise transfer onto, or warn about, the wrong
+    scene without a word."""
+    if scene is not None and tuple(scene[:2]) != parse_onto(project, onto):
+        raise AamError(f"the scene landmarks given are those of {scene[0]!r} (frame {scene[1]}), "
+                       f"not of the scene {onto!r}")
+    n = project.clip(project.source, clip).n_frames
+    if source is not None and len(source[1]) != n:
+        raise AamError(f"the landmarks given for {project.source}/{clip} have {len(source[1])} frames, "
+                       f"the clip {n}")
 
 
 def scene_landmarks(project, onto):
@@ -310,6 +326,7 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None, *, source
         ``width_r``: the mouth width's.
     """
     transfer = transfer or prepare_transfer(project, method)
+    _check_given(project, clip, onto, source, scene)
     track, pts = source or tracked_landmarks(project, project.source, clip)
     scene_clip, index, scene_pts = scene or scene_landmarks(project, onto)
     n = len(pts)
@@ -441,6 +458,7 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
     if not overwrite and os.path.lexists(out):
         raise AamError(f"{out}: exists already; pass --overwrite to replace it, or choose another name")
     project.check_output_path(out, "transfer output")
+    _check_given(project, clip, onto, None if refit else source, scene)
     # Checked before the (slow) preparation: a mostly lost scene or source is refused at once.
     # The scene's landmarks are read once: for this check and for the transfer itself.
     scene_marks = scene or scene_landmarks(project, onto)

@@ -92,6 +92,7 @@ class PreviewStep(StepWidget):
         self.n_frames = 0
         self.fps = 25.0
         self._producing = None
+        self._producing_frames = None  # the frames dict of the running job (see _produce)
         self.timer = QTimer(self)
         self.timer.timeout.connect(self._tick)
 
@@ -256,6 +257,7 @@ class PreviewStep(StepWidget):
         self._stamps.clear()
         # Everything drawn from the old project goes: titles, frame line, plots, notes.
         self.index, self.n_frames, self._shown, self._producing, self._dynamics_after = 0, 0, None, None, None
+        self._producing_frames = None
         self.source_title.setText("Source")
         self.result_title.setText("Result")
         self.frame_label.setText("-")
@@ -368,6 +370,8 @@ class PreviewStep(StepWidget):
             return
         self._fill_clips()  # annotations change which clips are unseen
         self.refresh_methods()
+        self._sync_eyes()  # another program may have changed the setting ...
+        self._drop_stale()  # ... and with it what the cached frames show
         self._show_needs()
         if self.window.current_step() is self and self._producing is None and self.selection() not in self.cache:
             self.selection_changed()
@@ -398,19 +402,20 @@ class PreviewStep(StepWidget):
             return
         try:
             self.project.set_setting("eye_opening", value)
-        except AamError as e:
+        except (AamError, OSError) as e:  # a locked project, a full disk: nothing changed
             show_error(self.window, e)
             self._sync_eyes()
             return
-        if self.job.busy:
-            self.job.cancel()
         self._drop_stale()
         self.selection_changed()
 
     def _drop_stale(self) -> None:
-        """Forget transfers made with a mapping that was retrained since (Train step)."""
+        """Forget transfers made with a mapping retrained since (Train step) or another
+        eye setting; a job still making one is stopped (its frames would be stale)."""
         for sel in list(self.cache):
             if self._stamps.get(sel) != self._mapping_stamp(sel[2]):
+                if self.cache[sel] is self._producing_frames and self.job.busy:
+                    self.job.cancel()
                 self.cache.pop(sel, None)
                 self.complete.discard(sel)
                 self._stamps.pop(sel, None)
@@ -514,6 +519,10 @@ class PreviewStep(StepWidget):
         fn = transfer_frames
         frames: dict = {}
         self.cache[sel] = frames
+        # A job's frames are known by this dict: an earlier job of the same selection
+        # (superseded, e.g. by a change of the eye setting) must neither mark these
+        # complete nor drop them when it ends.
+        self.complete.discard(sel)
         self._stamps[sel] = self._mapping_stamp(sel[2])
         while len(self.cache) > CACHE_CLIPS:
             old, _ = self.cache.popitem(last=False)
@@ -532,10 +541,11 @@ class PreviewStep(StepWidget):
                 progress(k, n)
             return sel
 
-        self._producing = sel
-        w = self.job.run(work, label=f"Transferring {clip} ({method})", on_result=self._produced)
+        self._producing, self._producing_frames = sel, frames
+        w = self.job.run(work, label=f"Transferring {clip} ({method})",
+                         on_result=lambda s, f=frames: self._produced(s, f))
         w.signals.progress.connect(_guard(lambda d, t, s=sel: self._progressed(s)))
-        w.signals.finished.connect(_guard(lambda s=sel: self._production_over(s)))
+        w.signals.finished.connect(_guard(lambda s=sel, f=frames: self._production_over(s, f)))
 
     _dynamics_after = None
 
@@ -550,14 +560,16 @@ class PreviewStep(StepWidget):
             self.show_frame(self.index)
         self._update_label()
 
-    def _produced(self, sel) -> None:
-        self.complete.add(sel)
+    def _produced(self, sel, frames) -> None:
+        if self.cache.get(sel) is frames:  # not a dropped (stale) production's
+            self.complete.add(sel)
         self._update_label()
 
-    def _production_over(self, sel) -> None:
-        if self._producing == sel:
-            self._producing = None
-        if sel not in self.complete:
+    def _production_over(self, sel, frames) -> None:
+        if self._producing_frames is not frames:
+            return  # a superseded job: the one that replaced it is running
+        self._producing = self._producing_frames = None
+        if sel not in self.complete and self.cache.get(sel) is frames:
             self.cache.pop(sel, None)  # cancelled or failed: do not keep half a clip as if whole
         cur = self.selection()
         if cur is not None and cur not in self.cache and self.window.current_step() is self:

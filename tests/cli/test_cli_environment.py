@@ -175,3 +175,36 @@ def test_os_error_line_names_the_path_and_the_cause(tmp_path):
     assert os_error_line(e, str(proj)) == (f"{model}: Read-only file system (the project is on a read-only "
                                            "file system; copy it somewhere writable)")
     assert os_error_line(OSError(errno.ENOSPC, "No space left on device"), proj).startswith(f"{proj}: No space")
+
+
+@needs_namespaces
+def test_a_setting_the_full_disk_refuses_is_not_kept(tmp_path):
+    # The Preview's "eyes" writes project.json at once: on a full disk the save fails, and the
+    # project in memory must keep the old value, or the next save (of anything) would write
+    # the setting the user was told had failed.
+    folder = tmp_path / "p"
+    folder.mkdir()
+    code = (
+        "import os\n"
+        "from aamcore.project.project import Project\n"
+        f"p = Project.open({str(folder)!r})\n"
+        f"with open({str(folder / 'fill')!r}, 'wb') as f:\n"  # the lock file is made; then no room
+        "    p.set_setting('default_method', 'ridge')\n"
+        "    try:\n"
+        "        f.write(b'x' * (1 << 20)); f.flush()\n"
+        "    except OSError:\n"
+        "        pass\n"
+        "try:\n"
+        "    p.set_setting('eye_opening', 'geometric')\n"
+        "except OSError as e:\n"
+        "    print('refused', e.errno)\n"
+        "print('memory', p.settings['eye_opening'], p.settings['default_method'])\n"
+    )
+    q = shlex.quote
+    setup = (f"mount -t tmpfs -o size=64k tmpfs {q(str(folder))} && "
+             f"cp {q(str(repo_data.DEMO / 'project.json'))} {q(str(folder))}/")
+    r = subprocess.run(["unshare", "-rm", "sh", "-c", f"{setup} && exec {q(sys.executable)} -c {q(code)}"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "refused 28" in r.stdout, r.stdout  # ENOSPC
+    assert "memory mapped ridge" in r.stdout, r.stdout

@@ -380,15 +380,26 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
 
 
 def test_preview_eyes_follow_the_source_as_a_project_setting(demo_window, qtbot, open_step, demo_dir):
+    from aamcore.steps.transfer import dynamics, prepare_transfer
+
     st = open_step(demo_window, "export")
     sel = st.selection()
+    clip, onto, method = sel
+    pr = Project.open(demo_dir)
+    want = {e: dynamics(pr, clip, method, onto, prepare_transfer(pr, method, eye_opening=e))["result"]["eye"]
+            for e in ("mapped", "geometric")}
+    assert not np.allclose(want["mapped"], want["geometric"])
+
+    def plotted(e):
+        y = st.curves["eye"][1].getData()[1]
+        return y is not None and len(y) == len(want[e]) and np.allclose(y, want[e])
+
     assert st.eyes_box.currentData() == "mapped"
-    qtbot.waitUntil(lambda: sel in st.complete, timeout=SLOW)
-    mapped = np.array(st.cache[sel][40][3])  # frame 40's result landmarks, as shown
-    qtbot.waitUntil(lambda: st.curves["eye"][1].getData()[0] is not None, timeout=SLOW)
-    eye_mapped = st.curves["eye"][1].getData()[1].copy()
-    # The user picks "follow the source" from the list: saved in the project, and the
-    # preview is made again with it (frames and dynamics).
+    # The user picks "follow the source" from the list while the preview is still being
+    # made: saved in the project, and the preview is made again with it, to its end (a
+    # change during a transfer had restarted it over and over).
+    qtbot.waitUntil(lambda: len(st.cache.get(sel, {})) >= 3, timeout=SLOW)
+    assert sel not in st.complete and st.job.busy
     st.eyes_box.showPopup()
     view = st.eyes_box.view()
     qtbot.waitUntil(view.isVisible)
@@ -396,15 +407,20 @@ def test_preview_eyes_follow_the_source_as_a_project_setting(demo_window, qtbot,
     qtbot.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, pos=view.visualRect(index).center())
     assert st.eyes_box.currentData() == "geometric"
     assert Project.open(demo_dir).settings["eye_opening"] == "geometric"
-    qtbot.waitUntil(lambda: sel in st.complete and 40 in st.cache.get(sel, {}), timeout=SLOW)
-    assert not np.allclose(st.cache[sel][40][3], mapped)
-    qtbot.waitUntil(lambda: st.curves["eye"][1].getData()[1] is not None
-                    and not np.allclose(st.curves["eye"][1].getData()[1], eye_mapped), timeout=SLOW)
-    # Another program changes it back: the step shows the project's value when reopened.
+    qtbot.waitUntil(lambda: sel in st.complete, timeout=SLOW)
+    assert len(st.cache[sel]) == 75 and not st.job.busy
+    qtbot.waitUntil(lambda: plotted("geometric"), timeout=SLOW)
+    # The export uses it, and its dialog says so.
+    click(qtbot, st.export_button)
+    assert st.export_dialog.eyes_note.text().startswith("follow the source")
+    st.export_dialog.close()
+    # Another program changes it back while the step is on screen: the step shows it and
+    # makes the preview again (before, the old frames stayed while the export used the other).
     Project.open(demo_dir).set_setting("eye_opening", "mapped")
-    demo_window.project.refresh()
-    st.activated()
-    assert st.eyes_box.currentData() == "mapped"
+    demo_window.watcher.check()
+    qtbot.waitUntil(lambda: st.eyes_box.currentData() == "mapped", timeout=10_000)
+    qtbot.waitUntil(lambda: sel in st.complete and plotted("mapped"), timeout=SLOW)
+    assert len(st.cache[sel]) == 75
 
 
 def test_preview_warns_when_the_target_never_opens_its_mouth(demo_window, qtbot, open_step):

@@ -186,6 +186,14 @@ def test_landmarks_read_once_serve_the_checks_and_the_transfer(ran, tmp_path):
     moved = dynamics(pr, "bbaf2n", "sparse", source=source, scene=(scene[0], None, scene[2] + [5.0, 0.0]))
     np.testing.assert_allclose(moved["result_points"] - read["result_points"], np.broadcast_to([5.0, 0.0], (75, 68, 2)),
                                atol=1e-6)
+    # landmarks of another scene or another clip are refused, not used
+    from aamcore.errors import AamError
+
+    other = scene_landmarks(pr, "priazn:4")
+    with pytest.raises(AamError, match="scene landmarks given are those of 'priazn'"):
+        dynamics(pr, "bbaf2n", "sparse", source=source, scene=other)
+    with pytest.raises(AamError, match="landmarks given for s1/bbaf2n have 70 frames, the clip 75"):
+        transfer_clip(pr, "bbaf2n", tmp_path / "y.mp4", source=(source[0], source[1][:70]), scene=scene)
     # a source whose frames are all lost is refused, though its stored track is good
     lost = (source[0], np.full_like(source[1], np.nan))
     with pytest.raises(MostlyLostError, match="bbaf2n"):
@@ -249,6 +257,12 @@ def test_the_eye_opening_is_a_project_setting_the_transfer_follows(own_run, tmp_
     flag, mapped = transfer("c.mp4", "--eye-opening", "mapped")
     assert (setting, flag) == ("geometric", "mapped")
     assert mapped == (tmp_path / "a.mp4").read_bytes() and geometric != mapped
+    # The mean predictor stays the baseline that does not move with the source.
+    from aamcore.steps.transfer import prepare_transfer
+
+    pr = Project.open(own_run)
+    assert prepare_transfer(pr, "sparse").eye_opening == "geometric"
+    assert prepare_transfer(pr, "mean").eye_opening == "mapped"
     bad = aamcore("transfer", own_run, "--clip", "bbaf2n", "--out", tmp_path / "d.mp4", "--eye-opening", "open",
                   check=False)
     assert bad.returncode == 2 and "--eye-opening" in bad.stderr and "'geometric'" in bad.stderr
