@@ -146,6 +146,22 @@ def test_a_setting_is_changed_checked_and_saved(demo_copy):
     assert (demo_copy / "project.json").read_bytes() == before and p.settings["eye_opening"] == "geometric"
 
 
+def test_every_setting_is_documented_with_its_default():
+    # docs/CLI.md "Project settings" is where users look up what project.json may hold.
+    from aamcore.project.project import DEFAULT_SETTINGS
+    from aamcore.project.settings import SCHEMA
+
+    text = (repo_data.ROOT / "docs" / "CLI.md").read_text().split("## Project settings", 1)[1]
+    rows = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith("`"):
+            rows[cells[0].strip("`")] = cells[1].strip("`")
+    assert set(rows) == set(SCHEMA) == set(DEFAULT_SETTINGS)
+    for key, default in DEFAULT_SETTINGS.items():
+        assert rows[key] == (json.dumps(default) if not isinstance(default, str) else default), key
+
+
 def test_version_0_manifest_without_names_is_a_clear_error(demo_copy):
     _write_manifest(demo_copy, {"version": 0, "subjects": [{"role": "source", "clips": []}]})
     with pytest.raises(FileFormatError, match="version-0 manifest.*lacks 'name'"):
