@@ -2,6 +2,6 @@
 
 import sys
 
-from aamcore.cli.main import main
+from aamcore.cli.main import console_main
 
-sys.exit(main())
+sys.exit(console_main())

@@ -151,3 +151,22 @@ def test_run_on_one_clip_each_says_how_to_get_a_video(project, marks, tmp_path):
     aamcore("transfer", project, "--clip", "pripzn", "--out", video)
     info = probe(video)
     assert (info.n_frames, info.has_audio) == (75, True)
+
+
+def test_the_console_script_skips_teardown_but_ends_as_a_normal_exit_would():
+    # console_main ends the process with os._exit (the interpreter's teardown cost ~80 ms
+    # of every command): the exit code, output still in a pipe's buffer and the atexit
+    # handlers (Dask, multiprocessing, coverage) must come through all the same.
+    import subprocess
+    import sys
+
+    code = ("import atexit, sys\n"
+            "atexit.register(lambda: print('atexit ran'))\n"
+            "sys.argv = ['aamcore', 'reference', '/nonexistent/project', '--subject', 's1']\n"
+            "from aamcore.cli.main import console_main\n"
+            "print('buffered line')\n"  # stdout to a pipe is block-buffered: lost without a flush
+            "sys.exit(console_main())\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert "aamcore reference: error:" in r.stderr and "not a project folder" in r.stderr
+    assert r.stdout.splitlines() == ["buffered line", "atexit ran"]
