@@ -477,7 +477,15 @@ class Project:
             if merged != mine:
                 self._adopt(merged)
                 merged = self.to_json()
-            atomic_write_json(self._inside(self.root / MANIFEST, "manifest"), merged)
+            try:
+                atomic_write_json(self._inside(self.root / MANIFEST, "manifest"), merged)
+            except BaseException:
+                # The file keeps what it had, and so does this project: a change the disk
+                # refused (full) must not stay in memory for the next save of anything
+                # to write behind the user's back.
+                if self._base is not None:
+                    self._adopt(self._base)
+                raise
             self._base = merged
 
     def _remove_stale_temps(self) -> list:
@@ -834,13 +842,8 @@ class Project:
         checked = validate_settings({key: value}, self.root / MANIFEST)[key]
         with self.writing("settings"):
             self.refresh()
-            before = self.settings.get(key)
             self.settings[key] = checked
-            try:
-                self.save()
-            except BaseException:  # a full disk: memory must not keep what the file does not
-                self.settings[key] = before
-                raise
+            self.save()  # a failed save puts the project back as the file is
 
     # ------------------------------------------------------------------ derived data
     def training_clips(self, subject: str) -> list:

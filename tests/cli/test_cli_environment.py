@@ -178,7 +178,7 @@ def test_os_error_line_names_the_path_and_the_cause(tmp_path):
 
 
 @needs_namespaces
-def test_a_setting_the_full_disk_refuses_is_not_kept(tmp_path):
+def test_a_change_the_full_disk_refuses_is_not_kept(tmp_path):
     # The Preview's "eyes" writes project.json at once: on a full disk the save fails, and the
     # project in memory must keep the old value, or the next save (of anything) would write
     # the setting the user was told had failed.
@@ -199,6 +199,12 @@ def test_a_setting_the_full_disk_refuses_is_not_kept(tmp_path):
         "except OSError as e:\n"
         "    print('refused', e.errno)\n"
         "print('memory', p.settings['eye_opening'], p.settings['default_method'])\n"
+        "ref = p.reference_frame('s1')\n"  # any change of the manifest: a reference frame too
+        "try:\n"
+        "    p.set_reference_frame('s1', ('pripzn', 7))\n"
+        "except OSError as e:\n"
+        "    print('refused', e.errno)\n"
+        "print('reference kept', p.reference_frame('s1') == ref, ref != ('pripzn', 7))\n"
     )
     q = shlex.quote
     setup = (f"mount -t tmpfs -o size=64k tmpfs {q(str(folder))} && "
@@ -208,3 +214,4 @@ def test_a_setting_the_full_disk_refuses_is_not_kept(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "refused 28" in r.stdout, r.stdout  # ENOSPC
     assert "memory mapped ridge" in r.stdout, r.stdout
+    assert r.stdout.count("refused 28") == 2 and "reference kept True True" in r.stdout, r.stdout
