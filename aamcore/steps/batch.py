@@ -56,7 +56,7 @@ from aamcore.progress import report
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import track_subject
 from aamcore.steps.mappings import trained_methods
-from aamcore.steps.transfer import TRANSFER_METHODS, parse_onto, transfer_clip
+from aamcore.steps.transfer import TRANSFER_METHODS, eye_opening_for, parse_onto, transfer_clip
 
 #: Dask retries of a job that raised something other than an AamError.
 RETRIES = 2
@@ -322,8 +322,8 @@ def job_inputs(project, job: Job, hasher: Hasher) -> dict:
     inputs = {"files": digests, "params": job.params(), "version": __version__}
     # The project's eye setting changes the video as much as the files do; recorded only
     # when not the default, so the records of videos made before it existed stay current.
-    eyes = project.settings.get("eye_opening", "mapped")
-    if eyes != "mapped" and job.method != "mean":
+    eyes = eye_opening_for(project, job.method)
+    if eyes != "mapped":
         inputs["settings"] = {"eye_opening": eyes}
     return inputs
 

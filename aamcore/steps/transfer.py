@@ -192,6 +192,13 @@ def default_mouth_width(method: str, target=None) -> str:
 GEOMETRIC_MAX_COST = 5.0
 
 
+def eye_opening_for(project, method: str) -> str:
+    """The eyes a transfer with ``method`` makes by default: the project's ``eye_opening``
+    setting, except for the ``mean`` baseline, which must not move with the source (as
+    its mouth width, :func:`default_mouth_width`)."""
+    return "mapped" if method == "mean" else project.settings.get("eye_opening", "mapped")
+
+
 def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_width=None, eye_opening=None):
     """A :class:`aamcore.transfer.synthesis.Transfer` for the project's subjects and a mapping method.
 
@@ -199,9 +206,7 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_wid
     (:func:`lower_face_ratios`) are computed when not given.  ``mouth_width``: the
     Transfer's; None is :func:`default_mouth_width` (``"geometric"`` for the learnt
     maps, where the target can widen its mouth alone; ``"mapped"`` keeps the mapped lower
-    face as it is).  ``eye_opening``: the Transfer's; None is the project's
-    ``eye_opening`` setting (``"mapped"`` unless changed; always ``"mapped"`` for the
-    ``mean`` baseline).
+    face as it is).  ``eye_opening``: the Transfer's; None is :func:`eye_opening_for`.
     """
     if method not in TRANSFER_METHODS:
         raise ModelError(f"unknown method {method!r}; choose one of {', '.join(TRANSFER_METHODS)}")
@@ -210,9 +215,7 @@ def prepare_transfer(project, method="sparse", data=None, ratios=None, mouth_wid
     maps = {PARTS[part]: reg for part, reg in regs.items()}
     source_ratio, target_ratio = ratios or lower_face_ratios(project)
     mouth_width = default_mouth_width(method, tgt) if mouth_width is None else mouth_width
-    if eye_opening is None:
-        # The mean predictor is the baseline that must not move with the source (as its width).
-        eye_opening = "mapped" if method == "mean" else project.settings.get("eye_opening", "mapped")
+    eye_opening = eye_opening_for(project, method) if eye_opening is None else eye_opening
     # The geometric map carries the source's width itself: its lower-face factor stays isotropic.
     return synthesis.Transfer(src, tgt, maps, source_ratio, target_ratio,
                               lower_scale="isotropic" if method == "theobald" else "vertical",
@@ -253,8 +256,7 @@ def _check_given(project, clip, onto, source, scene) -> None:
     if scene is not None and tuple(scene[:2]) != parse_onto(project, onto):
         raise AamError(f"the scene landmarks given are those of {scene[0]!r} (frame {scene[1]}), "
                        f"not of the scene {onto!r}")
-    n = project.clip(project.source, clip).n_frames
-    if source is not None and len(source[1]) != n:
+    if source is not None and len(source[1]) != (n := project.clip(project.source, clip).n_frames):
         raise AamError(f"the landmarks given for {project.source}/{clip} have {len(source[1])} frames, "
                        f"the clip {n}")
 

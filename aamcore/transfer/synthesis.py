@@ -131,10 +131,11 @@ class Transfer:
         ``"geometric"`` sets each of the result's normalised eye openings (an eye's two
         lid distances over the outer eye-corner distance) to the target's mean opening
         times the source frame's opening relative to its own mean, so that a blink (or a
-        wink) closes the target's eyes by the same fraction, by the smallest change of ``u2`` in the target's mode
-        standard deviations that keeps the mapped brows and eye corners
-        (:class:`_EyeGeometry`).  The pairs carry blinks at a fraction of their depth
-        when few target frames blink (wild d3 -> d18: a third; docs/TRANSFER.md).
+        wink) closes the target's eyes by the same fraction, by the smallest change of
+        ``u2`` in the target's mode standard deviations that keeps the mapped brows and
+        eye corners (:class:`_EyeGeometry`).  The pairs carry blinks at a fraction of
+        their depth when few target frames blink (wild d3 -> d18: a third;
+        docs/TRANSFER.md).
     blender : "scene", None or callable
         How the synthesised face goes into the scene: ``"scene"`` (default) is
         :class:`aamcore.transfer.blending.SceneBlender` (the scene warped onto the new shape, colour

@@ -29,7 +29,14 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import AamError
-from aamcore.steps.transfer import dynamics, expression_coverage, outline_warnings, transfer_frames, transfer_methods
+from aamcore.steps.transfer import (
+    dynamics,
+    expression_coverage,
+    eye_opening_for,
+    outline_warnings,
+    transfer_frames,
+    transfer_methods,
+)
 from curator_gui.errors import show_error
 from curator_gui.model.readiness import lost_note, preview_blocker
 from curator_gui.steps.base import StepWidget, reset_job, warning_label
@@ -382,11 +389,11 @@ class PreviewStep(StepWidget):
         t = s.store.track(subject, clip) if s is not None else None
         return t is not None and 0 <= index < len(t.lost) and bool(t.lost[index])
 
-    def _mapping_stamp(self, method):
+    def _inputs_stamp(self, method):
         """What a produced transfer depends on beyond its selection: the mapping file's
-        time and the project's eye_opening setting."""
+        time and the eyes the method makes (the project's eye_opening setting)."""
         path = self.project.mapping_path(method)
-        return path.stat().st_mtime_ns if path.exists() else None, self.project.settings.get("eye_opening")
+        return path.stat().st_mtime_ns if path.exists() else None, eye_opening_for(self.project, method)
 
     def _sync_eyes(self) -> None:
         """Show the project's eye_opening setting (without acting on it)."""
@@ -413,7 +420,7 @@ class PreviewStep(StepWidget):
         """Forget transfers made with a mapping retrained since (Train step) or another
         eye setting; a job still making one is stopped (its frames would be stale)."""
         for sel in list(self.cache):
-            if self._stamps.get(sel) != self._mapping_stamp(sel[2]):
+            if self._stamps.get(sel) != self._inputs_stamp(sel[2]):
                 if self.cache[sel] is self._producing_frames and self.job.busy:
                     self.job.cancel()
                 self.cache.pop(sel, None)
@@ -523,7 +530,7 @@ class PreviewStep(StepWidget):
         # (superseded, e.g. by a change of the eye setting) must neither mark these
         # complete nor drop them when it ends.
         self.complete.discard(sel)
-        self._stamps[sel] = self._mapping_stamp(sel[2])
+        self._stamps[sel] = self._inputs_stamp(sel[2])
         while len(self.cache) > CACHE_CLIPS:
             old, _ = self.cache.popitem(last=False)
             self.complete.discard(old)
