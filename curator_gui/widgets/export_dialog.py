@@ -28,7 +28,7 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
-from aamcore.steps.transfer import MostlyLostError, transfer_clip, transfer_methods
+from aamcore.steps.transfer import MostlyLostError, eye_opening_for, transfer_clip, transfer_methods
 from curator_gui.errors import ask, gui_terms
 from curator_gui.widgets.batch_panel import show_batch_dialog
 from curator_gui.widgets.tools import MUTED, JobBar
@@ -103,11 +103,10 @@ class ExportDialog(QDialog):
         self.landmarks = QCheckBox("draw the landmarks")
         form.addRow("Overlay", self.landmarks)
 
-        # The project's eye_opening setting, said here because the export uses it; it is
-        # chosen in the Preview, where its effect can be seen before exporting.
-        eyes = project.settings.get("eye_opening", "mapped")
-        self.eyes_note = QLabel(f"{EYE_OPENING_LABELS.get(eyes, eyes)}  "
-                                "(the project's setting: change it in the Preview)")
+        # The eyes the export makes (the project's eye_opening setting, chosen in the
+        # Preview where its effect can be seen; the mean baseline's stay mapped): set by
+        # _show_eyes for the method chosen.
+        self.eyes_note = QLabel()
         self.eyes_note.setStyleSheet(MUTED)
         form.addRow("Eyes", self.eyes_note)
 
@@ -172,7 +171,9 @@ class ExportDialog(QDialog):
             w.currentIndexChanged.connect(lambda _: self._default_name())
         self.onto_frame.valueChanged.connect(lambda _: self._default_name())
         self.layout_side.toggled.connect(lambda _: self._default_name())
+        self.method_box.currentIndexChanged.connect(lambda _: self._show_eyes())
         self._default_name()
+        self._show_eyes()
 
     # ---------------------------------------------------------------- values
     def onto(self) -> str:
@@ -193,6 +194,13 @@ class ExportDialog(QDialog):
             "layout": self.layout_value(),
             "landmarks": self.landmarks.isChecked(),
         }
+
+    def _show_eyes(self) -> None:
+        method = self.method_box.currentData()
+        eyes = eye_opening_for(self.project, method)
+        why = ("the mean baseline's eyes stay mapped" if method == "mean"
+               else "the project's setting: change it in the Preview")
+        self.eyes_note.setText(f"{EYE_OPENING_LABELS.get(eyes, eyes)}  ({why})")
 
     def _default_name(self) -> None:
         if not self._auto_name:

@@ -412,8 +412,17 @@ def test_preview_eyes_follow_the_source_as_a_project_setting(demo_window, qtbot,
     qtbot.waitUntil(lambda: plotted("geometric"), timeout=SLOW)
     # The export uses it, and its dialog says so.
     click(qtbot, st.export_button)
-    assert st.export_dialog.eyes_note.text().startswith("follow the source")
-    st.export_dialog.close()
+    dialog = st.export_dialog
+    assert dialog.eyes_note.text().startswith("follow the source")
+    # ... except for the mean baseline, whose eyes stay mapped: choosing it says so.
+    dialog.method_box.showPopup()
+    view = dialog.method_box.view()
+    qtbot.waitUntil(view.isVisible)
+    index = view.model().index(dialog.method_box.findData("mean"), 0)
+    qtbot.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, pos=view.visualRect(index).center())
+    assert dialog.method_box.currentData() == "mean"
+    assert dialog.eyes_note.text().startswith("as mapped  (the mean baseline")
+    dialog.close()
     # Another program changes it back while the step is on screen: the step shows it and
     # makes the preview again (before, the old frames stayed while the export used the other).
     Project.open(demo_dir).set_setting("eye_opening", "mapped")
