@@ -25,6 +25,16 @@ def click(qtbot, widget):
 
 
 # ------------------------------------------------------------------ reference
+def choose(qtbot, combo, data):
+    """Open ``combo``'s list and click the item whose data is ``data``, as a user would."""
+    combo.showPopup()
+    view = combo.view()
+    qtbot.waitUntil(view.isVisible)
+    index = view.model().index(combo.findData(data), 0)
+    qtbot.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, pos=view.visualRect(index).center())
+    assert combo.currentData() == data
+
+
 def test_reference_step_preselects_the_suggestion_and_saves_a_choice(demo_window, qtbot, open_step, demo_dir):
     st = open_step(demo_window, "reference")
     src, tgt = st.panels
@@ -400,12 +410,7 @@ def test_preview_eyes_follow_the_source_as_a_project_setting(demo_window, qtbot,
     # change during a transfer had restarted it over and over).
     qtbot.waitUntil(lambda: len(st.cache.get(sel, {})) >= 3, timeout=SLOW)
     assert sel not in st.complete and st.job.busy
-    st.eyes_box.showPopup()
-    view = st.eyes_box.view()
-    qtbot.waitUntil(view.isVisible)
-    index = view.model().index(st.eyes_box.findData("geometric"), 0)
-    qtbot.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, pos=view.visualRect(index).center())
-    assert st.eyes_box.currentData() == "geometric"
+    choose(qtbot, st.eyes_box, "geometric")
     assert Project.open(demo_dir).settings["eye_opening"] == "geometric"
     qtbot.waitUntil(lambda: sel in st.complete, timeout=SLOW)
     assert len(st.cache[sel]) == 75 and not st.job.busy
@@ -415,12 +420,7 @@ def test_preview_eyes_follow_the_source_as_a_project_setting(demo_window, qtbot,
     dialog = st.export_dialog
     assert dialog.eyes_note.text().startswith("follow the source")
     # ... except for the mean baseline, whose eyes stay mapped: choosing it says so.
-    dialog.method_box.showPopup()
-    view = dialog.method_box.view()
-    qtbot.waitUntil(view.isVisible)
-    index = view.model().index(dialog.method_box.findData("mean"), 0)
-    qtbot.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, pos=view.visualRect(index).center())
-    assert dialog.method_box.currentData() == "mean"
+    choose(qtbot, dialog.method_box, "mean")
     assert dialog.eyes_note.text().startswith("as mapped  (the mean baseline")
     dialog.close()
     # Another program changes it back while the step is on screen: the step shows it and
