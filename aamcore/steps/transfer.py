@@ -12,6 +12,7 @@ import numpy as np
 
 from aamcore.errors import AamError, ModelError
 from aamcore.fitting.tracking import track_clip
+from aamcore.io.video.reader import variable_frame_times
 from aamcore.mapping.base import PARTS
 from aamcore.project.project import parse_frame_id
 from aamcore.project.store import cached_model, load_mapping, load_model, load_track
@@ -449,7 +450,9 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
     -------
     dict
         ``path``, ``frames``, ``fps`` (source clip), ``seconds``, ``transfer_fps``,
-        ``lost`` (source frames without landmarks) and ``scene_lost``.
+        ``lost`` (source frames without landmarks), ``scene_lost`` and
+        ``variable_frame_rate`` (the source's frames were written at their own times,
+        :func:`aamcore.io.video.reader.variable_frame_times`).
     """
     info = project.clip(project.source, clip)
     out = Path(out)
@@ -479,9 +482,13 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
         pts = np.where(track.lost[:, None, None], np.nan, track.points)
         lost = check_lost(project.source, clip, _lost(pts), "source clip", allow_lost)
     with open_clip(project, project.source, clip) as reader:
+        # A phone's variable frame rate: each frame at the source's own time, in sync with
+        # its audio (a constant-rate clip keeps its constant rate).
+        times = variable_frame_times(reader)
         n = transfer_video(transfer, reader.iter_frames(), iter(pts), scene, out, info.fps, layout=layout,
                            overlay=landmarks, audio_from=project.clip_path(project.source, clip),
-                           progress=progress, total=info.n_frames)
+                           progress=progress, total=info.n_frames, times=times)
     dt = time.perf_counter() - t0
     return {"path": str(out), "frames": int(n), "fps": info.fps, "seconds": round(dt, 3),
-            "transfer_fps": round(n / dt, 2) if dt > 0 else None, "lost": lost, "scene_lost": scene_lost}
+            "transfer_fps": round(n / dt, 2) if dt > 0 else None, "lost": lost, "scene_lost": scene_lost,
+            "variable_frame_rate": times is not None}

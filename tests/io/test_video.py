@@ -11,7 +11,7 @@ import pytest
 
 import repo_data
 from aamcore.errors import VideoError
-from aamcore.io.video.reader import ClipInfo, VideoReader, VideoWriter, probe
+from aamcore.io.video.reader import ClipInfo, VideoReader, VideoWriter, probe, variable_frame_times
 
 #: Every clip the demo project ships, as (subject, clip): the list is fixed, so a
 #: missing file fails its test instead of silently dropping out of the parametrisation.
@@ -337,6 +337,48 @@ def test_writer_round_trip_with_audio(tmp_path, clip_frames):
     r0 = np.corrcoef(source[:n], samples[:n])[0, 1]
     r_shift = np.corrcoef(source[:n], samples[1024 : n + 1024])[0, 1]
     assert r0 > 0.95 and r_shift < 0.5
+
+
+#: A phone's variable frame rate: the demo clip with frames 30-32 dropped while the sound
+#: runs on (a 160 ms gap), each kept frame at its own time.
+VFR_KEPT = np.array([i for i in range(75) if not 30 <= i <= 32])
+
+
+def write_vfr(path, clip_frames, audio=True):
+    with VideoWriter(path, 25, (360, 288), audio_from=CLIP if audio else None, times=VFR_KEPT / 25) as w:
+        for i in VFR_KEPT:
+            w.write(clip_frames[i])
+    return path
+
+
+def test_a_variable_rate_clip_is_written_and_read_at_its_own_times(tmp_path, clip_frames):
+    out = write_vfr(tmp_path / "vfr.mp4", clip_frames)
+    with VideoReader(out) as r:
+        assert len(r) == 72
+        np.testing.assert_allclose(r.frame_times(), VFR_KEPT / 25, atol=1e-4)
+        np.testing.assert_allclose(variable_frame_times(r), VFR_KEPT / 25, atol=1e-4)
+    with VideoReader(CLIP) as r:  # a constant rate: its times are i / fps, written as they were
+        np.testing.assert_allclose(r.frame_times(), np.arange(75) / 25, atol=1e-6)
+        assert variable_frame_times(r) is None
+    # Every frame shows at the time the source showed it, so the picture stays on the
+    # sound: frame 40 of the file is source frame 43 at 1.72 s (at a constant 25 frames/s
+    # it would have come at 1.60 s, 3 frames early, and the audio would end 0.12 s late).
+    with av.open(str(out)) as c:
+        v = c.streams.video[0]
+        frames = [(float(f.time), f.to_ndarray(format="rgb24")) for f in c.decode(v)]
+        a = c.streams.audio[0]
+        audio_s = float(a.duration * a.time_base)
+    for (t, img), i in zip(frames, VFR_KEPT, strict=True):
+        assert abs(t - i / 25) < 1e-3
+        assert np.abs(img.astype(int) - clip_frames[i]).mean() < 4.0
+    assert abs(audio_s - 3.0) < 0.05
+
+
+def test_writer_refuses_times_that_do_not_increase(tmp_path):
+    for times in ([0.0, 0.04, 0.04], [0.1, np.nan], [-0.04, 0.0], []):
+        with pytest.raises(ValueError, match="times must be"):
+            VideoWriter(tmp_path / "bad.mp4", 25, (64, 64), times=times)
+    assert not list(tmp_path.iterdir())
 
 
 def test_writer_pads_or_trims_audio_to_the_video(tmp_path, clip_frames):

@@ -13,11 +13,12 @@ import shutil
 import subprocess
 import sys
 
+import av
 import numpy as np
 import pytest
 
 import repo_data
-from aamcore.io.video.reader import VideoReader, probe
+from aamcore.io.video.reader import VideoReader, VideoWriter, probe
 from aamcore.project.project import Project
 
 
@@ -214,8 +215,34 @@ def test_transfer_side_by_side_with_audio(own_run, tmp_path):
     r = aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "priazn:10", "--layout", "side-by-side",
                 "--landmarks", "--out", out, "--json")
     assert json.loads(r.stdout)["frames"] == 75
+    assert json.loads(r.stdout)["variable_frame_rate"] is False  # GRID: 25 frames/s throughout
     info = probe(out)
     assert (info.n_frames, info.fps, info.width, info.height, info.has_audio) == (75, 25.0, 720, 288, True)
+
+
+def test_a_phone_clip_at_a_variable_rate_stays_on_its_sound(own_run, tmp_path):
+    # A source clip whose frames 30-32 were dropped while the sound ran on (a phone in low
+    # light): added, tracked and transferred through the CLI. Each exported frame is at
+    # its source frame's time (frame 30 of the file at 1.32 s, not 1.20 s), and the
+    # sound is the clip's 3 s, so the mouth stays on it.
+    root = own_run
+    kept = np.array([i for i in range(75) if not 30 <= i <= 32])
+    frames = repo_data.frames("s1", "bbaf2n")
+    phone = tmp_path / "phone.mp4"
+    with VideoWriter(phone, 25, (360, 288), audio_from=repo_data.clip_path("s1", "bbaf2n"), times=kept / 25) as w:
+        for i in kept:
+            w.write(frames[i])
+    aamcore("add-clip", root, "--subject", "s1", phone)
+    aamcore("track", root, "--subject", "s1", "--clip", "phone")
+    out = tmp_path / "out.mp4"
+    r = json.loads(aamcore("transfer", root, "--clip", "phone", "--out", out, "--json").stdout)
+    assert r["frames"] == 72 and r["variable_frame_rate"] is True
+    with VideoReader(out) as v:
+        np.testing.assert_allclose(v.frame_times(), kept / 25, atol=1e-3)
+    assert probe(out).has_audio
+    with av.open(str(out)) as c:
+        a = c.streams.audio[0]
+        assert abs(float(a.duration * a.time_base) - 3.0) < 0.05
 
 
 def test_still_scene_is_kept_outside_the_face(own_run, tmp_path):

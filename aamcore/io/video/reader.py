@@ -38,7 +38,7 @@ import numpy as np
 
 from aamcore.errors import VideoError
 
-__all__ = ["ClipInfo", "probe", "VideoReader", "VideoWriter"]
+__all__ = ["ClipInfo", "probe", "VideoReader", "VideoWriter", "variable_frame_times"]
 
 # FFmpeg prints its own notes (e.g. "ac-tex damaged" on a truncated MPEG-1
 # file) straight to stderr.  They would garble the CLI's one-line error, and
@@ -206,6 +206,32 @@ def probe(path) -> ClipInfo:
         return reader.info
 
 
+#: Time base of a variable-rate export (90 kHz, MPEG's clock): any frame time to 11 us.
+_VFR_TIME_BASE = Fraction(1, 90000)
+
+#: Frame periods a frame's time may stray from ``i / fps`` before a clip counts as having
+#: a variable frame rate (:func:`variable_frame_times`).
+VFR_TOLERANCE = 0.25
+
+
+def variable_frame_times(reader: VideoReader) -> np.ndarray | None:
+    """The frames' times (:meth:`VideoReader.frame_times`) when they are not ``i / fps``.
+
+    Phones record at a variable frame rate: under low light, or when the phone is busy, a
+    frame comes late or is dropped, while the audio runs on. An export written at a
+    constant ``fps`` then drifts from the source's audio by the time the gaps add up to;
+    written at these times (:class:`VideoWriter`'s ``times``) it stays in sync. None for
+    a constant-rate clip (every frame within :data:`VFR_TOLERANCE` of a period of
+    ``i / fps``), whose export keeps the constant rate, or when the times are unknown.
+    """
+    times = reader.frame_times()
+    fps = float(reader.info.fps)
+    if times is None or len(times) < 2 or not fps > 0:
+        return None
+    stray = np.abs(times - np.arange(len(times)) / fps).max() * fps
+    return times if stray > VFR_TOLERANCE else None
+
+
 # ----------------------------------------------------------------------------
 # Reading
 # ----------------------------------------------------------------------------
@@ -294,6 +320,19 @@ class VideoReader:
 
     def __len__(self) -> int:
         return self.info.n_frames
+
+    def frame_times(self) -> np.ndarray | None:
+        """Each frame's presentation time, in seconds from the first frame's.
+
+        From the file's timestamps (read when the clip was opened: nothing is decoded).
+        None for a file whose timestamps are missing or repeated (its frames are counted,
+        and only ``i / fps`` is known).
+        """
+        with self._lock:
+            if self._pts is None or not self._time_base:
+                return None
+            pts = np.asarray(self._pts, dtype=np.float64)
+            return (pts - pts[0]) * float(self._time_base)
 
     def __getitem__(self, index) -> np.ndarray:
         """Frame ``index`` (negative counts from the end) as (H, W, 3) uint8 RGB.
@@ -418,6 +457,7 @@ class VideoReader:
         if self._width <= 0 or self._height <= 0:
             raise VideoError(self.path, "its video stream has no frame size")
         self._fps = _fps_of(stream, self._pts)
+        self._time_base = stream.time_base
         self._codec = stream.codec_context.name
         self._audio = None if audio is None else (
             audio.codec_context.name, int(audio.codec_context.sample_rate), int(audio.codec_context.channels))
@@ -860,6 +900,10 @@ class VideoWriter:
         x264 constant rate factor (0 lossless, 18 visually lossless, 51 worst).
     preset : str
         x264 speed / compression trade-off.
+    times : (N,) array, optional
+        Each frame's time in seconds (increasing, from 0): a variable frame rate, as the
+        source's (:func:`variable_frame_times`), so that the audio stays in sync; frames
+        beyond them follow at ``fps``.  Without it frame ``i`` is at ``i / fps``.
 
     Raises
     ------
@@ -873,7 +917,8 @@ class VideoWriter:
     ...         w.write(frame)
     """
 
-    def __init__(self, path, fps, size, audio_from=None, crf: int = 18, preset: str = "medium"):
+    def __init__(self, path, fps, size, audio_from=None, crf: int = 18, preset: str = "medium",
+                 times=None):
         self.path = Path(path)
         if self.path.suffix.lower() != ".mp4":
             raise VideoError(self.path, "output video must be an .mp4 file")
@@ -888,6 +933,12 @@ class VideoWriter:
             raise ValueError(f"fps must be positive, got {fps!r}")
         if not 0 <= int(crf) <= 51:
             raise ValueError(f"crf must be in 0..51, got {crf!r}")
+        self._times = None
+        if times is not None:
+            t = np.asarray(times, dtype=np.float64)
+            if t.ndim != 1 or not len(t) or not np.isfinite(t).all() or t[0] < 0 or (np.diff(t) <= 0).any():
+                raise ValueError("times must be finite, increasing seconds from 0, one per frame")
+            self._times = t
         self.size = (width, height)
         self.encoded_size = (width + width % 2, height + height % 2)
         self.audio_from = Path(audio_from) if audio_from is not None else None
@@ -912,6 +963,10 @@ class VideoWriter:
                     source = None
             self._out = av.open(str(self._tmp), mode="w", format="mp4", options={"movflags": "+faststart"})
             vs = self._out.add_stream("libx264", rate=self.fps)
+            if self._times is not None:
+                # Frames at their own times (a variable rate): a time base fine enough for
+                # any of them; x264's rate control follows the timestamps.
+                vs.time_base = vs.codec_context.time_base = _VFR_TIME_BASE
             vs.width, vs.height = self.encoded_size
             vs.pix_fmt = "yuv420p"
             # A key frame every 2 s keeps seeking in the output fast (the GUI
@@ -951,22 +1006,36 @@ class VideoWriter:
         # was a third of an HD export).  The encoded size is even, as 4:2:0 needs.
         yuv = np.ascontiguousarray(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2YUV_I420), dtype=np.uint8)
         vf = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
-        vf.pts = self.n_written
-        vf.time_base = 1 / self.fps
+        if self._times is None:
+            vf.pts = self.n_written
+            vf.time_base = 1 / self.fps
+        else:
+            vf.pts = int(round(self._start(self.n_written) / _VFR_TIME_BASE))
+            vf.time_base = _VFR_TIME_BASE
         try:
             for packet in self._vstream.encode(vf):
                 self._out.mux(packet)
             self.n_written += 1
             if self._audio is not None:
-                self._audio.advance(self.n_written / self.fps)
+                self._audio.advance(self._start(self.n_written))
         except av.error.FFmpegError as e:
             self._abort()
             raise VideoError(self.path, f"cannot write video ({_reason(e)})") from e
 
+    def _start(self, k: int) -> float | Fraction:
+        """When frame ``k`` starts (seconds): ``k / fps``, or its time in ``times`` (a frame
+        past them follows the last at the nominal rate)."""
+        t = self._times
+        if t is None:
+            return k / self.fps
+        if k < len(t):
+            return float(t[k])
+        return float(t[-1] + (k - len(t) + 1) / self.fps)
+
     @property
     def duration(self) -> float:
         """Seconds of video written so far."""
-        return float(self.n_written / self.fps)
+        return float(self._start(self.n_written))
 
     def close(self) -> None:
         """Finish the file and move it to its final name.  Safe to call twice."""
@@ -979,7 +1048,7 @@ class VideoWriter:
             for packet in self._vstream.encode(None):
                 self._out.mux(packet)
             if self._audio is not None:
-                self._audio.advance(self.n_written / self.fps, final=True)
+                self._audio.advance(self._start(self.n_written), final=True)
                 self._audio.close()
             self._out.close()
             with open(self._tmp, "rb+") as f:
