@@ -12,7 +12,7 @@ import numpy as np
 
 from aamcore.errors import AamError, ModelError
 from aamcore.fitting.tracking import track_clip
-from aamcore.io.video.reader import variable_frame_times
+from aamcore.io.video.reader import sample_aspect_ratio, variable_frame_times
 from aamcore.mapping.base import PARTS
 from aamcore.project.project import parse_frame_id
 from aamcore.project.store import cached_model, load_mapping, load_model, load_track
@@ -487,7 +487,9 @@ def transfer_clip(project, clip, out, onto=None, method="sparse", layout="target
         times = variable_frame_times(reader)
         n = transfer_video(transfer, reader.iter_frames(), iter(pts), scene, out, info.fps, layout=layout,
                            overlay=landmarks, audio_from=project.clip_path(project.source, clip),
-                           progress=progress, total=info.n_frames, times=times)
+                           progress=progress, total=info.n_frames, times=times,
+                           # The result is the scene's picture: its pixels' shape too (anamorphic DV, HDV).
+                           sample_aspect_ratio=sample_aspect_ratio(project.clip_path(project.target, scene_marks[0])))
     dt = time.perf_counter() - t0
     return {"path": str(out), "frames": int(n), "fps": info.fps, "seconds": round(dt, 3),
             "transfer_fps": round(n / dt, 2) if dt > 0 else None, "lost": lost, "scene_lost": scene_lost,

@@ -11,7 +11,14 @@ import pytest
 
 import repo_data
 from aamcore.errors import VideoError
-from aamcore.io.video.reader import ClipInfo, VideoReader, VideoWriter, probe, variable_frame_times
+from aamcore.io.video.reader import (
+    ClipInfo,
+    VideoReader,
+    VideoWriter,
+    probe,
+    sample_aspect_ratio,
+    variable_frame_times,
+)
 
 #: Every clip the demo project ships, as (subject, clip): the list is fixed, so a
 #: missing file fails its test instead of silently dropping out of the parametrisation.
@@ -372,6 +379,23 @@ def test_a_variable_rate_clip_is_written_and_read_at_its_own_times(tmp_path, cli
         assert abs(t - i / 25) < 1e-3
         assert np.abs(img.astype(int) - clip_frames[i]).mean() < 4.0
     assert abs(audio_s - 3.0) < 0.05
+
+
+def test_an_anamorphic_clip_declares_its_pixels_shape(tmp_path, clip_frames):
+    # HDV and AVCHD store 16:9 pictures in 1440x1080 (pixels 4:3 wide): a file written for
+    # such a scene says so, or players show it squeezed. Square pixels declare nothing.
+    from fractions import Fraction
+
+    wide, square = tmp_path / "wide.mp4", tmp_path / "square.mp4"
+    for out, sar in ((wide, Fraction(4, 3)), (square, None)):
+        with VideoWriter(out, 25, (360, 288), sample_aspect_ratio=sar) as w:
+            for f in clip_frames[:5]:
+                w.write(f)
+    assert sample_aspect_ratio(wide) == Fraction(4, 3)
+    with av.open(str(wide)) as c:
+        assert c.streams.video[0].display_aspect_ratio == Fraction(360 * 4, 288 * 3)
+    assert sample_aspect_ratio(square) == 1 and sample_aspect_ratio(CLIP) == 1
+    assert sample_aspect_ratio(tmp_path / "missing.mp4") == 1
 
 
 def test_writer_refuses_times_that_do_not_increase(tmp_path):

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import repo_data
-from aamcore.io.video.reader import VideoReader, VideoWriter, probe
+from aamcore.io.video.reader import VideoReader, VideoWriter, probe, sample_aspect_ratio
 from aamcore.project.project import Project
 
 
@@ -216,6 +216,7 @@ def test_transfer_side_by_side_with_audio(own_run, tmp_path):
                 "--landmarks", "--out", out, "--json")
     assert json.loads(r.stdout)["frames"] == 75
     assert json.loads(r.stdout)["variable_frame_rate"] is False  # GRID: 25 frames/s throughout
+    assert sample_aspect_ratio(out) == 1
     info = probe(out)
     assert (info.n_frames, info.fps, info.width, info.height, info.has_audio) == (75, 25.0, 720, 288, True)
 
@@ -243,6 +244,24 @@ def test_a_phone_clip_at_a_variable_rate_stays_on_its_sound(own_run, tmp_path):
     with av.open(str(out)) as c:
         a = c.streams.audio[0]
         assert abs(float(a.duration * a.time_base) - 3.0) < 0.05
+
+
+def test_an_export_onto_an_anamorphic_scene_keeps_its_pixels_shape(own_run, tmp_path):
+    # A target scene stored anamorphic (pixels 4:3 wide, as HDV's 1440x1080): the result
+    # is that scene's picture, so it declares the same pixels; players show it unsqueezed.
+    from fractions import Fraction
+
+    root = own_run
+    scene = tmp_path / "wide.mp4"
+    with VideoWriter(scene, 25, (360, 288), sample_aspect_ratio=Fraction(4, 3)) as w:
+        for f in repo_data.frames("s23", "priazn"):
+            w.write(f)
+    aamcore("add-clip", root, "--subject", "s23", scene)
+    aamcore("track", root, "--subject", "s23", "--clip", "wide")
+    out = tmp_path / "out.mp4"
+    aamcore("transfer", root, "--clip", "bbaf2n", "--onto", "wide", "--out", out)
+    assert sample_aspect_ratio(out) == Fraction(4, 3)
+    assert probe(out).n_frames == 75
 
 
 def test_still_scene_is_kept_outside_the_face(own_run, tmp_path):

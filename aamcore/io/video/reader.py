@@ -38,7 +38,7 @@ import numpy as np
 
 from aamcore.errors import VideoError
 
-__all__ = ["ClipInfo", "probe", "VideoReader", "VideoWriter", "variable_frame_times"]
+__all__ = ["ClipInfo", "probe", "VideoReader", "VideoWriter", "sample_aspect_ratio", "variable_frame_times"]
 
 # FFmpeg prints its own notes (e.g. "ac-tex damaged" on a truncated MPEG-1
 # file) straight to stderr.  They would garble the CLI's one-line error, and
@@ -204,6 +204,24 @@ def probe(path) -> ClipInfo:
     """
     with VideoReader(path, cache_size=0) as reader:
         return reader.info
+
+
+def sample_aspect_ratio(path) -> Fraction:
+    """The shape of a clip's pixels (a pixel's width over its height) as its file declares it.
+
+    1 for square pixels, or when the file says nothing or cannot be opened (reading it
+    properly raises elsewhere). Anamorphic footage stores wider pictures in fewer
+    columns: DV at 720x576 (16:15 or 64:45), HDV and AVCHD at 1440x1080 (4:3). Frames
+    are fitted and composited as stored; an export onto such a scene must declare the
+    same shape, or players show every face squeezed. From the headers: nothing is decoded.
+    """
+    try:
+        with av.open(str(path)) as c:
+            s = c.streams.video[0]
+            sar = s.sample_aspect_ratio or s.codec_context.sample_aspect_ratio
+    except (av.error.FFmpegError, IndexError, OSError):
+        return Fraction(1)
+    return Fraction(sar) if sar and sar > 0 else Fraction(1)
 
 
 #: Time base of a variable-rate export (90 kHz, MPEG's clock): any frame time to 11 us.
@@ -904,6 +922,9 @@ class VideoWriter:
         Each frame's time in seconds (increasing, from 0): a variable frame rate, as the
         source's (:func:`variable_frame_times`), so that the audio stays in sync; frames
         beyond them follow at ``fps``.  Without it frame ``i`` is at ``i / fps``.
+    sample_aspect_ratio : Fraction, optional
+        The pixels' shape to declare (:func:`sample_aspect_ratio` of the clip the frames
+        come from); square (nothing declared) by default.
 
     Raises
     ------
@@ -918,7 +939,7 @@ class VideoWriter:
     """
 
     def __init__(self, path, fps, size, audio_from=None, crf: int = 18, preset: str = "medium",
-                 times=None):
+                 times=None, sample_aspect_ratio=None):
         self.path = Path(path)
         if self.path.suffix.lower() != ".mp4":
             raise VideoError(self.path, "output video must be an .mp4 file")
@@ -969,6 +990,8 @@ class VideoWriter:
                 vs.time_base = vs.codec_context.time_base = _VFR_TIME_BASE
             vs.width, vs.height = self.encoded_size
             vs.pix_fmt = "yuv420p"
+            if sample_aspect_ratio is not None and Fraction(sample_aspect_ratio) != 1:
+                vs.codec_context.sample_aspect_ratio = Fraction(sample_aspect_ratio)
             # A key frame every 2 s keeps seeking in the output fast (the GUI
             # scrubs exports too) at little cost in size.
             gop = max(1, round(2 * float(self.fps)))
