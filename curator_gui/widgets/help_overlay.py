@@ -6,7 +6,7 @@ import html
 
 from PySide6.QtCore import QEvent, Qt
 from PySide6.QtGui import QColor, QKeySequence, QPainter
-from PySide6.QtWidgets import QGridLayout, QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QScrollArea, QVBoxLayout, QWidget
 
 from curator_gui import keymap
 
@@ -40,44 +40,78 @@ class HelpOverlay(QWidget):
         hint.setStyleSheet("color: #c7c7cc; font-size: 12px;")
         outer.addWidget(hint)
         outer.addSpacing(10)
-        grid = QGridLayout()
-        grid.setHorizontalSpacing(28)
-        grid.setVerticalSpacing(2)
-        # Two columns of groups, each group into the shorter column, so the list fits a laptop screen.
-        lines = [0, 0]
+        # The list scrolls when the editor is smaller than it (a 1024x700 screen): squeezed
+        # into the space, its rows had overlapped and its texts were cut mid-word.
+        self.scroll = QScrollArea()
+        self.scroll.setFrameShape(QFrame.Shape.NoFrame)
+        self.scroll.setWidgetResizable(True)
+        self.scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        self.scroll.setStyleSheet("QScrollArea, QScrollArea > QWidget > QWidget { background: transparent; }")
+        self.columns = 0
+        self._fill(2)
+        outer.addWidget(self.scroll, 1)
+        parent.installEventFilter(self)
+        self.hide()
+
+    #: Below this width the groups go in one column (two were too narrow to read).
+    TWO_COLUMNS_FROM = 900
+
+    def _fill(self, columns: int) -> None:
+        """The list of shortcuts in ``columns`` columns of groups (each group into the
+        shorter column)."""
+        if columns == self.columns:
+            return
+        self.columns = columns
+        self.list = QWidget()
+        row = QHBoxLayout(self.list)
+        row.setContentsMargins(0, 0, 0, 0)
+        row.setSpacing(28)
+        # One grid per column: rows of one column never take the height of the other's.
+        grids = []
+        for _ in range(columns):
+            grid = QGridLayout()
+            grid.setHorizontalSpacing(28)
+            grid.setVerticalSpacing(2)
+            grid.setColumnStretch(1, 1)
+            row.addLayout(grid, 1)
+            grids.append(grid)
+        lines = [0] * columns
+        top = Qt.AlignmentFlag.AlignTop
         for group, items in help_rows():
-            c = 0 if lines[0] <= lines[1] else 1
-            col, line = 2 * c, lines[c]
+            c = lines.index(min(lines))
+            grid, line = grids[c], lines[c]
             lines[c] += len(items) + 1
             head = QLabel(group)
             head.setStyleSheet("color: #ffd60a; font-weight: 600; font-size: 13px; padding-top: 6px;")
-            grid.addWidget(head, line, col, 1, 2)
+            grid.addWidget(head, line, 0, 1, 2)
             line += 1
             for keys, text in items:
                 k = QLabel(f"<b>{html.escape(keys, quote=False)}</b>")
                 k.setStyleSheet("color: white; font-size: 12px;")
                 t = QLabel(text)
                 t.setTextFormat(Qt.TextFormat.PlainText)
+                t.setWordWrap(True)  # a narrow editor wraps the text instead of cutting it
                 t.setStyleSheet("color: #e5e5ea; font-size: 12px;")
-                grid.addWidget(k, line, col, Qt.AlignmentFlag.AlignRight)
-                grid.addWidget(t, line, col + 1)
+                grid.addWidget(k, line, 0, Qt.AlignmentFlag.AlignRight | top)
+                grid.addWidget(t, line, 1, top)
                 line += 1
-        grid.setColumnStretch(1, 1)
-        grid.setColumnStretch(3, 1)
-        outer.addLayout(grid)
-        outer.addStretch(1)
-        parent.installEventFilter(self)
-        self.hide()
+        for grid, n in zip(grids, lines, strict=True):
+            grid.setRowStretch(n, 1)
+        self.scroll.setWidget(self.list)  # (the old list is deleted)
+
+    def _fit(self) -> None:
+        self.setGeometry(self.parentWidget().rect())
+        self._fill(2 if self.width() >= self.TWO_COLUMNS_FROM else 1)
 
     def toggle(self) -> None:
         self.setVisible(not self.isVisible())
         if self.isVisible():
-            self.setGeometry(self.parentWidget().rect())
+            self._fit()
             self.raise_()
 
     def eventFilter(self, obj, event) -> bool:
         if obj is self.parentWidget() and event.type() == QEvent.Type.Resize:
-            self.setGeometry(self.parentWidget().rect())
+            self._fit()
         return False
 
     def paintEvent(self, event) -> None:

@@ -165,6 +165,38 @@ def test_help_overlay_lists_every_shortcut(window, qtbot):
     assert not help_.isVisible()
 
 
+def test_help_overlay_is_readable_on_a_small_screen(window, qtbot):
+    # At 1024x700 the editor is about 520 px wide: the list had been squeezed into it,
+    # rows drawn over each other and texts cut mid-word. Now it is one column that
+    # scrolls; no label overlaps another and none is cut.
+    from PySide6.QtCore import QRect
+    from PySide6.QtWidgets import QLabel
+
+    window.resize(1024, 700)
+    qtbot.wait(50)
+    view, help_ = view_of(window), window.steps[0].help
+    qtbot.keyClick(view, "?")
+    qtbot.wait(50)
+    assert help_.isVisible() and help_.width() < help_.TWO_COLUMNS_FROM
+    assert help_.columns == 1 and help_.scroll.verticalScrollBar().maximum() > 0
+    labels = [w for w in help_.list.findChildren(QLabel) if w.text()]
+    boxes = [QRect(w.mapTo(help_.list, w.rect().topLeft()), w.size()) for w in labels]
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not a.intersects(b), (labels[boxes.index(a)].text(), a, b)
+    for w in labels:
+        assert w.height() >= (w.heightForWidth(w.width()) if w.wordWrap() else w.sizeHint().height())
+        assert w.mapTo(help_.list, w.rect().topRight()).x() <= help_.list.width()
+    qtbot.keyClick(view, Qt.Key.Key_Escape)
+    # A large editor has room for two columns.
+    window.resize(1600, 1000)
+    qtbot.wait(50)
+    qtbot.keyClick(view, "?")
+    qtbot.wait(50)
+    assert help_.width() >= help_.TWO_COLUMNS_FROM and help_.columns == 2
+    qtbot.keyClick(view, Qt.Key.Key_Escape)
+
+
 def test_suggestion_via_library_call(window, qtbot, monkeypatch, ref):
     from types import SimpleNamespace
 
