@@ -182,7 +182,8 @@ class CorrespondenceStep(StepWidget):
         mid = QHBoxLayout()
         # -- the source frame
         left, ll = panel("srcPanel")
-        self.source_title = QLabel("Source frame")
+        # Titles name the subjects: elided, so that long names never widen the step.
+        self.source_title = ElidedLabel("Source frame")
         self.source_title.setStyleSheet(TITLE)
         ll.addWidget(self.source_title)
         self.source_image = ImageView("Compute SSIM to start", QSize(150, 140))
@@ -211,7 +212,7 @@ class CorrespondenceStep(StepWidget):
 
         # -- the candidates
         right, rl = panel("candPanel")
-        self.cand_title = QLabel("Target candidates")
+        self.cand_title = ElidedLabel("Target candidates")
         self.cand_title.setStyleSheet(TITLE)
         rl.addWidget(self.cand_title)
         self.cards_row = QHBoxLayout()

@@ -41,6 +41,7 @@ from curator_gui.errors import show_error
 from curator_gui.model.readiness import lost_note, preview_blocker
 from curator_gui.steps.base import StepWidget, reset_job, warning_label
 from curator_gui.widgets.audio import ClipAudio
+from curator_gui.widgets.elided_label import ElidedLabel
 from curator_gui.widgets.export_dialog import EYE_OPENING_LABELS, ExportDialog
 from curator_gui.widgets.tools import (
     MUTED,
@@ -157,8 +158,10 @@ class PreviewStep(StepWidget):
 
         views = QHBoxLayout()
         col_s, col_r = QVBoxLayout(), QVBoxLayout()
-        self.source_title = QLabel("Source")
-        self.result_title = QLabel("Result")
+        # Titles name the subjects and clips: elided ("…") where they do not fit, not cut
+        # or drawn into the next column.
+        self.source_title = ElidedLabel("Source")
+        self.result_title = ElidedLabel("Result")
         for lab in (self.source_title, self.result_title):
             lab.setStyleSheet(TITLE)
         self.source_view = ImageView("", QSize(200, 160))
@@ -171,14 +174,12 @@ class PreviewStep(StepWidget):
         self.compare_col = QWidget()
         col_c = QVBoxLayout(self.compare_col)
         col_c.setContentsMargins(0, 0, 0, 0)
-        self.compare_title = QLabel("Compared")
+        self.compare_title = ElidedLabel("Compared")
         self.compare_title.setStyleSheet(TITLE)
         self.compare_view = ImageView("Choose a method to compare", QSize(200, 160))
         col_c.addWidget(self.compare_title)
         col_c.addWidget(self.compare_view, 1)
         self.compare_col.hide()
-        for lab in (self.source_title, self.result_title, self.compare_title):
-            lab.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         views.addLayout(col_s, 1)
         views.addLayout(col_r, 1)
         views.addWidget(self.compare_col, 1)

@@ -75,3 +75,35 @@ def test_every_step_fits_the_window(demo_window, qtbot, open_step, size):
     else:
         fits = label.fontMetrics().horizontalAdvance(label.text()) <= label.contentsRect().width()
     assert fits, (label.text(), label.size().toTuple())
+
+
+def test_long_subject_names_do_not_widen_a_step(demo_window, qtbot, open_step):
+    # A studio names its subjects at length; the step titles that name them (the
+    # Correspondences' source and candidates, the Preview's columns) had taken their
+    # whole width, so a wild pair's step scrolled sideways at 1024x700 and cut its
+    # fifth candidate and "Choose N automatically". They are elided now.
+    w = demo_window
+    w.resize(1000, 650)
+    qtbot.waitUntil(lambda: (w.width(), w.height()) == (1000, 650), timeout=5_000)
+    long = "interviewee-number-two-left-camera"
+    cs = open_step(w, "correspondences")
+    qtbot.waitUntil(lambda: cs.cands is not None, timeout=SLOW)
+    ps = open_step(w, "export")
+    qtbot.waitUntil(lambda: len(ps.cache.get(ps.selection(), {})) >= 1, timeout=SLOW)
+    for step, titles in ((cs, {"source_title": f"Source  {long}  {long}:12",
+                               "cand_title": f"Target candidates  ({long}, top 5 of 250, SSIM ≥ 0.906)"}),
+                         (ps, {"source_title": f"Source  {long}  clip_{long}",
+                               "result_title": f"Result  {long}  onto clip_{long}  (sparse)"})):
+        i = list(w.steps).index(step)
+        w.show_step(i)
+        qtbot.wait(60)
+        before = step.minimumSizeHint().width()
+        for name, text in titles.items():
+            getattr(step, name).setText(text)
+        qtbot.wait(60)
+        assert step.minimumSizeHint().width() == before, step.key
+        assert not w.steps._areas[i].horizontalScrollBar().isVisible(), step.key
+        assert not _off_screen(w, step), step.key
+        for name, text in titles.items():
+            label = getattr(step, name)
+            assert label.toolTip() == text and label.shown_text().endswith("…")
