@@ -35,6 +35,7 @@ class ClipAudio:
 
     def __init__(self, parent=None):
         classes, self.note = _multimedia()
+        self._unavailable = self.note  # why no sound can play here at all
         self.available = classes is not None
         self.player = self.output = None
         self.path = None
@@ -48,11 +49,14 @@ class ClipAudio:
         """The clip whose sound plays (``has_audio`` from the project's probe of it)."""
         self.stop()
         self.path = Path(path) if path is not None else None
+        # A clip without sound says so first: installing QtMultimedia would not help it.
+        silent = not has_audio and path is not None
+        self.note = "This clip has no sound track: the preview and its export are silent." if silent \
+            else self._unavailable
         if not self.available:
             return
         from PySide6.QtCore import QUrl
 
-        self.note = "" if has_audio or path is None else "This clip has no sound track."
         self.player.setSource(QUrl.fromLocalFile(str(self.path)) if self.path is not None else QUrl())
 
     def play_from(self, seconds: float) -> None:

@@ -119,10 +119,10 @@ class ExportDialog(QDialog):
         form.addRow("Output file", orow)
         lay.addLayout(form)
 
-        note = QLabel("H.264 at the source clip's fps, one frame per source frame, with the source clip's audio.")
-        note.setStyleSheet(MUTED + "font-size: 11px;")
-        note.setWordWrap(True)
-        lay.addWidget(note)
+        self.format_note = QLabel()
+        self.format_note.setStyleSheet(MUTED + "font-size: 11px;")
+        self.format_note.setWordWrap(True)
+        lay.addWidget(self.format_note)
         self.job = JobBar()
         lay.addWidget(self.job)
 
@@ -172,8 +172,10 @@ class ExportDialog(QDialog):
         self.onto_frame.valueChanged.connect(lambda _: self._default_name())
         self.layout_side.toggled.connect(lambda _: self._default_name())
         self.method_box.currentIndexChanged.connect(lambda _: self._show_eyes())
+        self.clip_box.currentIndexChanged.connect(lambda _: self._show_format())
         self._default_name()
         self._show_eyes()
+        self._show_format()
 
     # ---------------------------------------------------------------- values
     def onto(self) -> str:
@@ -194,6 +196,13 @@ class ExportDialog(QDialog):
             "layout": self.layout_value(),
             "landmarks": self.landmarks.isChecked(),
         }
+
+    def _show_format(self) -> None:
+        clip = self.clip_box.currentData()
+        info = self.project.clip(self.project.source, clip) if clip is not None else None
+        sound = ("with the source clip's audio" if getattr(info, "has_audio", True)
+                 else "silent: the source clip has no sound track")
+        self.format_note.setText(f"H.264 at the source clip's fps, one frame per source frame, {sound}.")
 
     def _show_eyes(self) -> None:
         method = self.method_box.currentData()

@@ -534,3 +534,33 @@ def test_build_and_track_button_runs_both_subjects_off_thread(demo_window, qtbot
 
     assert "cancelled" in w.statusBar().currentMessage() and errors.ERRORS_SHOWN == []
     assert st.prepare_button.isEnabled() and w.act_build.isEnabled()
+
+
+def test_a_silent_source_clip_is_said_to_be_silent(qtbot, demo_copy, tmp_path):
+    # A webcam clip without a sound track: the Export dialog had promised "the source
+    # clip's audio" and the Preview blamed a missing QtMultimedia (installing it would not
+    # have helped). Both say the clip is silent now.
+    import repo_data
+    from aamcore.io.video.reader import VideoWriter
+    from cli_tool import aamcore
+    from curator_gui.widgets.audio import ClipAudio
+    from curator_gui.widgets.export_dialog import ExportDialog
+
+    silent = tmp_path / "webcam.mp4"
+    with VideoWriter(silent, 25, (360, 288)) as w:
+        for f in repo_data.frames("s1", "bbaf2n")[:25]:
+            w.write(f)
+    aamcore("add-clip", demo_copy, "--subject", "s1", silent)
+    project = Project.open(demo_copy)
+    dialog = ExportDialog(project)
+    qtbot.addWidget(dialog)
+    dialog.show()
+    choose(qtbot, dialog.clip_box, "bbaf2n")
+    assert dialog.format_note.text().endswith("with the source clip's audio.")
+    choose(qtbot, dialog.clip_box, "webcam")
+    assert dialog.format_note.text().endswith("silent: the source clip has no sound track.")
+    audio = ClipAudio()
+    audio.set_clip(project.clip_path("s1", "webcam"), has_audio=False)
+    assert audio.note.startswith("This clip has no sound track")
+    audio.set_clip(project.clip_path("s1", "bbaf2n"), has_audio=True)
+    assert "no sound track" not in audio.note
