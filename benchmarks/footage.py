@@ -72,6 +72,7 @@ class Variant:
     repeat: int = 1
     options: dict = field(default_factory=dict)
     turn: int = 0  # display-matrix turn (counter-clockwise degrees): frames stored turned back by it
+    drop: tuple = ()  # frames left out, the others keeping their times: a variable frame rate
 
 
 VARIANTS = {
@@ -91,12 +92,16 @@ VARIANTS = {
                       options={"qscale": "3"}),
     "d9_phone": Variant("d9", "stored turned with a display matrix (a phone's -90 degrees), plays 512x480", ".mp4",
                         "mp4", "libx264", "aac", turn=-90),
+    "d3_vfr": Variant("d3", "variable frame rate (a phone in low light: 8 frames dropped in 4 bursts, "
+                      "the sound running on)", ".mp4", "mp4", "libx264", "aac",
+                      drop=(60, 61, 110, 150, 151, 152, 200, 201)),
     "d12_mpg": Variant("d12", "MPEG-2 program stream .mpg + MP2, 25 fps", ".mpg", "mpeg", "mpeg2video", "mp2",
                        options={"qscale": "3"}),
 }
 
-#: Transfers with export (source variant or clip, target variant): onto the HD ones.
-TRANSFERS = "d3:s18_portrait,d18_60fps:s18_1080p"
+#: Transfers with export (source variant or clip, target variant or clip): onto the HD ones, and a
+#: variable-rate source (is every exported frame at its source frame's time?).
+TRANSFERS = "d3:s18_portrait,d18_60fps:s18_1080p,d3_vfr:d18"
 
 #: Audio sample rates each audio encoder here accepts (the first is used if the clip's is not).
 AUDIO_RATES = {"aac": (48000, 44100), "libmp3lame": (44100, 48000), "mp2": (48000, 44100)}
@@ -152,13 +157,17 @@ def make_variant(name: str, v: Variant, work: Path) -> tuple[Path, Path, np.ndar
             vs.options = {"crf": "16", "preset": "veryfast"} if v.vcodec == "libx264" else dict(v.options)
             audio = _AudioCopy(WILD / f"{v.clip}.mp4", dst, v.acodec) if v.acodec and _has_audio(v.clip) else None
             n = 0
-            for f in inp.decode(video=0):
+            kept = []
+            for i, f in enumerate(inp.decode(video=0)):
+                if i in v.drop:
+                    continue
+                kept.append(i)
                 img = _frame(f.to_ndarray(format="rgb24"), v, scaled, offset, out)
                 if v.turn:
                     img = np.ascontiguousarray(np.rot90(img, -v.turn // 90))
                 for _ in range(v.repeat):
                     frame = av.VideoFrame.from_ndarray(img, format="rgb24")
-                    frame.pts = n
+                    frame.pts = i if v.drop else n  # a dropped frame leaves a gap in time
                     frame.time_base = 1 / fps
                     n += 1
                     for p in vs.encode(frame):
@@ -167,7 +176,7 @@ def make_variant(name: str, v: Variant, work: Path) -> tuple[Path, Path, np.ndar
                 dst.mux(p)
             if audio:
                 audio.run()
-    moved = (pts + 0.5) * v.scale - 0.5 - np.array(offset, dtype=np.float64)
+    moved = (pts[kept] + 0.5) * v.scale - 0.5 - np.array(offset, dtype=np.float64)
     moved = np.repeat(moved, v.repeat, axis=0)
     doc.update({"clip": name, "width": out[0], "height": out[1], "fps": float(fps), "n_frames": len(moved),
                 "sha256": hashlib.sha256(video.read_bytes()).hexdigest(),
@@ -218,12 +227,15 @@ class _AudioCopy:
 #: ``VmHWM`` of /proc/self/status, the high-water mark of this program's own memory
 #: (``getrusage``'s ``ru_maxrss`` would not do: Linux carries the parent's peak over fork
 #: and exec, so every child reported at least this benchmark's own 928 MB).
-_PEAK = ("import runpy, sys\n"
-         "sys.argv = ['aamcore', *sys.argv[1:]]\n"
-         "try:\n    runpy.run_module('aamcore', run_name='__main__', alter_sys=True)\n"
-         "finally:\n"
+#: An atexit handler, as the command ends with ``os._exit`` once its atexit handlers have run
+#: (``aamcore.cli.main.console_main``: a ``finally`` here would never run).
+_PEAK = ("import atexit, runpy, sys\n"
+         "def peak():\n"
          "    hwm = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM:')]\n"
-         "    print('peak_rss_kb', hwm[0] if hwm else -1, file=sys.stderr)\n")
+         "    print('peak_rss_kb', hwm[0] if hwm else -1, file=sys.stderr, flush=True)\n"
+         "atexit.register(peak)\n"
+         "sys.argv = ['aamcore', *sys.argv[1:]]\n"
+         "runpy.run_module('aamcore', run_name='__main__', alter_sys=True)\n")
 
 
 def cli_peak(*args, json_out=False):
@@ -287,9 +299,18 @@ def run_transfer(src: str, tgt: str, made: dict, work: Path) -> dict:
     with av.open(str(tv)) as f:
         s = f.streams.video[0]
         tgt_size = [s.codec_context.width, s.codec_context.height]
+    from aamcore.io.video.reader import VideoReader
+
+    with VideoReader(sv) as a, VideoReader(out_path) as b:  # each frame at its source frame's time?
+        ta, tb = a.frame_times(), b.frame_times()
+    k = min(len(ta), len(tb))
     return {"source": src, "target": tgt, "frames": r.get("frames"), "transfer_fps": r.get("transfer_fps"),
             "transfer_wall_s": round(wall, 2), "transfer_peak_mb": peak, "export": probe_export(out_path),
-            "expected": {"size": tgt_size, "fps": src_fps}, "load_average": os.getloadavg()}
+            "expected": {"size": tgt_size, "fps": src_fps}, "load_average": os.getloadavg(),
+            "variable_frame_rate": r.get("variable_frame_rate"),
+            "frame_time_error_max_s": round(float(np.abs(ta[:k] - tb[:k]).max()), 4),
+            # what a constant rate (frame i at i / fps) would have been off by: the drift
+            "constant_rate_error_max_s": round(float(np.abs(ta - np.arange(len(ta)) / src_fps).max()), 4)}
 
 
 def main(argv=None):
