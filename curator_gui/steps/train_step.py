@@ -335,6 +335,11 @@ class TrainStep(StepWidget):
             pass
         self._busy(False)
         if self.project is not None:
+            # A job cancelled (or failed) while evaluating had saved its mappings already:
+            # show them, as the step's line and the files say they are trained.
+            saved = {m for m in METHODS if self.project.mapping_path(m).exists()}
+            if not saved <= set(self.mappings):
+                self.load_saved()
             self.window.refresh_status()  # new mappings: Preview's needs
 
     def _trained(self, out) -> None:

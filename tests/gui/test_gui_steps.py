@@ -269,6 +269,28 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     assert st.table_note.isVisible() and "Evaluate only" in st.table_note.text()
 
 
+def test_train_cancelled_while_evaluating_shows_what_it_saved(demo_window, qtbot, open_step, demo_dir):
+    # Cancel after the mappings were trained and saved, during the leave-one-out
+    # evaluation: the step had said "trained: ..., gp" while its method list and matrices
+    # did not have gp. What was saved is shown.
+    st = open_step(demo_window, "train")
+    qtbot.waitUntil(lambda: st.method_box.count() == 3, timeout=30_000)  # the template's saved mappings
+    for m in ("theobald", "ridge", "sparse", "gp"):
+        st.checks[m].click()
+    assert st.chosen_methods() == ["gp"]
+    gp = Project.open(demo_dir).mapping_path("gp")
+    assert not gp.exists()
+    click(qtbot, st.train_button)
+    qtbot.waitUntil(lambda: gp.exists(), timeout=SLOW)  # trained; now evaluating
+    assert st.job.busy
+    click(qtbot, st.job.cancel_button)
+    qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
+    assert "ancelled" in st.job.label.text()
+    qtbot.waitUntil(lambda: st.method_box.findText("gp") >= 0, timeout=30_000)
+    st.method_box.setCurrentText("gp")
+    assert st.images["upper"].image is not None
+
+
 def test_mode_ticks_number_the_cells_from_one():
     from curator_gui.steps.train_step import mode_ticks
 
