@@ -760,8 +760,10 @@ class CorrespondenceStep(StepWidget):
                 c.ei.set_image(None)
                 c.set_state(False, False)
             self.source_title.setText("Source frame")
+            self.cand_title.setText("Target candidates")
             self.source_info.setText("")
             self.source_ei.set_image(None)
+            self._show_counts()  # no candidates: no counts and no δ (not another project's)
             self._fill_pairs()
             return
         r = self.row

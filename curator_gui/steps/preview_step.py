@@ -269,6 +269,9 @@ class PreviewStep(StepWidget):
         self.source_title.setText("Source")
         self.result_title.setText("Result")
         self.frame_label.setText("-")
+        self.slider.blockSignals(True)
+        self.slider.setRange(0, 0)
+        self.slider.blockSignals(False)
         self.missing.clear()
         self.missing.hide()
         self._coverage = None
@@ -587,11 +590,19 @@ class PreviewStep(StepWidget):
 
     # ---------------------------------------------------------------- dynamics
     def _clear_dynamics(self) -> None:
+        """Empty plots: no curves, no frame line and no numbers on the axes (they were the
+        last clip's ranges: a new project showed another project's scales)."""
         self._outline = []
         for s, _ in SIGNALS:
             for curve in self.curves[s]:
                 curve.setData([], [])
+            self.cursors[s].hide()
+            self._axis_values(s, False)
             self.plot_items[s].setTitle(dict(SIGNALS)[s], size=TITLE_SIZE)
+
+    def _axis_values(self, signal: str, on: bool) -> None:
+        for side in ("left", "bottom"):
+            self.plot_items[signal].getAxis(side).setStyle(showValues=on)
 
     def _load_dynamics(self, sel) -> None:
         fn = dynamics
@@ -610,6 +621,10 @@ class PreviewStep(StepWidget):
             a, b = self.curves[s]
             a.setData(np.arange(len(src)), src, connect="finite")
             b.setData(np.arange(len(res)), res, connect="finite")
+            self.plot_items[s].enableAutoRange()
+            self._axis_values(s, True)
+            self.cursors[s].setValue(self.index)
+            self.cursors[s].show()
             rv = r.get(s, r.get(f"{s}_r"))
             has_r = isinstance(rv, (int, float)) and np.isfinite(rv)
             self.plot_items[s].setTitle(f"{label}   r = {rv:.2f}" if has_r else label, size=TITLE_SIZE)
@@ -654,6 +669,9 @@ class PreviewStep(StepWidget):
         self._update_label()
 
     def _update_label(self) -> None:
+        if self.n_frames == 0:  # no clip shown yet (a new project): no frame, no rate
+            self.frame_label.setText("-")
+            return
         sel = self.selection()
         have = len(self.cache.get(sel, {})) if sel is not None else 0
         t = self.index / self.fps if self.fps else 0

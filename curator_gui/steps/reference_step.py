@@ -81,7 +81,7 @@ class SubjectPanel(QFrame):
         head.addStretch(1)
         head.addWidget(self.badge)
         lay.addLayout(head)
-        self.image = ImageView("No frame", QSize(220, 160))
+        self.image = ImageView("No frame", QSize(220, 120))
         lay.addWidget(self.image, 1)
 
         chooser = QHBoxLayout()

@@ -78,7 +78,7 @@ class _Plots(pg.GraphicsLayoutWidget):
     step's wrapped notes make the scroll area size the step to its preferred height)."""
 
     def sizeHint(self):
-        return QSize(420, 260)
+        return QSize(420, 170)
 
 
 class TrainStep(StepWidget):
@@ -195,6 +195,8 @@ class TrainStep(StepWidget):
             # One "target parameter" label for the row, narrow axes: three maps must fit 1024 pixels.
             if c == 0:
                 p.setLabel("left", "target parameter")
+            for side in ("bottom", "left"):  # mode numbers: never "(x0.001)"
+                p.getAxis(side).enableAutoSIPrefix(False)
             p.hideButtons()
             img = pg.ImageItem(axisOrder="row-major")
             p.addItem(img)
@@ -412,14 +414,19 @@ class TrainStep(StepWidget):
             if m in self.mappings:
                 self.method_box.setCurrentText(m)
 
+    def _blank(self, part: str) -> None:
+        """No matrix for ``part``: no image, no numbers on the axes (pyqtgraph's defaults
+        read -400..400) and no colour bar (its -1..1 belonged to no matrix)."""
+        self.images[part].clear()
+        self.bars[part].hide()
+        for side in ("bottom", "left"):
+            self.plot_items[part].getAxis(side).setTicks([[]])
+
     def show_matrices(self, method: str) -> None:
         regs = self.mappings.get(method)
         if not regs:
             for part, _ in PARTS:
-                self.images[part].clear()
-                # No matrix: no numbers on the axes either (pyqtgraph's defaults read -400..400).
-                for side in ("bottom", "left"):
-                    self.plot_items[part].getAxis(side).setTicks([[]])
+                self._blank(part)
             self.map_note.setText("Train a method to see its matrices." if self.project is not None else "")
             return
         notes = []
@@ -433,14 +440,13 @@ class TrainStep(StepWidget):
                     W = None
             img, bar, p = self.images[part], self.bars[part], self.plot_items[part]
             if W is None or W.ndim != 2 or W.size == 0:
-                img.clear()
-                for side in ("bottom", "left"):
-                    p.getAxis(side).setTicks([[]])
+                self._blank(part)
                 notes.append(f"{part}: no matrix")
                 continue
             m = float(np.nanmax(np.abs(W))) or 1.0
             img.setImage(W, autoLevels=False)
             bar.setLevels((-m, m))
+            bar.show()
             p.setRange(xRange=(0, W.shape[1]), yRange=(0, W.shape[0]), padding=0)
             p.getAxis("bottom").setTicks([mode_ticks(W.shape[1])])
             p.getAxis("left").setTicks([mode_ticks(W.shape[0])])

@@ -153,6 +153,15 @@ def project_dir(template_project, tmp_path) -> Path:
 
 
 @pytest.fixture
+def new_project_dir(tmp_path) -> Path:
+    """A project as File > New project leaves it: two subjects' videos, nothing else yet."""
+    clip = repo_data.clip_path
+    root = tmp_path / "new"
+    Project.create(root, ("a", [clip("s1", "pripzn")]), ("b", [clip("s23", "priazn")]), link=True)
+    return root
+
+
+@pytest.fixture
 def project(project_dir):
     from aamcore.project.project import Project
 

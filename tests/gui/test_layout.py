@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 from PySide6.QtCore import QPoint, QRect
-from PySide6.QtWidgets import QAbstractButton, QComboBox, QSlider, QSpinBox
+from PySide6.QtWidgets import QAbstractButton, QComboBox, QLabel, QSlider, QSpinBox
 
 SLOW = 120_000
 
@@ -104,3 +104,31 @@ def test_long_subject_names_do_not_widen_a_step(demo_window, qtbot, open_step):
             label.setText(text)
             assert label.toolTip() == text and label.shown_text().endswith("…"), (name, label.shown_text())
         assert step.minimumSizeHint().width() == before, step.key
+
+
+def test_a_new_project_fits_a_maximised_small_window(qtbot, new_project_dir, open_step):
+    """Every step of a project with nothing done yet, its Needs lines showing, fits the window
+    maximised on a 1024x700 screen (1000x650 inside the window manager's frame) without
+    scrolling either way: the Reference step and Train step scrolled by 2 and 43 px."""
+    from curator_gui.main_window import MainWindow
+
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.resize(1000, 650)
+    w.show()
+    assert w.open_project(new_project_dir)
+    qtbot.waitExposed(w)
+    problems = {}
+    for i, step in enumerate(w.steps):
+        open_step(w, step.key)
+        qtbot.wait(80)
+        area = w.steps._areas[i]
+        needs = [lab.text() for lab in step.findChildren(QLabel) if lab.isVisible() and lab.text().startswith("Needs")]
+        if i > 0:
+            assert needs, f"{step.key} shows no Needs line on a new project"
+        bars = area.horizontalScrollBar().isVisible(), area.verticalScrollBar().isVisible()
+        if any(bars) or _off_screen(w, step):
+            problems[step.key] = {"scroll": bars, "cut": _off_screen(w, step),
+                                  "min size": step.minimumSizeHint().toTuple()}
+    w.close()
+    assert not problems, problems

@@ -76,3 +76,32 @@ def test_opening_another_project_shows_none_of_the_first(demo_window, qtbot, ope
     assert all(p.data is None or p.subject in ("s1", "s23") for p in rs.panels)
     m = w.strip.strip_model
     assert ("s1", "bbaf2n") not in m.thumbs and m.clip in other.clip_names(m.subject)
+
+
+def test_a_new_project_after_the_demo_shows_no_numbers_of_the_demo(demo_window, qtbot, open_step,
+                                                                   new_project_dir):
+    """The review's d0 -> d19 session: File > New project after a finished one showed the old
+    project's candidate counts and δ, colour bars and plot scales, and the Preview's slider."""
+    w = demo_window
+    cs = open_step(w, "correspondences")
+    qtbot.waitUntil(lambda: cs.cands is not None, timeout=SLOW)
+    assert "median" in cs.counts_label.text() and "top" in cs.cand_title.text()
+    ts = open_step(w, "train")
+    qtbot.waitUntil(lambda: ts.method_box.count() == 3, timeout=SLOW)
+    assert all(ts.bars[p].isVisible() for p in ts.bars)
+    ps = open_step(w, "export")
+    qtbot.waitUntil(lambda: "r = " in ps.plot_items["lip"].titleLabel.text, timeout=SLOW)
+    assert ps.slider.maximum() > 0 and all(c.isVisible() for c in ps.cursors.values())
+
+    assert w.open_project(new_project_dir)
+    for key in ("correspondences", "train", "export"):
+        open_step(w, key)
+        qtbot.wait(100)
+    assert cs.delta_label.text() == "δ = -" and cs.counts_label.text() == ""
+    assert cs.cand_title.text() == "Target candidates"
+    assert not any(ts.bars[p].isVisible() for p in ts.bars)
+    for p in ts.plot_items.values():
+        assert all("(x" not in p.getAxis(side).labelString() for side in ("left", "bottom"))
+    assert ps.slider.maximum() == 0 and ps.frame_label.text() == "-"
+    assert not any(c.isVisible() for c in ps.cursors.values())
+    assert not any(p.getAxis(side).style["showValues"] for p in ps.plot_items.values() for side in ("left", "bottom"))
