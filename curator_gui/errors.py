@@ -82,6 +82,8 @@ def show_message(parent: QWidget | None, text: str, title: str = "curator-gui") 
 def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: str = "curator-gui") -> bool:
     """Ask a yes / no question; True for ``yes``.
 
+    ``no`` is the default button: the questions asked are about replacing a file,
+    stopping work or going on despite a warning, and a reflexive Enter must not do that.
     Under tests (dialogs suppressed) the question is recorded in ``QUESTIONS_ASKED``
     and answered from ``ANSWERS`` (first in, first out; ``yes`` when it is empty).
     """
@@ -90,8 +92,7 @@ def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: 
         return ANSWERS.pop(0) if ANSWERS else True
     box = QMessageBox(QMessageBox.Icon.Question, title, text, QMessageBox.StandardButton.NoButton, parent)
     ok = box.addButton(yes, QMessageBox.ButtonRole.AcceptRole)
-    box.addButton(no, QMessageBox.ButtonRole.RejectRole)
-    box.setDefaultButton(ok)
+    box.setDefaultButton(box.addButton(no, QMessageBox.ButtonRole.RejectRole))
     box.exec()
     return box.clickedButton() is ok
 

@@ -178,6 +178,7 @@ class MainWindow(QMainWindow):
         self.watcher = ProjectWatcher(self)
         self.watcher.manifest_changed.connect(self._external_manifest)
         self.watcher.files_changed.connect(self._external_files)
+        self.watcher.busy = self._writing
         self._thumb_worker = None
         self._thumb_done = True
         self._last_clip = None
@@ -859,6 +860,11 @@ class MainWindow(QMainWindow):
         self.settings.sync()
 
     # ------------------------------------------------------------------ quitting
+    def _writing(self) -> bool:
+        """The editor's own work is writing into the project (the watcher waits for it)."""
+        loop = self.steps[0].loop if self.steps.is_built(0) else None
+        return bool(self.running_work()) or (loop is not None and loop.running)
+
     def running_work(self) -> list:
         """Labels of the long work still running (training, building, exporting...)."""
         labels = list(self._long_work.values())

@@ -109,6 +109,13 @@ class NewProjectDialog(QDialog):
         subjects.addWidget(self.source)
         subjects.addWidget(self.target)
         lay.addLayout(subjects, 1)
+        # A message shown after a refused "Create project" follows the form as it is
+        # corrected (it said "Choose a project folder." after the folder was chosen).
+        self.folder.textChanged.connect(self._recheck)
+        for box in (self.source, self.target):
+            box.name.textChanged.connect(self._recheck)
+            box.clips.model().rowsInserted.connect(self._recheck)
+            box.clips.model().rowsRemoved.connect(self._recheck)
         self.link = QCheckBox("Link the videos instead of copying them (saves space; the originals must stay put)")
         lay.addWidget(self.link)
         self.error = QLabel()
@@ -138,6 +145,10 @@ class NewProjectDialog(QDialog):
         if self.source.name.text().strip() == self.target.name.text().strip():
             return "The source and target subjects need different names."
         return ""
+
+    def _recheck(self, *_) -> None:
+        if self.error.text():
+            self.error.setText(self.problem())
 
     def _accept(self) -> None:
         p = self.problem()

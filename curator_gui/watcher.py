@@ -77,6 +77,11 @@ class ProjectWatcher(QObject):
         self._timer.setInterval(SETTLE_MS)
         self._timer.timeout.connect(self.check)
         self._sig: dict = {}
+        #: ``busy() -> bool``: True while the editor's own work writes into the project (a
+        #: rebuild, a build, training, an export). A check waits until it has ended and the
+        #: editor has taken its signature: the editor's own rebuild was reported as
+        #: "what another program changed".
+        self.busy = lambda: False
 
     def watch(self, project) -> None:
         """Watch ``project`` (None: stop watching)."""
@@ -110,6 +115,9 @@ class ProjectWatcher(QObject):
     def check(self) -> None:
         """Compare the disk with what the editor knows; emit what changed."""
         if self.project is None:
+            return
+        if self.busy():
+            self._timer.start()  # look again once the editor's own writing is over
             return
         self._rewatch()
         manifest = self.project.refresh()

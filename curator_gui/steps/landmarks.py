@@ -112,7 +112,7 @@ class ModelLoop(QObject):
             self.subject = key.subject
             self.timer.start()
         elif n < MIN_FRAMES:
-            self.status.emit(f"{n} annotated frames of {key.subject}: the model is built from {MIN_FRAMES}")
+            self.status.emit(f"{n} annotated frame{'' if n == 1 else 's'} of {key.subject}: the model is built from {MIN_FRAMES}")
         else:
             left = self.every - self.pending[key.subject]
             self.status.emit(f"Model rebuilds after {left} more annotation{'s' if left > 1 else ''}")
@@ -125,6 +125,8 @@ class ModelLoop(QObject):
         self._finish(proc)
         proc.kill()
         proc.waitForFinished(1000)  # a killed process ends at once; reap it
+        # What it wrote before it was stopped is the editor's own, not another program's.
+        self.window.watcher.mark_own()
         self.cancelled += 1
         return True
 

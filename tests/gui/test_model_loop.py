@@ -138,7 +138,11 @@ def test_the_model_in_the_loop(fresh_window, qtbot, ref):
         s.move_points(list(range(68)), ref("s1", k.clip)[k.index])
     assert len(s.project.annotated_frames("s1")) == 5
 
-    # 4. the background rebuild starts by itself; the next edit cancels it; it starts again
+    # 4. the background rebuild starts by itself; the next edit cancels it; it starts again.
+    # What it writes is the editor's own: never "reloaded what another program changed".
+    reloads = []
+    w.watcher.files_changed.connect(lambda: reloads.append("files"))
+    w.watcher.manifest_changed.connect(lambda: reloads.append("manifest"))
     meter.label = "rebuild"
     qtbot.waitUntil(lambda: loop.running, timeout=10000)
     meter.label = "edit during the rebuild"
@@ -157,6 +161,8 @@ def test_the_model_in_the_loop(fresh_window, qtbot, ref):
     qtbot.waitUntil(lambda: loop.runs == 1, timeout=300000)
     assert "rebuilt from 5 frames" in step.loop_label.text()
     assert s.project.model_path("s1").exists()
+    qtbot.wait(1000)  # longer than the watcher's settle time
+    assert reloads == [] and "another program" not in w.statusBar().currentMessage()
 
     # 5. the strip shows fit quality, and Next frame to check lands on the worst frame
     meter.label = "check"

@@ -37,6 +37,11 @@ def test_status_names_the_rules_of_a_model(project, ref):
     for i in range(5):
         project.set_annotation("s23", "priazn", i, pts[10 * i])
     assert project_status(project).target.build_blocker() is None
+    # One frame is one frame (the review read "1 annotated frames" in the side panel).
+    for i in (5, 10):
+        project.delete_annotation("s1", "pripzn", i)
+    lines = dict((text, ok) for ok, text in project_status(project).source.lines())
+    assert lines.get("1 annotated frame (need 5)") is False
 
 
 def test_lost_frames_show_in_the_tree_and_the_strip(window, qtbot):

@@ -107,3 +107,31 @@ def test_the_test_hook_sees_exceptions_raised_in_slots(qtbot, fail_on_uncaught_e
     qtbot.wait(20)
     assert any("raised inside the event loop" in t for t in fail_on_uncaught_exceptions)
     fail_on_uncaught_exceptions.clear()  # seen, so this test passes
+
+
+def test_enter_in_a_question_keeps_what_is_there(qtbot, monkeypatch):
+    """The export's "already exists" question had Replace as its default button: a reflexive
+    Enter overwrote the earlier export. Enter now answers the safe way; a click on Replace replaces."""
+    from PySide6.QtCore import QTimer
+    from PySide6.QtWidgets import QApplication, QMessageBox
+
+    monkeypatch.setattr(errors, "_SUPPRESS_DIALOGS", False)
+    seen = {}
+
+    def answer(key=None):
+        box = QApplication.activeModalWidget()
+        if not isinstance(box, QMessageBox):
+            QTimer.singleShot(20, lambda: answer(key))
+            return
+        seen.setdefault("default", box.defaultButton().text())
+        if key is None:
+            qtbot.keyClick(box, Qt.Key.Key_Return)
+        else:
+            click(qtbot, next(b for b in box.buttons() if b.text() == key))
+
+    question = "clip.mp4 already exists in exports.\n\nReplace it with this export?"
+    QTimer.singleShot(20, answer)
+    assert errors.ask(None, question, yes="Replace", no="Keep it") is False
+    assert seen["default"] == "Keep it"
+    QTimer.singleShot(20, lambda: answer("Replace"))
+    assert errors.ask(None, question, yes="Replace", no="Keep it") is True

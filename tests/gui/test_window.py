@@ -317,6 +317,28 @@ def test_new_project_dialog_checks_the_form(qtbot, tmp_path):
     assert v["source"] == ("source", [tmp_path / "a.mpg"]) and v["target"][0] == "t"
 
 
+def test_new_project_dialog_message_follows_the_corrections(qtbot, tmp_path):
+    # The review: "Choose a project folder." stayed under the form after the folder was chosen.
+    from PySide6.QtCore import Qt
+    from PySide6.QtWidgets import QDialogButtonBox
+
+    from curator_gui.new_project_dialog import NewProjectDialog
+
+    d = NewProjectDialog()
+    qtbot.addWidget(d)
+    d.show()
+    assert d.error.text() == ""
+    create = d.findChild(QDialogButtonBox).button(QDialogButtonBox.StandardButton.Ok)
+    qtbot.mouseClick(create, Qt.MouseButton.LeftButton)
+    assert d.error.text() == "Choose a project folder." and d.isVisible()
+    qtbot.keyClicks(d.folder, str(tmp_path / "p"))
+    assert "video" in d.error.text() and "source" in d.error.text()
+    d.source.add_files([str(tmp_path / "a.mpg")])
+    assert "target" in d.error.text()
+    d.target.add_files([str(tmp_path / "b.mpg")])
+    assert d.error.text() == ""
+
+
 def test_the_video_dialogs_list_phone_and_flash_files(qtbot, tmp_path):
     # The filter had no .flv and no .m4v: a studio's Flash clips were hidden in the dialog.
     from PySide6.QtWidgets import QFileDialog, QListView
