@@ -291,6 +291,9 @@ class MainWindow(QMainWindow):
         sb.addPermanentWidget(self.progress)
         sb.addPermanentWidget(self.cancel_button)
         sb.addPermanentWidget(self.frame_status)
+        # A message longer than the room beside the permanent widgets is cut: its whole text
+        # is the bar's tooltip while it shows.
+        sb.messageChanged.connect(sb.setToolTip)
 
         self._build_actions()
         self._restore_layout()
@@ -808,15 +811,20 @@ class MainWindow(QMainWindow):
         show_error(self, error)
 
     def _enable_editor_actions(self) -> None:
-        """Editor keys act only with a project open and a step that uses them (no hidden edits)."""
+        """Editor keys act only with a project open and a step that uses them (no hidden edits).
+
+        Undo and redo act in every step: the window has one history (pairs accepted in the
+        Correspondences step are on it too), and the Edit menu named the step's last change
+        while refusing to undo it.
+        """
         step = self.current_step()
         on = self.project is not None and step is not None and step.uses_editor_keys
         for a in self.actions.values():
             a.setEnabled(on)
         if on:
-            self.actions["undo"].setEnabled(self.undo_stack.canUndo())
-            self.actions["redo"].setEnabled(self.undo_stack.canRedo())
             self.actions["suggest"].setEnabled(not self.session.busy_suggesting)
+        self.actions["undo"].setEnabled(self.project is not None and self.undo_stack.canUndo())
+        self.actions["redo"].setEnabled(self.project is not None and self.undo_stack.canRedo())
 
     def _set_project_ui(self, on: bool) -> None:
         self.pages.setCurrentIndex(1 if on else 0)

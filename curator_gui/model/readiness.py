@@ -90,7 +90,8 @@ class SubjectStatus:
 
     def lines(self) -> list:
         """``(ok, text)`` lines for the needs panel."""
-        out = [(self.enough_frames, f"{self.annotated} annotated frame{'' if self.annotated == 1 else 's'} (need {MIN_FRAMES})"),
+        frames = "frame" if self.annotated == 1 else "frames"
+        out = [(self.enough_frames, f"{self.annotated} annotated {frames} (need {MIN_FRAMES})"),
                (self.varied, "varied in both face parts" if self.varied else
                 "not varied in the " + " and ".join(p for p, ok in (("upper", self.varied_upper),
                                                                     ("lower", self.varied_lower)) if not ok)

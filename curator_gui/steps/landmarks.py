@@ -112,10 +112,20 @@ class ModelLoop(QObject):
             self.subject = key.subject
             self.timer.start()
         elif n < MIN_FRAMES:
-            self.status.emit(f"{n} annotated frame{'' if n == 1 else 's'} of {key.subject}: the model is built from {MIN_FRAMES}")
+            self.count(key.subject)
         else:
             left = self.every - self.pending[key.subject]
             self.status.emit(f"Model rebuilds after {left} more annotation{'s' if left > 1 else ''}")
+
+    def count(self, subject: str) -> None:
+        """Say how many annotated frames ``subject`` has while it has too few for a model."""
+        project = self.window.project
+        if project is None or self.running:
+            return
+        n = len(project.annotated_frames(subject))
+        if n < MIN_FRAMES:
+            self.status.emit(f"{n} annotated frame{'' if n == 1 else 's'} of {subject}: "
+                             f"the model is built from {MIN_FRAMES}")
 
     def cancel(self) -> bool:
         """Cancel a run in progress (kill the child process); True if there was one."""
@@ -369,10 +379,16 @@ class LandmarksStep(StepWidget):
         box.open()
         self.confirm_box = box
 
+    def _on_store_changed(self, key) -> None:
+        s = self.session
+        if s is None or key.subject not in s.project.subjects:
+            return
+        if key in s.suggested:
+            self._fill_suggested()
+        self.loop.count(key.subject)
+
     def _on_annotated(self, key) -> None:
         self.loop.edited(key)
-        if key in (self.session.suggested if self.session else ()):
-            self._fill_suggested()
 
     def _on_rebuilt(self, result) -> None:
         s = self.session
@@ -424,6 +440,9 @@ class LandmarksStep(StepWidget):
         session.events.frame_changed.connect(lambda key: self.refresh())
         session.events.request.connect(self._on_request)
         session.events.annotated.connect(self._on_annotated)
+        # Every change, undo and deletion included (``annotated`` is only a new annotation):
+        # the suggested list's ticks and the count follow what is on disk.
+        session.store.listeners.append(self._on_store_changed)
         session.events.frame_changed.connect(self._on_frame_for_loop)
         session.auto_predict = self.predict_box.isChecked()
         session.complete_rest = self.follow_box.isChecked()

@@ -124,6 +124,8 @@ class ExportDialog(QDialog):
         self.format_note.setWordWrap(True)
         lay.addWidget(self.format_note)
         self.job = JobBar()
+        # Its height kept while idle: the buttons below moved down when an export started.
+        self.job.setFixedHeight(max(self.job.cancel_button.sizeHint().height(), 22))
         lay.addWidget(self.job)
 
         self.done_row = QHBoxLayout()

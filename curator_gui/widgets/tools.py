@@ -26,6 +26,7 @@ from PySide6.QtWidgets import (
 
 from aamcore.errors import Cancelled
 from curator_gui.errors import show_error
+from curator_gui.widgets.elided_label import ElidedLabel
 from curator_gui.workers import Worker, start
 
 MUTED = "color: #8e8e93;"
@@ -229,19 +230,20 @@ class JobBar(QWidget):
         super().__init__(parent)
         row = QHBoxLayout(self)
         row.setContentsMargins(0, 0, 0, 0)
-        self.label = QLabel()
+        # One line that gives way, ending in "…" (the whole text in its tooltip): on one line
+        # "Computing the SSIM matrix" beside the bar made the Correspondences step scroll
+        # sideways at 1024 px, and wrapped to two lines it was cut in half by the Preview's
+        # bar of fixed height ("Transferring d0 (sparse)").
+        self.label = ElidedLabel()
         self.label.setStyleSheet(MUTED)
-        # Wraps where a row is narrow: on one line "Computing the SSIM matrix" beside the bar
-        # made the Correspondences step scroll sideways in a maximised 1024 px window.
-        self.label.setWordWrap(True)
         self.bar = QProgressBar()
         self.bar.setMinimumWidth(160)
         self.bar.setMaximumHeight(16)
         self.bar.setTextVisible(True)
         self.cancel_button = QPushButton("Cancel")
         self.cancel_button.clicked.connect(self.cancel)
-        row.addWidget(self.label)
-        row.addWidget(self.bar, 1)
+        row.addWidget(self.label, 1)
+        row.addWidget(self.bar, 2)
         row.addWidget(self.cancel_button)
         self.worker: Worker | None = None
         self.last_error: BaseException | None = None

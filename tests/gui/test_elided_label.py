@@ -39,3 +39,30 @@ def test_it_gives_way_to_its_neighbours_and_draws_in_its_style_colour(qtbot):
     red = (px[..., 0] > 120) & (px[..., 1] < 80) & (px[..., 2] < 80)
     # The elided text is drawn, in the style sheet's colour (the step's muted grey in use).
     assert red.sum() > 20
+
+
+def test_a_job_bar_of_fixed_height_shows_its_label_whole(qtbot):
+    # The Preview keeps its job bar at one button's height; its wrapped label showed the
+    # halves of two lines ("Transferring d0 (sparse)") beside the bar at 1024 px.
+    import threading
+
+    from curator_gui.widgets.tools import JobBar
+
+    job = JobBar()
+    qtbot.addWidget(job)
+    job.setFixedHeight(max(job.cancel_button.sizeHint().height(), 22))
+    job.resize(700, job.height())
+    job.show()
+    qtbot.waitExposed(job)
+    release = threading.Event()
+    job.run(lambda progress=None: release.wait(10), label="Transferring d0 (sparse)", progress=False)
+    qtbot.wait(50)
+    assert job.label.shown_text() == "Transferring d0 (sparse)"
+    assert job.label.height() >= job.label.fontMetrics().height()
+    # Too little room: one line ending in "…", never a cut second line.
+    job.resize(300, job.height())
+    job.label.setText("Leave-one-out evaluation of theobald, ridge, sparse and gp")
+    qtbot.wait(50)
+    assert job.label.shown_text().endswith("…") and job.label.wordWrap() is False
+    release.set()
+    qtbot.waitUntil(lambda: not job.busy, timeout=10_000)

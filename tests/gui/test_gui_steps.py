@@ -131,6 +131,16 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     assert store.load_pairs(Project.open(demo_dir)).get(src2).target == target2
     assert len(st.pairs) == 2
 
+    # Edit > Undo names the accept and undoes it here too (it was greyed out outside Landmarks
+    # while naming the step's last change); Edit > Redo puts it back.
+    undo, redo = demo_window.actions["undo"], demo_window.actions["redo"]
+    assert undo.isEnabled() and undo.text().startswith("Undo Accept ")
+    undo.trigger()
+    assert src2 not in store.load_pairs(Project.open(demo_dir)) and len(st.pairs) == 1
+    assert redo.isEnabled()
+    redo.trigger()
+    assert store.load_pairs(Project.open(demo_dir)).get(src2).target == target2 and len(st.pairs) == 2
+
     # S skips (nothing accepted); Ctrl+Z undoes the click (and shows that frame), Ctrl+Shift+Z redoes it.
     here = st.current_source()
     qtbot.keyClick(st, Qt.Key.Key_S)
@@ -484,8 +494,13 @@ def test_export_cancel_leaves_no_file(demo_window, qtbot, open_step, demo_dir, t
     out = tmp_path / "cancelled.mp4"
     dlg.out_edit.setText(str(out))
     dlg._auto_name = False
+    dlg.show()
+    qtbot.waitExposed(dlg)
+    where = {b: b.mapTo(dlg, b.rect().topLeft()) for b in (dlg.export_button, dlg.close_button)}
     click(qtbot, dlg.export_button)
     qtbot.waitUntil(lambda: dlg.job.bar.maximum() > 0, timeout=SLOW)  # running, with progress
+    # The buttons stay where they were (they moved down as the progress row appeared).
+    assert {b: b.mapTo(dlg, b.rect().topLeft()) for b in where} == where
     click(qtbot, dlg.job.cancel_button)
     qtbot.waitUntil(lambda: not dlg.job.busy, timeout=SLOW)
     assert dlg.job.label.text() == "Cancelled" and dlg.result is None

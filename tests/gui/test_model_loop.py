@@ -127,6 +127,17 @@ def test_the_model_in_the_loop(fresh_window, qtbot, ref):
     saved = disk(s.project, keys[0])
     assert np.linalg.norm(saved[8] - truth[8]) < 1.0  # where the mouse put it
     assert step.suggested_list.item(0).text().startswith("\u2713")
+    assert step.loop_label.text().startswith("1 annotated frame of s1")
+    # Undo takes the annotation away, and the tick and the count with it; redo puts them back.
+    meter.label = "undo, redo"
+    qtbot.keyClick(view, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier)
+    assert disk(s.project, keys[0]) is None
+    assert step.suggested_list.item(0).text().startswith("\u2022")
+    assert step.loop_label.text().startswith("0 annotated frames of s1")
+    qtbot.keyClick(view, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier | Qt.KeyboardModifier.ShiftModifier)
+    assert disk(s.project, keys[0]) is not None
+    assert step.suggested_list.item(0).text().startswith("\u2713")
+    assert step.loop_label.text().startswith("1 annotated frame of s1")
 
     # 3. more frames: each one predicted, then put right (the editor's own verbs)
     for k in keys[1:5]:
