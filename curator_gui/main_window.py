@@ -293,7 +293,7 @@ class MainWindow(QMainWindow):
         sb.addPermanentWidget(self.frame_status)
         # A message longer than the room beside the permanent widgets is cut: its whole text
         # is the bar's tooltip while it shows.
-        sb.messageChanged.connect(sb.setToolTip)
+        sb.messageChanged.connect(lambda text: sb.setToolTip(text))
 
         self._build_actions()
         self._restore_layout()

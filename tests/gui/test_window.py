@@ -581,3 +581,13 @@ def test_open_through_the_menu_and_the_recent_list(qtbot, project_dir, monkeypat
     recent[0].trigger()  # File > Open recent
     assert w.project is not None
     w.close()
+
+
+def test_a_long_status_message_is_whole_in_the_tooltip(window, qtbot):
+    # Beside the frame counter and the activity, long messages were cut at the bar's edge.
+    sb = window.statusBar()
+    text = "Model of d0person rebuilt from 11 frames; 0 of 78 frames lost (2 s) " * 3
+    sb.showMessage(text, 5000)
+    assert sb.toolTip() == text
+    sb.clearMessage()
+    assert sb.toolTip() == ""
