@@ -435,7 +435,10 @@ class MainWindow(QMainWindow):
         self.missing_clips = {(s, c): p for s, c, p in actions.missing_clips(project)}
         self.tree.missing = set(self.missing_clips)
         self.tree.set_project(project, self.session.store)
-        self.status = None
+        # What the project has is known before the steps hear of it: the step shown acts on
+        # it at once (the Correspondences step, shown while a new project opened, computed
+        # SSIM with no annotations and showed the library's refusal in a dialog).
+        self.status = project_status(project, track_of=self.session.store.track)
         for step in self.steps.built():
             step.project_changed(project, self.session)
         self.refresh_status()

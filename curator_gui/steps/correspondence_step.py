@@ -338,7 +338,8 @@ class CorrespondenceStep(StepWidget):
         self.missing.setVisible(bool(why))
         self._update_buttons()
         refs = self._references()
-        if why is None and not self.job.busy and (not self._loaded or refs != self._refs):
+        known = status is not None  # not known: nothing is started on a guess
+        if known and why is None and not self.job.busy and (not self._loaded or refs != self._refs):
             # First visit, or a reference frame changed since (every EI changes with it).
             self._loaded = True
             self.compute()  # fast when cached; the bar shows the work otherwise

@@ -105,3 +105,20 @@ def test_a_new_project_after_the_demo_shows_no_numbers_of_the_demo(demo_window, 
     assert ps.slider.maximum() == 0 and ps.frame_label.text() == "-"
     assert not any(c.isVisible() for c in ps.cursors.values())
     assert not any(p.getAxis(side).style["showValues"] for p in ps.plot_items.values() for side in ("left", "bottom"))
+
+
+def test_a_new_project_opened_on_the_correspondences_step_says_what_it_needs(demo_window, qtbot, open_step,
+                                                                            new_project_dir):
+    """Opening a project with nothing annotated while the Correspondences step showed started its
+    SSIM anyway: the library refused it in an error dialog (with the project's path) instead of
+    the step's Needs line."""
+    from curator_gui import errors
+
+    w = demo_window
+    cs = open_step(w, "correspondences")
+    qtbot.waitUntil(lambda: cs.cands is not None and not cs.job.busy, timeout=SLOW)
+    assert w.open_project(new_project_dir)
+    qtbot.wait(500)
+    assert errors.ERRORS_SHOWN == [] and not cs.job.busy and "Failed" not in cs.job.label.text()
+    assert cs.missing.isVisible() and cs.missing.text().startswith("Needs: ")
+    assert "Landmarks step" in cs.missing.text() and str(new_project_dir) not in cs.missing.text()
