@@ -272,6 +272,7 @@ class PreviewStep(StepWidget):
         self.slider.blockSignals(True)
         self.slider.setRange(0, 0)
         self.slider.blockSignals(False)
+        self._transport()
         self.missing.clear()
         self.missing.hide()
         self._coverage = None
@@ -489,6 +490,10 @@ class PreviewStep(StepWidget):
             self.result_view.set_placeholder("Not ready yet: see the Needs line above" if why else "Choose a clip")
             self.result_view.set_image(None)
             self.source_view.set_image(None)
+            self.stop()
+            self.n_frames = 0  # nothing shown: nothing to play or scrub
+            self._transport()
+            self._update_label()
             return
         clip = sel[0]
         info = self.project.clip(self.project.source, clip)
@@ -499,6 +504,7 @@ class PreviewStep(StepWidget):
         self.index = min(self.index, self.n_frames - 1)
         self.slider.setValue(self.index)
         self.slider.blockSignals(False)
+        self._transport()
         self.source_title.setText(f"Source  {self.project.source}  {clip}")
         self.result_title.setText(f"Result  {self.project.target}  onto {sel[1]}  ({sel[2]})")
         comp = self.compare_selection()
@@ -688,7 +694,13 @@ class PreviewStep(StepWidget):
                 txt += f"   ⚠ {' and '.join(lost)} frame lost by the tracker"
         self.frame_label.setText(txt)
 
+    def _transport(self) -> None:
+        self.play_button.setEnabled(self.n_frames > 0)
+        self.slider.setEnabled(self.n_frames > 0)
+
     def toggle_play(self) -> None:
+        if self.n_frames == 0:
+            return
         if self.timer.isActive():
             self.stop()
         else:

@@ -103,6 +103,7 @@ def test_a_new_project_after_the_demo_shows_no_numbers_of_the_demo(demo_window, 
     for p in ts.plot_items.values():
         assert all("(x" not in p.getAxis(side).labelString() for side in ("left", "bottom"))
     assert ps.slider.maximum() == 0 and ps.frame_label.text() == "-"
+    assert not ps.play_button.isEnabled() and not ps.slider.isEnabled()  # nothing to play
     assert not any(c.isVisible() for c in ps.cursors.values())
     assert not any(p.getAxis(side).style["showValues"] for p in ps.plot_items.values() for side in ("left", "bottom"))
 
