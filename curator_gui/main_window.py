@@ -93,6 +93,11 @@ class StepStack:
     def __getitem__(self, i: int):
         if self._steps[i] is None:
             step = self.classes[i](self.window)
+            job = getattr(step, "job", None)
+            if job is not None:
+                # What a step's job wrote (SSIM, pairs, mappings) is the editor's own: once it
+                # has ended the watcher takes the folders as they are.
+                job.finished.connect(lambda: self.window.watcher.mark_own())
             self._areas[i].setWidget(step)
             self._steps[i] = step
             if self.window.project is not None:
@@ -319,6 +324,7 @@ class MainWindow(QMainWindow):
             self.actions[name].setIconText(text)
         self.undo_stack.canUndoChanged.connect(lambda on: self._enable_editor_actions())
         self.undo_stack.canRedoChanged.connect(lambda on: self._enable_editor_actions())
+        self.undo_stack.applied.connect(lambda verb, text: self.statusBar().showMessage(f"{verb}: {text}", 6000))
         self.undo_stack.undoTextChanged.connect(lambda t: self.actions["undo"].setText(f"Undo {t}".strip()))
         self.undo_stack.redoTextChanged.connect(lambda t: self.actions["redo"].setText(f"Redo {t}".strip()))
 

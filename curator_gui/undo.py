@@ -8,6 +8,7 @@ the commands themselves stay free of Qt.
 
 from __future__ import annotations
 
+from PySide6.QtCore import Signal
 from PySide6.QtGui import QUndoCommand, QUndoStack
 
 
@@ -32,7 +33,26 @@ class _QtCommand(QUndoCommand):
 
 
 class QtUndoStack(QUndoStack):
-    """A ``QUndoStack`` whose ``push`` takes plain commands (unlimited: no undo limit)."""
+    """A ``QUndoStack`` whose ``push`` takes plain commands (unlimited: no undo limit).
+
+    ``applied(verb, text)`` follows every :meth:`undo` and :meth:`redo` ("Undone" or
+    "Redone", the command's text): the window has one history, so an undo pressed in
+    one step may change another step's data, and the window says what it did.
+    """
+
+    applied = Signal(str, str)
+
+    def undo(self):
+        text = self.undoText() if self.canUndo() else ""
+        super().undo()
+        if text:
+            self.applied.emit("Undone", text)
+
+    def redo(self):
+        text = self.redoText() if self.canRedo() else ""
+        super().redo()
+        if text:
+            self.applied.emit("Redone", text)
 
     def push(self, cmd):  # same verb as QUndoStack
         super().push(_QtCommand(cmd))

@@ -463,7 +463,10 @@ class EditorSession:
             before = self.store.annotation(key)
         except AamError:
             before = None  # an unreadable file is replaced by the new points
-        cmd = SetPoints(self, key, before, after, text, gesture=gesture, indices=indices)
+        # The frame in the text: the History and "Undone: ..." name what changed where, also
+        # when the undo is pressed in another step.
+        cmd = SetPoints(self, key, before, after, f"{text} ({key.clip}:{key.index})", gesture=gesture,
+                        indices=indices)
         if is_noop(cmd):
             self._load()
             self.events.points_changed.emit(False)

@@ -655,6 +655,7 @@ class CorrespondenceStep(StepWidget):
         try:
             if fn is not None:
                 fn(self.project, self.pairs)  # a small atomic JSON write
+                self.window.watcher.mark_own()  # the editor's own save, not another program's
         except AamError as e:
             show_error(self.window, e)
             return

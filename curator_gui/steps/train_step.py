@@ -235,6 +235,8 @@ class TrainStep(StepWidget):
         if not self._loaded:
             self._loaded = True
             self.load_saved()
+        else:
+            self._check_stale()
 
     def chosen_methods(self) -> list:
         return [m for m in METHODS if self.checks[m].isChecked()]
@@ -270,6 +272,22 @@ class TrainStep(StepWidget):
     def status_changed(self, status) -> None:
         if self.project is not None:
             self.update_info()
+            if self.window.current_step() is self:
+                self._check_stale()
+
+    def _check_stale(self) -> None:
+        """Mark the table as out of date once the pairs or a model changed (an undo in this step
+        took 100 pairs away and the table went on showing their results as current)."""
+        if not self.results or self.job.busy:
+            return
+        try:
+            saved = load_evaluation(self.project)
+        except AamError:
+            return  # load_saved reports a broken file
+        stale = saved is None or bool(saved["stale"])
+        if stale != self._stale:
+            self._stale = stale
+            self._fill_table()
 
     # ---------------------------------------------------------------- work
     _stale = False

@@ -85,6 +85,8 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     (demo_dir / "correspondence" / "pairs.json").unlink()  # start with no pairs
     assert demo_window.open_project(demo_dir)
     st = open_step(demo_window, "correspondences")
+    reloads = []  # the step's own saves and jobs are not "what another program changed"
+    demo_window.watcher.files_changed.connect(lambda: reloads.append("files"))
     qtbot.waitUntil(lambda: st.cands is not None, timeout=SLOW)  # the cached matrix: quick
     assert st.pairs is not None and len(st.pairs) == 0
     n_src = len(st.ssim.source_ids)
@@ -137,8 +139,11 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     assert undo.isEnabled() and undo.text().startswith("Undo Accept ")
     undo.trigger()
     assert src2 not in store.load_pairs(Project.open(demo_dir)) and len(st.pairs) == 1
+    # Said in the status bar: one history for the window, so an undo says what it undid.
+    assert demo_window.statusBar().currentMessage().startswith("Undone: Accept ")
     assert redo.isEnabled()
     redo.trigger()
+    assert demo_window.statusBar().currentMessage().startswith("Redone: Accept ")
     assert store.load_pairs(Project.open(demo_dir)).get(src2).target == target2 and len(st.pairs) == 2
 
     # S skips (nothing accepted); Ctrl+Z undoes the click (and shows that frame), Ctrl+Shift+Z redoes it.
@@ -175,6 +180,8 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     from curator_gui import errors
 
     assert demo_window.current_step() is st and errors.ERRORS_SHOWN == []
+    qtbot.wait(1000)  # longer than the watcher's settle time
+    assert reloads == []
 
 
 def test_ssim_is_computed_off_the_ui_thread_and_cached(demo_window, qtbot, open_step, demo_dir, monkeypatch):
@@ -267,6 +274,21 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     st = open_step(demo_window, "train")
     qtbot.waitUntil(lambda: "mean" in table(), timeout=30_000)
     assert table()["ridge"] == shown["ridge"] and table()["mean"] == shown["mean"]
+    assert not st.table_note.isVisible()
+    # The pairs changed while the project is open (Ctrl+Z of Choose N here, a pair removed in
+    # the Correspondences step): the table says at once that its numbers are out of date.
+    cs = open_step(demo_window, "correspondences")
+    qtbot.waitUntil(lambda: cs.cands is not None and cs.pairs is not None and len(cs.pairs) > 0, timeout=SLOW)
+    cs.goto_row(next(i for i, f in enumerate(cs.ssim.source_ids) if tuple(f) in cs.pairs))
+    qtbot.keyClick(cs, Qt.Key.Key_Delete)  # removes this frame's pair
+    st = open_step(demo_window, "train")
+    assert st.table_note.isVisible() and "Evaluate only" in st.table_note.text()
+    from PySide6.QtWidgets import QApplication
+
+    demo_window.activateWindow()  # a window shortcut needs the window active
+    qtbot.waitUntil(lambda: QApplication.activeWindow() is demo_window, timeout=5_000)
+    qtbot.keyClick(st, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier)  # the pair back: current again
+    assert demo_window.statusBar().currentMessage().startswith("Undone: ")
     assert not st.table_note.isVisible()
     # Other pairs since: the saved numbers are shown as out of date, with what to do.
     p = Project.open(demo_dir)
