@@ -76,6 +76,19 @@ class SubjectStatus:
     def all_tracked(self) -> bool:
         return all(c.tracked and not c.stale for c in self.clips if not c.missing)
 
+    def untracked_reason(self) -> str:
+        """Why this subject's frames do not all have landmarks from its current model (GUI terms)."""
+        if not self.model:
+            return "no model yet, so no landmarks on its frames"
+        clips = [c for c in self.clips if not c.missing]
+        untracked = [c.clip for c in clips if not c.tracked]
+        stale = [c.clip for c in clips if c.tracked and c.stale]
+        if untracked:
+            return f"{', '.join(untracked)} not tracked yet"
+        if stale:
+            return f"annotations changed since {', '.join(stale)} {'was' if len(stale) == 1 else 'were'} tracked"
+        return "not every frame has landmarks yet"
+
     def build_blocker(self) -> str | None:
         """Why this subject's model cannot be built yet (GUI terms), or None."""
         if not self.enough_frames:
@@ -100,8 +113,9 @@ class SubjectStatus:
                     "model built" + (" (annotations changed since: rebuild)" if self.model_stale else "")
                     if self.model else "no model yet"))
         n = len(self.clips)
-        lost = f", {self.lost} lost frames" if self.lost else ""
-        out.append((self.all_tracked and not self.lost, f"{self.tracked}/{n} clips tracked{lost}"))
+        lost = f", {self.lost} lost frame{'' if self.lost == 1 else 's'}" if self.lost else ""
+        stale = " (annotations changed since: track again)" if any(c.stale for c in self.clips if c.tracked) else ""
+        out.append((self.all_tracked and not self.lost, f"{self.tracked}/{n} clips tracked{lost}{stale}"))
         missing = [c.clip for c in self.clips if c.missing]
         if missing:
             out.append((False, f"video missing: {', '.join(missing)} (right-click the clip: Locate file...)"))
@@ -280,9 +294,9 @@ def landmarks_blocker(status: ProjectStatus) -> str | None:
     b = build_blocker(status)
     if b:
         return b
-    todo = [s.name for s in status.subjects if not (s.model and s.all_tracked)]
+    todo = [f"{s.name}: {s.untracked_reason()}" for s in status.subjects if not (s.model and s.all_tracked)]
     if todo:
-        return f"{' and '.join(todo)}: no landmarks on every frame yet: use {BUILD} (Reference step)"
+        return f"{'; '.join(todo)}: use {BUILD} (Reference step)"
     return None
 
 

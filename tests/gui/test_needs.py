@@ -123,3 +123,24 @@ def test_out_of_date_is_judged_by_content_not_file_times(demo_dir):
     p.model_path("s1").write_bytes(p.model_path("s1").read_bytes() + b"\0")
     st = project_status(p)
     assert st.clip("s1", "bbaf2n").stale and not st.clip("s23", "lrwp9a").stale
+
+
+def test_the_needs_line_says_why_frames_lack_landmarks():
+    """The review: "no landmarks on every frame yet" while the panel beside it said 1/1 clips
+    tracked; the track was only older than the last annotation. Each reason is named."""
+    from curator_gui.model.readiness import ClipStatus, ProjectStatus, SubjectStatus
+
+    def subject(name, model=True, tracked=True, stale=False):
+        clip = ClipStatus(name, name[:3], 250, 6, tracked=tracked, stale=stale, lost=1 if tracked else 0)
+        return SubjectStatus(name, "source", 6, True, True, model=model, model_stale=stale, clips=[clip])
+
+    def needs(src):
+        return landmarks_blocker(ProjectStatus(src, subject("d12person"), 0, [], {}))
+
+    assert needs(subject("d3person")) is None
+    assert needs(subject("d3person", stale=True)) == (
+        "d3person: annotations changed since d3p was tracked: use Build models and track clips (Reference step)")
+    assert "d3person: d3p not tracked yet" in needs(subject("d3person", tracked=False))
+    assert "d3person: no model yet" in needs(subject("d3person", model=False, tracked=False))
+    lines = [text for _, text in subject("d3person", stale=True).lines()]
+    assert "1/1 clips tracked, 1 lost frame (annotations changed since: track again)" in lines
