@@ -26,7 +26,7 @@ from aamcore.errors import AamError, Cancelled
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import suggest_landmarks
 from curator_gui import keymap
-from curator_gui.errors import ERROR_FILTERS, ask, show_error, show_message
+from curator_gui.errors import ERROR_FILTERS, ask, gui_terms, show_error, show_message
 from curator_gui.model import actions
 from curator_gui.model.frames import FrameCache
 from curator_gui.model.readiness import BUILD, build_blocker, project_status
@@ -502,20 +502,36 @@ class MainWindow(QMainWindow):
         self._set_project_ui(False)
         self.setWindowTitle("AAM Curator")
 
-    def new_project(self) -> None:
-        dlg = NewProjectDialog(self)
-        if dlg.exec():
-            self.create_project(**dlg.values())
+    def new_project(self, dlg: NewProjectDialog | None = None) -> None:
+        """File > New project: the form, then ``Project.create`` off the UI thread.
 
-    def create_project(self, root, source, target, link=False) -> Worker:
-        """Run ``Project.create`` off the UI thread, then open the new project."""
+        If the library refuses the project (a file that is no video, a folder that holds a
+        project already), the form comes back as it was filled in, the reason under it: the
+        user corrects one field instead of starting again.
+        """
+        dlg = dlg if dlg is not None else NewProjectDialog(self)
+        if dlg.exec():
+            self.create_project(**dlg.values(), on_error=lambda e: self._creation_failed(dlg, e))
+
+    def _creation_failed(self, dlg: NewProjectDialog, error) -> None:
+        if isinstance(error, Cancelled):
+            return
+        dlg.error.setText(gui_terms(str(error)))
+        QTimer.singleShot(0, lambda: self.new_project(dlg))
+
+    def create_project(self, root, source, target, link=False, on_error=None) -> Worker:
+        """Run ``Project.create`` off the UI thread, then open the new project.
+
+        ``on_error(exception)`` instead of the error dialog, when given.
+        """
         w = Worker(Project.create, root, source, target, link=link, with_progress=True)
-        self.run_worker(w, "Creating project", on_result=self._install_project)
+        self.run_worker(w, "Creating project", on_result=self._install_project, on_error=on_error)
         return w
 
     # ------------------------------------------------------------------ workers
-    def run_worker(self, worker: Worker, label: str, on_result=None) -> Worker:
-        """Start a :class:`Worker` with progress in the status bar and errors in a dialog."""
+    def run_worker(self, worker: Worker, label: str, on_result=None, on_error=None) -> Worker:
+        """Start a :class:`Worker` with progress in the status bar and errors in a dialog
+        (or given to ``on_error``)."""
         self._workers.add(worker)
         self._long_work[worker] = label
         task = self.activity.begin(label)
@@ -529,7 +545,9 @@ class MainWindow(QMainWindow):
         def error(e):
             if isinstance(e, Cancelled):  # the user asked for it: a line, not a dialog
                 self.statusBar().showMessage(f"{label}: cancelled", 5000)
-            else:
+            if on_error is not None:
+                on_error(e)
+            elif not isinstance(e, Cancelled):
                 self.show_error(e)
 
         self.cancel_button.setEnabled(True)

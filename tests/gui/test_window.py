@@ -591,3 +591,46 @@ def test_a_long_status_message_is_whole_in_the_tooltip(window, qtbot):
     assert sb.toolTip() == text
     sb.clearMessage()
     assert sb.toolTip() == ""
+
+
+def test_a_refused_new_project_comes_back_filled_in(qtbot, tmp_path, project_dir):
+    # The review: a folder holding a project already (or a file that is no video) closed the
+    # form behind an error box; File > New project then started from empty fields.
+    from PySide6.QtCore import Qt, QTimer
+    from PySide6.QtWidgets import QApplication, QDialogButtonBox
+
+    from curator_gui import errors
+    from curator_gui.main_window import MainWindow
+    from curator_gui.new_project_dialog import NewProjectDialog
+
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    videos = [repo_data.clip_path("s1", "bbaf2n")], [repo_data.clip_path("s23", "priazn")]
+    seen = []
+
+    def fill():
+        dlg = QApplication.activeModalWidget()
+        if not isinstance(dlg, NewProjectDialog):  # not shown (again) yet
+            QTimer.singleShot(30, fill)
+            return
+        seen.append({"error": dlg.error.text(), "folder": dlg.folder.text(), "source": dlg.source.files()})
+        if len(seen) == 1:  # the first time: fill it in and create, into a folder that holds a project
+            dlg.folder.setText(str(project_dir))
+            dlg.source.add_files(videos[0])
+            dlg.target.add_files(videos[1])
+            ok = dlg.findChild(QDialogButtonBox).button(QDialogButtonBox.StandardButton.Ok)
+            qtbot.mouseClick(ok, Qt.MouseButton.LeftButton)
+            QTimer.singleShot(30, fill)
+        else:
+            seen[-1]["done"] = True
+            dlg.reject()
+
+    QTimer.singleShot(30, fill)
+    w.new_project()
+    qtbot.waitUntil(lambda: len(seen) == 2 and seen[1].get("done"), timeout=60_000)
+    again = seen[1]
+    assert again["folder"] == str(project_dir) and again["source"] == videos[0]
+    assert "exists" in again["error"] or "already" in again["error"], again["error"]
+    assert errors.ERRORS_SHOWN == [] and w.project is None
+    w.close()
