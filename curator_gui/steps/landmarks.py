@@ -318,7 +318,11 @@ class LandmarksStep(StepWidget):
 
         def got(frames, session=s):
             if session is self.session:
-                session.set_suggested([FrameKey(subject, f["clip"], f["frame"]) for f in frames])
+                keys = [FrameKey(subject, f["clip"], f["frame"]) for f in frames]
+                if session.key is not None and session.key.subject != subject:
+                    self._suggested[subject] = keys  # another subject is shown now: kept for later
+                    return
+                session.set_suggested(keys)
                 self._fill_suggested()
                 self.prefetch(session.suggested)
 
@@ -427,6 +431,8 @@ class LandmarksStep(StepWidget):
             self.view = None
         self.loop.reset()
         self.session = session
+        self._suggested: dict = {}  # subject -> its suggested frames while another is shown
+        self._last_key = None
         self.suggested_list.clear()
         if session is None:
             self.frame_label.setText("No project")
@@ -452,10 +458,30 @@ class LandmarksStep(StepWidget):
         self.update_quality()
 
     def _on_frame_for_loop(self, key) -> None:
-        self._last_key = getattr(self, "_last_key", None)
-        if self._last_key is None or (self._last_key[0], self._last_key[1]) != (key[0], key[1]):
+        last = getattr(self, "_last_key", None)
+        if last is None or (last[0], last[1]) != (key[0], key[1]):
             self.update_quality()  # another clip: its own track's colours
+        if last is not None and last[0] != key[0]:
+            self._subject_changed(last[0], key[0])
         self._last_key = key
+
+    def _subject_changed(self, old: str, new: str) -> None:
+        """The panel follows the subject shown: its own suggested frames and its own count
+        (it kept the other subject's list and "Model rebuilds after 2 more annotations")."""
+        s = self.session
+        self._suggested[old] = list(s.suggested)
+        s.suggested = self._suggested.get(new, [])
+        self._fill_suggested()
+        if self.loop.running:
+            return  # the rebuild's progress line stays
+        n = len(s.project.annotated_frames(new))
+        frames = f"{n} annotated frame{'' if n == 1 else 's'} of {new}"
+        if n < MIN_FRAMES:
+            self.loop_label.setText(f"{frames}: the model is built from {MIN_FRAMES}")
+        elif s.project.model_path(new).exists():
+            self.loop_label.setText(f"{frames}; its model is built")
+        else:
+            self.loop_label.setText(f"{frames}: its model builds when you pause")
 
     def _on_request(self, name: str) -> None:
         if name == "help":

@@ -138,6 +138,22 @@ def test_the_model_in_the_loop(fresh_window, qtbot, ref):
     assert disk(s.project, keys[0]) is not None
     assert step.suggested_list.item(0).text().startswith("\u2713")
     assert step.loop_label.text().startswith("1 annotated frame of s1")
+    # The panel follows the subject shown: s23 has no suggested frames and its own count;
+    # back on s1 its list is there again (it kept the other subject's list and count).
+    meter.label = "other subject"
+
+    def click_clip(subject, clip):
+        tree = w.tree
+        item = tree._items[(subject, clip)]
+        qtbot.mouseClick(tree.viewport(), Qt.MouseButton.LeftButton, pos=tree.visualItemRect(item).center())
+        assert s.key.subject == subject
+
+    click_clip("s23", "priazn")
+    assert step.suggested_list.count() == 0 and step.loop_label.text().startswith("0 annotated frames of s23")
+    click_clip("s1", keys[0].clip)
+    assert [FrameKey(*step.suggested_list.item(i).data(Qt.ItemDataRole.UserRole)) for i in range(8)] == keys
+    assert step.loop_label.text().startswith("1 annotated frame of s1")
+    s.goto(keys[0])
 
     # 3. more frames: each one predicted, then put right (the editor's own verbs)
     for k in keys[1:5]:
