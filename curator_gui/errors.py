@@ -58,7 +58,7 @@ def error_text(error: BaseException) -> str:
     return f"Unexpected error ({type(error).__name__}): {error}\nPlease report it; your saved work is safe."
 
 
-def show_error(parent: QWidget | None, error: BaseException, title: str = "curator-gui") -> None:
+def show_error(parent: QWidget | None, error: BaseException, title: str = "Error") -> None:
     """Show ``error`` in a modal message box (non-blocking under tests: see ``ERRORS_SHOWN``).
 
     A filter of :data:`ERROR_FILTERS` may take the error instead (e.g. one already
@@ -70,7 +70,7 @@ def show_error(parent: QWidget | None, error: BaseException, title: str = "curat
     show_message(parent, error_text(error), title)
 
 
-def show_message(parent: QWidget | None, text: str, title: str = "curator-gui") -> None:
+def show_message(parent: QWidget | None, text: str, title: str = "Error") -> None:
     """Show ``text`` in a modal warning box (recorded in ``ERRORS_SHOWN``; no dialog under tests)."""
     ERRORS_SHOWN.append(text)
     if _SUPPRESS_DIALOGS:
@@ -79,7 +79,7 @@ def show_message(parent: QWidget | None, text: str, title: str = "curator-gui") 
     box.exec()
 
 
-def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: str = "curator-gui") -> bool:
+def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: str = "Question") -> bool:
     """Ask a yes / no question; True for ``yes``.
 
     ``no`` is the default button: the questions asked are about replacing a file,

@@ -494,6 +494,8 @@ class MainWindow(QMainWindow):
             ERROR_FILTERS.remove(self._missing_filter)
         self.status = None
         self.status_panel.clear()
+        self.frame_status.clear()  # it named the closed project's frame
+        self.hover_label.clear()
         self._last_clip = None
         self.tree.set_project(None, None)
         self.strip.strip_model.set_clip(None, None, [])

@@ -422,8 +422,18 @@ class TrainStep(StepWidget):
                     it.setForeground(pg.mkColor("#34c759"))
                 if m == "mean":
                     it.setForeground(pg.mkColor("#8e8e93"))
+                elif self._worse_than_mean(m, key):
+                    # Said, not only implied by the note below: such a map predicts worse than
+                    # no map at all (wild pairs' theobald: 3.83 px against mean's 0.67).
+                    it.setForeground(pg.mkColor("#ff9f0a"))
+                    it.setToolTip(f"worse than mean ({self.results['mean'][key]:.2f}): this method "
+                                  "predicts worse than the target's mean face")
                 self.table.setItem(r, c, it)
         self.table.blockSignals(False)
+
+    def _worse_than_mean(self, method: str, key: str) -> bool:
+        mine, base = self.results.get(method, {}).get(key), self.results.get("mean", {}).get(key)
+        return mine is not None and base is not None and mine > base
 
     def _row_chosen(self) -> None:
         rows = self.table.selectionModel().selectedRows()

@@ -245,6 +245,12 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
         assert shape > 0 and tex > 0
     # The mean predictor is the baseline the methods should beat on shape.
     assert float(st.table.item(rows["ridge"], 1).text()) < float(st.table.item(rows["mean"], 1).text())
+    # A method that does worse than mean says so in its cell (it was shown as neutral text).
+    for m, r in rows.items():
+        for c in (1, 2):
+            it, base = st.table.item(r, c), float(st.table.item(rows["mean"], c).text())
+            worse = m != "mean" and it.text() != "-" and float(it.text()) > base
+            assert it.toolTip().startswith("worse than mean") == worse, (m, c, it.text(), base)
     assert st.table.item(rows["sparse"], 1).text() == "-"  # trained earlier, not evaluated now
     # Heatmaps of the chosen method: W is (target params x source params).
     st.method_box.setCurrentText("ridge")

@@ -634,3 +634,10 @@ def test_a_refused_new_project_comes_back_filled_in(qtbot, tmp_path, project_dir
     assert "exists" in again["error"] or "already" in again["error"], again["error"]
     assert errors.ERRORS_SHOWN == [] and w.project is None
     w.close()
+
+
+def test_closing_the_project_clears_the_status_bar(window, qtbot):
+    # After File > Close project the status bar still named the closed project's frame.
+    assert "of" in window.frame_status.text()
+    window.act_close.trigger()
+    assert window.project is None and window.frame_status.text() == ""
