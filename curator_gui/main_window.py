@@ -195,7 +195,7 @@ class MainWindow(QMainWindow):
         # -- central: welcome page or the step stack
         self.pages = QStackedWidget()
         self.welcome = WelcomePage()
-        self.welcome.newRequested.connect(self.new_project)
+        self.welcome.newRequested.connect(lambda *_: self.new_project())
         self.welcome.openRequested.connect(self.choose_project)
         self.welcome.recentChosen.connect(self.open_project)
         self.steps_stack = QStackedWidget()
@@ -329,7 +329,7 @@ class MainWindow(QMainWindow):
         self.undo_stack.redoTextChanged.connect(lambda t: self.actions["redo"].setText(f"Redo {t}".strip()))
 
         self.act_new = QAction("New project...", self, shortcut=QKeySequence.StandardKey.New)
-        self.act_new.triggered.connect(self.new_project)
+        self.act_new.triggered.connect(lambda checked=False: self.new_project())
         self.act_open = QAction("Open project...", self, shortcut=QKeySequence.StandardKey.Open)
         self.act_open.triggered.connect(self.choose_project)
         self.act_close = QAction("Close project", self)

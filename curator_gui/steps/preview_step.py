@@ -55,6 +55,8 @@ from curator_gui.widgets.tools import (
 )
 
 METHODS = ("theobald", "ridge", "sparse", "gp")
+#: Notes under the Preview's controls at most (the rest are counted and in the tooltip).
+MAX_NOTES = 2
 #: Plot titles are small: four plots with their r must fit side by side at 1024 px.
 TITLE_SIZE = "9pt"
 SIGNALS = (("eye", "eye opening"), ("lip", "lip opening"), ("chin", "chin to nose"), ("width", "mouth width"))
@@ -334,10 +336,14 @@ class PreviewStep(StepWidget):
                 pr = self.project
                 notes = [n for n in (lost_note(status, pr.source, sel[0]),
                                      lost_note(status, pr.target, sel[1].split(":")[0])) if n]
-        text = ("Needs: " + why) if why else "  ".join(notes)
-        text = "\n".join(t for t in (text, *self._coverage_notes(), *self._outline) if t)  # a note a line
-        self.missing.setText(text)
-        self.missing.setVisible(bool(text))
+        lines = [t for t in (("Needs: " + why) if why else "", *notes, *self._coverage_notes(), *self._outline) if t]
+        # At most MAX_NOTES notes on screen (one a line), the rest counted, all in the tooltip:
+        # four wrapped notes took six lines and pushed the plots below a 1024x700 window.
+        shown = lines if len(lines) <= MAX_NOTES else [
+            *lines[:MAX_NOTES - 1], f"(+{len(lines) - MAX_NOTES + 1} more notes: hover here to read them all)"]
+        self.missing.setText("\n".join(shown))
+        self.missing.setToolTip("\n\n".join(lines) if len(shown) < len(lines) else "")
+        self.missing.setVisible(bool(lines))
         self.export_button.setEnabled(why is None)
         self.export_button.setToolTip(f"Not yet: {why}" if why else "Export the transfer as a video with sound")
 

@@ -508,6 +508,16 @@ def test_preview_warns_when_the_target_never_opens_its_mouth(demo_window, qtbot,
     assert st.missing.isVisible()
     assert "s23 opens the mouth over 0% of the range s1 does" in st.missing.text()
     assert "annotate a few of those frames and rebuild" in st.missing.text()
+    # More notes than fit: two lines on screen, the rest counted, every one in the tooltip
+    # (four wrapped notes pushed the plots below a 1024x700 window). The head-turn notes are
+    # what ``outline_warnings`` gives when the dynamics arrive.
+    st._outline = ["scene d12:40-60 turns the head away (first)", "scene d12:90-99 turns the head away (second)"]
+    st._show_needs()
+    shown = st.missing.text().splitlines()
+    assert len(shown) == 2 and shown[0].startswith("s23 opens the mouth") and shown[1].startswith("(+2 more notes")
+    assert "(first)" in st.missing.toolTip() and "(second)" in st.missing.toolTip()
+    assert "opens the mouth" in st.missing.toolTip()
+    st._outline = []
     for (c, i), pts in before.items():
         pr.set_annotation("s23", c, i, pts)
     w.refresh_status()
