@@ -46,10 +46,13 @@ from curator_gui.widgets.tools import (
     ImageView,
     JobBar,
     ei_view,
+    face_crop,
     frame_id_text,
     to_qimage,
-    with_points,
 )
+
+#: Side of the face crop the Reference step draws (the panel scales it to fit).
+FACE_SIZE = 400
 
 
 def distance_labels() -> list:
@@ -245,10 +248,14 @@ class SubjectPanel(QFrame):
         if fid != self.shown:
             return
         self._raw = (fid, image)
-        q = to_qimage(image)
         k = self.index_of.get(fid)
         if self.data is not None and k is not None:
-            q = with_points(q, self.data.points[k])
+            # The face, as the Correspondences step and the paper's Fig. 3 show it, with its
+            # landmarks and contours: on a whole HD frame the expression and the fit were
+            # too small to judge (dots under a pixel).
+            q = face_crop(image, self.data.points[k], FACE_SIZE, draw=True)
+        else:
+            q = to_qimage(image)
         self.image.set_image(q)
 
     def use_shown(self) -> None:

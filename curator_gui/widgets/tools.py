@@ -11,7 +11,7 @@ Nothing here computes anything about faces: the steps hold no algorithm.
 from __future__ import annotations
 
 import numpy as np
-from PySide6.QtCore import QObject, QRectF, QSize, Qt, Signal
+from PySide6.QtCore import QObject, QPointF, QRectF, QSize, Qt, Signal
 from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (
     QFrame,
@@ -25,6 +25,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import Cancelled
+from aamcore.markup import IBUG68
 from curator_gui.errors import show_error
 from curator_gui.widgets.elided_label import ElidedLabel
 from curator_gui.workers import Worker, start
@@ -95,12 +96,14 @@ def thumbnail(img, width: int) -> QImage:
     return q.scaledToWidth(int(width), Qt.TransformationMode.SmoothTransformation)
 
 
-def face_crop(img, points, size: int, margin: float = 0.3) -> QImage:
+def face_crop(img, points, size: int, margin: float = 0.3, draw: bool = False) -> QImage:
     """A square ``size`` x ``size`` crop of ``img`` around the landmarks (display only).
 
     The box is the points' bounding square grown by ``margin`` on each side, so
     faces of different frames and subjects show at the same scale, as in the
     paper's Fig. 3; without finite points the whole frame is scaled instead.
+    ``draw``: the landmarks and their contours drawn on the crop at its own scale
+    (on a whole HD frame scaled into a panel they were dots under a pixel).
     """
     q = img if isinstance(img, QImage) else to_qimage(img)
     pts = None if points is None else np.asarray(points, dtype=float)
@@ -117,7 +120,31 @@ def face_crop(img, points, size: int, margin: float = 0.3) -> QImage:
     p = QPainter(out)
     p.drawImage(0, 0, q, r.x(), r.y(), r.width(), r.height())
     p.end()
-    return out.scaled(size, size, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation)
+    out = out.scaled(size, size, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation)
+    if draw:
+        f = out.width() / max(r.width(), 1)
+        out = _contours(out, (pts - [r.x(), r.y()] + 0.5) * f - 0.5)
+    return out
+
+
+def _contours(img: QImage, pts: np.ndarray) -> QImage:
+    """``img`` with the 68 points and the iBUG contours between them (green, display only)."""
+    out = img.convertToFormat(QImage.Format.Format_RGB888)
+    p = QPainter(out)
+    p.setRenderHint(QPainter.RenderHint.Antialiasing)
+    colour = QColor(52, 199, 89)
+    line = QColor(colour)
+    line.setAlpha(170)
+    p.setPen(QPen(line, 1.2))
+    for i, j in IBUG68.lines:
+        p.drawLine(QPointF(*pts[i]), QPointF(*pts[j]))
+    p.setPen(QPen(colour, 0.8))
+    p.setBrush(colour)
+    radius = max(1.6, out.width() / 180)
+    for x, y in pts:
+        p.drawEllipse(QRectF(x - radius, y - radius, 2 * radius, 2 * radius))
+    p.end()
+    return out
 
 
 def side_by_side(a: QImage, b: QImage, gap: int = 4) -> QImage:

@@ -50,6 +50,14 @@ def test_reference_step_preselects_the_suggestion_and_saves_a_choice(demo_window
     assert names[5] == "inner mouth opening" and names[0] == "right eye opening"
     assert all(float(src.table.item(r, 1).text()) > 0 for r in range(6))
     assert src.ei.image() is not None and src.ei.image().width() == src.data.images.shape[-1]
+    # The face, cropped square around its landmarks and drawn with their contours (on a whole HD
+    # frame scaled into the panel the points were dots under a pixel).
+    img = src.image.image().convertToFormat(src.image.image().Format.Format_RGB888)
+    assert img.width() == img.height() == 400
+    px = np.frombuffer(bytes(img.constBits()), np.uint8).reshape(img.height(), img.bytesPerLine())
+    px = px[:, : 3 * img.width()].reshape(img.height(), img.width(), 3).astype(int)
+    green = (px[..., 1] > 170) & (px[..., 0] < 110) & (px[..., 2] < 140)
+    assert green.mean() > 0.004, green.mean()  # the 68 points and their lines
 
     # Choose another source frame with the keyboard on the frame slider, and use it.
     sug = src.shown
