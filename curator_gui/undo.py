@@ -57,6 +57,12 @@ class QtUndoStack(QUndoStack):
     def push(self, cmd):  # same verb as QUndoStack
         super().push(_QtCommand(cmd))
 
+    def next_command(self, which: str):
+        """The plain command that ``undo()`` (``which="undo"``) or ``redo()`` would apply, or None."""
+        i = self.index() - 1 if which == "undo" else self.index()
+        cmd = self.command(i) if 0 <= i < self.count() else None
+        return getattr(cmd, "cmd", None)
+
     def can_undo(self) -> bool:
         return self.canUndo()
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from PySide6.QtCore import QSize, Qt, Signal
-from PySide6.QtGui import QIcon, QKeySequence, QPixmap, QShortcut
+from PySide6.QtGui import QIcon, QKeySequence, QPixmap
 from PySide6.QtWidgets import (
     QFrame,
     QHBoxLayout,
@@ -286,14 +286,8 @@ class CorrespondenceStep(StepWidget):
         self.pair_list.setFixedHeight(118)  # one row of pairs; more scroll
         lay.addWidget(self.pair_list)
 
-        for seq, fn in (
-            (QKeySequence.StandardKey.Undo, self.undo),
-            ("Ctrl+Shift+Z", self.redo),
-            ("Ctrl+Y", self.redo),
-        ):
-            sc = QShortcut(QKeySequence(seq), self)
-            sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
-            sc.activated.connect(fn)
+        # Ctrl+Z / Ctrl+Shift+Z are the window's Edit > Undo / Redo here as in every step (one
+        # history, said in the status bar); a shortcut of the step's own made them ambiguous.
         self._set_k(5)
         window.undo_stack.indexChanged.connect(lambda _: _guard(self._update_buttons)())
         self._update_buttons()
@@ -643,10 +637,15 @@ class CorrespondenceStep(StepWidget):
         self._history("redo")
 
     def _history(self, which: str) -> None:
-        """Undo or redo on the window's stack (one for the whole window), or say there is nothing."""
+        """The panel's Undo / Redo: the window's stack (one for the whole window) when its next
+        command is a pair change; a landmark edit there is left to Edit > Undo (this panel's
+        Undo had taken back an annotation of the Landmarks step)."""
         stack = self.window.undo_stack
-        if not (stack.canUndo() if which == "undo" else stack.canRedo()):
-            self.window.statusBar().showMessage(f"Nothing to {which}", 3000)
+        if not isinstance(stack.next_command(which), ChangePairs):
+            text = stack.undoText() if which == "undo" else stack.redoText()
+            self.window.statusBar().showMessage(
+                f"No pair change to {which}" + (f": the last is '{text}' (Edit > {which.title()})" if text else ""),
+                5000)
             return
         stack.undo() if which == "undo" else stack.redo()
 
@@ -691,13 +690,13 @@ class CorrespondenceStep(StepWidget):
             super().keyPressEvent(event)
             return
         K = self.k_spin.value()
-        # Undo / redo are QShortcuts; these catch the keys when the shortcut map does not
-        # (e.g. the window is not the active one).
+        # Undo / redo are the window's actions; these catch the keys when the shortcut map
+        # does not (e.g. the window is not the active one), with the same meaning.
         ctrl_shift = Qt.KeyboardModifier.ControlModifier | Qt.KeyboardModifier.ShiftModifier
         if event.matches(QKeySequence.StandardKey.Undo):
-            self.undo()
+            self.window.undo_stack.undo()
         elif event.matches(QKeySequence.StandardKey.Redo) or (k == Qt.Key.Key_Z and mods == ctrl_shift):
-            self.redo()
+            self.window.undo_stack.redo()
         elif k in (Qt.Key.Key_Return, Qt.Key.Key_Enter):
             self.accept_slot(self.selected)
         elif k == Qt.Key.Key_S and not mods:
@@ -741,10 +740,13 @@ class CorrespondenceStep(StepWidget):
         self.auto_button.setToolTip(tip or "Pairs that cover the range of expressions; replaces earlier "
                                            "automatic pairs, keeps yours")
         stack = self.window.undo_stack
-        self.undo_button.setEnabled(self.pairs is not None and stack.canUndo())
-        self.redo_button.setEnabled(self.pairs is not None and stack.canRedo())
-        self.undo_button.setToolTip(f"Undo {stack.undoText()} (Ctrl+Z)".replace("  ", " "))
-        self.redo_button.setToolTip(f"Redo {stack.redoText()} (Ctrl+Shift+Z)".replace("  ", " "))
+        for button, which, key in ((self.undo_button, "undo", "Ctrl+Z"), (self.redo_button, "redo", "Ctrl+Shift+Z")):
+            mine = isinstance(stack.next_command(which), ChangePairs)
+            text = stack.undoText() if which == "undo" else stack.redoText()
+            button.setEnabled(self.pairs is not None and mine)
+            button.setToolTip(f"{which.title()} {text} ({key})" if mine else
+                              f"The next change to {which} is not a pair's ({text}): Edit > {which.title()} ({key})"
+                              if text else f"No pair change to {which}")
         self.remove_button.setEnabled(self.pairs is not None and len(self.pairs) > 0)
         self.clear_button.setEnabled(self.pairs is not None and len(self.pairs) > 0)
         for w in (self.delta_slider, self.row_slider, self.prev_button, self.skip_button, self.k_spin):

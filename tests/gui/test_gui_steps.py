@@ -191,6 +191,23 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     qtbot.wait(1000)  # longer than the watcher's settle time
     assert reloads == []
 
+    # A landmark edit on top of the history: the pairs panel's Undo leaves it alone (it had
+    # taken back an annotation of the Landmarks step) and says where it is undone.
+    s = demo_window.session
+    key = s.key
+    before = s.doc.points.copy()
+    s.move_points([30], [before[30] + 2.0])
+    assert not st.undo_button.isEnabled() and "Edit > Undo" in st.undo_button.toolTip()
+    assert "(" + key.clip + ":" + str(key.index) + ")" in st.undo_button.toolTip()
+    st.undo()  # what the button would do: nothing, and why
+    assert np.allclose(s.doc.points[30], before[30] + 2.0) and "No pair change" in \
+        demo_window.statusBar().currentMessage()
+    demo_window.actions["undo"].trigger()  # Edit > Undo takes it back, and says so
+    s.goto(key)
+    assert np.allclose(s.doc.points[30], before[30])
+    assert demo_window.statusBar().currentMessage().startswith("Undone: ")
+    assert st.undo_button.isEnabled()  # a pair change is next again
+
 
 def test_ssim_is_computed_off_the_ui_thread_and_cached(demo_window, qtbot, open_step, demo_dir, monkeypatch):
     import threading
