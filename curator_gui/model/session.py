@@ -15,7 +15,7 @@ from aamcore.errors import AamError
 from aamcore.markup import IBUG68
 from aamcore.steps.landmarks import completion_shape_model, review_frames
 from curator_gui.model.commands import SetPoints, is_noop, new_gesture
-from curator_gui.model.store import AnnotationStore, FrameKey
+from curator_gui.model.store import LOST, AnnotationStore, FrameKey
 
 #: What the points on screen are.
 ANNOTATION, TRACKED, SUGGESTION, EMPTY = "annotation", "tracked", "suggestion", "none"
@@ -272,12 +272,15 @@ class EditorSession:
             return "Every edit is saved as you make it"
         if d.kind == TRACKED:
             return "Fitted by tracking, not annotated: correct it, or Enter to accept"
+        # A frame the tracker lost says so first: its badge reads SUGGESTION or NO LANDMARKS,
+        # and "Next frame to check" brought the user here because it was lost.
+        lost = "Lost by the tracker. " if self.key is not None and self.store.state(self.key) == LOST else ""
         if d.kind == SUGGESTION:
             what = SUGGESTION_KINDS.get(d.source, f"Suggestion ({d.source})")
-            return f"{what}, confidence {d.confidence:.2f}: correct it, or Enter to accept"
+            return f"{lost}{what}, confidence {d.confidence:.2f}: correct it, or Enter to accept"
         if self.suggester is not None:
-            return "No landmarks yet: S to suggest, C to copy the previous annotated frame"
-        return "No landmarks yet: C to copy the previous annotated frame"
+            return f"{lost}No landmarks yet: S to suggest, C to copy the previous annotated frame"
+        return f"{lost}No landmarks yet: C to copy the previous annotated frame"
 
     # ------------------------------------------------------------------ selection
     def select(self, indices, add: bool = False) -> None:

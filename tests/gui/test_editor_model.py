@@ -168,8 +168,13 @@ def test_suggestion_shown_then_accepted(project, ref):
     keymap.suggest(s)
     assert calls == [FrameKey("s1", "pripzn", 20)]
     assert s.doc.kind == "suggestion" and s.doc.confidence == 0.8
-    assert "confidence 0.80" in s.state_text()
+    assert "confidence 0.80" in s.state_text() and not s.state_text().startswith("Lost")
     assert disk(project, s.key) is None  # not saved until corrected or accepted
+    # On a frame the tracker lost (swwv9a 20-22 in the small project) the line says so first.
+    s.goto(("s1", "swwv9a", 21))
+    keymap.suggest(s)
+    assert s.doc.kind == "suggestion" and s.state_text().startswith("Lost by the tracker. ")
+    s.goto(("s1", "pripzn", 20))
     keymap.accept(s)
     np.testing.assert_allclose(disk(project, s.key), ref("s1", "pripzn")[20] + 1, atol=1e-3)
     keymap.undo(s)
