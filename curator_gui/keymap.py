@@ -103,7 +103,7 @@ def last_frame(session):
     session.last_frame()
 
 
-@bind("PgDown", help="Next clip", group="Frames")
+@bind("PgDown", help="Next clip (on into the target subject's clips)", group="Frames")
 def next_clip(session):
     session.step_clip(1)
 

@@ -215,13 +215,18 @@ class EditorSession:
             self.goto(self.key._replace(index=n - 1))
 
     def step_clip(self, n: int) -> None:
-        """Move to frame 0 of the clip ``n`` clips on (clip order = by name), same subject."""
+        """Move to frame 0 of the clip ``n`` clips on: the subjects' clips in the browser's
+        order (the source's by name, then the target's), so PgDown goes on from the source's
+        last clip to the target's first (it stopped there without a word)."""
         if self.key is None:
             return
-        clips = self.project.clip_names(self.key.subject)
-        i = min(max(clips.index(self.key.clip) + n, 0), len(clips) - 1)
-        if clips[i] != self.key.clip:
-            self.goto(FrameKey(self.key.subject, clips[i], 0))
+        order = [(s, c) for s in self.project.subjects for c in self.project.clip_names(s)]
+        here = order.index((self.key.subject, self.key.clip))
+        i = min(max(here + n, 0), len(order) - 1)
+        if i == here:
+            self.events.message.emit("This is the " + ("last" if n > 0 else "first") + " clip")
+        else:
+            self.goto(FrameKey(*order[i], 0))
 
     def next_unannotated(self) -> None:
         """Jump to the next frame of the subject that has no annotation."""

@@ -63,6 +63,14 @@ def test_navigation_bindings(session):
     assert session.key == FrameKey("s1", "swwv9a", 0)
     keymap.previous_clip(session)
     assert session.key == FrameKey("s1", "pripzn", 0)
+    # On from the source's last clip to the target's first, and a word at the end.
+    said = []
+    session.events.message.connect(said.append)
+    keymap.next_clip(session)
+    keymap.next_clip(session)
+    assert session.key == FrameKey("s23", "priazn", 0)
+    keymap.next_clip(session)
+    assert session.key == FrameKey("s23", "priazn", 0) and said == ["This is the last clip"]
 
 
 def test_move_undo_redo_autosaves(session, project):
