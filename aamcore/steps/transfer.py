@@ -276,6 +276,7 @@ def _scene(project, scene):
         with open_clip(project, project.target, clip) as still:
             return (still[index], pts[index])
     reader = open_clip(project, project.target, clip)
+    pts = synthesis.bridge_gaps(pts)  # a lost scene frame: between its good neighbours
 
     def frames():
         with reader:
@@ -335,12 +336,15 @@ def dynamics(project, clip, method="sparse", onto=None, transfer=None, *, source
     n = len(pts)
     if index is not None:
         scene_pts = np.repeat(scene_pts[index][None], n, axis=0)
-    elif len(scene_pts) < n:  # held on its last frame
-        scene_pts = np.concatenate([scene_pts, np.repeat(scene_pts[-1:], n - len(scene_pts), axis=0)])
+    else:
+        scene_pts = synthesis.bridge_gaps(scene_pts)  # as the export does (_scene)
+        if len(scene_pts) < n:  # held on its last frame
+            scene_pts = np.concatenate([scene_pts, np.repeat(scene_pts[-1:], n - len(scene_pts), axis=0)])
     result = np.full((n, 68, 2), np.nan)
     # As the exported video does (transfer_frames): a lost source frame repeats the last
-    # good one's parameters and a lost scene frame keeps the last good head pose; before
-    # the first good one there is no result (NaN, a gap in the plots).
+    # good one's parameters and a lost scene frame takes the landmarks interpolated between
+    # its good neighbours (the last good head pose after the last); before the first good
+    # one there is no result (NaN, a gap in the plots).
     prm = sim = None
     for i in range(n):  # per frame: two small regressions and a 3-point fit
         if np.isfinite(pts[i]).all():

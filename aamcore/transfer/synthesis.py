@@ -644,6 +644,45 @@ def _neutral(transfer: Transfer) -> FrameParams:
                        sim_lower=np.array([transfer.source_ratio, 0, 0, 0]))
 
 
+def bridge_gaps(points) -> np.ndarray:
+    """A scene's landmarks with each run of lost frames between two good ones interpolated.
+
+    A lost scene frame used to keep the last good frame's landmarks, so on a moving head
+    the synthesised face sat where the head had been (a doubled mouth and jaw). Straight
+    lines between the good frames on either side are nearer: NME of the guess against the
+    reference landmarks on the wild clips' lost frames, held / interpolated, d0 0.038 /
+    0.024, d18 0.036 / 0.018, d12 (a shaken camera) 0.44 / 0.18.  Lost frames before the
+    first good one or after the last stay NaN (passed through, or held, as before).
+
+    Parameters
+    ----------
+    points : array_like, shape (N, n, 2)
+        Landmarks of every frame, NaN on the lost ones.
+
+    Returns
+    -------
+    ndarray, shape (N, n, 2)
+        A copy with the interior gaps filled.
+    """
+    pts = np.array(points, dtype=np.float64)
+    if pts.ndim != 3 or len(pts) == 0:
+        return pts
+    good = np.isfinite(pts).all(axis=(1, 2))
+    if good.all() or good.sum() < 2:
+        return pts
+    idx = np.flatnonzero(good)
+    inside = ~good & (np.arange(len(pts)) > idx[0]) & (np.arange(len(pts)) < idx[-1])
+    if not inside.any():
+        return pts
+    at = np.flatnonzero(inside)
+    # Per frame to fill: its good neighbours before and after, and the weight between them.
+    after = idx[np.searchsorted(idx, at)]
+    before = idx[np.searchsorted(idx, at) - 1]
+    w = ((at - before) / (after - before))[:, None, None]
+    pts[at] = (1 - w) * pts[before] + w * pts[after]
+    return pts
+
+
 def hold_last(items):
     """Yield the items, then the last one forever (a target clip shorter than the source)."""
     last = None

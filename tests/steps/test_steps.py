@@ -187,6 +187,18 @@ def test_landmarks_read_once_serve_the_checks_and_the_transfer(ran, tmp_path):
     moved = dynamics(pr, "bbaf2n", "sparse", source=source, scene=(scene[0], None, scene[2] + [5.0, 0.0]))
     np.testing.assert_allclose(moved["result_points"] - read["result_points"], np.broadcast_to([5.0, 0.0], (75, 68, 2)),
                                atol=1e-6)
+    # lost scene frames between good ones take the landmarks interpolated between them (a
+    # held pose put the face where a moving head had been): as if given those landmarks
+    gap = scene[2] + np.where(np.arange(75)[:, None, None] >= 34, [8.0, 0.0], [0.0, 0.0])
+    lost = gap.copy()
+    lost[30:34] = np.nan
+    w = ((np.arange(30, 34) - 29) / 5.0)[:, None, None]
+    filled = gap.copy()
+    filled[30:34] = (1 - w) * gap[29] + w * gap[34]
+    bridged = dynamics(pr, "bbaf2n", "sparse", source=source, scene=(scene[0], None, lost))
+    lerped = dynamics(pr, "bbaf2n", "sparse", source=source, scene=(scene[0], None, filled))
+    np.testing.assert_allclose(bridged["result_points"], lerped["result_points"], atol=1e-9)
+    assert np.abs(bridged["result_points"][32] - read["result_points"][32]).mean() > 2.0  # moved with the head
     # landmarks of another scene or another clip are refused, not used
     from aamcore.errors import AamError
 

@@ -301,3 +301,26 @@ def test_lost_frames_do_not_stop_the_stream(sparse, unseen, scene):
     res = list(transfer_frames(sparse, unseen[2][:3], iter([(img, nan), (img, sp), (img, nan)])))
     assert np.array_equal(res[0].image, img) and not res[0].mask.any()
     np.testing.assert_allclose(res[2].upper, sparse.frame(unseen[2][2], img, sp).upper)
+
+
+def test_bridge_gaps_interpolates_lost_runs_between_good_frames(unseen):
+    from aamcore.transfer.synthesis import bridge_gaps
+
+    # Real landmarks of a talking face, the head moving 2 px a frame (a pan: the wild clips'
+    # lost frames are on moving heads; on a still GRID head holding and bridging are alike).
+    truth = np.asarray(unseen[1][:20], dtype=float) + np.arange(20)[:, None, None] * [2.0, 0.0]
+    pts = truth.copy()
+    pts[[0, 1]] = np.nan  # before the first good frame: left as it is
+    pts[6:11] = np.nan  # a run of five between good frames 5 and 11
+    pts[19] = np.nan  # after the last good one: left as it is
+    out = bridge_gaps(pts)
+    assert np.isnan(out[[0, 1, 19]]).all() and np.isnan(pts[6:11]).all()  # a copy
+    for i in range(6, 11):
+        w = (i - 5) / 6
+        np.testing.assert_allclose(out[i], (1 - w) * truth[5] + w * truth[11])
+    np.testing.assert_array_equal(out[2:6], truth[2:6])
+    # nearer the truth than holding frame 5
+    interp = np.abs(out[6:11] - truth[6:11]).mean()
+    held = np.abs(truth[5][None] - truth[6:11]).mean()
+    assert interp < held, (interp, held)
+    assert bridge_gaps(np.full((3, 68, 2), np.nan)).shape == (3, 68, 2)
