@@ -774,11 +774,13 @@ class CorrespondenceStep(StepWidget):
         fid = tuple(self.ssim.source_ids[r])
         n = len(self.ssim.source_ids)
         pair = self.pairs.get(fid) if self.pairs is not None else None
-        self.source_title.setText(f"Source  {pr.source}  {frame_id_text(fid)}")
+        # The frame first: an elided title had kept the subject's name and cut the frame id.
+        self.source_title.setText(f"Source  {frame_id_text(fid)}  ({pr.source})")
         k = self._ei_row["source"].get(fid)
         self.source_ei.set_image(self.source_data.images[k] if k is not None else None)
         count = int(self.cands.counts[r])
-        lines = [f"frame {r + 1} of {n} training frames", f"{count} candidate(s) with SSIM ≥ {self.cands.delta:.3f}"]
+        lines = [f"{frame_id_text(fid)}: training frame {r + 1} of {n}",
+                 f"{count} candidate(s) with SSIM ≥ {self.cands.delta:.3f}"]
         if pair is not None:
             lines.append(f"<b style='color:#34c759'>paired with {frame_id_text(pair.target)}</b> ({pair.how}"
                          + (f", SSIM {pair.ssim:.3f}" if pair.ssim is not None else "") + ")")

@@ -118,6 +118,11 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     st.setFocus()
     r = st._first_open_row()
     st.goto_row(r)
+    # The frame's id leads the title (eliding a long subject name must not hide it).
+    from curator_gui.widgets.tools import frame_id_text
+
+    fid = frame_id_text(st.current_source())
+    assert st.source_title.text().startswith(f"Source  {fid}") and st.source_info.text().startswith(fid)
     cards = [c for c in st.cards if c.isVisible()]
     assert cards and cards[0].target is not None and cards[0].image.image() is not None
     scores = [float(c.score.text()) for c in cards]
