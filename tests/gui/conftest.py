@@ -162,6 +162,15 @@ def new_project_dir(tmp_path) -> Path:
 
 
 @pytest.fixture
+def new_window(qtbot, new_project_dir):
+    """The main window on a new project (``new_project_dir``), maximised on a 1024x700 screen
+    less a window manager's frame (1000x650)."""
+    w = _show_window(qtbot, new_project_dir, (1000, 650))
+    yield w
+    w.close()
+
+
+@pytest.fixture
 def project(project_dir):
     from aamcore.project.project import Project
 

@@ -106,18 +106,11 @@ def test_long_subject_names_do_not_widen_a_step(demo_window, qtbot, open_step):
         assert step.minimumSizeHint().width() == before, step.key
 
 
-def test_a_new_project_fits_a_maximised_small_window(qtbot, new_project_dir, open_step):
+def test_a_new_project_fits_a_maximised_small_window(qtbot, new_window, open_step):
     """Every step of a project with nothing done yet, its Needs lines showing, fits the window
     maximised on a 1024x700 screen (1000x650 inside the window manager's frame) without
     scrolling either way: the Reference step and Train step scrolled by 2 and 43 px."""
-    from curator_gui.main_window import MainWindow
-
-    w = MainWindow()
-    qtbot.addWidget(w)
-    w.resize(1000, 650)
-    w.show()
-    assert w.open_project(new_project_dir)
-    qtbot.waitExposed(w)
+    w = new_window
     problems = {}
     for i, step in enumerate(w.steps):
         open_step(w, step.key)
@@ -130,5 +123,4 @@ def test_a_new_project_fits_a_maximised_small_window(qtbot, new_project_dir, ope
         if any(bars) or _off_screen(w, step):
             problems[step.key] = {"scroll": bars, "cut": _off_screen(w, step),
                                   "min size": step.minimumSizeHint().toTuple()}
-    w.close()
     assert not problems, problems
