@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shiboken6
 from PySide6.QtCore import QByteArray, QSize, Qt, QThreadPool, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
@@ -272,8 +273,14 @@ class MainWindow(QMainWindow):
         self.history_dock = QDockWidget("History", self)
         self.history_dock.setObjectName("historyDock")
         self.history_dock.setWidget(self.history)
-        self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, self.history_dock)
+        # A tab beside the Project panel: docked on the right it took its width from the
+        # editor and squeezed the Model in the loop panel to "Su...", "Predict...".
+        self.addDockWidget(Qt.DockWidgetArea.LeftDockWidgetArea, self.history_dock)
+        self.tabifyDockWidget(self.side_dock, self.history_dock)
         self.history_dock.hide()
+        # Shown from View > History: its tab comes to the front (after Qt has shown it).
+        self.history_dock.toggleViewAction().triggered.connect(
+            lambda on: on and QTimer.singleShot(0, self.history_dock.raise_))
 
         # -- status bar
         self.hover_label = QLabel()
@@ -852,6 +859,8 @@ class MainWindow(QMainWindow):
             a.setEnabled(on)
         if on:
             self.actions["suggest"].setEnabled(not self.session.busy_suggesting)
+        if not shiboken6.isValid(self.undo_stack):  # the window is being destroyed: its stack went first
+            return
         self.actions["undo"].setEnabled(self.project is not None and self.undo_stack.canUndo())
         self.actions["redo"].setEnabled(self.project is not None and self.undo_stack.canRedo())
 

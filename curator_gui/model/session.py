@@ -473,7 +473,7 @@ class EditorSession:
             before = None  # an unreadable file is replaced by the new points
         # The frame in the text: the History and "Undone: ..." name what changed where, also
         # when the undo is pressed in another step.
-        cmd = SetPoints(self, key, before, after, f"{text} ({key.clip}:{key.index})", gesture=gesture,
+        cmd = SetPoints(self, key, before, after, f"{text} at {key.clip}:{key.index}", gesture=gesture,
                         indices=indices)
         if is_noop(cmd):
             self._load()

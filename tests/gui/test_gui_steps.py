@@ -203,7 +203,7 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     before = s.doc.points.copy()
     s.move_points([30], [before[30] + 2.0])
     assert not st.undo_button.isEnabled() and "Edit > Undo" in st.undo_button.toolTip()
-    assert "(" + key.clip + ":" + str(key.index) + ")" in st.undo_button.toolTip()
+    assert f" at {key.clip}:{key.index}" in st.undo_button.toolTip()
     st.undo()  # what the button would do: nothing, and why
     assert np.allclose(s.doc.points[30], before[30] + 2.0) and "No pair change" in \
         demo_window.statusBar().currentMessage()

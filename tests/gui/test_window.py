@@ -641,3 +641,19 @@ def test_closing_the_project_clears_the_status_bar(window, qtbot):
     assert "of" in window.frame_status.text()
     window.act_close.trigger()
     assert window.project is None and window.frame_status.text() == ""
+
+
+def test_the_history_opens_beside_the_project_panel_not_over_the_editor(window, qtbot):
+    # Docked on the right, View > History took its width from the editor and squeezed the
+    # Model in the loop panel ("Su...", "Predict...") at 1024 px.
+    w = window
+    w.resize(1000, 650)
+    qtbot.wait(50)
+    view = w.steps[0].view
+    before = view.width()
+    w.history_dock.toggleViewAction().trigger()
+    qtbot.waitUntil(lambda: w.history_dock.isVisible(), timeout=5_000)
+    qtbot.wait(50)
+    assert w.dockWidgetArea(w.history_dock) == w.dockWidgetArea(w.side_dock)
+    assert abs(view.width() - before) <= 2, (before, view.width())
+    assert not w.history_dock.visibleRegion().isEmpty()  # its tab is the one shown
