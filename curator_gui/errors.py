@@ -79,6 +79,14 @@ def show_message(parent: QWidget | None, text: str, title: str = "Error") -> Non
     box.exec()
 
 
+def show_info(parent: QWidget | None, text: str, title: str) -> None:
+    """Show ``text`` in a modal information box (recorded in ``INFOS_SHOWN``; no dialog under tests)."""
+    INFOS_SHOWN.append(text)
+    if _SUPPRESS_DIALOGS:
+        return
+    QMessageBox.information(parent, title, text)
+
+
 def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: str = "Question") -> bool:
     """Ask a yes / no question; True for ``yes``.
 
@@ -99,6 +107,8 @@ def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: 
 
 #: Every message shown (tests and the screenshot script read it).
 ERRORS_SHOWN: list = []
+#: Every information box shown (Help > About...).
+INFOS_SHOWN: list = []
 #: ``filter(error) -> bool``: True when the filter has dealt with the error (no dialog).
 ERROR_FILTERS: list = []
 #: Every question asked through :func:`ask`, and the answers tests give (True = yes).

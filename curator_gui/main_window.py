@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import shiboken6
-from PySide6.QtCore import QByteArray, QSize, Qt, QThreadPool, QTimer
-from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtCore import QByteArray, QSize, Qt, QThreadPool, QTimer, QUrl
+from PySide6.QtGui import QAction, QDesktopServices, QKeySequence
 from PySide6.QtWidgets import (
     QDockWidget,
     QFileDialog,
@@ -27,7 +29,7 @@ from aamcore.errors import AamError, Cancelled
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import suggest_landmarks
 from curator_gui import keymap
-from curator_gui.errors import ERROR_FILTERS, ask, gui_terms, show_error, show_message
+from curator_gui.errors import ERROR_FILTERS, ask, gui_terms, show_error, show_info, show_message
 from curator_gui.model import actions
 from curator_gui.model.frames import FrameCache
 from curator_gui.model.readiness import BUILD, build_blocker, project_status
@@ -64,6 +66,25 @@ def initial_window_size(available=None) -> tuple:
         return w, h
     aw, ah = available
     return max(min(w, aw - FRAME_MARGIN[0]), 640), max(min(h, ah - FRAME_MARGIN[1]), 480)
+
+
+#: Help > User guide: the GUI's manual, beside the package in a source checkout.
+USER_GUIDE = Path(__file__).resolve().parents[1] / "docs" / "GUI.md"
+
+
+def about_text() -> str:
+    """Help > About: the version and where the method comes from."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("aam-curator")
+    except PackageNotFoundError:
+        v = "(a development copy)"
+    return (f"AAM Curator {v}\n\n"
+            "Facial performance transfer with Active Appearance Models, after A. Asthana, "
+            "M. Delahunty, A. Dhall and R. Goecke, \"Facial Performance Transfer via Deformable "
+            "Models and Parametric Correspondence\".\n\n"
+            "The library is aamcore (also a command line: aamcore --help); this window is curator_gui.")
 
 
 class StepStack:
@@ -382,6 +403,13 @@ class MainWindow(QMainWindow):
             self.step_actions.append(a)
         h = m.addMenu("&Help")
         h.addAction(self.actions["toggle_help"])
+        self.act_guide = QAction("User guide", self)
+        self.act_guide.triggered.connect(lambda checked=False: self.open_user_guide())
+        h.addAction(self.act_guide)
+        h.addSeparator()
+        self.act_about = QAction("About AAM Curator", self)
+        self.act_about.triggered.connect(lambda checked=False: show_info(self, about_text(), "About AAM Curator"))
+        h.addAction(self.act_about)
 
         tb = QToolBar("Main", self)
         tb.setObjectName("mainToolbar")
@@ -411,6 +439,16 @@ class MainWindow(QMainWindow):
             func(self.session)
         except AamError as e:
             self.show_error(e)
+
+    def open_user_guide(self) -> Path | None:
+        """Help > User guide: docs/GUI.md in the reader the system has for it (None: not found)."""
+        guide = USER_GUIDE
+        if not guide.is_file():
+            show_info(self, "The user guide is docs/GUI.md in the tool's source repository "
+                            "(it is not installed with the package).", "User guide")
+            return None
+        QDesktopServices.openUrl(QUrl.fromLocalFile(str(guide)))
+        return guide
 
     def _help_visible(self) -> bool:
         return self.steps[0].help.isVisible()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from PySide6.QtCore import QPoint, Qt
@@ -657,3 +659,23 @@ def test_the_history_opens_beside_the_project_panel_not_over_the_editor(window, 
     assert w.dockWidgetArea(w.history_dock) == w.dockWidgetArea(w.side_dock)
     assert abs(view.width() - before) <= 2, (before, view.width())
     assert not w.history_dock.visibleRegion().isEmpty()  # its tab is the one shown
+
+
+def test_the_help_menu_has_the_guide_and_about(window, qtbot, monkeypatch):
+    # The review: the Help menu had one entry, greyed out outside the Landmarks step.
+    from PySide6.QtGui import QDesktopServices
+
+    from curator_gui import errors
+
+    help_menu = next(a.menu() for a in window.menuBar().actions() if a.text() == "&Help")
+    names = [a.text() for a in help_menu.actions() if not a.isSeparator()]
+    assert "User guide" in names and "About AAM Curator" in names
+    window.show_step(3)  # in any step
+    assert window.act_guide.isEnabled() and window.act_about.isEnabled()
+    opened = []
+    monkeypatch.setattr(QDesktopServices, "openUrl", lambda url: opened.append(url.toLocalFile()) or True)
+    window.act_guide.trigger()
+    assert len(opened) == 1 and opened[0].endswith("docs/GUI.md") and Path(opened[0]).is_file()
+    window.act_about.trigger()
+    about = errors.INFOS_SHOWN[-1]
+    assert about.startswith("AAM Curator ") and "Asthana" in about and "Parametric Correspondence" in about
