@@ -57,6 +57,10 @@ class QtUndoStack(QUndoStack):
     def push(self, cmd):  # same verb as QUndoStack
         super().push(_QtCommand(cmd))
 
+    def next_text(self, which: str) -> str:
+        """What ``undo()`` (``which="undo"``) or ``redo()`` would apply, as the Edit menu says it."""
+        return self.undoText() if which == "undo" else self.redoText()
+
     def next_command(self, which: str):
         """The plain command that ``undo()`` (``which="undo"``) or ``redo()`` would apply, or None."""
         i = self.index() - 1 if which == "undo" else self.index()

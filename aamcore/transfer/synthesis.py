@@ -668,16 +668,15 @@ def bridge_gaps(points) -> np.ndarray:
     if pts.ndim != 3 or len(pts) == 0:
         return pts
     good = np.isfinite(pts).all(axis=(1, 2))
-    if good.all() or good.sum() < 2:
-        return pts
     idx = np.flatnonzero(good)
-    inside = ~good & (np.arange(len(pts)) > idx[0]) & (np.arange(len(pts)) < idx[-1])
-    if not inside.any():
+    at = np.flatnonzero(~good)
+    if len(idx):
+        at = at[(at > idx[0]) & (at < idx[-1])]  # only runs with a good frame on both sides
+    if len(idx) < 2 or not len(at):
         return pts
-    at = np.flatnonzero(inside)
     # Per frame to fill: its good neighbours before and after, and the weight between them.
-    after = idx[np.searchsorted(idx, at)]
-    before = idx[np.searchsorted(idx, at) - 1]
+    k = np.searchsorted(idx, at)
+    before, after = idx[k - 1], idx[k]
     w = ((at - before) / (after - before))[:, None, None]
     pts[at] = (1 - w) * pts[before] + w * pts[after]
     return pts

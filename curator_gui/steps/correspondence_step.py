@@ -642,7 +642,7 @@ class CorrespondenceStep(StepWidget):
         Undo had taken back an annotation of the Landmarks step)."""
         stack = self.window.undo_stack
         if not isinstance(stack.next_command(which), ChangePairs):
-            text = stack.undoText() if which == "undo" else stack.redoText()
+            text = stack.next_text(which)
             self.window.statusBar().showMessage(
                 f"No pair change to {which}" + (f": the last is '{text}' (Edit > {which.title()})" if text else ""),
                 5000)
@@ -742,7 +742,7 @@ class CorrespondenceStep(StepWidget):
         stack = self.window.undo_stack
         for button, which, key in ((self.undo_button, "undo", "Ctrl+Z"), (self.redo_button, "redo", "Ctrl+Shift+Z")):
             mine = isinstance(stack.next_command(which), ChangePairs)
-            text = stack.undoText() if which == "undo" else stack.redoText()
+            text = stack.next_text(which)
             button.setEnabled(self.pairs is not None and mine)
             button.setToolTip(f"{which.title()} {text} ({key})" if mine else
                               f"The next change to {which} is not a pair's ({text}): Edit > {which.title()} ({key})"

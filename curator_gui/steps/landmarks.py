@@ -472,12 +472,13 @@ class LandmarksStep(StepWidget):
         self._suggested[old] = list(s.suggested)
         s.suggested = self._suggested.get(new, [])
         self._fill_suggested()
+        self.prefetch(s.suggested)  # as when they were suggested: G never waits for a decode
         if self.loop.running:
             return  # the rebuild's progress line stays
         n = len(s.project.annotated_frames(new))
-        frames = f"{n} annotated frame{'' if n == 1 else 's'} of {new}"
+        frames = f"{n} annotated frames of {new}"
         if n < MIN_FRAMES:
-            self.loop_label.setText(f"{frames}: the model is built from {MIN_FRAMES}")
+            self.loop.count(new)  # the count the loop says after an edit
         elif s.project.model_path(new).exists():
             self.loop_label.setText(f"{frames}; its model is built")
         else:

@@ -128,23 +128,16 @@ def face_crop(img, points, size: int, margin: float = 0.3, draw: bool = False) -
 
 
 def _contours(img: QImage, pts: np.ndarray) -> QImage:
-    """``img`` with the 68 points and the iBUG contours between them (green, display only)."""
+    """``img`` with the iBUG contours between the 68 points, and the points (:func:`with_points`)."""
     out = img.convertToFormat(QImage.Format.Format_RGB888)
     p = QPainter(out)
     p.setRenderHint(QPainter.RenderHint.Antialiasing)
-    colour = QColor(52, 199, 89)
-    line = QColor(colour)
-    line.setAlpha(170)
+    line = QColor(52, 199, 89, 170)
     p.setPen(QPen(line, 1.2))
     for i, j in IBUG68.lines:
         p.drawLine(QPointF(*pts[i]), QPointF(*pts[j]))
-    p.setPen(QPen(colour, 0.8))
-    p.setBrush(colour)
-    radius = max(1.6, out.width() / 180)
-    for x, y in pts:
-        p.drawEllipse(QRectF(x - radius, y - radius, 2 * radius, 2 * radius))
     p.end()
-    return out
+    return with_points(out, pts, radius=max(1.6, out.width() / 180))
 
 
 def side_by_side(a: QImage, b: QImage, gap: int = 4) -> QImage:
