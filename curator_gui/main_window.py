@@ -492,7 +492,7 @@ class MainWindow(QMainWindow):
         self.status = project_status(project, track_of=self.session.store.track)
         for step in self.steps.built():
             step.project_changed(project, self.session)
-        self.refresh_status()
+        self._show_status()  # read just above
         self._set_project_ui(True)
         self.setWindowTitle(f"{project.name} - AAM Curator")
         add_recent_project(self.settings, project.root)
@@ -668,8 +668,8 @@ class MainWindow(QMainWindow):
         w = ThumbnailWorker(self.project, self.frames, subject, clip)
         self._thumb_worker, self._thumb_done = w, False
         # A cancelled decode (another clip, another project) may still deliver a few frames: drop them.
-        w.signals.thumbnail.connect(
-            lambda *a, w=w: self.strip.strip_model.set_thumbnail(*a) if self._thumb_worker is w else None)
+        w.signals.thumbnails.connect(
+            lambda *a, w=w: self.strip.strip_model.set_thumbnails(*a) if self._thumb_worker is w else None)
         task = self.activity.begin(f"Decoding {clip}")
 
         def progress(d, t):
@@ -769,6 +769,10 @@ class MainWindow(QMainWindow):
         if self.project is None:
             return None
         self.status = project_status(self.project, track_of=self.session.store.track)
+        return self._show_status()
+
+    def _show_status(self):
+        """Show ``self.status`` in the side panel and the build action, and tell the steps."""
         self.status_panel.setText(status_html(self.status))
         why = build_blocker(self.status)
         self.act_build.setEnabled(why is None and self.build_worker is None)

@@ -8,8 +8,10 @@ so that stepping through the clip afterwards never waits for the decoder.
 
 from __future__ import annotations
 
+import time
+
 from PySide6.QtCore import QAbstractListModel, QObject, QRect, QRunnable, QSize, Qt, Signal
-from PySide6.QtGui import QBrush, QColor, QFont, QImage, QPainter, QPen, QPixmap
+from PySide6.QtGui import QBrush, QColor, QFont, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QHeaderView,
@@ -50,7 +52,7 @@ def quality_colour(score: float, lost: bool) -> QColor:
 
 # ---------------------------------------------------------------------- thumbnails off-thread
 class _ThumbSignals(QObject):
-    thumbnail = Signal(str, str, int, QImage)  # subject, clip, index, image
+    thumbnails = Signal(str, str, object)  # subject, clip, [(index, QImage), ...]
     progress = Signal(int, int)
     finished = Signal(str, str)
     error = Signal(object)
@@ -59,8 +61,14 @@ class _ThumbSignals(QObject):
 class ThumbnailWorker(QRunnable):
     """Decode every frame of a clip: thumbnails for the strip, full frames for the cache.
 
-    Uses its own ``VideoReader`` so the UI thread's reader is never blocked.
+    Uses its own ``VideoReader`` so the UI thread's reader is never blocked.  Thumbnails
+    go out in batches, at most every :data:`BATCH_S`: one signal a frame made the UI
+    thread take a fast decode's 75 thumbnails (and as many progress updates) in one go,
+    a 100 ms stall of the editor after going back to a clip.
     """
+
+    #: Seconds between two batches of thumbnails.
+    BATCH_S = 0.05
 
     def __init__(self, project, cache, subject: str, clip: str):
         super().__init__()
@@ -77,6 +85,7 @@ class ThumbnailWorker(QRunnable):
         try:
             with VideoReader(self.project.clip_path(self.subject, self.clip), cache_size=0) as r:
                 n = len(r)
+                batch, sent = [], time.perf_counter()
                 for i, frame in enumerate(r.iter_frames()):
                     if self.cancelled:
                         raise Cancelled()
@@ -84,8 +93,13 @@ class ThumbnailWorker(QRunnable):
                     img = qimage_from_rgb(frame).scaled(
                         THUMB_W, THUMB_H, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation
                     )
-                    self.signals.thumbnail.emit(self.subject, self.clip, i, img)
-                    self.signals.progress.emit(i + 1, n)
+                    batch.append((i, img))
+                    if time.perf_counter() - sent >= self.BATCH_S or i + 1 == n:
+                        self.signals.thumbnails.emit(self.subject, self.clip, batch)
+                        self.signals.progress.emit(i + 1, n)
+                        batch, sent = [], time.perf_counter()
+                if batch:  # fewer frames than the header said
+                    self.signals.thumbnails.emit(self.subject, self.clip, batch)
         except Cancelled:
             pass
         except Exception as e:  # reported in a dialog by the window
@@ -133,11 +147,14 @@ class FrameStripModel(QAbstractListModel):
         t = self.thumbs.get((subject, clip), {})
         return len(t) > 0
 
-    def set_thumbnail(self, subject: str, clip: str, index: int, image: QImage) -> None:
-        self.thumbs.setdefault((subject, clip), {})[index] = QPixmap.fromImage(image)
-        if (subject, clip) == (self.subject, self.clip) and 0 <= index < len(self.states):
-            mi = self.index(index)
-            self.dataChanged.emit(mi, mi, [Qt.ItemDataRole.DecorationRole])
+    def set_thumbnails(self, subject: str, clip: str, items) -> None:
+        """Thumbnails ``[(index, QImage), ...]`` of a clip; one redraw for the batch."""
+        thumbs = self.thumbs.setdefault((subject, clip), {})
+        for index, image in items:
+            thumbs[index] = QPixmap.fromImage(image)
+        rows = [i for i, _ in items if 0 <= i < len(self.states)]
+        if (subject, clip) == (self.subject, self.clip) and rows:
+            self.dataChanged.emit(self.index(min(rows)), self.index(max(rows)), [Qt.ItemDataRole.DecorationRole])
 
     def set_state(self, index: int, state: str) -> None:
         if 0 <= index < len(self.states) and self.states[index] != state:

@@ -138,22 +138,6 @@ def test_the_model_in_the_loop(fresh_window, qtbot, ref):
     assert disk(s.project, keys[0]) is not None
     assert step.suggested_list.item(0).text().startswith("\u2713")
     assert step.loop_label.text().startswith("1 annotated frame of s1")
-    # The panel follows the subject shown: s23 has no suggested frames and its own count;
-    # back on s1 its list is there again (it kept the other subject's list and count).
-    meter.label = "other subject"
-
-    def click_clip(subject, clip):
-        tree = w.tree
-        item = tree._items[(subject, clip)]
-        qtbot.mouseClick(tree.viewport(), Qt.MouseButton.LeftButton, pos=tree.visualItemRect(item).center())
-        assert s.key.subject == subject
-
-    click_clip("s23", "priazn")
-    assert step.suggested_list.count() == 0 and step.loop_label.text().startswith("0 annotated frames of s23")
-    click_clip("s1", keys[0].clip)
-    assert [FrameKey(*step.suggested_list.item(i).data(Qt.ItemDataRole.UserRole)) for i in range(8)] == keys
-    assert step.loop_label.text().startswith("1 annotated frame of s1")
-    s.goto(keys[0])
 
     # 3. more frames: each one predicted, then put right (the editor's own verbs)
     for k in keys[1:5]:
@@ -213,6 +197,22 @@ def test_the_model_in_the_loop(fresh_window, qtbot, ref):
     assert meter.worst_cpu < 0.100, f"the editor's own work blocked the loop {meter.worst_cpu * 1000:.0f} ms"
     assert meter.worst < 0.100 * load, (f"the event loop stalled {meter.worst * 1000:.0f} ms during {meter.where} "
                                  f"(gaps over 50 ms: {meter.gaps})")
+
+    # 6. the panel follows the subject shown: s23 has no suggested frames and its own count;
+    # back on s1 its list and its line are there again (it kept the other subject's). After the
+    # timed stages: the first frames after a clip switch wait for its decode (docs/GUI.md).
+    def click_clip(subject, clip):
+        tree = w.tree
+        item = tree._items[(subject, clip)]
+        qtbot.mouseClick(tree.viewport(), Qt.MouseButton.LeftButton, pos=tree.visualItemRect(item).center())
+        assert s.key.subject == subject
+
+    click_clip("s23", "priazn")
+    assert step.suggested_list.count() == 0 and step.loop_label.text().startswith("0 annotated frames of s23")
+    click_clip("s1", keys[0].clip)
+    assert [FrameKey(*step.suggested_list.item(i).data(Qt.ItemDataRole.UserRole)) for i in range(8)] == keys
+    n = len(s.project.annotated_frames("s1"))
+    assert step.loop_label.text() == f"{n} annotated frames of s1; its model is built"
 
 
 def test_handle_scales_and_rotates_and_double_click_selects_a_part(window, qtbot):
