@@ -69,6 +69,15 @@ class Markup:
         pairs += list(self.extra_lines)
         return np.asarray(pairs, dtype=int)
 
+    def number(self, index: int) -> int:
+        """The number people use for point ``index`` (0-based in arrays): the iBUG scheme's
+        figure and the ``.pts`` files count points from 1, so ``number(36) == 37``."""
+        return int(index) + 1
+
+    def label(self, index: int) -> str:
+        """``"37 right_eye 1 (upper)"``: a point's number (:meth:`number`), name and face part."""
+        return f"{self.number(index)} {self.point_names[index]} ({self.region(index)})"
+
     def region(self, index: int) -> str:
         """``"shared"``, ``"upper"`` or ``"lower"``: the face part of a point (Fig. 1)."""
         if index in self.shared:

@@ -326,8 +326,9 @@ class EditorSession:
         self.select_part(part_of(int(index)))
 
     def point_label(self, i: int) -> str:
-        """``"37 right_eye 2 (upper)"``: a point's index, name and face part."""
-        return f"{i} {self.markup.point_names[i]} ({self.markup.region(i)})"
+        """``"37 right_eye 1 (upper)"`` for point 36: the iBUG number (1-68, as the scheme's
+        figure counts), name and face part (``Markup.label``)."""
+        return self.markup.label(i)
 
     # ------------------------------------------------------------------ edits
     def clamp(self, points) -> np.ndarray:

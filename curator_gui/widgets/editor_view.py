@@ -72,7 +72,7 @@ class PointItem(QGraphicsItem):
         self.setFlag(QGraphicsItem.GraphicsItemFlag.ItemIgnoresTransformations, True)
         self.setAcceptHoverEvents(True)
         self.setZValue(2)
-        self.setToolTip(f"{index}: {IBUG68.point_names[index]} ({self.region})")
+        self.setToolTip(IBUG68.label(index))
 
     def boundingRect(self) -> QRectF:
         r = HIT_RADIUS + 2
@@ -180,7 +180,7 @@ class LandmarkView(QGraphicsView):
         for p in self._points:
             self.scene().addItem(p)
             # A child of an untransformed item: a fixed screen offset from its point.
-            label = QGraphicsSimpleTextItem(str(p.index), p)
+            label = QGraphicsSimpleTextItem(str(IBUG68.number(p.index)), p)
             label.setBrush(QColor(255, 255, 255))
             label.setPen(QPen(QColor(0, 0, 0, 190), 0.6))
             f = label.font()

@@ -133,8 +133,9 @@ def test_tracked_points_are_drawn_hollow_and_promoted_on_edit(window, qtbot):
 def test_hover_names_the_point(window, qtbot):
     view = view_of(window)
     qtbot.mouseMove(view.viewport(), view.viewport_pos_of(36))
-    qtbot.waitUntil(lambda: "36 right_eye 1" in window.hover_label.text(), timeout=2000)
-    assert view._points[36].toolTip().startswith("36: right_eye 1")
+    # iBUG's numbers (1-68, as its figure and .pts files count), with the name they match
+    qtbot.waitUntil(lambda: window.hover_label.text().startswith("Point 37 right_eye 1 (upper)"), timeout=2000)
+    assert view._points[36].toolTip() == "37 right_eye 1 (upper)"
 
 
 def test_wheel_zoom_and_fit(window, qtbot):
@@ -147,7 +148,7 @@ def test_wheel_zoom_and_fit(window, qtbot):
     qtbot.keyClick(view, Qt.Key.Key_Minus)
     assert scale(view) < s0
     qtbot.keyClick(view, Qt.Key.Key_I)
-    assert view._numbers[36].isVisible() and view._numbers[36].text() == "36"
+    assert view._numbers[36].isVisible() and view._numbers[36].text() == "37"
 
 
 def test_help_overlay_lists_every_shortcut(window, qtbot):
