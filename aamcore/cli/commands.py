@@ -14,6 +14,7 @@ import numpy as np
 
 from aamcore.cli.batch import cli_track_many
 from aamcore.cli.progress import ProgressBar
+from aamcore.io.landmarks.plausibility import MAX_OUTSIDE_POINTS
 from aamcore.project.project import Project, format_frame_id, parse_frame_id
 from aamcore.project.store import load_pairs, save_pairs
 from aamcore.steps.correspondence import (
@@ -61,7 +62,7 @@ def cli_add_clip(args):
 
 def cli_import_landmarks(args):
     proj = Project.open(args.project)
-    frames = import_landmarks(
+    done = import_landmarks(
         proj,
         args.subject,
         args.clip,
@@ -72,8 +73,12 @@ def cli_import_landmarks(args):
         progress=ProgressBar("importing landmarks"),
     )
     kind = "reference landmarks" if args.reference else "annotations"
-    print(f"imported {len(frames)} frames of {kind} into {args.subject}/{args.clip}", file=sys.stderr)
-    return {"subject": args.subject, "clip": args.clip, "frames": frames, "reference": args.reference}
+    print(f"imported {len(done.frames)} frames of {kind} into {args.subject}/{args.clip}", file=sys.stderr)
+    if done.skipped:
+        print(f"left out {len(done.skipped)} frames where the face leaves the image (more than "
+              f"{MAX_OUTSIDE_POINTS} of 68 points outside it): {', '.join(map(str, done.skipped))}", file=sys.stderr)
+    return {"subject": args.subject, "clip": args.clip, "frames": done.frames, "skipped": done.skipped,
+            "reference": args.reference}
 
 
 def cli_export_landmarks(args):

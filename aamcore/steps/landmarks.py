@@ -21,7 +21,7 @@ from aamcore.io.landmarks.coco import write_coco
 from aamcore.io.landmarks.csv import write_csv
 from aamcore.io.landmarks.formats import detect_format, read_landmarks
 from aamcore.io.landmarks.ljson import write_ljson
-from aamcore.io.landmarks.plausibility import check_face
+from aamcore.io.landmarks.plausibility import check_face, outside_problem
 from aamcore.io.landmarks.pts import write_pts
 from aamcore.io.landmarks.track_json import LandmarkTrack, read_track_json
 from aamcore.io.landmarks.validation import LandmarkEntry, validate_points
@@ -30,6 +30,17 @@ from aamcore.model.detect import detect_face, place_shape
 from aamcore.progress import report
 from aamcore.project.integrity import file_sha256
 from aamcore.project.store import cached_model, load_model, load_track, save_track, track_inputs
+
+
+@dataclass(frozen=True)
+class ImportedFrames:
+    """What :func:`import_landmarks` imported."""
+
+    #: Frame indices imported.
+    frames: list
+    #: Annotations left out: their face leaves the image (more than
+    #: ``plausibility.MAX_OUTSIDE_POINTS`` points outside it).
+    skipped: list
 
 
 def parse_frames(spec: str | None, n_frames: int, *, path=None) -> list:
@@ -90,8 +101,17 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
 
     Returns
     -------
-    list of int
-        The frame indices imported.
+    ImportedFrames
+        The frame indices imported, and the annotations left out because their face leaves
+        the image.
+
+    Notes
+    -----
+    More than ``MAX_OUTSIDE_POINTS`` points outside the image on most of the frames
+    means points for another image size: the file is refused.  On fewer frames it is a
+    face leaving the frame: reference landmarks are kept as they are (they are the truth
+    there), annotations of those frames are left out (a model cannot learn the texture of
+    pixels the frame does not hold).
     """
     info = project.clip(subject, clip)
     path = Path(file)
@@ -135,14 +155,22 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
     # Well-formed is not enough: the points must draw a face (x and y swapped once imported,
     # built and tracked with "0 lost" at NME 0.98).
     for i, p in zip(idx, pts, strict=True):
-        check_face(p, path, size, frame=int(i))
+        check_face(p, path, size, frame=int(i), inside=False)
+    # Outside the image: judged over the file (Notes).
+    outside = [(int(i), problem) for i, p in zip(idx, pts, strict=True)
+               if (problem := outside_problem(p, size))]
+    if 2 * len(outside) > len(idx):
+        raise LandmarkFileError(path, f"frame {outside[0][0]}: {outside[0][1]}; not imported")
+    skipped = [] if reference else [i for i, _ in outside]
+    keep = ~np.isin(idx, skipped)
+    idx, pts = np.asarray(idx)[keep], pts[keep]
     # Everything is checked: only now write, all frames or none.
     if reference:
         project.set_reference_landmarks(subject, clip, idx, pts)
     else:
         project.import_annotations(subject, clip, dict(zip((int(i) for i in idx), pts, strict=True)))
     report(progress, len(idx), len(idx))
-    return [int(i) for i in idx]
+    return ImportedFrames([int(i) for i in idx], skipped)
 
 
 def frame_landmarks(project, subject, clip, track=None):

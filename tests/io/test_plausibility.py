@@ -116,6 +116,37 @@ def test_cli_refuses_swapped_and_mirrored_files_changing_nothing(demo_copy, tmp_
     assert not (demo_copy / "annotations" / "s1" / "bbaf2n").exists()
 
 
+def test_a_face_leaving_the_frame_is_kept_as_reference_and_left_out_of_annotations(demo_copy, tmp_path):
+    """Real footage: the head leaves the frame for a moment, and the other tool's landmarks
+    go past the edge with it. That is no file for another image size: the reference keeps
+    those frames (the truth there), the annotations leave them out, and say so."""
+    pts = repo_data.reference("s1", "bbaf2n")
+    doc = repo_data.write_track_json("s1", "bbaf2n", tmp_path / "t.json")
+    data = json.loads(doc.read_text())
+    moved = {i: pts[i] - [pts[i][:, 0].mean(), 0] for i in range(20, 30)}  # face centred on x = 0
+    for i, p in moved.items():
+        data["points"][i] = p.tolist()
+    doc.write_text(json.dumps(data))
+    assert face_problem(moved[20], (W, H)).startswith("29 of 68 points lie outside")
+    args = ("import-landmarks", demo_copy, "--subject", "s1", "--clip", "bbaf2n", doc)
+    r = aamcore(*args, "--frames", "every:5", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["skipped"] == [20, 25] and out["frames"] == [i for i in range(0, 75, 5) if i not in (20, 25)]
+    assert ("left out 2 frames where the face leaves the image (more than 17 of 68 points outside it): 20, 25"
+            in r.stderr)
+    p = Project.open(demo_copy)
+    assert p.annotated_indices("s1", "bbaf2n") == out["frames"]
+    r = aamcore(*args, "--reference", "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["skipped"] == [], r.stderr
+    np.testing.assert_allclose(Project.open(demo_copy).reference_landmarks("s1", "bbaf2n")[22], moved[22], atol=1e-3)
+    # On most of the frames imported it is a file for another image size: refused, nothing changed.
+    before = _annotations(demo_copy)
+    r = aamcore(*args, "--frames", "20,25,30")
+    assert r.returncode == 2 and "t.json: frame 20: 29 of 68 points lie outside the 360x288 image" in r.stderr, r.stderr
+    assert "another image size" in r.stderr and _annotations(demo_copy) == before
+
+
 def test_import_is_staged_then_renamed_and_a_killed_one_is_undone_on_open(demo_copy):
     """The states a kill can leave, made as the import makes them; open restores a whole state."""
     p = Project.open(demo_copy)
