@@ -163,7 +163,7 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
         raise LandmarkFileError(path, f"frame {outside[0][0]}: {outside[0][1]}; not imported")
     skipped = [] if reference else [i for i, _ in outside]
     keep = ~np.isin(idx, skipped)
-    idx, pts = np.asarray(idx)[keep], pts[keep]
+    idx, pts = [int(i) for i in np.asarray(idx)[keep]], pts[keep]
     # Everything is checked: only now write, all frames or none.
     if reference:
         project.set_reference_landmarks(subject, clip, idx, pts)
