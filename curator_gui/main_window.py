@@ -360,6 +360,10 @@ class MainWindow(QMainWindow):
         self.act_new.triggered.connect(lambda checked=False: self.new_project())
         self.act_open = QAction("Open project...", self, shortcut=QKeySequence.StandardKey.Open)
         self.act_open.triggered.connect(self.choose_project)
+        self.act_import = QAction("Import landmarks...", self, shortcut=QKeySequence("Ctrl+I"))
+        self.act_import.setToolTip("Annotations or reference landmarks from a file another tool wrote "
+                                   "(.pts, .ljson, dlib XML, track JSON, COCO, CSV)")
+        self.act_import.triggered.connect(lambda checked=False: self.import_landmarks())
         self.act_close = QAction("Close project", self)
         self.act_close.triggered.connect(self.close_project)
         # Spelled out: StandardKey.Quit is empty on some platforms (offscreen, plain X11).
@@ -371,6 +375,9 @@ class MainWindow(QMainWindow):
         f.addAction(self.act_new)
         f.addAction(self.act_open)
         self.recent_menu = f.addMenu("Open recent")
+        f.addSeparator()
+        f.addAction(self.act_import)
+        f.addSeparator()
         f.addAction(self.act_close)
         f.addSeparator()
         f.addAction(self.act_quit)
@@ -815,6 +822,46 @@ class MainWindow(QMainWindow):
             w.cancel()
         self.cancel_button.setEnabled(False)
 
+    def import_landmarks(self, path=None):
+        """File > Import landmarks...: choose a file, then where it goes (``ImportLandmarksDialog``).
+
+        Returns the dialog (shown window-modal; None when no file was chosen or it is no
+        landmark file, which is said in a dialog)."""
+        from curator_gui.import_dialog import LANDMARK_FILTER, ImportLandmarksDialog
+
+        if self.project is None:
+            return None
+        if path is None:
+            path, _ = QFileDialog.getOpenFileName(self, "Import landmarks", "", LANDMARK_FILTER)
+            if not path:
+                return None
+        try:
+            dialog = ImportLandmarksDialog(self.project, path, self.session.key, run=self._import_file, parent=self)
+        except AamError as e:
+            self.show_error(e)
+            return None
+        self.import_dialog = dialog
+        dialog.open()
+        return dialog
+
+    def _import_file(self, values: dict) -> str | None:
+        """Run one import from the dialog; the reason it was refused, or None."""
+        v = dict(values)
+        try:
+            done = self.session.import_landmarks(v.pop("subject"), v.pop("clip"), v.pop("path"), **v)
+        except (AamError, OSError) as e:
+            return str(e)
+        subject, clip = values["subject"], values["clip"]
+        what = "reference landmarks" if values["reference"] else "annotations"
+        note = ""
+        if done.skipped:
+            note = (f"; left out {len(done.skipped)} frames where the face leaves the image: "
+                    f"{', '.join(map(str, done.skipped))}")
+        self.refresh_project_state()
+        self.statusBar().showMessage(f"Imported {len(done.frames)} frames of {what} into {subject}/{clip}{note}",
+                                     10000)
+        return None
+
     def refresh_project_state(self) -> None:
         """Re-read annotations and tracks from disk and redraw the browser and the frame.
 
@@ -911,6 +958,7 @@ class MainWindow(QMainWindow):
         for a in self.step_actions:
             a.setEnabled(on)
         self.act_close.setEnabled(on)
+        self.act_import.setEnabled(on)
         self.side_dock.setVisible(on)
         self.strip_dock.setVisible(on)
         self.toolbar.setVisible(on)  # the welcome page has its own buttons

@@ -43,6 +43,27 @@ class ImportedFrames:
     skipped: list
 
 
+def landmark_file_summary(path) -> dict:
+    """What a landmark file holds, before importing it: ``{"format", "frames", "clip"}``.
+
+    ``format`` is :func:`aamcore.io.landmarks.formats.detect_format`'s name, ``frames`` how
+    many frames (entries) it holds, ``clip`` the clip a landmark-track JSON names (else None).
+
+    Raises
+    ------
+    LandmarkFileError
+        Unreadable, or no landmark file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LandmarkFileError(path, "no such file")
+    fmt = detect_format(path)
+    if fmt == "track_json":
+        track = read_track_json(path)
+        return {"format": fmt, "frames": int(track.points.shape[0]), "clip": track.clip}
+    return {"format": fmt, "frames": len(read_landmarks(path)), "clip": None}
+
+
 def parse_frames(spec: str | None, n_frames: int, *, path=None) -> list:
     """Parse a frame SPEC: ``all``, ``every:N``, or a list like ``0,12,40``.
 

@@ -81,6 +81,45 @@ class SetPoints:
         return True
 
 
+class SetMany:
+    """Set (or remove) the annotations of many frames of one clip as one undo step: an
+    imported landmark file.
+
+    Parameters
+    ----------
+    session : EditorSession
+        Applies the change (:meth:`EditorSession.apply_many`).
+    subject, clip : str
+    before, after : dict of int to ndarray (68, 2) or None
+        Each frame's annotation before and after (None: none).
+    text : str
+        What the Edit menu says ("Import 23 annotations from d3.json into d3").
+    done : bool
+        The change is on disk already (the import wrote it, all frames or none): the
+        first redo, which the undo stack runs on push, only shows it.
+    """
+
+    def __init__(self, session, subject, clip, before: dict, after: dict, text: str, done: bool = True):
+        self.session, self.subject, self.clip = session, subject, clip
+        self.before = {int(i): None if p is None else np.array(p, dtype=float) for i, p in before.items()}
+        self.after = {int(i): None if p is None else np.array(p, dtype=float) for i, p in after.items()}
+        self.text = text
+        self._done = done
+
+    def redo(self) -> None:
+        self.session.apply_many(self.subject, self.clip, self.after, write=not self._done)
+        self._done = False
+
+    def undo(self) -> None:
+        self.session.apply_many(self.subject, self.clip, self.before)
+
+    def id(self) -> int:
+        return -1
+
+    def merge_with(self, other) -> bool:
+        return False
+
+
 def is_noop(cmd: SetPoints) -> bool:
     """Whether a command changes nothing (a click without a drag)."""
     if cmd.before is None or cmd.after is None:

@@ -13,8 +13,8 @@ import numpy as np
 from aamcore.annotation.complete import complete_shape
 from aamcore.errors import AamError
 from aamcore.markup import IBUG68
-from aamcore.steps.landmarks import completion_shape_model, review_frames
-from curator_gui.model.commands import SetPoints, is_noop, new_gesture
+from aamcore.steps.landmarks import completion_shape_model, import_landmarks, review_frames
+from curator_gui.model.commands import SetMany, SetPoints, is_noop, new_gesture
 from curator_gui.model.store import LOST, AnnotationStore, FrameKey
 
 #: What the points on screen are.
@@ -485,6 +485,62 @@ class EditorSession:
         self.undo_stack.push(cmd)
         if after is not None:
             self.events.annotated.emit(key)
+
+    def import_landmarks(self, subject: str, clip: str, path, *, frames=None, reference: bool = False,
+                         check_checksum: bool = True):
+        """Import a landmark file into a clip (``aamcore.steps.landmarks.import_landmarks``).
+
+        Imported annotations are one undo step (:class:`SetMany`); reference landmarks are
+        evaluation data, outside the editor's history.
+
+        Returns
+        -------
+        aamcore.steps.landmarks.ImportedFrames
+
+        Raises
+        ------
+        AamError
+            The file's problem, naming it; nothing is changed then.
+        """
+        from pathlib import Path
+
+        before = {} if reference else {
+            i: self.store.annotation(FrameKey(subject, clip, i)) for i in self.store.annotated_indices(subject, clip)}
+        done = import_landmarks(self.project, subject, clip, path, frames=frames, reference=reference,
+                                check_checksum=check_checksum)
+        if not reference and done.frames:
+            after = {i: self.project.annotation(subject, clip, i) for i in done.frames}
+            n = len(done.frames)
+            text = f"Import {n} annotation{'s' if n != 1 else ''} from {Path(path).name} into {clip}"
+            self.undo_stack.push(SetMany(self, subject, clip, {i: before.get(i) for i in done.frames}, after, text))
+        return done
+
+    def apply_many(self, subject: str, clip: str, states: dict, write: bool = True) -> None:
+        """Write many frames' states of one clip (``index -> points or None``) and show the
+        current frame again if it is one of them (called by :class:`SetMany` only).
+
+        ``write=False``: the files hold these states already (an import wrote them); only
+        the store and the display follow."""
+        saved = 0
+        for i, points in sorted(states.items()):
+            key = FrameKey(subject, clip, int(i))
+            try:
+                if not write:
+                    self.store.known(key, points is not None)
+                elif points is None:
+                    self.store.delete(key)
+                else:
+                    self.store.set(key, points)
+                saved += 1
+            except (AamError, OSError) as e:
+                self.events.error.emit(e if isinstance(e, AamError) else AamError(f"could not save {key}: {e}"))
+                break
+        if self.key is not None and (self.key.subject, self.key.clip) == (subject, clip) and self.key.index in states:
+            self._load()
+            self.events.points_changed.emit(False)
+        if saved and any(p is not None for p in states.values()):
+            # The model in the loop rebuilds from the new annotations, as after an edit.
+            self.events.annotated.emit(FrameKey(subject, clip, int(max(states))))
 
     def _apply(self, key, points, indices=()) -> None:
         """Write a command's state to disk and show it (called by commands only)."""

@@ -89,6 +89,17 @@ class AnnotationStore:
         self._indices[(key.subject, key.clip)].discard(key.index)
         self._notify(key)
 
+    def known(self, key: FrameKey, annotated: bool) -> None:
+        """The frame's annotation was written (or removed) by someone else, e.g. an import
+        through ``aamcore``: update the cache and notify, writing nothing."""
+        self.annotated_indices(key.subject, key.clip)
+        indices = self._indices[(key.subject, key.clip)]
+        if annotated:
+            indices.add(key.index)
+        else:
+            indices.discard(key.index)
+        self._notify(key)
+
     def _notify(self, key: FrameKey) -> None:
         for f in list(self.listeners):
             f(key)

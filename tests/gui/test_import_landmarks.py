@@ -1,0 +1,81 @@
+"""File > Import landmarks...: another tool's landmark file into the project, through the
+window (the form, a refusal that keeps the form, undo and redo of the import, reference)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from PySide6.QtCore import Qt
+
+import repo_data
+from aamcore.project.project import Project
+from curator_gui.model.store import FrameKey
+
+
+def _choose_clip(dialog, subject, clip):
+    i = [dialog.clip.itemData(k) for k in range(dialog.clip.count())].index((subject, clip))
+    dialog.clip.setCurrentIndex(i)
+
+
+def test_import_landmarks_from_the_file_menu_undo_and_reference(new_window, qtbot, tmp_path):
+    w = new_window
+    root = w.project.root
+    assert w.act_import.isEnabled() and w.act_import in w.menuBar().actions()[0].menu().actions()
+    pts = repo_data.reference("s1", "pripzn")
+    doc = repo_data.write_track_json("s1", "pripzn", tmp_path / "dlib.json")
+
+    # A file with a mirrored frame: refused, the form stays open and says why.
+    data = json.loads(doc.read_text())
+    data["points"][50] = np.c_[359 - pts[50][:, 0], pts[50][:, 1]].tolist()
+    bad = tmp_path / "mirrored.json"
+    bad.write_text(json.dumps(data))
+    dialog = w.import_landmarks(bad)
+    assert dialog.isVisible() and "landmark-track JSON" in dialog.findChildren(type(dialog.message))[0].text()
+    _choose_clip(dialog, "a", "pripzn")
+    dialog.frames.setText("every:25")
+    qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
+    assert dialog.isVisible() and dialog.message.isVisible()
+    assert f"{bad}: frame 50: left and right look mirrored" in dialog.message.text()
+    assert Project.open(root).annotated_indices("a", "pripzn") == []
+    dialog.reject()
+
+    # The good file: three annotations, one undo step named after the file.
+    dialog = w.import_landmarks(doc)
+    assert dialog.frames.text() == "every:10"  # a track JSON's default
+    _choose_clip(dialog, "a", "pripzn")
+    dialog.frames.setText("every:25")
+    qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
+    assert not dialog.isVisible()
+    assert Project.open(root).annotated_indices("a", "pripzn") == [0, 25, 50]
+    np.testing.assert_allclose(Project.open(root).annotation("a", "pripzn", 25), pts[25], atol=1e-3)
+    assert "Imported 3 frames of annotations into a/pripzn" in w.statusBar().currentMessage()
+    assert w.session.store.state(FrameKey("a", "pripzn", 25)) == "annotated"
+    assert w.actions["undo"].text() == "Undo Import 3 annotations from dlib.json into pripzn"
+    w.actions["undo"].trigger()
+    assert Project.open(root).annotated_indices("a", "pripzn") == []
+    assert w.session.store.state(FrameKey("a", "pripzn", 25)) != "annotated"
+    assert "Undone: Import 3 annotations" in w.statusBar().currentMessage()
+    w.actions["redo"].trigger()
+    assert Project.open(root).annotated_indices("a", "pripzn") == [0, 25, 50]
+
+    # As reference: every frame, evaluation only, not in the history.
+    count = w.undo_stack.count()
+    dialog = w.import_landmarks(doc)
+    _choose_clip(dialog, "a", "pripzn")
+    dialog.frames.setText("all")
+    dialog.as_reference.setChecked(True)
+    qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
+    assert not dialog.isVisible() and w.undo_stack.count() == count
+    ref = Project.open(root).reference_landmarks("a", "pripzn")
+    assert np.isfinite(ref).all(axis=(1, 2)).sum() == np.isfinite(pts).all(axis=(1, 2)).sum()
+    assert Project.open(root).annotated_indices("a", "pripzn") == [0, 25, 50]
+
+
+def test_a_file_that_is_no_landmark_file_is_said_at_once(new_window, tmp_path):
+    from curator_gui import errors
+
+    junk = tmp_path / "notes.json"
+    junk.write_text('{"hello": 1}')
+    assert new_window.import_landmarks(junk) is None
+    assert errors.ERRORS_SHOWN and str(junk) in errors.ERRORS_SHOWN[-1]
