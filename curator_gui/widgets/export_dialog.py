@@ -151,6 +151,10 @@ class ExportDialog(QDialog):
         self.export_button.setDefault(True)
         self.export_button.clicked.connect(self.export)
         self.close_button = QPushButton("Close")
+        # Never the default: with Export disabled during an export, a dialog's Enter went to
+        # Close and stopped the export without a word.
+        self.close_button.setAutoDefault(False)
+        self.batch_button.setAutoDefault(False)
         self.close_button.clicked.connect(self.reject)
         buttons.addWidget(self.export_button)
         buttons.addWidget(self.close_button)
@@ -300,9 +304,28 @@ class ExportDialog(QDialog):
         return self.batch_dialog
 
     def reject(self) -> None:
+        """Close (Esc, Close, the window's close button); during an export, ask first."""
         if self.job.busy:
-            self.job.cancel()  # closing the dialog stops the export; nothing half-written remains (atomic)
+            done = self.job.bar.text() if self.job.bar.maximum() > 0 else "starting"
+            stop = ask(self, f"{self.values()['out'].name} is being exported ({done}). Stop the export?\n\n"
+                       "The file is not written (nothing half-written is left).",
+                       yes="Stop the export", no="Keep exporting")
+            if not stop or not self.job.busy:  # it may have finished while the question was open
+                if not self.job.busy:
+                    super().reject()
+                return
+            self.job.cancel()  # nothing half-written remains (the export is atomic)
+            parent = self.parentWidget()
+            if parent is not None and hasattr(parent.window(), "statusBar"):
+                parent.window().statusBar().showMessage(f"Export of {self.values()['out'].name} stopped", 8000)
         super().reject()
+
+    def keyPressEvent(self, event) -> None:
+        # Enter while exporting: no button to press (Export is disabled, Close is no default).
+        if self.job.busy and event.key() in (Qt.Key.Key_Return, Qt.Key.Key_Enter):
+            event.accept()
+            return
+        super().keyPressEvent(event)
 
 
 def _export(project, clip, out, progress=None, allow_lost=False, **options):

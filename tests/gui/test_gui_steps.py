@@ -577,6 +577,36 @@ def test_export_cancel_leaves_no_file(demo_window, qtbot, open_step, demo_dir, t
     qtbot.waitUntil(dlg.export_button.isEnabled, timeout=SLOW)
 
 
+def test_enter_or_escape_during_an_export_never_stops_it_unasked(demo_window, qtbot, demo_dir, tmp_path):
+    from curator_gui import errors
+    from curator_gui.widgets.export_dialog import ExportDialog
+
+    dlg = ExportDialog(demo_window.project, demo_window, clip="lrbr4n", method="ridge")
+    qtbot.addWidget(dlg)
+    out = tmp_path / "kept.mp4"
+    dlg.out_edit.setText(str(out))
+    dlg._auto_name = False
+    dlg.show()
+    qtbot.waitExposed(dlg)
+    click(qtbot, dlg.export_button)
+    qtbot.waitUntil(lambda: dlg.job.bar.maximum() > 0, timeout=SLOW)
+    # Enter: no button takes it (Export is disabled, Close is never the default).
+    qtbot.keyClick(dlg, Qt.Key.Key_Return)
+    assert dlg.isVisible() and dlg.job.busy and not errors.QUESTIONS_ASKED
+    # Esc asks; "Keep exporting" keeps it going.
+    errors.ANSWERS.append(False)
+    qtbot.keyClick(dlg, Qt.Key.Key_Escape)
+    assert errors.QUESTIONS_ASKED and "kept.mp4 is being exported" in errors.QUESTIONS_ASKED[-1]
+    assert dlg.isVisible() and dlg.job.busy
+    # Asked again, "Stop the export": stopped, nothing written, and the window says so.
+    errors.ANSWERS.append(True)
+    qtbot.keyClick(dlg, Qt.Key.Key_Escape)
+    assert not dlg.isVisible()
+    qtbot.waitUntil(lambda: not dlg.job.busy, timeout=SLOW)
+    assert not out.exists()
+    assert demo_window.statusBar().currentMessage() == "Export of kept.mp4 stopped"
+
+
 # ------------------------------------------------------------------ build and track (fast stand-ins)
 def test_build_and_track_button_runs_both_subjects_off_thread(demo_window, qtbot, open_step, monkeypatch):
     """The button's wiring: build then track each subject, one progress bar, cancel between calls.
