@@ -27,7 +27,7 @@ from PySide6.QtWidgets import (
 
 from aamcore.errors import AamError, Cancelled
 from aamcore.project.project import Project
-from aamcore.steps.landmarks import suggest_landmarks
+from aamcore.steps.landmarks import landmark_file_summary, parse_frames, suggest_landmarks
 from curator_gui import keymap
 from curator_gui.errors import ERROR_FILTERS, ask, gui_terms, show_error, show_info, show_message
 from curator_gui.model import actions
@@ -847,11 +847,27 @@ class MainWindow(QMainWindow):
     def _import_file(self, values: dict) -> str | None:
         """Run one import from the dialog; the reason it was refused, or None."""
         v = dict(values)
+        subject, clip = v["subject"], v["clip"]
         try:
+            if not v["reference"]:
+                # Frames annotated already (perhaps corrected by hand): replaced only if the user says so.
+                frames = parse_frames(v["frames"], self.project.clip(subject, clip).n_frames, path=v["path"])
+                mine = sorted(set(frames) & set(self.session.store.annotated_indices(subject, clip)))
+                if mine:
+                    listed = ", ".join(map(str, mine[:12])) + (", ..." if len(mine) > 12 else "")
+                    whole = landmark_file_summary(v["path"])["format"] != "track_json"
+                    text = (f"{len(mine)} of the {len(frames)} frames are annotated already ({clip}: {listed}).\n\n"
+                            "Replace their annotations with the file's points?")
+                    if not ask(self, text, yes="Replace them", no="Cancel" if whole else "Keep mine"):
+                        if whole:  # a file of entries in order cannot lose some of them
+                            return "Not imported: its frames are annotated already"
+                        others = [i for i in frames if i not in set(mine)]
+                        if not others:
+                            return "Nothing to import: every one of these frames is annotated already"
+                        v["frames"] = ",".join(map(str, others))
             done = self.session.import_landmarks(v.pop("subject"), v.pop("clip"), v.pop("path"), **v)
         except (AamError, OSError) as e:
             return str(e)
-        subject, clip = values["subject"], values["clip"]
         what = "reference landmarks" if values["reference"] else "annotations"
         note = ""
         if done.skipped:

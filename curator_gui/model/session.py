@@ -95,11 +95,14 @@ class Events:
     annotated(key)
         An edit of the user made or changed frame ``key``'s annotation (not undo / redo):
         what the background rebuild counts.
+    imported(subject, n)
+        ``n`` frames of ``subject`` were annotated at once from a file (not undo / redo);
+        the background rebuild counts them as ``n`` edits.
     """
 
     def __init__(self):
         for name in ("frame_changed", "points_changed", "selection_changed", "message", "error", "request",
-                     "suggestion_busy", "annotated"):
+                     "suggestion_busy", "annotated", "imported"):
             setattr(self, name, Event())
 
 
@@ -513,6 +516,7 @@ class EditorSession:
             n = len(done.frames)
             text = f"Import {n} annotation{'s' if n != 1 else ''} from {Path(path).name} into {clip}"
             self.undo_stack.push(SetMany(self, subject, clip, {i: before.get(i) for i in done.frames}, after, text))
+            self.events.imported.emit(subject, n)
         return done
 
     def apply_many(self, subject: str, clip: str, states: dict, write: bool = True) -> None:
@@ -521,7 +525,6 @@ class EditorSession:
 
         ``write=False``: the files hold these states already (an import wrote them); only
         the store and the display follow."""
-        saved = 0
         for i, points in sorted(states.items()):
             key = FrameKey(subject, clip, int(i))
             try:
@@ -531,16 +534,12 @@ class EditorSession:
                     self.store.delete(key)
                 else:
                     self.store.set(key, points)
-                saved += 1
             except (AamError, OSError) as e:
                 self.events.error.emit(e if isinstance(e, AamError) else AamError(f"could not save {key}: {e}"))
                 break
         if self.key is not None and (self.key.subject, self.key.clip) == (subject, clip) and self.key.index in states:
             self._load()
             self.events.points_changed.emit(False)
-        if saved and any(p is not None for p in states.values()):
-            # The model in the loop rebuilds from the new annotations, as after an edit.
-            self.events.annotated.emit(FrameKey(subject, clip, int(max(states))))
 
     def _apply(self, key, points, indices=()) -> None:
         """Write a command's state to disk and show it (called by commands only)."""

@@ -100,21 +100,26 @@ class ModelLoop(QObject):
 
     def edited(self, key) -> None:
         """An annotation was made or changed (the session's ``annotated`` event)."""
+        self.added(key.subject, 1)
+
+    def added(self, subject: str, n: int) -> None:
+        """``n`` annotations of ``subject`` were made or changed: an edit, an import, or
+        frames another program annotated (each counts as one edit)."""
         project = self.window.project
-        if project is None:
+        if project is None or n <= 0:
             return
         if self.cancel():
             self.status.emit("Rebuild cancelled by the edit; it starts again when you pause")
-        self.pending[key.subject] = self.pending.get(key.subject, 0) + 1
-        n = len(project.annotated_frames(key.subject))
-        has_model = project.model_path(key.subject).exists()
-        if n >= MIN_FRAMES and (self.pending[key.subject] >= self.every or not has_model):
-            self.subject = key.subject
+        self.pending[subject] = self.pending.get(subject, 0) + n
+        total = len(project.annotated_frames(subject))
+        has_model = project.model_path(subject).exists()
+        if total >= MIN_FRAMES and (self.pending[subject] >= self.every or not has_model):
+            self.subject = subject
             self.timer.start()
-        elif n < MIN_FRAMES:
-            self.count(key.subject)
+        elif total < MIN_FRAMES:
+            self.count(subject)
         else:
-            left = self.every - self.pending[key.subject]
+            left = self.every - self.pending[subject]
             self.status.emit(f"Model rebuilds after {left} more annotation{'s' if left > 1 else ''}")
 
     def count(self, subject: str) -> None:
@@ -202,6 +207,7 @@ class LandmarksStep(StepWidget):
 
     def __init__(self, window, parent=None):
         super().__init__(window, parent)
+        self._seen: dict = {}  # subject -> annotated frames as last seen (status_changed)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.setSpacing(0)
@@ -389,7 +395,27 @@ class LandmarksStep(StepWidget):
             return
         if key in s.suggested:
             self._fill_suggested()
+        self._seen[key.subject] = len(s.project.annotated_frames(key.subject))
         self.loop.count(key.subject)
+
+    def status_changed(self, status) -> None:
+        """Annotations another program added (``aamcore import-landmarks`` while the window
+        is open) count for the model in the loop as the editor's own do, and the panel's
+        ticks and count show them."""
+        s = self.session
+        if s is None:
+            return
+        grown = False
+        for sub in status.subjects:
+            seen = self._seen.get(sub.name)
+            self._seen[sub.name] = sub.annotated
+            if seen is not None and sub.annotated > seen:
+                grown = True
+                self.loop.added(sub.name, sub.annotated - seen)
+        if grown:
+            self._fill_suggested()
+            if s.key is not None and not self.loop.running and not self.loop.timer.isActive():
+                self.loop.count(s.key.subject)
 
     def _on_annotated(self, key) -> None:
         self.loop.edited(key)
@@ -432,6 +458,7 @@ class LandmarksStep(StepWidget):
         self.loop.reset()
         self.session = session
         self._suggested: dict = {}  # subject -> its suggested frames while another is shown
+        self._seen: dict = {}  # subject -> annotated frames as last seen (status_changed)
         self._last_key = None
         self.suggested_list.clear()
         if session is None:
@@ -446,6 +473,7 @@ class LandmarksStep(StepWidget):
         session.events.frame_changed.connect(lambda key: self.refresh())
         session.events.request.connect(self._on_request)
         session.events.annotated.connect(self._on_annotated)
+        session.events.imported.connect(lambda subject, n: self.loop.added(subject, n))
         # Every change, undo and deletion included (``annotated`` is only a new annotation):
         # the suggested list's ticks and the count follow what is on disk.
         session.store.listeners.append(self._on_store_changed)

@@ -10,6 +10,7 @@ from PySide6.QtCore import Qt
 
 import repo_data
 from aamcore.project.project import Project
+from curator_gui import errors
 from curator_gui.model.store import FrameKey
 
 
@@ -58,6 +59,23 @@ def test_import_landmarks_from_the_file_menu_undo_and_reference(new_window, qtbo
     assert "Undone: Import 3 annotations" in w.statusBar().currentMessage()
     w.actions["redo"].trigger()
     assert Project.open(root).annotated_indices("a", "pripzn") == [0, 25, 50]
+    loop = w.steps[0].loop_label.text()
+    assert loop.startswith("3 annotated frames of a"), loop
+
+    # Frames annotated already (perhaps corrected by hand) are replaced only when the user says so.
+    mine = Project.open(root).annotation("a", "pripzn", 25) + 1.5
+    w.session.store.set(FrameKey("a", "pripzn", 25), mine)
+    dialog = w.import_landmarks(doc)
+    assert dialog.import_button.isDefault()
+    _choose_clip(dialog, "a", "pripzn")
+    dialog.frames.setText("10,25")
+    errors.ANSWERS.append(False)  # Keep mine
+    qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
+    assert "1 of the 2 frames are annotated already (pripzn: 25)" in errors.QUESTIONS_ASKED[-1]
+    assert not dialog.isVisible()
+    np.testing.assert_allclose(Project.open(root).annotation("a", "pripzn", 25), mine, atol=1e-3)
+    assert Project.open(root).annotated_indices("a", "pripzn") == [0, 10, 25, 50]
+    assert w.steps[0].loop_label.text().startswith("4 annotated frames of a")
 
     # As reference: every frame, evaluation only, not in the history.
     count = w.undo_stack.count()
@@ -69,7 +87,29 @@ def test_import_landmarks_from_the_file_menu_undo_and_reference(new_window, qtbo
     assert not dialog.isVisible() and w.undo_stack.count() == count
     ref = Project.open(root).reference_landmarks("a", "pripzn")
     assert np.isfinite(ref).all(axis=(1, 2)).sum() == np.isfinite(pts).all(axis=(1, 2)).sum()
-    assert Project.open(root).annotated_indices("a", "pripzn") == [0, 25, 50]
+    assert Project.open(root).annotated_indices("a", "pripzn") == [0, 10, 25, 50]
+
+
+def test_annotations_another_program_imports_feed_the_model_in_the_loop(new_window, qtbot, tmp_path):
+    """``aamcore import-landmarks`` while the window is open: the panel counts the new
+    frames, and with enough of them the model is rebuilt in the background."""
+    from aamcore.steps.landmarks import import_landmarks
+
+    w = new_window
+    step = w.steps[0]
+    qtbot.mouseClick(step.suggest_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: step.suggested_list.count() == 8, timeout=120000)
+    first = FrameKey(*step.suggested_list.item(0).data(Qt.ItemDataRole.UserRole))
+    assert step.suggested_list.item(0).text().startswith("\u2022")
+    doc = repo_data.write_track_json("s1", "pripzn", tmp_path / "dlib.json")
+    frames = sorted({first.index, 5, 20, 35, 50, 65})
+    import_landmarks(Project.open(w.project.root), "a", "pripzn", doc, frames=",".join(map(str, frames)))
+    # The watcher sees it (after its settle time) and the window reloads.
+    qtbot.waitUntil(lambda: "another program" in w.statusBar().currentMessage(), timeout=20000)
+    assert step.suggested_list.item(0).text().startswith("\u2713")  # ticked: annotated now
+    qtbot.waitUntil(lambda: step.loop.runs == 1, timeout=120000)  # 6 frames: a model is built
+    assert f"rebuilt from {len(frames)} frames" in step.loop_label.text()
+    assert w.project.model_path("a").exists()
 
 
 def test_a_file_that_is_no_landmark_file_is_said_at_once(new_window, tmp_path):
