@@ -28,7 +28,9 @@ from curator_gui.widgets.editor_view import qimage_from_rgb
 
 THUMB_W, THUMB_H = 96, 77  # 360x288 scaled by 0.27: the demo clips' aspect
 STATE_COLOURS = {
-    ANNOTATED: QColor(52, 199, 89),
+    # Purple: off the green-yellow-red scale of fit quality (a green "annotated" bar looked
+    # the same as a well-tracked frame's) and apart from the tracked blue.
+    ANNOTATED: QColor(191, 90, 242),
     TRACKED: QColor(10, 132, 255),
     NONE: QColor(120, 120, 128),
     LOST: QColor(255, 69, 58),

@@ -59,6 +59,32 @@ def test_lost_frames_show_in_the_tree_and_the_strip(window, qtbot):
     assert "0 accepted pairs" in text
 
 
+def test_the_strip_tells_an_annotated_frame_from_a_well_tracked_one(qtbot):
+    # The review saw both with a green bar (52, 199, 89 against 48, 209, 88).
+    from PySide6.QtCore import QPoint
+
+    from curator_gui.widgets.browser import ANNOTATED, THUMB_H, TRACKED, FrameStrip
+
+    strip = FrameStrip()
+    qtbot.addWidget(strip)
+    strip.resize(420, strip.height())
+    strip.strip_model.set_clip("s1", "c", [ANNOTATED, TRACKED, TRACKED])
+    strip.strip_model.set_quality("s1", "c", [0.1, 0.1, 1.2], [False, False, True])
+    strip.show()
+    qtbot.waitExposed(strip)
+    image = strip.viewport().grab().toImage()
+
+    def bar(i):
+        r = strip.visualRect(strip.strip_model.index(i))
+        c = image.pixelColor(QPoint(r.center().x(), r.top() + 4 + THUMB_H + 5))  # mid-bar
+        return np.array([c.red(), c.green(), c.blue()])
+
+    annotated, good, lost = bar(0), bar(1), bar(2)
+    assert np.abs(annotated - good).sum() > 150, (annotated, good)
+    assert good[1] > 150 and good[0] < 120  # green: a trusted fit
+    assert lost[0] > 200 and lost[1] < 100  # red: lost
+
+
 def test_steps_disable_their_actions_and_say_why(window, qtbot, open_step):
     w = window
     assert not w.act_build.isEnabled() and "annotate 2 more" in w.act_build.toolTip()
