@@ -27,7 +27,7 @@ from aamcore.steps.correspondence import (
 )
 from aamcore.steps.evaluate import evaluate
 from aamcore.steps.landmarks import export_landmarks, import_landmarks, suggest_frames, track_subject
-from aamcore.steps.mappings import MAPPING_METHODS, train
+from aamcore.steps.mappings import MAPPING_METHODS, stale_mapping_warning, train
 from aamcore.steps.models import _subjects, build_subject
 from aamcore.steps.run import run
 from aamcore.steps.transfer import (
@@ -238,6 +238,8 @@ def cli_transfer(args):
     scene = scene_landmarks(project, args.onto)
     # Said before the (long) transfer, so the user can stop it and add footage first.
     warnings = expression_coverage(project, args.clip, source_points=source[1])["warnings"]
+    stale = stale_mapping_warning(project, method)
+    warnings += [stale] if stale else []
     # The outline check needs the prepared maps; the transfer reuses them (shapes only: ~20 ms).
     transfer = prepare_transfer(project, method, eye_opening=args.eye_opening)
     d = dynamics(project, args.clip, method, args.onto, transfer, source=source, scene=scene)

@@ -151,6 +151,16 @@ def save_mapping(project, method, regs) -> None:
     for part, reg in regs.items():
         arrays.update({f"{part}.{k}": v for k, v in reg.to_arrays().items()})
     atomic_save_npz(project.mapping_path(method), **arrays)
+    record_inputs(project.mapping_path(method), mapping_inputs(project))
+
+
+def mapping_stale(project, method) -> bool:
+    """Whether ``method``'s mapping was trained on other pairs or models than the project's
+    now (an undo of accepted pairs, a rebuilt model). False without a record (a mapping
+    trained before records were kept) or without the mapping."""
+    path = project.mapping_path(method)
+    recorded = recorded_inputs(path) if path.exists() else None
+    return recorded is not None and recorded != mapping_inputs(project)
 
 
 def load_mapping(project, method) -> dict:
@@ -238,8 +248,9 @@ def evaluation_path(project):
     return project.mapping_path("mean").with_name("leave_one_out.json")
 
 
-def _evaluation_inputs(project) -> dict:
-    """What the leave-one-out errors depend on: the pairs and both models (a fingerprint each)."""
+def mapping_inputs(project) -> dict:
+    """What the mappings and their leave-one-out errors depend on: the pairs and both models
+    (a fingerprint each; ``integrity.file_sha256``, cached while a file is unchanged)."""
     from aamcore.project.integrity import file_sha256
 
     def fp(path):
@@ -255,7 +266,7 @@ def save_evaluation(project, results: dict) -> dict:
     Methods evaluated earlier on the same pairs and models are kept; results of other
     inputs are dropped.  Returns the stored results.
     """
-    inputs = _evaluation_inputs(project)
+    inputs = mapping_inputs(project)
     old = load_evaluation(project)
     merged = dict(old["results"]) if old is not None and not old["stale"] else {}
     for method, r in results.items():
@@ -279,4 +290,4 @@ def load_evaluation(project) -> dict | None:
         inputs = obj.get("inputs")
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise FileFormatError(path, f"not a leave-one-out results file ({type(e).__name__})") from None
-    return {"results": results, "stale": inputs != _evaluation_inputs(project)}
+    return {"results": results, "stale": inputs != mapping_inputs(project)}

@@ -15,7 +15,7 @@ from aamcore.mapping.evaluation import leave_one_out
 from aamcore.mapping.linear import RidgeRegressor, SparseRegressor
 from aamcore.mapping.theobald import TheobaldRegressor, shape_prior_options, theobald_shape_map, theobald_texture_map
 from aamcore.progress import report
-from aamcore.project.store import load_model, load_pairs, save_mapping
+from aamcore.project.store import load_model, load_pairs, mapping_stale, save_mapping
 from aamcore.steps.landmarks import frame_landmarks
 from aamcore.threads import one_blas_thread
 
@@ -207,6 +207,15 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
         }
         report(progress, k + 1, len(methods))
     return out
+
+
+def stale_mapping_warning(project, method: str) -> str | None:
+    """A warning when ``method``'s mapping was trained on other pairs or models than the
+    project's now (:func:`aamcore.project.store.mapping_stale`), else None."""
+    if not mapping_stale(project, method):
+        return None
+    return (f"the {method} mapping was trained before the accepted pairs or a model last changed, "
+            "so it maps as they were: run 'aamcore train' again")
 
 
 def trained_methods(project) -> list:

@@ -129,6 +129,8 @@ class ProjectStatus:
     pairs: int
     mappings: list
     references: dict
+    #: Trained methods whose mapping was trained on other pairs or models than now.
+    stale_mappings: list = field(default_factory=list)
 
     @property
     def subjects(self) -> tuple:
@@ -277,9 +279,15 @@ def project_status(project, track_of=None) -> ProjectStatus:
         mappings = list(trained_methods(project))
     except AamError:
         mappings = []
+    from aamcore.project.store import mapping_stale
+
+    try:
+        stale = [m for m in mappings if mapping_stale(project, m)]
+    except OSError:  # a model or the pairs unreadable: said by the steps that read them
+        stale = []
     refs = {s: project.reference_frame(s) for s in (project.source, project.target)}
     return ProjectStatus(subject_status(project, project.source, track_of),
-                         subject_status(project, project.target, track_of), pairs, mappings, refs)
+                         subject_status(project, project.target, track_of), pairs, mappings, refs, stale)
 
 
 # ------------------------------------------------------------------ blockers, in GUI terms

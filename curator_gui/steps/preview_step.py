@@ -29,6 +29,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import AamError
+from aamcore.steps.mappings import stale_mapping_warning
 from aamcore.steps.transfer import (
     dynamics,
     expression_coverage,
@@ -37,7 +38,7 @@ from aamcore.steps.transfer import (
     transfer_frames,
     transfer_methods,
 )
-from curator_gui.errors import show_error
+from curator_gui.errors import gui_terms, show_error
 from curator_gui.model.readiness import lost_note, preview_blocker
 from curator_gui.steps.base import StepWidget, reset_job, warning_label
 from curator_gui.widgets.audio import ClipAudio
@@ -336,6 +337,10 @@ class PreviewStep(StepWidget):
                 pr = self.project
                 notes = [n for n in (lost_note(status, pr.source, sel[0]),
                                      lost_note(status, pr.target, sel[1].split(":")[0])) if n]
+        method = self.method_box.currentData()
+        if why is None and status is not None and method in status.stale_mappings:
+            stale = stale_mapping_warning(self.project, method)
+            notes.insert(0, gui_terms(stale[0].upper() + stale[1:]) if stale else "")
         lines = [t for t in (("Needs: " + why) if why else "", *notes, *self._coverage_notes(), *self._outline) if t]
         # At most MAX_NOTES notes on screen (one a line), the rest counted, all in the tooltip:
         # four wrapped notes took six lines and pushed the plots below a 1024x700 window.

@@ -6,6 +6,8 @@ prepared demo project (see conftest), offscreen.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from PySide6.QtCore import Qt
@@ -520,6 +522,27 @@ def test_preview_eyes_follow_the_source_as_a_project_setting(demo_window, qtbot,
     qtbot.waitUntil(lambda: st.eyes_box.currentData() == "mapped", timeout=10_000)
     qtbot.waitUntil(lambda: sel in st.complete and plotted("mapped"), timeout=SLOW)
     assert len(st.cache[sel]) == 75
+
+
+def test_preview_says_when_the_mapping_was_trained_on_other_pairs(demo_window, qtbot, open_step):
+    """An undo of accepted pairs (or a rebuilt model) leaves the trained mapping as it was:
+    the Preview says so, as the Train step does, and the note goes once the pairs are back."""
+    w = demo_window
+    st = open_step(w, "export")
+    pairs = w.project.pairs_path()
+    before = pairs.read_bytes()
+    assert "trained before" not in st.missing.text()
+    doc = json.loads(before)
+    doc["pairs"] = doc["pairs"][:-10]  # ten pairs taken away
+    pairs.write_text(json.dumps(doc))
+    w.refresh_status()
+    method = st.method_box.currentData()
+    assert st.missing.isVisible()
+    assert f"The {method} mapping was trained before the accepted pairs or a model last changed" in st.missing.text()
+    assert "Train and evaluate in the Train step" in st.missing.text()  # the GUI's words, not the CLI's
+    pairs.write_bytes(before)
+    w.refresh_status()
+    assert "trained before" not in st.missing.text()
 
 
 def test_preview_warns_when_the_target_never_opens_its_mouth(demo_window, qtbot, open_step):

@@ -352,6 +352,25 @@ def test_accept_pairs_by_hand_and_candidates(own_run):
     assert hows.count("manual") == accepted["manual"]  # stored in this test's copy
 
 
+def test_a_mapping_trained_on_other_pairs_is_said_to_be_stale(own_run, tmp_path):
+    from aamcore.project.store import mapping_stale
+
+    root = own_run
+    p = Project.open(root)
+    assert not any(mapping_stale(p, m) for m in ("sparse", "ridge"))  # trained by the run
+    c = json.loads(aamcore("candidates", root, "--json").stdout)
+    paired = {str(x["source"]) for x in json.loads((root / "correspondence" / "pairs.json").read_text())["pairs"]}
+    first = next(f for f in c["frames"] if f["candidates"] and str(f["source"]) not in paired)
+    aamcore("accept", root, "--pair", f"{first['source']}={first['candidates'][0]['target']}")
+    assert mapping_stale(p, "sparse") and mapping_stale(p, "ridge")
+    r = aamcore("transfer", root, "--clip", "lrbr4n", "--out", tmp_path / "x.mp4", "--json")
+    said = [w for w in json.loads(r.stdout)["warnings"] if "mapping was trained before" in w]
+    assert said and said[0].startswith("the sparse mapping") and "run 'aamcore train' again" in said[0]
+    assert "warning: the sparse mapping was trained before the accepted pairs" in r.stderr
+    aamcore("train", root, "--method", "sparse")
+    assert not mapping_stale(p, "sparse") and mapping_stale(p, "ridge")
+
+
 def test_auto_accept_with_width_agreement(own_run):
     # docs/MAPPING.md ("Pairs that agree on the mouth width"): on the run's own tracks the
     # default automatic pairs (SSIM alone) agree on the lip opening, not on the mouth width;
