@@ -37,8 +37,8 @@ import numpy as np
 from aamcore.model.warp import _affines, rasterize_triangles
 from aamcore.transfer.composite import mask_alpha
 
-__all__ = ["SceneBlender", "warp_scene", "delaunay", "anchor_points", "colour_transfer", "ring_mask",
-           "face_sharpness"]
+__all__ = ["SceneBlender", "warp_scene", "scene_mesh", "folds", "delaunay", "anchor_points", "colour_transfer",
+           "ring_mask", "face_sharpness"]
 
 _EYES = (tuple(range(36, 42)), tuple(range(42, 48)))
 _INNER_MOUTH = tuple(range(60, 68))
@@ -46,7 +46,8 @@ _OUTER_MOUTH = tuple(range(48, 60))
 
 
 def anchor_points(points, margin: float = 0.35, image_size=None) -> np.ndarray:
-    """16 fixed points on a box around the landmarks, ``margin`` face sizes out (clipped to the image)."""
+    """16 fixed points on a box around the landmarks, ``margin`` face sizes out (clipped to
+    the image when ``image_size`` is given)."""
     p = np.asarray(points, dtype=np.float64)
     lo, hi = p.min(0), p.max(0)
     size = float(np.sqrt(np.prod(hi - lo)))
@@ -62,6 +63,17 @@ def anchor_points(points, margin: float = 0.35, image_size=None) -> np.ndarray:
     left = np.stack([np.full(3, lo[0]), ys[1:4]], 1)
     right = np.stack([np.full(3, hi[0]), ys[1:4]], 1)
     return np.concatenate([top, bottom, left, right])
+
+
+def folds(S, D, triangles) -> int:
+    """How many triangles with an anchor corner (outside the face) have opposite
+    orientations in ``S`` and ``D``: a warp over them folds (the image tears)."""
+    def area2(P):
+        a, b, c = P[triangles[:, 0]], P[triangles[:, 1]], P[triangles[:, 2]]
+        return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+
+    outside = (triangles >= len(S) - 16).any(1)
+    return int((np.sign(area2(S)) != np.sign(area2(D)))[outside].sum())
 
 
 def delaunay(points) -> np.ndarray:
@@ -93,6 +105,28 @@ def delaunay(points) -> np.ndarray:
     return order[pos].reshape(-1, 3)[ok].astype(np.int64)
 
 
+def scene_mesh(scene_points, new_points, margin: float = 0.35, image_size=None):
+    """The scene warp's mesh: ``(S, D, triangles)``, the scene's and the new landmarks each
+    followed by the 16 :func:`anchor_points` of both, and the Delaunay triangles of ``D``.
+
+    The anchors' box is clipped to the image (``image_size``), unless that folds the mesh
+    (:func:`folds`): where the face reaches the frame's edge (a chin at the bottom, a
+    head leaving the shot), anchors clipped onto the edge lie between the scene's jaw and
+    the new one, and the warp tore the hair and the neck (wild d18 onto d3: folds outside
+    the face on 83 of 215 frames, 2 with this rule). The box then goes on past the edge.
+    """
+    src = np.asarray(scene_points, dtype=np.float64)
+    dst = np.asarray(new_points, dtype=np.float64)
+    both = np.concatenate([src, dst])
+    for size in ((image_size, None) if image_size is not None else (None,)):
+        anchors = anchor_points(both, margin, size)
+        S, D = np.concatenate([src, anchors]), np.concatenate([dst, anchors])
+        tris = delaunay(D)
+        if size is None or not folds(S, D, tris):
+            break
+    return S, D, tris
+
+
 def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35, step: int = 4,
                interpolation: int = cv2.INTER_CUBIC):
     """Warp ``image`` so that ``scene_points`` move onto ``new_points`` (piecewise affine).
@@ -122,13 +156,9 @@ def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35
     box : (y0, y1, x0, x1)
         The region that was warped.
     """
-    src = np.asarray(scene_points, dtype=np.float64)
-    dst = np.asarray(new_points, dtype=np.float64)
     H, W = image.shape[:2]
-    anchors = anchor_points(np.concatenate([src, dst]), margin, (H, W))
-    S = np.concatenate([src, anchors])
-    D = np.concatenate([dst, anchors])
-    tris = delaunay(D)
+    S, D, tris = scene_mesh(scene_points, new_points, margin, (H, W))
+    anchors = D[-16:]
     x0, y0 = np.floor(anchors.min(0)).astype(int)
     x1, y1 = np.ceil(anchors.max(0)).astype(int) + 1
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)

@@ -54,7 +54,7 @@ def test_delaunay_matches_scipy():
 
     rng = np.random.default_rng(1)
     p = rng.uniform(0, 300, (80, 2))
-    p[0], p[1] = (-0.0, 5.0), (0.0, 100.0)  # on the image's edge (anchors are clipped to 0)
+    p[0], p[1] = (-0.0, 5.0), (0.0, 100.0)  # on a vertical line through 0 (-0.0 and 0.0)
     ours = {tuple(sorted(t)) for t in blending.delaunay(p)}
     ref = {tuple(sorted(t)) for t in Delaunay(p).simplices}
     assert ours == ref
@@ -93,6 +93,33 @@ def test_scene_warp_is_identity_for_unmoved_points_and_moves_a_landmark(scene_cl
     outside = np.ones(img.shape[:2], bool)
     outside[y0:y1, x0:x1] = False
     assert outside.any() and np.array_equal(out[outside], dotted[outside])
+
+
+def test_scene_warp_does_not_fold_where_the_chin_is_below_the_frame(scene_clip):
+    # A close-up whose chin is cut by the frame's bottom edge, and a result whose jaw is
+    # higher (the mouth closes): the jaw crosses the edge. Anchors clipped onto the edge
+    # lay between the two jaws, and 4 of the triangles outside the face folded (scene and
+    # new triangle of opposite orientation: the warp tore the neck and the hair, wild d18
+    # onto d3, on 83 of 215 frames).
+    frames, pts = scene_clip
+    p = pts[0]
+    h = int(p[8, 1]) - 6  # the chin 6 px below the bottom edge
+    img = frames[0][:h]
+    moved = p.copy()
+    moved[3:14, 1] -= 12  # the new chin 6 px above it
+    clipped = blending.anchor_points(np.concatenate([p, moved]), 0.35, img.shape[:2])
+    S, D = np.concatenate([p, clipped]), np.concatenate([moved, clipped])
+    assert blending.folds(S, D, blending.delaunay(D)) == 4  # as the warp was
+    S, D, tris = blending.scene_mesh(p, moved, image_size=img.shape[:2])
+    assert (D[68:, 1] > h).any()  # the box goes on below the frame
+    assert (tris >= 68).any(1).sum() > 20 and blending.folds(S, D, tris) == 0
+    # A face inside the frame keeps the box clipped to it (the exports of such scenes unchanged).
+    S, D, _ = blending.scene_mesh(p, p + [0.0, -3.0], image_size=frames[0].shape[:2])
+    assert np.array_equal(D[68:], blending.anchor_points(np.concatenate([p, p + [0.0, -3.0]]), 0.35,
+                                                         frames[0].shape[:2]))
+    out, (y0, y1, x0, x1) = blending.warp_scene(img, p, moved)
+    assert out.shape == img.shape and y1 == h  # only the frame's own pixels are warped
+    assert np.array_equal(out[:y0], img[:y0]) and not np.array_equal(out[y0:y1, x0:x1], img[y0:y1, x0:x1])
 
 
 # --------------------------------------------------------------------------- pixels

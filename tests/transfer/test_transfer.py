@@ -63,11 +63,11 @@ def test_result_is_uint8_finite_and_scene_sized(results, scene):
 def test_outside_the_warped_box_the_scene_is_untouched(results, sparse, scene):
     # The default blender warps the scene onto the new shape inside a box around the face
     # (aamcore.transfer.blending): everything outside that box is the scene's own, bit for bit.
-    from aamcore.transfer.blending import anchor_points
+    from aamcore.transfer.blending import scene_mesh
 
     img, pts = scene
     for r in results[::7]:
-        a = anchor_points(np.concatenate([pts, r.points]), sparse.blender.margin, img.shape[:2])
+        a = scene_mesh(pts, r.points, sparse.blender.margin, img.shape[:2])[1][68:]
         (x0, y0), (x1, y1) = np.floor(a.min(0)).astype(int), np.ceil(a.max(0)).astype(int) + 1
         out = np.ones(img.shape[:2], bool)
         out[max(y0, 0):y1, max(x0, 0):x1] = False
