@@ -102,7 +102,9 @@ def cli_track_many(project, args) -> dict:
             s["frames"] += r["frames"]
             s["lost"] += r["lost"]
     for subject, s in out.items():
-        print(f"tracked {subject}: {s['frames']} frames in {s['clips']} clips, {s['lost']} lost", file=sys.stderr)
+        n = s["clips"]
+        print(f"tracked {subject}: {s['frames']} frames in {n} clip{'' if n == 1 else 's'}, {s['lost']} lost",
+              file=sys.stderr)
     failed = [f"{s}/{c}: {r['error']}" for (s, c), r in res.items() if r["status"] == "failed"]
     if failed:
         raise AamError(f"{len(failed)} of {len(items)} clips failed to track; first: {failed[0]}")

@@ -132,7 +132,8 @@ def cli_track(args):
                                motion=getattr(args, "motion", None))
         lost = int(sum(t.lost.sum() for t in tracks.values()))
         frames = int(sum(t.n_frames for t in tracks.values()))
-        print(f"tracked {subject}: {frames} frames in {len(tracks)} clips, {lost} lost", file=sys.stderr)
+        print(f"tracked {subject}: {frames} frames in {len(tracks)} clip{'' if len(tracks) == 1 else 's'}, {lost} lost",
+              file=sys.stderr)
         out[subject] = {"clips": len(tracks), "frames": frames, "lost": lost}
     return {"subjects": out}
 

@@ -85,7 +85,7 @@ def summary(result: dict) -> str:
     built = ", ".join(result["built"]) or "none"
     n = sum(len(c) for c in result["tracked"].values())
     lost = {k: v for k, v in result["lost"].items() if v}
-    text = f"Models built: {built}; {n} clips tracked"
+    text = f"Models built: {built}; {n} clip{'' if n == 1 else 's'} tracked"
     if lost:
         worst = ", ".join(f"{s}/{c} {v}" for (s, c), v in sorted(lost.items(), key=lambda kv: -kv[1])[:3])
         text += (f"; lost frames: {worst}: annotate a few frames of those clips (Landmarks step), "

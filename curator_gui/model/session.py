@@ -366,8 +366,12 @@ class EditorSession:
             return
         indices = [int(i) for i in indices]
         after = self.doc.points.copy()
-        after[indices] = self.clamp(positions)
-        after = self._complete(indices, after)
+        wanted = np.asarray(positions, dtype=float).reshape(len(indices), 2)
+        after[indices] = self.clamp(wanted)
+        # A point pulled off the image (held at its edge) says nothing of where the others
+        # go: completing from it tore the face (brows split, the mouth turned).
+        if np.allclose(after[indices], wanted):
+            after = self._complete(indices, after)
         n = len(indices)
         text = f"Move point {self.point_label(indices[0])}" if n == 1 else f"Move {n} points"
         if self.doc.kind != ANNOTATION:

@@ -292,6 +292,10 @@ class LandmarkView(QGraphicsView):
             item.setPen(pen)
             item.setPath(path)
         self._on_selection()
+        # The point under the cursor moved (a drag, an undo): the status bar's position follows.
+        hovered = next((item.index for item in self._points if item.hovered), None)
+        if hovered is not None:
+            self.pointHovered.emit(hovered)
         if self._pending_fit:
             self._pending_fit = False
             self.fit_to_face()

@@ -118,6 +118,13 @@ def test_the_rest_follows_a_drag_on_a_prediction(project, ref):
     # two dragged points place the face: the others follow most of the way (7.2 px off before)
     assert np.linalg.norm(got - truth, axis=1).mean() < 0.5 * np.hypot(6, 4)
     np.testing.assert_allclose(got[[36, 45]], truth[[36, 45]], atol=1e-3)
+    # a point dragged off the image is held at its edge and moves nothing else
+    w, _ = s.image_size()
+    before = disk(project, s.key)
+    s.move_points([17], [[w + 300.0, before[17, 1]]])
+    got = disk(project, s.key)
+    assert got[17, 0] == w - 1
+    np.testing.assert_allclose(np.delete(got, 17, 0), np.delete(before, 17, 0), atol=1e-9)
     # on an annotation (outside a correction pass) a drag moves only that point
     s.goto(("s1", "pripzn", 5))
     before = s.doc.points.copy()

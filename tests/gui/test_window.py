@@ -136,6 +136,11 @@ def test_hover_names_the_point(window, qtbot):
     # iBUG's numbers (1-68, as its figure and .pts files count), with the name they match
     qtbot.waitUntil(lambda: window.hover_label.text().startswith("Point 37 right_eye 1 (upper)"), timeout=2000)
     assert view._points[36].toolTip() == "37 right_eye 1 (upper)"
+    # Moved under the cursor (an edit; a drag in the review): the position shown follows.
+    x, y = window.session.doc.points[36]
+    window.session.move_points([36], [[x + 2.5, y]])
+    nx, ny = window.session.doc.points[36]
+    assert nx == x + 2.5 and window.hover_label.text().endswith(f"at ({nx:.1f}, {ny:.1f})")
 
 
 def test_wheel_zoom_and_fit(window, qtbot):
