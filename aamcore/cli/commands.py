@@ -22,6 +22,7 @@ from aamcore.steps.correspondence import (
     candidates,
     compute_ssim,
     expression_data,
+    pair_warnings,
     parse_pair,
     suggest_reference,
 )
@@ -213,8 +214,12 @@ def cli_accept(args):
         save_pairs(project, pairs)
         print(f"accepted {len(parsed)} pairs ({len(pairs)} in all)", file=sys.stderr)
     targets = {p.target for p in pairs}
+    warnings = pair_warnings(project, pairs)
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
     return {"pairs": len(pairs), "distinct_target_frames": len(targets),
-            "auto": sum(p.how == "auto" for p in pairs), "manual": sum(p.how == "manual" for p in pairs)}
+            "auto": sum(p.how == "auto" for p in pairs), "manual": sum(p.how == "manual" for p in pairs),
+            "warnings": warnings}
 
 
 def cli_train(args):

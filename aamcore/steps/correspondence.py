@@ -11,7 +11,7 @@ import numpy as np
 from aamcore.correspondence import expression, pairs
 from aamcore.correspondence.ssim import ssim_matrix
 from aamcore.errors import AamError, ProjectError
-from aamcore.project.project import parse_frame_id
+from aamcore.project.project import format_frame_id, parse_frame_id
 from aamcore.project.store import load_pairs, load_ssim, save_pairs, save_ssim
 from aamcore.steps.landmarks import frame_landmarks
 
@@ -170,6 +170,42 @@ def auto_accept(project, max_pairs: int = 100, progress=None, replace: bool = Tr
         accepted.accept(ssim.source_ids[i], ssim.target_ids[j], ssim=float(ssim.matrix[i, j]), how="auto")
     save_pairs(project, accepted)
     return accepted
+
+
+#: The largest share of the pairs one target frame may take before :func:`pair_warnings` warns.
+PAIR_SHARE_WARN = 0.3
+
+
+def busiest_target(accepted) -> tuple:
+    """``(target frame id, its pairs, all pairs, target frames used)`` of the target frame
+    most pairs use (``(None, 0, 0, 0)`` without pairs)."""
+    counts: dict = {}
+    for p in accepted:
+        counts[p.target] = counts.get(p.target, 0) + 1
+    if not counts:
+        return None, 0, 0, 0
+    target, k = max(counts.items(), key=lambda kv: (kv[1], str(kv[0])))
+    return target, k, sum(counts.values()), len(counts)
+
+
+def pair_warnings(project, accepted=None) -> list:
+    """Warnings about what the accepted pairs can teach the mappings.
+
+    When one target frame takes more than :data:`PAIR_SHARE_WARN` of the pairs (at least
+    10 pairs), the target's frames show few of the source's expressions: each source frame
+    found the same nearest target, and the maps learn that one face (the d19 -> s18 review:
+    48 of 103 pairs on one frame; the demo's largest share is 14 %, the wild benchmark
+    pair's 22 %). ``accepted``: the pairs, when the caller has them (else read).
+    """
+    accepted = load_pairs(project) if accepted is None else accepted
+    target, k, n, used = busiest_target(accepted)
+    if n < 10 or k <= PAIR_SHARE_WARN * n:
+        return []
+    return [f"{k} of the {n} accepted pairs ({k / n:.0%}) use one {project.target} frame, "
+            f"{format_frame_id(target)}, and {used} {project.target} frames are used in all: the "
+            f"{project.target} frames show few of {project.source}'s expressions, so the mappings learn "
+            f"little more than that one face. Add {project.target} footage with varied expressions "
+            "(speech, smiles, blinks), annotate a few of those frames, rebuild and track, then choose again."]
 
 
 def parse_pair(text: str):

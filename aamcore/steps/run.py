@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from aamcore.steps.correspondence import auto_accept, candidates, suggest_reference
+from aamcore.steps.correspondence import auto_accept, candidates, pair_warnings, suggest_reference
 from aamcore.steps.landmarks import track_subject
 from aamcore.steps.mappings import MAPPING_METHODS, train
 from aamcore.steps.models import _subjects, build_subject
@@ -60,7 +60,7 @@ def run(project, progress_factory=None, log=None) -> dict:
         warnings.append(w)
         say(f"warning: {w}")
 
-    for w in expression_coverage(project)["warnings"]:
+    for w in expression_coverage(project)["warnings"] + pair_warnings(project, pairs):
         warn(w)
     videos = []
     unseen = project.unseen_clips(project.source)

@@ -41,6 +41,8 @@ COVERAGE_WARN = 0.25
 COVERAGE_SIGNALS = {
     "lip": ("opens the mouth", "the result's mouth will barely open", "where the mouth opens (speech)"),
     "eye": ("closes the eyes", "its blinks will be shallow", "with blinks"),
+    "width": ("widens and rounds the mouth", "the result's mouth will barely widen or round",
+              "where the mouth widens and rounds (smiles, 'oo' and 'ee')"),
 }
 
 

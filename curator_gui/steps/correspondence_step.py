@@ -36,7 +36,14 @@ from PySide6.QtWidgets import (
 from aamcore.correspondence.pairs import Pair
 from aamcore.errors import AamError
 from aamcore.project.store import load_pairs, save_pairs
-from aamcore.steps.correspondence import auto_accept, candidates, compute_ssim, expression_data
+from aamcore.steps.correspondence import (
+    auto_accept,
+    busiest_target,
+    candidates,
+    compute_ssim,
+    expression_data,
+    pair_warnings,
+)
 from curator_gui.errors import show_error
 from curator_gui.model.commands import ChangePairs
 from curator_gui.model.readiness import pairs_blocker
@@ -826,6 +833,15 @@ class CorrespondenceStep(StepWidget):
         self.pairs_title.setToolTip(
             f"{len(self.pairs)} accepted pairs: {len(self.pairs) - n_auto} by you, {n_auto} automatic")
         self.pairs_count.setText(f"{len(self.pairs) - n_auto} yours, {n_auto} automatic")
+        self.pairs_count.setStyleSheet("")
+        self.pairs_count.setToolTip("")
+        warned = pair_warnings(pr, self.pairs)
+        if warned:  # one line here; what it means and what to do in the tooltip
+            target, k, n, _ = busiest_target(self.pairs)
+            self.pairs_count.setText(f"{len(self.pairs) - n_auto} yours, {n_auto} automatic  ·  "
+                                     f"\u26a0 {k / n:.0%} on {frame_id_text(target)}")
+            self.pairs_count.setStyleSheet("color: #ff9f0a;")
+            self.pairs_count.setToolTip(warned[0])
         blank = QPixmap(2 * 64 + 4, 64)
         blank.fill(Qt.GlobalColor.black)
         for p in self.pairs:

@@ -91,6 +91,20 @@ def test_reference_step_preselects_the_suggestion_and_saves_a_choice(demo_window
 
 
 # ------------------------------------------------------------------ correspondences
+def test_pairs_piled_onto_one_target_frame_are_flagged_in_the_pairs_panel(demo_window, qtbot, open_step):
+    st = open_step(demo_window, "correspondences")
+    qtbot.waitUntil(lambda: st.cands is not None, timeout=SLOW)
+    assert "\u26a0" not in st.pairs_count.text()  # the demo's pairs spread over 34 target frames
+    one = st.ssim.target_ids[0]
+    free = [fid for fid in st.ssim.source_ids if st.pairs.get(tuple(fid)) is None][:60]
+    for fid in free:
+        st.pairs.accept(tuple(fid), tuple(one), ssim=None, how="manual")
+    st._fill_pairs()
+    share = 60 / len(st.pairs)
+    assert st.pairs_count.text().endswith(f"\u26a0 {share:.0%} on {one[0]}:{one[1]}"), st.pairs_count.text()
+    assert "use one s23 frame" in st.pairs_count.toolTip() and "choose again" in st.pairs_count.toolTip()
+
+
 def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_step, demo_dir):
     (demo_dir / "correspondence" / "pairs.json").unlink()  # start with no pairs
     assert demo_window.open_project(demo_dir)

@@ -371,6 +371,25 @@ def test_a_mapping_trained_on_other_pairs_is_said_to_be_stale(own_run, tmp_path)
     assert not mapping_stale(p, "sparse") and mapping_stale(p, "ridge")
 
 
+def test_pairs_piled_onto_one_target_frame_are_warned_about(own_run):
+    # The d19 -> s18 review: 48 of 103 automatic pairs on one target frame, unsaid. The
+    # demo's own pairs spread (largest share 14 %): no warning.
+    root = own_run
+    r = json.loads(aamcore("accept", root, "--auto", "--json").stdout)
+    assert r["warnings"] == [] and r["pairs"] == 100
+    c = json.loads(aamcore("candidates", root, "--json").stdout)
+    paired = {str(x["source"]) for x in json.loads((root / "correspondence" / "pairs.json").read_text())["pairs"]}
+    free = [f["source"] for f in c["frames"] if str(f["source"]) not in paired][:50]
+    one = "priazn:30"
+    r = aamcore("accept", root, "--pair", *(f"{s}={one}" for s in free), "--json")
+    out = json.loads(r.stdout)
+    assert len(out["warnings"]) == 1, out
+    w = out["warnings"][0]
+    assert "of the 150 accepted pairs" in w
+    assert "use one s23 frame, priazn:30" in w and "choose again" in w
+    assert f"warning: {w}" in r.stderr
+
+
 def test_auto_accept_with_width_agreement(own_run):
     # docs/MAPPING.md ("Pairs that agree on the mouth width"): on the run's own tracks the
     # default automatic pairs (SSIM alone) agree on the lip opening, not on the mouth width;
