@@ -21,7 +21,6 @@ from PySide6.QtWidgets import (
     QHBoxLayout,
     QLabel,
     QPushButton,
-    QSizePolicy,
     QSlider,
     QSpinBox,
     QVBoxLayout,
@@ -40,7 +39,7 @@ from aamcore.steps.transfer import (
 )
 from curator_gui.errors import gui_terms, show_error
 from curator_gui.model.readiness import lost_note, preview_blocker
-from curator_gui.steps.base import StepWidget, reset_job, warning_label
+from curator_gui.steps.base import StepWidget, reset_job
 from curator_gui.widgets.audio import ClipAudio
 from curator_gui.widgets.elided_label import ElidedLabel
 from curator_gui.widgets.export_dialog import EYE_OPENING_LABELS, ExportDialog
@@ -156,7 +155,11 @@ class PreviewStep(StepWidget):
         mrow.addWidget(self.eyes_box)
         mrow.addStretch(1)
         lay.addLayout(mrow)
-        self.missing = warning_label()
+        # One line per note, each elided where it does not fit (the whole text in the tooltip):
+        # two wrapped notes took five lines and pushed the plots below a 1024x700 window.
+        self.missing = ElidedLabel()
+        self.missing.setStyleSheet("color: #ff9f0a;")
+        self.missing.hide()
         lay.addWidget(self.missing)
 
         views = QHBoxLayout()
@@ -207,12 +210,11 @@ class PreviewStep(StepWidget):
         mrow.addWidget(self.overlay_box)
         lay.addLayout(transport)
         self.audio = ClipAudio(self)
-        self.sound_note = QLabel(self.audio.note)
+        # Beside the plots' key, elided (its row had been one more line under the views).
+        self.sound_note = ElidedLabel(self.audio.note)
         self.sound_note.setStyleSheet(MUTED + "font-size: 11px;")
-        self.sound_note.setWordWrap(True)
-        self.sound_note.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.sound_note.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
         self.sound_note.setVisible(bool(self.audio.note))
-        lay.addWidget(self.sound_note)
         self.job = JobBar()
         # Its height is kept while idle: the views must not jump when a transfer starts (issue 14).
         self.job.setFixedHeight(max(self.job.cancel_button.sizeHint().height(), 22))
@@ -235,14 +237,17 @@ class PreviewStep(StepWidget):
             self.curves[sig] = (src, res)
             self.cursors[sig] = cur
             self.plot_items[sig] = p
-        key = QLabel("Temporal dynamics (similarity-normalised shape, outer-eye-corner units):  "
-                     "<span style='color:#d1d1d6'>━ source</span>   <span style='color:#ff9f0a'>━ result</span>   "
-                     "<span style='color:#0a84ff'>│ frame shown</span>   r: Pearson correlation")
+        # One short line (the long one wrapped to two at 1024 px), the units in its tooltip.
+        key = QLabel("Dynamics:  <span style='color:#d1d1d6'>━ source</span>   "
+                     "<span style='color:#ff9f0a'>━ result</span>   <span style='color:#0a84ff'>│ frame shown</span>"
+                     "   r: Pearson")
+        key.setToolTip("Temporal dynamics of the similarity-normalised shape, in outer-eye-corner units; "
+                       "r is the Pearson correlation of the result's signal with the source's")
         key.setStyleSheet(MUTED + "font-size: 11px;")
-        # Wraps where the window is narrow: on one line it alone was 705 px, the step's
-        # widest row (a maximised 1024 px window leaves 734).
-        key.setWordWrap(True)
-        lay.addWidget(key)
+        key_row = QHBoxLayout()
+        key_row.addWidget(key)
+        key_row.addWidget(self.sound_note, 1)
+        lay.addLayout(key_row)
         lay.addWidget(self.plots, 2)
 
         self.clip_box.currentIndexChanged.connect(lambda _: self.selection_changed())
@@ -347,7 +352,7 @@ class PreviewStep(StepWidget):
         shown = lines if len(lines) <= MAX_NOTES else [
             *lines[:MAX_NOTES - 1], f"(+{len(lines) - MAX_NOTES + 1} more notes: hover here to read them all)"]
         self.missing.setText("\n".join(shown))
-        self.missing.setToolTip("\n\n".join(lines) if len(shown) < len(lines) else "")
+        self.missing.setToolTip("\n\n".join(lines))  # each note whole (the lines are elided)
         self.missing.setVisible(bool(lines))
         self.export_button.setEnabled(why is None)
         self.export_button.setToolTip(f"Not yet: {why}" if why else "Export the transfer as a video with sound")

@@ -8,12 +8,12 @@ from PySide6.QtWidgets import QLabel, QSizePolicy
 
 
 class ElidedLabel(QLabel):
-    """A QLabel of one line that gives way to its neighbours in a row.
+    """A QLabel of one line (or of one line per ``\n``) that gives way to its neighbours.
 
     A plain label with an ``Ignored`` width policy is cut mid-glyph when the window is
     narrow (at 1024 px the pair count under the Correspondences step showed a lone "0");
-    this one draws as much of the text as fits and ends it with "…", and its tooltip
-    holds the whole text.
+    this one draws as much of each line as fits and ends it with "…", and its tooltip
+    holds the whole text. Lines never wrap, so the label's height is its line count's.
     """
 
     def __init__(self, text: str = "", parent=None):
@@ -27,8 +27,9 @@ class ElidedLabel(QLabel):
         self.update()
 
     def shown_text(self) -> str:
-        """The text as drawn at the label's current width."""
-        return self.fontMetrics().elidedText(self.text(), Qt.TextElideMode.ElideRight, max(self.width(), 0))
+        """The text as drawn at the label's current width (each line elided on its own)."""
+        fm, w = self.fontMetrics(), max(self.width(), 0)
+        return "\n".join(fm.elidedText(line, Qt.TextElideMode.ElideRight, w) for line in self.text().split("\n"))
 
     def paintEvent(self, event) -> None:
         painter = QPainter(self)

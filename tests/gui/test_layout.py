@@ -77,6 +77,33 @@ def test_every_step_fits_the_window(demo_window, qtbot, open_step, size):
     assert fits, (label.text(), label.size().toTuple())
 
 
+def test_the_preview_with_two_notes_fits_a_maximised_small_window(demo_window, qtbot, open_step):
+    """The d19 -> s18 review, maximised on a 1024x700 screen: two notes (lost frames, a
+    mouth that never opens) wrapped to five lines, and the sound note and the plots' key took
+    a line more each, so the plots were cut under their titles behind a dark scroll bar."""
+    w = demo_window
+    w.resize(1000, 650)
+    qtbot.waitUntil(lambda: (w.width(), w.height()) == (1000, 650), timeout=5_000)
+    ps = open_step(w, "export")
+    qtbot.waitUntil(lambda: len(ps.cache.get(ps.selection(), {})) >= 1, timeout=SLOW)
+    long = ("d19man/d19: 15 of 250 frames lost by the tracker (red in the frame strip): annotate a few of "
+            "them in the Landmarks step, then Build models and track clips again")
+    ps._outline = [long, "s18woman opens the mouth over 4% of the range d19man does (lip 0.002-0.010 against "
+                         "0.003-0.173): its model shows only what its annotated frames show, so the result's "
+                         "mouth will barely open. Add s18woman footage where the mouth opens (speech)"]
+    ps.sound_note.setText("No sound: QtMultimedia is not installed (it comes with PySide6-Addons: "
+                          "pip install PySide6-Addons)")
+    ps.sound_note.show()
+    ps._show_needs()
+    qtbot.wait(80)
+    assert len(ps.missing.text().splitlines()) == 2 and long in ps.missing.toolTip()
+    assert ps.missing.height() <= 2 * ps.missing.fontMetrics().lineSpacing() + 6  # two lines, not five
+    area = w.steps._areas[[s.key for s in w.steps].index("export")]
+    assert not area.verticalScrollBar().isVisible(), (ps.minimumSizeHint().toTuple(), area.viewport().size().toTuple())
+    assert not _off_screen(w, ps)
+    assert ps.plots.height() >= 140
+
+
 def test_long_subject_names_do_not_widen_a_step(demo_window, qtbot, open_step):
     # A studio names its subjects at length; the step titles that name them (the
     # Correspondences' source and candidates, the Preview's columns) had taken their
