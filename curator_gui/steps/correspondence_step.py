@@ -786,14 +786,20 @@ class CorrespondenceStep(StepWidget):
         k = self._ei_row["source"].get(fid)
         self.source_ei.set_image(self.source_data.images[k] if k is not None else None)
         count = int(self.cands.counts[r])
-        lines = [f"{frame_id_text(fid)}: training frame {r + 1} of {n}",
-                 f"{count} candidate(s) with SSIM ≥ {self.cands.delta:.3f}"]
+        # Short lines: beside the EI the column is ~100 px wide, and the long ones wrapped to
+        # seven lines that made the step scroll on a maximised 1024x700 window (the frame's
+        # id is in the title above).
+        lines = [f"frame {r + 1} of {n}", f"{count} candidate{'' if count == 1 else 's'}"]
         if pair is not None:
-            lines.append(f"<b style='color:#34c759'>paired with {frame_id_text(pair.target)}</b> ({pair.how}"
-                         + (f", SSIM {pair.ssim:.3f}" if pair.ssim is not None else "") + ")")
+            lines.append(f"<b style='color:#34c759'>paired: {frame_id_text(pair.target)}</b>")
         else:
             lines.append("not paired yet")
         self.source_info.setText("<br>".join(lines))
+        self.source_info.setToolTip(
+            f"{frame_id_text(fid)}: training frame {r + 1} of {n}; {count} candidate(s) with SSIM ≥ "
+            f"{self.cands.delta:.3f}; " + (f"paired with {frame_id_text(pair.target)} ({pair.how}"
+                                           + (f", SSIM {pair.ssim:.3f}" if pair.ssim is not None else "") + ")"
+                                           if pair is not None else "not paired yet"))
         self.prev_button.setEnabled(r > 0)
 
         K = self.k_spin.value()

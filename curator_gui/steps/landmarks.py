@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import sys
 
-from PySide6.QtCore import QObject, Qt, QTimer, Signal
+from PySide6.QtCore import QObject, QSize, Qt, QTimer, Signal
 from PySide6.QtWidgets import (
     QCheckBox,
     QHBoxLayout,
@@ -53,6 +53,17 @@ SUGGEST_N = 8
 def suggest_frames_job(project, subject, n, progress=None) -> list:
     """:func:`aamcore.steps.landmarks.suggest_frames` (run on a pool thread)."""
     return suggest_frames(project, subject, n, progress=progress)
+
+
+class _ShortList(QListWidget):
+    """The suggested frames: as tall as the panel leaves, asking for little.
+
+    The step sits in a scroll area that gives it its preferred height; a list's default
+    hint (192 px) made that taller than a 1280x800 window's room, and "Next frame to
+    check" went below the fold."""
+
+    def sizeHint(self):
+        return QSize(200, 80)
 
 
 class ModelLoop(QObject):
@@ -275,7 +286,7 @@ class LandmarksStep(StepWidget):
                                        "(k-means on face crops); G goes to the next one")
         self.suggest_button.clicked.connect(self.suggest_frames)
         v.addWidget(self.suggest_button)
-        self.suggested_list = QListWidget()
+        self.suggested_list = _ShortList()
         self.suggested_list.setObjectName("suggestedFrames")
         self.suggested_list.setFocusPolicy(Qt.FocusPolicy.NoFocus)
         self.suggested_list.itemClicked.connect(self._suggested_clicked)

@@ -138,7 +138,9 @@ def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_ste
     from curator_gui.widgets.tools import frame_id_text
 
     fid = frame_id_text(st.current_source())
-    assert st.source_title.text().startswith(f"Source  {fid}") and st.source_info.text().startswith(fid)
+    assert st.source_title.text().startswith(f"Source  {fid}") and st.source_info.toolTip().startswith(fid)
+    # Beside the EI: short lines (long ones wrapped to seven and the step scrolled at 1024x700).
+    assert st.source_info.text().startswith(f"frame {r + 1} of ") and "not paired yet" in st.source_info.text()
     cards = [c for c in st.cards if c.isVisible()]
     assert cards and cards[0].target is not None and cards[0].image.image() is not None
     scores = [float(c.score.text()) for c in cards]

@@ -104,6 +104,15 @@ def test_the_preview_with_two_notes_fits_a_maximised_small_window(demo_window, q
     assert ps.plots.height() >= 140
 
 
+def test_the_landmarks_step_asks_for_little_height(window):
+    """The step's scroll area gives it its preferred height: with the suggested-frames
+    list's default hint (192 px) that was 412 px, and under Xvfb at 1280x800 the review saw
+    "Next frame to check" pushed below the fold by the list."""
+    step = window.steps[0]
+    assert step.sizeHint().height() <= 320, step.sizeHint().toTuple()
+    assert step.suggested_list.sizeHint().height() <= 100
+
+
 def test_long_subject_names_do_not_widen_a_step(demo_window, qtbot, open_step):
     # A studio names its subjects at length; the step titles that name them (the
     # Correspondences' source and candidates, the Preview's columns) had taken their
