@@ -64,6 +64,14 @@ RECORD_SUFFIX = ".batch.json"
 LAYOUTS = ("target", "side-by-side")
 
 
+def export_name(clip: str, method: str, onto: str, layout: str = "target", landmarks: bool = False) -> str:
+    """The file name an export of ``clip`` onto scene ``onto`` (``CLIP`` or ``CLIP:INDEX``)
+    gets by default, in a batch and in the GUI's Export dialog alike:
+    ``CLIP_METHOD_on_SCENE[_side-by-side][_landmarks].mp4``."""
+    suffix = ("" if layout == "target" else f"_{layout}") + ("_landmarks" if landmarks else "")
+    return f"{clip}_{method}_on_{onto.replace(':', '-')}{suffix}.mp4"
+
+
 class BatchFailed(AamError):
     """Some jobs failed (the others finished): exit status 1, and names the jobs."""
 
@@ -93,8 +101,7 @@ class Job:
 
     def __post_init__(self):
         if not self.out:
-            suffix = ("" if self.layout == "target" else f"_{self.layout}") + ("_landmarks" if self.landmarks else "")
-            self.out = f"exports/{self.clip}_{self.method}_on_{self.onto.replace(':', '-')}{suffix}.mp4"
+            self.out = f"exports/{export_name(self.clip, self.method, self.onto, self.layout, self.landmarks)}"
         if not self.id:
             self.id = Path(self.out).stem
 

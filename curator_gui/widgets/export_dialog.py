@@ -28,6 +28,7 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
 )
 
+from aamcore.steps.batch import export_name
 from aamcore.steps.transfer import MostlyLostError, eye_opening_for, transfer_clip, transfer_methods
 from curator_gui.errors import ask, gui_terms
 from curator_gui.widgets.batch_panel import show_batch_dialog
@@ -177,6 +178,7 @@ class ExportDialog(QDialog):
             w.currentIndexChanged.connect(lambda _: self._default_name())
         self.onto_frame.valueChanged.connect(lambda _: self._default_name())
         self.layout_side.toggled.connect(lambda _: self._default_name())
+        self.landmarks.toggled.connect(lambda _: self._default_name())
         self.method_box.currentIndexChanged.connect(lambda _: self._show_eyes())
         self.clip_box.currentIndexChanged.connect(lambda _: self._show_format())
         self._default_name()
@@ -220,9 +222,8 @@ class ExportDialog(QDialog):
     def _default_name(self) -> None:
         if not self._auto_name:
             return
-        onto = self.onto().replace(":", "-")
-        side = "_side" if self.layout_side.isChecked() else ""
-        name = f"{self.clip_box.currentData()}_onto_{onto}_{self.method_box.currentData()}{side}.mp4"
+        name = export_name(self.clip_box.currentData(), self.method_box.currentData(), self.onto(),
+                           self.layout_value(), self.landmarks.isChecked())
         self.out_edit.setText(str(self.project.exports_dir / name))
 
     def _browse(self) -> None:

@@ -468,9 +468,11 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
     click(qtbot, st.export_button)
     dlg = st.export_dialog
     assert dlg.clip_box.currentData() == "bbaf2n" and dlg.method_box.currentData() == "sparse"
-    assert dlg.out_edit.text().endswith("bbaf2n_onto_lrwp9a_sparse.mp4")
+    # The batch's default name (one pattern for one idea: CLIP_METHOD_on_SCENE[_side-by-side][_landmarks]).
+    assert dlg.out_edit.text().endswith("bbaf2n_sparse_on_lrwp9a.mp4")
     dlg.layout_side.click()
     dlg.landmarks.click()
+    assert dlg.out_edit.text().endswith("bbaf2n_sparse_on_lrwp9a_side-by-side_landmarks.mp4")
     out = tmp_path / "exports" / "side.mp4"
     dlg.out_edit.clear()
     qtbot.keyClicks(dlg.out_edit, str(out))
