@@ -60,6 +60,8 @@ MAX_NOTES = 2
 #: Plot titles are small: four plots with their r must fit side by side at 1024 px.
 TITLE_SIZE = "9pt"
 SIGNALS = (("eye", "eye opening"), ("lip", "lip opening"), ("chin", "chin to nose"), ("width", "mouth width"))
+#: The plots' titles while a second method is compared (two r's to show).
+SHORT_LABELS = {"eye": "eyes", "lip": "lips", "chin": "chin", "width": "width"}
 #: Transfers kept in memory (each is 2 x n_frames images).
 CACHE_CLIPS = 4
 #: Frames are kept for display at most this many pixels on their long side: a 1080x1920
@@ -67,6 +69,8 @@ CACHE_CLIPS = 4
 #: (the views are about 500 px wide at the default window size; the export is full size).
 DISPLAY_SIDE = 960
 SCENE_CLIP = -1  # the "frame" spin box value meaning "play the scene clip" (not hold one frame)
+#: The compared method's curves (Preview: side by side with ...).
+COMPARE_COLOUR = "#64d2ff"
 
 
 class _Plots(pg.GraphicsLayoutWidget):
@@ -223,27 +227,34 @@ class PreviewStep(StepWidget):
         self.plots = _Plots()
         self.plots.setBackground("#1c1c1e")
         self.plots.setMinimumHeight(140)
-        self.curves, self.cursors, self.plot_items = {}, {}, {}
+        self.curves, self.cursors, self.plot_items, self.compare_curves = {}, {}, {}, {}
+        self._r: dict = {}  # the shown method's r per signal (the dynamics' "r"), for the titles
+        self._rc: dict = {}  # the compared method's
         for c, (sig, label) in enumerate(SIGNALS):
             p = self.plots.addPlot(row=0, col=c)
             p.setTitle(label, size=TITLE_SIZE)
             p.showGrid(x=True, y=True, alpha=0.2)
             p.setLabel("bottom", "frame")
+            # A fixed width: sized by its tick labels ("0.6" or "0.625", as the data came) the
+            # four plots were a few pixels wider than the view now and then.
+            p.getAxis("left").setWidth(32)
             p.hideButtons()
             src = p.plot(pen=pg.mkPen("#d1d1d6", width=1.5), name="source")
             res = p.plot(pen=pg.mkPen("#ff9f0a", width=1.5), name="result")
+            # The compared method's result (side by side with ...), dashed.
+            self.compare_curves[sig] = p.plot(pen=pg.mkPen(COMPARE_COLOUR, width=1.3, style=Qt.PenStyle.DashLine),
+                                              name="compared")
             cur = pg.InfiniteLine(pos=0, angle=90, pen=pg.mkPen("#0a84ff", width=1.5))
             p.addItem(cur)
             self.curves[sig] = (src, res)
             self.cursors[sig] = cur
             self.plot_items[sig] = p
         # One short line (the long one wrapped to two at 1024 px), the units in its tooltip.
-        key = QLabel("Dynamics:  <span style='color:#d1d1d6'>━ source</span>   "
-                     "<span style='color:#ff9f0a'>━ result</span>   <span style='color:#0a84ff'>│ frame shown</span>"
-                     "   r: Pearson")
+        key = self.key_label = QLabel()
         key.setToolTip("Temporal dynamics of the similarity-normalised shape, in outer-eye-corner units; "
                        "r is the Pearson correlation of the result's signal with the source's")
         key.setStyleSheet(MUTED + "font-size: 11px;")
+        self._show_key(None)
         key_row = QHBoxLayout()
         key_row.addWidget(key)
         key_row.addWidget(self.sound_note, 1)
@@ -255,6 +266,8 @@ class PreviewStep(StepWidget):
         self.onto_frame.valueChanged.connect(lambda _: self.selection_changed())
         self.method_box.currentIndexChanged.connect(lambda _: self.selection_changed())
         self.compare_box.currentIndexChanged.connect(lambda _: self.selection_changed())
+        self.compare_box.currentIndexChanged.connect(lambda _: self._load_compared_dynamics())
+        self.method_box.currentIndexChanged.connect(lambda _: self._offer_compared())
         self.overlay_box.currentIndexChanged.connect(lambda _: self.show_frame(self.index))
         self.eyes_box.currentIndexChanged.connect(lambda _: self.set_eye_opening(self.eyes_box.currentData()))
         self._filling = False
@@ -471,6 +484,17 @@ class PreviewStep(StepWidget):
         if pick is not None:
             self.method_box.setCurrentIndex(have.index(pick))
         self._filling = False
+        self._offer_compared()
+
+    def _offer_compared(self) -> None:
+        """The compare list offers every trained method but the one shown (sparse beside
+        sparse compared nothing); a comparison with the method now shown is dropped."""
+        shown = self.method_box.currentData()
+        model = self.compare_box.model()
+        for i in range(1, self.compare_box.count()):
+            model.item(i).setEnabled(self.compare_box.itemData(i) != shown)
+        if self.compare_box.currentData() is not None and self.compare_box.currentData() == shown:
+            self.compare_box.setCurrentIndex(0)
 
     # ---------------------------------------------------------------- selection and production
     def selection(self):
@@ -615,8 +639,9 @@ class PreviewStep(StepWidget):
         """Empty plots: no curves, no frame line and no numbers on the axes (they were the
         last clip's ranges: a new project showed another project's scales)."""
         self._outline = []
+        self._r, self._rc = {}, {}
         for s, _ in SIGNALS:
-            for curve in self.curves[s]:
+            for curve in (*self.curves[s], self.compare_curves[s]):
                 curve.setData([], [])
             self.cursors[s].hide()
             self._axis_values(s, False)
@@ -634,10 +659,59 @@ class PreviewStep(StepWidget):
         clip, onto, method = sel
         self._dyn_onto = onto
         self.bg.call("dynamics", fn, self.project, clip, method=method, onto=onto, on_result=self._show_dynamics)
+        self._load_compared_dynamics()
+
+    def _load_compared_dynamics(self) -> None:
+        """The compared method's result curves (dashed), or none."""
+        for s, _ in SIGNALS:
+            self.compare_curves[s].setData([], [])
+        comp = self.compare_selection()
+        self._show_key(None if comp is None else comp[2])
+        self._rc = {}
+        self._titles()
+        if comp is None or self.project is None or self.blocker() is not None:
+            return
+        pr, (clip, onto, method) = self.project, comp
+        if not (pr.track_path(pr.source, clip).exists() and pr.track_path(pr.target, onto.split(":")[0]).exists()):
+            return  # the first method's production tracks them; its dynamics come after
+        self.bg.call("dynamics-compared", dynamics, pr, clip, method=method, onto=onto,
+                     on_result=lambda dyn, c=comp: self._show_compared_dynamics(c, dyn))
+
+    def _show_compared_dynamics(self, comp, dyn) -> None:
+        if comp != self.compare_selection():
+            return
+        for s, _ in SIGNALS:
+            res = np.asarray(dyn.get("result", {}).get(s, []), dtype=float)
+            self.compare_curves[s].setData(np.arange(len(res)), res, connect="finite")
+        self._rc = {**(dyn.get("r", {}) or {}), "width_r": dyn.get("width_r")}
+        self._titles()
+
+    def _titles(self) -> None:
+        """Each plot's title: its signal, the shown method's r, and the compared one's."""
+        def value(r, s):
+            v = r.get(s, r.get(f"{s}_r"))
+            return v if isinstance(v, (int, float)) and np.isfinite(v) else None
+
+        for s, label in SIGNALS:
+            a, b = value(self._r, s), value(self._rc, s)
+            if a is None:
+                text = label
+            elif b is None:
+                text = f"{label}  r = {a:.2f}"
+            else:  # no longer than one r's title: four plots must stay inside a 1000 px window
+                text = f"{SHORT_LABELS[s]}  r = {a:.2f} / {b:.2f}"
+            self.plot_items[s].setTitle(text, size=TITLE_SIZE)
+
+    def _show_key(self, compared) -> None:
+        extra = (f"   <span style='color:{COMPARE_COLOUR}'>┅ {compared}</span>" if compared else "")
+        self.key_label.setText("Dynamics:  <span style='color:#d1d1d6'>━ source</span>   "
+                               "<span style='color:#ff9f0a'>━ result</span>" + extra +
+                               "   <span style='color:#0a84ff'>│ frame shown</span>   r: Pearson"
+                               + (f" (shown / {compared})" if compared else ""))
 
     def _show_dynamics(self, dyn) -> None:
         r = {**(dyn.get("r", {}) or {}), "width_r": dyn.get("width_r")}
-        for s, label in SIGNALS:
+        for s, _ in SIGNALS:
             src = np.asarray(dyn.get("source", {}).get(s, []), dtype=float)
             res = np.asarray(dyn.get("result", {}).get(s, []), dtype=float)
             a, b = self.curves[s]
@@ -647,9 +721,8 @@ class PreviewStep(StepWidget):
             self._axis_values(s, True)
             self.cursors[s].setValue(self.index)
             self.cursors[s].show()
-            rv = r.get(s, r.get(f"{s}_r"))
-            has_r = isinstance(rv, (int, float)) and np.isfinite(rv)
-            self.plot_items[s].setTitle(f"{label}   r = {rv:.2f}" if has_r else label, size=TITLE_SIZE)
+        self._r = r
+        self._titles()
         # A scene whose head turns away from the mapped face's pose: said under the step.
         if "outline" in dyn and self.project is not None:
             self._outline = outline_warnings(self.project, dyn, self._dyn_onto)

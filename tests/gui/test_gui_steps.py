@@ -454,8 +454,23 @@ def test_preview_scrub_play_switch_method_and_export(demo_window, qtbot, open_st
     assert st.compare_col.isVisible() and st.compare_selection() == ridge
     qtbot.waitUntil(lambda: st.compare_view.image() is not None, timeout=SLOW)
     assert "ridge" in st.compare_title.text()
+    # ...and in the plots: ridge's result dashed beside sparse's, both r in each title.
+    def compared_points():
+        y = st.compare_curves["lip"].getData()[1]
+        return 0 if y is None else len(y)
+
+    qtbot.waitUntil(lambda: compared_points() == st.n_frames, timeout=SLOW)
+    assert "/" in st.plot_items["lip"].titleLabel.text and "┅ ridge" in st.key_label.text()
+    view = st.plots.viewport().width()
+    assert all(p.sceneBoundingRect().right() <= view + 1 for p in st.plot_items.values())  # none cut off
+    sparse_lip, ridge_lip = st.curves["lip"][1].getData()[1], st.compare_curves["lip"].getData()[1]
+    assert not np.allclose(sparse_lip, ridge_lip)  # two methods, two results
+    # The method shown is not offered to compare with itself.
+    item = st.compare_box.model().item(st.compare_box.findData("sparse"))
+    assert not item.isEnabled() and st.compare_box.model().item(st.compare_box.findData("ridge")).isEnabled()
     st.compare_box.setCurrentIndex(0)
     assert not st.compare_col.isVisible()
+    assert compared_points() == 0 and "┅" not in st.key_label.text()
     # Sound: the source clip's (QtMultimedia), or a visible note saying what is missing.
     if st.audio.available:
         assert st.audio.path == demo_window.project.clip_path("s1", "bbaf2n")
