@@ -67,3 +67,28 @@ def last_frame(settings: QSettings, folder):
 
 def set_last_frame(settings: QSettings, folder, key) -> None:
     settings.setValue(f"projects/{_project_key(folder)}/frame", [str(key[0]), str(key[1]), str(int(key[2]))])
+
+
+def suggested_frames(settings: QSettings, folder) -> dict:
+    """The frames Suggest frames last proposed in a project, per subject:
+    ``{subject: [(clip, index), ...]}`` (kept across sessions: the list was empty after reopening)."""
+    out: dict = {}
+    root = f"projects/{_project_key(folder)}/suggested"
+    settings.beginGroup(root)
+    try:
+        for subject in settings.childKeys():
+            frames = []
+            for item in _list(settings.value(subject)):
+                clip, _, index = str(item).rpartition(":")
+                if clip and index.isdigit():
+                    frames.append((clip, int(index)))
+            out[subject] = frames
+    finally:
+        settings.endGroup()
+    return out
+
+
+def set_suggested_frames(settings: QSettings, folder, subject: str, frames) -> None:
+    """Remember a subject's suggested frames (``(clip, index)`` pairs) for the project."""
+    settings.setValue(f"projects/{_project_key(folder)}/suggested/{subject}",
+                      [f"{clip}:{int(index)}" for clip, index in frames])

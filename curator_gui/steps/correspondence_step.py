@@ -773,6 +773,7 @@ class CorrespondenceStep(StepWidget):
             self.source_title.setText("Source frame")
             self.cand_title.setText("Target candidates")
             self.source_info.setText("")
+            self.source_info.setToolTip("")
             self.source_ei.set_image(None)
             self._show_counts()  # no candidates: no counts and no δ (not another project's)
             self._fill_pairs()
@@ -832,6 +833,8 @@ class CorrespondenceStep(StepWidget):
         if self.pairs is None or self.project is None:
             self.pairs_title.setText("Pairs")
             self.pairs_count.clear()
+            self.pairs_count.setToolTip("")
+            self.pairs_count.setStyleSheet("")
             return
         pr = self.project
         n_auto = sum(p.how == "auto" for p in self.pairs)

@@ -26,6 +26,7 @@ from curator_gui import keymap
 from curator_gui.model.rebuild import parse_line
 from curator_gui.model.session import ANNOTATION, SUGGESTION, TRACKED
 from curator_gui.model.store import FrameKey
+from curator_gui.settings import set_suggested_frames, suggested_frames
 from curator_gui.steps.base import StepWidget
 from curator_gui.widgets.editor_view import LandmarkView
 from curator_gui.widgets.elided_label import ElidedLabel
@@ -336,6 +337,8 @@ class LandmarksStep(StepWidget):
         def got(frames, session=s):
             if session is self.session:
                 keys = [FrameKey(subject, f["clip"], f["frame"]) for f in frames]
+                set_suggested_frames(self.window.settings, session.project.root, subject,
+                                     [(k.clip, k.index) for k in keys])
                 if session.key is not None and session.key.subject != subject:
                     self._suggested[subject] = keys  # another subject is shown now: kept for later
                     return
@@ -472,6 +475,13 @@ class LandmarksStep(StepWidget):
         self._seen: dict = {}  # subject -> annotated frames as last seen (status_changed)
         self._last_key = None
         self.suggested_list.clear()
+        if session is not None:  # what Suggest frames proposed in an earlier session
+            pr = session.project
+            for subject, frames in suggested_frames(self.window.settings, pr.root).items():
+                if subject in pr.subjects:
+                    clips = set(pr.clip_names(subject))
+                    self._suggested[subject] = [FrameKey(subject, c, i) for c, i in frames
+                                                if c in clips and i < pr.clip(subject, c).n_frames]
         if session is None:
             self.frame_label.setText("No project")
             self.pill.clear()
@@ -495,14 +505,26 @@ class LandmarksStep(StepWidget):
         self.help.raise_()
         self.refresh()
         self.update_quality()
+        if session.key is not None:
+            self._restore_suggested(session.key.subject)
+            self._last_key = session.key
 
     def _on_frame_for_loop(self, key) -> None:
         last = getattr(self, "_last_key", None)
+        if last is None:
+            self._restore_suggested(key[0])
         if last is None or (last[0], last[1]) != (key[0], key[1]):
             self.update_quality()  # another clip: its own track's colours
         if last is not None and last[0] != key[0]:
             self._subject_changed(last[0], key[0])
         self._last_key = key
+
+    def _restore_suggested(self, subject: str) -> None:
+        """On the project's first frame: the subject's suggested frames of an earlier session."""
+        s = self.session
+        if s is not None and not s.suggested and self._suggested.get(subject):
+            s.suggested = self._suggested.pop(subject)
+            self._fill_suggested()
 
     def _subject_changed(self, old: str, new: str) -> None:
         """The panel follows the subject shown: its own suggested frames and its own count

@@ -267,6 +267,10 @@ def test_reopening_shows_saved_work_and_remembers_the_frame(qtbot, project_dir, 
     w.session.goto(("s1", "pripzn", 12))
     w.session.copy_previous()
     w.steps_stack.setCurrentIndex(0)
+    step = w.steps[0]
+    qtbot.mouseClick(step.suggest_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: step.suggested_list.count() == 8, timeout=120000)
+    suggested = [step.suggested_list.item(i).text() for i in range(8)]
     w.close()
     w2 = MainWindow()
     qtbot.addWidget(w2)
@@ -275,6 +279,9 @@ def test_reopening_shows_saved_work_and_remembers_the_frame(qtbot, project_dir, 
     assert w2.session.key == FrameKey("s1", "pripzn", 12)
     assert w2.session.doc.kind == "annotation"
     assert gui_settings.is_file()
+    # The suggested frames are there again (the list was empty after reopening).
+    lst = w2.steps[0].suggested_list
+    assert [lst.item(i).text() for i in range(lst.count())] == suggested
     w2.close()
 
 
