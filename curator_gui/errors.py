@@ -22,6 +22,11 @@ GUI_HINTS = (
     (re.compile(r"run 'aamcore accept --auto'"), "use Choose N automatically in the Correspondences step"),
     (re.compile(r"run 'aamcore (ssim|candidates)[^']*'( first)?"), "use Compute SSIM in the Correspondences step"),
     (re.compile(r"run 'aamcore [^']*'"), "use the workflow steps on the left, in order"),
+    (re.compile(r"use --ignore-checksum to import anyway"),
+     "tick 'Import even if the file was made for another video' to import anyway"),
+    (re.compile(r"--frames '([^']*)'"), r"Frames '\1'"),
+    (re.compile(r"say which with --frames"), "say which in Frames"),
+    (re.compile(r"but --frames names"), "but Frames names"),
     (re.compile(r"check the clip and its track, or pass --allow-lost to transfer anyway"),
      "annotate a few of its frames in the Landmarks step (W: Next frame to check), then Build models "
      "and track clips again"),

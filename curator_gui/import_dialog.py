@@ -7,6 +7,7 @@ so a refused file leaves the form open with the reason under it, as the CLI woul
 
 from __future__ import annotations
 
+import html
 from collections.abc import Callable
 from pathlib import Path
 
@@ -67,9 +68,9 @@ class ImportLandmarksDialog(QDialog):
         self.format = summary["format"]
         lay = QVBoxLayout(self)
         n = summary["frames"]
-        about = QLabel(f"<b>{self.path.name}</b>: {FORMAT_NAMES.get(self.format, self.format)}, "
+        about = QLabel(f"<b>{html.escape(self.path.name)}</b>: {FORMAT_NAMES.get(self.format, self.format)}, "
                        f"{n} frame{'s' if n != 1 else ''}"
-                       + (f" (made for clip {summary['clip']!r})" if summary.get("clip") else ""))
+                       + (f" (made for clip {html.escape(repr(summary['clip']))})" if summary.get("clip") else ""))
         about.setWordWrap(True)
         about.setToolTip(str(self.path))
         lay.addWidget(about)
@@ -127,9 +128,9 @@ class ImportLandmarksDialog(QDialog):
         self.setMinimumWidth(480)
 
     def values(self) -> dict:
-        """The form as ``EditorSession.import_landmarks``'s arguments."""
+        """The form as ``EditorSession.import_landmarks``'s arguments, and the file's ``format``."""
         subject, clip = self.clip.currentData()
-        return {"subject": subject, "clip": clip, "path": self.path,
+        return {"subject": subject, "clip": clip, "path": self.path, "format": self.format,
                 "frames": self.frames.text().strip() or None, "reference": self.as_reference.isChecked(),
                 "check_checksum": not self.ignore_checksum.isChecked()}
 

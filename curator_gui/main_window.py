@@ -27,7 +27,7 @@ from PySide6.QtWidgets import (
 
 from aamcore.errors import AamError, Cancelled
 from aamcore.project.project import Project
-from aamcore.steps.landmarks import landmark_file_summary, parse_frames, suggest_landmarks
+from aamcore.steps.landmarks import parse_frames, suggest_landmarks
 from curator_gui import keymap
 from curator_gui.errors import ERROR_FILTERS, ask, gui_terms, show_error, show_info, show_message
 from curator_gui.model import actions
@@ -848,14 +848,16 @@ class MainWindow(QMainWindow):
         """Run one import from the dialog; the reason it was refused, or None."""
         v = dict(values)
         subject, clip = v["subject"], v["clip"]
+        whole = v.pop("format") != "track_json"  # entries in order: the frames must name them all
+        if whole and not v["frames"]:
+            return f"Say which frames of {clip} the file's entries are for (Frames: e.g. 0,12,40)"
         try:
             if not v["reference"]:
                 # Frames annotated already (perhaps corrected by hand): replaced only if the user says so.
                 frames = parse_frames(v["frames"], self.project.clip(subject, clip).n_frames, path=v["path"])
-                mine = sorted(set(frames) & set(self.session.store.annotated_indices(subject, clip)))
+                mine = sorted(set(frames) & set(self.project.annotated_indices(subject, clip)))
                 if mine:
                     listed = ", ".join(map(str, mine[:12])) + (", ..." if len(mine) > 12 else "")
-                    whole = landmark_file_summary(v["path"])["format"] != "track_json"
                     text = (f"{len(mine)} of the {len(frames)} frames are annotated already ({clip}: {listed}).\n\n"
                             "Replace their annotations with the file's points?")
                     if not ask(self, text, yes="Replace them", no="Cancel" if whole else "Keep mine"):
@@ -867,7 +869,7 @@ class MainWindow(QMainWindow):
                         v["frames"] = ",".join(map(str, others))
             done = self.session.import_landmarks(v.pop("subject"), v.pop("clip"), v.pop("path"), **v)
         except (AamError, OSError) as e:
-            return str(e)
+            return gui_terms(str(e))
         what = "reference landmarks" if values["reference"] else "annotations"
         note = ""
         if done.skipped:

@@ -145,13 +145,18 @@ def recorded_inputs(path) -> dict | None:
 
 
 # ---------------------------------------------------------------------------- mappings
-def save_mapping(project, method, regs) -> None:
-    """Store one method's three regressors in ``mappings/<method>.npz``."""
+def save_mapping(project, method, regs, inputs: dict | None = None) -> None:
+    """Store one method's three regressors in ``mappings/<method>.npz``, with what they were
+    trained on (``inputs``: :func:`mapping_inputs` taken when the training read its pairs and
+    models; taken now when None)."""
     arrays = {}
     for part, reg in regs.items():
         arrays.update({f"{part}.{k}": v for k, v in reg.to_arrays().items()})
     atomic_save_npz(project.mapping_path(method), **arrays)
-    record_inputs(project.mapping_path(method), mapping_inputs(project))
+    record = dict(inputs) if inputs is not None else mapping_inputs(project)
+    if method == "theobald":
+        record.pop("pairs", None)
+    record_inputs(project.mapping_path(method), record)
 
 
 def mapping_stale(project, method) -> bool:
@@ -160,7 +165,7 @@ def mapping_stale(project, method) -> bool:
     trained before records were kept) or without the mapping."""
     path = project.mapping_path(method)
     recorded = recorded_inputs(path) if path.exists() else None
-    return recorded is not None and recorded != mapping_inputs(project)
+    return recorded is not None and recorded != mapping_inputs(project, method)
 
 
 def load_mapping(project, method) -> dict:
@@ -248,25 +253,29 @@ def evaluation_path(project):
     return project.mapping_path("mean").with_name("leave_one_out.json")
 
 
-def mapping_inputs(project) -> dict:
+def mapping_inputs(project, method: str | None = None) -> dict:
     """What the mappings and their leave-one-out errors depend on: the pairs and both models
-    (a fingerprint each; ``integrity.file_sha256``, cached while a file is unchanged)."""
+    (a fingerprint each; ``integrity.file_sha256``, cached while a file is unchanged).
+    ``method="theobald"``: the models only (its maps need no pairs)."""
     from aamcore.project.integrity import file_sha256
 
     def fp(path):
         return file_sha256(path) if path.exists() else None
 
-    return {"pairs": fp(project.pairs_path()),
-            "models": {s: fp(project.model_path(s)) for s in (project.source, project.target)}}
+    out = {"models": {s: fp(project.model_path(s)) for s in (project.source, project.target)}}
+    if method != "theobald":
+        out["pairs"] = fp(project.pairs_path())
+    return out
 
 
-def save_evaluation(project, results: dict) -> dict:
+def save_evaluation(project, results: dict, inputs: dict | None = None) -> dict:
     """Store leave-one-out results ``{method: {"shape_rmse", "texture_rmse"}}`` with the mappings.
 
     Methods evaluated earlier on the same pairs and models are kept; results of other
-    inputs are dropped.  Returns the stored results.
+    inputs are dropped.  ``inputs``: :func:`mapping_inputs` taken when the evaluation read
+    its pairs and models (now when None).  Returns the stored results.
     """
-    inputs = mapping_inputs(project)
+    inputs = mapping_inputs(project) if inputs is None else inputs
     old = load_evaluation(project)
     merged = dict(old["results"]) if old is not None and not old["stale"] else {}
     for method, r in results.items():

@@ -181,7 +181,8 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
     outside = [(int(i), problem) for i, p in zip(idx, pts, strict=True)
                if (problem := outside_problem(p, size))]
     if 2 * len(outside) > len(idx):
-        raise LandmarkFileError(path, f"frame {outside[0][0]}: {outside[0][1]}; not imported")
+        raise LandmarkFileError(path, f"the face lies outside the image on {len(outside)} of the {len(idx)} frames "
+                                      f"imported (frame {outside[0][0]}: {outside[0][1]}); not imported")
     skipped = [] if reference else [i for i, _ in outside]
     keep = ~np.isin(idx, skipped)
     idx, pts = [int(i) for i in np.asarray(idx)[keep]], pts[keep]

@@ -15,7 +15,7 @@ from aamcore.mapping.evaluation import leave_one_out
 from aamcore.mapping.linear import RidgeRegressor, SparseRegressor
 from aamcore.mapping.theobald import TheobaldRegressor, shape_prior_options, theobald_shape_map, theobald_texture_map
 from aamcore.progress import report
-from aamcore.project.store import load_model, load_pairs, mapping_stale, save_mapping
+from aamcore.project.store import load_model, load_pairs, mapping_inputs, mapping_stale, save_mapping
 from aamcore.steps.landmarks import frame_landmarks
 from aamcore.threads import one_blas_thread
 
@@ -128,8 +128,12 @@ def fit_mapping(method, data: PairData, theobald=None) -> dict:
 
 
 @one_blas_thread
-def train(project, methods=None, progress=None, data=None) -> dict:
+def train(project, methods=None, progress=None, data=None, inputs=None) -> dict:
     """Learn W_u, W_l, W_t for each method from the accepted pairs, and save them.
+
+    ``inputs``: :func:`aamcore.project.store.mapping_inputs` as they were when ``data`` was
+    read (taken here, before anything is read, when None): each mapping records what it was
+    trained on, so a pair changed during the training leaves it stale, not fresh.
 
     Returns
     -------
@@ -137,6 +141,7 @@ def train(project, methods=None, progress=None, data=None) -> dict:
         ``{method: {"upper": Regressor, "lower": ..., "texture": ...}}``.
     """
     methods = list(methods or MAPPING_METHODS)
+    inputs = mapping_inputs(project) if inputs is None else inputs
     src, tgt = load_model(project, project.source), load_model(project, project.target)
     data = data or pair_data(project, source_aam=src, target_aam=tgt)
     # Theobald's shape maps are also the learnt linear methods' prior (mapping.shape_prior_options).
@@ -144,7 +149,7 @@ def train(project, methods=None, progress=None, data=None) -> dict:
     out = {}
     for k, method in enumerate(methods):
         regs = fit_mapping(method, data, theo)
-        save_mapping(project, method, regs)
+        save_mapping(project, method, regs, inputs=inputs)
         out[method] = regs
         report(progress, k + 1, len(methods))
     return out

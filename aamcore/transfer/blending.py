@@ -105,11 +105,12 @@ def delaunay(points) -> np.ndarray:
     return order[pos].reshape(-1, 3)[ok].astype(np.int64)
 
 
-def scene_mesh(scene_points, new_points, margin: float = 0.35, image_size=None):
+def scene_mesh(scene_points, new_points, margin: float = 0.35, shape=None):
     """The scene warp's mesh: ``(S, D, triangles)``, the scene's and the new landmarks each
     followed by the 16 :func:`anchor_points` of both, and the Delaunay triangles of ``D``.
 
-    The anchors' box is clipped to the image (``image_size``), unless that folds the mesh
+    The anchors' box is clipped to the image (``shape``: its ``(height, width)``, as
+    ``image.shape[:2]``), unless that folds the mesh
     (:func:`folds`): where the face reaches the frame's edge (a chin at the bottom, a
     head leaving the shot), anchors clipped onto the edge lie between the scene's jaw and
     the new one, and the warp tore the hair and the neck (wild d18 onto d3: folds outside
@@ -118,13 +119,18 @@ def scene_mesh(scene_points, new_points, margin: float = 0.35, image_size=None):
     src = np.asarray(scene_points, dtype=np.float64)
     dst = np.asarray(new_points, dtype=np.float64)
     both = np.concatenate([src, dst])
-    for size in ((image_size, None) if image_size is not None else (None,)):
+
+    def mesh(size):
         anchors = anchor_points(both, margin, size)
         S, D = np.concatenate([src, anchors]), np.concatenate([dst, anchors])
         tris = delaunay(D)
-        if size is None or not folds(S, D, tris):
-            break
-    return S, D, tris
+        return S, D, tris, folds(S, D, tris)
+
+    clipped = mesh(shape)
+    if shape is None or not clipped[3]:
+        return clipped[:3]
+    free = mesh(None)
+    return (free if free[3] < clipped[3] else clipped)[:3]  # the one that folds less
 
 
 def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35, step: int = 4,
@@ -157,7 +163,7 @@ def warp_scene(image: np.ndarray, scene_points, new_points, margin: float = 0.35
         The region that was warped.
     """
     H, W = image.shape[:2]
-    S, D, tris = scene_mesh(scene_points, new_points, margin, (H, W))
+    S, D, tris = scene_mesh(scene_points, new_points, margin, shape=(H, W))
     anchors = D[-16:]
     x0, y0 = np.floor(anchors.min(0)).astype(int)
     x1, y1 = np.ceil(anchors.max(0)).astype(int) + 1

@@ -511,8 +511,18 @@ class EditorSession:
         """
         from pathlib import Path
 
-        before = {} if reference else {
-            i: self.store.annotation(FrameKey(subject, clip, i)) for i in self.store.annotated_indices(subject, clip)}
+        from aamcore.steps.landmarks import parse_frames
+
+        before = {}
+        if not reference:
+            # From disk, not the store's cache: another program may have annotated some of
+            # these frames since (an undo must put those back, not delete them).
+            try:
+                wanted = set(parse_frames(frames, self.project.clip(subject, clip).n_frames, path=path))
+            except AamError:
+                wanted = set()  # the import below says what is wrong with the spec
+            before = {i: self.project.annotation(subject, clip, i)
+                      for i in self.project.annotated_indices(subject, clip) if i in wanted}
         done = import_landmarks(self.project, subject, clip, path, frames=frames, reference=reference,
                                 check_checksum=check_checksum)
         if not reference and done.frames:

@@ -27,7 +27,14 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import AamError
-from aamcore.project.store import load_evaluation, load_mapping, load_model, load_pairs, save_evaluation
+from aamcore.project.store import (
+    load_evaluation,
+    load_mapping,
+    load_model,
+    load_pairs,
+    mapping_inputs,
+    save_evaluation,
+)
 from aamcore.steps.mappings import evaluate_mappings, pair_data, train
 from curator_gui.model.readiness import train_blocker
 from curator_gui.steps.base import StepWidget, reset_job
@@ -322,12 +329,15 @@ class TrainStep(StepWidget):
 
         def work(progress):
             st = stages(progress, [3, 1, 3])
+            # What the mappings are trained on, before reading it: an edit during the job
+            # leaves them stale (the model in the loop may rebuild a model meanwhile).
+            inputs = mapping_inputs(pr)
             # The pairs' parameters once, for both training and evaluation.
             src, tgt = load_model(pr, pr.source), load_model(pr, pr.target)
             data = pair_data(pr, source_aam=src, target_aam=tgt, progress=st(0))
-            regs = train(pr, methods, progress=st(1), data=data)
+            regs = train(pr, methods, progress=st(1), data=data, inputs=inputs)
             ev = evaluate_mappings(pr, methods, progress=st(2), data=data)
-            return regs, ev
+            return regs, (ev, inputs)
 
         self._busy(True)
         self.job.run(work, label=f"Training {', '.join(methods)}", on_result=self._trained)
@@ -338,7 +348,12 @@ class TrainStep(StepWidget):
         if not methods:
             return
         self._busy(True)
-        self.job.run(evaluate_mappings, pr, methods, label="Leave-one-out evaluation", on_result=self._evaluated)
+
+        def work(progress):
+            inputs = mapping_inputs(pr)
+            return evaluate_mappings(pr, methods, progress=progress), inputs
+
+        self.job.run(work, label="Leave-one-out evaluation", on_result=self._evaluated)
 
     def _busy(self, on: bool) -> None:
         self.train_button.setEnabled(not on)
@@ -363,18 +378,20 @@ class TrainStep(StepWidget):
             self.window.refresh_status()  # new mappings: Preview's needs
 
     def _trained(self, out) -> None:
-        regs, ev = out
+        regs, evaluated = out
         self._mappings_ready(regs)
-        if ev is not None:
-            self._evaluated(ev)
+        if evaluated[0] is not None:
+            self._evaluated(evaluated)
         self.window.statusBar().showMessage(f"Trained {', '.join(regs)} (saved in mappings/)", 5000)
 
-    def _evaluated(self, ev) -> None:
+    def _evaluated(self, out) -> None:
+        """``(results, inputs)``: the leave-one-out results and what they were computed on."""
+        ev, inputs = out
         self.results.update(ev)
         self._stale = False
         try:
             # Kept with the mappings: the table is there again when the project is reopened.
-            self.results = dict(save_evaluation(self.project, ev))
+            self.results = dict(save_evaluation(self.project, ev, inputs=inputs))
         except AamError as e:
             self.window.show_error(e)
         self._fill_table()

@@ -119,3 +119,38 @@ def test_a_file_that_is_no_landmark_file_is_said_at_once(new_window, tmp_path):
     junk.write_text('{"hello": 1}')
     assert new_window.import_landmarks(junk) is None
     assert errors.ERRORS_SHOWN and str(junk) in errors.ERRORS_SHOWN[-1]
+
+
+def test_undoing_an_import_puts_back_what_another_program_annotated(new_window, qtbot, tmp_path):
+    """The undo's "before" is read from disk: frame 30, annotated by another program just
+    before (the window has not reloaded yet), comes back on undo instead of being deleted."""
+
+    w = new_window
+    root = w.project.root
+    doc = repo_data.write_track_json("s1", "pripzn", tmp_path / "dlib.json")
+    theirs = repo_data.reference("s1", "pripzn")[30] + 2.0
+    Project.open(root).set_annotation("a", "pripzn", 30, theirs)  # another program, a moment ago
+    dialog = w.import_landmarks(doc)
+    _choose_clip(dialog, "a", "pripzn")
+    dialog.frames.setText("20,30")
+    errors.ANSWERS.append(True)  # Replace them
+    qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
+    assert "1 of the 2 frames are annotated already (pripzn: 30)" in errors.QUESTIONS_ASKED[-1]
+    assert Project.open(root).annotated_indices("a", "pripzn") == [20, 30]
+    w.actions["undo"].trigger()
+    assert Project.open(root).annotated_indices("a", "pripzn") == [30]
+    np.testing.assert_allclose(Project.open(root).annotation("a", "pripzn", 30), theirs, atol=1e-3)
+
+
+def test_a_file_of_entries_needs_its_frames_named(new_window, qtbot):
+    """A dlib XML or CSV holds entries in order: the form asks which frames they are for
+    (an empty Frames had meant every frame of the clip, asked about, then refused)."""
+    w = new_window
+    dialog = w.import_landmarks(repo_data.fixture("dlib", "testing_with_face_landmarks.xml"))
+    assert dialog.format == "dlib_xml" and dialog.frames.text() == ""
+    qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
+    assert dialog.isVisible() and "Say which frames of pripzn the file's entries are for" in dialog.message.text()
+    assert not errors.QUESTIONS_ASKED
+    dialog.frames.setText("1,2")  # the file holds more entries than that: the library's words, the GUI's terms
+    qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
+    assert "but Frames names 2" in dialog.message.text() and "--frames" not in dialog.message.text()

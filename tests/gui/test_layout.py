@@ -86,6 +86,9 @@ def test_the_preview_with_two_notes_fits_a_maximised_small_window(demo_window, q
     qtbot.waitUntil(lambda: (w.width(), w.height()) == (1000, 650), timeout=5_000)
     ps = open_step(w, "export")
     qtbot.waitUntil(lambda: len(ps.cache.get(ps.selection(), {})) >= 1, timeout=SLOW)
+    # The dynamics set the step's own outline notes when they arrive: after them, ours.
+    qtbot.waitUntil(lambda: "r = " in ps.plot_items["width"].titleLabel.text and not ps.bg.pending("dynamics"),
+                    timeout=SLOW)
     long = ("d19man/d19: 15 of 250 frames lost by the tracker (red in the frame strip): annotate a few of "
             "them in the Landmarks step, then Build models and track clips again")
     ps._outline = [long, "s18woman opens the mouth over 4% of the range d19man does (lip 0.002-0.010 against "

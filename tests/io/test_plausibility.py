@@ -143,7 +143,8 @@ def test_a_face_leaving_the_frame_is_kept_as_reference_and_left_out_of_annotatio
     # On most of the frames imported it is a file for another image size: refused, nothing changed.
     before = _annotations(demo_copy)
     r = aamcore(*args, "--frames", "20,25,30")
-    assert r.returncode == 2 and "t.json: frame 20: 29 of 68 points lie outside the 360x288 image" in r.stderr, r.stderr
+    assert r.returncode == 2 and "t.json: the face lies outside the image on 2 of the 3 frames imported (frame 20: " \
+        "29 of 68 points lie outside the 360x288 image" in r.stderr, r.stderr
     assert "another image size" in r.stderr and _annotations(demo_copy) == before
 
 

@@ -352,17 +352,29 @@ def test_accept_pairs_by_hand_and_candidates(own_run):
     assert hows.count("manual") == accepted["manual"]  # stored in this test's copy
 
 
+def _paired_sources(root) -> set:
+    """The source frames of a project's accepted pairs, as the CLI writes frames (``clip:index``)."""
+    pairs = json.loads((root / "correspondence" / "pairs.json").read_text())["pairs"]
+    return {f"{x['source'][0]}:{x['source'][1]}" for x in pairs}
+
+
 def test_a_mapping_trained_on_other_pairs_is_said_to_be_stale(own_run, tmp_path):
-    from aamcore.project.store import mapping_stale
+    from aamcore.project.store import mapping_inputs, mapping_stale
+    from aamcore.steps.mappings import train
 
     root = own_run
     p = Project.open(root)
     assert not any(mapping_stale(p, m) for m in ("sparse", "ridge"))  # trained by the run
     c = json.loads(aamcore("candidates", root, "--json").stdout)
-    paired = {str(x["source"]) for x in json.loads((root / "correspondence" / "pairs.json").read_text())["pairs"]}
-    first = next(f for f in c["frames"] if f["candidates"] and str(f["source"]) not in paired)
+    paired = _paired_sources(root)
+    first = next(f for f in c["frames"] if f["candidates"] and f["source"] not in paired)
+    before = mapping_inputs(p)  # what a training that started now would read
     aamcore("accept", root, "--pair", f"{first['source']}={first['candidates'][0]['target']}")
     assert mapping_stale(p, "sparse") and mapping_stale(p, "ridge")
+    assert not mapping_stale(p, "theobald")  # its maps need no pairs
+    # A pair changed while a training ran: its mapping records what it read, so it is stale.
+    train(p, ["ridge"], inputs=before)
+    assert mapping_stale(p, "ridge")
     r = aamcore("transfer", root, "--clip", "lrbr4n", "--out", tmp_path / "x.mp4", "--json")
     said = [w for w in json.loads(r.stdout)["warnings"] if "mapping was trained before" in w]
     assert said and said[0].startswith("the sparse mapping") and "run 'aamcore train' again" in said[0]
@@ -378,8 +390,9 @@ def test_pairs_piled_onto_one_target_frame_are_warned_about(own_run):
     r = json.loads(aamcore("accept", root, "--auto", "--json").stdout)
     assert r["warnings"] == [] and r["pairs"] == 100
     c = json.loads(aamcore("candidates", root, "--json").stdout)
-    paired = {str(x["source"]) for x in json.loads((root / "correspondence" / "pairs.json").read_text())["pairs"]}
-    free = [f["source"] for f in c["frames"] if str(f["source"]) not in paired][:50]
+    paired = _paired_sources(root)
+    free = [f["source"] for f in c["frames"] if f["source"] not in paired][:50]
+    assert len(free) == 50
     one = "priazn:30"
     r = aamcore("accept", root, "--pair", *(f"{s}={one}" for s in free), "--json")
     out = json.loads(r.stdout)

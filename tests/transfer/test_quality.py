@@ -110,11 +110,11 @@ def test_scene_warp_does_not_fold_where_the_chin_is_below_the_frame(scene_clip):
     clipped = blending.anchor_points(np.concatenate([p, moved]), 0.35, img.shape[:2])
     S, D = np.concatenate([p, clipped]), np.concatenate([moved, clipped])
     assert blending.folds(S, D, blending.delaunay(D)) == 4  # as the warp was
-    S, D, tris = blending.scene_mesh(p, moved, image_size=img.shape[:2])
+    S, D, tris = blending.scene_mesh(p, moved, shape=img.shape[:2])
     assert (D[68:, 1] > h).any()  # the box goes on below the frame
     assert (tris >= 68).any(1).sum() > 20 and blending.folds(S, D, tris) == 0
     # A face inside the frame keeps the box clipped to it (the exports of such scenes unchanged).
-    S, D, _ = blending.scene_mesh(p, p + [0.0, -3.0], image_size=frames[0].shape[:2])
+    S, D, _ = blending.scene_mesh(p, p + [0.0, -3.0], shape=frames[0].shape[:2])
     assert np.array_equal(D[68:], blending.anchor_points(np.concatenate([p, p + [0.0, -3.0]]), 0.35,
                                                          frames[0].shape[:2]))
     out, (y0, y1, x0, x1) = blending.warp_scene(img, p, moved)

@@ -67,7 +67,7 @@ def test_outside_the_warped_box_the_scene_is_untouched(results, sparse, scene):
 
     img, pts = scene
     for r in results[::7]:
-        a = scene_mesh(pts, r.points, sparse.blender.margin, img.shape[:2])[1][68:]
+        a = scene_mesh(pts, r.points, sparse.blender.margin, shape=img.shape[:2])[1][68:]
         (x0, y0), (x1, y1) = np.floor(a.min(0)).astype(int), np.ceil(a.max(0)).astype(int) + 1
         out = np.ones(img.shape[:2], bool)
         out[max(y0, 0):y1, max(x0, 0):x1] = False

@@ -127,7 +127,8 @@ def read_coco(path, image_size=None) -> list:
         kp = kp.reshape(N_POINTS, 3)
         unlabelled = np.flatnonzero(kp[:, 2] == 0)
         if unlabelled.size:
-            raise _fail(path, f"{where} point {unlabelled[0]} is not labelled (v = 0); expected all 68")
+            raise _fail(path, f"{where} point {IBUG68.number(unlabelled[0])} of 68 is not labelled (v = 0); "
+                              "expected all 68")
         try:
             img = by_id.get(a.get("image_id"), {})
         except TypeError:

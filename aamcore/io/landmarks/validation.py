@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from aamcore.errors import LandmarkFileError
+from aamcore.markup import IBUG68
 
 __all__ = ["N_POINTS", "KINDS", "OUTSIDE_MARGIN", "LandmarkEntry", "validate_points"]
 
@@ -215,7 +216,8 @@ def validate_points(points, path, image_size=None, n_points=N_POINTS, line=None)
 
 
 def _where(arr, f, i):
-    return f"frame {f} point {i}" if arr.ndim == 3 else f"point {i}"
+    # Points as people number them (iBUG's figure, the GUI: 1-68); frames 0-based, as the CLI.
+    return f"frame {f} point {IBUG68.number(i)}" if arr.ndim == 3 else f"point {IBUG68.number(i)}"
 
 
 def _line_of(line, i):
