@@ -134,6 +134,12 @@ def main(argv=None):
     wait(lambda: st.method_box.count() >= 3, what="saved mappings")
     st.method_box.setCurrentText("sparse")
     save(w, "train")
+    # The other maps on the pairs as they are now (the three accepted by hand above), so the
+    # Preview shows no "trained before the accepted pairs ... changed" note.
+    from aamcore.steps import mappings as _mappings
+
+    _mappings.train(w.project, ["theobald", "sparse"])
+    w.refresh_status()
 
     # Preview: bbaf2n (unseen) onto the target, scrubbed to a frame with the mouth open.
     st = show("export")
