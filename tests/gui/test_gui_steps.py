@@ -610,16 +610,22 @@ def test_preview_warns_when_the_target_never_opens_its_mouth(demo_window, qtbot,
     assert "opens the mouth" not in st.missing.text()
 
 
-def test_export_cancel_leaves_no_file(demo_window, qtbot, open_step, demo_dir, tmp_path):
+def _export_dialog(window, qtbot, clip, out):
+    """The Export dialog on ``clip`` (ridge), shown, writing to ``out``."""
     from curator_gui.widgets.export_dialog import ExportDialog
 
-    dlg = ExportDialog(demo_window.project, demo_window, clip="bbaf2n", method="ridge")
+    dlg = ExportDialog(window.project, window, clip=clip, method="ridge")
     qtbot.addWidget(dlg)
-    out = tmp_path / "cancelled.mp4"
     dlg.out_edit.setText(str(out))
     dlg._auto_name = False
     dlg.show()
     qtbot.waitExposed(dlg)
+    return dlg
+
+
+def test_export_cancel_leaves_no_file(demo_window, qtbot, open_step, demo_dir, tmp_path):
+    out = tmp_path / "cancelled.mp4"
+    dlg = _export_dialog(demo_window, qtbot, "bbaf2n", out)
     where = {b: b.mapTo(dlg, b.rect().topLeft()) for b in (dlg.export_button, dlg.close_button)}
     click(qtbot, dlg.export_button)
     qtbot.waitUntil(lambda: dlg.job.bar.maximum() > 0, timeout=SLOW)  # running, with progress
@@ -635,15 +641,9 @@ def test_export_cancel_leaves_no_file(demo_window, qtbot, open_step, demo_dir, t
 
 def test_enter_or_escape_during_an_export_never_stops_it_unasked(demo_window, qtbot, demo_dir, tmp_path):
     from curator_gui import errors
-    from curator_gui.widgets.export_dialog import ExportDialog
 
-    dlg = ExportDialog(demo_window.project, demo_window, clip="lrbr4n", method="ridge")
-    qtbot.addWidget(dlg)
     out = tmp_path / "kept.mp4"
-    dlg.out_edit.setText(str(out))
-    dlg._auto_name = False
-    dlg.show()
-    qtbot.waitExposed(dlg)
+    dlg = _export_dialog(demo_window, qtbot, "lrbr4n", out)
     click(qtbot, dlg.export_button)
     qtbot.waitUntil(lambda: dlg.job.bar.maximum() > 0, timeout=SLOW)
     # Enter: no button takes it (Export is disabled, Close is never the default).
