@@ -201,6 +201,10 @@ class MainWindow(QMainWindow):
         self._status_timer.setSingleShot(True)
         self._status_timer.setInterval(400)  # a burst of edits refreshes the status once
         self._status_timer.timeout.connect(self.refresh_status)
+        self._own_timer = QTimer(self)
+        self._own_timer.setSingleShot(True)
+        self._own_timer.setInterval(0)
+        self._own_timer.timeout.connect(lambda: self.watcher.mark_own())
         # What other processes (the CLI, a batch) change in the open project is shown here too.
         self.watcher = ProjectWatcher(self)
         self.watcher.manifest_changed.connect(self._external_manifest)
@@ -704,7 +708,9 @@ class MainWindow(QMainWindow):
             self.strip.strip_model.set_state(key.index, self.session.store.state(key))
         self.tree.refresh_counts(self.project, self.session.store, key.subject, key.clip)
         self._status_timer.start()
-        self.watcher.mark_own()  # the editor's own save: not a change from outside
+        # The editor's own save, not a change from outside: said to the watcher once per burst
+        # (an import or its undo saves every frame; the watcher only looks after its settle time).
+        self._own_timer.start()
 
     # ------------------------------------------------------------------ missing videos
     missing_clips: dict = {}
@@ -863,7 +869,7 @@ class MainWindow(QMainWindow):
                     if not ask(self, text, yes="Replace them", no="Cancel" if whole else "Keep mine"):
                         if whole:  # a file of entries in order cannot lose some of them
                             return "Not imported: its frames are annotated already"
-                        others = [i for i in frames if i not in set(mine)]
+                        others = sorted(set(frames) - set(mine))
                         if not others:
                             return "Nothing to import: every one of these frames is annotated already"
                         v["frames"] = ",".join(map(str, others))

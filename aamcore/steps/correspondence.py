@@ -4,6 +4,7 @@ candidate target frames and the accepted pairs."""
 from __future__ import annotations
 
 import hashlib
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -179,9 +180,7 @@ PAIR_SHARE_WARN = 0.3
 def busiest_target(accepted) -> tuple:
     """``(target frame id, its pairs, all pairs, target frames used)`` of the target frame
     most pairs use (``(None, 0, 0, 0)`` without pairs)."""
-    counts: dict = {}
-    for p in accepted:
-        counts[p.target] = counts.get(p.target, 0) + 1
+    counts = Counter(p.target for p in accepted)
     if not counts:
         return None, 0, 0, 0
     target, k = max(counts.items(), key=lambda kv: (kv[1], str(kv[0])))

@@ -192,7 +192,7 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
     else:
         project.import_annotations(subject, clip, dict(zip((int(i) for i in idx), pts, strict=True)))
     report(progress, len(idx), len(idx))
-    return ImportedFrames([int(i) for i in idx], skipped)
+    return ImportedFrames(idx, skipped)
 
 
 def frame_landmarks(project, subject, clip, track=None):

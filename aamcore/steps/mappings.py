@@ -214,13 +214,16 @@ def evaluate_mappings(project, methods=None, progress=None, data=None) -> dict:
     return out
 
 
-def stale_mapping_warning(project, method: str) -> str | None:
-    """A warning when ``method``'s mapping was trained on other pairs or models than the
-    project's now (:func:`aamcore.project.store.mapping_stale`), else None."""
-    if not mapping_stale(project, method):
-        return None
+def stale_mapping_text(method: str) -> str:
+    """What to say of ``method``'s mapping once it is known to be stale."""
     return (f"the {method} mapping was trained before the accepted pairs or a model last changed, "
             "so it maps as they were: run 'aamcore train' again")
+
+
+def stale_mapping_warning(project, method: str) -> str | None:
+    """:func:`stale_mapping_text` when ``method``'s mapping was trained on other pairs or
+    models than the project's now (:func:`aamcore.project.store.mapping_stale`), else None."""
+    return stale_mapping_text(method) if mapping_stale(project, method) else None
 
 
 def trained_methods(project) -> list:

@@ -268,7 +268,7 @@ def subject_status(project, subject: str, track_of=None) -> SubjectStatus:
 
 def project_status(project, track_of=None) -> ProjectStatus:
     """Everything the steps' needs panels show, read from the project's files."""
-    from aamcore.project.store import load_pairs
+    from aamcore.project.store import load_pairs, mapping_stale
     from aamcore.steps.mappings import trained_methods
 
     try:
@@ -279,8 +279,6 @@ def project_status(project, track_of=None) -> ProjectStatus:
         mappings = list(trained_methods(project))
     except AamError:
         mappings = []
-    from aamcore.project.store import mapping_stale
-
     try:
         stale = [m for m in mappings if mapping_stale(project, m)]
     except OSError:  # a model or the pairs unreadable: said by the steps that read them

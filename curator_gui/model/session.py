@@ -8,12 +8,14 @@ Edits are saved atomically as soon as they are made (and undone / redone).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from aamcore.annotation.complete import complete_shape
 from aamcore.errors import AamError
 from aamcore.markup import IBUG68
-from aamcore.steps.landmarks import completion_shape_model, import_landmarks, review_frames
+from aamcore.steps.landmarks import completion_shape_model, import_landmarks, parse_frames, review_frames
 from curator_gui.model.commands import SetMany, SetPoints, is_noop, new_gesture
 from curator_gui.model.store import LOST, AnnotationStore, FrameKey
 
@@ -509,10 +511,6 @@ class EditorSession:
         AamError
             The file's problem, naming it; nothing is changed then.
         """
-        from pathlib import Path
-
-        from aamcore.steps.landmarks import parse_frames
-
         before = {}
         if not reference:
             # From disk, not the store's cache: another program may have annotated some of

@@ -75,19 +75,19 @@ class AnnotationStore:
             return None
         return self.project.annotation(*key)
 
+    def annotated_count(self, subject: str) -> int:
+        """How many frames of ``subject`` are annotated, over all its clips (cached)."""
+        return sum(len(self.annotated_indices(subject, c)) for c in self.project.clip_names(subject))
+
     def set(self, key: FrameKey, points) -> None:
         """Store the frame's annotation (atomically, through the project) and notify."""
         self.project.set_annotation(key.subject, key.clip, key.index, np.asarray(points, dtype=float))
-        self.annotated_indices(key.subject, key.clip)
-        self._indices[(key.subject, key.clip)].add(key.index)
-        self._notify(key)
+        self.known(key, True)
 
     def delete(self, key: FrameKey) -> None:
         """Remove the frame's annotation (if any) and notify."""
         self.project.delete_annotation(key.subject, key.clip, key.index)
-        self.annotated_indices(key.subject, key.clip)
-        self._indices[(key.subject, key.clip)].discard(key.index)
-        self._notify(key)
+        self.known(key, False)
 
     def known(self, key: FrameKey, annotated: bool) -> None:
         """The frame's annotation was written (or removed) by someone else, e.g. an import

@@ -123,7 +123,7 @@ class ModelLoop(QObject):
         if self.cancel():
             self.status.emit("Rebuild cancelled by the edit; it starts again when you pause")
         self.pending[subject] = self.pending.get(subject, 0) + n
-        total = len(project.annotated_frames(subject))
+        total = self.window.session.store.annotated_count(subject)
         has_model = project.model_path(subject).exists()
         if total >= MIN_FRAMES and (self.pending[subject] >= self.every or not has_model):
             self.subject = subject
@@ -139,7 +139,7 @@ class ModelLoop(QObject):
         project = self.window.project
         if project is None or self.running:
             return
-        n = len(project.annotated_frames(subject))
+        n = self.window.session.store.annotated_count(subject)
         if n < MIN_FRAMES:
             self.status.emit(f"{n} annotated frame{'' if n == 1 else 's'} of {subject}: "
                              f"the model is built from {MIN_FRAMES}")
@@ -409,7 +409,9 @@ class LandmarksStep(StepWidget):
             return
         if key in s.suggested:
             self._fill_suggested()
-        self._seen[key.subject] = len(s.project.annotated_frames(key.subject))
+        # The store's cached count: this runs for every frame of an import and its undo
+        # (listing every clip's annotation folder here cost ~4 ms a frame).
+        self._seen[key.subject] = s.store.annotated_count(key.subject)
         self.loop.count(key.subject)
 
     def status_changed(self, status) -> None:
@@ -536,7 +538,7 @@ class LandmarksStep(StepWidget):
         self.prefetch(s.suggested)  # as when they were suggested: G never waits for a decode
         if self.loop.running:
             return  # the rebuild's progress line stays
-        n = len(s.project.annotated_frames(new))
+        n = s.store.annotated_count(new)
         frames = f"{n} annotated frames of {new}"
         if n < MIN_FRAMES:
             self.loop.count(new)  # the count the loop says after an edit

@@ -28,7 +28,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import AamError
-from aamcore.steps.mappings import stale_mapping_warning
+from aamcore.steps.mappings import stale_mapping_text
 from aamcore.steps.transfer import (
     dynamics,
     expression_coverage,
@@ -71,6 +71,11 @@ DISPLAY_SIDE = 960
 SCENE_CLIP = -1  # the "frame" spin box value meaning "play the scene clip" (not hold one frame)
 #: The compared method's curves (Preview: side by side with ...).
 COMPARE_COLOUR = "#64d2ff"
+
+
+def _correlations(dyn) -> dict:
+    """The r per signal of a ``dynamics`` result (``width_r`` beside its ``r``)."""
+    return {**(dyn.get("r", {}) or {}), "width_r": dyn.get("width_r")}
 
 
 class _Plots(pg.GraphicsLayoutWidget):
@@ -356,9 +361,9 @@ class PreviewStep(StepWidget):
                 notes = [n for n in (lost_note(status, pr.source, sel[0]),
                                      lost_note(status, pr.target, sel[1].split(":")[0])) if n]
         method = self.method_box.currentData()
-        if why is None and status is not None and method in status.stale_mappings:
-            stale = stale_mapping_warning(self.project, method)
-            notes.insert(0, gui_terms(stale[0].upper() + stale[1:]) if stale else "")
+        if why is None and status is not None and method in status.stale_mappings:  # known: not checked again
+            stale = stale_mapping_text(method)
+            notes.insert(0, gui_terms(stale[0].upper() + stale[1:]))
         lines = [t for t in (("Needs: " + why) if why else "", *notes, *self._coverage_notes(), *self._outline) if t]
         # At most MAX_NOTES notes on screen (one a line), the rest counted, all in the tooltip:
         # four wrapped notes took six lines and pushed the plots below a 1024x700 window.
@@ -683,7 +688,7 @@ class PreviewStep(StepWidget):
         for s, _ in SIGNALS:
             res = np.asarray(dyn.get("result", {}).get(s, []), dtype=float)
             self.compare_curves[s].setData(np.arange(len(res)), res, connect="finite")
-        self._rc = {**(dyn.get("r", {}) or {}), "width_r": dyn.get("width_r")}
+        self._rc = _correlations(dyn)
         self._titles()
 
     def _titles(self) -> None:
@@ -710,7 +715,7 @@ class PreviewStep(StepWidget):
                                + (f" (shown / {compared})" if compared else ""))
 
     def _show_dynamics(self, dyn) -> None:
-        r = {**(dyn.get("r", {}) or {}), "width_r": dyn.get("width_r")}
+        r = _correlations(dyn)
         for s, _ in SIGNALS:
             src = np.asarray(dyn.get("source", {}).get(s, []), dtype=float)
             res = np.asarray(dyn.get("result", {}).get(s, []), dtype=float)
