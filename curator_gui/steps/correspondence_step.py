@@ -830,27 +830,25 @@ class CorrespondenceStep(StepWidget):
 
     def _fill_pairs(self) -> None:
         self.pair_list.clear()
+        self.pairs_count.setStyleSheet("")
         if self.pairs is None or self.project is None:
             self.pairs_title.setText("Pairs")
             self.pairs_count.clear()
             self.pairs_count.setToolTip("")
-            self.pairs_count.setStyleSheet("")
             return
         pr = self.project
         n_auto = sum(p.how == "auto" for p in self.pairs)
         self.pairs_title.setText(f"Pairs: {len(self.pairs)}")
         self.pairs_title.setToolTip(
             f"{len(self.pairs)} accepted pairs: {len(self.pairs) - n_auto} by you, {n_auto} automatic")
-        self.pairs_count.setText(f"{len(self.pairs) - n_auto} yours, {n_auto} automatic")
-        self.pairs_count.setStyleSheet("")
-        self.pairs_count.setToolTip("")
+        count = f"{len(self.pairs) - n_auto} yours, {n_auto} automatic"
         warned = pair_warnings(pr, self.pairs)
         if warned:  # one line here; what it means and what to do in the tooltip
             target, k, n, _ = busiest_target(self.pairs)
-            self.pairs_count.setText(f"{len(self.pairs) - n_auto} yours, {n_auto} automatic  ·  "
-                                     f"\u26a0 {k / n:.0%} on {frame_id_text(target)}")
+            count += f"  ·  \u26a0 {k / n:.0%} on {frame_id_text(target)}"
             self.pairs_count.setStyleSheet("color: #ff9f0a;")
-            self.pairs_count.setToolTip(warned[0])
+        self.pairs_count.setText(count)
+        self.pairs_count.setToolTip(warned[0] if warned else "")  # after setText, which sets it
         blank = QPixmap(2 * 64 + 4, 64)
         blank.fill(Qt.GlobalColor.black)
         for p in self.pairs:
