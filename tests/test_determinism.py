@@ -147,7 +147,7 @@ def _without_timing(obj):
 
 def test_evaluate_json_is_identical_apart_from_timing(two_runs):
     _, (ea, eb) = two_runs
-    assert "mapping" in ea and "dynamics" in ea, "evaluate reported no mapping or dynamics measures"
+    assert ea["mapping"] and ea["dynamics"], "evaluate reported no mapping or dynamics measures"
     assert _without_timing(ea) == _without_timing(eb)
 
 

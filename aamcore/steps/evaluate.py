@@ -57,10 +57,19 @@ def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
         Folder for PNG figures (mapping matrices, leave-one-out errors, dynamics).
     transfer_speed : bool
         Time a full transfer (fast fitter, synthesis, export) of the first unseen clip.
+
+    Returns
+    -------
+    dict
+        Every key of the CLI contract is present: ``mapping`` (no trained method or
+        fewer than 3 pairs), ``dynamics`` (no unseen source clip) and ``transfer_fps``
+        (not timed) are None when the project's state does not give them.
     """
     if plots:
         aamcore.steps.plots.require_matplotlib()  # before the measures, not after them
-    out: dict[str, Any] = {"subjects": {}}
+    # The contract's keys, None until measured ("prints at least" these: a reader should
+    # not have to tell a missing measure from a failed one).
+    out: dict[str, Any] = {"subjects": {}, "pairs": 0, "mapping": None, "dynamics": None, "transfer_fps": None}
     for subject in _subjects(project):
         entry: dict[str, Any] = {"annotated_frames": len(project.annotated_frames(subject))}
         aam = cached_model(project, subject)
@@ -100,8 +109,10 @@ def evaluate(project, progress=None, plots=None, transfer_speed=True) -> dict:
         out["dynamics"] = {"clip": clip, "method": default, **by[default], "by_method": by,
                            "eye_opening": transfers[default].eye_opening}  # the setting they were made with
         if transfer_speed:
+            # A timing, not a result anyone watches: the fast refit may lose frames the
+            # stored track kept, and that must not refuse the whole evaluation.
             with tempfile.TemporaryDirectory() as tmp:
                 r = transfer_clip(project, clip, Path(tmp) / "speed.mp4", method=default, refit=True, algorithm="fast",
-                                  transfer=transfers[default])
+                                  transfer=transfers[default], allow_lost=True)
             out["transfer_fps"] = r["transfer_fps"]
     return out

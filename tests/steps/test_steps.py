@@ -464,6 +464,31 @@ def test_transfer_refuses_a_mostly_lost_source_or_scene(own_run, tmp_path):
     assert not out2.exists()
 
 
+def test_evaluate_reports_a_mostly_lost_unseen_clip_instead_of_refusing(own_run, tmp_path):
+    """An outside check: ``evaluate`` exited 2 with no JSON because its timing refit lost
+    more than half of the first unseen clip, and named an option it does not have."""
+    root = own_run
+    aside = repo_data.write_rotated_clip("s1", "bbaf2n", tmp_path / "aside.mp4")  # first unseen clip by name
+    aamcore("add-clip", root, "--subject", "s1", aside)
+    aamcore("track", root, "--subject", "s1", "--clip", "aside")
+    r = aamcore("evaluate", root, "--json", check=False)
+    assert r.returncode == 0, r.stderr
+    ev = json.loads(r.stdout)
+    assert ev["dynamics"]["clip"] == "aside"
+    assert ev["transfer_fps"] > 0
+
+
+def test_evaluate_prints_every_key_of_the_contract_before_anything_is_measured(tmp_path):
+    """CLI.md: evaluate prints *at least* its keys; a new project has none of the measures yet."""
+    root = tmp_path / "new"
+    aamcore("init", root, "--source", "a", repo_data.clip_path("s1", "pripzn"),
+            "--target", "b", repo_data.clip_path("s23", "priazn"), "--link")
+    ev = json.loads(aamcore("evaluate", root, "--json").stdout)
+    assert {"subjects", "pairs", "mapping", "dynamics", "transfer_fps"} <= set(ev)
+    assert ev["pairs"] == 0 and ev["mapping"] is None and ev["dynamics"] is None and ev["transfer_fps"] is None
+    assert ev["subjects"]["a"] == {"annotated_frames": 0, "modes": None, "fit": None}
+
+
 def test_existing_exports_are_replaced_only_with_overwrite(own_run, tmp_path):
     root = own_run
     out = tmp_path / "t.mp4"
