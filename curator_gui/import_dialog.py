@@ -39,6 +39,14 @@ FORMAT_NAMES = {
 }
 
 
+def _made_for(clips) -> str:
+    """" (made for clip 'a')" / " (frames of clips 'a', 'b')": what the file says it holds."""
+    if not clips:
+        return ""
+    names = ", ".join(html.escape(repr(c), quote=False) for c in clips)
+    return f" (made for clip {names})" if len(clips) == 1 else f" (frames of clips {names})"
+
+
 class ImportLandmarksDialog(QDialog):
     """Where a landmark file goes: subject and clip, which frames, annotations or reference.
 
@@ -66,11 +74,12 @@ class ImportLandmarksDialog(QDialog):
         self._run = run
         summary = landmark_file_summary(self.path)
         self.format = summary["format"]
+        self.numbered = bool(summary.get("numbered"))  # its entries carry their frame numbers
         lay = QVBoxLayout(self)
         n = summary["frames"]
         about = QLabel(f"<b>{html.escape(self.path.name)}</b>: {FORMAT_NAMES.get(self.format, self.format)}, "
                        f"{n} frame{'s' if n != 1 else ''}"
-                       + (f" (made for clip {html.escape(repr(summary['clip']))})" if summary.get("clip") else ""))
+                       + _made_for(summary.get("clips", [])))
         about.setWordWrap(True)
         about.setToolTip(str(self.path))
         lay.addWidget(about)
@@ -82,14 +91,18 @@ class ImportLandmarksDialog(QDialog):
                 if key is not None and (key.subject, key.clip) == (subject, clip):
                     chosen = self.clip.count()
                 self.clip.addItem(f"{subject} / {clip}", (subject, clip))
-        # A track JSON names its clip: the project clip of that name, if there is one.
-        named = [i for i in range(self.clip.count()) if self.clip.itemData(i)[1] == summary.get("clip")]
+        # A track JSON (or an exported table) names its clips: the project clip of that
+        # name, if there is one.
+        named = [i for i in range(self.clip.count()) if self.clip.itemData(i)[1] in summary.get("clips", [])]
         self.clip.setCurrentIndex(named[0] if named else chosen)
         form.addRow("Into", self.clip)
         self.frames = QLineEdit()
         if self.format == "track_json":
             self.frames.setText("every:10")
             hint = "all, every:N or a list such as 0,12,40 (frames of the clip)"
+        elif summary.get("numbered"):
+            hint = ("empty: the frames the file names (its annotation rows; every row as reference), "
+                    "or all, every:N, a list such as 0,12,40")
         elif n == 1:
             self.frames.setText(str(key.index) if key is not None else "0")
             hint = "the frame of the clip these points are for"
@@ -128,9 +141,10 @@ class ImportLandmarksDialog(QDialog):
         self.setMinimumWidth(480)
 
     def values(self) -> dict:
-        """The form as ``EditorSession.import_landmarks``'s arguments, and the file's ``format``."""
+        """The form as ``EditorSession.import_landmarks``'s arguments, and the file's ``format``
+        and ``numbered``."""
         subject, clip = self.clip.currentData()
-        return {"subject": subject, "clip": clip, "path": self.path, "format": self.format,
+        return {"subject": subject, "clip": clip, "path": self.path, "format": self.format, "numbered": self.numbered,
                 "frames": self.frames.text().strip() or None, "reference": self.as_reference.isChecked(),
                 "check_checksum": not self.ignore_checksum.isChecked()}
 

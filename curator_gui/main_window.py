@@ -27,7 +27,7 @@ from PySide6.QtWidgets import (
 
 from aamcore.errors import AamError, Cancelled
 from aamcore.project.project import Project
-from aamcore.steps.landmarks import parse_frames, suggest_landmarks
+from aamcore.steps.landmarks import read_import, suggest_landmarks
 from curator_gui import keymap
 from curator_gui.errors import ERROR_FILTERS, ask, gui_terms, show_error, show_info, show_message
 from curator_gui.model import actions
@@ -854,13 +854,16 @@ class MainWindow(QMainWindow):
         """Run one import from the dialog; the reason it was refused, or None."""
         v = dict(values)
         subject, clip = v["subject"], v["clip"]
-        whole = v.pop("format") != "track_json"  # entries in order: the frames must name them all
+        # Entries in order (no frame numbers): the frames must name them all.
+        fmt, numbered = v.pop("format"), v.pop("numbered", False)
+        whole = fmt != "track_json" and not numbered
         if whole and not v["frames"]:
             return f"Say which frames of {clip} the file's entries are for (Frames: e.g. 0,12,40)"
         try:
             if not v["reference"]:
                 # Frames annotated already (perhaps corrected by hand): replaced only if the user says so.
-                frames = parse_frames(v["frames"], self.project.clip(subject, clip).n_frames, path=v["path"])
+                frames, _, _ = read_import(self.project, subject, clip, v["path"], frames=v["frames"],
+                                           check_checksum=v["check_checksum"])
                 mine = sorted(set(frames) & set(self.project.annotated_indices(subject, clip)))
                 if mine:
                     listed = ", ".join(map(str, mine[:12])) + (", ..." if len(mine) > 12 else "")

@@ -44,10 +44,15 @@ class ImportedFrames:
 
 
 def landmark_file_summary(path) -> dict:
-    """What a landmark file holds, before importing it: ``{"format", "frames", "clip"}``.
+    """What a landmark file holds, before importing it.
 
-    ``format`` is :func:`aamcore.io.landmarks.formats.detect_format`'s name, ``frames`` how
-    many frames (entries) it holds, ``clip`` the clip a landmark-track JSON names (else None).
+    Returns
+    -------
+    dict
+        ``format``: :func:`aamcore.io.landmarks.formats.detect_format`'s name; ``frames``:
+        how many frames (entries) it holds; ``clips``: the clips it names (a track JSON,
+        or the rows of a CSV or COCO export); ``clip``: the one clip it names, else None;
+        ``numbered``: every entry carries its frame number (``--frames`` may be left out).
 
     Raises
     ------
@@ -60,8 +65,12 @@ def landmark_file_summary(path) -> dict:
     fmt = detect_format(path)
     if fmt == "track_json":
         track = read_track_json(path)
-        return {"format": fmt, "frames": int(track.points.shape[0]), "clip": track.clip}
-    return {"format": fmt, "frames": len(read_landmarks(path)), "clip": None}
+        return {"format": fmt, "frames": int(track.points.shape[0]), "clip": track.clip,
+            "clips": [track.clip] if track.clip else [], "numbered": True}
+    entries = read_landmarks(path)
+    clips = sorted({e.clip for e in entries if e.clip is not None})
+    return {"format": fmt, "frames": len(entries), "clip": clips[0] if len(clips) == 1 else None,
+            "clips": clips, "numbered": bool(entries) and all(e.frame is not None for e in entries)}
 
 
 def parse_frames(spec: str | None, n_frames: int, *, path=None) -> list:
@@ -111,7 +120,10 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
     subject, clip : str
     file : path
         iBUG ``.pts`` or menpo ``.ljson`` (one frame: ``frames`` names it),
-        dlib imglab XML or CSV (entries in order; ``frames`` names their frames),
+        dlib imglab XML (entries in order; ``frames`` names their frames), CSV or COCO
+        (as ``export-landmarks`` writes them: the rows of this clip, by their frame
+        numbers; without ``frames`` the annotation rows, or every row as reference or
+        when the file holds fitted rows only, as ``export-landmarks --worst`` writes),
         or a landmark-track JSON (every frame of a clip; ``frames`` selects).
     frames : str, optional
         Frame SPEC (see :func:`parse_frames`).
@@ -133,6 +145,33 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
     face leaving the frame: reference landmarks are kept as they are (they are the truth
     there), annotations of those frames are left out (a model cannot learn the texture of
     pixels the frame does not hold).
+    """
+    idx, pts, skipped = read_import(project, subject, clip, file, frames=frames, reference=reference,
+                                    check_checksum=check_checksum)
+    # Everything is checked: only now write, all frames or none.
+    if reference:
+        project.set_reference_landmarks(subject, clip, idx, pts)
+    else:
+        project.import_annotations(subject, clip, dict(zip((int(i) for i in idx), pts, strict=True)))
+    report(progress, len(idx), len(idx))
+    return ImportedFrames(idx, skipped)
+
+
+def read_import(project, subject, clip, file, *, frames=None, reference=False, check_checksum=True):
+    """What :func:`import_landmarks` would write, checked, without writing it.
+
+    Returns
+    -------
+    frames : list of int
+        The clip's frames the file's points go onto.
+    points : (len(frames), 68, 2) ndarray
+    skipped : list of int
+        Annotations left out: their face leaves the image.
+
+    Raises
+    ------
+    AamError
+        As :func:`import_landmarks`.
     """
     info = project.clip(subject, clip)
     path = Path(file)
@@ -165,14 +204,21 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
         entries = read_landmarks(path, image_size=size)
         if isinstance(entries, LandmarkTrack):  # pragma: no cover - handled above
             entries = [LandmarkEntry(points=p) for p in entries.points]
-        if frames is None:
-            if len(entries) == 1:
-                raise AamError(f"{path}: holds one frame; say which with --frames INDEX")
-            raise AamError(f"{path}: holds {len(entries)} frames; say which with --frames")
-        idx = parse_frames(frames, info.n_frames, path=path)
-        if len(idx) != len(entries):
-            raise AamError(f"{path}: holds {len(entries)} frames but --frames names {len(idx)}")
-        pts = np.stack([e.points for e in entries])
+        # A full export holds annotation rows and fitted ones; a file of fitted rows only
+        # (export-landmarks --worst, corrected in another tool) is all meant to be imported.
+        fitted_only = all(e.kind == "tracked" for e in entries)
+        entries = _entries_of_clip(path, entries, clip)
+        if all(e.frame is not None for e in entries):
+            idx, pts = _numbered_entries(path, entries, clip, info.n_frames, frames, reference or fitted_only)
+        else:
+            if frames is None:
+                if len(entries) == 1:
+                    raise AamError(f"{path}: holds one frame; say which with --frames INDEX")
+                raise AamError(f"{path}: holds {len(entries)} frames; say which with --frames")
+            idx = parse_frames(frames, info.n_frames, path=path)
+            if len(idx) != len(entries):
+                raise AamError(f"{path}: holds {len(entries)} frames but --frames names {len(idx)}")
+            pts = np.stack([e.points for e in entries])
     # Well-formed is not enough: the points must draw a face (x and y swapped once imported,
     # built and tracked with "0 lost" at NME 0.98).
     for i, p in zip(idx, pts, strict=True):
@@ -185,14 +231,51 @@ def import_landmarks(project, subject, clip, file, *, frames=None, reference=Fal
                                       f"imported (frame {outside[0][0]}: {outside[0][1]}); not imported")
     skipped = [] if reference else [i for i, _ in outside]
     keep = ~np.isin(idx, skipped)
-    idx, pts = [int(i) for i in np.asarray(idx)[keep]], pts[keep]
-    # Everything is checked: only now write, all frames or none.
-    if reference:
-        project.set_reference_landmarks(subject, clip, idx, pts)
+    return [int(i) for i in np.asarray(idx)[keep]], pts[keep], skipped
+
+
+def _entries_of_clip(path, entries, clip):
+    """The entries of ``clip`` when the file names clips (CSV, COCO from ``export-landmarks``).
+
+    A file that names clips but not this one is refused: its rows are another clip's frames.
+    """
+    clips = sorted({e.clip for e in entries if e.clip is not None})
+    if not clips:
+        return entries
+    if clip not in clips:
+        raise LandmarkFileError(path, f"holds frames of clip{'s' if len(clips) > 1 else ''} {', '.join(clips)}, "
+                                      f"not of clip {clip}")
+    return [e for e in entries if e.clip == clip]
+
+
+def _numbered_entries(path, entries, clip, n_frames, frames, every_row):
+    """``(frames, points)`` of entries that carry their frame numbers: by number, not by order.
+
+    Without ``frames``: every row (``every_row``: as reference, or a file of fitted rows
+    only), else the rows marked ``annotation`` (the fitted rows of a full export are no
+    training data).  With it: the frames it names, each of which the file must hold.
+    """
+    by_frame: dict = {}
+    for e in entries:
+        if not 0 <= e.frame < n_frames:
+            raise LandmarkFileError(path, f"frame {e.frame} is beyond clip {clip}'s {n_frames} frames (0-{n_frames - 1})")
+        if e.frame in by_frame:
+            raise LandmarkFileError(path, f"holds frame {e.frame} of clip {clip} twice")
+        by_frame[e.frame] = e
+    if frames is None:
+        idx = sorted(f for f, e in by_frame.items() if every_row or e.kind == "annotation")
+        if not idx:
+            raise LandmarkFileError(path, f"has no annotation rows for clip {clip}, only fitted ones; import them "
+                                          "with --reference, or name the frames with --frames")
     else:
-        project.import_annotations(subject, clip, dict(zip((int(i) for i in idx), pts, strict=True)))
-    report(progress, len(idx), len(idx))
-    return ImportedFrames(idx, skipped)
+        idx = parse_frames(frames, n_frames, path=path)
+        missing = [f for f in idx if f not in by_frame]
+        if missing:
+            held = sorted(by_frame)
+            shown = ", ".join(map(str, held[:8])) + (", ..." if len(held) > 8 else "")
+            raise LandmarkFileError(path, f"has no landmarks for frame {missing[0]} of clip {clip} "
+                                          f"(it holds {len(held)}: {shown})")
+    return idx, np.stack([by_frame[f].points for f in idx])
 
 
 def frame_landmarks(project, subject, clip, track=None):

@@ -133,6 +133,47 @@ def test_export_landmarks_flags_annotations(project, marks, tmp_path, fmt):
         assert len(data["annotations"]) == 2
 
 
+@pytest.mark.parametrize("fmt", ["csv", "coco"])
+def test_an_exported_table_imports_by_its_own_clip_and_frame_numbers(project, marks, tmp_path, fmt):
+    """An outside check: a CSV export of two clips was refused ("say which with --frames"),
+    and a filtered one was put on frames 0, 1, 2... instead of the frames its rows name."""
+    p = Project.open(project)
+    ref = json.loads(marks.read_text())["points"]
+    aamcore("import-landmarks", project, "--subject", "s1", "--clip", "pripzn", marks, "--frames", "0,40,52")
+    aamcore("add-clip", project, "--subject", "s1", repo_data.clip_path("s1", "bbaf2n"))
+    other = repo_data.write_track_json("s1", "bbaf2n", tmp_path / "s1_bbaf2n.landmarks.json")
+    aamcore("import-landmarks", project, "--subject", "s1", "--clip", "bbaf2n", other, "--frames", "7")
+    out = tmp_path / f"out.{'json' if fmt == 'coco' else 'csv'}"
+    aamcore("export-landmarks", project, "--subject", "s1", "--format", fmt, out)
+    if fmt == "csv":  # a fitted row, as a tracked clip exports it: no training data
+        rows = out.read_text().splitlines()
+        row = next(r for r in rows if r.startswith("pripzn,52,annotation"))
+        out.write_text("\n".join(rows + [row.replace("pripzn,52,annotation", "pripzn,60,tracked")]) + "\n")
+    # Into a fresh project: its rows of pripzn only, each on the frame it names.
+    fresh = tmp_path / "fresh"
+    aamcore("init", fresh, "--source", "s1", repo_data.clip_path("s1", "pripzn"),
+            "--target", "s23", repo_data.clip_path("s23", "priazn"))
+    r = aamcore("import-landmarks", fresh, "--subject", "s1", "--clip", "pripzn", out, "--json")
+    assert json.loads(r.stdout)["frames"] == [0, 40, 52]
+    q = Project.open(fresh)
+    np.testing.assert_allclose(q.annotation("s1", "pripzn", 40), ref[40], atol=1e-3)
+    # --frames selects among the rows it holds, and names a frame it does not hold.
+    r = aamcore("import-landmarks", fresh, "--subject", "s1", "--clip", "pripzn", out, "--frames", "52", "--reference",
+                "--json")
+    assert json.loads(r.stdout)["frames"] == [52]
+    if fmt == "csv":  # as reference, every row: the fitted one too
+        r = aamcore("import-landmarks", fresh, "--subject", "s1", "--clip", "pripzn", out, "--reference", "--json")
+        assert json.loads(r.stdout)["frames"] == [0, 40, 52, 60]
+    before = snapshot(fresh)
+    r = aamcore("import-landmarks", fresh, "--subject", "s1", "--clip", "pripzn", out, "--frames", "0,41", check=False)
+    assert r.returncode != 0 and out.name in r.stderr and "no landmarks for frame 41 of clip pripzn" in r.stderr
+    # A clip the file does not hold: refused, not put on that clip's frames.
+    r = aamcore("import-landmarks", fresh, "--subject", "s23", "--clip", "priazn", out, check=False)
+    assert r.returncode != 0 and "holds frames of clips bbaf2n, pripzn, not of clip priazn" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and snapshot(fresh) == before
+    assert p.annotated_indices("s1", "pripzn") == [0, 40, 52]
+
+
 def test_run_on_one_clip_each_says_how_to_get_a_video(project, marks, tmp_path):
     # A user with one clip per person annotates both and runs everything: no clip is
     # unseen, so run transfers nothing, and it says so and what to do instead.

@@ -154,3 +154,27 @@ def test_a_file_of_entries_needs_its_frames_named(new_window, qtbot):
     dialog.frames.setText("1,2")  # the file holds more entries than that: the library's words, the GUI's terms
     qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
     assert "but Frames names 2" in dialog.message.text() and "--frames" not in dialog.message.text()
+
+
+def test_an_exported_table_goes_onto_the_clip_and_frames_its_rows_name(new_window, qtbot, tmp_path):
+    """A CSV as ``export-landmarks`` writes it: the form picks the clip it names and needs no
+    frames; the annotation rows land on their own frame numbers, the fitted row is left out."""
+    from aamcore.io.landmarks.csv import write_csv
+    from aamcore.io.landmarks.validation import LandmarkEntry
+
+    w = new_window
+    pts = repo_data.reference("s1", "pripzn")
+    table = write_csv(tmp_path / "export.csv", [
+        LandmarkEntry(pts[3], clip="pripzn", frame=3), LandmarkEntry(pts[30], clip="pripzn", frame=30),
+        LandmarkEntry(pts[60], clip="pripzn", frame=60, kind="tracked"),
+        LandmarkEntry(pts[5], clip="elsewhere", frame=5)])
+    dialog = w.import_landmarks(table)
+    assert dialog.clip.currentData() == ("a", "pripzn") and dialog.frames.text() == ""
+    assert "frames of clips 'elsewhere', 'pripzn'" in dialog.findChildren(type(dialog.message))[0].text()
+    assert "the frames the file names" in dialog.frames.placeholderText()
+    qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
+    assert not dialog.isVisible()
+    assert Project.open(w.project.root).annotated_indices("a", "pripzn") == [3, 30]
+    np.testing.assert_allclose(Project.open(w.project.root).annotation("a", "pripzn", 30), pts[30], atol=1e-3)
+    w.actions["undo"].trigger()
+    assert Project.open(w.project.root).annotated_indices("a", "pripzn") == []

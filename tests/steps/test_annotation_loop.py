@@ -4,10 +4,12 @@ order (model, flow, detection), worst-first review and ``export-landmarks --wors
 import csv
 import json
 
+import numpy as np
 import pytest
 
 import repo_data
 from aamcore.fitting.measures import nme
+from aamcore.io.landmarks.csv import CSV_HEADER
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import SUGGEST_GAP, predict_landmarks, review_frames, suggest_frames, track_subject
 from aamcore.steps.models import build_subject
@@ -79,6 +81,17 @@ def test_review_worst_first_and_export_worst(fresh, tmp_path):
     with open(out, newline="") as f:
         rows_csv = list(csv.reader(f))[1:]
     assert [(row[0], int(row[1])) for row in rows_csv] == expect
+    # Corrected in another tool (here: moved onto the reference), the file goes back in as
+    # it is: its fitted rows become annotations, each on the frame it names.
+    for row in rows_csv:
+        row[3:] = [f"{v:.3f}" for v in ref[int(row[1])].ravel()]
+    with open(out, "w", newline="") as f:
+        csv.writer(f).writerows([CSV_HEADER] + rows_csv)
+    before = set(fresh.annotated_indices("s1", "pripzn"))
+    r = aamcore("import-landmarks", fresh.root, "--subject", "s1", "--clip", "pripzn", out, "--json")
+    assert json.loads(r.stdout)["frames"] == sorted(f for _, f in expect)
+    assert set(fresh.annotated_indices("s1", "pripzn")) == before | {f for _, f in expect}
+    np.testing.assert_allclose(fresh.annotation("s1", "pripzn", expect[0][1]), ref[expect[0][1]], atol=1e-3)
     bad = aamcore("export-landmarks", fresh.root, "--subject", "s1", "--format", "csv", out, "--worst", "0",
                   check=False)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
