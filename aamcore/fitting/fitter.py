@@ -64,8 +64,8 @@ PO_SLACK = 0.03
 #: The score's scales: a fit is trusted while its residual is at most ``RESIDUAL_LIMIT``
 #: times the model's leave-one-out residual and its shape at most ``SHAPE_LIMIT`` sigma
 #: (RMS over the modes) from the mean.
-RESIDUAL_LIMIT = 2.0
-SHAPE_LIMIT = 2.0
+RESIDUAL_LIMIT = 4.0
+SHAPE_LIMIT = 2.5
 
 
 

@@ -188,3 +188,20 @@ def test_frames_between_annotations_that_disagree_are_flagged_lost():
     on_a_face = np.minimum(nme(tr.points, lm), nme(tr.points, right))
     assert (on_a_face < 0.02).all(), on_a_face  # a lost frame still holds a real fit
     assert (nme(tr.points[5:], right[5:]) < 0.02).all()
+
+
+def test_a_small_model_does_not_call_its_good_fits_lost():
+    """An outside check: GRID s2 with 8 annotations of one clip, tracked on another, had 37
+    of 75 frames flagged lost at NME ~0.03, and the transfer held a frozen face over
+    half the speech.  The score's residual limit was 2x the model's leave-one-out
+    residual, which a new clip of the same person passes by 2.0-2.5 (catastrophes: noise,
+    black, a frame without a face or a start half a face off score 11-32x)."""
+    from aamcore.model.aam import build_aam
+
+    fr, ref = D.frames("s1", "pripzn"), D.landmarks("s1", "pripzn")
+    idx = list(range(0, 75, 10))
+    aam = build_aam(fr[idx], ref[idx])
+    t = track_clip(aam, D.frames("s1", "bbaf2n"))
+    e = nme(t.points, D.landmarks("s1", "bbaf2n"))
+    assert e.max() < 0.05 and e.mean() < 0.03  # good fits all: none is lost
+    assert t.lost.sum() <= 2, (int(t.lost.sum()), np.round(t.score, 2))
