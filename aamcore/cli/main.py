@@ -103,8 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--clip", required=True)
     sp.add_argument("file", metavar="FILE", help=".pts, .ljson, dlib XML, CSV, COCO or landmark-track JSON "
                     "(CSV and COCO as export-landmarks writes them: this clip's rows by their frame numbers)")
-    sp.add_argument("--frames", default=None, metavar="SPEC", help="all, every:N, or a list like 0,12,40 (CSV, COCO: default "
-                    "the annotation rows, or every row with --reference)")
+    sp.add_argument("--frames", default=None, metavar="SPEC",
+                    help="all, every:N, or a list like 0,12,40 (CSV, COCO: default the annotation rows, "
+                         "or every row with --reference)")
     sp.add_argument("--reference", action="store_true", help="store as reference (evaluation only)")
     sp.add_argument("--ignore-checksum", action="store_true", help="accept a track JSON made for another video file")
 

@@ -258,7 +258,8 @@ def _numbered_entries(path, entries, clip, n_frames, frames, every_row):
     by_frame: dict = {}
     for e in entries:
         if not 0 <= e.frame < n_frames:
-            raise LandmarkFileError(path, f"frame {e.frame} is beyond clip {clip}'s {n_frames} frames (0-{n_frames - 1})")
+            raise LandmarkFileError(path, f"frame {e.frame} is beyond clip {clip}'s {n_frames} frames "
+                                          f"(0-{n_frames - 1})")
         if e.frame in by_frame:
             raise LandmarkFileError(path, f"holds frame {e.frame} of clip {clip} twice")
         by_frame[e.frame] = e
