@@ -494,8 +494,13 @@ class MainWindow(QMainWindow):
         ev.error.connect(lambda e: QTimer.singleShot(0, lambda: self._frame_error(e)))
         ev.suggestion_busy.connect(self._on_suggest_busy)
         self.session.store.listeners.append(self._on_annotation_changed)
-        self.missing_clips = {(s, c): p for s, c, p in actions.missing_clips(project)}
-        self.tree.missing = set(self.missing_clips)
+        # Clips whose video cannot be used: not found, or another file than the clip was
+        # added with (replaced, truncated, not a video). One message, a mark in the tree,
+        # Locate file... for both; the rest of the project works meanwhile.
+        self.changed_clips = {(s, c) for s, c, _ in actions.changed_clips(project)}
+        self.missing_clips = {(s, c): p for s, c, p in actions.missing_clips(project) + actions.changed_clips(project)}
+        self.tree.missing = set(self.missing_clips) - self.changed_clips
+        self.tree.changed = set(self.changed_clips)
         self.tree.set_project(project, self.session.store)
         # What the project has is known before the steps hear of it: the step shown acts on
         # it at once (the Correspondences step, shown while a new project opened, computed
@@ -546,6 +551,7 @@ class MainWindow(QMainWindow):
             self.frames.close()
         self.project = self.session = self.frames = None
         self.missing_clips = {}
+        self.changed_clips = set()
         if self._missing_filter in ERROR_FILTERS:
             ERROR_FILTERS.remove(self._missing_filter)
         self.status = None
@@ -713,32 +719,52 @@ class MainWindow(QMainWindow):
         self._own_timer.start()
 
     # ------------------------------------------------------------------ missing videos
-    missing_clips: dict = {}
+    missing_clips: dict = {}  # (subject, clip) -> path: the video is not found, or changed
+    changed_clips: set = set()  # those of them whose file is there but is another one
+
+    def _video_problem(self, subject: str, clip: str) -> str:
+        """One line on a clip whose video cannot be used, with the way out."""
+        if (subject, clip) in self.changed_clips:
+            return (f"{subject}/{clip}: the video file changed since the clip was added "
+                    "(right-click the clip: Locate file...)")
+        return f"{subject}/{clip}: the video file is missing (right-click the clip: Locate file...)"
 
     def _missing_filter(self, error) -> bool:
         """An error about a video already reported missing: a status line, not a dialog (errors.FILTERS)."""
         text = str(error)
         for (s, c), p in self.missing_clips.items():
             if str(p) in text or f"{s}/{c}" in text:
-                self.statusBar().showMessage(
-                    f"{s}/{c}: the video file is missing (right-click the clip: Locate file...)", 8000)
+                self.statusBar().showMessage(self._video_problem(s, c), 8000)
                 return True
         return False
 
     def _report_missing(self) -> None:
-        """One message for all missing videos (not one per frame change)."""
-        names = "\n".join(f"  {s}/{c}: {p}" for (s, c), p in self.missing_clips.items())
-        n = len(self.missing_clips)
-        show_message(self, f"{n} video file{'s are' if n > 1 else ' is'} missing:\n{names}\n\n"
-                     "Their clips are marked \"missing\" in Subjects and clips. Right-click one and choose "
-                     "Locate file... to point it at the video again; everything else works meanwhile.")
+        """One message for all missing or changed videos (not one per frame change)."""
+        parts = []
+        missing = {k: p for k, p in self.missing_clips.items() if k not in self.changed_clips}
+        if missing:
+            n = len(missing)
+            names = "\n".join(f"  {s}/{c}: {p}" for (s, c), p in missing.items())
+            parts.append(f"{n} video file{'s are' if n > 1 else ' is'} missing:\n{names}\n\n"
+                         "Their clips are marked \"missing\" in Subjects and clips.")
+        if self.changed_clips:
+            n = len(self.changed_clips)
+            names = "\n".join(f"  {s}/{c}: {p}" for (s, c), p in self.missing_clips.items()
+                               if (s, c) in self.changed_clips)
+            since = "their clips were" if n > 1 else "its clip was"
+            parts.append(f"{n} video file{'s' if n > 1 else ''} changed since {since} "
+                         f"added (another file, or one that cannot be read):\n{names}\n\n"
+                         "Their clips are marked \"changed\"; their tracks and what was made from them are not "
+                         "used. Locate file... on the original video brings everything back; on the new one it "
+                         "accepts it (what the old one made is removed, annotations are kept).")
+        show_message(self, "\n\n".join(parts) + "\n\nRight-click a clip and choose Locate file...; "
+                     "everything else works meanwhile.")
 
     def _frame_error(self, error) -> None:
         key = self.session.key if self.session is not None else None
         if key is not None and (key.subject, key.clip) in self.missing_clips:
             # Already reported once: a line, not another dialog on every frame change.
-            self.statusBar().showMessage(
-                f"{key.subject}/{key.clip}: the video file is missing (right-click the clip: Locate file...)", 8000)
+            self.statusBar().showMessage(self._video_problem(key.subject, key.clip), 8000)
             return
         self.show_error(error)
 
@@ -758,7 +784,9 @@ class MainWindow(QMainWindow):
             self.show_error(e)
             return False
         self.missing_clips.pop((subject, clip), None)
-        self.tree.missing = set(self.missing_clips)
+        self.changed_clips.discard((subject, clip))
+        self.tree.missing = set(self.missing_clips) - self.changed_clips
+        self.tree.changed = set(self.changed_clips)
         # The clip's reader was opened on the missing file: start from fresh readers and thumbnails.
         self._cancel_thumbnails()
         self.frames.close()

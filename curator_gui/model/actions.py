@@ -43,7 +43,8 @@ def build_and_track(project, progress=None, *, force: bool = False) -> dict:
     plan = []  # (subject, build?, clips to track)
     for s in status.subjects:
         build = force or not s.model or s.model_stale
-        clips = [c.clip for c in s.clips if not c.missing and (force or build or not c.tracked or c.stale)]
+        usable = [c for c in s.clips if not (c.missing or c.changed)]
+        clips = [c.clip for c in usable if force or build or not c.tracked or c.stale]
         plan.append((s.name, build, clips))
     # Weights: building costs about as much as tracking one clip; frames set the rest.
     sizes = []
@@ -104,6 +105,33 @@ def missing_clips(project) -> list:
                 out.append((s, c, project.root / project.clip(s, c).file))
                 continue
             if not path.exists():
+                out.append((s, c, path))
+    return out
+
+
+def changed_clips(project) -> list:
+    """``(subject, clip, path)`` of every clip whose video file is there but is not the one
+    the clip was added with (another checksum: replaced, re-encoded, truncated, not a video).
+
+    Hashing is cached per file state (:mod:`aamcore.project.integrity`): after the first
+    call on a project this costs one ``stat`` a clip.
+    """
+    from aamcore.errors import VideoError
+
+    out = []
+    for s in (project.source, project.target):
+        for c in project.clip_names(s):
+            try:
+                path = project.clip_path(s, c)
+            except AamError:
+                continue  # missing_clips reports it
+            if not path.exists():
+                continue
+            try:
+                same = project.check_clip(s, c)
+            except VideoError:
+                same = False  # there but unreadable
+            if not same:
                 out.append((s, c, path))
     return out
 

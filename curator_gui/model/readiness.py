@@ -40,6 +40,7 @@ class ClipStatus:
     tracked: bool = False
     lost: int = 0  # frames the tracker lost (0 when untracked)
     missing: bool = False  # the video file is not where the project says
+    changed: bool = False  # the video file is there but is not the one the clip was added with
     stale: bool = False  # tracked before the model or the clip's annotations last changed
 
 
@@ -74,13 +75,13 @@ class SubjectStatus:
 
     @property
     def all_tracked(self) -> bool:
-        return all(c.tracked and not c.stale for c in self.clips if not c.missing)
+        return all(c.tracked and not c.stale for c in self.clips if not (c.missing or c.changed))
 
     def untracked_reason(self) -> str:
         """Why this subject's frames do not all have landmarks from its current model (GUI terms)."""
         if not self.model:
             return "no model yet, so no landmarks on its frames"
-        clips = [c for c in self.clips if not c.missing]
+        clips = [c for c in self.clips if not (c.missing or c.changed)]
         untracked = [c.clip for c in clips if not c.tracked]
         stale = [c.clip for c in clips if c.tracked and c.stale]
         if untracked:
@@ -119,6 +120,9 @@ class SubjectStatus:
         missing = [c.clip for c in self.clips if c.missing]
         if missing:
             out.append((False, f"video missing: {', '.join(missing)} (right-click the clip: Locate file...)"))
+        changed = [c.clip for c in self.clips if c.changed]
+        if changed:
+            out.append((False, f"video changed: {', '.join(changed)} (right-click the clip: Locate file...)"))
         return out
 
 
@@ -241,7 +245,11 @@ def subject_status(project, subject: str, track_of=None) -> SubjectStatus:
         newest_ann[c] = _newest(project, subject, c) if idx else None
         info = project.clip(subject, c)
         missing = not project.clip_path(subject, c).exists()
-        cs = ClipStatus(subject, c, int(info.n_frames), len(idx), missing=missing)
+        try:
+            changed = not missing and not project.check_clip(subject, c)  # hashed once per file state
+        except AamError:
+            changed = True  # there but unreadable
+        cs = ClipStatus(subject, c, int(info.n_frames), len(idx), missing=missing, changed=changed)
         try:
             t = track_of(subject, c)
         except AamError:
@@ -335,6 +343,9 @@ def preview_blocker(status: ProjectStatus, clip: str | None = None, scene: str |
             continue
         if c.missing:
             return f"{subject.name}/{name}: the video file is missing: right-click it in the clip list, Locate file..."
+        if c.changed:
+            return (f"{subject.name}/{name}: the video file changed since the clip was added: right-click it in "
+                    "the clip list, Locate file...")
         if not c.tracked:
             return f"{subject.name}/{name} is not tracked yet: use {BUILD} (Reference step)"
         if c.lost >= c.n_frames:

@@ -12,7 +12,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from aamcore.errors import VideoError
 from aamcore.fitting.tracking import Track
+from aamcore.project.project import StaleClipError
 from aamcore.project.store import load_track
 
 #: Annotation states of a frame, as the browser shows them (LOST: tracked, but the tracker lost the face).
@@ -108,7 +110,10 @@ class AnnotationStore:
     def track(self, subject: str, clip: str) -> Track | None:
         """The clip's :class:`aamcore.fitting.tracking.Track`, or None; re-read when the file changes on disk.
 
-        A broken track file raises :class:`aamcore.errors.FileFormatError`.
+        A broken track file raises :class:`aamcore.errors.FileFormatError`.  A track made
+        from an older version of the clip's video (the file changed or cannot be read
+        now) is None: it is never shown as this video's (the window reports the clip
+        once, as "changed").
         """
         path = self.project.track_path(subject, clip)
         try:
@@ -119,7 +124,11 @@ class AnnotationStore:
         cached = self._tracks.get((subject, clip))
         if cached is not None and cached[0] == mtime:
             return cached[1]
-        t = load_track(self.project, subject, clip)
+        try:
+            t = load_track(self.project, subject, clip)
+        except (StaleClipError, VideoError):
+            self._tracks.pop((subject, clip), None)
+            return None
         self._tracks[(subject, clip)] = (mtime, t)
         return t
 

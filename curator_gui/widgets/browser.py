@@ -284,6 +284,7 @@ class SubjectTree(QTreeWidget):
         self.customContextMenuRequested.connect(self._menu)
         self.setHeaderLabels(["Subject / clip", "Annotated"])
         self.missing: set = set()  # (subject, clip) whose video file is not found
+        self.changed: set = set()  # (subject, clip) whose video file is another than it was added with
         self.setRootIsDecorated(True)
         self.setUniformRowHeights(True)
         self.setFocusPolicy(Qt.FocusPolicy.NoFocus)
@@ -344,6 +345,12 @@ class SubjectTree(QTreeWidget):
                 item.setForeground(0, STATE_COLOURS[LOST])
                 colour = STATE_COLOURS[LOST]
                 tip = f"{s}/{c}: the video file is missing: right-click, Locate file..."
+            elif (s, c) in self.changed:
+                text = "changed"
+                item.setForeground(0, STATE_COLOURS[LOST])
+                colour = STATE_COLOURS[LOST]
+                tip = (f"{s}/{c}: the video file changed since the clip was added: right-click, Locate file... "
+                       "(the original brings its tracks back; the new one is accepted, its old tracks removed)")
             item.setText(1, text)
             item.setToolTip(0, tip)
             item.setToolTip(1, tip)
