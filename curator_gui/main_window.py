@@ -1059,6 +1059,9 @@ class MainWindow(QMainWindow):
     def running_work(self) -> list:
         """Labels of the long work still running (training, building, exporting...)."""
         labels = list(self._long_work.values())
+        loop = self.steps[0].loop if self.steps.is_built(0) else None
+        if loop is not None and loop.running:  # the annotation loop's rebuild, in a child process
+            labels.append(f"Rebuilding {loop.subject}'s model and re-tracking")
         for step in self.steps.built():
             job = getattr(step, "job", None)
             if job is not None and job.busy:
@@ -1085,6 +1088,8 @@ class MainWindow(QMainWindow):
                 bg.forget()
         for w in list(self._long_work):
             w.cancel()
+        if self.steps.is_built(0):
+            self.steps[0].loop.cancel()
         self._cancel_thumbnails()
         deadline = time.monotonic() + timeout_s
         while self.pool.activeThreadCount() > 0 and time.monotonic() < deadline:

@@ -171,6 +171,7 @@ class EditorSession:
         #: calls ``on_yes()`` if the user agrees (the step shows a non-blocking dialog;
         #: None: never replace, say so instead).
         self.confirm = None
+        self._asked_annotated: tuple = (None, True)  # (frame, annotated when its suggestion was asked for)
         #: Frames the tool suggested annotating (``aamcore.steps.landmarks.suggest_frames``).
         self.suggested: list = []
         self._part_cycle = None  # (part name, next) of the eye key cycling both / right / left
@@ -593,6 +594,9 @@ class EditorSession:
             self.events.message.emit("A suggestion is being computed; this frame's follows")
             return
         self.busy_suggesting = True
+        # Whether the user asked to replace an annotation: a frame annotated only while the
+        # suggestion was computed (an import, another program, a drag) keeps its points.
+        self._asked_annotated = (self.key, self.store.is_annotated(self.key))
         self.events.suggestion_busy.emit(True)
         self.events.message.emit(f"Suggesting landmarks for {self.key}...")
         self.suggester(self.key, self._suggestion_done)
@@ -605,7 +609,12 @@ class EditorSession:
             err = result if isinstance(result, AamError) else AamError(f"suggestion for {key} failed: {result}")
             self.events.error.emit(err)
             return
-        self.apply_suggestion(key, result)
+        asked_on, was_annotated = self._asked_annotated
+        if asked_on == FrameKey(*key) and not was_annotated and self.store.is_annotated(FrameKey(*key)):
+            self.events.message.emit(f"Kept the annotation of {FrameKey(*key)} made while its suggestion "
+                                     "was computed")
+        else:
+            self.apply_suggestion(key, result)
         # The frame now shown still needs its own: asked for with S while busy, or reached
         # (with predictions on) while another frame's suggestion was being computed.
         wanted, self._suggest_next = self._suggest_next, False

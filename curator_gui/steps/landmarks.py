@@ -141,8 +141,8 @@ class ModelLoop(QObject):
             return
         n = self.window.session.store.annotated_count(subject)
         if n < MIN_FRAMES:
-            self.status.emit(f"{n} annotated frame{'' if n == 1 else 's'} of {subject}: "
-                             f"the model is built from {MIN_FRAMES}")
+            self.status.emit(f"{n} annotated frame{'' if n == 1 else 's'} of {subject}; "
+                             f"a model needs at least {MIN_FRAMES}")
 
     def cancel(self) -> bool:
         """Cancel a run in progress (kill the child process); True if there was one."""

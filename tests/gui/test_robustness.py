@@ -135,3 +135,28 @@ def test_enter_in_a_question_keeps_what_is_there(qtbot, monkeypatch):
     assert seen["default"] == "Keep it"
     QTimer.singleShot(20, lambda: answer("Replace"))
     assert errors.ask(None, question, yes="Replace", no="Keep it") is True
+
+
+def test_ctrl_q_during_the_background_rebuild_asks(new_window, qtbot, tmp_path):
+    """A GUI review: quitting while the annotation loop rebuilt the model (a child
+    process) did not ask, where quitting during a build does."""
+    from PySide6.QtWidgets import QMessageBox
+
+    import repo_data
+
+    w = new_window
+    doc = repo_data.write_track_json("s1", "pripzn", tmp_path / "dlib.json")
+    w.session.import_landmarks("a", "pripzn", doc, frames="0,15,30,45,60,74")
+    # The frame shown (a/pripzn:0) was being suggested for when the import annotated it:
+    # the import's points stay, and no question pops up about replacing them.
+    qtbot.waitUntil(lambda: not w.session.busy_suggesting, timeout=20_000)
+    assert w.findChild(QMessageBox, "confirmReplace") is None
+    loop = w.steps[0].loop
+    qtbot.waitUntil(lambda: loop.running, timeout=20_000)
+    errors.ANSWERS[:] = [False]
+    ctrl_q(qtbot, w)
+    assert errors.QUESTIONS_ASKED and "Rebuilding a's model" in errors.QUESTIONS_ASKED[-1]
+    assert w.isVisible() and loop.running
+    errors.ANSWERS[:] = [True]
+    ctrl_q(qtbot, w)
+    assert not w.isVisible() and not loop.running
