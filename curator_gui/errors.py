@@ -7,7 +7,9 @@ file and what was expected), so they are shown as they are, never a traceback.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 
+from PySide6.QtCore import QTimer
 from PySide6.QtWidgets import QMessageBox, QWidget
 
 from aamcore.errors import AamError
@@ -92,11 +94,15 @@ def show_info(parent: QWidget | None, text: str, title: str) -> None:
     QMessageBox.information(parent, title, text)
 
 
-def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: str = "Question") -> bool:
+def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: str = "Question",
+        still: Callable[[], bool] | None = None) -> bool | None:
     """Ask a yes / no question; True for ``yes``.
 
     ``no`` is the default button: the questions asked are about replacing a file,
     stopping work or going on despite a warning, and a reflexive Enter must not do that.
+    ``still``: whether the question still applies ("Stop the export?" while it runs); it
+    is checked four times a second, and once it is False the question closes by itself
+    and None is returned (a question left up after the work ended said the wrong thing).
     Under tests (dialogs suppressed) the question is recorded in ``QUESTIONS_ASKED``
     and answered from ``ANSWERS`` (first in, first out; ``yes`` when it is empty).
     """
@@ -106,7 +112,21 @@ def ask(parent: QWidget | None, text: str, yes: str, no: str = "Cancel", title: 
     box = QMessageBox(QMessageBox.Icon.Question, title, text, QMessageBox.StandardButton.NoButton, parent)
     ok = box.addButton(yes, QMessageBox.ButtonRole.AcceptRole)
     box.setDefaultButton(box.addButton(no, QMessageBox.ButtonRole.RejectRole))
+    ended = []
+    if still is not None:
+        timer = QTimer(box)
+        timer.setInterval(250)
+
+        def check():
+            if not still():
+                ended.append(True)
+                box.done(0)
+
+        timer.timeout.connect(check)
+        timer.start()
     box.exec()
+    if ended:
+        return None
     return box.clickedButton() is ok
 
 

@@ -1103,7 +1103,8 @@ class MainWindow(QMainWindow):
         if work:
             text = (f"{'; '.join(dict.fromkeys(work))}: still running.\n\nStop it and quit? "
                     "Everything finished so far is saved.")
-            if not ask(self, text, yes="Stop and quit", no="Keep working"):
+            # The work may end while the question is up: then it closes, and the quit goes on.
+            if ask(self, text, yes="Stop and quit", no="Keep working", still=lambda: bool(self.running_work())) is False:
                 event.ignore()
                 return
         self.cancel_work()

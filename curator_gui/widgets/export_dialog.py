@@ -310,10 +310,10 @@ class ExportDialog(QDialog):
             done = self.job.bar.text() if self.job.bar.maximum() > 0 else "starting"
             stop = ask(self, f"{self.values()['out'].name} is being exported ({done}). Stop the export?\n\n"
                        "The file is not written (nothing half-written is left).",
-                       yes="Stop the export", no="Keep exporting")
-            if not stop or not self.job.busy:  # it may have finished while the question was open
-                if not self.job.busy:
-                    super().reject()
+                       yes="Stop the export", no="Keep exporting", still=lambda: self.job.busy)
+            if not stop or not self.job.busy:
+                # Finished while the question was up: it closed by itself, and this dialog
+                # stays, saying the file was saved.
                 return
             self.job.cancel()  # nothing half-written remains (the export is atomic)
             parent = self.parentWidget()

@@ -160,3 +160,29 @@ def test_ctrl_q_during_the_background_rebuild_asks(new_window, qtbot, tmp_path):
     errors.ANSWERS[:] = [True]
     ctrl_q(qtbot, w)
     assert not w.isVisible() and not loop.running
+
+
+def test_a_question_about_work_closes_by_itself_when_the_work_ends(qtbot):
+    """A GUI review: "... is being exported (32/78). Stop the export?" stayed up after the
+    export had been saved, and then said the file was not written."""
+    import time
+
+    from PySide6.QtCore import QTimer
+    from PySide6.QtWidgets import QApplication
+
+    running = [True]
+    QTimer.singleShot(300, lambda: running.__setitem__(0, False))  # the work ends
+    # A guard, should the question never close: the test fails instead of hanging.
+    guard = QTimer()
+    guard.setSingleShot(True)
+    guard.timeout.connect(lambda: QApplication.activeModalWidget() and QApplication.activeModalWidget().reject())
+    guard.start(5000)
+    errors.suppress_dialogs(False)
+    try:
+        t0 = time.monotonic()
+        answer = errors.ask(None, "Stop the work?", yes="Stop", no="Keep working", still=lambda: running[0])
+        took = time.monotonic() - t0
+    finally:
+        errors.suppress_dialogs(True)
+        guard.stop()
+    assert answer is None and 0.25 < took < 2.0, (answer, took)
