@@ -1104,7 +1104,8 @@ class MainWindow(QMainWindow):
             text = (f"{'; '.join(dict.fromkeys(work))}: still running.\n\nStop it and quit? "
                     "Everything finished so far is saved.")
             # The work may end while the question is up: then it closes, and the quit goes on.
-            if ask(self, text, yes="Stop and quit", no="Keep working", still=lambda: bool(self.running_work())) is False:
+            still = lambda: bool(self.running_work())  # noqa: E731
+            if ask(self, text, yes="Stop and quit", no="Keep working", still=still) is False:
                 event.ignore()
                 return
         self.cancel_work()
