@@ -42,6 +42,20 @@ SCENE_CLIP = -1
 EYE_OPENING_LABELS = {"mapped": "as mapped", "geometric": "follow the source"}
 
 
+def _lost_note(lost: int, scene_lost: int) -> str:
+    """What an export did with lost frames (rich text, empty when there were none)."""
+    parts = []
+    if lost:
+        parts.append(f"{lost} source frame{'s' if lost != 1 else ''} lost: "
+                     "each shows the last well-tracked face (the target's mean face before the first)")
+    if scene_lost:
+        parts.append(f"{scene_lost} scene frame{'s' if scene_lost != 1 else ''} lost: "
+                     "the face is placed between its well-tracked neighbours")
+    if not parts:
+        return ""
+    return "<br><span style='color:#ff9f0a'>\u26a0 " + "; ".join(parts) + "</span>"
+
+
 class ExportDialog(QDialog):
     """Export a transfer as H.264 with the source clip's audio.
 
@@ -285,7 +299,9 @@ class ExportDialog(QDialog):
         path = Path(result.get("path", self.out_edit.text()))
         frames, fps = result.get("frames"), result.get("fps")
         extra = f" ({frames} frames at {fps:g} fps)" if frames is not None and fps else ""
-        self.done_label.setText(f"Saved <b>{path.name}</b>{extra}<br><span style='color:#8e8e93'>{path.parent}</span>")
+        lost = _lost_note(result.get("lost") or 0, result.get("scene_lost") or 0)
+        self.done_label.setText(f"Saved <b>{path.name}</b>{extra}{lost}"
+                                f"<br><span style='color:#8e8e93'>{path.parent}</span>")
         self.done_label.show()
         self.open_folder_button.show()
 

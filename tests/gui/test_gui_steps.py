@@ -755,3 +755,22 @@ def test_a_silent_source_clip_is_said_to_be_silent(qtbot, demo_copy, tmp_path):
     assert audio.note.startswith("This clip has no sound track")
     audio.set_clip(project.clip_path("s1", "bbaf2n"), has_audio=True)
     assert "no sound track" not in audio.note
+
+
+def test_an_export_with_lost_frames_says_what_they_show(demo_window, qtbot, tmp_path):
+    """A GUI review: an export whose source clip had 10 lost frames said only "Saved ... 78
+    frames"; the frames the tracker lost were in the video as if they were good."""
+    from aamcore.project.store import load_track, save_track
+
+    project = demo_window.project
+    t = load_track(project, "s1", "lrbr4n")
+    t.lost[[3, 4, 5, 40]] = True
+    save_track(project, "s1", "lrbr4n", t)
+    out = tmp_path / "with_lost.mp4"
+    dlg = _export_dialog(demo_window, qtbot, "lrbr4n", out)
+    click(qtbot, dlg.export_button)
+    qtbot.waitUntil(lambda: dlg.result is not None, timeout=SLOW)
+    text = dlg.done_label.text()
+    assert out.name in text and "4 source frames lost" in text and "last well-tracked face" in text
+    assert out.exists()
+    dlg.close()
