@@ -360,6 +360,18 @@ def remove_stale_temps(out: Path) -> int:
     return n
 
 
+def unrecorded_outputs(root, jobs) -> list:
+    """Outputs of ``jobs`` that exist but that no batch made (no record beside them): a
+    video exported by hand (``transfer``, the GUI's Export) under the batch's name.  A
+    batch replaces them; a caller may ask first."""
+    out = []
+    for job in jobs:
+        path = _out_path(Path(root), job)
+        if path.is_file() and not record_path(path).exists():
+            out.append(path)
+    return out
+
+
 def is_current(root: Path, job: Job, inputs: dict) -> bool:
     """True when ``job``'s output exists and its record matches ``inputs``."""
     out = _out_path(root, job)

@@ -44,7 +44,10 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from aamcore.errors import AamError
+from aamcore.steps.batch import plan_jobs, unrecorded_outputs
 from aamcore.steps.transfer import transfer_methods
+from curator_gui.errors import ask
 from curator_gui.model.batch_run import BatchTable, batch_options, command, parse_line
 from curator_gui.workers import python_child, read_events
 
@@ -64,6 +67,18 @@ def _check_list(names, checked=()) -> QListWidget:
         it.setCheckState(Qt.CheckState.Checked if n in checked else Qt.CheckState.Unchecked)
         lst.addItem(it)
     lst.setMaximumHeight(150)
+    # A click on the name ticks it as a click on the box does: a list of check boxes, not a
+    # selection (a name turned blue and stayed unticked, and the batch ran without it).
+    lst.setSelectionMode(QListWidget.SelectionMode.NoSelection)
+    pressed: dict = {}
+    lst.itemPressed.connect(lambda it: pressed.update(item=it, state=it.checkState()))
+
+    def clicked(it):
+        if pressed.get("item") is it and it.checkState() == pressed.get("state"):  # not on the box
+            on = it.checkState() == Qt.CheckState.Checked
+            it.setCheckState(Qt.CheckState.Unchecked if on else Qt.CheckState.Checked)
+
+    lst.itemClicked.connect(clicked)
     return lst
 
 
@@ -249,6 +264,8 @@ class BatchPanel(QWidget):
         if why:
             self.summary.setText(why)
             return
+        if not self._may_replace():
+            return
         self.table_state = BatchTable()
         self.outcome, self.dashboard, self._buffer = None, None, ""
         self.table.setRowCount(0)
@@ -258,6 +275,25 @@ class BatchPanel(QWidget):
         self._enable(False)
         self.summary.setText("Planning the jobs and starting a local Dask cluster...")
         proc.start(sys.executable, command(self.project.root, self.options()))
+
+    def _may_replace(self) -> bool:
+        """Videos the batch would replace that no batch made (exported by hand under the same
+        name): replaced only if the user says so, as the Export dialog asks."""
+        o = self.options()
+        try:
+            jobs = plan_jobs(self.project, clips=o["clips"], onto=o["onto"], methods=o["methods"], layout=o["layout"])
+        except AamError:
+            return True  # the batch itself says what is wrong with the plan
+        mine = unrecorded_outputs(self.project.root, jobs)
+        if not mine:
+            return True
+        names = "\n".join(f"  {p.name}" for p in mine[:8]) + ("\n  ..." if len(mine) > 8 else "")
+        n = len(mine)
+        if ask(self, f"{n} of the batch's videos exist already and were not made by a batch:\n{names}\n\n"
+               "Replace them?", yes="Replace them", no="Cancel"):
+            return True
+        self.summary.setText("Not queued: it would replace videos exported by hand")
+        return False
 
     def cancel(self) -> None:
         """Stop the batch: running jobs stop at their next frame, queued ones never start."""

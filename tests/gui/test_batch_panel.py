@@ -11,7 +11,7 @@ import time
 
 import psutil
 import pytest
-from PySide6.QtCore import Qt
+from PySide6.QtCore import QPoint, Qt
 
 from aamcore.io.video.reader import probe
 from curator_gui.model.batch_run import BatchTable, batch_options, parse_line
@@ -123,3 +123,29 @@ def test_queue_two_clips_then_skip_then_cancel(batch_dialog, demo_window, demo_d
     assert "Cancelled" in panel.summary.text()
     assert batch_children() == []
     print(f"\nfirst batch {first:.1f} s")
+
+
+def test_names_tick_on_a_click_and_videos_exported_by_hand_are_replaced_only_if_asked(batch_dialog, demo_dir, qtbot):
+    """A GUI review: a click on a method's name turned it blue but left it unticked (the
+    batch ran without it), and the batch replaced a video exported by hand, unasked."""
+    from curator_gui import errors
+
+    panel = batch_dialog.panel
+    lst = panel.method_list
+    item = next(lst.item(i) for i in range(lst.count()) if lst.item(i).text() == "ridge")
+    rect = lst.visualItemRect(item)
+    on_name = rect.center() + QPoint(rect.width() // 3, 0)  # on the name, right of the box
+    qtbot.mouseClick(lst.viewport(), Qt.MouseButton.LeftButton, pos=on_name)
+    assert item.checkState() == Qt.CheckState.Checked and "ridge" in panel.options()["methods"]
+    qtbot.mouseClick(lst.viewport(), Qt.MouseButton.LeftButton, pos=on_name)
+    assert item.checkState() == Qt.CheckState.Unchecked and "ridge" not in panel.options()["methods"]
+
+    # bbaf2n onto lrwp9a by sparse, exported by hand under the batch's own name.
+    mine = demo_dir / "exports" / "bbaf2n_sparse_on_lrwp9a.mp4"
+    mine.parent.mkdir(exist_ok=True)
+    mine.write_bytes(b"exported by hand")
+    errors.ANSWERS[:] = [False]
+    click(qtbot, panel.queue_button)
+    assert errors.QUESTIONS_ASKED and "bbaf2n_sparse_on_lrwp9a.mp4" in errors.QUESTIONS_ASKED[-1]
+    assert not panel.busy and "Not queued" in panel.summary.text()
+    assert mine.read_bytes() == b"exported by hand"
