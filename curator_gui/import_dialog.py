@@ -21,6 +21,7 @@ from PySide6.QtWidgets import (
     QDialogButtonBox,
     QFormLayout,
     QLabel,
+    QLayout,
     QLineEdit,
     QRadioButton,
     QVBoxLayout,
@@ -127,7 +128,7 @@ class ImportLandmarksDialog(QDialog):
         lay.addLayout(form)
         self.message = QLabel()
         self.message.setWordWrap(True)
-        self.message.setStyleSheet("color: #b00020")
+        self.message.setStyleSheet("color: #ff453a")  # readable on light and dark themes alike
         self.message.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
         self.message.setVisible(False)
         lay.addWidget(self.message)
@@ -139,6 +140,12 @@ class ImportLandmarksDialog(QDialog):
         self.buttons.rejected.connect(self.reject)
         lay.addWidget(self.buttons)
         self.setMinimumWidth(480)
+        # Never smaller than what it shows; a refusal is about the form as it was: a change clears it.
+        lay.setSizeConstraint(QLayout.SizeConstraint.SetMinimumSize)
+        self.clip.currentIndexChanged.connect(lambda *_: self.show_problem(""))
+        self.frames.textEdited.connect(lambda *_: self.show_problem(""))
+        self.as_reference.toggled.connect(lambda *_: self.show_problem(""))
+        self.ignore_checksum.toggled.connect(lambda *_: self.show_problem(""))
 
     def values(self) -> dict:
         """The form as ``EditorSession.import_landmarks``'s arguments, and the file's ``format``
@@ -151,6 +158,7 @@ class ImportLandmarksDialog(QDialog):
     def show_problem(self, text: str) -> None:
         self.message.setText(text)
         self.message.setVisible(bool(text))
+        self.adjustSize()  # grow to the message (the form's rows were squashed under it)
 
     def accept(self) -> None:
         """Import; stay open with the reason if the file is refused."""

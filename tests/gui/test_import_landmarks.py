@@ -178,3 +178,23 @@ def test_an_exported_table_goes_onto_the_clip_and_frames_its_rows_name(new_windo
     np.testing.assert_allclose(Project.open(w.project.root).annotation("a", "pripzn", 30), pts[30], atol=1e-3)
     w.actions["undo"].trigger()
     assert Project.open(w.project.root).annotated_indices("a", "pripzn") == []
+
+
+def test_a_refusal_fits_the_form_and_clears_when_the_form_changes(new_window, qtbot, tmp_path):
+    """A GUI review (1280x800): the form's rows were squashed under a refusal, and the
+    refusal stayed after the clip it was about had been changed."""
+    w = new_window
+    doc = repo_data.write_track_json("s1", "pripzn", tmp_path / "dlib.json")
+    dialog = w.import_landmarks(doc)
+    _choose_clip(dialog, "b", "priazn")  # another clip than the file's
+    qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
+    assert dialog.isVisible() and dialog.message.isVisible()
+    qtbot.wait(50)
+    # Every row at least as tall as it asks to be: nothing squashed.
+    for widget in (dialog.as_annotations, dialog.as_reference, dialog.frames):
+        assert widget.height() >= widget.sizeHint().height(), widget
+    m = dialog.message  # word-wrapped: as tall as its text at its width
+    assert m.height() >= m.heightForWidth(m.width()), (m.height(), m.heightForWidth(m.width()))
+    _choose_clip(dialog, "a", "pripzn")
+    assert not dialog.message.isVisible()
+    dialog.reject()
