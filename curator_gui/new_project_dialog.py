@@ -121,6 +121,9 @@ class NewProjectDialog(QDialog):
         self.error = QLabel()
         self.error.setStyleSheet("color: #ff453a;")
         self.error.setWordWrap(True)
+        # Room for two lines kept: a message appearing does not move the buttons under the mouse.
+        self.error.setMinimumHeight(2 * self.error.fontMetrics().lineSpacing())
+        self.error.setAlignment(Qt.AlignmentFlag.AlignLeft | Qt.AlignmentFlag.AlignTop)
         lay.addWidget(self.error)
         buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel)
         buttons.button(QDialogButtonBox.StandardButton.Ok).setText("Create project")
