@@ -838,15 +838,19 @@ class CorrespondenceStep(StepWidget):
             return
         pr = self.project
         n_auto = sum(p.how == "auto" for p in self.pairs)
-        self.pairs_title.setText(f"Pairs: {len(self.pairs)}")
-        self.pairs_title.setToolTip(
-            f"{len(self.pairs)} accepted pairs: {len(self.pairs) - n_auto} by you, {n_auto} automatic")
         count = f"{len(self.pairs) - n_auto} yours, {n_auto} automatic"
+        tip = f"{len(self.pairs)} accepted pairs: {len(self.pairs) - n_auto} by you, {n_auto} automatic"
         warned = pair_warnings(pr, self.pairs)
         if warned:  # one line here; what it means and what to do in the tooltip
             target, k, n, _ = busiest_target(self.pairs)
             count += f"  ·  \u26a0 {k / n:.0%} on {frame_id_text(target)}"
             self.pairs_count.setStyleSheet("color: #ff9f0a;")
+            tip += "\n\n" + warned[0]
+        # The title carries the warning too: on a narrow window the count line beside it is
+        # elided away (a GUI review saw only an orange "..." at 1024x700).
+        self.pairs_title.setText(f"Pairs: {len(self.pairs)}" + ("  \u26a0" if warned else ""))
+        self.pairs_title.setStyleSheet(TITLE + ("color: #ff9f0a;" if warned else ""))
+        self.pairs_title.setToolTip(tip)
         self.pairs_count.setText(count)
         self.pairs_count.setToolTip(warned[0] if warned else "")  # after setText, which sets it
         blank = QPixmap(2 * 64 + 4, 64)

@@ -774,10 +774,11 @@ class PreviewStep(StepWidget):
             return
         sel = self.selection()
         have = len(self.cache.get(sel, {})) if sel is not None else 0
+        lost, tip = [], ""
         t = self.index / self.fps if self.fps else 0
-        txt = f"frame {self.index} / {max(self.n_frames - 1, 0)}   {t:5.2f} s   {self.fps:g} fps"
+        txt = f"frame {self.index}/{max(self.n_frames - 1, 0)}  {t:.2f} s  {self.fps:g} fps"
         if sel is not None and sel not in self.complete and have < self.n_frames:
-            txt += f"   ({have} ready)"
+            txt += f"  ({have} ready)"
         if sel is not None and self.project is not None:
             pr = self.project
             scene, _, held = sel[1].partition(":")
@@ -785,8 +786,13 @@ class PreviewStep(StepWidget):
                                                       ("scene", pr.target, scene, int(held) if held else self.index))
                     if self._lost(subject, clip, i)]
             if lost:
-                txt += f"   ⚠ {' and '.join(lost)} frame lost by the tracker"
+                # Short enough for the line's fixed width (it was cut to "lost by t" at 1280x800).
+                txt += f"  ⚠ {'both' if len(lost) == 2 else lost[0]} lost"
+                tip = (f"The tracker lost this {' and this '.join(lost)} frame: the result holds the last "
+                       "well-tracked face (the target's mean face before the first) and a lost scene frame "
+                       "is placed between its well-tracked neighbours")
         self.frame_label.setText(txt)
+        self.frame_label.setToolTip(tip)
 
     def _transport(self) -> None:
         self.play_button.setEnabled(self.n_frames > 0)

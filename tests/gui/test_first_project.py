@@ -203,7 +203,8 @@ def test_a_first_project_from_videos_alone(qtbot, tmp_path, monkeypatch):
         assert f"{n_lost} of 75 frames lost" in ps.missing.text() and names_next_action(ps.missing.text())
         k = int(np.flatnonzero(w.session.store.track("s1", "swwv9a").lost)[0])
         ps.show_frame(k)
-        assert "source frame lost by the tracker" in ps.frame_label.text()
+        assert "source lost" in ps.frame_label.text() and "tracker lost this source frame" in ps.frame_label.toolTip()
+        assert ps.frame_label.fontMetrics().horizontalAdvance(ps.frame_label.text()) <= ps.frame_label.width()
     click(qtbot, ps.export_button)
     dlg = ps.export_dialog
     out = tmp_path / "exports" / "first.mp4"

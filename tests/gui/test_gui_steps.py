@@ -103,6 +103,8 @@ def test_pairs_piled_onto_one_target_frame_are_flagged_in_the_pairs_panel(demo_w
     share = 60 / len(st.pairs)
     assert st.pairs_count.text().endswith(f"\u26a0 {share:.0%} on {one[0]}:{one[1]}"), st.pairs_count.text()
     assert "use one s23 frame" in st.pairs_count.toolTip() and "choose again" in st.pairs_count.toolTip()
+    # The title says it too, where a narrow window elides the count line away.
+    assert st.pairs_title.text().endswith("\u26a0") and "use one s23 frame" in st.pairs_title.toolTip()
 
 
 def test_correspondences_delta_accept_undo_and_auto(demo_window, qtbot, open_step, demo_dir):
