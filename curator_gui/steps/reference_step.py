@@ -55,6 +55,14 @@ from curator_gui.widgets.tools import (
 FACE_SIZE = 400
 
 
+#: The table's names of the six distances: short enough for its column at 1024x700
+#: ("inner mouth opening" was cut to "inner mouth ..."); the full name is the tooltip
+#: (eyes: the lids' opening; brows: brow to eye centre).
+SHORT_DISTANCE = {"right_eye_opening": "right eye", "left_eye_opening": "left eye",
+                  "right_brow_to_eye": "right brow", "left_brow_to_eye": "left brow",
+                  "inner_mouth_opening": "mouth opening"}
+
+
 def distance_labels() -> list:
     """Readable names of the six distances (from ``aamcore.correspondence.expression.DISTANCE_NAMES``)."""
     return [n.replace("_", " ") for n in DISTANCE_NAMES]
@@ -150,9 +158,9 @@ class SubjectPanel(QFrame):
         hh.setSectionResizeMode(2, QHeaderView.ResizeMode.ResizeToContents)
         self.table.verticalHeader().setDefaultSectionSize(22)
         self.table.setFixedHeight(22 * 6 + self.table.horizontalHeader().sizeHint().height() + 4)
-        for r, name in enumerate(distance_labels()):
-            item = QTableWidgetItem(name)
-            item.setToolTip(name)
+        for r, (key, name) in enumerate(zip(DISTANCE_NAMES, distance_labels(), strict=True)):
+            item = QTableWidgetItem(SHORT_DISTANCE.get(key, name))
+            item.setToolTip(f"d{r + 1}: {name}")
             self.table.setItem(r, 0, item)
         bottom.addWidget(self.table, 1)
         lay.addLayout(bottom)
@@ -397,8 +405,8 @@ class ReferenceStep(StepWidget):
         for s in status.subjects:
             model = "model" if s.model else "no model"
             lost = f", {s.lost} lost frames" if s.lost else ""
-            parts.append(f"{s.name}: {model}, {s.tracked}/{len(s.clips)} clips tracked{lost}")
-        self.status.setText("   |   ".join(parts))
+            parts.append(f"{s.name}: {model}, {s.tracked}/{len(s.clips)} tracked{lost}")
+        self.status.setText("  |  ".join(parts))  # one line beside the title at 1024x700 (it wrapped)
         ready = all(s.model and not s.model_stale and s.all_tracked for s in status.subjects)
         self.prepare_button.setText("Rebuild and retrack" if ready else BUILD)
         why = build_blocker(status)

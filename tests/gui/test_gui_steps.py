@@ -49,7 +49,15 @@ def test_reference_step_preselects_the_suggestion_and_saves_a_choice(demo_window
     qtbot.waitUntil(lambda: src.image.image() is not None and tgt.image.image() is not None, timeout=20_000)
     # Six named distances with values, and the EI.
     names = [src.table.item(r, 0).text() for r in range(6)]
-    assert names[5] == "inner mouth opening" and names[0] == "right eye opening"
+    assert names == ["right eye", "left eye", "right brow", "left brow", "mouth width", "mouth opening"]
+    assert src.table.item(5, 0).toolTip() == "d6: inner mouth opening"
+    # Every name whole in its column on a 1024x700 screen ("inner mouth opening" was cut).
+    size = demo_window.size()
+    demo_window.resize(1000, 650)
+    qtbot.wait(50)
+    col = src.table.columnWidth(0)
+    assert all(src.table.fontMetrics().horizontalAdvance(n) + 12 <= col for n in names), col
+    demo_window.resize(size)
     assert all(float(src.table.item(r, 1).text()) > 0 for r in range(6))
     assert src.ei.image() is not None and src.ei.image().width() == src.data.images.shape[-1]
     # The face, cropped square around its landmarks and drawn with their contours (on a whole HD
