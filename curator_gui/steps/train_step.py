@@ -340,7 +340,7 @@ class TrainStep(StepWidget):
             return regs, (ev, inputs)
 
         self._busy(True)
-        self.job.run(work, label=f"Training {', '.join(methods)}", on_result=self._trained)
+        self.job.run(work, label=f"Training {', '.join(methods)}", on_result=self._trained, percent=True)
 
     def evaluate(self) -> None:
         pr = self.project

@@ -280,7 +280,9 @@ class JobBar(QWidget):
         self.label.setVisible(bool(text))
 
     def run(self, fn, *args, label: str = "Working", on_result=None, progress: bool = True,
-            cancellable: bool = True, **kwargs) -> Worker:
+            cancellable: bool = True, percent: bool = False, **kwargs) -> Worker:
+        """Run ``fn`` on a worker thread, showing its progress (counts, or a percentage with
+        ``percent`` when its total is a scale of stages, not things a user could count)."""
         if self.worker is not None:
             self.worker.cancel()
         w = Worker(fn, *args, with_progress=progress, **kwargs)
@@ -298,7 +300,7 @@ class JobBar(QWidget):
             if self.worker is w:
                 self.bar.setRange(0, max(int(t), 1))
                 self.bar.setValue(int(d))
-                self.bar.setFormat(f"{d} / {t}")
+                self.bar.setFormat(f"{round(100 * d / max(t, 1))} %" if percent else f"{d} / {t}")
 
         sent = []  # whether ``finished`` went out for this worker
 

@@ -295,7 +295,9 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     assert st.chosen_methods() == ["ridge"]
     click(qtbot, st.train_button)
     assert st.job.busy and not st.train_button.isEnabled()
-    qtbot.waitUntil(lambda: not st.job.busy, timeout=SLOW)
+    shown = set()  # the bar reads in percent (it read "571 / 1000", units of nothing; GUI review)
+    qtbot.waitUntil(lambda: shown.add(st.job.bar.format()) or not st.job.busy, timeout=SLOW)
+    assert any(f.endswith(" %") for f in shown) and not any("/ 1000" in f for f in shown), shown
     rows = {st.table.item(r, 0).text().split()[0]: r for r in range(st.table.rowCount())}
     assert {"ridge", "mean"} <= set(rows)
     for m in ("ridge", "mean"):
