@@ -53,6 +53,7 @@ from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
     Background,
+    FrameSlider,
     ImageView,
     JobBar,
     _guard,
@@ -203,7 +204,7 @@ class CorrespondenceStep(StepWidget):
         self.source_info.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
         srow.addWidget(self.source_info, 1)
         ll.addLayout(srow)
-        self.row_slider = QSlider(Qt.Orientation.Horizontal)
+        self.row_slider = FrameSlider()
         self.row_slider.valueChanged.connect(lambda v: self.goto_row(v))
         ll.addWidget(self.row_slider)
         nav = QHBoxLayout()

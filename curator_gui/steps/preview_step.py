@@ -21,7 +21,6 @@ from PySide6.QtWidgets import (
     QHBoxLayout,
     QLabel,
     QPushButton,
-    QSlider,
     QSpinBox,
     QVBoxLayout,
     QWidget,
@@ -47,6 +46,7 @@ from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
     Background,
+    FrameSlider,
     ImageView,
     JobBar,
     _guard,
@@ -205,7 +205,7 @@ class PreviewStep(StepWidget):
         self.play_button.setMinimumWidth(84)
         self.play_button.setToolTip("Play / pause (Space)")
         self.play_button.clicked.connect(self.toggle_play)
-        self.slider = QSlider(Qt.Orientation.Horizontal)
+        self.slider = FrameSlider()
         self.slider.valueChanged.connect(self.show_frame)
         self.slider.sliderMoved.connect(lambda v: self.audio.seek(v / self.fps if self.fps else 0.0))
         self.frame_label = QLabel("-")

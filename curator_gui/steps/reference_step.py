@@ -25,7 +25,6 @@ from PySide6.QtWidgets import (
     QLabel,
     QPushButton,
     QSizePolicy,
-    QSlider,
     QSpinBox,
     QTableWidget,
     QTableWidgetItem,
@@ -43,6 +42,7 @@ from curator_gui.widgets.tools import (
     MUTED,
     TITLE,
     Background,
+    FrameSlider,
     ImageView,
     JobBar,
     ei_view,
@@ -98,7 +98,7 @@ class SubjectPanel(QFrame):
         chooser = QHBoxLayout()
         self.clip_box = QComboBox()
         self.clip_box.setMinimumWidth(80)
-        self.slider = QSlider(Qt.Orientation.Horizontal)
+        self.slider = FrameSlider()
         self.spin = QSpinBox()
         self.spin.setMinimumWidth(60)
         chooser.addWidget(QLabel("Clip"))

@@ -20,6 +20,9 @@ from PySide6.QtWidgets import (
     QProgressBar,
     QPushButton,
     QSizePolicy,
+    QSlider,
+    QStyle,
+    QStyleOptionSlider,
     QVBoxLayout,
     QWidget,
 )
@@ -233,6 +236,29 @@ def ei_view(size: int = 96) -> ImageView:
 
 
 # ------------------------------------------------------------------ jobs
+class FrameSlider(QSlider):
+    """A horizontal slider that jumps to where its groove is clicked (a plain QSlider steps
+    by a page, 10 frames, towards the click: a GUI review clicked frame 40 and got 10)."""
+
+    def __init__(self, parent=None):
+        super().__init__(Qt.Orientation.Horizontal, parent)
+
+    def mousePressEvent(self, event) -> None:
+        if event.button() == Qt.MouseButton.LeftButton:
+            opt = QStyleOptionSlider()
+            self.initStyleOption(opt)
+            handle = self.style().subControlRect(QStyle.ComplexControl.CC_Slider, opt,
+                                                 QStyle.SubControl.SC_SliderHandle, self)
+            if not handle.contains(event.position().toPoint()):
+                groove = self.style().subControlRect(QStyle.ComplexControl.CC_Slider, opt,
+                                                     QStyle.SubControl.SC_SliderGroove, self)
+                x = int(event.position().x()) - groove.x() - handle.width() // 2
+                span = max(groove.width() - handle.width(), 1)
+                self.setValue(QStyle.sliderValueFromPosition(self.minimum(), self.maximum(), x, span))
+                self.sliderMoved.emit(self.value())
+        super().mousePressEvent(event)
+
+
 class JobBar(QWidget):
     """Progress bar, label and Cancel button for one off-thread job at a time.
 

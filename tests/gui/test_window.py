@@ -692,3 +692,24 @@ def test_the_help_menu_has_the_guide_and_about(window, qtbot, monkeypatch):
     window.act_about.trigger()
     about = errors.INFOS_SHOWN[-1]
     assert about.startswith("AAM Curator ") and "Asthana" in about and "Parametric Correspondence" in about
+
+
+def test_a_frame_slider_jumps_to_the_frame_clicked(qtbot):
+    """A GUI review: a click on the Preview's slider at frame 40 moved it 10 frames (a page)."""
+    from PySide6.QtCore import QPoint, Qt
+
+    from curator_gui.widgets.tools import FrameSlider
+
+    s = FrameSlider()
+    qtbot.addWidget(s)
+    s.setRange(0, 74)
+    s.resize(400, 24)
+    s.show()
+    qtbot.waitExposed(s)
+    moved = []
+    s.sliderMoved.connect(moved.append)
+    qtbot.mouseClick(s, Qt.MouseButton.LeftButton, pos=QPoint(300, 12))
+    assert abs(s.value() - round(74 * 300 / 400)) <= 3, s.value()
+    assert moved and moved[0] == s.value()  # the audio follows as it does for a drag
+    qtbot.mouseClick(s, Qt.MouseButton.LeftButton, pos=QPoint(40, 12))
+    assert abs(s.value() - round(74 * 40 / 400)) <= 3, s.value()
