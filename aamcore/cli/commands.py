@@ -202,12 +202,13 @@ def cli_accept(args):
         print(f"accepted {n_auto} automatic pairs ({len(pairs)} in all)", file=sys.stderr)
     else:
         parsed = [parse_pair(t) for t in args.pair]
+        for s, t in parsed:  # frames of the clips first: a typo is said before any work
+            project.check_frame(project.source, *s), project.check_frame(project.target, *t)
         source = expression_data(project, project.source)
         target = expression_data(project, project.target)
         ssim = compute_ssim(project, source=source, target=target)
         pairs = load_pairs(project)
         for s, t in parsed:  # check everything before changing anything
-            project.clip(project.source, s[0]), project.clip(project.target, t[0])
             source.row(s), target.row(t)
         for s, t in parsed:
             pairs.accept(s, t, ssim=float(ssim.matrix[source.row(s), target.row(t)]), how="manual")

@@ -338,6 +338,9 @@ class Project:
         if root.exists() and any(root.iterdir()):
             raise ProjectError(f"{root}: folder exists and is not empty")
         (src_name, src_clips), (tgt_name, tgt_clips) = source, target
+        for role, name, clips in (("source", src_name, src_clips), ("target", tgt_name, tgt_clips)):
+            if not clips:
+                raise ProjectError(f"{root}: the {role} {name!r} has no clip; name at least one video after its name")
         if src_name == tgt_name:
             raise ProjectError(f"source and target must be different subjects, both are {src_name!r}")
         proj = cls(root, root.name, {}, {})

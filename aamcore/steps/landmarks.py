@@ -61,7 +61,7 @@ def landmark_file_summary(path) -> dict:
     """
     path = Path(path)
     if not path.is_file():
-        raise LandmarkFileError(path, "no such file")
+        raise LandmarkFileError(path, "is a folder, not a landmark file" if path.is_dir() else "no such file")
     fmt = detect_format(path)
     if fmt == "track_json":
         track = read_track_json(path)
@@ -176,7 +176,7 @@ def read_import(project, subject, clip, file, *, frames=None, reference=False, c
     info = project.clip(subject, clip)
     path = Path(file)
     if not path.is_file():
-        raise LandmarkFileError(path, "no such file")
+        raise LandmarkFileError(path, "is a folder, not a landmark file" if path.is_dir() else "no such file")
     size = (info.width, info.height)
     fmt = detect_format(path)
     if fmt == "track_json":
@@ -525,6 +525,9 @@ def suggest_frames(project, subject, n=8, *, method="kmeans", seed=0, clips=None
     """
     project.subject(subject)
     clips = clips or project.clip_names(subject)
+    if not clips:
+        raise AamError(f"{project.root}: subject {subject!r} has no clips; add one with "
+                       f"'aamcore add-clip {project.root} --subject {subject} CLIP'")
     sizes = [project.clip(subject, c).n_frames for c in clips]
     total = sum(sizes)
     feats, ids = [], []

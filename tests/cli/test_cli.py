@@ -91,6 +91,10 @@ def test_truncated_pts_is_one_clear_line_and_changes_nothing(project, tmp_path):
         (["import-landmarks", "{p}", "--subject", "s1", "--clip", "pripzn", "{f}", "--frames", "every:x"], "every:N"),
         (["import-landmarks", "{p}", "--subject", "s1", "--clip", "pripzn", "{f}", "--frames", "80"], "out of range"),
         (["build", "{p}/missing"], "not a project folder"),
+        # An outside check: these said "not a training frame", "no such file", or nothing.
+        (["accept", "{p}", "--pair", "pripzn:500=priazn:3"], "s1/pripzn: frame 500 out of range (the clip has 75"),
+        (["import-landmarks", "{p}", "--subject", "s1", "--clip", "pripzn", "{p}"], "is a folder, not a landmark file"),
+        (["init", "{p}/new", "--source", "a", "--target", "b", "{f}"], "the source 'a' has no clip"),
         (["import-landmarks", "{p}", "--subject", "s1"], "required"),
         # Numeric options are checked by the parser, before anything runs.
         (["accept", "{p}", "--auto", "--max", "0"], "--max: 0 is below 1"),
