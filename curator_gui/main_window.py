@@ -280,12 +280,15 @@ class MainWindow(QMainWindow):
         status_area.setMaximumHeight(STATUS_MAX)
         status_area.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         self.tree.setMinimumHeight(90)
-        sl.addWidget(status_area, 1)  # shares the height with the clip tree, up to STATUS_MAX
+        sl.addWidget(status_area, 3)  # shares the height with the clip tree, up to its text (_fit_status)
         self.side_dock = QDockWidget("Project", self)
         self.side_dock.setObjectName("projectDock")
         self.side_dock.setWidget(side)
         self.side_dock.setMinimumWidth(210)
         self.addDockWidget(Qt.DockWidgetArea.LeftDockWidgetArea, self.side_dock)
+        # The side panel runs the window's whole height; the frame strip spans the editor
+        # only (spanning the corner too, it left the Status panel 66 px at 1024x700).
+        self.setCorner(Qt.Corner.BottomLeftCorner, Qt.DockWidgetArea.LeftDockWidgetArea)
         self.strip = FrameStrip()
         self.strip.frameClicked.connect(self._goto_index)
         self.strip_dock = QDockWidget("Frames", self)
@@ -812,9 +815,25 @@ class MainWindow(QMainWindow):
         self.status = project_status(self.project, track_of=self.session.store.track)
         return self._show_status()
 
+    def _fit_status(self) -> None:
+        """The status panel as tall as its text (up to ``STATUS_MAX``) where the height allows,
+        taken from the clip list, which scrolls anyway: at 1024x700 the panel got 66 px and
+        hid the target's lines, the pairs and the mappings below its fold."""
+        width = max(self.status_area.viewport().width(), 120)
+        need = self.status_panel.heightForWidth(width) + 4
+        # Not a minimum (the window could not be made as small as a small screen then): the
+        # panel takes three parts of the height it shares with the list, to at most its text.
+        self.status_area.setMaximumHeight(max(60, min(need, STATUS_MAX)))
+
+    def resizeEvent(self, event) -> None:
+        super().resizeEvent(event)
+        if self.status is not None:
+            self._fit_status()  # the text wraps to another height at another width
+
     def _show_status(self):
         """Show ``self.status`` in the side panel and the build action, and tell the steps."""
         self.status_panel.setText(status_html(self.status))
+        self._fit_status()
         why = build_blocker(self.status)
         self.act_build.setEnabled(why is None and self.build_worker is None)
         self.act_build.setToolTip(why or BUILD_HELP)

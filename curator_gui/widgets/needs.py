@@ -7,6 +7,7 @@ reason its action cannot run yet, naming the next action, or what is ready.
 
 from __future__ import annotations
 
+import re
 from html import escape
 
 from PySide6.QtWidgets import QLabel, QSizePolicy
@@ -23,14 +24,23 @@ def _line(ok: bool, text: str) -> str:
     return f"<span style='color:{colour}'>{mark}</span> {escape(text)}"
 
 
+def _lines(items) -> str:
+    """Check-marked ``(ok, text)`` items: what is done on one wrapped line (its "(need N)"
+    dropped), each thing still missing on a line of its own.  The panel had 13 lines and
+    scrolled at 1024x700, hiding the target and the mappings."""
+    done = [re.sub(r" \(need \d+\)$", "", t) for ok, t in items if ok]
+    out = [_line(True, " · ".join(done))] if done else []
+    out += [_line(False, t) for ok, t in items if not ok]
+    return "<br>".join(out)
+
+
 def status_html(status) -> str:
     """The project's status, per subject, then pairs and mappings."""
     parts = []
     for s in status.subjects:
-        lines = "<br>".join(_line(ok, t) for ok, t in s.lines())
-        parts.append(f"<b>{escape(s.name)}</b> <span style='color:#8e8e93'>({s.role})</span><br>{lines}")
-    parts.append(_line(status.pairs >= 3, f"{status.pairs} accepted pairs (need 3)") + "<br>"
-                 + _line(bool(status.mappings), "mappings: " + (", ".join(status.mappings) or "none trained")))
+        parts.append(f"<b>{escape(s.name)}</b> <span style='color:#8e8e93'>({s.role})</span><br>{_lines(s.lines())}")
+    parts.append(_lines([(status.pairs >= 3, f"{status.pairs} accepted pairs (need 3)"),
+                         (bool(status.mappings), "mappings: " + (", ".join(status.mappings) or "none trained"))]))
     return "<br>".join(parts)
 
 

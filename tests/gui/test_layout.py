@@ -163,3 +163,16 @@ def test_a_new_project_fits_a_maximised_small_window(qtbot, new_window, open_ste
             problems[step.key] = {"scroll": bars, "cut": _off_screen(w, step),
                                   "min size": step.minimumSizeHint().toTuple()}
     assert not problems, problems
+
+
+def test_the_status_panel_shows_everything_at_1024x700(demo_window, qtbot):
+    """A GUI review: the Status panel was a 4-5 line scroll box at 1024x700; the target's
+    lines, the pairs and the mappings were below its fold. What is done now shares a line."""
+    w = demo_window
+    w.resize(1000, 650)
+    qtbot.waitUntil(lambda: (w.width(), w.height()) == (1000, 650), timeout=5_000)
+    qtbot.wait(50)
+    bar = w.status_area.verticalScrollBar()
+    assert bar.maximum() == 0, (bar.maximum(), w.status_area.height(), w.tree.height())
+    text = w.status_panel.text()
+    assert "s23" in text and "accepted pairs" in text and "mappings:" in text
