@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import shiboken6
@@ -26,6 +27,7 @@ from PySide6.QtWidgets import (
 )
 
 from aamcore.errors import AamError, Cancelled
+from aamcore.project.lock import editor_owner, hold_editor
 from aamcore.project.project import Project
 from aamcore.steps.landmarks import read_import, suggest_landmarks
 from curator_gui import keymap
@@ -195,6 +197,7 @@ class MainWindow(QMainWindow):
         self.pool = QThreadPool.globalInstance()
         self._workers: set = set()  # keep Python wrappers alive until they finish
         self._long_work: dict = {}  # worker -> label: work started by run_worker (quitting asks)
+        self._editor_lock = None  # the open project's editor lock (aamcore.project.lock.hold_editor)
         self.status = None  # readiness.ProjectStatus of the open project (refresh_status)
         self.build_worker = None
         self._status_timer = QTimer(self)
@@ -480,11 +483,36 @@ class MainWindow(QMainWindow):
         except AamError as e:
             self.show_error(e)
             return False
-        self._install_project(project)
+        ok, lock = self._editor_lock_for(project.root)
+        if not ok:
+            return False
+        self._install_project(project, lock)
         return True
 
-    def _install_project(self, project) -> None:
-        self.close_project()
+    def _editor_lock_for(self, root):
+        """``(open it?, lock)``: the project's editor lock, taken for this window.
+
+        If another window holds it, the user is asked first (each window keeps its own
+        undo history over the same files: one can undo over the other's edits); the lock
+        is then None.  This window's own project keeps its lock.
+        """
+        if self.project is not None and os.path.realpath(self.project.root) == os.path.realpath(root):
+            return True, self._editor_lock
+        lock = hold_editor(root)
+        if lock is not None:
+            return True, lock
+        info = editor_owner(root) or {}
+        who = f" (PID {info['pid']}, since {info.get('since', '?')})" if isinstance(info.get("pid"), int) else ""
+        yes = ask(self, f"{root} is open in another AAM Curator window{who}.\n\nEach window has its own undo "
+                  "history: one can undo over the other's edits. Open it here as well?",
+                  yes="Open it here too", no="Cancel")
+        return bool(yes), None
+
+    def _install_project(self, project, lock=None) -> None:
+        keep = lock is not None and lock is self._editor_lock
+        self.close_project(keep_editor_lock=keep)
+        # A project just created here (File > New project): no one else can hold it yet.
+        self._editor_lock = lock if lock is not None else hold_editor(project.root)
         self.project = project
         self.frames = FrameCache(project)
         self.undo_stack.clear()
@@ -540,8 +568,14 @@ class MainWindow(QMainWindow):
             return FrameKey(subject, *ann[0])
         return FrameKey(subject, project.clip_names(subject)[0], 0)
 
-    def close_project(self) -> None:
-        """Close the open project (everything is saved already)."""
+    def close_project(self, keep_editor_lock: bool = False) -> None:
+        """Close the open project (everything is saved already).
+
+        ``keep_editor_lock``: the same project opens again at once (its editor lock stays
+        this window's)."""
+        if not keep_editor_lock and self._editor_lock is not None:
+            self._editor_lock.release()
+            self._editor_lock = None
         if self.project is None:
             return
         self.watcher.watch(None)

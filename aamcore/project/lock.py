@@ -33,6 +33,10 @@ LOCK_FILE = ".aamcore.lock"
 #: writers go on (a batch): no one sweeps temporary files while it is held.
 WORK_FILE = ".aamcore.work.lock"
 OWNER_FILE = ".aamcore.lock.owner"
+#: Held by an editor (a GUI window) for as long as it has the project open, so that a
+#: second window on the same project can say so (two undo histories over one project).
+EDITOR_FILE = ".aamcore.editor.lock"
+EDITOR_OWNER = ".aamcore.editor.owner"
 #: Seconds a second writer waits before giving up (``AAMCORE_LOCK_TIMEOUT`` overrides).
 DEFAULT_TIMEOUT = 5.0
 
@@ -220,3 +224,44 @@ def _write_owner(root, command: str) -> None:
     text = json.dumps({"pid": os.getpid(), "command": str(command), "since": time.time()})
     with contextlib.suppress(OSError):
         (Path(root) / OWNER_FILE).write_text(text, encoding="utf-8")
+
+
+class _NoLock:
+    """Stands in for the editor lock where the folder cannot hold one (read-only)."""
+
+    def release(self) -> None:
+        pass
+
+
+def hold_editor(root, who: str = "curator-gui"):
+    """Take the project's editor lock, held until ``release()`` (or the process ends).
+
+    Returns
+    -------
+    lock or None
+        None when another editor (another window, in this process or another) holds it;
+        :func:`editor_owner` tells who.  A read-only folder gives a holder that holds
+        nothing: such a project cannot be edited anyway.
+    """
+    import filelock
+
+    lock = filelock.FileLock(str(Path(root) / EDITOR_FILE), is_singleton=False)
+    try:
+        lock.acquire(timeout=0)
+    except filelock.Timeout:
+        return None
+    except OSError:
+        return _NoLock()
+    with contextlib.suppress(OSError):
+        info = {"pid": os.getpid(), "command": who, "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+        (Path(root) / EDITOR_OWNER).write_text(json.dumps(info), encoding="utf-8")
+    return lock
+
+
+def editor_owner(root) -> dict | None:
+    """``{"pid", "command", "since"}`` of the editor holding the project, as it wrote it, or None."""
+    try:
+        data = json.loads((Path(root) / EDITOR_OWNER).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None

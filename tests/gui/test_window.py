@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -713,3 +714,31 @@ def test_a_frame_slider_jumps_to_the_frame_clicked(qtbot):
     assert moved and moved[0] == s.value()  # the audio follows as it does for a drag
     qtbot.mouseClick(s, Qt.MouseButton.LeftButton, pos=QPoint(40, 12))
     assert abs(s.value() - round(74 * 40 / 400)) <= 3, s.value()
+
+
+def test_a_project_open_in_another_window_is_said_before_it_opens_again(qtbot, project_dir):
+    """A GUI review: the same project opened in a second window without a word; two undo
+    histories over one project, one can undo over the other's edits."""
+    from curator_gui import errors
+    from curator_gui.main_window import MainWindow
+
+    first, second = MainWindow(), MainWindow()
+    for w in (first, second):
+        qtbot.addWidget(w)
+    assert first.open_project(project_dir) and not errors.QUESTIONS_ASKED
+    errors.ANSWERS[:] = [False]  # Cancel
+    assert not second.open_project(project_dir)
+    assert "is open in another AAM Curator window" in errors.QUESTIONS_ASKED[-1]
+    assert f"PID {os.getpid()}" in errors.QUESTIONS_ASKED[-1] and second.project is None
+    errors.ANSWERS[:] = [True]  # Open it here too
+    assert second.open_project(project_dir) and second.project is not None
+    # Closed in the first window, it opens in another without a question.
+    first.close_project()
+    second.close_project()
+    third = MainWindow()
+    qtbot.addWidget(third)
+    n = len(errors.QUESTIONS_ASKED)
+    assert third.open_project(project_dir) and len(errors.QUESTIONS_ASKED) == n
+    # Opening it again in the same window asks nothing either.
+    assert third.open_project(project_dir) and len(errors.QUESTIONS_ASKED) == n
+    third.close_project()
