@@ -948,9 +948,9 @@ class MainWindow(QMainWindow):
                 mine = sorted(set(frames) & set(self.project.annotated_indices(subject, clip)))
                 if mine:
                     listed = ", ".join(map(str, mine[:12])) + (", ..." if len(mine) > 12 else "")
-                    are = "is" if len(mine) == 1 else "are"
+                    are, theirs = ("is", "its annotation") if len(mine) == 1 else ("are", "their annotations")
                     text = (f"{len(mine)} of the {len(frames)} frames {are} annotated already ({clip}: {listed}).\n\n"
-                            "Replace their annotations with the file's points?")
+                            f"Replace {theirs} with the file's points?")
                     if not ask(self, text, yes="Replace them", no="Cancel" if whole else "Keep mine"):
                         if whole:  # a file of entries in order cannot lose some of them
                             return "Not imported: its frames are annotated already"

@@ -71,7 +71,7 @@ def test_import_landmarks_from_the_file_menu_undo_and_reference(new_window, qtbo
     dialog.frames.setText("10,25")
     errors.ANSWERS.append(False)  # Keep mine
     qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
-    assert "1 of the 2 frames are annotated already (pripzn: 25)" in errors.QUESTIONS_ASKED[-1]
+    assert "1 of the 2 frames is annotated already (pripzn: 25)" in errors.QUESTIONS_ASKED[-1]
     assert not dialog.isVisible()
     np.testing.assert_allclose(Project.open(root).annotation("a", "pripzn", 25), mine, atol=1e-3)
     assert Project.open(root).annotated_indices("a", "pripzn") == [0, 10, 25, 50]
@@ -135,7 +135,7 @@ def test_undoing_an_import_puts_back_what_another_program_annotated(new_window, 
     dialog.frames.setText("20,30")
     errors.ANSWERS.append(True)  # Replace them
     qtbot.mouseClick(dialog.import_button, Qt.MouseButton.LeftButton)
-    assert "1 of the 2 frames are annotated already (pripzn: 30)" in errors.QUESTIONS_ASKED[-1]
+    assert "1 of the 2 frames is annotated already (pripzn: 30)" in errors.QUESTIONS_ASKED[-1]
     assert Project.open(root).annotated_indices("a", "pripzn") == [20, 30]
     w.actions["undo"].trigger()
     assert Project.open(root).annotated_indices("a", "pripzn") == [30]
