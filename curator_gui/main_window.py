@@ -541,7 +541,9 @@ class MainWindow(QMainWindow):
             step.project_changed(project, self.session)
         self._show_status()  # read just above
         self._set_project_ui(True)
-        self.setWindowTitle(f"{project.name} - AAM Curator")
+        # The folder too when it is not the project's name (a copy: "projB" showed "projA").
+        name = project.name if project.name == project.root.name else f"{project.name} ({project.root.name})"
+        self.setWindowTitle(f"{name} - AAM Curator")
         add_recent_project(self.settings, project.root)
         self._refresh_recent()
         if self.missing_clips:

@@ -742,3 +742,9 @@ def test_a_project_open_in_another_window_is_said_before_it_opens_again(qtbot, p
     # Opening it again in the same window asks nothing either.
     assert third.open_project(project_dir) and len(errors.QUESTIONS_ASKED) == n
     third.close_project()
+    # A copy under another folder name shows both names (a review read the original's
+    # name over its copy).
+    copy = repo_data.copy_project(project_dir, project_dir.parent / "copy of proj")
+    assert third.open_project(copy)
+    assert third.project.name == "proj" and third.windowTitle() == "proj (copy of proj) - AAM Curator"
+    third.close_project()
