@@ -86,5 +86,10 @@ def run(project, progress_factory=None, log=None) -> dict:
                      transfer_clip(project, c, o, method=method, layout=lay, progress=bar(f"transferring {c}"),
                                    transfer=t, source=s, scene=scene))
             videos.append(r["path"])
+        if r["lost"] or r["scene_lost"]:  # once a clip (both layouts hold the same frames)
+            n = project.clip(project.source, clip).n_frames
+            warn(f"{project.source}/{clip}: {r['lost']} of {n} source frames and {r['scene_lost']} scene frames "
+                 "lost by the tracker; the video holds the last well-tracked face there (the target's mean "
+                 "face before the first). Annotate a few of those frames, then build and track again")
     return {"pairs": len(pairs), "videos": videos, "seconds": round(time.perf_counter() - t_all, 1), "steps": steps,
             "warnings": warnings}

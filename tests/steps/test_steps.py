@@ -489,6 +489,28 @@ def test_evaluate_prints_every_key_of_the_contract_before_anything_is_measured(t
     assert ev["subjects"]["a"] == {"annotated_frames": 0, "modes": None, "fit": None}
 
 
+def test_run_says_when_a_video_holds_lost_frames(own_run, tmp_path):
+    """An outside check: run's warnings were empty while its video held a frozen face over
+    37 of 75 lost frames; only transfer --json said so."""
+    from aamcore.io.video.reader import VideoReader
+
+    src = repo_data.clip_path("s1", "bbaf2n")
+    dark = tmp_path / "dark.mp4"
+    with VideoReader(src) as r:
+        frames = list(r.iter_frames())
+        fps = r.info.fps
+    for i in range(30, 36):  # the lights go out for six frames
+        frames[i] = np.zeros_like(frames[i])
+    with VideoWriter(dark, fps, (frames[0].shape[1], frames[0].shape[0]), audio_from=src) as w:
+        for f in frames:
+            w.write(f)
+    aamcore("add-clip", own_run, "--subject", "s1", dark)
+    out = json.loads(aamcore("run", own_run, "--json").stdout)
+    [w] = [w for w in out["warnings"] if w.startswith("s1/dark:")]
+    n = int(w.split(":")[1].split()[0])
+    assert 6 <= n <= 10 and "of 75 source frames" in w and "build and track again" in w, w
+
+
 def test_existing_exports_are_replaced_only_with_overwrite(own_run, tmp_path):
     root = own_run
     out = tmp_path / "t.mp4"
