@@ -505,7 +505,7 @@ class MainWindow(QMainWindow):
         who = f" (PID {info['pid']}, since {info.get('since', '?')})" if isinstance(info.get("pid"), int) else ""
         yes = ask(self, f"{root} is open in another AAM Curator window{who}.\n\nEach window has its own undo "
                   "history: one can undo over the other's edits. Open it here as well?",
-                  yes="Open it here too", no="Cancel")
+                  yes="Open it here too", no="Cancel", title="Open in two windows?")
         return bool(yes), None
 
     def _install_project(self, project, lock=None) -> None:
@@ -953,7 +953,8 @@ class MainWindow(QMainWindow):
                     are, theirs = ("is", "its annotation") if len(mine) == 1 else ("are", "their annotations")
                     text = (f"{len(mine)} of the {len(frames)} frames {are} annotated already ({clip}: {listed}).\n\n"
                             f"Replace {theirs} with the file's points?")
-                    if not ask(self, text, yes="Replace them", no="Cancel" if whole else "Keep mine"):
+                    if not ask(self, text, yes="Replace them", no="Cancel" if whole else "Keep mine",
+                               title="Replace annotations?"):
                         if whole:  # a file of entries in order cannot lose some of them
                             return "Not imported: its frames are annotated already"
                         others = sorted(set(frames) - set(mine))
@@ -1161,7 +1162,7 @@ class MainWindow(QMainWindow):
                     "Everything finished so far is saved.")
             # The work may end while the question is up: then it closes, and the quit goes on.
             still = lambda: bool(self.running_work())  # noqa: E731
-            if ask(self, text, yes="Stop and quit", no="Keep working", still=still) is False:
+            if ask(self, text, yes="Stop and quit", no="Keep working", still=still, title="Quit?") is False:
                 event.ignore()
                 return
         self.cancel_work()

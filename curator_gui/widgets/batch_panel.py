@@ -290,7 +290,7 @@ class BatchPanel(QWidget):
         names = "\n".join(f"  {p.name}" for p in mine[:8]) + ("\n  ..." if len(mine) > 8 else "")
         n = len(mine)
         if ask(self, f"{n} of the batch's videos exist already and were not made by a batch:\n{names}\n\n"
-               "Replace them?", yes="Replace them", no="Cancel"):
+               "Replace them?", yes="Replace them", no="Cancel", title="Replace videos?"):
             return True
         self.summary.setText("Not queued: it would replace videos exported by hand")
         return False

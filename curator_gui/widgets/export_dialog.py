@@ -257,7 +257,8 @@ class ExportDialog(QDialog):
             return
         out_path = v["out"]
         replace = f"{out_path.name} already exists in {out_path.parent}.\n\nReplace it with this export?"
-        if not allow_lost and out_path.exists() and not ask(self, replace, yes="Replace", no="Keep it"):
+        if not allow_lost and out_path.exists() and not ask(self, replace, yes="Replace", no="Keep it",
+                                                             title="Replace the video?"):
             self.done_label.setText("Not exported: choose another output file, or export again to replace it")
             self.done_label.show()
             return
@@ -289,7 +290,7 @@ class ExportDialog(QDialog):
             # the lost frames holding the last well-tracked face.
             text = gui_terms(str(result))
             if ask(self, f"{text}\n\nExport anyway? Each lost frame shows the last well-tracked face.",
-                   yes="Export anyway", no="Not now"):
+                   yes="Export anyway", no="Not now", title="Export lost frames?"):
                 self.job.finished.connect(lambda: self.export(allow_lost=True), Qt.ConnectionType.SingleShotConnection)
             else:
                 self.done_label.setText(f"Not exported: {text}")
@@ -326,7 +327,8 @@ class ExportDialog(QDialog):
             done = self.job.bar.text() if self.job.bar.maximum() > 0 else "starting"
             stop = ask(self, f"{self.values()['out'].name} is being exported ({done}). Stop the export?\n\n"
                        "The file is not written (nothing half-written is left).",
-                       yes="Stop the export", no="Keep exporting", still=lambda: self.job.busy)
+                       yes="Stop the export", no="Keep exporting", still=lambda: self.job.busy,
+                       title="Stop the export?")
             if not stop or not self.job.busy:
                 # Finished while the question was up: it closed by itself, and this dialog
                 # stays, saying the file was saved.
