@@ -528,8 +528,9 @@ class MainWindow(QMainWindow):
         # Clips whose video cannot be used: not found, or another file than the clip was
         # added with (replaced, truncated, not a video). One message, a mark in the tree,
         # Locate file... for both; the rest of the project works meanwhile.
-        self.changed_clips = {(s, c) for s, c, _ in actions.changed_clips(project)}
-        self.missing_clips = {(s, c): p for s, c, p in actions.missing_clips(project) + actions.changed_clips(project)}
+        changed = actions.changed_clips(project)
+        self.changed_clips = {(s, c) for s, c, _ in changed}
+        self.missing_clips = {(s, c): p for s, c, p in actions.missing_clips(project) + changed}
         self.tree.missing = set(self.missing_clips) - self.changed_clips
         self.tree.changed = set(self.changed_clips)
         self.tree.set_project(project, self.session.store)

@@ -64,13 +64,17 @@ def default_timeout() -> float:
         return DEFAULT_TIMEOUT
 
 
-def owner(root) -> dict | None:
-    """``{"pid", "command", "since"}`` of the lock's last holder, or None."""
+def _read_owner(path) -> dict | None:
     try:
-        data = json.loads((Path(root) / OWNER_FILE).read_text(encoding="utf-8"))
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) else None
+
+
+def owner(root) -> dict | None:
+    """``{"pid", "command", "since"}`` of the lock's last holder, or None."""
+    return _read_owner(Path(root) / OWNER_FILE)
 
 
 def _busy_message(root, waited: float) -> str:
@@ -260,8 +264,4 @@ def hold_editor(root, who: str = "curator-gui"):
 
 def editor_owner(root) -> dict | None:
     """``{"pid", "command", "since"}`` of the editor holding the project, as it wrote it, or None."""
-    try:
-        data = json.loads((Path(root) / EDITOR_OWNER).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
+    return _read_owner(Path(root) / EDITOR_OWNER)

@@ -94,19 +94,21 @@ def summary(result: dict) -> str:
     return text
 
 
-def missing_clips(project) -> list:
-    """``(subject, clip, path)`` of every clip whose video file is not where the project says."""
-    out = []
+def _clip_paths(project):
+    """``(subject, clip, path)`` of every clip of both subjects; ``path`` None where the
+    manifest's place for it is not a safe one inside the project."""
     for s in (project.source, project.target):
         for c in project.clip_names(s):
             try:
-                path = project.clip_path(s, c)
+                yield s, c, project.clip_path(s, c)
             except AamError:
-                out.append((s, c, project.root / project.clip(s, c).file))
-                continue
-            if not path.exists():
-                out.append((s, c, path))
-    return out
+                yield s, c, None
+
+
+def missing_clips(project) -> list:
+    """``(subject, clip, path)`` of every clip whose video file is not where the project says."""
+    return [(s, c, path if path is not None else project.root / project.clip(s, c).file)
+            for s, c, path in _clip_paths(project) if path is None or not path.exists()]
 
 
 def changed_clips(project) -> list:
@@ -119,20 +121,15 @@ def changed_clips(project) -> list:
     from aamcore.errors import VideoError
 
     out = []
-    for s in (project.source, project.target):
-        for c in project.clip_names(s):
-            try:
-                path = project.clip_path(s, c)
-            except AamError:
-                continue  # missing_clips reports it
-            if not path.exists():
-                continue
-            try:
-                same = project.check_clip(s, c)
-            except VideoError:
-                same = False  # there but unreadable
-            if not same:
-                out.append((s, c, path))
+    for s, c, path in _clip_paths(project):
+        if path is None or not path.exists():
+            continue  # missing_clips reports it
+        try:
+            same = project.check_clip(s, c)
+        except VideoError:
+            same = False  # there but unreadable
+        if not same:
+            out.append((s, c, path))
     return out
 
 
