@@ -203,7 +203,8 @@ def cli_accept(args):
     else:
         parsed = [parse_pair(t) for t in args.pair]
         for s, t in parsed:  # frames of the clips first: a typo is said before any work
-            project.check_frame(project.source, *s), project.check_frame(project.target, *t)
+            project.check_frame(project.source, *s)
+            project.check_frame(project.target, *t)
         source = expression_data(project, project.source)
         target = expression_data(project, project.target)
         ssim = compute_ssim(project, source=source, target=target)
