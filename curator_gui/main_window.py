@@ -178,6 +178,16 @@ class Activity:
         self.bar.show()
 
 
+def editor_lock_dir() -> Path:
+    """Where the windows' editor locks live (``aamcore.project.lock.hold_editor``): the
+    user's runtime folder (``$XDG_RUNTIME_DIR``), else ``~/.cache/curator-gui/locks``;
+    never the project, which opening must not change."""
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    if runtime and os.path.isdir(runtime):
+        return Path(runtime) / "curator-gui"
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "curator-gui" / "locks"
+
+
 class MainWindow(QMainWindow):
     """The curator's window.
 
@@ -498,10 +508,10 @@ class MainWindow(QMainWindow):
         """
         if self.project is not None and os.path.realpath(self.project.root) == os.path.realpath(root):
             return True, self._editor_lock
-        lock = hold_editor(root)
+        lock = hold_editor(root, editor_lock_dir())
         if lock is not None:
             return True, lock
-        info = editor_owner(root) or {}
+        info = editor_owner(root, editor_lock_dir()) or {}
         who = f" (PID {info['pid']}, since {info.get('since', '?')})" if isinstance(info.get("pid"), int) else ""
         yes = ask(self, f"{root} is open in another AAM Curator window{who}.\n\nEach window has its own undo "
                   "history: one can undo over the other's edits. Open it here as well?",
@@ -512,7 +522,7 @@ class MainWindow(QMainWindow):
         keep = lock is not None and lock is self._editor_lock
         self.close_project(keep_editor_lock=keep)
         # A project just created here (File > New project): no one else can hold it yet.
-        self._editor_lock = lock if lock is not None else hold_editor(project.root)
+        self._editor_lock = lock if lock is not None else hold_editor(project.root, editor_lock_dir())
         self.project = project
         self.frames = FrameCache(project)
         self.undo_stack.clear()

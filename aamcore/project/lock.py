@@ -33,10 +33,7 @@ LOCK_FILE = ".aamcore.lock"
 #: writers go on (a batch): no one sweeps temporary files while it is held.
 WORK_FILE = ".aamcore.work.lock"
 OWNER_FILE = ".aamcore.lock.owner"
-#: Held by an editor (a GUI window) for as long as it has the project open, so that a
-#: second window on the same project can say so (two undo histories over one project).
-EDITOR_FILE = ".aamcore.editor.lock"
-EDITOR_OWNER = ".aamcore.editor.owner"
+
 #: Seconds a second writer waits before giving up (``AAMCORE_LOCK_TIMEOUT`` overrides).
 DEFAULT_TIMEOUT = 5.0
 
@@ -230,38 +227,69 @@ def _write_owner(root, command: str) -> None:
         (Path(root) / OWNER_FILE).write_text(text, encoding="utf-8")
 
 
-class _NoLock:
-    """Stands in for the editor lock where the folder cannot hold one (read-only)."""
+class EditorLock:
+    """An editor's hold on a project (:func:`hold_editor`); :meth:`release` when it closes."""
+
+    def __init__(self, lock, owner_path: Path | None):
+        self._lock, self._owner = lock, owner_path
 
     def release(self) -> None:
-        pass
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+        if self._owner is not None:
+            with contextlib.suppress(OSError):
+                self._owner.unlink()
+            self._owner = None
 
 
-def hold_editor(root, who: str = "curator-gui"):
+def _editor_files(root, folder) -> tuple:
+    """The lock and owner files of ``root``'s editor lock in ``folder``: named by a digest
+    of the project's real path, so that opening a project writes nothing into it."""
+    import hashlib
+
+    key = hashlib.sha256(os.path.realpath(root).encode("utf-8")).hexdigest()[:24]
+    return Path(folder) / f"editor-{key}.lock", Path(folder) / f"editor-{key}.owner"
+
+
+def hold_editor(root, folder, who: str = "curator-gui") -> EditorLock | None:
     """Take the project's editor lock, held until ``release()`` (or the process ends).
+
+    An editor (a GUI window) holds it for as long as it has the project open, so that a
+    second window on the same project, in this process or another, can say so: each keeps
+    its own undo history, and one could undo over the other's edits.
+
+    Parameters
+    ----------
+    root : Path
+        The project folder.
+    folder : Path
+        Where the lock files live (the editor's own runtime or cache folder: never the
+        project, which opening must not change).
 
     Returns
     -------
-    lock or None
-        None when another editor (another window, in this process or another) holds it;
-        :func:`editor_owner` tells who.  A read-only folder gives a holder that holds
-        nothing: such a project cannot be edited anyway.
+    EditorLock or None
+        None when another editor holds it (:func:`editor_owner` tells who).  A folder
+        where no lock can be made gives a lock that holds nothing.
     """
     import filelock
 
-    lock = filelock.FileLock(str(Path(root) / EDITOR_FILE), is_singleton=False)
+    lock_path, owner_path = _editor_files(root, folder)
     try:
+        lock_path.parent.mkdir(parents=True, exist_ok=True)
+        lock = filelock.FileLock(str(lock_path), is_singleton=False)
         lock.acquire(timeout=0)
     except filelock.Timeout:
         return None
     except OSError:
-        return _NoLock()
+        return EditorLock(None, None)
     with contextlib.suppress(OSError):
-        info = {"pid": os.getpid(), "command": who, "since": time.strftime("%Y-%m-%d %H:%M:%S")}
-        (Path(root) / EDITOR_OWNER).write_text(json.dumps(info), encoding="utf-8")
-    return lock
+        info = {"pid": os.getpid(), "command": who, "project": str(root), "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+        owner_path.write_text(json.dumps(info), encoding="utf-8")
+    return EditorLock(lock, owner_path)
 
 
-def editor_owner(root) -> dict | None:
-    """``{"pid", "command", "since"}`` of the editor holding the project, as it wrote it, or None."""
-    return _read_owner(Path(root) / EDITOR_OWNER)
+def editor_owner(root, folder) -> dict | None:
+    """``{"pid", "command", "project", "since"}`` of the editor holding the project, or None."""
+    return _read_owner(_editor_files(root, folder)[1])
