@@ -808,7 +808,7 @@ class MainWindow(QMainWindow):
                          "used. Locate file... on the original video brings everything back; on the new one it "
                          "accepts it (what the old one made is removed, annotations are kept).")
         show_message(self, "\n\n".join(parts) + "\n\nRight-click a clip and choose Locate file...; "
-                     "everything else works meanwhile.")
+                     "everything else works meanwhile.", title="Videos to locate")
 
     def _frame_error(self, error) -> None:
         key = self.session.key if self.session is not None else None
@@ -845,6 +845,11 @@ class MainWindow(QMainWindow):
         note = ("" if out["same"] else
                 f" (another file: {len(out['removed'])} derived files removed; build and track again)")
         self.refresh_project_state()
+        key = self.session.key if self.session is not None else None
+        if key is not None and (key.subject, key.clip) == (subject, clip):
+            # The frame on screen is of that clip: shown again from the video found (it stayed
+            # black, and the strip without its thumbnails and scores, until another click).
+            self.session.events.frame_changed.emit(key)
         self.statusBar().showMessage(f"{subject}/{clip} found at {path}{note}", 8000)
         return True
 

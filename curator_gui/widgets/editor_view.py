@@ -225,6 +225,13 @@ class LandmarkView(QGraphicsView):
             self._on_frame(session.key)
             self._on_points(False)
 
+
+    def sizeHint(self) -> QSize:
+        # Small, whatever the frame: QGraphicsView asks for its scene's size, and the step's
+        # scroll area gives it that, so a 480x480 frame made the Landmarks step scroll at
+        # 1024x700 and pushed "Next frame to check" below the fold. The view fits the face to
+        # whatever room it gets (Fit).
+        return QSize(400, 240)
     def detach(self) -> None:
         """Stop listening to the session (before the view is deleted: a suggestion that
         arrives later must not reach deleted items)."""

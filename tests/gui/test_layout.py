@@ -176,3 +176,22 @@ def test_the_status_panel_shows_everything_at_1024x700(demo_window, qtbot):
     assert bar.maximum() == 0, (bar.maximum(), w.status_area.height(), w.tree.height())
     text = w.status_panel.text()
     assert "s23" in text and "accepted pairs" in text and "mappings:" in text
+
+
+def test_a_square_frame_does_not_make_the_landmarks_step_scroll(demo_window, qtbot):
+    """A GUI check at 1024x700: with a 480x480 clip (wild d18) the Landmarks step scrolled
+    and "Next frame to check" went below the fold: the view asked for its scene's size."""
+    from PySide6.QtGui import QPixmap
+
+    w = demo_window
+    w.resize(1000, 650)
+    qtbot.waitUntil(lambda: (w.width(), w.height()) == (1000, 650), timeout=5_000)
+    step = w.steps[0]
+    view = step.view
+    view._pixmap.setPixmap(QPixmap(480, 480))
+    view.scene().setSceneRect(-0.5, -0.5, 480, 480)
+    view.updateGeometry()
+    qtbot.wait(100)
+    assert view.sizeHint().height() <= 240
+    assert _off_screen(w, step) == []
+    assert step.check_button.visibleRegion().boundingRect().height() >= step.check_button.height() - 1

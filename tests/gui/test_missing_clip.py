@@ -89,6 +89,12 @@ def test_a_clip_whose_video_changed_is_reported_once_and_located_again(qtbot, pr
     w.tree.locate_menu("s1", "swwv9a").actions()[0].trigger()
     assert ("s1", "swwv9a") not in w.missing_clips and not w.changed_clips
     assert w.session.store.track("s1", "swwv9a") is not None
+    # The frame on screen (swwv9a:40) is shown again from the video found, with no click
+    # (it stayed black; a GUI check), and the strip gets its thumbnails and fit scores.
+    assert w.session.key == ("s1", "swwv9a", 40)
+    assert w.steps[0].view._pixmap.pixmap().width() == 360
+    qtbot.waitUntil(lambda: w.strip.strip_model.has_thumbnails("s1", "swwv9a"), timeout=20_000)
+    assert w.strip.strip_model.states[10] == "tracked"
     assert item.text(1) != "changed"
     assert len(errors.ERRORS_SHOWN) == 1
     w.close()
