@@ -411,10 +411,16 @@ class TrainStep(StepWidget):
 
     # ---------------------------------------------------------------- display
     def _fill_table(self) -> None:
-        self.table_note.setText("Saved results from before the pairs or a model changed: Evaluate only to "
-                                "measure again." if self._stale and self.results else "")
-        self.table_note.setVisible(bool(self._stale and self.results))
         rows = [m for m in METHODS if m in self.results or m in self.mappings]
+        unmeasured = [m for m in rows if m not in self.results]
+        if self._stale and self.results:
+            note = "Saved results from before the pairs or a model changed: Evaluate only to measure again."
+        elif unmeasured:  # trained elsewhere (aamcore train) or before an evaluation was kept
+            note = f"Not evaluated yet: {', '.join(unmeasured)} (\u201c-\u201d). Evaluate only measures them."
+        else:
+            note = ""
+        self.table_note.setText(note)
+        self.table_note.setVisible(bool(note))
         rows += ["mean"] if "mean" in self.results else []
         self.table.blockSignals(True)
         self.table.setRowCount(len(rows))

@@ -340,7 +340,10 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     st = open_step(demo_window, "train")
     qtbot.waitUntil(lambda: "mean" in table(), timeout=30_000)
     assert table()["ridge"] == shown["ridge"] and table()["mean"] == shown["mean"]
-    assert not st.table_note.isVisible()
+    # Current; the methods trained but never evaluated are said to be ("-" alone read as
+    # nothing; a GUI check on a project trained by aamcore train).
+    qtbot.waitUntil(lambda: st.table_note.text() == "Not evaluated yet: theobald, sparse (\u201c-\u201d). "
+                                                    "Evaluate only measures them.", timeout=30_000)
     # The pairs changed while the project is open (Ctrl+Z of Choose N here, a pair removed in
     # the Correspondences step): the table says at once that its numbers are out of date.
     cs = open_step(demo_window, "correspondences")
@@ -348,14 +351,14 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     cs.goto_row(next(i for i, f in enumerate(cs.ssim.source_ids) if tuple(f) in cs.pairs))
     qtbot.keyClick(cs, Qt.Key.Key_Delete)  # removes this frame's pair
     st = open_step(demo_window, "train")
-    assert st.table_note.isVisible() and "Evaluate only" in st.table_note.text()
+    assert st.table_note.isVisible() and "to measure again" in st.table_note.text()
     from PySide6.QtWidgets import QApplication
 
     demo_window.activateWindow()  # a window shortcut needs the window active
     qtbot.waitUntil(lambda: QApplication.activeWindow() is demo_window, timeout=5_000)
     qtbot.keyClick(st, Qt.Key.Key_Z, Qt.KeyboardModifier.ControlModifier)  # the pair back: current again
     assert demo_window.statusBar().currentMessage().startswith("Undone: ")
-    assert not st.table_note.isVisible()
+    assert "to measure again" not in st.table_note.text()
     # Other pairs since: the saved numbers are shown as out of date, with what to do.
     p = Project.open(demo_dir)
     ps = store.load_pairs(p)
@@ -364,7 +367,7 @@ def test_train_step_table_and_heatmaps(demo_window, qtbot, open_step, demo_dir):
     assert demo_window.open_project(demo_dir)
     st = open_step(demo_window, "train")
     qtbot.waitUntil(lambda: "mean" in table(), timeout=30_000)
-    assert st.table_note.isVisible() and "Evaluate only" in st.table_note.text()
+    assert st.table_note.isVisible() and "to measure again" in st.table_note.text()
 
 
 def test_train_cancelled_while_evaluating_shows_what_it_saved(demo_window, qtbot, open_step, demo_dir):
