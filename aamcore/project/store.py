@@ -153,10 +153,8 @@ def save_mapping(project, method, regs, inputs: dict | None = None) -> None:
     for part, reg in regs.items():
         arrays.update({f"{part}.{k}": v for k, v in reg.to_arrays().items()})
     atomic_save_npz(project.mapping_path(method), **arrays)
-    record = dict(inputs) if inputs is not None else mapping_inputs(project)
-    if method == "theobald":
-        record.pop("pairs", None)
-    record_inputs(project.mapping_path(method), record)
+    record_inputs(project.mapping_path(method), _inputs_of(method, inputs if inputs is not None
+                                                            else mapping_inputs(project)))
 
 
 def mapping_stale(project, method) -> bool:
@@ -262,10 +260,14 @@ def mapping_inputs(project, method: str | None = None) -> dict:
     def fp(path):
         return file_sha256(path) if path.exists() else None
 
-    out = {"models": {s: fp(project.model_path(s)) for s in (project.source, project.target)}}
-    if method != "theobald":
-        out["pairs"] = fp(project.pairs_path())
-    return out
+    return _inputs_of(method, {"pairs": fp(project.pairs_path()),
+                               "models": {s: fp(project.model_path(s)) for s in (project.source, project.target)}})
+
+
+def _inputs_of(method, inputs: dict) -> dict:
+    """What ``method``'s mapping depends on, of the project's ``inputs``: theobald's maps
+    are the models' alone (no pairs), so a change of pairs leaves them current."""
+    return {k: v for k, v in inputs.items() if not (method == "theobald" and k == "pairs")}
 
 
 def save_evaluation(project, results: dict, inputs: dict | None = None) -> dict:

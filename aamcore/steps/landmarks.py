@@ -66,7 +66,7 @@ def landmark_file_summary(path) -> dict:
     if fmt == "track_json":
         track = read_track_json(path)
         return {"format": fmt, "frames": int(track.points.shape[0]), "clip": track.clip,
-            "clips": [track.clip] if track.clip else [], "numbered": True}
+                "clips": [track.clip] if track.clip else [], "numbered": True}
     entries = read_landmarks(path)
     clips = sorted({e.clip for e in entries if e.clip is not None})
     return {"format": fmt, "frames": len(entries), "clip": clips[0] if len(clips) == 1 else None,

@@ -9,7 +9,7 @@ from __future__ import annotations
 from aamcore.errors import AamError
 from aamcore.steps.landmarks import track_subject
 from aamcore.steps.models import build_subject
-from curator_gui.model.readiness import build_blocker, project_status
+from curator_gui.model.readiness import build_blocker, project_status, video_changed
 
 
 def build_and_track(project, progress=None, *, force: bool = False) -> dict:
@@ -115,22 +115,11 @@ def changed_clips(project) -> list:
     """``(subject, clip, path)`` of every clip whose video file is there but is not the one
     the clip was added with (another checksum: replaced, re-encoded, truncated, not a video).
 
-    Hashing is cached per file state (:mod:`aamcore.project.integrity`): after the first
-    call on a project this costs one ``stat`` a clip.
+    The same test as the status panel's (:func:`readiness.video_changed`).
     """
-    from aamcore.errors import VideoError
-
-    out = []
-    for s, c, path in _clip_paths(project):
-        if path is None or not path.exists():
-            continue  # missing_clips reports it
-        try:
-            same = project.check_clip(s, c)
-        except VideoError:
-            same = False  # there but unreadable
-        if not same:
-            out.append((s, c, path))
-    return out
+    # path None or not there: missing_clips reports it.
+    return [(s, c, path) for s, c, path in _clip_paths(project)
+            if path is not None and path.exists() and video_changed(project, s, c)]
 
 
 def locate_clip(project, subject: str, clip: str, new_path) -> dict:

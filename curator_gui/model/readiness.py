@@ -222,6 +222,16 @@ def _track_stale(project, subject: str, clip: str, model_t, ann_t) -> bool:
     return (model_t is not None and model_t > tt) or (ann_t is not None and ann_t > tt)
 
 
+def video_changed(project, subject: str, clip: str) -> bool:
+    """Whether a clip's video file, which is there, is not the one it was added with
+    (another checksum, or unreadable).  Hashed once per file state
+    (:mod:`aamcore.project.integrity`): after the first call, one ``stat``."""
+    try:
+        return not project.check_clip(subject, clip)
+    except AamError:
+        return True  # there but unreadable
+
+
 def subject_status(project, subject: str, track_of=None) -> SubjectStatus:
     """Read one subject's state from the project's files.
 
@@ -245,10 +255,7 @@ def subject_status(project, subject: str, track_of=None) -> SubjectStatus:
         newest_ann[c] = _newest(project, subject, c) if idx else None
         info = project.clip(subject, c)
         missing = not project.clip_path(subject, c).exists()
-        try:
-            changed = not missing and not project.check_clip(subject, c)  # hashed once per file state
-        except AamError:
-            changed = True  # there but unreadable
+        changed = not missing and video_changed(project, subject, c)
         cs = ClipStatus(subject, c, int(info.n_frames), len(idx), missing=missing, changed=changed)
         try:
             t = track_of(subject, c)
